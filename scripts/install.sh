@@ -1,0 +1,12 @@
+#!/usr/bin/env bash
+# Install cotton-calib and its solver: Debian's LIGGGHTS (+ MPI launcher) and the Python package (editable,
+# so templates/ and cases/ are found beside the package).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
+if ! command -v liggghts >/dev/null 2>&1 || ! command -v mpirun >/dev/null 2>&1; then
+  export DEBIAN_FRONTEND=noninteractive
+  $SUDO apt-get update -qq
+  $SUDO apt-get install -y -qq liggghts openmpi-bin >/dev/null
+fi
+python3 -m pip install -q -e ".[test]"
