@@ -1,0 +1,206 @@
+"""Central composite designs as Design-Expert builds them, and coded ↔ actual conversion.
+
+Pure functions returning DataFrames. Coded factor columns are the letters ``a, b, c, …`` (the statistics'
+names); :func:`design_for_case` turns them into the ``design.csv`` table of ``docs/data-formats.md``
+(``<factor>_coded`` and ``<factor>`` actual columns).
+
+Standard order is Design-Expert's (and the paper's Table 3): the 2^k factorial points in Yates order (``a``
+changes fastest), then the axial points ``-a, +a, -b, +b, …`` at ±α, then the centre points.
+
+Examples
+--------
+>>> ccd_coded(3, "rotatable", 6).shape
+(20, 5)
+>>> round(resolve_alpha("rotatable", 3, 6), 3)
+1.682
+"""
+
+from __future__ import annotations
+
+import math
+import string
+from typing import Sequence
+
+import numpy as np
+import pandas as pd
+from scipy.optimize import brentq
+
+from .errors import DesignError
+
+LETTERS = string.ascii_lowercase
+
+
+def coded_names(k: int) -> list[str]:
+    """The coded factor names ``a, b, c, …`` for ``k`` factors."""
+    if not 1 <= k <= len(LETTERS):
+        raise DesignError(f"number of factors = {k}; allowed: 1..{len(LETTERS)}")
+    return list(LETTERS[:k])
+
+
+def _orthogonal_alpha(k: int, center_points: int) -> float:
+    """α that makes the centred pure-quadratic columns orthogonal to each other (orthogonal CCD)."""
+
+    def off_diagonal(alpha: float) -> float:
+        x = ccd_coded(k, alpha, center_points)[coded_names(k)].to_numpy()
+        q = x[:, :2] ** 2
+        q = q - q.mean(axis=0)
+        return float(q[:, 0] @ q[:, 1])
+
+    if k < 2:
+        return 1.0
+    return float(brentq(off_diagonal, 0.5, 10.0, xtol=1e-12))
+
+
+def resolve_alpha(alpha: str | float, k: int, center_points: int) -> float:
+    """The axial distance for ``alpha`` = ``rotatable`` ((2^k)^¼), ``face`` (1), ``orthogonal`` or a number."""
+    if isinstance(alpha, str):
+        key = alpha.strip().lower()
+        if key == "rotatable":
+            return float((2**k) ** 0.25)
+        if key == "face":
+            return 1.0
+        if key == "orthogonal":
+            return _orthogonal_alpha(k, center_points)
+        try:
+            alpha = float(key)
+        except ValueError:
+            raise DesignError(f"alpha = {alpha!r}; allowed: rotatable, face, orthogonal or a number > 0") from None
+    value = float(alpha)
+    if not math.isfinite(value) or value <= 0:
+        raise DesignError(f"alpha = {alpha!r}; allowed: rotatable, face, orthogonal or a number > 0")
+    return value
+
+
+def ccd_coded(k: int, alpha: str | float = "rotatable", center_points: int = 6) -> pd.DataFrame:
+    """Coded central composite design in Design-Expert standard order.
+
+    Returns columns ``std_order`` (1…), ``point_type`` (factorial | axial | center) and the coded factors
+    ``a, b, …``; 2^k + 2k + ``center_points`` rows.
+    """
+    names = coded_names(k)
+    if isinstance(center_points, bool) or int(center_points) != center_points or center_points < 0:
+        raise DesignError(f"center_points = {center_points!r}; allowed: integer >= 0")
+    a = resolve_alpha(alpha, k, int(center_points)) if isinstance(alpha, str) else float(alpha)
+    if not a > 0:
+        raise DesignError(f"alpha = {alpha!r}; allowed: a number > 0")
+    rows, kinds = [], []
+    for i in range(2**k):  # Yates order: bit j of i gives factor j, a fastest
+        rows.append([1.0 if (i >> j) & 1 else -1.0 for j in range(k)])
+        kinds.append("factorial")
+    for j in range(k):
+        for sign in (-1.0, 1.0):
+            r = [0.0] * k
+            r[j] = sign * a
+            rows.append(r)
+            kinds.append("axial")
+    for _ in range(int(center_points)):
+        rows.append([0.0] * k)
+        kinds.append("center")
+    df = pd.DataFrame(rows, columns=names)
+    df.insert(0, "point_type", kinds)
+    df.insert(0, "std_order", np.arange(1, len(df) + 1))
+    return df
+
+
+def coded_to_actual(coded: pd.DataFrame, factors: Sequence) -> pd.DataFrame:
+    """Actual values ``center + coded × half_range`` per factor; columns named by ``factor.name``.
+
+    ``coded`` holds the coded columns in factor order, named ``a, b, …`` or ``<name>_coded``.
+    """
+    out = {}
+    for letter, f in zip(coded_names(len(factors)), factors):
+        col = _coded_column(coded, letter, f.name)
+        out[f.name] = f.center + coded[col].astype(float) * f.half_range
+    return pd.DataFrame(out, index=coded.index)
+
+
+def actual_to_coded(actual: pd.DataFrame, factors: Sequence) -> pd.DataFrame:
+    """Coded values ``(actual − center) / half_range``; columns ``a, b, …`` in factor order."""
+    out = {}
+    for letter, f in zip(coded_names(len(factors)), factors):
+        if f.name not in actual.columns:
+            raise DesignError(f"column {f.name!r} missing; columns: {', '.join(map(str, actual.columns))}")
+        out[letter] = (actual[f.name].astype(float) - f.center) / f.half_range
+    return pd.DataFrame(out, index=actual.index)
+
+
+def _coded_column(df: pd.DataFrame, letter: str, name: str) -> str:
+    for col in (letter, f"{name}_coded"):
+        if col in df.columns:
+            return col
+    raise DesignError(f"coded column {letter!r} or {name + '_coded'!r} missing")
+
+
+def max_alpha(factors: Sequence) -> float:
+    """Largest axial distance whose points stay inside every factor's hard physical bounds."""
+    limit = math.inf
+    for f in factors:
+        lo, hi = f.bounds
+        limit = min(limit, (f.center - lo) / f.half_range, (hi - f.center) / f.half_range)
+    return limit
+
+
+def check_bounds(design: pd.DataFrame, factors: Sequence) -> None:
+    """Raise ``DesignError`` naming the first design point outside a factor's hard physical bounds."""
+    actual = coded_to_actual(design, factors)
+    fit = max_alpha(factors)
+    for f in factors:
+        lo, hi = f.bounds
+        v = actual[f.name].to_numpy()
+        below = (v <= lo) if f.min_exclusive else (v < lo - 1e-12)
+        above = v > hi + 1e-12
+        for mask, side, bound in ((below, "below", lo), (above, "above", hi)):
+            if mask.any():
+                i = int(np.flatnonzero(mask)[0])
+                row = design.iloc[i]
+                excl = " (exclusive)" if (side == "below" and f.min_exclusive) else ""
+                rel = "<" if (side == "below" and f.min_exclusive) else "<="
+                raise DesignError(
+                    f"{row['point_type']} point std_order {int(row['std_order'])}: {f.name} = {v[i]:.4g} is "
+                    f"{side} its physical bound {bound:g}{excl}; bounds {list(f.bounds)}; "
+                    f"largest alpha that fits: {rel} {fit:.4f}"
+                )
+
+
+def design_for_case(
+    case,
+    alpha: str | float | None = None,
+    center_points: int | None = None,
+    randomize: bool | None = None,
+    seed: int | None = None,
+) -> pd.DataFrame:
+    """The ``design.csv`` table for ``case``: defaults from ``case.design``, arguments override.
+
+    Columns: ``run_id`` (R01… by standard order, so an id names one design point whatever the run order),
+    ``std_order``, ``run_order``, ``point_type``, ``<factor>_coded`` and ``<factor>`` for each factor. Rows are
+    in run order (standard order unless ``randomize``; the permutation comes from ``numpy`` ``seed``).
+    """
+    s = case.design
+    alpha = s.alpha if alpha is None else alpha
+    center_points = s.center_points if center_points is None else center_points
+    randomize = s.randomize if randomize is None else randomize
+    seed = s.seed if seed is None else seed
+    factors = case.factors
+    k = len(factors)
+    a = resolve_alpha(alpha, k, center_points)
+    coded = ccd_coded(k, a, center_points)
+    check_bounds(coded, factors)
+    actual = coded_to_actual(coded, factors)
+    n = len(coded)
+    width = max(2, len(str(n)))
+    out = pd.DataFrame({
+        "run_id": [f"R{i:0{width}d}" for i in coded["std_order"]],
+        "std_order": coded["std_order"],
+        "run_order": coded["std_order"],
+        "point_type": coded["point_type"],
+    })
+    for letter, f in zip(coded_names(k), factors):
+        out[f"{f.name}_coded"] = coded[letter]
+    for f in factors:
+        out[f.name] = actual[f.name]
+    if randomize:
+        perm = np.random.default_rng(seed).permutation(n)
+        out["run_order"] = np.empty(n, dtype=int)
+        out.loc[perm, "run_order"] = np.arange(1, n + 1)
+        out = out.sort_values("run_order").reset_index(drop=True)
+    return out
