@@ -1,0 +1,562 @@
+"""From particles (or a binary side image) to a heap: boundary profile, flank line fits, repose angle.
+
+The paper measures a heap from a side picture: the two-sided boundary is extracted, each side is fitted with
+a line, and the angles are averaged. This module does exactly that, and ``photos.py`` feeds photos of
+physical heaps through the *same* two functions, so sim-vs-test differences are never measuring artefacts::
+
+    HeapImage (binary side image + its metric frame)
+        └─ extract_profile()  →  HeapProfile (top boundary h(x), x measured from the heap axis)
+              └─ fit_flanks()  →  FlankFit (per side: line, angle, r², base intercept; height)
+
+For a simulation (``measure_particles`` / ``measure_run``) the side images are rendered from the spheres:
+``azimuths`` vertical slabs of ``slab_thickness`` through the heap axis (each sphere drawn as the largest disc
+the slab cuts from it) and, at the same azimuths, the projected silhouette a camera would see. The reported
+angle is the mean over both sides of all slabs; the silhouette angle is reported beside it.
+
+Robustness: the heap axis is the volume-weighted centre of mass of the particles near the median position
+(strays do not drag it); the kept blob is the largest connected component (particles that rolled away are
+separate blobs and are dropped); the flank of each side runs outward from the apex cap until the profile
+first falls below the toe level, and only ``toe_fraction`` … ``1 - apex_fraction`` of the height is fitted
+(the rounded apex and the toe/strays never enter the fit). The base diameter is the distance between the
+two fitted lines' intercepts with the plate, not the extent of the outermost particle.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import cv2
+import numpy as np
+import pandas as pd
+from scipy.ndimage import median_filter
+
+from .errors import MeasureError
+
+SCHEMA_VERSION = 1
+
+
+# ------------------------------------------------------------------------------------------------- types
+@dataclass(frozen=True)
+class HeapImage:
+    """A binary side image of a heap and its metric frame.
+
+    ``mask`` is a 2-D bool/uint8 array, row 0 at the top. Pixel ``(i, j)`` covers
+    x ∈ [x0 + j·p, x0 + (j+1)·p] and z ∈ [z_top − (i+1)·p, z_top − i·p] with p = ``pixel_size`` (m);
+    z is height above the plate, x is horizontal position relative to the heap axis (if the axis is
+    known, else any origin).
+    """
+
+    mask: np.ndarray
+    pixel_size: float
+    x0: float
+    z_top: float
+    source: str = "slab"  # slab | silhouette | photo
+    azimuth_deg: float = 0.0
+    axis_known: bool = True
+
+
+@dataclass(frozen=True)
+class HeapProfile:
+    """Top boundary of a heap seen from the side: height ``h_m`` above the plate at positions ``x_m``.
+
+    ``x_m`` is sorted and measured from the heap axis when ``axis_known``; the left side is x < 0.
+    ``image`` and ``cols``/``rows`` (pixel coordinates of each boundary point) are kept for annotation.
+    """
+
+    x_m: np.ndarray
+    h_m: np.ndarray
+    pixel_size: float
+    source: str = "slab"
+    azimuth_deg: float = 0.0
+    axis_known: bool = True
+    image: HeapImage | None = field(default=None, repr=False, compare=False)
+    cols: np.ndarray | None = field(default=None, repr=False, compare=False)
+    rows: np.ndarray | None = field(default=None, repr=False, compare=False)
+
+
+@dataclass(frozen=True)
+class SideFit:
+    """Line h = intercept + slope · r fitted to one flank (r = distance from the heap axis, m)."""
+
+    side: str  # left | right
+    angle_deg: float
+    slope: float
+    intercept: float
+    r2: float
+    n_points: int
+    r_fit: tuple[float, float]  # r range of the fitted points
+    base_r_m: float  # r where the line meets the plate (h = 0)
+    r_m: np.ndarray = field(repr=False, compare=False, default=None)  # whole side profile (for output)
+    h_m: np.ndarray = field(repr=False, compare=False, default=None)
+    fit_mask: np.ndarray = field(repr=False, compare=False, default=None)
+
+
+@dataclass(frozen=True)
+class FlankFit:
+    """Both flank fits of one side view, the apex height and the split position."""
+
+    left: SideFit
+    right: SideFit
+    height_m: float
+    apex_x_m: float
+    profile: HeapProfile = field(repr=False, compare=False)
+    apex_fraction: float = 0.15
+    toe_fraction: float = 0.15
+
+    @property
+    def angle_deg(self) -> float:
+        return 0.5 * (self.left.angle_deg + self.right.angle_deg)
+
+    @property
+    def base_diameter_m(self) -> float:
+        return self.left.base_r_m + self.right.base_r_m
+
+
+@dataclass(frozen=True)
+class HeapMeasurement:
+    """What ``measure`` reports for one heap (angles in degrees, lengths in metres).
+
+    angle_deg is the mean over both sides of all slabs; angle_azimuth_sd_deg is the standard deviation of
+    the 2 × azimuths side angles (each slab side is one direction around the heap); fit_r2 is the mean r²
+    of those side fits; angle_silhouette_deg is the same estimator on the projected silhouettes.
+    """
+
+    angle_deg: float
+    angle_left_deg: float
+    angle_right_deg: float
+    angle_azimuth_sd_deg: float
+    height_m: float
+    base_diameter_m: float
+    fit_r2: float
+    n_particles: int
+    n_bodies: int = 0
+    angle_silhouette_deg: float = math.nan
+    axis_x_m: float = 0.0
+    axis_y_m: float = 0.0
+    n_azimuths: int = 0
+    per_azimuth: tuple = field(default=(), compare=False)  # (azimuth_deg, left_deg, right_deg, r2) per slab
+    source: str = "dump"
+
+    def to_row(self) -> dict:
+        """Flat dict of the scalar results (the measurement columns of results.csv)."""
+        return {
+            "angle_deg": self.angle_deg,
+            "angle_left_deg": self.angle_left_deg,
+            "angle_right_deg": self.angle_right_deg,
+            "angle_azimuth_sd_deg": self.angle_azimuth_sd_deg,
+            "height_m": self.height_m,
+            "base_diameter_m": self.base_diameter_m,
+            "fit_r2": self.fit_r2,
+            "n_particles": self.n_particles,
+            "n_bodies": self.n_bodies,
+            "angle_silhouette_deg": self.angle_silhouette_deg,
+        }
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d["per_azimuth"] = [dict(zip(("azimuth_deg", "left_deg", "right_deg", "r2"), map(float, t)))
+                            for t in self.per_azimuth]
+        return {"schema_version": SCHEMA_VERSION, **d}
+
+
+# ------------------------------------------------------------------------------------- image → profile
+def largest_blob(mask: np.ndarray, close_px: int = 0, open_px: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Clean a binary mask and keep its largest 8-connected component.
+
+    ``close_px`` fills gaps/pits narrower than that many pixels (morphological closing with an ellipse),
+    ``open_px`` removes specks smaller than that (opening). Returns (blob mask uint8 0/1, areas of all
+    components sorted descending) so callers can reject images with several blobs of similar size.
+    """
+    m = (np.asarray(mask) > 0).astype(np.uint8)
+    if open_px and open_px > 1:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (open_px, open_px))
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, k)
+    if close_px and close_px > 1:
+        k = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (close_px, close_px))
+        pad = close_px
+        mp = cv2.copyMakeBorder(m, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=0)
+        m = cv2.morphologyEx(mp, cv2.MORPH_CLOSE, k)[pad:-pad, pad:-pad]
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    if n <= 1:
+        return np.zeros_like(m), np.zeros(0, dtype=int)
+    areas = stats[1:, cv2.CC_STAT_AREA]
+    keep = 1 + int(np.argmax(areas))
+    return (labels == keep).astype(np.uint8), np.sort(areas)[::-1]
+
+
+def top_boundary(blob: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Columns and topmost rows of the outer contour of a single blob (OpenCV ``findContours``)."""
+    contours, _ = cv2.findContours(blob.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return np.zeros(0, int), np.zeros(0, int)
+    pts = np.concatenate([c.reshape(-1, 2) for c in contours])
+    cols, rows = pts[:, 0], pts[:, 1]
+    top = np.full(blob.shape[1], np.iinfo(np.int32).max, dtype=np.int64)
+    np.minimum.at(top, cols, rows)
+    have = top < np.iinfo(np.int32).max
+    c = np.nonzero(have)[0]
+    return c, top[have]
+
+
+def extract_profile(img: HeapImage, *, close_px: int = 0, open_px: int = 0) -> HeapProfile:
+    """Binary side image → top boundary profile h(x) of its largest blob (the shared path for all sources)."""
+    blob, _areas = largest_blob(img.mask, close_px=close_px, open_px=open_px)
+    cols, rows = top_boundary(blob)
+    contours, _ = cv2.findContours(blob, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    cv2.drawContours(blob, contours, -1, 1, thickness=cv2.FILLED)  # solid heap for display (culled interior)
+    if len(cols) < 5:
+        raise MeasureError(f"{img.source} view at azimuth {img.azimuth_deg:g} deg: no heap found in the image")
+    p = img.pixel_size
+    x = img.x0 + (cols + 0.5) * p
+    h = img.z_top - rows * p  # top edge of the topmost pixel: the unbiased boundary estimate
+    image = HeapImage(blob, p, img.x0, img.z_top, img.source, img.azimuth_deg, img.axis_known)
+    return HeapProfile(x, h, p, img.source, img.azimuth_deg, img.axis_known, image, cols, rows)
+
+
+# ------------------------------------------------------------------------------------ profile → fits
+def _odd(n: float) -> int:
+    n = max(1, int(round(n)))
+    return n if n % 2 else n + 1
+
+
+def _line_fit(r: np.ndarray, h: np.ndarray) -> tuple[float, float, float, np.ndarray]:
+    """Least-squares line with one pass of 3.5·MAD outlier rejection; returns slope, intercept, r², used."""
+    used = np.ones(len(r), bool)
+    for _ in range(2):
+        b, a = np.polyfit(r[used], h[used], 1)
+        res = h - (a + b * r)
+        mad = 1.4826 * np.median(np.abs(res[used] - np.median(res[used])))
+        new = np.abs(res) <= max(3.5 * mad, 1e-12)
+        if new.sum() < max(5, 0.5 * len(r)) or np.array_equal(new, used):
+            break
+        used = new
+    b, a = np.polyfit(r[used], h[used], 1)
+    res = h[used] - (a + b * r[used])
+    ss_tot = float(np.sum((h[used] - h[used].mean()) ** 2))
+    r2 = 1.0 - float(np.sum(res**2)) / ss_tot if ss_tot > 0 else 0.0
+    return float(b), float(a), r2, used
+
+
+def fit_flanks(profile: HeapProfile, apex_fraction: float = 0.15, toe_fraction: float = 0.15,
+               smooth_m: float | None = None) -> FlankFit:
+    """Fit a line to each flank of a side profile.
+
+    The apex height H is the maximum of the profile after a running median over ``smooth_m`` (default
+    3 pixels; use about one particle diameter for particle heaps), so a single perched particle does not set
+    it. The split is at the centre of the apex cap (points within ``apex_fraction`` of H from the top).
+    Walking outward from the cap, each flank ends where the smoothed profile first drops below
+    ``toe_fraction`` · H; the points with toe_fraction·H ≤ h ≤ (1 − apex_fraction)·H are fitted.
+    Angles are atan(−slope) of h against r, the distance from the heap axis (x = 0 when the axis is known,
+    else the cap centre).
+    """
+    x, h = np.asarray(profile.x_m, float), np.asarray(profile.h_m, float)
+    p = profile.pixel_size
+    w = _odd((smooth_m if smooth_m else 3 * p) / p)
+    hs = median_filter(h, size=min(w, _odd(len(h) // 3 or 1)), mode="nearest") if w > 1 else h
+    height = float(hs.max())
+    if not height > 0:
+        raise MeasureError(f"{profile.source} view at azimuth {profile.azimuth_deg:g} deg: heap has no height")
+    cap = hs >= (1.0 - apex_fraction) * height
+    apex_x = float(np.mean(x[cap]))
+    axis = 0.0 if profile.axis_known else apex_x
+    lo, hi = toe_fraction * height, (1.0 - apex_fraction) * height
+    i_apex = int(np.argmin(np.abs(x - apex_x)))
+    fits = {}
+    for side, sign in (("left", -1), ("right", 1)):
+        idx = np.arange(i_apex, -1, -1) if sign < 0 else np.arange(i_apex, len(x))
+        below = np.nonzero(hs[idx] < lo)[0]
+        idx_flank = idx[: below[0]] if len(below) else idx
+        sel = idx_flank[(h[idx_flank] >= lo) & (h[idx_flank] <= hi)]
+        if len(sel) < 5:
+            raise MeasureError(f"{profile.source} view at azimuth {profile.azimuth_deg:g} deg: {side} flank has "
+                               f"{len(sel)} boundary points between the toe and apex levels; need >= 5")
+        r_all = sign * (x[idx] - axis)
+        r_sel = sign * (x[sel] - axis)
+        slope, intercept, r2, used = _line_fit(r_sel, h[sel])
+        angle = math.degrees(math.atan(-slope))
+        base_r = -intercept / slope if slope != 0 else math.inf
+        fmask = np.isin(idx, sel[used])
+        fits[side] = SideFit(side, angle, slope, intercept, r2, int(used.sum()),
+                             (float(r_sel[used].min()), float(r_sel[used].max())), float(base_r),
+                             r_all, h[idx], fmask)
+    return FlankFit(fits["left"], fits["right"], height, apex_x, profile, apex_fraction, toe_fraction)
+
+
+# --------------------------------------------------------------------------------- particles → images
+def heap_axis(positions: np.ndarray, radii: np.ndarray) -> tuple[float, float]:
+    """Heap axis (x, y): volume-weighted centre of mass of the particles within the 90 % radius of the median.
+
+    The median first guess and the cut keep a few particles that rolled far away from dragging the axis.
+    """
+    xy = positions[:, :2]
+    med = np.median(xy, axis=0)
+    d = np.hypot(*(xy - med).T)
+    near = d <= np.quantile(d, 0.9) if len(d) > 10 else np.ones(len(d), bool)
+    w = radii[near] ** 3
+    c = (xy[near] * w[:, None]).sum(axis=0) / w.sum()
+    return float(c[0]), float(c[1])
+
+
+def _cull_hidden(u: np.ndarray, top: np.ndarray, rmax: float, bin_w: float) -> np.ndarray:
+    """Keep particles whose top lies within 4 rmax of the highest top in their column bin.
+
+    Deeper particles cannot reach the top boundary at the slopes of a heap (< ~70°); dropping them keeps
+    rendering a 50 000-sphere silhouette cheap. The kept surface layer stays one connected blob.
+    """
+    b = np.floor((u - u.min()) / bin_w).astype(np.int64)
+    colmax = np.full(b.max() + 1, -np.inf)
+    np.maximum.at(colmax, b, top)
+    # a neighbour column may be higher on a steep flank: compare with the max over adjacent bins
+    cm = np.maximum(colmax, np.maximum(np.r_[colmax[1:], -np.inf], np.r_[-np.inf, colmax[:-1]]))
+    return top >= cm[b] - 4.0 * rmax
+
+
+def rasterize_discs(cx: np.ndarray, cy: np.ndarray, rp: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """Binary image (uint8) of filled discs, centres/radii in pixel units (pixel (i, j) centre = (j+.5, i+.5)).
+
+    Vectorised over discs with one stencil per integer radius class; each disc lights at least its
+    centre pixel.
+    """
+    hgt, wid = shape
+    img = np.zeros(hgt * wid, dtype=np.uint8)
+    if len(cx) == 0:
+        return img.reshape(shape)
+    kr = np.ceil(rp).astype(np.int64)
+    for k in np.unique(kr):
+        sel = np.nonzero(kr == k)[0]
+        off = np.arange(-k - 1, k + 2)
+        oy, ox = np.meshgrid(off, off, indexing="ij")
+        oy, ox = oy.ravel(), ox.ravel()
+        chunk = max(1, 4_000_000 // len(ox))
+        for s in range(0, len(sel), chunk):
+            ii = sel[s: s + chunk]
+            jc = np.floor(cx[ii]).astype(np.int64)[:, None] + ox
+            ic = np.floor(cy[ii]).astype(np.int64)[:, None] + oy
+            inside = (jc + 0.5 - cx[ii, None]) ** 2 + (ic + 0.5 - cy[ii, None]) ** 2 <= rp[ii, None] ** 2
+            inside &= (jc >= 0) & (jc < wid) & (ic >= 0) & (ic < hgt)
+            img[(ic * wid + jc)[inside]] = 1
+    j0 = np.clip(np.floor(cx).astype(np.int64), 0, wid - 1)
+    i0 = np.clip(np.floor(cy).astype(np.int64), 0, hgt - 1)
+    img[i0 * wid + j0] = 1
+    return img.reshape(shape)
+
+
+def render_view(positions: np.ndarray, radii: np.ndarray, axis_xy: tuple[float, float], azimuth_deg: float,
+                pixel_size: float, slab_thickness: float | None = None, cull: bool = True) -> HeapImage:
+    """Side image of the particles in the vertical plane through the axis at ``azimuth_deg``.
+
+    With ``slab_thickness`` only the slab |d| ≤ t/2 around the plane is drawn, each sphere as the largest
+    disc the slab cuts from it (radius r if its centre is inside the slab, √(r² − (|d| − t/2)²) otherwise);
+    without it the whole heap is projected (silhouette). x in the image is the in-plane coordinate
+    u = (x − cx)·cos θ + (y − cy)·sin θ, so the right side looks along azimuth θ.
+    """
+    th = math.radians(azimuth_deg)
+    dx, dy = positions[:, 0] - axis_xy[0], positions[:, 1] - axis_xy[1]
+    u = dx * math.cos(th) + dy * math.sin(th)
+    z = positions[:, 2]
+    if slab_thickness is not None:
+        d = np.abs(-dx * math.sin(th) + dy * math.cos(th)) - 0.5 * slab_thickness
+        re2 = radii**2 - np.clip(d, 0, None) ** 2
+        keep = re2 > 0
+        u, z, re = u[keep], z[keep], np.sqrt(re2[keep])
+        source = "slab"
+    else:
+        re = radii
+        source = "silhouette"
+    if len(u) == 0:
+        raise MeasureError(f"{source} at azimuth {azimuth_deg:g} deg: no particles in the view")
+    if cull and len(u) > 200:
+        keep = _cull_hidden(u, z + re, float(re.max()), max(float(np.median(re)), pixel_size))
+        u, z, re = u[keep], z[keep], re[keep]
+    p = pixel_size
+    pad = 2 * p
+    x0 = math.floor((u - re).min() / p) * p - pad
+    x1 = (u + re).max() + pad
+    z_top = math.ceil((z + re).max() / p) * p + pad
+    z_bot = min(0.0, float((z - re).min())) - pad
+    shape = (int(math.ceil((z_top - z_bot) / p)), int(math.ceil((x1 - x0) / p)))
+    mask = rasterize_discs((u - x0) / p, (z_top - z) / p, re / p, shape)
+    return HeapImage(mask, p, x0, z_top, source, float(azimuth_deg), True)
+
+
+# ---------------------------------------------------------------------------------------- measure heaps
+def _settings(settings):
+    """Pull the measurement settings (a case.Measurement or anything with the same attributes)."""
+    return (int(settings.azimuths), float(settings.slab_thickness), float(settings.pixel_size),
+            float(settings.apex_fraction), float(settings.toe_fraction))
+
+
+def measure_particles(positions: np.ndarray, radii: np.ndarray, settings, *, bodies: np.ndarray | None = None,
+                      silhouette: bool = True) -> tuple[HeapMeasurement, list[FlankFit], list[FlankFit]]:
+    """Measure a particle heap on the plate z = 0 (positions (n, 3) m, radii (n,) m).
+
+    Returns the measurement and the slab and silhouette fits (for profiles and the annotated image).
+    """
+    n_az, slab, px, apex_f, toe_f = _settings(settings)
+    pos = np.asarray(positions, float).reshape(-1, 3)
+    rad = np.broadcast_to(np.asarray(radii, float), (len(pos),)).copy()
+    on_plate = pos[:, 2] >= -rad.max()  # spheres that fell off the plate are not part of the heap
+    pos, rad = pos[on_plate], rad[on_plate]
+    if len(pos) < 10:
+        raise MeasureError(f"heap has {len(pos)} particles on the plate; need >= 10")
+    axis = heap_axis(pos, rad)
+    rmed = float(np.median(rad))
+    close = _odd(2 * rmed / px)  # fill the gaps between neighbouring particles' discs
+    smooth = 2 * rmed
+    azimuths = [180.0 * k / n_az for k in range(n_az)]
+    slabs, sils = [], []
+    for az in azimuths:
+        img = render_view(pos, rad, axis, az, px, slab_thickness=slab)
+        slabs.append(fit_flanks(extract_profile(img, close_px=close), apex_f, toe_f, smooth))
+        if silhouette:
+            img = render_view(pos, rad, axis, az, px)
+            sils.append(fit_flanks(extract_profile(img, close_px=close), apex_f, toe_f, smooth))
+    left = np.array([f.left.angle_deg for f in slabs])
+    right = np.array([f.right.angle_deg for f in slabs])
+    sides = np.r_[left, right]
+    nb = int(len(np.unique(bodies[on_plate]))) if bodies is not None else int(len(pos))
+    m = HeapMeasurement(
+        angle_deg=float(sides.mean()),
+        angle_left_deg=float(left.mean()),
+        angle_right_deg=float(right.mean()),
+        angle_azimuth_sd_deg=float(sides.std(ddof=1)) if len(sides) > 1 else 0.0,
+        height_m=float(np.median([f.height_m for f in slabs])),
+        base_diameter_m=float(np.median([f.base_diameter_m for f in slabs])),
+        fit_r2=float(np.mean([[f.left.r2, f.right.r2] for f in slabs])),
+        n_particles=int(len(pos)),
+        n_bodies=nb,
+        angle_silhouette_deg=float(np.mean([f.angle_deg for f in sils])) if sils else math.nan,
+        axis_x_m=axis[0],
+        axis_y_m=axis[1],
+        n_azimuths=n_az,
+        per_azimuth=tuple((az, f.left.angle_deg, f.right.angle_deg, 0.5 * (f.left.r2 + f.right.r2))
+                          for az, f in zip(azimuths, slabs)),
+        source="dump",
+    )
+    return m, slabs, sils
+
+
+def profile_table(fits: Iterable[FlankFit]) -> pd.DataFrame:
+    """Boundary profiles h(r) per side as a table: side, r_m, h_m, azimuth_deg, view, in_fit."""
+    parts = []
+    for f in fits:
+        for s in (f.left, f.right):
+            parts.append(pd.DataFrame({"side": s.side, "r_m": s.r_m, "h_m": s.h_m,
+                                       "azimuth_deg": f.profile.azimuth_deg, "view": f.profile.source,
+                                       "in_fit": s.fit_mask}))
+    if not parts:
+        return pd.DataFrame(columns=["side", "r_m", "h_m", "azimuth_deg", "view", "in_fit"])
+    return pd.concat(parts, ignore_index=True)
+
+
+def measure_run(run_dir: str | Path, settings, *, dump_name: str = "final.dump", write: bool = True,
+                image: bool = True) -> HeapMeasurement:
+    """Measure ``run_dir/final.dump`` and write ``heap.json``, ``profile.csv`` and ``heap.png`` beside it.
+
+    ``settings`` is a ``cotton_calib.case.Measurement``. Raises ``InputError`` for a bad dump and
+    ``MeasureError`` when no heap can be measured.
+    """
+    from .dumps import read_dump
+
+    run_dir = Path(run_dir)
+    snap = read_dump(run_dir / dump_name)
+    try:
+        m, slabs, sils = measure_particles(snap.positions, snap.radii, settings, bodies=snap.bodies)
+    except MeasureError as exc:
+        raise MeasureError(f"{run_dir / dump_name}: {exc}") from None
+    if write:
+        (run_dir / "heap.json").write_text(json.dumps(m.to_json(), indent=1, allow_nan=True))
+        tab = profile_table(slabs + sils)
+        tab.to_csv(run_dir / "profile.csv", index=False, float_format="%.6g")
+        if image:
+            draw_annotated(slabs[0], run_dir / "heap.png", title=f"{run_dir.name}: slab az 0",
+                           summary=f"mean over {m.n_azimuths} slabs: {m.angle_deg:.1f} +- "
+                                   f"{m.angle_azimuth_sd_deg:.1f} deg")
+    return m
+
+
+# ------------------------------------------------------------------------------------------ replicates
+def aggregate(rows: pd.DataFrame | Sequence[dict], by: str | Sequence[str] = "run_id",
+              value: str = "angle_deg") -> pd.DataFrame:
+    """Replicates → one row per group: ``<value>_mean``, ``<value>_sd`` (ddof=1; NaN for n = 1) and ``n``.
+
+    Other numeric measurement columns (``*_deg``, ``*_m``, ``fit_r2``) get their mean too. Rows whose
+    ``value`` is missing (failed runs) are left out of the statistics.
+    """
+    df = pd.DataFrame(rows)
+    by = [by] if isinstance(by, str) else list(by)
+    if df.empty:
+        return pd.DataFrame(columns=[*by, f"{value}_mean", f"{value}_sd", "n"])
+    df = df[pd.to_numeric(df[value], errors="coerce").notna()].copy()
+    df[value] = df[value].astype(float)
+    g = df.groupby(by, sort=False)
+    out = g[value].agg(["mean", "std", "count"]).rename(
+        columns={"mean": f"{value}_mean", "std": f"{value}_sd", "count": "n"})
+    others = [c for c in df.columns if c not in by and c != value and pd.api.types.is_numeric_dtype(df[c])
+              and (c.endswith("_deg") or c.endswith("_m") or c == "fit_r2")]
+    if others:
+        out = out.join(g[others].mean().add_suffix("_mean"))
+    return out.reset_index()
+
+
+# -------------------------------------------------------------------------------------- annotated image
+def draw_annotated(fit: FlankFit, out_path: str | Path, *, background: np.ndarray | None = None,
+                   title: str = "", summary: str = "") -> Path:
+    """Write a PNG like the paper's Fig. 1c: the side image, the extracted boundary, both fitted lines and
+    their angles. ``background`` (BGR, same size as the profile's image) replaces the grey mask (photos)."""
+    prof = fit.profile
+    img = prof.image
+    if background is not None:
+        canvas = background.copy()
+        if canvas.ndim == 2:
+            canvas = cv2.cvtColor(canvas, cv2.COLOR_GRAY2BGR)
+    else:
+        canvas = np.full(img.mask.shape + (3,), 255, np.uint8)
+        canvas[img.mask > 0] = (200, 200, 200)
+    hgt, wid = canvas.shape[:2]
+    scale = max(1, int(math.ceil(900 / max(wid, 1)))) if background is None else 1
+    if scale > 1:
+        canvas = cv2.resize(canvas, (wid * scale, hgt * scale), interpolation=cv2.INTER_NEAREST)
+    pad_top = 60
+    canvas = cv2.copyMakeBorder(canvas, pad_top, 10, 10, 10, cv2.BORDER_CONSTANT, value=(255, 255, 255))
+    p = img.pixel_size
+    axis = 0.0 if prof.axis_known else fit.apex_x_m
+
+    def to_px(x, z):
+        j = ((np.asarray(x) - img.x0) / p) * scale + 10
+        i = ((img.z_top - np.asarray(z)) / p) * scale + pad_top
+        return np.stack([j, i], axis=-1).round().astype(np.int32)
+
+    lw = max(1, int(round(max(hgt, wid) * scale / 500)))
+    # plate
+    pl = to_px([img.x0, img.x0 + wid * p], [0.0, 0.0])
+    cv2.line(canvas, tuple(pl[0]), tuple(pl[1]), (90, 90, 90), lw)
+    # boundary
+    bpts = to_px(prof.x_m, prof.h_m)
+    cv2.polylines(canvas, [bpts.reshape(-1, 1, 2)], False, (0, 0, 0), lw)
+    colors = {"left": (0, 0, 230), "right": (230, 60, 0)}
+    sign = {"left": -1, "right": 1}
+    for s in (fit.left, fit.right):
+        fx = axis + sign[s.side] * s.r_m[s.fit_mask]
+        fz = s.h_m[s.fit_mask]
+        for q in to_px(fx, fz):
+            cv2.circle(canvas, tuple(q), lw + 1, colors[s.side], -1)
+        r_a = (fit.height_m - s.intercept) / s.slope if s.slope != 0 else 0.0
+        r_b = s.base_r_m if math.isfinite(s.base_r_m) else s.r_fit[1]
+        ends = to_px([axis + sign[s.side] * r_a, axis + sign[s.side] * r_b], [fit.height_m, 0.0])
+        cv2.line(canvas, tuple(ends[0]), tuple(ends[1]), colors[s.side], lw + 1, cv2.LINE_AA)
+    fs = 0.5 + 0.0006 * canvas.shape[1]
+    txt = (f"left {fit.left.angle_deg:.1f} deg (r2 {fit.left.r2:.2f})   right {fit.right.angle_deg:.1f} deg "
+           f"(r2 {fit.right.r2:.2f})   mean {fit.angle_deg:.1f} deg   H {fit.height_m * 1000:.0f} mm")
+    cv2.putText(canvas, title or f"{prof.source} az {prof.azimuth_deg:g}", (10, 22), cv2.FONT_HERSHEY_SIMPLEX,
+                fs * 0.8, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(canvas, txt + ("   " + summary if summary else ""), (10, 48), cv2.FONT_HERSHEY_SIMPLEX,
+                fs * 0.6, (0, 0, 0), 1, cv2.LINE_AA)
+    out_path = Path(out_path)
+    if not cv2.imwrite(str(out_path), canvas):
+        raise MeasureError(f"{out_path}: could not write the annotated image")
+    return out_path

@@ -1,0 +1,91 @@
+"""Heap measurement from particles: exact answers on synthetic cones, robustness, files written."""
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from cotton_calib import heap
+from cotton_calib.case import Measurement
+from cotton_calib.dumps import write_dump
+from cotton_calib.errors import MeasureError
+
+
+def cone_heap(alpha_deg, n=6000, r=0.0025, seed=0, surface_frac=0.35, rough=0.0):
+    """Spheres filling a cone of angle ``alpha_deg`` on z = 0, a share of them centred on its surface."""
+    rng = np.random.default_rng(seed)
+    t = math.tan(math.radians(alpha_deg))
+    R = (3 * n * (4 / 3 * math.pi * r**3) / 0.6 / (math.pi * t)) ** (1 / 3)
+    H = R * t
+    ns = int(n * surface_frac)
+    rho = R * np.sqrt(rng.random(ns))
+    ph = rng.random(ns) * 2 * math.pi
+    zs = np.maximum(H - t * rho + rough * r * rng.standard_normal(ns), r)
+    q = rng.random((8 * n, 3)) * [2 * R, 2 * R, H] - [R, R, 0]
+    rr = np.hypot(q[:, 0], q[:, 1])
+    q = q[(q[:, 2] <= H - t * rr - r) & (q[:, 2] >= r)][: n - ns]
+    pos = np.r_[np.c_[rho * np.cos(ph), rho * np.sin(ph), zs], q]
+    return pos, np.full(len(pos), r), H, R
+
+
+@pytest.mark.parametrize("alpha", [20.0, 33.0, 50.0])
+def test_cone_angle_within_one_degree(alpha):
+    pos, rad, H, R = cone_heap(alpha, rough=0.3, seed=int(alpha))
+    m, slabs, sils = heap.measure_particles(pos, rad, Measurement(azimuths=4))
+    assert abs(m.angle_deg - alpha) < 1.0
+    assert abs(m.angle_silhouette_deg - alpha) < 1.0
+    assert abs(m.angle_left_deg - m.angle_right_deg) < 1.5
+    # the boundary is the top of the spheres: apex ~ H + r, within a particle
+    assert abs(m.height_m - H) < 3 * rad[0]
+    assert m.fit_r2 > 0.95
+
+
+def test_strays_and_offset_axis_do_not_move_angle_or_base():
+    pos, rad, H, R = cone_heap(30.0, seed=3)
+    pos = pos + [0.05, -0.03, 0.0]
+    s = Measurement(azimuths=4)
+    ref, _, _ = heap.measure_particles(pos, rad, s)
+    rng = np.random.default_rng(1)
+    ang = rng.random(15) * 2 * math.pi
+    strays = np.c_[0.05 + 2.5 * R * np.cos(ang), -0.03 + 2.5 * R * np.sin(ang), np.full(15, rad[0])]
+    m, _, _ = heap.measure_particles(np.r_[pos, strays], np.r_[rad, rad[:15]], s)
+    assert abs(m.axis_x_m - 0.05) < 0.01 and abs(m.axis_y_m + 0.03) < 0.01
+    assert abs(m.angle_deg - ref.angle_deg) < 0.3
+    assert abs(m.base_diameter_m - ref.base_diameter_m) < 0.02 * ref.base_diameter_m
+
+
+def test_measure_run_writes_files(tmp_path):
+    pos, rad, H, R = cone_heap(40.0, n=3000, seed=5)
+    write_dump(tmp_path / "final.dump", pos, rad)
+    m = heap.measure_run(tmp_path, Measurement(azimuths=3))
+    row = m.to_row()
+    for key in ("angle_deg", "angle_left_deg", "angle_right_deg", "angle_azimuth_sd_deg", "height_m",
+                "base_diameter_m", "fit_r2", "n_particles"):
+        assert key in row and np.isfinite(row[key])
+    assert abs(row["angle_deg"] - 40.0) < 1.0
+    data = json.loads((tmp_path / "heap.json").read_text())
+    assert data["schema_version"] == 1 and len(data["per_azimuth"]) == 3
+    prof = pd.read_csv(tmp_path / "profile.csv")
+    assert {"side", "r_m", "h_m", "azimuth_deg"} <= set(prof.columns)
+    assert set(prof.side) == {"left", "right"} and (prof.r_m.max() > 0.5 * R)
+    assert (tmp_path / "heap.png").stat().st_size > 1000
+
+
+def test_flat_layer_has_no_heap():
+    rng = np.random.default_rng(0)
+    pos = np.c_[rng.uniform(-0.1, 0.1, (500, 2)), np.full(500, 0.0025)]
+    with pytest.raises(MeasureError):
+        heap.measure_particles(pos, np.full(500, 0.0025), Measurement(azimuths=2))
+
+
+def test_aggregate_replicates():
+    rows = [{"run_id": "R01", "angle_deg": 30.0, "height_m": 0.1}, {"run_id": "R01", "angle_deg": 32.0, "height_m": 0.2},
+            {"run_id": "R02", "angle_deg": 25.0, "height_m": 0.1}, {"run_id": "R02", "angle_deg": None}]
+    agg = heap.aggregate(rows).set_index("run_id")
+    assert agg.loc["R01", "angle_deg_mean"] == pytest.approx(31.0)
+    assert agg.loc["R01", "angle_deg_sd"] == pytest.approx(math.sqrt(2.0))
+    assert agg.loc["R01", "n"] == 2 and agg.loc["R02", "n"] == 1
+    assert math.isnan(agg.loc["R02", "angle_deg_sd"])
+    assert agg.loc["R01", "height_m_mean"] == pytest.approx(0.15)
