@@ -1,0 +1,843 @@
+"""The sim-to-real gap: where it lies, which unmodelled effect causes it, how far it shrinks.
+
+Three layers, each usable alone:
+
+1. **Gap budget** (:func:`gap_budget`, :func:`gap_pattern`, :func:`where_gap_lies`): per condition and
+   observable, the total gap physical − verification simulation (Welch CI), split by *step* into the
+   calibration residual (target − surface prediction at the chosen point) and the surrogate error (surface
+   prediction − verification-simulation mean), and by *cause* into the noise floor (standard errors of the
+   physical mean, the simulation mean and the surface prediction) and the structural remainder (what the
+   noise cannot explain). Its pattern across conditions (constant offset / trend with moisture / random) and
+   along the heap (apex / flank / toe, left / right).
+2. **Attribution** (:func:`local_linear_surrogate`, :func:`attribute`): pure functions over signature tables.
+   Each candidate effect's magnitude is fitted to the observed gaps with the base parameters re-calibrated so
+   the target angle is still met; effects are ranked by the held-out gap they explain (leave-one-condition-
+   out), with bootstrap uncertainties over replicates, and honest verdicts.
+3. **Simulation driver** (:func:`run_signatures`, :func:`diagnose_case`): spends a simulation budget through
+   :mod:`cotton_calib.runner` to measure the signatures and the verification runs.
+
+All angles in degrees, lengths in metres. See ``docs/diagnose.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+from . import __version__
+from .errors import InputError
+
+SCHEMA_VERSION = 1
+ALPHA = 0.05
+
+#: Observables the diagnosis knows, with their unit. Profile zone angles come from ``profile.csv``.
+OBSERVABLES: dict[str, str] = {
+    "angle_deg": "deg",
+    "angle_left_deg": "deg",
+    "angle_right_deg": "deg",
+    "height_m": "m",
+    "base_diameter_m": "m",
+    "apex_angle_deg": "deg",
+    "flank_angle_deg": "deg",
+    "toe_angle_deg": "deg",
+    "discharge_time_s": "s",
+    "bulk_density_kg_m3": "kg/m3",
+}
+TARGET_OBSERVABLE = "angle_deg"
+LONG_COLUMNS = ("condition", "observable", "mean", "sd", "n")
+
+
+# =========================================================================================== input tables
+def read_physical(path: str | Path) -> pd.DataFrame:
+    """Read physical data as a long table ``condition, observable, mean, sd, n[, moisture]``.
+
+    Accepts the documented long format, or the wide per-condition angle file
+    (``condition, angle_mean, angle_sd, n[, moisture]``, as ``cases/*/physical.csv``).
+    """
+    path = Path(path)
+    df = _read_csv(path)
+    if {"observable", "mean"} <= set(df.columns):
+        return _check_long(df, path)
+    if {"condition", "angle_mean", "angle_sd", "n"} <= set(df.columns):
+        out = pd.DataFrame({
+            "condition": df["condition"].astype(str),
+            "observable": TARGET_OBSERVABLE,
+            "mean": df["angle_mean"],
+            "sd": df["angle_sd"],
+            "n": df["n"],
+        })
+        if "moisture" in df.columns:
+            out["moisture"] = df["moisture"]
+        return _check_long(out, path)
+    raise InputError(f"{path}: columns = {list(df.columns)}; allowed: long format "
+                     f"({', '.join(LONG_COLUMNS)}) or wide (condition, angle_mean, angle_sd, n)")
+
+
+def _read_csv(path: Path) -> pd.DataFrame:
+    try:
+        return pd.read_csv(path)
+    except FileNotFoundError:
+        raise InputError(f"{path}: file not found") from None
+    except Exception as exc:  # pandas raises many types for malformed CSV
+        raise InputError(f"{path}: not a readable CSV ({exc.__class__.__name__})") from None
+
+
+def _check_long(df: pd.DataFrame, path: Path | str) -> pd.DataFrame:
+    for col in LONG_COLUMNS:
+        if col not in df.columns:
+            raise InputError(f"{path}: columns = {list(df.columns)}; allowed: must include '{col}'")
+    df = df.copy()
+    df["condition"] = df["condition"].astype(str)
+    df["observable"] = df["observable"].astype(str)
+    for i, row in df.iterrows():
+        obs = row["observable"]
+        if obs not in OBSERVABLES:
+            raise InputError(f"{path}: row {i + 2}.observable = {obs!r}; allowed: one of {', '.join(OBSERVABLES)}")
+        for col, lo in (("mean", -np.inf), ("sd", 0.0), ("n", 1.0)):
+            v = pd.to_numeric(row[col], errors="coerce")
+            if not np.isfinite(v) or v < lo:
+                raise InputError(f"{path}: row {i + 2}.{col} = {row[col]!r}; allowed: number >= {lo:g}")
+    for col in ("mean", "sd", "n"):
+        df[col] = pd.to_numeric(df[col])
+    if "moisture" in df.columns:
+        df["moisture"] = pd.to_numeric(df["moisture"], errors="coerce")
+    if df.duplicated(["condition", "observable"]).any():
+        dup = df[df.duplicated(["condition", "observable"])].iloc[0]
+        raise InputError(f"{path}: (condition, observable) = ({dup['condition']!r}, {dup['observable']!r}); "
+                         "allowed: one row per pair")
+    return df.reset_index(drop=True)
+
+
+def summarize_replicates(rows: pd.DataFrame, by: Sequence[str] = ("condition",),
+                         observables: Iterable[str] | None = None) -> pd.DataFrame:
+    """Per-replicate rows (a results.csv-like table) → long summary ``by…, observable, mean, sd, n``.
+
+    Rows with ``status`` other than ``ok`` are dropped; an observable missing in a row is ignored there.
+    """
+    if "status" in rows.columns:
+        rows = rows[rows["status"].astype(str) == "ok"]
+    obs = [o for o in (observables or OBSERVABLES) if o in rows.columns]
+    out = []
+    for key, grp in rows.groupby(list(by), sort=False):
+        key = key if isinstance(key, tuple) else (key,)
+        for o in obs:
+            v = pd.to_numeric(grp[o], errors="coerce").dropna().to_numpy(float)
+            if v.size == 0:
+                continue
+            out.append({**dict(zip(by, key)), "observable": o, "mean": float(v.mean()),
+                        "sd": float(v.std(ddof=1)) if v.size > 1 else 0.0, "n": int(v.size)})
+    return pd.DataFrame(out, columns=[*by, "observable", "mean", "sd", "n"])
+
+
+@dataclass(frozen=True)
+class Verification:
+    """Verification simulations: per condition the chosen factor point and the simulated observables."""
+
+    points: pd.DataFrame  # condition, target_angle_deg (optional), <factor> actual values
+    sims: pd.DataFrame  # long: condition, observable, mean, sd, n
+
+
+def read_verification(path: str | Path, factor_names: Sequence[str],
+                      conditions: Sequence[str] | None = None, moisture: Sequence[float] | None = None
+                      ) -> Verification:
+    """Read verification simulations in one of three shapes.
+
+    - the paper's Table 5 (``moisture_percent, target_angle, restitution_e, static_friction_mu,
+      rolling_friction_gamma, sim_angle_mean, sim_angle_sd, sim_replicates``), matched to ``conditions`` by
+      moisture;
+    - per-replicate rows like results.csv with a ``condition`` column and the factor columns;
+    - a long summary (``condition, observable, mean, sd, n`` plus the factor columns).
+    """
+    path = Path(path)
+    df = _read_csv(path)
+    cols = set(df.columns)
+    if {"sim_angle_mean", "sim_angle_sd", "sim_replicates"} <= cols:
+        return _verification_from_table5(df, path, factor_names, conditions, moisture)
+    if "condition" not in cols:
+        raise InputError(f"{path}: columns = {list(df.columns)}; allowed: must include 'condition' "
+                         "(or be the paper's Table 5)")
+    missing = [f for f in factor_names if f not in cols]
+    if missing:
+        raise InputError(f"{path}: columns = {list(df.columns)}; allowed: must include factor '{missing[0]}'")
+    df["condition"] = df["condition"].astype(str)
+    points = df.groupby("condition", sort=False)[list(factor_names)].mean().reset_index()
+    if "target_angle_deg" in cols:
+        points = points.merge(df.groupby("condition", sort=False)["target_angle_deg"].first().reset_index())
+    if {"observable", "mean"} <= cols:
+        sims = _check_long(df[list(LONG_COLUMNS)], path)
+    else:
+        sims = summarize_replicates(df, ("condition",))
+        if sims.empty:
+            raise InputError(f"{path}: no ok rows with any of {', '.join(OBSERVABLES)}")
+    return Verification(points, sims)
+
+
+_T5_FACTORS = {"restitution": "restitution_e", "friction": "static_friction_mu",
+               "rolling_friction": "rolling_friction_gamma"}
+
+
+def _verification_from_table5(df, path, factor_names, conditions, moisture) -> Verification:
+    if conditions is None or moisture is None:
+        conditions = [f"moisture {m:g}%" for m in df["moisture_percent"]]
+        moisture = list(df["moisture_percent"])
+    cond_of = {}
+    for c, m in zip(conditions, moisture):
+        if m is not None and not pd.isna(m):
+            cond_of[round(float(m), 2)] = c
+    rows, sims = [], []
+    for i, r in df.iterrows():
+        key = round(float(r["moisture_percent"]), 2)
+        if key not in cond_of:
+            raise InputError(f"{path}: row {i + 2}.moisture_percent = {r['moisture_percent']!r}; "
+                             f"allowed: one of the case's moistures {sorted(cond_of)}")
+        c = cond_of[key]
+        pt = {"condition": c, "target_angle_deg": float(r["target_angle"])}
+        for f in factor_names:
+            col = _T5_FACTORS.get(f, f)
+            if col not in df.columns:
+                raise InputError(f"{path}: columns = {list(df.columns)}; allowed: must include '{col}'")
+            pt[f] = float(r[col])
+        rows.append(pt)
+        sims.append({"condition": c, "observable": TARGET_OBSERVABLE, "mean": float(r["sim_angle_mean"]),
+                     "sd": float(r["sim_angle_sd"]), "n": int(r["sim_replicates"])})
+    return Verification(pd.DataFrame(rows), pd.DataFrame(sims))
+
+
+# ================================================================================ surface (the surrogate)
+class _QuadraticSurface:
+    """Full quadratic in coded factors fitted by OLS (statsmodels); used when surface.py is not available.
+
+    ``predict(coded)`` returns the surface mean and the standard error of that mean.
+    """
+
+    def __init__(self, coded: np.ndarray, y: np.ndarray):
+        import statsmodels.api as sm
+
+        self.k = coded.shape[1]
+        X = self._design(coded)
+        if X.shape[0] <= X.shape[1]:
+            raise InputError(f"surface: runs = {X.shape[0]}; allowed: more than {X.shape[1]} for a quadratic")
+        self.fit = sm.OLS(y, X).fit()
+
+    def _design(self, coded: np.ndarray) -> np.ndarray:
+        coded = np.atleast_2d(coded)
+        cols = [np.ones(len(coded))] + [coded[:, i] for i in range(self.k)]
+        cols += [coded[:, i] * coded[:, j] for i in range(self.k) for j in range(i + 1, self.k)]
+        cols += [coded[:, i] ** 2 for i in range(self.k)]
+        return np.column_stack(cols)
+
+    def predict(self, coded: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        pr = self.fit.get_prediction(self._design(coded))
+        return np.asarray(pr.predicted_mean), np.asarray(pr.se_mean)
+
+    def gradient(self, coded: np.ndarray, h: float = 1e-4) -> np.ndarray:
+        """d prediction / d coded factor at one point (central differences of the exact quadratic)."""
+        x = np.asarray(coded, float)
+        g = np.zeros(self.k)
+        for i in range(self.k):
+            e = np.zeros(self.k)
+            e[i] = h
+            g[i] = (self.predict(x + e)[0][0] - self.predict(x - e)[0][0]) / (2 * h)
+        return g
+
+
+class _ModelSurface:
+    """Adapter over ``surface.SurfaceModel`` (statistics stage) with the same predict/gradient interface."""
+
+    def __init__(self, model):
+        self.model = model
+        self.k = len(model.factors) if hasattr(model, "factors") else None
+
+    def predict(self, coded: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        coded = np.atleast_2d(coded)
+        mean = np.asarray(self.model.predict(coded, coded=True), float).ravel()
+        se = np.full_like(mean, np.nan)
+        if hasattr(self.model, "se_mean"):
+            se = np.asarray(self.model.se_mean(coded, coded=True), float).ravel()
+        return mean, se
+
+    def gradient(self, coded: np.ndarray, h: float = 1e-4) -> np.ndarray:
+        x = np.asarray(coded, float)
+        g = np.zeros(len(x))
+        for i in range(len(x)):
+            e = np.zeros(len(x))
+            e[i] = h
+            g[i] = (self.predict(x + e)[0][0] - self.predict(x - e)[0][0]) / (2 * h)
+        return g
+
+
+def fit_surface_from_table(table: pd.DataFrame, factor_names: Sequence[str], case=None) -> _QuadraticSurface:
+    """Quadratic surface of the angle from a CCD results table.
+
+    Accepts the paper's per-run table (coded ``a, b, c`` and ``angle_mean``) or a results.csv
+    (``<factor>_coded`` and ``angle_deg``; per-replicate rows are used as they are).
+    """
+    if "status" in table.columns:
+        table = table[table["status"].astype(str) == "ok"]
+    coded_cols = [f"{f}_coded" for f in factor_names]
+    if set(coded_cols) <= set(table.columns):
+        coded = table[coded_cols].to_numpy(float)
+    elif case is not None and set(factor_names) <= set(table.columns):
+        coded = np.column_stack([(table[f.name] - f.center) / f.half_range for f in case.factors])
+    else:
+        letters = [chr(ord("a") + i) for i in range(len(factor_names))]
+        if not set(letters) <= set(table.columns):
+            raise InputError(f"surface table: columns = {list(table.columns)}; allowed: coded a, b, c or "
+                             "<factor>_coded")
+        coded = table[letters].to_numpy(float)
+    ycol = "angle_mean" if "angle_mean" in table.columns else "angle_deg"
+    if ycol not in table.columns:
+        raise InputError(f"surface table: columns = {list(table.columns)}; allowed: must include angle_mean "
+                         "or angle_deg")
+    return _QuadraticSurface(coded, table[ycol].to_numpy(float))
+
+
+def load_surface(case, model_path: str | Path | None = None):
+    """The angle surrogate: ``model.json`` via ``surface.SurfaceModel`` when given, else fitted from the
+    case's CCD results (``[data] ccd_results``)."""
+    if model_path is not None:
+        try:
+            from .surface import SurfaceModel  # statistics stage
+        except ImportError:  # pragma: no cover - surface.py is part of the package
+            raise InputError(f"{model_path}: surface.py is not available to read model.json") from None
+        return _ModelSurface(SurfaceModel.from_json(Path(model_path)))
+    if "ccd_results" not in case.data:
+        raise InputError(f"{case.path}: data.ccd_results = missing; allowed: a CCD results table, or pass --model")
+    return fit_surface_from_table(_read_csv(case.data["ccd_results"]), case.factor_names, case)
+
+
+# ============================================================================================= gap budget
+def welch(m1: float, s1: float, n1: int, m2: float, s2: float, n2: int, alpha: float = ALPHA) -> dict:
+    """Welch two-sample comparison from summaries: difference m1 − m2, its SE, df, CI and p-value."""
+    v1 = s1 ** 2 / n1
+    v2 = s2 ** 2 / n2
+    se = math.sqrt(v1 + v2)
+    den = (v1 ** 2 / (n1 - 1) if n1 > 1 else 0.0) + (v2 ** 2 / (n2 - 1) if n2 > 1 else 0.0)
+    df = (v1 + v2) ** 2 / den if den > 0 else math.inf
+    d = m1 - m2
+    tcrit = stats.t.ppf(1 - alpha / 2, df) if math.isfinite(df) else stats.norm.ppf(1 - alpha / 2)
+    if se > 0:
+        p = 2 * (stats.t.sf(abs(d) / se, df) if math.isfinite(df) else stats.norm.sf(abs(d) / se))
+    else:
+        p = 0.0 if d != 0 else 1.0
+    return {"diff": d, "se": se, "df": df, "ci_low": d - tcrit * se, "ci_high": d + tcrit * se, "p": float(p),
+            "t_crit": float(tcrit)}
+
+
+def _soft(x: float, band: float) -> float:
+    """The part of ``x`` outside ±band (0 inside): what the noise cannot explain."""
+    return math.copysign(max(abs(x) - band, 0.0), x)
+
+
+def gap_budget(physical: pd.DataFrame, sims: pd.DataFrame, predictions: pd.DataFrame | None = None,
+               targets: pd.DataFrame | None = None, alpha: float = ALPHA) -> pd.DataFrame:
+    """Gap budget per condition and observable.
+
+    Parameters
+    ----------
+    physical, sims
+        Long tables ``condition, observable, mean, sd, n`` (physical tests; verification simulations).
+    predictions
+        Optional ``condition, observable, pred, pred_se``: the surrogate's prediction (and the SE of that
+        mean) at the chosen point, for calibrated observables.
+    targets
+        Optional ``condition, observable, target``: what the calibration aimed at (default: physical mean).
+
+    Returns
+    -------
+    DataFrame, one row per (condition, observable) present in both tables, with
+    ``total`` = physical − simulation and its Welch ``total_se, total_df, total_ci_low/high, total_p``;
+    by step: ``target_offset`` (physical − target), ``calibration_residual`` (target − prediction),
+    ``surrogate_error`` (prediction − simulation) — they add up to ``total``;
+    by cause: ``se_physical, se_sim, se_pred``, ``noise_band`` (t × the combined SE of the
+    physical/simulation/prediction means) and ``structural_remainder`` = the part of (total − calibration
+    residual) outside the noise band (0 inside); ``structural_p`` its p-value; ``location`` the step that
+    carries a significant gap (calibration | surrogate | structural | none).
+    """
+    keys = ["condition", "observable"]
+    m = physical.merge(sims, on=keys, suffixes=("_phys", "_sim"))
+    if predictions is not None and not predictions.empty:
+        m = m.merge(predictions[keys + ["pred", "pred_se"]], on=keys, how="left")
+    else:
+        m["pred"], m["pred_se"] = np.nan, np.nan
+    if targets is not None and not targets.empty:
+        m = m.merge(targets[keys + ["target"]], on=keys, how="left")
+    else:
+        m["target"] = np.nan
+    rows = []
+    for _, r in m.iterrows():
+        w = welch(r["mean_phys"], r["sd_phys"], int(r["n_phys"]), r["mean_sim"], r["sd_sim"], int(r["n_sim"]),
+                  alpha)
+        se_p = r["sd_phys"] / math.sqrt(r["n_phys"])
+        se_s = r["sd_sim"] / math.sqrt(r["n_sim"])
+        has_pred = np.isfinite(r["pred"])
+        target = r["target"] if np.isfinite(r["target"]) else r["mean_phys"]
+        calib = (target - r["pred"]) if has_pred else 0.0
+        surr = (r["pred"] - r["mean_sim"]) if has_pred else np.nan
+        offset = r["mean_phys"] - target if has_pred else 0.0
+        se_pred = float(r["pred_se"]) if has_pred and np.isfinite(r["pred_se"]) else 0.0
+        # what remains once the calibration residual is taken out: simulation at the calibrated point vs reality
+        rem = w["diff"] - calib
+        se_rem = math.sqrt(w["se"] ** 2 + se_pred ** 2) if has_pred else w["se"]
+        band = w["t_crit"] * se_rem
+        rem_p = float(2 * stats.t.sf(abs(rem) / se_rem, w["df"])) if se_rem > 0 else float(rem == 0)
+        surr_se = math.sqrt(se_pred ** 2 + se_s ** 2)
+        surr_p = (float(2 * stats.t.sf(abs(surr) / surr_se, max(int(r["n_sim"]) - 1, 1)))
+                  if has_pred and surr_se > 0 else np.nan)
+        if not (w["p"] < alpha or rem_p < alpha):
+            location = "none"
+        elif not has_pred:
+            location = "structural"  # nothing calibrated this observable: the model's own gap
+        else:
+            location = "calibration" if abs(calib) >= abs(surr) else "surrogate"
+        rows.append({
+            "condition": r["condition"], "observable": r["observable"],
+            "physical_mean": r["mean_phys"], "physical_sd": r["sd_phys"], "physical_n": int(r["n_phys"]),
+            "sim_mean": r["mean_sim"], "sim_sd": r["sd_sim"], "sim_n": int(r["n_sim"]),
+            "target": target if has_pred else np.nan, "pred": r["pred"], "pred_se": se_pred if has_pred else np.nan,
+            "total": w["diff"], "total_se": w["se"], "total_df": w["df"], "total_ci_low": w["ci_low"],
+            "total_ci_high": w["ci_high"], "total_p": w["p"],
+            "target_offset": offset, "calibration_residual": calib, "surrogate_error": surr,
+            "surrogate_se": surr_se if has_pred else np.nan, "surrogate_p": surr_p,
+            "se_physical": se_p, "se_sim": se_s, "se_pred": se_pred if has_pred else np.nan,
+            "noise_band": band, "structural_remainder": _soft(rem, band), "structural_p": rem_p,
+            "location": location,
+        })
+    return pd.DataFrame(rows)
+
+
+# ============================================================================================ gap pattern
+def gap_pattern(values: Sequence[float], ses: Sequence[float], moisture: Sequence[float] | None = None,
+                alpha: float = ALPHA) -> dict:
+    """Pattern of one observable's per-condition gap across conditions.
+
+    Inverse-variance weighted fits with the standard errors taken as known: the constant model (weighted mean
+    offset, z test against zero), the linear trend in moisture (slope z test and the likelihood-ratio /
+    extra-sum-of-squares test of linear vs constant), and Cochran's Q (are the conditions more scattered
+    around the constant than their SEs allow?). A trend is reported only when the line also fits (its residual
+    Q is within the SEs); scatter beyond the SEs otherwise is "random". Verdict: ``no significant gap`` | ``constant offset`` |
+    ``trend with moisture`` | ``random (condition-specific)``.
+    """
+    y = np.asarray(values, float)
+    se = np.asarray(ses, float)
+    ok = np.isfinite(y) & np.isfinite(se) & (se > 0)
+    y, se = y[ok], se[ok]
+    x = None if moisture is None else np.asarray(moisture, float)[ok]
+    out: dict[str, Any] = {"n_conditions": int(y.size)}
+    if y.size == 0:
+        out["verdict"] = "no data"
+        return out
+    w = 1.0 / se ** 2
+    mean = float(np.sum(w * y) / np.sum(w))
+    mean_se = float(1.0 / math.sqrt(np.sum(w)))
+    z = mean / mean_se
+    q_const = float(np.sum(w * (y - mean) ** 2))
+    df_const = y.size - 1
+    p_q = float(stats.chi2.sf(q_const, df_const)) if df_const > 0 else 1.0
+    out.update({
+        "offset": mean, "offset_se": mean_se, "offset_ci": [mean - 1.96 * mean_se, mean + 1.96 * mean_se],
+        "offset_z": z, "offset_p": float(2 * stats.norm.sf(abs(z))),
+        "cochran_q": q_const, "q_df": df_const, "q_p": p_q,
+        "aic_constant": q_const + 2 * 1,
+    })
+    trend_p = 1.0
+    if x is not None and np.isfinite(x).all() and y.size >= 3 and np.ptp(x) > 0:
+        X = np.column_stack([np.ones_like(x), x])
+        W = np.diag(w)
+        cov = np.linalg.inv(X.T @ W @ X)
+        beta = cov @ X.T @ W @ y
+        q_lin = float(np.sum(w * (y - X @ beta) ** 2))
+        slope_se = float(math.sqrt(cov[1, 1]))
+        lr = q_const - q_lin  # chi2(1) under the constant model (known variances)
+        trend_p = float(stats.chi2.sf(lr, 1))
+        out.update({
+            "slope_per_percent": float(beta[1]), "slope_se": slope_se, "slope_p": float(
+                2 * stats.norm.sf(abs(beta[1]) / slope_se)),
+            "intercept": float(beta[0]), "q_linear": q_lin, "lr_linear_vs_constant": lr,
+            "lr_p": trend_p, "aic_linear": q_lin + 2 * 2,
+            "preferred_model": "linear" if q_lin + 4 < q_const + 2 else "constant",
+        })
+    else:
+        out["preferred_model"] = "constant"
+    lin_fits = "q_linear" in out and (y.size <= 2 or stats.chi2.sf(out["q_linear"], y.size - 2) >= alpha)
+    if "q_linear" in out:
+        out["q_linear_p"] = float(stats.chi2.sf(out["q_linear"], y.size - 2)) if y.size > 2 else 1.0
+    if trend_p < alpha and lin_fits:
+        verdict = "trend with moisture"
+    elif p_q < alpha:
+        verdict = "random (condition-specific)"
+    elif out["offset_p"] < alpha:
+        verdict = "constant offset"
+    else:
+        verdict = "no significant gap"
+    out["verdict"] = verdict
+    return out
+
+
+#: Zones of the heap profile (fractions of heap height) and the observables that describe them.
+ZONES = {"apex": "apex_angle_deg", "flank": "flank_angle_deg", "toe": "toe_angle_deg"}
+
+
+def profile_features(profile: pd.DataFrame, zones: Sequence[tuple[float, float]] = ((2 / 3, 1.0),
+                     (1 / 3, 2 / 3), (0.0, 1 / 3))) -> dict[str, float]:
+    """Zone angles of a heap boundary profile (``side, r_m, h_m``): apex / flank / toe.
+
+    The heap height H is the largest h; each zone is the band of heights ``[lo·H, hi·H]`` and its angle the
+    arctangent of the least-squares slope −dh/dr of the points of both sides in that band (r taken as
+    distance from the axis). Missing zones give NaN.
+    """
+    for col in ("r_m", "h_m"):
+        if col not in profile.columns:
+            raise InputError(f"profile: columns = {list(profile.columns)}; allowed: must include '{col}'")
+    r = np.abs(profile["r_m"].to_numpy(float))
+    h = profile["h_m"].to_numpy(float)
+    H = np.nanmax(h) if h.size else np.nan
+    out = {}
+    for (lo, hi), name in zip(zones, ZONES.values()):
+        sel = (h >= lo * H) & (h <= hi * H) & np.isfinite(r) & np.isfinite(h)
+        if sel.sum() < 3 or np.ptp(r[sel]) <= 0:
+            out[name] = np.nan
+            continue
+        slope = np.polyfit(r[sel], h[sel], 1)[0]
+        out[name] = float(np.degrees(np.arctan(-slope)))
+    return out
+
+
+def along_heap(budget: pd.DataFrame, alpha: float = ALPHA) -> dict:
+    """Pattern of the gap along the heap: apex / flank / toe zones and left / right sides.
+
+    Uses the rows of ``budget`` (see :func:`gap_budget`) for the zone angles and the side angles; for each
+    pooled over conditions (inverse-variance) and, for left/right, the test of their difference.
+    Returns an empty dict when no such observables exist.
+    """
+    out: dict[str, Any] = {}
+
+    def pooled(obs):
+        b = budget[budget["observable"] == obs]
+        if b.empty:
+            return None
+        w = 1.0 / np.maximum(b["total_se"].to_numpy(float), 1e-12) ** 2
+        m = float(np.sum(w * b["total"]) / np.sum(w))
+        se = float(1 / math.sqrt(np.sum(w)))
+        return {"gap": m, "se": se, "p": float(2 * stats.norm.sf(abs(m) / se)), "n_conditions": len(b)}
+
+    zones = {z: pooled(o) for z, o in ZONES.items()}
+    zones = {z: v for z, v in zones.items() if v is not None}
+    if zones:
+        out["zones"] = zones
+        if len(zones) >= 2:
+            g = np.array([v["gap"] for v in zones.values()])
+            s = np.array([v["se"] for v in zones.values()])
+            w = 1 / s ** 2
+            mu = np.sum(w * g) / np.sum(w)
+            q = float(np.sum(w * (g - mu) ** 2))
+            out["zones_differ_p"] = float(stats.chi2.sf(q, len(g) - 1))
+            out["zones_verdict"] = ("the gap differs along the heap (largest at "
+                                    f"{max(zones, key=lambda z: abs(zones[z]['gap']))})"
+                                    if out["zones_differ_p"] < alpha else "the gap is uniform along the heap")
+    left, right = pooled("angle_left_deg"), pooled("angle_right_deg")
+    if left and right:
+        d = left["gap"] - right["gap"]
+        se = math.hypot(left["se"], right["se"])
+        p = float(2 * stats.norm.sf(abs(d) / se)) if se > 0 else 1.0
+        out["sides"] = {"left": left, "right": right, "left_minus_right": d, "se": se, "p": p,
+                        "verdict": "asymmetric (left ≠ right)" if p < alpha else "symmetric"}
+    return out
+
+
+# ============================================================================== step 1: where the gap lies
+def chosen_point_predictions(surface, points: pd.DataFrame, case) -> pd.DataFrame:
+    """Surface prediction (and its SE) of the target observable at each condition's chosen point."""
+    coded = np.column_stack([(points[f.name].to_numpy(float) - f.center) / f.half_range for f in case.factors])
+    mean, se = surface.predict(coded)
+    return pd.DataFrame({"condition": points["condition"].to_numpy(), "observable": TARGET_OBSERVABLE,
+                         "pred": mean, "pred_se": se})
+
+
+def conditions_moisture(case, physical: pd.DataFrame) -> dict[str, float]:
+    """Moisture per condition from the physical table (column ``moisture``) or the case targets."""
+    out = {t.condition: t.moisture for t in case.targets if t.moisture is not None}
+    if "moisture" in physical.columns:
+        for c, m in physical.groupby("condition")["moisture"].first().items():
+            if pd.notna(m):
+                out[c] = float(m)
+    return out
+
+
+def where_gap_lies(case, physical: pd.DataFrame, verification: Verification, surface=None,
+                   alpha: float = ALPHA) -> dict:
+    """Step 1 on summary numbers: the gap budget, its pattern across conditions and along the heap, and
+    a plain-language conclusion computed from them."""
+    preds = targets = None
+    if surface is not None:
+        preds = chosen_point_predictions(surface, verification.points, case)
+        if "target_angle_deg" in verification.points.columns:
+            targets = pd.DataFrame({"condition": verification.points["condition"],
+                                    "observable": TARGET_OBSERVABLE,
+                                    "target": verification.points["target_angle_deg"]})
+    budget = gap_budget(physical, verification.sims, preds, targets, alpha)
+    if budget.empty:
+        raise InputError("diagnose: no (condition, observable) pair is present in both the physical data "
+                         "and the verification simulations")
+    moist = conditions_moisture(case, physical)
+    patterns = {}
+    for obs, b in budget.groupby("observable", sort=False):
+        x = [moist.get(c, np.nan) for c in b["condition"]]
+        x = x if np.isfinite(x).all() else None
+        patterns[obs] = {"total": gap_pattern(b["total"], b["total_se"], x, alpha)}
+        if b["pred"].notna().all():
+            patterns[obs]["surrogate_error"] = gap_pattern(b["surrogate_error"], b["surrogate_se"], x, alpha)
+            patterns[obs]["calibration_residual"] = gap_pattern(b["calibration_residual"],
+                                                                b["pred_se"].clip(lower=1e-9), x, alpha)
+    heap = along_heap(budget, alpha)
+    return {"budget": budget, "patterns": patterns, "along_heap": heap,
+            "conclusion": conclude(budget, patterns, heap, alpha), "moisture": moist}
+
+
+def conclude(budget: pd.DataFrame, patterns: dict, heap: dict, alpha: float = ALPHA) -> dict:
+    """Plain-language findings computed from the budget and the patterns (nothing hard-coded)."""
+    lines: list[str] = []
+    facts: dict[str, Any] = {}
+    b = budget[budget["observable"] == TARGET_OBSERVABLE]
+    p = patterns.get(TARGET_OBSERVABLE, {})
+    if not b.empty and b["pred"].notna().all():
+        cr = p["calibration_residual"]
+        se_max = float(b["pred_se"].max())
+        facts["surface_predicts_targets"] = bool(abs(cr["offset"]) <= 2 * cr["offset_se"] + 1e-9 and
+                                                 (b["calibration_residual"].abs() <= 2 * b["pred_se"] + 0.05).all())
+        facts["max_abs_calibration_residual_deg"] = float(b["calibration_residual"].abs().max())
+        lines.append(
+            ("The surface predicts the targets: " if facts["surface_predicts_targets"] else
+             "The surface does NOT reproduce the targets: ") +
+            f"|target − prediction| ≤ {facts['max_abs_calibration_residual_deg']:.2f}° "
+            f"(prediction SE ≤ {se_max:.2f}°).")
+        se_ = p["surrogate_error"]
+        above = -b["surrogate_error"]  # simulation − prediction
+        facts["sim_minus_surface_deg"] = {c: float(v) for c, v in zip(b["condition"], above)}
+        facts["sim_minus_surface_mean_deg"] = float(-se_["offset"])
+        facts["sim_minus_surface_ci_deg"] = sorted([-se_["offset_ci"][0], -se_["offset_ci"][1]])
+        facts["surrogate_pattern"] = se_["verdict"]
+        facts["sim_replicate_sd_deg"] = {c: float(v) for c, v in zip(b["condition"], b["sim_sd"])}
+        facts["sim_replicate_se_deg"] = {c: float(v) for c, v in zip(b["condition"], b["se_sim"])}
+        facts["offset_over_replicate_sd"] = float(abs(se_["offset"]) / b["sim_sd"].mean())
+        facts["offset_z"] = float(se_["offset_z"])
+        facts["all_conditions_same_sign"] = bool((np.sign(above) == np.sign(above.mean())).all())
+        lines.append(
+            f"The verification simulations sit {-se_['offset']:+.2f}° (95% CI {facts['sim_minus_surface_ci_deg'][0]:+.2f}"
+            f" to {facts['sim_minus_surface_ci_deg'][1]:+.2f}°) from the surface; per condition "
+            + ", ".join(f"{c}: {v:+.2f}°" for c, v in facts["sim_minus_surface_deg"].items())
+            + f"; pattern: {se_['verdict']} (trend p = {se_.get('lr_p', float('nan')):.2f}, "
+              f"heterogeneity p = {se_['q_p']:.2f}).")
+        lines.append(
+            f"The offset is {facts['offset_over_replicate_sd']:.1f}× the simulation replicate SD "
+            f"(mean {b['sim_sd'].mean():.2f}°) and z = {se_['offset_z']:.1f} against zero with the combined SEs.")
+        tot = p["total"]
+        facts["total_gap_pattern"] = tot["verdict"]
+        facts["total_gap_mean_deg"] = float(tot["offset"])
+        if facts["surface_predicts_targets"] and se_["verdict"] == "constant offset":
+            facts["location"] = "surrogate→simulation (constant offset)"
+        elif not facts["surface_predicts_targets"] and cr["verdict"] != "no significant gap":
+            facts["location"] = "calibration (targets not reached)"
+        elif se_["verdict"] in ("trend with moisture", "random (condition-specific)"):
+            facts["location"] = f"surrogate→simulation ({se_['verdict']})"
+        elif tot["verdict"] == "no significant gap":
+            facts["location"] = "none (within noise)"
+        else:
+            facts["location"] = f"structural ({tot['verdict']})"
+        lines.append(f"So the gap lies in: {facts['location']}.")
+    for obs, pat in patterns.items():
+        if obs == TARGET_OBSERVABLE:
+            continue
+        t = pat["total"]
+        lines.append(f"{obs}: gap {t['offset']:+.4g} ± {t['offset_se']:.2g} ({t['verdict']}).")
+    if heap.get("zones_verdict"):
+        lines.append(heap["zones_verdict"] + ".")
+    if heap.get("sides"):
+        lines.append(f"Left vs right: {heap['sides']['verdict']} (p = {heap['sides']['p']:.2f}).")
+    any_sig = bool((budget["total_p"] < alpha).any() or (budget["structural_p"] < alpha).any())
+    pooled_sig = any(pat["total"].get("offset_p", 1) < alpha or pat["total"].get("q_p", 1) < alpha
+                     for pat in patterns.values())
+    facts["significant_gap"] = bool(any_sig or pooled_sig)
+    return {"facts": facts, "text": lines}
+
+
+# ============================================================================================== reporting
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, pd.DataFrame):
+        return [_jsonable(r) for r in obj.to_dict(orient="records")]
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.bool_,)):
+        return bool(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def write_gap_report(report: dict, out_dir: str | Path, case=None) -> dict[str, Path]:
+    """Write ``gap_report.json`` (schema_version 1) and the plots into ``out_dir``; return the paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"gap_budget_plot": plot_gap_budget(report["budget"], out / "gap_budget.png")}
+    prof = plot_profile_residuals(report["budget"], out / "profile_residuals.png")
+    if prof:
+        paths["profile_plot"] = prof
+    if report.get("attribution") and report["attribution"].get("signatures"):
+        paths["signature_plot"] = plot_signatures(report["attribution"]["signatures"], out / "signatures.png")
+    doc = {"schema_version": SCHEMA_VERSION, "tool_version": __version__,
+           "case": None if case is None else case.name,
+           "case_hash": None if case is None else case.hash,
+           **{k: v for k, v in report.items()}, "plots": {k: p.name for k, p in paths.items()}}
+    tmp = out / "gap_report.json.tmp"
+    tmp.write_text(json.dumps(_jsonable(doc), indent=2, allow_nan=False))
+    tmp.replace(out / "gap_report.json")
+    paths["report"] = out / "gap_report.json"
+    return paths
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_gap_budget(budget: pd.DataFrame, path: Path) -> Path:
+    """Bars per condition and observable: total gap (95% CI), calibration residual, surrogate error,
+    structural remainder, with the noise band shaded."""
+    plt = _plt()
+    obs = list(dict.fromkeys(budget["observable"]))
+    fig, axes = plt.subplots(len(obs), 1, figsize=(8, 3.2 * len(obs)), squeeze=False)
+    for ax, o in zip(axes[:, 0], obs):
+        b = budget[budget["observable"] == o].reset_index(drop=True)
+        x = np.arange(len(b))
+        wd = 0.2
+        err = np.vstack([b["total"] - b["total_ci_low"], b["total_ci_high"] - b["total"]])
+        ax.bar(x - 1.5 * wd, b["total"], wd, yerr=err, capsize=3, label="total (phys − sim), 95% CI")
+        ax.bar(x - 0.5 * wd, b["calibration_residual"], wd, label="calibration residual (target − surface)")
+        ax.bar(x + 0.5 * wd, b["surrogate_error"].fillna(0), wd, label="surrogate error (surface − sim)")
+        ax.bar(x + 1.5 * wd, b["structural_remainder"], wd, label="structural remainder (beyond noise)")
+        for i, band in enumerate(b["noise_band"]):
+            ax.fill_between([i - 2 * wd, i + 2 * wd], -band, band, color="grey", alpha=0.2, lw=0)
+        ax.axhline(0, color="k", lw=0.8)
+        ax.set_xticks(x, b["condition"])
+        ax.set_ylabel(f"{o} gap [{OBSERVABLES.get(o, '')}]")
+        ax.set_title(f"gap budget: {o} (grey: noise band ±t·SE)")
+    axes[0, 0].legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_profile_residuals(budget: pd.DataFrame, path: Path) -> Path | None:
+    """Gap of the zone angles along the heap (toe → flank → apex) per condition; None without profiles."""
+    zones = [z for z in ("toe", "flank", "apex") if ZONES[z] in set(budget["observable"])]
+    if not zones:
+        return None
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for c, b in budget.groupby("condition", sort=False):
+        b = b.set_index("observable")
+        y = [b.loc[ZONES[z], "total"] if ZONES[z] in b.index else np.nan for z in zones]
+        e = [b.loc[ZONES[z], "total_se"] * 1.96 if ZONES[z] in b.index else np.nan for z in zones]
+        ax.errorbar(range(len(zones)), y, yerr=e, marker="o", capsize=3, label=str(c))
+    ax.axhline(0, color="k", lw=0.8)
+    ax.set_xticks(range(len(zones)), zones)
+    ax.set_ylabel("zone angle gap phys − sim [deg]")
+    ax.set_title("profile residuals along the heap")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_signatures(signatures: dict, path: Path) -> Path:
+    """Heat map of the (re-calibrated) signatures: observable change per unit magnitude, in SE units."""
+    plt = _plt()
+    effects = list(signatures)
+    obs = sorted({o for s in signatures.values() for o in s.get("recalibrated", {})})
+    Z = np.array([[signatures[e]["recalibrated"].get(o, np.nan) / max(signatures[e].get("scale", {}).get(o, 1.0),
+                                                                      1e-12) for o in obs] for e in effects])
+    fig, ax = plt.subplots(figsize=(1.2 + 0.9 * len(obs), 0.8 + 0.45 * len(effects)))
+    lim = np.nanmax(np.abs(Z)) if np.isfinite(Z).any() else 1.0
+    im = ax.imshow(Z, cmap="coolwarm", vmin=-lim, vmax=lim, aspect="auto")
+    ax.set_xticks(range(len(obs)), obs, rotation=40, ha="right", fontsize=7)
+    ax.set_yticks(range(len(effects)), effects, fontsize=7)
+    fig.colorbar(im, ax=ax, label="change at the typical magnitude / noise SE")
+    ax.set_title("effect signatures at constant target angle")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# ============================================================================================ entry point
+def diagnose(case, physical_path: str | Path | None = None, model_path: str | Path | None = None,
+             verification_path: str | Path | None = None, out_dir: str | Path = "diagnosis",
+             budget: int = 0, signatures_path: str | Path | None = None, executor: Any = None,
+             seed: int = 1, progress=None) -> dict:
+    """Run the diagnosis of ``case`` and write the gap report; return ``{"report": …, "paths": …}``.
+
+    Step 1 (the gap budget) needs only summary numbers: physical data (default: the case's targets file),
+    the surrogate (``model_path`` or the case's CCD table) and the verification simulations (default: the
+    case's ``[data] verification``). Step 2 (attribution) runs when ``budget`` > 0 simulations may be spent
+    on signatures (through :mod:`cotton_calib.runner`, resumable in ``out_dir/signature_runs``) or when a
+    signature table from an earlier run is given (``signatures_path``).
+    """
+    physical_path = Path(physical_path) if physical_path else _case_targets_path(case)
+    physical = read_physical(physical_path)
+    if verification_path is None:
+        if "verification" not in case.data:
+            raise InputError(f"{case.path}: data.verification = missing; allowed: a verification table, "
+                             "or pass --verification")
+        verification_path = case.data["verification"]
+    conds = [t.condition for t in case.targets] or list(dict.fromkeys(physical["condition"]))
+    moist_map = conditions_moisture(case, physical)
+    verification = read_verification(verification_path, case.factor_names, conds,
+                                     [moist_map.get(c) for c in conds])
+    try:
+        surface = load_surface(case, model_path)
+    except InputError:
+        if model_path is not None:
+            raise
+        surface = None  # no surrogate: the budget has no calibration/surrogate split
+    report = where_gap_lies(case, physical, verification, surface)
+    report["inputs"] = {"physical": str(physical_path), "verification": str(verification_path),
+                        "model": None if model_path is None else str(model_path),
+                        "surface": "model.json" if model_path else ("case ccd_results" if surface else None)}
+    if budget > 0 or signatures_path is not None:
+        report["attribution"] = attribute_case(case, physical, verification, surface, out_dir=Path(out_dir),
+                                               budget=budget, signatures_path=signatures_path,
+                                               executor=executor, seed=seed, progress=progress,
+                                               significant_gap=report["conclusion"]["facts"]["significant_gap"])
+    paths = write_gap_report(report, out_dir, case)
+    return {"report": report, "paths": paths}
+
+
+def _case_targets_path(case) -> Path:
+    t = case.raw.get("targets")
+    if isinstance(t, str):
+        return case.directory / t
+    raise InputError(f"{case.path}: targets = {t!r}; allowed: a CSV file name, or pass --physical")
+
+
+def attribute_case(*args, **kwargs):  # replaced by the attribution step below
+    raise InputError("diagnose: --budget/--signatures need the attribution step (not built yet)")

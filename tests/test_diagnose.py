@@ -1,0 +1,159 @@
+"""Diagnosis: the gap budget on the paper's numbers, its pattern tests, and the attribution math."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from cotton_calib import diagnose as d
+from cotton_calib.case import load_case
+from cotton_calib.cli import main
+from cotton_calib.errors import InputError
+
+
+@pytest.fixture(scope="module")
+def paper(paper_case_dir):
+    case = load_case(paper_case_dir)
+    phys = d.read_physical(paper_case_dir / "physical.csv")
+    conds = [t.condition for t in case.targets]
+    ver = d.read_verification(case.data["verification"], case.factor_names, conds,
+                              [t.moisture for t in case.targets])
+    return case, phys, ver, d.load_surface(case)
+
+
+# ------------------------------------------------------------------------------------- step 1 on the paper
+def test_surface_refit_reproduces_equation3(paper, paper_case_dir):
+    case, _, _, surf = paper
+    eq = pd.read_csv(paper_case_dir / "equation3_coded_model.csv").set_index("term")["coefficient"]
+    # order of _QuadraticSurface: 1, a, b, c, ab, ac, bc, a2, b2, c2
+    order = ["intercept", "a", "b", "c", "ab", "ac", "bc", "a2", "b2", "c2"]
+    np.testing.assert_allclose(surf.fit.params, eq[order].to_numpy(), atol=0.006)
+
+
+def test_paper_gap_is_constant_surrogate_offset(paper):
+    case, phys, ver, surf = paper
+    rep = d.where_gap_lies(case, phys, ver, surf)
+    b = rep["budget"]
+    assert len(b) == 4
+    # the budget adds up: total = target offset + calibration residual + surrogate error
+    np.testing.assert_allclose(b["total"], b["target_offset"] + b["calibration_residual"] + b["surrogate_error"])
+    np.testing.assert_allclose(b["total"], [-3.10, -3.04, -3.05, -2.90], atol=1e-9)
+    assert (b["calibration_residual"].abs() < 0.1).all()
+    f = rep["conclusion"]["facts"]
+    assert f["surface_predicts_targets"]
+    assert 2.5 < f["sim_minus_surface_mean_deg"] < 3.5
+    assert f["sim_minus_surface_ci_deg"][0] > 0  # above the surface, significantly
+    assert f["surrogate_pattern"] == "constant offset"
+    assert f["location"].startswith("surrogate")
+    assert f["offset_over_replicate_sd"] > 1.0  # larger than the replicate noise
+    assert f["significant_gap"]
+
+
+def _with(ver, **sim_means):
+    sims = ver.sims.copy()
+    for i, v in sim_means.items():
+        sims.loc[int(i), "mean"] = v
+    return d.Verification(ver.points, sims)
+
+
+def test_verdict_follows_the_numbers_trend(paper):
+    """Change the verification means into a moisture trend: the verdict must change to a trend."""
+    case, phys, ver, surf = paper
+    preds = d.chosen_point_predictions(surf, ver.points, case)["pred"].to_numpy()
+    moist = np.array([10, 30, 50, 66.16])
+    trend = preds + 0.15 * (moist - 10)  # 0 → +8.4° above the surface
+    rep = d.where_gap_lies(case, phys, _with(ver, **{str(i): v for i, v in enumerate(trend)}), surf)
+    assert rep["patterns"]["angle_deg"]["surrogate_error"]["verdict"] == "trend with moisture"
+    assert "constant" not in rep["conclusion"]["facts"]["location"]
+
+
+def test_verdict_follows_the_numbers_null(paper):
+    """Verification sims that land on the surface: no significant gap, location none."""
+    case, phys, ver, surf = paper
+    preds = d.chosen_point_predictions(surf, ver.points, case)["pred"].to_numpy()
+    rep = d.where_gap_lies(case, phys, _with(ver, **{str(i): v + 0.1 for i, v in enumerate(preds)}), surf)
+    f = rep["conclusion"]["facts"]
+    assert rep["patterns"]["angle_deg"]["total"]["verdict"] == "no significant gap"
+    assert f["location"].startswith("none")
+    assert not f["significant_gap"]
+
+
+def test_verdict_follows_the_numbers_calibration(paper):
+    """Targets far from what the surface predicts at the chosen points: the gap is in the calibration."""
+    case, phys, ver, surf = paper
+    preds = d.chosen_point_predictions(surf, ver.points, case)["pred"].to_numpy()
+    pts = ver.points.copy()
+    pts["target_angle_deg"] = preds - 4.0
+    phys2 = phys.copy()
+    phys2["mean"] = preds - 4.0
+    rep = d.where_gap_lies(case, phys2, d.Verification(pts, _with(ver, **{str(i): v for i, v in
+                                                                            enumerate(preds)}).sims), surf)
+    f = rep["conclusion"]["facts"]
+    assert not f["surface_predicts_targets"]
+    assert f["location"].startswith("calibration")
+
+
+def test_gap_pattern_random_and_welch():
+    # scattered per-condition gaps with small SEs → condition-specific
+    p = d.gap_pattern([3.0, -3.0, 2.5, -2.0], [0.3] * 4, [10, 30, 50, 70])
+    assert p["verdict"] == "random (condition-specific)"
+    w = d.welch(10.0, 2.0, 10, 8.0, 1.0, 5)
+    assert w["diff"] == 2.0
+    assert w["ci_low"] < 2.0 < w["ci_high"]
+    # Welch-Satterthwaite df between min(n)-1 and n1+n2-2
+    assert 4 <= w["df"] <= 13
+
+
+def test_along_heap_zones_and_sides():
+    rows = []
+    for c in ("A", "B"):
+        for obs, gap in (("apex_angle_deg", 0.2), ("flank_angle_deg", 0.1), ("toe_angle_deg", 6.0),
+                         ("angle_left_deg", 3.0), ("angle_right_deg", 3.1)):
+            rows.append({"condition": c, "observable": obs, "total": gap, "total_se": 0.5})
+    h = d.along_heap(pd.DataFrame(rows))
+    assert h["zones_differ_p"] < 0.01
+    assert "toe" in h["zones_verdict"]
+    assert h["sides"]["verdict"] == "symmetric"
+
+
+def test_profile_features_of_a_cone():
+    r = np.linspace(0, 0.1, 101)
+    h = 0.1 * np.tan(np.radians(30)) - r * np.tan(np.radians(30))
+    prof = pd.DataFrame({"side": ["left"] * 101 + ["right"] * 101, "r_m": np.r_[-r, r], "h_m": np.r_[h, h]})
+    f = d.profile_features(prof)
+    for v in f.values():
+        assert v == pytest.approx(30.0, abs=1e-6)
+
+
+def test_long_physical_format_and_errors(tmp_path):
+    p = tmp_path / "physical.csv"
+    p.write_text("condition,observable,mean,sd,n\nA,angle_deg,30,2,10\nA,height_m,0.05,0.004,10\n")
+    df = d.read_physical(p)
+    assert set(df["observable"]) == {"angle_deg", "height_m"}
+    p.write_text("condition,observable,mean,sd,n\nA,slope,30,2,10\n")
+    with pytest.raises(InputError, match="observable"):
+        d.read_physical(p)
+    p.write_text("condition,observable,mean,sd,n\nA,angle_deg,30,-2,10\n")
+    with pytest.raises(InputError, match="sd"):
+        d.read_physical(p)
+
+
+def test_cli_diagnose_paper(paper_case_dir, tmp_path):
+    res = CliRunner().invoke(main, ["diagnose", str(paper_case_dir), "--out-dir", str(tmp_path)])
+    assert res.exit_code == 0, res.output
+    assert "surrogate→simulation" in res.output
+    rep = json.loads((tmp_path / "gap_report.json").read_text())
+    assert rep["schema_version"] == 1
+    assert len(rep["budget"]) == 4
+    assert (tmp_path / "gap_budget.png").stat().st_size > 5000
+
+
+def test_cli_diagnose_bad_physical(paper_case_dir, tmp_path):
+    bad = tmp_path / "p.csv"
+    bad.write_text("x,y\n1,2\n")
+    res = CliRunner().invoke(main, ["diagnose", str(paper_case_dir), "--physical", str(bad),
+                                    "--out-dir", str(tmp_path)])
+    assert res.exit_code != 0
+    assert res.output.startswith("error:") and "Traceback" not in res.output
