@@ -52,6 +52,54 @@ def case_option(**kw):
 # ==== chain: calibrate / report (issue: calibrate) ====
 
 # ==== diagnosis: diagnose / synth (issue: diagnose) ====
+@main.command("diagnose")
+@click.argument("case_dir", type=click.Path(path_type=Path))
+@click.option("--physical", "physical", type=click.Path(path_type=Path), default=None,
+              help="physical.csv: long (condition, observable, mean, sd, n) or wide angle file [case targets]")
+@click.option("--model", "model", type=click.Path(path_type=Path), default=None,
+              help="model.json of the angle surface [fitted from the case's ccd_results]")
+@click.option("--verification", "verification", type=click.Path(path_type=Path), default=None,
+              help="verification simulations (verify.csv or the paper's Table 5) [case data.verification]")
+@click.option("--out-dir", type=click.Path(path_type=Path), default=Path("diagnosis"), show_default=True)
+@click.option("--budget", type=click.IntRange(0, 100000), default=0, show_default=True,
+              help="simulations to spend on effect signatures (0: gap budget only)")
+@click.option("--signatures", "signatures", type=click.Path(path_type=Path), default=None,
+              help="signature_runs.csv of an earlier diagnosis (re-used instead of simulating)")
+@click.option("--seed", type=int, default=1, show_default=True)
+@friendly
+def diagnose_cmd(case_dir, physical, model, verification, out_dir, budget, signatures, seed):
+    """Diagnose the sim-to-real gap of CASE_DIR: gap budget, effect attribution, gap_report.json + plots."""
+    from .case import load_case
+    from .diagnose import diagnose
+
+    res = diagnose(load_case(case_dir), physical, model, verification, out_dir, budget=budget,
+                   signatures_path=signatures, seed=seed, progress=lambda m: click.echo(m, err=True))
+    for line in res["report"]["conclusion"]["text"]:
+        click.echo(line)
+    att = res["report"].get("attribution")
+    if att:
+        click.echo(f"attribution: {att['verdict']}")
+    click.echo(f"wrote {res['paths']['report']}")
+
+
+@main.command("synth")
+@click.argument("case_dir", type=click.Path(path_type=Path))
+@click.option("--effect", required=True, help="effect to switch on (see effects.py; 'none' for a null case)")
+@click.option("--magnitude", type=float, default=0.0, show_default=True)
+@click.option("--out", "out", type=click.Path(path_type=Path), required=True)
+@click.option("--replicates", type=click.IntRange(1, 100), default=3, show_default=True)
+@click.option("--points", type=click.Path(path_type=Path), default=None,
+              help="CSV condition,<factor>… of the true base parameters [spread around the centre]")
+@click.option("--seed", type=int, default=1, show_default=True)
+@friendly
+def synth_cmd(case_dir, effect, magnitude, out, replicates, points, seed):
+    """Make a 'physical' dataset of CASE_DIR with an unmodelled effect switched on (truth in truth.json)."""
+    from .case import load_case
+    from .synth import synthesize
+
+    res = synthesize(load_case(case_dir), effect, magnitude, out, replicates=replicates, points_path=points,
+                     seed=seed, progress=lambda m: click.echo(m, err=True))
+    click.echo(f"wrote {res['physical']} (truth in {res['truth']})")
 
 
 if __name__ == "__main__":  # pragma: no cover
