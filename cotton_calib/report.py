@@ -1,0 +1,206 @@
+"""The HTML report of a calibration folder: what the paper shows as Tables 3–5 and Figures 4–6, generated.
+
+The report is built from the plain files the stages wrote (design.csv, results.csv, model.json, anova.csv,
+solutions.csv, verify.csv, iterations.csv, runs/*/heap.png, diagnosis/gap_report.json), so it can be
+re-made at any time with ``cotton-calib report FOLDER``. Figures are written as PNG into ``FOLDER/figures``
+and embedded (base64) into one self-contained ``report.html``.
+"""
+
+from __future__ import annotations
+
+import base64
+import datetime as _dt
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import jinja2
+import numpy as np
+import pandas as pd
+
+from . import TEMPLATES, __version__
+from .errors import InputError
+
+
+@dataclass
+class Section:
+    id: str
+    title: str
+    paragraphs: list[str] = field(default_factory=list)
+    tables: list[dict] = field(default_factory=list)
+    figures: list[dict] = field(default_factory=list)
+    pre: str = ""
+
+    def table(self, df: pd.DataFrame, caption: str = "", floatfmt: str = "{:.4g}") -> None:
+        html = df.to_html(index=False, border=0, na_rep="", float_format=lambda v: floatfmt.format(v))
+        self.tables.append({"caption": caption, "html": html})
+
+    def figure(self, path: Path | None, caption: str) -> None:
+        if path is not None and Path(path).is_file() and Path(path).stat().st_size > 0:
+            data = base64.b64encode(Path(path).read_bytes()).decode("ascii")
+            self.figures.append({"caption": caption, "data": data})
+
+
+def _read_csv(path: Path) -> pd.DataFrame | None:
+    return pd.read_csv(path) if path.is_file() else None
+
+
+def _stats_figures(model_path: Path, fig_dir: Path, section: Section, solutions: pd.DataFrame | None) -> None:
+    """Response-surface figures (paper Figs. 4–6 and diagnostics) via ``report_stats``."""
+    from . import report_stats
+    from .surface import SurfaceModel
+
+    model = SurfaceModel.from_json(model_path)
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    plots = [
+        ("plot_single_factor_effects", "effects.png", "Single-factor effects, the other factors at centre (cf. Fig. 4)"),
+        ("plot_interactions", "interactions.png", "Interaction contours ab, ac, bc (cf. Figs. 5–6)"),
+        ("plot_predicted_vs_actual", "predicted_vs_actual.png", "Predicted vs actual"),
+        ("plot_residuals", "residuals.png", "Residuals vs predicted"),
+        ("plot_normal_residuals", "normal_residuals.png", "Normal plot of residuals"),
+    ]
+    for fname, png, caption in plots:
+        fn = getattr(report_stats, fname, None)
+        if fn is not None:
+            section.figure(fn(model, fig_dir / png), caption)
+    if solutions is not None and hasattr(report_stats, "plot_solution_set"):
+        for i, row in solutions.iterrows():
+            target = float(row.get("target_deg", row.get("target", np.nan)))
+            if np.isfinite(target):
+                png = fig_dir / f"solution_set_{i + 1}.png"
+                section.figure(report_stats.plot_solution_set(model, target, png),
+                               f"Solution set for {row.get('condition', '')}: {target:.2f}°")
+
+
+def _verification_figure(verify: pd.DataFrame, path: Path) -> Path:
+    """Verification means ± sd against the physical targets, one pair of bars per condition."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    x = np.arange(len(verify))
+    ax.bar(x - 0.2, verify["target_deg"], 0.4, yerr=verify.get("target_sd_deg"), capsize=4,
+           label="physical test", color="#8fb996")
+    ax.bar(x + 0.2, verify["verify_mean_deg"], 0.4, yerr=verify.get("verify_sd_deg"), capsize=4,
+           label="verification simulation", color="#3d6fa8")
+    ax.set_xticks(x, verify["condition"], rotation=15)
+    ax.set_ylabel("repose angle (°)")
+    lo = float(np.nanmin([verify["target_deg"].min(), verify["verify_mean_deg"].min()]))
+    ax.set_ylim(max(0.0, lo - 8), None)
+    ax.legend()
+    ax.set_title("Verification at the calibrated parameters")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def build_report(folder: str | Path, out: str | Path | None = None, title: str | None = None) -> Path:
+    """Write ``report.html`` (and PNG figures) for a calibration folder; return the HTML path."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError(f"{folder}: not a calibration folder (run 'cotton-calib calibrate' first)")
+    fig_dir = folder / "figures"
+    fig_dir.mkdir(exist_ok=True)
+    meta = {}
+    if (folder / "calibration.json").is_file():
+        meta = json.loads((folder / "calibration.json").read_text())
+    sections: list[Section] = []
+    summary: list[str] = list(meta.get("summary", []))
+    warnings: list[str] = list(meta.get("warnings", []))
+
+    design = _read_csv(folder / "design.csv")
+    results = _read_csv(folder / "results.csv")
+    if design is not None:
+        s = Section("design", "Design (central composite)")
+        s.paragraphs.append(f"{len(design)} design points; the coded and actual factor values of each run.")
+        s.table(design)
+        sections.append(s)
+    if results is not None:
+        s = Section("results", "Simulated repose angles (cf. Table 3)")
+        ok = results[results["status"] == "ok"] if "status" in results else results
+        failed = len(results) - len(ok)
+        s.paragraphs.append(f"{len(results)} simulations, {len(ok)} ok, {failed} failed.")
+        if "angle_deg" in ok and "run_id" in ok:
+            agg = ok.groupby("run_id").agg(angle_mean_deg=("angle_deg", "mean"), angle_sd_deg=("angle_deg", "std"),
+                                           n=("angle_deg", "size")).reset_index()
+            if design is not None:
+                agg = design.merge(agg, on="run_id", how="left")
+            s.table(agg, "Per design run: mean ± sd over replicates")
+        if failed:
+            cols = [c for c in ("sim_id", "status", "reason") if c in results]
+            s.table(results[results["status"] != "ok"][cols], "Failed simulations and their reasons")
+        heaps = sorted(folder.glob("runs/*/heap.png"))[:4]
+        for h in heaps:
+            s.figure(h, f"Heap {h.parent.name}: boundary and fitted flanks")
+        sections.append(s)
+
+    anova = _read_csv(folder / "anova.csv")
+    model_path = folder / "model.json"
+    solutions = _read_csv(folder / "solutions.csv")
+    if anova is not None or model_path.is_file():
+        s = Section("anova", "Response surface and ANOVA (cf. Table 4, Eq. 3)")
+        if anova is not None:
+            s.table(anova, "ANOVA of the quadratic model")
+        if model_path.is_file():
+            m = json.loads(model_path.read_text())
+            stats = m.get("fit_statistics") or m.get("statistics") or {}
+            if stats:
+                s.table(pd.DataFrame([{"statistic": k, "value": v} for k, v in stats.items()]), "Fit statistics")
+            eqs = [m.get(k) for k in ("coded_equation", "actual_equation") if m.get(k)]
+            s.pre = "\n".join(eqs)
+            try:
+                _stats_figures(model_path, fig_dir, s, solutions)
+            except Exception as exc:  # a figure must never lose the report
+                warnings.append(f"statistics figures not drawn: {exc}")
+        sections.append(s)
+
+    if solutions is not None:
+        s = Section("solutions", "Calibrated parameters per target (cf. Eq. 8)")
+        s.paragraphs.append(
+            "One target angle against three parameters has a whole surface of solutions: the table gives the "
+            "chosen point by the stated rule, and each parameter's range over the solution set inside the bounds "
+            "and over target ± sd.")
+        s.table(solutions)
+        sections.append(s)
+
+    verify = _read_csv(folder / "verify.csv")
+    iterations = _read_csv(folder / "iterations.csv")
+    if verify is not None:
+        s = Section("verification", "Verification (cf. Table 5)")
+        s.table(verify, "Verification simulations at the chosen parameters (final iteration)")
+        if {"target_deg", "verify_mean_deg", "condition"} <= set(verify.columns):
+            s.figure(_verification_figure(verify, fig_dir / "verification.png"), "Verification vs physical test")
+        if iterations is not None:
+            s.table(iterations, "Every iteration of the verify → refit → re-optimise loop")
+        sections.append(s)
+
+    gap = folder / "diagnosis" / "gap_report.json"
+    if gap.is_file():
+        s = Section("diagnosis", "Sim-to-real gap")
+        rep = json.loads(gap.read_text())
+        for line in rep.get("conclusions", rep.get("verdicts", [])):
+            s.paragraphs.append(str(line))
+        for png in sorted((folder / "diagnosis").glob("*.png")):
+            s.figure(png, png.stem.replace("_", " "))
+        sections.append(s)
+
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)), undefined=jinja2.StrictUndefined,
+                             autoescape=jinja2.select_autoescape(["html", "j2"]))
+    html = env.get_template("report.html.j2").render(
+        title=title or meta.get("case_name", folder.name),
+        generated=_dt.datetime.now().strftime("%Y-%m-%d %H:%M"),
+        version=__version__,
+        case_hash=meta.get("case_hash", ""),
+        folder=str(folder),
+        summary=summary,
+        warnings=warnings,
+        sections=sections,
+    )
+    out = Path(out) if out else folder / "report.html"
+    tmp = out.with_suffix(".tmp")
+    tmp.write_text(html)
+    tmp.replace(out)
+    return out
