@@ -121,6 +121,8 @@ class Simulation:
     timeout: float = 1800.0  # s, wall-clock limit per run
     dump_vtk: bool = True
     cohesion_energy_density: float = 0.0  # J/m3, SJKR stem-stem cohesion (0 = off)
+    rolling_damping: float = 0.3  # coefficientRollingViscousDamping (epsd2/epsd3 only)
+    insert_velocity: float = 0.0  # m/s, downward speed of the stems when inserted above the funnel
 
 
 @dataclass(frozen=True)
@@ -290,6 +292,8 @@ _RANGES: dict[str, dict[str, tuple]] = {
         "procs": (1, 1024, False, False, True),
         "timeout": (1, 1e7, False, False, False),
         "cohesion_energy_density": (0, 1e9, False, False, False),
+        "rolling_damping": (0, 10, False, False, False),
+        "insert_velocity": (0, 100, False, False, False),
     },
     "measurement": {
         "azimuths": (1, 360, False, False, True),

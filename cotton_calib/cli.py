@@ -46,6 +46,46 @@ def case_option(**kw):
 # ==== statistics: design / fit / optimize (issue: foundation and statistics) ====
 
 # ==== simulation: run (issue: simulation) ====
+@main.command("run")
+@click.argument("design", type=click.Path(path_type=Path))
+@case_option()
+@click.option("--out", "out_dir", type=click.Path(path_type=Path), default=None,
+              help="output folder (default: beside DESIGN)")
+@click.option("--replicates", type=click.IntRange(1, 100), default=None,
+              help="simulations per design run (default: case design.replicates)")
+@click.option("--workers", type=click.IntRange(1, 4096), default=None, help="parallel runs (default: CPU cores)")
+@click.option("--executor", "executor_kind", type=click.Choice(["local", "dask"]), default="local", show_default=True)
+@click.option("--scheduler", default=None, help="Dask scheduler address (tcp://host:8786); none = LocalCluster")
+@click.option("--force", is_flag=True, help="re-run simulations that already have valid results")
+@click.option("--no-progress", is_flag=True, help="no progress bar")
+@friendly
+def run_cmd(design, case_path, out_dir, replicates, workers, executor_kind, scheduler, force, no_progress):
+    """Simulate every run of DESIGN (design.csv) in LIGGGHTS; writes OUT/results.csv and OUT/runs/."""
+    import pandas as pd
+
+    from .case import load_case
+    from .errors import InputError
+    from .executors import make_executor
+    from .runner import run_design, summarize
+
+    case = load_case(case_path)
+    try:
+        design_df = pd.read_csv(design)
+    except FileNotFoundError:
+        raise InputError(f"{design}: design file not found") from None
+    except Exception as exc:
+        raise InputError(f"{design}: not a readable CSV ({exc.__class__.__name__})") from None
+    out_dir = out_dir or Path(design).resolve().parent
+    with make_executor(executor_kind, workers, scheduler) as ex:
+        results = run_design(case, design_df, out_dir, replicates=replicates, executor=ex, force=force,
+                             progress=not no_progress)
+    s = summarize(results)
+    click.echo(f"{s['ok']} of {s['total']} simulations ok, {s['failed']} failed; results: {out_dir / 'results.csv'}")
+    for sim_id, reason in s["reasons"].items():
+        click.echo(f"  {sim_id}: {reason}", err=True)
+    if s["failed"]:
+        sys.exit(1)
+
 
 # ==== measurement: measure / measure-photo (issue: measurement) ====
 

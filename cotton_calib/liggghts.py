@@ -1,0 +1,120 @@
+"""The one place that starts LIGGGHTS.
+
+An argv list (no shell), a working directory, a wall-clock timeout, the solver's output in a file, a checked
+exit code and the ``ERROR ...`` line parsed out of it. Output is unbuffered (``stdbuf -o0``) because with
+redirected output an MPI abort can otherwise drop the error text. ``procs > 1`` runs under
+``mpirun --allow-run-as-root -np N`` (the deck then says ``processors N 1 1``).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import subprocess
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import SolverError
+
+INSTALL_HINT = "install it with: apt-get update && apt-get install -y liggghts"
+_ERROR = re.compile(r"^(ERROR[^\n]*)", re.M)
+_COTTON = re.compile(r"^COTTON (.*)$", re.M)
+
+
+def liggghts_binary() -> str:
+    """Path of the solver (``$COTTON_CALIB_LIGGGHTS`` or ``liggghts`` on PATH); SolverError if missing."""
+    name = os.environ.get("COTTON_CALIB_LIGGGHTS", "liggghts")
+    path = shutil.which(name)
+    if path is None:
+        raise SolverError(f"LIGGGHTS binary '{name}' not found on PATH; {INSTALL_HINT}")
+    return path
+
+
+@dataclass
+class SolverResult:
+    """What one solver process did."""
+
+    returncode: int | None  # None after a timeout
+    wall_s: float
+    timed_out: bool
+    error: str  # first 'ERROR ...' line of the output, '' when none
+    output: Path  # file holding stdout + stderr
+    markers: list[str] = field(default_factory=list)  # 'COTTON ...' lines the deck printed
+
+    @property
+    def ok(self) -> bool:
+        return self.returncode == 0 and not self.timed_out and not self.error
+
+
+def command(deck: str = "in.deck", procs: int = 1, log: str = "log.liggghts") -> list[str]:
+    """The argv that runs ``deck`` (relative to the run directory)."""
+    argv = []
+    if shutil.which("stdbuf"):
+        argv += ["stdbuf", "-o0", "-e0"]
+    if procs > 1:
+        mpirun = shutil.which("mpirun")
+        if mpirun is None:
+            raise SolverError(f"procs = {procs} needs mpirun on PATH; install it with: apt-get install -y openmpi-bin")
+        argv += [mpirun, "--allow-run-as-root", "-np", str(procs)]
+    argv += [liggghts_binary(), "-in", deck, "-log", log]
+    return argv
+
+
+def run_solver(run_dir: Path, deck: str = "in.deck", procs: int = 1, timeout: float = 1800.0,
+               output: str = "solver.out", log: str = "log.liggghts") -> SolverResult:
+    """Run LIGGGHTS on ``run_dir/deck`` and wait; never raises for a failing run (see ``SolverResult``)."""
+    run_dir = Path(run_dir)
+    argv = command(deck, procs, log)
+    out_path = run_dir / output
+    t0 = time.perf_counter()
+    timed_out = False
+    with open(out_path, "wb") as out:
+        proc = subprocess.Popen(argv, cwd=run_dir, stdout=out, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True)
+        try:
+            rc = proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            timed_out = True
+            _kill_group(proc)
+            rc = None
+        except BaseException:  # interrupted: do not leave the solver running
+            _kill_group(proc)
+            raise
+    wall = time.perf_counter() - t0
+    text = out_path.read_text(errors="replace")
+    m = _ERROR.search(text)
+    return SolverResult(returncode=rc, wall_s=wall, timed_out=timed_out, error=m.group(1).strip() if m else "",
+                        output=out_path, markers=_COTTON.findall(text))
+
+
+def _kill_group(proc: subprocess.Popen) -> None:
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    proc.wait()
+
+
+def parse_markers(markers: list[str]) -> dict:
+    """Numbers from the deck's ``COTTON`` lines: inserted/final atoms, checks, settled flag."""
+    out: dict = {"inserted_atoms": None, "final_atoms": None, "settled": False, "checks": 0, "done": False,
+                 "last_energy": None}
+    for m in markers:
+        w = m.split()
+        if w[:2] == ["inserted", "atoms"]:
+            out["inserted_atoms"] = int(float(w[2]))
+        elif w[:2] == ["final", "atoms"]:
+            out["final_atoms"] = int(float(w[2]))
+        elif w[0] == "settled":
+            out["settled"] = True
+            out["checks"] = int(w[2])
+        elif w[0] == "not_settled":
+            out["checks"] = int(w[2])
+        elif w[0] == "check":
+            out["last_energy"] = float(w[3])
+        elif w[0] == "done":
+            out["done"] = True
+    return out

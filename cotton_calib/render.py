@@ -1,0 +1,240 @@
+"""Render the LIGGGHTS deck of one simulation from a validated case.
+
+Python computes the numbers (sphere files, template densities, seeds, timestep, step counts, box, insertion
+region); ``templates/deck.in.j2`` and its partials say what LIGGGHTS does with them. The Jinja2
+environment uses ``StrictUndefined`` so a missing value is an error, never an empty string in a deck.
+
+Stem–stem contact values come from the design factors (``restitution``, ``friction``,
+``rolling_friction``); any factor not given falls back to its centre value. Stem–wall and stem–plate values
+come from ``[walls]`` and ``[plate]``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import jinja2
+
+from . import TEMPLATES, __version__
+from .case import Case
+from .errors import CaseError
+from .geometry import LIFT_GAP, funnel_start_height, write_apparatus
+from .stems import StemTemplate, size_classes, write_sphere_file
+
+#: factor name → short key used in the materials partial
+FACTOR_KEYS = {"restitution": "e", "friction": "mu", "rolling_friction": "mur"}
+
+
+def environment() -> jinja2.Environment:
+    """Jinja2 environment over ``templates/`` with StrictUndefined."""
+    return jinja2.Environment(
+        loader=jinja2.FileSystemLoader(str(TEMPLATES)),
+        undefined=jinja2.StrictUndefined,
+        trim_blocks=True,
+        lstrip_blocks=True,
+        keep_trailing_newline=True,
+    )
+
+
+def is_prime(n: int) -> bool:
+    if n < 2:
+        return False
+    if n % 2 == 0:
+        return n == 2
+    f = 3
+    while f * f <= n:
+        if n % f == 0:
+            return False
+        f += 2
+    return True
+
+
+def next_prime(n: int) -> int:
+    """Smallest prime ≥ n."""
+    while not is_prime(n):
+        n += 1
+    return n
+
+
+def deck_seeds(seed: int, n: int) -> list[int]:
+    """``n`` distinct primes > 10000 derived from ``seed`` (LIGGGHTS needs every seed in a deck different)."""
+    out, p = [], max(int(seed), 10007)
+    for _ in range(n):
+        p = next_prime(p)
+        out.append(p)
+        p += 1
+    return out
+
+
+def rayleigh_time(radius: float, density: float, shear_modulus: float, poisson: float) -> float:
+    """Rayleigh wave time of a sphere: π r sqrt(ρ/G) / (0.1631 ν + 0.8766)."""
+    return math.pi * radius * math.sqrt(density / shear_modulus) / (0.1631 * poisson + 0.8766)
+
+
+@dataclass(frozen=True)
+class DeckInfo:
+    """What was rendered: numbers the runner records and checks."""
+
+    deck: Path
+    dt: float
+    rayleigh_time: float
+    bodies: int
+    spheres_per_class: tuple[int, ...]
+    fill_steps: int
+    release_steps: int
+    check_steps: int
+    max_checks: int
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["deck"] = str(self.deck)
+        return d
+
+
+_TEMPLATE_CACHE: dict = {}
+
+
+def _classes(case: Case) -> list[StemTemplate]:
+    key = (case.stems,)
+    if key not in _TEMPLATE_CACHE:  # Monte Carlo volumes take ~1 s per class; reuse within a process
+        _TEMPLATE_CACHE[key] = size_classes(case.stems)
+    return _TEMPLATE_CACHE[key]
+
+
+def stem_factors(case: Case, factors: dict[str, float]) -> dict[str, float]:
+    """Stem–stem e, μ, μr: design values where given, else the factor's centre, else the wall value."""
+    out = {"e": case.walls.restitution, "mu": case.walls.friction, "mur": case.walls.rolling_friction}
+    for f in case.factors:
+        if f.name in FACTOR_KEYS:
+            out[FACTOR_KEYS[f.name]] = f.center
+    for name, value in factors.items():
+        if name in FACTOR_KEYS:
+            out[FACTOR_KEYS[name]] = float(value)
+    if not 0 < out["e"] <= 1:
+        raise CaseError(f"{case.path}: restitution = {out['e']!r}; allowed: number in (0, 1]")
+    for k in ("mu", "mur"):
+        if out[k] < 0:
+            raise CaseError(f"{case.path}: {k} = {out[k]!r}; allowed: number >= 0")
+    return out
+
+
+def contact_model(rolling_model: str, cohesion: bool) -> str:
+    """The ``model ...`` words shared by pair_style gran and wall/gran (cohesion must precede rolling)."""
+    words = ["model hertz tangential history"]
+    if cohesion:
+        words.append("cohesion sjkr")
+    if rolling_model != "off":
+        words.append(f"rolling_friction {rolling_model}")
+    return " ".join(words)
+
+
+def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str = "sim") -> tuple[dict, DeckInfo]:
+    """All numbers of one deck (the template context) and the summary the runner records."""
+    mat, st, app, sim = case.material, case.stems, case.apparatus, case.simulation
+    classes = _classes(case)
+    seeds = deck_seeds(seed, len(classes) + 2)
+    g = 9.81
+
+    densities = [c.density_for(mat.density) if mat.correct_density else mat.density for c in classes]
+    shear = mat.youngs_modulus / (2 * (1 + mat.poisson))
+    r_min = min(c.min_radius for c in classes)
+    t_r = rayleigh_time(r_min, min(densities), shear, mat.poisson)
+    dt = sim.timestep_fraction * t_r
+
+    r_top, r_out = app.funnel_top_diameter / 2, app.funnel_outlet_diameter / 2
+    z0 = funnel_start_height(app)
+    z_top = z0 + app.funnel_height
+    b = max(c.bounding_radius for c in classes)
+    ins_r = 0.85 * r_top - b
+    if ins_r <= b:
+        raise CaseError(f"{case.path}: apparatus.funnel_top_diameter = {app.funnel_top_diameter!r}; "
+                        f"allowed: number > {4 * b / 0.85:.3g} (room for the stems)")
+    # lowest insertion level: where the cone is wide enough for the region plus one stem
+    slope = (r_top - r_out) / app.funnel_height
+    z_low = z0 + max(0.0, (ins_r + b - r_out) / slope) + b
+    z_low = min(z_low, z_top)
+    v_bound = sum(c.fraction * 4 / 3 * math.pi * c.bounding_radius**3 for c in classes)
+    packing = 0.25  # of bounding-sphere volume; random insertion without overlap stays feasible
+    height = st.count * v_bound / (packing * math.pi * ins_r**2)
+    z_high = z_low + max(height, 2.5 * b)
+    fall = math.sqrt(2 * max(z_high - z0, 0.0) / g)
+    fill_steps = int(math.ceil((sim.fill_time + fall) / dt))
+
+    travel = (app.outlet_height - LIFT_GAP) if app.release == "lift" else 0.0
+    release_steps = int(math.ceil(travel / app.lift_speed / dt)) if app.release == "lift" else 0
+    check_steps = max(1, int(round(sim.check_interval / dt)))
+    hold_checks = max(1, int(math.ceil(sim.hold_time / sim.check_interval - 1e-9)))
+    max_checks = max(hold_checks, int(math.ceil(sim.max_time / sim.check_interval)))
+    half = max(app.plate_diameter / 2, r_top) * 1.05
+    box = [-half, half, -half, half, -0.02, z_high + b + travel + 0.02]
+    if sim.procs > 1:
+        procs = f"{sim.procs} 1 1"
+    else:
+        procs = "1 1 1"
+
+    wall = {"e": case.walls.restitution, "mu": case.walls.friction, "mur": case.walls.rolling_friction,
+            "damp": sim.rolling_damping}
+    plate = {"e": case.plate.restitution, "mu": case.plate.friction, "mur": case.plate.rolling_friction,
+             "damp": sim.rolling_damping}
+    stem = {**stem_factors(case, factors), "damp": sim.rolling_damping}
+
+    ctx = {
+        "run": {"sim_id": sim_id, "seed": int(seed), "case_name": case.name, "case_hash": case.hash,
+                "tool_version": __version__, "factors": {k: _num(v) for k, v in factors.items()}},
+        "setup": {"processors": procs, "soft_particles": mat.youngs_modulus < 5e6,
+                  "box": [_num(x) for x in box], "neighbor_skin": _num(sim.neighbor_skin), "dt": _num(dt),
+                  "check_every": check_steps,
+                  "warn_fraction": _num(min(1.0, sim.timestep_fraction * 1.25)), "thermo_every": check_steps},
+        "mat": {"E": _num(mat.youngs_modulus), "poisson": _num(mat.poisson),
+                "youngs_modulus_scale": _num(mat.youngs_modulus_scale)},
+        "pairs": {"stem": {k: _num(v) for k, v in stem.items()}, "wall": {k: _num(v) for k, v in wall.items()},
+                  "plate": {k: _num(v) for k, v in plate.items()}},
+        "contact": {"model": contact_model(sim.rolling_model, sim.cohesion_energy_density > 0),
+                    "rolling_model": sim.rolling_model, "rolling_stiffness": 0.0,
+                    "cohesion": sim.cohesion_energy_density > 0,
+                    "cohesion_energy_density": _num(sim.cohesion_energy_density)},
+        "geometry": {"meshes": ["funnel", "gate"] if app.release == "gate" else ["funnel"]},
+        "stems": {"ntry": 100000, "dist_seed": seeds[-2],
+                  "classes": [{"diameter": _num(c.diameter), "length": _num(c.length), "n_spheres": c.n_spheres,
+                               "volume_ratio": _num(c.union_volume / c.cylinder_volume), "seed": seeds[i],
+                               "density": _num(densities[i]), "file": f"stem_{i + 1}.multisphere",
+                               "fraction": _num(c.fraction)} for i, c in enumerate(classes)]},
+        "insert": {"seed": seeds[-1], "radius": _num(ins_r), "z_low": _num(z_low), "z_high": _num(z_high),
+                   "count": st.count, "velocity": _num(-sim.insert_velocity), "fill_steps": fill_steps},
+        "release": {"mode": app.release, "lift_speed": _num(app.lift_speed), "lift_steps": release_steps},
+        "settle": {"ke_threshold": _num(sim.ke_threshold), "hold_checks": hold_checks, "check_steps": check_steps,
+                   "max_checks": max_checks},
+        "output": {"vtk": sim.dump_vtk},
+    }
+    info = DeckInfo(deck=Path("in.deck"), dt=dt, rayleigh_time=t_r, bodies=st.count,
+                    spheres_per_class=tuple(c.n_spheres for c in classes), fill_steps=fill_steps,
+                    release_steps=release_steps, check_steps=check_steps, max_checks=max_checks)
+    return ctx, info
+
+
+def _num(x: float) -> str | int:
+    """Format a number for a deck: integers stay integers, floats get 8 significant digits."""
+    if isinstance(x, bool):
+        return int(x)
+    if isinstance(x, int):
+        return x
+    return f"{float(x):.8g}"
+
+
+def render_run(case: Case, factors: dict[str, float], seed: int, run_dir: Path, sim_id: str = "sim",
+               template: str = "deck.in.j2") -> DeckInfo:
+    """Write ``in.deck``, the STL meshes and the sphere files of one simulation into ``run_dir``."""
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    ctx, info = build_context(case, factors, seed, sim_id)
+    for i, c in enumerate(_classes(case)):
+        write_sphere_file(c, run_dir / f"stem_{i + 1}.multisphere")
+    write_apparatus(case.apparatus, run_dir)
+    text = environment().get_template(template).render(**ctx)
+    deck = run_dir / "in.deck"
+    deck.write_text(text)
+    (run_dir / "deck.json").write_text(json.dumps({"schema_version": 1, **info.to_dict()}, indent=1))
+    return DeckInfo(**{**info.__dict__, "deck": deck})

@@ -1,0 +1,377 @@
+"""Run a design (or any list of parameter points) as LIGGGHTS simulations.
+
+The unit of work is a :class:`SimSpec` — one simulation: an id, the stem–stem factor values, a seed and
+optional overrides of whole case sections (e.g. ``{"plate": {"friction": 0.8}}`` to switch an effect on).
+:func:`run_design` turns a design table into specs (one per design run × replicate) and calls
+:func:`run_specs`, which
+
+* skips a simulation whose ``status.json`` says ``ok`` for the same factors, seed and case, and whose
+  ``final.dump`` is there (resume; ``force=True`` re-runs);
+* runs the rest on an :class:`~cotton_calib.executors.Executor`; a failure (solver error, timeout, lost
+  stems, heap never settled, unmeasurable heap) is recorded with its reason and retried once with a new
+  seed; the campaign goes on;
+* measures each heap right after its run (``cotton_calib.heap.measure_run`` when it is installed);
+* rewrites ``results.csv`` atomically (temporary file + ``os.replace``) after every finished simulation,
+  so a killed campaign loses no completed run.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import tempfile
+import time
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+import pandas as pd
+
+from . import __version__
+from .case import _RANGES, Case, _Checker
+from .errors import CaseError, InputError
+from .executors import Executor, LocalExecutor
+from .liggghts import parse_markers, run_solver
+from .render import next_prime, render_run
+
+STATUS_SCHEMA = 1
+MEASURE_COLUMNS = ["angle_deg", "angle_left_deg", "angle_right_deg", "angle_azimuth_sd_deg", "height_m",
+                   "base_diameter_m", "fit_r2"]
+SOLVER_COLUMNS = ["solver_wall_s", "sim_time_s", "steps", "particles", "bodies"]
+#: fraction of the stems that may leave the domain before a run counts as failed
+LOST_TOLERANCE = 0.0
+
+
+@dataclass(frozen=True)
+class SimSpec:
+    """One simulation: ``factors`` are actual values by name; ``overrides`` replace case fields by section."""
+
+    sim_id: str
+    factors: dict
+    seed: int
+    run_id: str = ""
+    replicate: int = 1
+    coded: dict = field(default_factory=dict)
+    overrides: dict = field(default_factory=dict)  # section -> {field: value}
+    retry_seed: int | None = None
+
+    def __post_init__(self):
+        if not self.sim_id or "/" in self.sim_id or self.sim_id.startswith("."):
+            raise InputError(f"sim_id = {self.sim_id!r}; allowed: a non-empty name without '/'")
+
+
+def campaign_seed(design_seed: int, index: int, attempt: int = 0) -> int:
+    """A prime > 10000 unique to (campaign seed, simulation index, attempt); windows never overlap."""
+    base = 20011 + 1009 * (2 * index + attempt) + 50_000_017 * (int(design_seed) % 40)
+    return next_prime(base)
+
+
+def specs_from_design(case: Case, design: pd.DataFrame, replicates: int | None = None) -> list[SimSpec]:
+    """One :class:`SimSpec` per design row × replicate (``sim_id = <run_id>-<replicate>``)."""
+    reps = int(replicates if replicates is not None else case.design.replicates)
+    if reps < 1:
+        raise InputError(f"replicates = {reps}; allowed: integer >= 1")
+    missing = [c for c in ["run_id", *case.factor_names] if c not in design.columns]
+    if missing:
+        raise InputError(f"design table: missing column(s) {', '.join(missing)}; "
+                         f"expected run_id and {', '.join(case.factor_names)}")
+    specs = []
+    for i, row in enumerate(design.itertuples(index=False)):
+        r = row._asdict()
+        for rep in range(1, reps + 1):
+            k = i * 128 + (rep - 1)
+            specs.append(SimSpec(
+                sim_id=f"{r['run_id']}-{rep}", run_id=str(r["run_id"]), replicate=rep,
+                factors={n: float(r[n]) for n in case.factor_names},
+                coded={n: float(r[f"{n}_coded"]) for n in case.factor_names if f"{n}_coded" in r},
+                seed=campaign_seed(case.design.seed, k, 0), retry_seed=campaign_seed(case.design.seed, k, 1)))
+    return specs
+
+
+def apply_overrides(case: Case, overrides: dict) -> Case:
+    """Case with fields replaced per section, each checked against the case schema's ranges."""
+    if not overrides:
+        return case
+    chk = _Checker(case.path)
+    changes = {}
+    for section, values in overrides.items():
+        if not hasattr(case, section) or section in ("factors", "targets", "path", "name"):
+            raise CaseError(f"{case.path}: override section {section!r}; allowed: a case section")
+        obj = getattr(case, section)
+        known = {f.name for f in fields(obj)}
+        for key, value in values.items():
+            if key not in known:
+                chk.fail(f"{section}.{key}", value, "a known field: " + ", ".join(sorted(known)))
+            if key in _RANGES.get(section, {}):
+                lo, hi, lo_open, hi_open, integer = _RANGES[section][key]
+                chk.number(f"{section}.{key}", value, lo, hi, lo_open, hi_open, integer)
+        changes[section] = replace(obj, **values)
+    return case.with_changes(**changes)
+
+
+# ----------------------------------------------------------------------------------------------- one run
+@dataclass(frozen=True)
+class _Job:
+    case: Case
+    spec: SimSpec
+    out_dir: Path
+
+
+def _read_dump_summary(path: Path) -> tuple[int, int, int]:
+    """(timestep, spheres, bodies) of a LIGGGHTS custom dump with an ``mol`` column."""
+    with open(path) as fh:
+        lines = fh.read().splitlines()
+    step = int(lines[1])
+    start = next(i for i, ln in enumerate(lines) if ln.startswith("ITEM: ATOMS"))
+    cols = lines[start].split()[2:]
+    data = [ln.split() for ln in lines[start + 1:] if ln.strip()]
+    mol = cols.index("mol")
+    bodies = len({d[mol] for d in data})
+    return step, len(data), bodies
+
+
+def _measure(run_dir: Path, case: Case) -> tuple[dict, str]:
+    """Measure the heap through cotton_calib.heap if it exists; ({}, '') when it does not."""
+    try:
+        from . import heap  # lazy: the measurement module is optional for the runner
+        measure_run = heap.measure_run
+    except (ImportError, AttributeError):
+        return {}, ""
+    try:
+        m = measure_run(run_dir, case.measurement)
+        return dict(m.to_row()), ""
+    except Exception as exc:  # a heap that cannot be measured is a failed result, not a crash
+        return {}, f"measurement failed: {exc}".splitlines()[0]
+
+
+def _attempt(case: Case, spec: SimSpec, run_dir: Path, seed: int) -> dict:
+    """Render and run one attempt; returns the status dict (status ok|failed with reason)."""
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+    run_dir.mkdir(parents=True)
+    info = render_run(case, spec.factors, seed, run_dir, spec.sim_id)
+    res = run_solver(run_dir, procs=case.simulation.procs, timeout=case.simulation.timeout)
+    mk = parse_markers(res.markers)
+    st = {"status": "failed", "reason": "", "solver_wall_s": round(res.wall_s, 3), "sim_time_s": None,
+          "steps": None, "particles": mk["final_atoms"], "bodies": None, "settled": mk["settled"],
+          "dt_s": info.dt, "rayleigh_time_s": info.rayleigh_time, "solver_error": res.error}
+    dump = run_dir / "final.dump"
+    if res.timed_out:
+        st["reason"] = f"timeout after {case.simulation.timeout:g} s wall clock"
+    elif res.error:
+        st["reason"] = f"solver error: {res.error}"
+    elif res.returncode != 0:
+        st["reason"] = f"solver exited with code {res.returncode}"
+    elif not mk["done"] or not dump.is_file():
+        st["reason"] = "deck did not finish (no final.dump)"
+    else:
+        step, spheres, bodies = _read_dump_summary(dump)
+        st.update(steps=step, sim_time_s=step * info.dt, particles=spheres, bodies=bodies)
+        inserted = mk["inserted_atoms"] or 0
+        if bodies < case.stems.count and inserted == spheres:
+            st["reason"] = f"inserted only {bodies} of {case.stems.count} stems (insertion region too small)"
+        elif spheres < inserted * (1 - LOST_TOLERANCE):
+            st["reason"] = f"lost particles: {inserted - spheres} of {inserted} spheres left the domain"
+        elif not mk["settled"]:
+            st["reason"] = (f"heap never settled: energy {mk['last_energy']:.3g} J > {case.simulation.ke_threshold:g} J "
+                            f"after max_time {case.simulation.max_time:g} s")
+        else:
+            st["status"] = "ok"
+    return st
+
+
+def run_one(job: _Job) -> dict:
+    """Run one simulation with one retry (new seed) on failure; write status.json; return its results row."""
+    case, spec = job.case, job.spec
+    run_dir = Path(job.out_dir) / "runs" / spec.sim_id
+    case_x = apply_overrides(case, spec.overrides)
+    seeds = [spec.seed, spec.retry_seed or next_prime(spec.seed + 500_009)]
+    reasons = []
+    measured: dict = {}
+    st: dict = {}
+    for attempt, seed in enumerate(seeds, start=1):
+        try:
+            st = _attempt(case_x, spec, run_dir, seed)
+        except Exception as exc:  # rendering problems etc.: a recorded failure
+            st = {"status": "failed", "reason": f"{type(exc).__name__}: {exc}".splitlines()[0]}
+        if st["status"] == "ok":
+            measured, why = _measure(run_dir, case_x)
+            if why:
+                st.update(status="failed", reason=why)
+        if st["status"] == "ok":
+            break
+        reasons.append(f"attempt {attempt} (seed {seed}): {st['reason']}")
+    status = {
+        "schema_version": STATUS_SCHEMA, "sim_id": spec.sim_id, "run_id": spec.run_id, "replicate": spec.replicate,
+        "seed": seed, "status": st["status"], "reason": "; ".join(reasons), "attempts": attempt,
+        **{k: st.get(k) for k in ("solver_wall_s", "sim_time_s", "steps", "particles", "bodies", "settled",
+                                  "solver_error", "dt_s", "rayleigh_time_s")},
+        "case_hash": case.hash, "tool_version": __version__, "factors": spec.factors, "coded": spec.coded,
+        "overrides": spec.overrides, "measurement": measured,
+    }
+    if run_dir.is_dir():
+        _write_atomic(run_dir / "status.json", json.dumps(status, indent=1, default=_json_default))
+    return _row(case, spec, status)
+
+
+def _json_default(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return float(o)
+    return str(o)
+
+
+def _row(case: Case, spec: SimSpec, status: dict) -> dict:
+    row = {k: status.get(k) for k in ("sim_id", "run_id", "replicate", "seed", "status", "reason", "attempts")}
+    for n in case.factor_names:
+        row[n] = spec.factors.get(n, case.factor(n).center)
+        row[f"{n}_coded"] = spec.coded.get(n, (row[n] - case.factor(n).center) / case.factor(n).half_range)
+    meas = status.get("measurement") or {}
+    for c in MEASURE_COLUMNS:
+        row[c] = meas.get(c, math.nan)
+    for c in SOLVER_COLUMNS:
+        row[c] = status.get(c)
+    return row
+
+
+def _valid_previous(case: Case, spec: SimSpec, out_dir: Path) -> dict | None:
+    """The earlier results row of ``spec`` if its run is complete, valid and made from the same inputs."""
+    run_dir = Path(out_dir) / "runs" / spec.sim_id
+    try:
+        status = json.loads((run_dir / "status.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if status.get("status") != "ok" or status.get("case_hash") != case.hash:
+        return None
+    if status.get("factors") != spec.factors or (status.get("overrides") or {}) != spec.overrides:
+        return None
+    if status.get("seed") not in (spec.seed, spec.retry_seed):
+        return None
+    dump = run_dir / "final.dump"
+    if not dump.is_file() or dump.stat().st_size == 0:
+        return None
+    return _row(case, spec, status)
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    with os.fdopen(fd, "w") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def write_results(rows: Iterable[dict], path: Path, order: list[str]) -> pd.DataFrame:
+    """Write results rows (ordered like ``order`` of sim_ids) atomically; returns the table."""
+    df = pd.DataFrame(list(rows))
+    if len(df):
+        df["_o"] = df["sim_id"].map({s: i for i, s in enumerate(order)})
+        df = df.sort_values("_o").drop(columns="_o").reset_index(drop=True)
+    _write_atomic(Path(path), df.to_csv(index=False))
+    return df
+
+
+def run_specs(case: Case, specs: list[SimSpec], out_dir: Path, executor: Executor | None = None,
+              force: bool = False, progress: bool = True, results_name: str = "results.csv") -> pd.DataFrame:
+    """Run ``specs`` (skipping valid earlier runs unless ``force``) and return the results table.
+
+    ``out_dir/results.csv`` is rewritten after every finished simulation; run folders are
+    ``out_dir/runs/<sim_id>/``.
+    """
+    out_dir = Path(out_dir)
+    (out_dir / "runs").mkdir(parents=True, exist_ok=True)
+    ids = [s.sim_id for s in specs]
+    if len(set(ids)) != len(ids):
+        raise InputError("sim_id values must be unique within a campaign")
+    seeds = [s.seed for s in specs]
+    if len(set(seeds)) != len(seeds):
+        raise InputError("seeds must be distinct within a campaign")
+    rows: dict[str, dict] = {}
+    todo = []
+    for s in specs:
+        prev = None if force else _valid_previous(case, s, out_dir)
+        if prev is not None:
+            rows[s.sim_id] = prev
+        else:
+            todo.append(s)
+    results_path = out_dir / results_name
+    write_results(rows.values(), results_path, ids)
+    own = executor is None
+    executor = executor or LocalExecutor()
+    jobs = [_Job(case, s, out_dir) for s in todo]
+    try:
+        with _Progress(len(specs), len(rows), executor, enabled=progress) as bar:
+            for job, result in executor.as_completed(run_one, jobs):
+                if isinstance(result, BaseException):
+                    result = _row(case, job.spec, {"sim_id": job.spec.sim_id, "run_id": job.spec.run_id,
+                                                   "replicate": job.spec.replicate, "seed": job.spec.seed,
+                                                   "status": "failed", "attempts": 1,
+                                                   "reason": f"worker crashed: {type(result).__name__}: {result}"})
+                rows[job.spec.sim_id] = result
+                write_results(rows.values(), results_path, ids)
+                bar.done(result)
+    finally:
+        if own:
+            executor.close()
+    return write_results(rows.values(), results_path, ids)
+
+
+def run_design(case: Case, design_df: pd.DataFrame, out_dir: Path, replicates: int | None = None,
+               executor: Executor | None = None, force: bool = False, progress: bool = True) -> pd.DataFrame:
+    """Run every design row × replicate; returns the results table (also ``out_dir/results.csv``)."""
+    specs = specs_from_design(case, design_df, replicates)
+    return run_specs(case, specs, out_dir, executor=executor, force=force, progress=progress)
+
+
+def summarize(results: pd.DataFrame) -> dict:
+    """Counts for the CLI summary: total, ok, failed and the failure reasons."""
+    failed = results[results["status"] != "ok"] if len(results) else results
+    return {"total": int(len(results)), "ok": int(len(results) - len(failed)), "failed": int(len(failed)),
+            "reasons": {r.sim_id: r.reason for r in failed.itertuples()} if len(failed) else {}}
+
+
+class _Progress:
+    """Rich progress bar with ETA and one line per finished simulation (silent when disabled)."""
+
+    def __init__(self, total: int, already: int, executor: Executor, enabled: bool = True):
+        self.enabled = enabled
+        self.total, self.already = total, already
+        self.executor = executor
+        self.t0 = time.perf_counter()
+
+    def __enter__(self):
+        if self.enabled:
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
+                TimeRemainingColumn
+
+            self._p = Progress(TextColumn("[bold]simulations"), BarColumn(), MofNCompleteColumn(),
+                               TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                               TextColumn("{task.fields[last]}"), transient=False)
+            self._p.start()
+            self._task = self._p.add_task("run", total=self.total, completed=self.already,
+                                          last=f"{self.already} kept from earlier runs, "
+                                               f"{self.executor.workers} {self.executor.name} worker(s)")
+        return self
+
+    def done(self, row: dict):
+        if not self.enabled:
+            return
+        angle = row.get("angle_deg")
+        a = f" angle {angle:.1f}°" if isinstance(angle, float) and math.isfinite(angle) else ""
+        wall = row.get("solver_wall_s")
+        w = f" {wall:.0f} s" if isinstance(wall, (int, float)) and wall is not None else ""
+        msg = f"{row['sim_id']}: {row['status']}{a}{w}"
+        if row["status"] != "ok":
+            msg += f" — {row['reason']}"
+        self._p.console.print(msg)
+        self._p.update(self._task, advance=1, last=f"last: {row['sim_id']} {row['status']}")
+
+    def __exit__(self, *exc):
+        if self.enabled:
+            self._p.stop()
