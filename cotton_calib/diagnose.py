@@ -839,5 +839,281 @@ def _case_targets_path(case) -> Path:
     raise InputError(f"{case.path}: targets = {t!r}; allowed: a CSV file name, or pass --physical")
 
 
-def attribute_case(*args, **kwargs):  # replaced by the attribution step below
-    raise InputError("diagnose: --budget/--signatures need the attribution step (not built yet)")
+
+# =================================================================== step 2: attribution (pure functions)
+@dataclass(frozen=True)
+class LocalSurrogate:
+    """Local linear model of the observables in (calibration factors, effect magnitudes).
+
+    ``J`` (observable × factor, per coded unit) and ``S`` (observable × effect, per unit magnitude) come from
+    one OLS per observable over the signature runs; ``noise`` is the residual SD per observable.
+    """
+
+    J: pd.DataFrame
+    S: pd.DataFrame
+    S_se: pd.DataFrame
+    noise: pd.Series
+    base: pd.Series  # intercept: observables at the base point
+
+    def recalibrated(self, target: str = TARGET_OBSERVABLE) -> tuple[pd.DataFrame, pd.Series]:
+        """Signatures at constant target: ``R[o, e] = S[o, e] − P[o]·S[target, e]`` and the projection
+        ``P[o] = J[o]·J[target] / |J[target]|²`` (how observable o follows a minimum-norm re-calibration that
+        moves the target by one unit)."""
+        jt = self.J.loc[target].to_numpy(float)
+        nt = float(jt @ jt)
+        if nt <= 0:
+            raise InputError(f"signatures: d {target} / d factors = 0; allowed: factor steps that move the target")
+        P = pd.Series(self.J.to_numpy(float) @ jt / nt, index=self.J.index)
+        R = pd.DataFrame(self.S.to_numpy() - np.outer(P.to_numpy(), self.S.loc[target].to_numpy()),
+                         index=self.S.index, columns=self.S.columns)
+        return R, P
+
+
+def local_linear_surrogate(runs: pd.DataFrame, factor_cols: Sequence[str], observables: Sequence[str]
+                           ) -> LocalSurrogate:
+    """Fit :class:`LocalSurrogate` on signature runs.
+
+    ``runs``: one row per simulation with the coded factor columns ``factor_cols``, ``effect`` (``base`` for
+    runs without an effect), ``magnitude`` (the value in force) and the observables. Effects not run are
+    left out; an observable missing in some rows is fitted on the others.
+    """
+    import statsmodels.api as sm
+
+    if "status" in runs.columns:
+        runs = runs[runs["status"].astype(str) == "ok"]
+    effects = [e for e in dict.fromkeys(runs["effect"].astype(str)) if e != "base"]
+    X = pd.DataFrame({f: runs[f].astype(float) for f in factor_cols}, index=runs.index)
+    for e in effects:
+        X[e] = np.where(runs["effect"].astype(str) == e, runs["magnitude"].astype(float), 0.0)
+    X = sm.add_constant(X, has_constant="add")
+    J, S, S_se, noise, base = {}, {}, {}, {}, {}
+    for o in observables:
+        if o not in runs.columns:
+            continue
+        y = pd.to_numeric(runs[o], errors="coerce")
+        ok = y.notna()
+        if ok.sum() <= X.shape[1]:
+            continue
+        fit = sm.OLS(y[ok].to_numpy(float), X[ok].to_numpy(float)).fit()
+        params = pd.Series(fit.params, index=X.columns)
+        bse = pd.Series(fit.bse, index=X.columns)
+        J[o] = params[list(factor_cols)]
+        S[o] = params[effects]
+        S_se[o] = bse[effects]
+        noise[o] = math.sqrt(fit.scale)
+        base[o] = params["const"]
+    if not J:
+        raise InputError(f"signatures: runs = {len(runs)}; allowed: more runs than "
+                         f"{X.shape[1]} terms for at least one observable")
+    return LocalSurrogate(pd.DataFrame(J).T, pd.DataFrame(S).T, pd.DataFrame(S_se).T, pd.Series(noise),
+                          pd.Series(base))
+
+
+def _fit_k(z, a, w, bounds):
+    """Weighted least squares of z ≈ k·a with k clipped into bounds (exact for one parameter)."""
+    den = float(np.sum(w * a * a))
+    if den <= 0:
+        return 0.0, math.inf
+    k = float(np.sum(w * a * z) / den)
+    return float(np.clip(k, bounds[0], bounds[1])), 1.0 / math.sqrt(den)
+
+
+def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, dict[str, float]] | None = None,
+              bounds: dict[str, tuple[float, float]] | None = None, target: str = TARGET_OBSERVABLE,
+              fit_observables: Sequence[str] | None = None, heldout_observables: Sequence[str] | None = None
+              ) -> dict:
+    """Fit every effect to the observed gaps with a re-calibrated base; score it on held-out data.
+
+    Parameters
+    ----------
+    gaps
+        Long ``condition, observable, gap, se``: physical − base simulation at each condition's calibrated
+        point (``se`` combines physical and simulation SEs).
+    surrogate
+        From :func:`local_linear_surrogate`.
+    scales
+        ``{effect: {condition: factor}}``: the effect's value at a condition is ``k × factor`` (moisture
+        scaling); default 1.
+    bounds
+        ``{effect: (lo, hi)}`` for the fitted magnitude ``k``.
+    fit_observables, heldout_observables
+        Observables the magnitude is fitted on / scored on (default: every observable but ``target``).
+
+    Model: at condition c, ``gap[c, o] ≈ P[o]·gap[c, target] + k·scale[c]·R[o, e]`` — the base is re-calibrated
+    so the target is met again (minimum-norm step along the target gradient), the effect adds its
+    constant-target signature ``R``. Folds leave one condition out (fit on the others, score on it); with a
+    single condition, the fit and scored observables must differ.
+
+    Returns
+    -------
+    dict with ``effects`` (per effect: ``k``, ``k_se`` from all conditions, ``explained`` = 1 −
+    SSE_heldout(effect)/SSE_heldout(re-calibration only), ``rms_before/after_se_units`` of the held-out gap,
+    ``chi2_after``), ``ranking`` (effect names, best first), ``structural`` (χ² test of the constant-target
+    gaps against zero), and ``cells`` (per held-out cell: before/after per effect).
+    """
+    scales = scales or {}
+    bounds = bounds or {}
+    R, P = surrogate.recalibrated(target)
+    g = gaps[gaps["observable"].isin(R.index)].copy()
+    tgt = gaps[gaps["observable"] == target].set_index("condition")["gap"]
+    g = g[g["observable"] != target]
+    if g.empty:
+        raise InputError("attribution: no observable besides the target is both measured and in the "
+                         "signatures; allowed: add height, base diameter, side or profile observables")
+    g["base_shift"] = [P[o] * tgt.get(c, 0.0) for c, o in zip(g["condition"], g["observable"])]
+    g["z"] = g["gap"] - g["base_shift"]  # the gap re-calibration cannot remove
+    tse = gaps[gaps["observable"] == target].set_index("condition")["se"]
+    g["se"] = np.sqrt(g["se"] ** 2 + np.array([(P[o] * tse.get(c, 0.0)) ** 2
+                                               for c, o in zip(g["condition"], g["observable"])]))
+    g["w"] = 1.0 / np.maximum(g["se"].to_numpy(float), 1e-12) ** 2
+    fit_obs = set(fit_observables or g["observable"])
+    held_obs = set(heldout_observables or g["observable"])
+    conds = list(dict.fromkeys(g["condition"]))
+    if len(conds) > 1:
+        folds = [(g["condition"] != c) & g["observable"].isin(fit_obs) for c in conds]
+        tests = [(g["condition"] == c) & g["observable"].isin(held_obs) for c in conds]
+    else:
+        if fit_obs == held_obs:
+            raise InputError("attribution: one condition only; allowed: fit_observables distinct from "
+                             "heldout_observables")
+        folds = [g["observable"].isin(fit_obs - held_obs)]
+        tests = [g["observable"].isin(held_obs - fit_obs)]
+    chi2 = float(np.sum(g["w"] * g["z"] ** 2))
+    structural = {"chi2": chi2, "df": int(len(g)), "p": float(stats.chi2.sf(chi2, len(g)))}
+    held_null = np.concatenate([g.loc[t, "z"].to_numpy() for t in tests])
+    held_w = np.concatenate([g.loc[t, "w"].to_numpy() for t in tests])
+    sse_null = float(np.sum(held_w * held_null ** 2))
+    out_effects, cells = {}, []
+    for e in R.columns:
+        sc = np.array([scales.get(e, {}).get(c, 1.0) for c in g["condition"]])
+        a = sc * R.loc[g["observable"], e].to_numpy(float)
+        bnd = bounds.get(e, (-np.inf, np.inf))
+        resid = []
+        for fmask, tmask in zip(folds, tests):
+            fm, tm = fmask.to_numpy(), tmask.to_numpy()
+            k, _ = _fit_k(g["z"].to_numpy()[fm], a[fm], g["w"].to_numpy()[fm], bnd)
+            resid.append(g["z"].to_numpy()[tm] - k * a[tm])
+            for i in np.flatnonzero(tm):
+                cells.append({"effect": e, "condition": g["condition"].iloc[i], "observable": g["observable"].iloc[i],
+                              "before": float(g["z"].iloc[i]), "after": float(g["z"].iloc[i] - k * a[i]),
+                              "se": float(g["se"].iloc[i]), "k_fold": k})
+        resid = np.concatenate(resid)
+        sse = float(np.sum(held_w * resid ** 2))
+        k_all, k_se = _fit_k(g["z"].to_numpy(), a, g["w"].to_numpy(), bnd)
+        chi_after = float(np.sum(g["w"] * (g["z"] - k_all * a) ** 2))
+        out_effects[e] = {
+            "k": k_all, "k_se": k_se, "explained": 1.0 - sse / sse_null if sse_null > 0 else 0.0,
+            "rms_before_se_units": float(np.sqrt(np.mean(held_w * held_null ** 2))),
+            "rms_after_se_units": float(np.sqrt(np.mean(held_w * resid ** 2))),
+            "chi2_after": chi_after, "chi2_after_p": float(stats.chi2.sf(chi_after, max(len(g) - 1, 1))),
+            "design": dict(zip(zip(g["condition"], g["observable"]), a * np.sqrt(g["w"].to_numpy()))),
+        }
+    ranking = sorted(out_effects, key=lambda e: -out_effects[e]["explained"])
+    return {"effects": out_effects, "ranking": ranking, "structural": structural, "cells": pd.DataFrame(cells),
+            "projection": P.to_dict(), "recalibrated": R}
+
+
+def collinearity(result: dict, a: str, b: str) -> float:
+    """Cosine between two effects' whitened design vectors on the measured cells (1 = indistinguishable)."""
+    da, db = result["effects"][a]["design"], result["effects"][b]["design"]
+    keys = sorted(set(da) & set(db))
+    va, vb = np.array([da[k] for k in keys]), np.array([db[k] for k in keys])
+    na, nb = np.linalg.norm(va), np.linalg.norm(vb)
+    return float(abs(va @ vb) / (na * nb)) if na > 0 and nb > 0 else 1.0
+
+
+def separating_observable(surrogate: LocalSurrogate, result: dict, a: str, b: str, measured: Iterable[str],
+                          target: str = TARGET_OBSERVABLE) -> str | None:
+    """The observable (preferably one not yet measured) where effects a and b, each at its fitted magnitude,
+    differ most in noise units — what to measure to tell them apart."""
+    R, _ = surrogate.recalibrated(target)
+    ka, kb = result["effects"][a]["k"], result["effects"][b]["k"]
+    diff = ((R[a] * ka - R[b] * kb).abs() / surrogate.noise.reindex(R.index).clip(lower=1e-12)).drop(
+        target, errors="ignore")
+    if diff.empty:
+        return None
+    unmeasured = diff.drop([o for o in measured if o in diff.index])
+    pick = unmeasured if not unmeasured.empty and unmeasured.max() > 1.0 else diff
+    return str(pick.idxmax())
+
+
+def bootstrap_attribution(gaps: pd.DataFrame, runs: pd.DataFrame, factor_cols: Sequence[str],
+                          observables: Sequence[str], n_boot: int = 200, seed: int = 0, **kwargs) -> pd.DataFrame:
+    """Bootstrap over replicates: resample the signature runs within each (effect, magnitude, point) group
+    and draw the physical/base gaps from N(gap, se); refit and re-score. One row per draw and effect."""
+    rng = np.random.default_rng(seed)
+    key = ["effect", "magnitude", *factor_cols]
+    groups = [idx.to_numpy() for _, idx in runs.groupby(key, sort=False).groups.items()]
+    rows = []
+    for bi in range(n_boot):
+        pick = np.concatenate([rng.choice(ix, size=len(ix), replace=True) for ix in groups])
+        r = runs.loc[pick].reset_index(drop=True)
+        gg = gaps.copy()
+        gg["gap"] = gg["gap"] + rng.normal(0.0, gg["se"].to_numpy(float))
+        try:
+            res = attribute(gg, local_linear_surrogate(r, factor_cols, observables), **kwargs)
+        except (InputError, np.linalg.LinAlgError):
+            continue
+        first = res["ranking"][0]
+        for e, v in res["effects"].items():
+            rows.append({"draw": bi, "effect": e, "explained": v["explained"], "k": v["k"], "first": e == first})
+    return pd.DataFrame(rows)
+
+
+def verdict(result: dict, boot: pd.DataFrame | None, surrogate: LocalSurrogate, measured: Iterable[str],
+            alpha: float = ALPHA, min_explained: float = 0.5, collinear: float = 0.9,
+            significant_gap: bool | None = None) -> dict:
+    """Honest answer from an attribution: one of
+
+    - ``no significant structural gap`` — the constant-target gaps are within their SEs (χ² test);
+    - ``none of the candidates explains it`` — the best effect explains < ``min_explained`` of the held-out
+      gap, or its lower bootstrap bound is ≤ 0;
+    - ``not identifiable with these observables — also measure X to separate A from B`` — the runner-up is
+      as good (it comes first in ≥ 20 % of the bootstrap draws, or explains ≥ ``min_explained`` too) and
+      the two signatures are collinear (|cos| ≥ ``collinear``) on the measured cells;
+    - ``A explains p % of the held-out gap`` otherwise.
+    """
+    measured = list(measured)
+    summ = {}
+    for e, v in result["effects"].items():
+        rb, ra = v["rms_before_se_units"], v["rms_after_se_units"]
+        s = {"explained": v["explained"], "k": v["k"], "k_se": v["k_se"], "rms_before_se_units": rb,
+             "rms_after_se_units": ra, "shrinkage": 1 - ra / rb if rb > 0 else 0.0}
+        if boot is not None and not boot.empty:
+            b = boot[boot["effect"] == e]
+            s.update({"explained_ci": [float(b["explained"].quantile(0.025)), float(b["explained"].quantile(0.975))],
+                      "explained_median": float(b["explained"].median()), "p_first": float(b["first"].mean()),
+                      "k_ci": [float(b["k"].quantile(0.025)), float(b["k"].quantile(0.975))]})
+        summ[e] = s
+    ranking = result["ranking"]
+    out = {"ranking": ranking, "effects": summ, "structural_test": result["structural"]}
+    struct_sig = result["structural"]["p"] < alpha
+    if significant_gap is False or not struct_sig:
+        out.update(kind="none_significant", verdict="no significant structural gap "
+                   f"(χ² = {result['structural']['chi2']:.1f}, df = {result['structural']['df']}, "
+                   f"p = {result['structural']['p']:.2f})")
+        return out
+    top = ranking[0]
+    st = summ[top]
+    lo = st.get("explained_ci", [st["explained"]])[0]
+    if st["explained"] < min_explained or lo <= 0:
+        out.update(kind="unexplained", verdict="none of the candidates explains it (best: "
+                   f"{top}, {100 * st['explained']:.0f} % of the held-out gap)")
+        return out
+    if len(ranking) > 1:
+        second = ranking[1]
+        s2 = summ[second]
+        close = s2["explained"] >= min_explained or s2.get("p_first", 0.0) >= 0.2
+        cos = collinearity(result, top, second)
+        out["runner_up"] = {"effect": second, "cosine": cos}
+        if close and cos >= collinear:
+            x = separating_observable(surrogate, result, top, second, measured)
+            out.update(kind="not_identifiable", candidates=[top, second], measure=x,
+                       verdict=f"not identifiable with these observables — also measure {x} to separate "
+                               f"{top} from {second}")
+            return out
+    out.update(kind="identified", effect=top,
+               verdict=f"{top} explains {100 * st['explained']:.0f} % of the held-out gap "
+                       f"(magnitude {st['k']:.3g} ± {st['k_se']:.2g}; held-out RMS gap {st['rms_before_se_units']:.2f}"
+                       f" → {st['rms_after_se_units']:.2f} SE)")
+    return out

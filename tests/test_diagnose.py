@@ -157,3 +157,134 @@ def test_cli_diagnose_bad_physical(paper_case_dir, tmp_path):
                                     "--out-dir", str(tmp_path)])
     assert res.exit_code != 0
     assert res.output.startswith("error:") and "Traceback" not in res.output
+
+
+# ------------------------------------------------------------------ attribution on synthetic signature numbers
+OBS = ["angle_deg", "height_m", "base_diameter_m", "toe_angle_deg", "apex_angle_deg"]
+FAC = ["restitution_coded", "friction_coded", "rolling_friction_coded"]
+# true local model: observables per coded factor unit and per unit effect magnitude
+J_TRUE = pd.DataFrame([[1.0, 0.6, 2.2], [0.002, 0.001, 0.004], [-0.01, -0.006, -0.02], [1.0, 0.5, 2.0],
+                       [1.2, 0.6, 2.5]], index=OBS, columns=FAC)
+S_TRUE = pd.DataFrame({
+    "cohesion": [2.0, 0.010, -0.010, 0.5, 6.0],      # steep apex, tall heap
+    "plate_friction": [1.0, 0.001, -0.030, 4.0, 1.0],  # wide-base change at the toe
+    "density": [0.1, -0.004, 0.010, -1.0, 0.0],
+}, index=OBS)
+NOISE = pd.Series([0.5, 0.0005, 0.001, 0.5, 0.5], index=OBS)
+MOIST = {"w10": 10.0, "w30": 30.0, "w50": 50.0, "w66": 66.0}
+
+
+def _runs(rng, S=S_TRUE, reps=3):
+    rows = []
+
+    def add(x, eff, m):
+        y = J_TRUE.to_numpy() @ x + (S[eff].to_numpy() * m if eff != "base" else 0)
+        y = y + rng.normal(0, NOISE.to_numpy())
+        rows.append({**dict(zip(FAC, x)), "effect": eff, "magnitude": m, **dict(zip(OBS, y))})
+
+    for _ in range(reps):
+        add(np.zeros(3), "base", 0.0)
+        for i in range(3):
+            for s in (-0.5, 0.5):
+                x = np.zeros(3)
+                x[i] = s
+                add(x, "base", 0.0)
+        for e in S.columns:
+            for m in (0.5, 1.0):
+                add(np.zeros(3), e, m)
+    return pd.DataFrame(rows)
+
+
+def _gaps(rng, effect=None, k=1.0, vec=None, se_scale=1.0, observables=OBS):
+    """Physical − base-sim gaps of a model calibrated on the angle, with the effect in reality."""
+    jt = J_TRUE.loc["angle_deg"].to_numpy()
+    P = J_TRUE.to_numpy() @ jt / (jt @ jt)
+    rows = []
+    for c, w in MOIST.items():
+        true = np.zeros(len(OBS))
+        if effect is not None:
+            s = S_TRUE[effect].to_numpy() * k * w / 50.0
+            true = s - P * s[0]  # re-calibrated base meets the angle
+        if vec is not None:
+            true = true + vec
+        se = NOISE.to_numpy() * se_scale
+        obs = true + rng.normal(0, se)
+        for o, g, s_ in zip(OBS, obs, se):
+            if o in observables:
+                rows.append({"condition": c, "observable": o, "gap": g, "se": s_})
+    return pd.DataFrame(rows)
+
+
+SCALES = {e: {c: w / 50.0 for c, w in MOIST.items()} for e in S_TRUE.columns}
+
+
+def test_surrogate_recovers_signatures():
+    sur = d.local_linear_surrogate(_runs(np.random.default_rng(1)), FAC, OBS)
+    np.testing.assert_allclose(sur.S.loc[OBS, S_TRUE.columns], S_TRUE, atol=5 * NOISE.max())
+    R, P = sur.recalibrated()
+    assert abs(R.loc["angle_deg"]).max() < 1e-9  # constant target by construction
+
+
+@pytest.mark.parametrize("effect", ["cohesion", "plate_friction", "density"])
+def test_attribution_names_the_true_effect(effect):
+    rng = np.random.default_rng(2)
+    runs = _runs(rng)
+    sur = d.local_linear_surrogate(runs, FAC, OBS)
+    gaps = _gaps(rng, effect, k=2.0)
+    res = d.attribute(gaps, sur, SCALES)
+    assert res["ranking"][0] == effect
+    assert res["effects"][effect]["explained"] > 0.8
+    assert res["effects"][effect]["k"] == pytest.approx(2.0, rel=0.25)
+    boot = d.bootstrap_attribution(gaps, runs, FAC, OBS, n_boot=30, seed=3, scales=SCALES)
+    v = d.verdict(res, boot, sur, OBS)
+    assert v["kind"] == "identified" and v["effect"] == effect
+    assert v["effects"][effect]["explained_ci"][0] > 0.5
+    assert v["effects"][effect]["shrinkage"] > 0.5
+
+
+def test_attribution_null_case():
+    rng = np.random.default_rng(4)
+    runs = _runs(rng)
+    sur = d.local_linear_surrogate(runs, FAC, OBS)
+    res = d.attribute(_gaps(rng, None), sur, SCALES)
+    v = d.verdict(res, None, sur, OBS)
+    assert v["kind"] == "none_significant"
+    assert v["verdict"].startswith("no significant structural gap")
+
+
+def test_attribution_outside_catalogue():
+    """A gap pattern no candidate can make (orthogonal to all signatures): nobody is blamed."""
+    rng = np.random.default_rng(5)
+    runs = _runs(rng)
+    sur = d.local_linear_surrogate(runs, FAC, OBS)
+    R, _ = sur.recalibrated()
+    A = (R.drop("angle_deg") / NOISE.drop("angle_deg").to_numpy()[:, None]).to_numpy()
+    # a vector orthogonal (in noise units) to every re-calibrated signature
+    q, _ = np.linalg.qr(np.column_stack([A, np.eye(4)]))
+    v_white = q[:, A.shape[1]] * 8.0
+    vec = np.r_[0.0, v_white * NOISE.drop("angle_deg").to_numpy()]
+    res = d.attribute(_gaps(rng, None, vec=vec), sur, SCALES)
+    v = d.verdict(res, None, sur, OBS)
+    assert v["kind"] == "unexplained", v["verdict"]
+
+
+def test_attribution_not_identifiable():
+    """Two effects collinear on the measured observables, different on an unmeasured one."""
+    S2 = S_TRUE.copy()
+    S2["twin"] = S2["cohesion"] * 0.5
+    S2.loc["apex_angle_deg", "twin"] = -3.0  # only the apex tells them apart
+    rng = np.random.default_rng(6)
+    runs = _runs(rng, S=S2)
+    sur = d.local_linear_surrogate(runs, FAC, OBS)
+    measured = ["angle_deg", "height_m", "base_diameter_m", "toe_angle_deg"]
+    gaps = _gaps(rng, "cohesion", k=2.0, observables=measured)
+    scales = {**SCALES, "twin": SCALES["cohesion"]}
+    res = d.attribute(gaps, sur, scales)
+    v = d.verdict(res, None, sur, measured)
+    assert v["kind"] == "not_identifiable", v["verdict"]
+    assert set(v["candidates"]) == {"cohesion", "twin"}
+    assert v["measure"] == "apex_angle_deg"
+    # once the apex is measured, it is identified
+    gaps_all = _gaps(np.random.default_rng(7), "cohesion", k=2.0)
+    v2 = d.verdict(d.attribute(gaps_all, sur, scales), None, sur, OBS)
+    assert v2["kind"] == "identified" and v2["effect"] == "cohesion"
