@@ -211,106 +211,50 @@ def _verification_from_table5(df, path, factor_names, conditions, moisture) -> V
 
 
 # ================================================================================ surface (the surrogate)
-class _QuadraticSurface:
-    """Full quadratic in coded factors fitted by OLS (statsmodels); used when surface.py is not available.
-
-    ``predict(coded)`` returns the surface mean and the standard error of that mean.
-    """
-
-    def __init__(self, coded: np.ndarray, y: np.ndarray):
-        import statsmodels.api as sm
-
-        self.k = coded.shape[1]
-        X = self._design(coded)
-        if X.shape[0] <= X.shape[1]:
-            raise InputError(f"surface: runs = {X.shape[0]}; allowed: more than {X.shape[1]} for a quadratic")
-        self.fit = sm.OLS(y, X).fit()
-
-    def _design(self, coded: np.ndarray) -> np.ndarray:
-        coded = np.atleast_2d(coded)
-        cols = [np.ones(len(coded))] + [coded[:, i] for i in range(self.k)]
-        cols += [coded[:, i] * coded[:, j] for i in range(self.k) for j in range(i + 1, self.k)]
-        cols += [coded[:, i] ** 2 for i in range(self.k)]
-        return np.column_stack(cols)
-
-    def predict(self, coded: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        pr = self.fit.get_prediction(self._design(coded))
-        return np.asarray(pr.predicted_mean), np.asarray(pr.se_mean)
-
-    def gradient(self, coded: np.ndarray, h: float = 1e-4) -> np.ndarray:
-        """d prediction / d coded factor at one point (central differences of the exact quadratic)."""
-        x = np.asarray(coded, float)
-        g = np.zeros(self.k)
-        for i in range(self.k):
-            e = np.zeros(self.k)
-            e[i] = h
-            g[i] = (self.predict(x + e)[0][0] - self.predict(x - e)[0][0]) / (2 * h)
-        return g
-
-
-class _ModelSurface:
-    """Adapter over ``surface.SurfaceModel`` (statistics stage) with the same predict/gradient interface."""
+class Surrogate:
+    """The angle surrogate as the diagnosis needs it: ``predict(coded) -> (mean, se of the mean)`` and
+    ``gradient(coded)``, over a ``surface.SurfaceModel`` (the statistics stage)."""
 
     def __init__(self, model):
         self.model = model
-        self.k = len(model.factors) if hasattr(model, "factors") else None
+        self.k = model.k
 
     def predict(self, coded: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        coded = np.atleast_2d(coded)
-        mean = np.asarray(self.model.predict(coded, coded=True), float).ravel()
-        se = np.full_like(mean, np.nan)
-        if hasattr(self.model, "se_mean"):
-            se = np.asarray(self.model.se_mean(coded, coded=True), float).ravel()
-        return mean, se
+        from .surface import model_matrix
 
-    def gradient(self, coded: np.ndarray, h: float = 1e-4) -> np.ndarray:
-        x = np.asarray(coded, float)
-        g = np.zeros(len(x))
-        for i in range(len(x)):
-            e = np.zeros(len(x))
-            e[i] = h
-            g[i] = (self.predict(x + e)[0][0] - self.predict(x - e)[0][0]) / (2 * h)
-        return g
+        X = model_matrix(np.atleast_2d(np.asarray(coded, float)), self.model.terms)
+        mean = X @ self.model.coef
+        lev = np.einsum("ij,jk,ik->i", X, self.model.xtx_inv, X)
+        return mean, np.sqrt(self.model.sigma2 * lev)
+
+    def gradient(self, coded: np.ndarray) -> np.ndarray:
+        return np.asarray(self.model.gradient(np.atleast_2d(coded)), float)[0]
+
+    @property
+    def coefficients(self) -> dict[str, float]:
+        return self.model.coded_coefficients()
 
 
-def fit_surface_from_table(table: pd.DataFrame, factor_names: Sequence[str], case=None) -> _QuadraticSurface:
-    """Quadratic surface of the angle from a CCD results table.
+def fit_surface_from_table(path: str | Path, case) -> Surrogate:
+    """Quadratic angle surface (``surface.fit_file``) from a CCD table: the paper's per-run table (coded
+    ``a, b, c`` and ``angle_mean``) or a results.csv."""
+    from .surface import fit_file
 
-    Accepts the paper's per-run table (coded ``a, b, c`` and ``angle_mean``) or a results.csv
-    (``<factor>_coded`` and ``angle_deg``; per-replicate rows are used as they are).
-    """
-    if "status" in table.columns:
-        table = table[table["status"].astype(str) == "ok"]
-    coded_cols = [f"{f}_coded" for f in factor_names]
-    if set(coded_cols) <= set(table.columns):
-        coded = table[coded_cols].to_numpy(float)
-    elif case is not None and set(factor_names) <= set(table.columns):
-        coded = np.column_stack([(table[f.name] - f.center) / f.half_range for f in case.factors])
-    else:
-        letters = [chr(ord("a") + i) for i in range(len(factor_names))]
-        if not set(letters) <= set(table.columns):
-            raise InputError(f"surface table: columns = {list(table.columns)}; allowed: coded a, b, c or "
-                             "<factor>_coded")
-        coded = table[letters].to_numpy(float)
-    ycol = "angle_mean" if "angle_mean" in table.columns else "angle_deg"
-    if ycol not in table.columns:
-        raise InputError(f"surface table: columns = {list(table.columns)}; allowed: must include angle_mean "
-                         "or angle_deg")
-    return _QuadraticSurface(coded, table[ycol].to_numpy(float))
+    return Surrogate(fit_file(path, case))
 
 
-def load_surface(case, model_path: str | Path | None = None):
-    """The angle surrogate: ``model.json`` via ``surface.SurfaceModel`` when given, else fitted from the
-    case's CCD results (``[data] ccd_results``)."""
+def load_surface(case, model_path: str | Path | None = None) -> Surrogate:
+    """The angle surrogate: ``model.json`` (``surface.SurfaceModel.from_json``) when given, else fitted from
+    the case's CCD results (``[data] ccd_results``)."""
+    from .surface import SurfaceModel
+
     if model_path is not None:
-        try:
-            from .surface import SurfaceModel  # statistics stage
-        except ImportError:  # pragma: no cover - surface.py is part of the package
-            raise InputError(f"{model_path}: surface.py is not available to read model.json") from None
-        return _ModelSurface(SurfaceModel.from_json(Path(model_path)))
+        if not Path(model_path).is_file():
+            raise InputError(f"{model_path}: file not found")
+        return Surrogate(SurfaceModel.from_json(Path(model_path)))
     if "ccd_results" not in case.data:
         raise InputError(f"{case.path}: data.ccd_results = missing; allowed: a CCD results table, or pass --model")
-    return fit_surface_from_table(_read_csv(case.data["ccd_results"]), case.factor_names, case)
+    return fit_surface_from_table(case.data["ccd_results"], case)
 
 
 # ============================================================================================= gap budget

@@ -27,9 +27,14 @@ def paper(paper_case_dir):
 def test_surface_refit_reproduces_equation3(paper, paper_case_dir):
     case, _, _, surf = paper
     eq = pd.read_csv(paper_case_dir / "equation3_coded_model.csv").set_index("term")["coefficient"]
-    # order of _QuadraticSurface: 1, a, b, c, ab, ac, bc, a2, b2, c2
-    order = ["intercept", "a", "b", "c", "ab", "ac", "bc", "a2", "b2", "c2"]
-    np.testing.assert_allclose(surf.fit.params, eq[order].to_numpy(), atol=0.006)
+    coef = surf.model.coef
+    terms = ["intercept", *surf.model.terms]
+    want = {"A": "a", "B": "b", "C": "c", "AB": "ab", "AC": "ac", "BC": "bc", "A^2": "a2", "B^2": "b2", "C^2": "c2"}
+    got = {want.get(t, want.get(t.upper(), t)): v for t, v in zip(terms, coef)}
+    for term, v in eq.items():
+        assert got[term] == pytest.approx(v, abs=0.006), term
+    # the SE of the surface mean at the centre: sqrt(sigma2 / 6-ish) < 0.5°
+    assert 0 < surf.predict(np.zeros((1, 3)))[1][0] < 0.5
 
 
 def test_paper_gap_is_constant_surrogate_offset(paper):
