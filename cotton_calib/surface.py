@@ -591,3 +591,27 @@ def _term_names(model: SurfaceModel, term: str) -> str:
 
 def _nan(v) -> bool:
     return v is None or (isinstance(v, float) and math.isnan(v))
+
+
+def fit_file(path: str | Path, case=None, response: str | None = None, reduce: bool = False) -> SurfaceModel:
+    """Load ``path`` (see :func:`load_fit_data`) and fit; ``case`` may be a Case, a path, or None (then a
+    ``case.toml`` beside ``path`` is used if there is one, else factors come from the table)."""
+    from .case import load_case
+
+    path = Path(path)
+    if case is None and (path.parent / "case.toml").is_file():
+        case = path.parent / "case.toml"
+    if case is not None and not hasattr(case, "factors"):
+        case = load_case(case)
+    data, factors, response = load_fit_data(path, case, response)
+    return fit_surface(data, factors, response, reduce=reduce, source=str(path))
+
+
+def write_fit(model: SurfaceModel, out_dir: str | Path) -> tuple[Path, Path]:
+    """Write ``anova.csv`` (ANOVA rows, then fit statistics rows) and ``model.json`` into ``out_dir``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    anova_path, model_path = out_dir / "anova.csv", out_dir / "model.json"
+    model.anova.to_csv(anova_path, index=False)
+    model.to_json(model_path)
+    return anova_path, model_path
