@@ -44,6 +44,75 @@ def case_option(**kw):
 
 
 # ==== statistics: design / fit / optimize (issue: foundation and statistics) ====
+@main.command("design")
+@click.argument("case_path", metavar="CASE", type=click.Path(path_type=Path))
+@click.option("--out", type=click.Path(path_type=Path), default=Path("design.csv"), show_default=True)
+@click.option("--alpha", default=None, help="rotatable | face | orthogonal | NUMBER (default: case design.alpha)")
+@click.option("--center-points", type=int, default=None, help="default: case design.center_points")
+@click.option("--randomize/--standard-order", default=None, help="run order (default: case design.randomize)")
+@click.option("--seed", type=int, default=None, help="seed of the run-order permutation")
+@friendly
+def design_cmd(case_path, out, alpha, center_points, randomize, seed):
+    """Build the central composite design of CASE; writes design.csv (standard order unless randomized)."""
+    from .case import load_case
+    from .design import design_for_case
+
+    df = design_for_case(load_case(case_path), alpha=alpha, center_points=center_points, randomize=randomize,
+                         seed=seed)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    df.to_csv(out, index=False)
+    click.echo(df.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
+    click.echo(f"wrote {out} ({len(df)} runs)")
+
+
+@main.command("fit")
+@click.argument("results", type=click.Path(path_type=Path))
+@click.option("--case", "case_path", type=click.Path(path_type=Path), default=None,
+              help="case folder or case.toml (default: case.toml beside RESULTS, if any)")
+@click.option("--reduce", is_flag=True, help="drop terms with p > 0.05 (hierarchy kept) and refit")
+@click.option("--response", default=None, help="response column (default: angle_deg, else angle_mean)")
+@click.option("--out-dir", type=click.Path(path_type=Path), default=Path("."), show_default=True)
+@friendly
+def fit_cmd(results, case_path, reduce, response, out_dir):
+    """Fit the quadratic response surface to RESULTS; prints the ANOVA, writes anova.csv and model.json."""
+    from .surface import fit_file, print_report, write_fit
+
+    model = fit_file(results, case_path, response, reduce)
+    print_report(model)
+    for p in write_fit(model, out_dir):
+        click.echo(f"wrote {p}")
+
+
+@main.command("optimize")
+@click.argument("model_path", metavar="MODEL", type=click.Path(path_type=Path))
+@click.option("--target", "target_list", type=float, multiple=True, help="target angle, deg (repeatable)")
+@click.option("--target-sd", "sd_list", type=float, multiple=True, help="its sd, deg (one per --target)")
+@click.option("--targets", "targets_csv", type=click.Path(path_type=Path), default=None,
+              help="physical.csv (condition, angle_mean, angle_sd, n)")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("solutions.csv"), show_default=True)
+@friendly
+def optimize_cmd(model_path, target_list, sd_list, targets_csv, out):
+    """Solve MODEL for target angles inside the coded bounds [-1, 1]; writes solutions.csv."""
+    from .case import Target, load_targets
+    from .errors import InputError
+    from .optimize import print_solutions, solutions_table, solve_targets
+    from .surface import SurfaceModel
+
+    if bool(target_list) == bool(targets_csv):
+        raise InputError("give either --target ANGLE (repeatable) or --targets physical.csv")
+    if sd_list and len(sd_list) != len(target_list):
+        raise InputError(f"--target-sd given {len(sd_list)} times for {len(target_list)} --target; allowed: one each")
+    if targets_csv:
+        targets = load_targets(targets_csv)
+    else:
+        sds = sd_list or (0.0,) * len(target_list)
+        targets = [Target(f"target {i + 1}", t, s, 1) for i, (t, s) in enumerate(zip(target_list, sds))]
+    sols = solve_targets(SurfaceModel.from_json(model_path), targets)
+    print_solutions(sols)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    solutions_table(sols).to_csv(out, index=False)
+    click.echo(f"wrote {out}")
+
 
 # ==== simulation: run (issue: simulation) ====
 @main.command("run")

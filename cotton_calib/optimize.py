@@ -23,6 +23,7 @@ Units: coded inside; :class:`Solution` converts to actual values; angles in degr
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -293,7 +294,7 @@ def print_solutions(solutions: Sequence[Solution], console=None) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    console = console or Console()
+    console = console or Console(width=None if sys.stdout.isatty() else 120)
     console.print(f"Chosen point rule: {RULE}.")
     console.print("One target angle has a whole surface of solutions; the ranges below are over that surface "
                   "inside the bounds, and over target ± sd.")

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -545,7 +546,7 @@ def print_report(model: SurfaceModel, console=None) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    console = console or Console()
+    console = console or Console(width=None if sys.stdout.isatty() else 120)
     t = Table(title=f"ANOVA for the quadratic model of {model.response} (Type III partial sums of squares)")
     for col in ("Source", "Sum of squares", "df", "Mean square", "F value", "p-value", ""):
         t.add_column(col, justify="left" if col == "Source" else "right")
@@ -553,7 +554,7 @@ def print_report(model: SurfaceModel, console=None) -> None:
              "cor_total": "Cor total"}
     for row in model.anova.to_dict("records"):
         src = row["source"]
-        label = names.get(src) or f"{term_label(src)} ({_term_names(model, src)})"
+        label = names.get(src) or f"{term_label(src)}-{_term_names(model, src)}"
         p = row["p_value"]
         flag = ""
         if p is not None and not (isinstance(p, float) and math.isnan(p)) and src not in ("lack_of_fit",):
@@ -561,7 +562,7 @@ def print_report(model: SurfaceModel, console=None) -> None:
         elif src == "lack_of_fit":
             flag = "not significant" if p > SIGNIFICANCE else "significant"
         t.add_row(label, f"{row['sum_of_squares']:.2f}", f"{int(row['df'])}",
-                  "" if _nan(row["mean_square"]) else f"{row['mean_square']:.3g}",
+                  "" if _nan(row["mean_square"]) else f"{row['mean_square']:.4g}",
                   "" if _nan(row["f_value"]) else f"{row['f_value']:.2f}", _fmt_p(p), flag)
     console.print(t)
     s = model.stats
