@@ -159,6 +159,70 @@ def run_cmd(design, case_path, out_dir, replicates, workers, executor_kind, sche
 # ==== measurement: measure / measure-photo (issue: measurement) ====
 
 # ==== chain: calibrate / report (issue: calibrate) ====
+@main.command("calibrate")
+@click.argument("case_path", metavar="CASE", type=click.Path(path_type=Path))
+@click.option("--out", "out_dir", type=click.Path(path_type=Path), default=None,
+              help="calibration folder (default: out/<case name>)")
+@click.option("--replicates", type=click.IntRange(1, 100), default=None,
+              help="simulations per design run (default: case design.replicates)")
+@click.option("--verify-replicates", type=click.IntRange(2, 100), default=None,
+              help="simulations per verification point (default: max(3, replicates))")
+@click.option("--max-iterations", type=click.IntRange(1, 20), default=3, show_default=True,
+              help="verification rounds at most (the verify → refit → re-optimise budget)")
+@click.option("--workers", type=click.IntRange(1, 4096), default=None, help="parallel runs (default: CPU cores)")
+@click.option("--executor", "executor_kind", type=click.Choice(["local", "dask"]), default="local", show_default=True)
+@click.option("--scheduler", default=None, help="Dask scheduler address (tcp://host:8786); none = LocalCluster")
+@click.option("--force", is_flag=True, help="re-run simulations that already have valid results")
+@click.option("--no-progress", is_flag=True, help="no progress bars")
+@friendly
+def calibrate_cmd(case_path, out_dir, replicates, verify_replicates, max_iterations, workers, executor_kind,
+                  scheduler, force, no_progress):
+    """The whole chain on CASE: design → run → measure → fit → optimise → verify (closing the loop) → report.
+
+    Resumable: re-running the same command skips every simulation that is already done and valid.
+    """
+    from rich.console import Console
+
+    from .calibrate import calibrate
+    from .case import load_case
+    from .executors import make_executor
+
+    case = load_case(case_path)
+    out_dir = out_dir or Path("out") / case.name
+    console = Console(stderr=False)
+    with make_executor(executor_kind, workers, scheduler) as ex:
+        res = calibrate(case, out_dir, replicates=replicates, verify_replicates=verify_replicates,
+                        max_iterations=max_iterations, executor=ex, force=force, progress=not no_progress,
+                        console=console)
+    from .surface import print_report
+
+    print_report(res.model, console)
+    console.rule("[bold green]verification")
+    for line in json_summary(out_dir):
+        console.print(line)
+    for w in res.warnings:
+        console.print(f"[yellow]warning:[/] {w}")
+    click.echo(f"report: {res.report}")
+
+
+def json_summary(folder: Path) -> list[str]:
+    import json
+
+    meta = Path(folder) / "calibration.json"
+    return json.loads(meta.read_text()).get("summary", []) if meta.is_file() else []
+
+
+@main.command("report")
+@click.argument("folder", type=click.Path(path_type=Path))
+@click.option("--out", "out_path", type=click.Path(path_type=Path), default=None,
+              help="HTML file (default: FOLDER/report.html)")
+@friendly
+def report_cmd(folder, out_path):
+    """Write the self-contained HTML report (and PNG figures) of a calibration FOLDER."""
+    from .report import build_report
+
+    click.echo(f"report: {build_report(folder, out_path)}")
+
 
 # ==== diagnosis: diagnose / synth (issue: diagnose) ====
 @main.command("diagnose")

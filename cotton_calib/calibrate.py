@@ -1,0 +1,247 @@
+"""The whole chain in one call: design → run → measure → fit → optimize → verify (closing the loop) → report.
+
+Every stage reads and writes plain files in the calibration folder, and every simulation stage is resumable
+through the runner, so re-running the same command skips what is done and valid.
+
+Closing the loop (what the paper did not do). The paper fitted its surface on noisy single values and never
+checked it: its verification simulations came out 8.7–9.7 % above the targets (Table 5). Here, after each
+verification round, a target whose verification mean misses it by more than the verification standard
+error (and by more than ``tolerance_deg``) gets a new point:
+
+1. the verification runs of every round are added to the fitted data and the surface is refitted
+   (replicate-level rows, so pure error keeps coming from replicates);
+2. a local bias is taken: the mean residual of that target's verification runs under the refitted surface
+   (the surface is smooth, the simulator is not: this is what refitting alone cannot absorb);
+3. the refitted surface is solved for ``target − bias`` by the same rule as the first point.
+
+It stops when every target is inside its noise, or after ``max_iterations`` rounds (the budget), and every
+round is written to ``iterations.csv``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from . import CASES, __version__
+from .case import Case
+from .design import design_for_case
+from .errors import InputError, OptimizeError
+from .executors import Executor
+from .optimize import Solution, solutions_table, solve_target
+from .runner import SimSpec, campaign_seed, run_design, run_specs
+from .surface import SurfaceModel, anova_table, fit_surface, load_fit_data
+
+SCHEMA_VERSION = 1
+#: the paper's verification errors (Table 5), by moisture content, printed beside ours
+PAPER_TABLE5 = CASES / "liang2022" / "table5_verification.csv"
+
+
+def write_csv_atomic(df: pd.DataFrame, path: Path) -> Path:
+    """Write a CSV through a temporary file and ``os.replace`` (never a half-written table)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    df.to_csv(tmp, index=False)
+    os.replace(tmp, path)
+    return path
+
+
+def write_json_atomic(obj: dict, path: Path) -> Path:
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(obj, indent=2, default=_json_default))
+    os.replace(tmp, path)
+    return path
+
+
+def _json_default(o):
+    if isinstance(o, (np.integer,)):
+        return int(o)
+    if isinstance(o, (np.floating,)):
+        return None if not math.isfinite(o) else float(o)
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, Path):
+        return str(o)
+    raise TypeError(type(o))
+
+
+@dataclass
+class CalibrationResult:
+    folder: Path
+    model: SurfaceModel
+    solutions: list[Solution]
+    verify: pd.DataFrame
+    iterations: pd.DataFrame
+    warnings: list[str] = field(default_factory=list)
+    report: Path | None = None
+
+
+def _stage(console, text: str) -> None:
+    if console is not None:
+        console.rule(f"[bold green]{text}")
+
+
+def paper_errors() -> pd.DataFrame:
+    """The paper's Table 5 verification errors (moisture_percent, error_percent)."""
+    if not PAPER_TABLE5.is_file():
+        return pd.DataFrame(columns=["moisture_percent", "error_percent"])
+    return pd.read_csv(PAPER_TABLE5)[["moisture_percent", "error_percent"]]
+
+
+def _verification_specs(case: Case, solution: Solution, target_index: int, iteration: int, replicates: int,
+                        ) -> list[SimSpec]:
+    factors = {n: float(v) for n, v in zip(solution.factor_names, solution.actual)}
+    coded = {n: float(v) for n, v in zip(solution.factor_names, solution.coded)}
+    run_id = f"V{iteration}T{target_index + 1}"
+    specs = []
+    for r in range(1, replicates + 1):
+        # verification seeds live in their own window (index offset 10 000 + …), distinct from the design's
+        idx = 10_000 + 100 * iteration + 10 * target_index + r
+        specs.append(SimSpec(sim_id=f"{run_id}-{r}", run_id=run_id, replicate=r, factors=factors, coded=coded,
+                             seed=campaign_seed(case.design.seed, idx)))
+    return specs
+
+
+def _ok(df: pd.DataFrame) -> pd.DataFrame:
+    out = df[df["status"] == "ok"] if "status" in df else df
+    return out[np.isfinite(pd.to_numeric(out.get("angle_deg"), errors="coerce"))]
+
+
+def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None, verify_replicates: int | None = None,
+              max_iterations: int = 3, tolerance_deg: float = 0.0, executor: Executor | None = None,
+              force: bool = False, progress: bool = True, report: bool = True, console=None) -> CalibrationResult:
+    """Run the whole calibration of ``case`` into ``out_dir`` and return what it found.
+
+    ``replicates`` per design point (default ``case.design.replicates``); ``verify_replicates`` per
+    verification point (default max(3, replicates)); ``max_iterations`` verification rounds at most.
+    """
+    if not case.targets:
+        raise InputError(f"{case.path}: targets: no physical targets; give targets = \"physical.csv\"")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    reps = int(replicates or case.design.replicates)
+    vreps = int(verify_replicates or max(3, reps))
+    warnings: list[str] = []
+
+    _stage(console, "1/5 design")
+    design = design_for_case(case)
+    write_csv_atomic(design, out / "design.csv")
+
+    _stage(console, f"2/5 simulate {len(design)} design runs × {reps} replicates")
+    results = run_design(case, design, out, replicates=reps, executor=executor, force=force, progress=progress)
+    failed = int((results["status"] != "ok").sum())
+    if failed:
+        warnings.append(f"{failed} of {len(results)} design simulations failed (see results.csv reasons); "
+                        "the surface is fitted on the rest")
+
+    _stage(console, "3/5 fit the response surface")
+    data, factors, response = load_fit_data(out / "results.csv", case=case)
+    model = fit_surface(data, factors, response, source=str(out / "results.csv"))
+    model.to_json(out / "model.json")
+    write_csv_atomic(anova_table(model), out / "anova.csv")
+
+    _stage(console, "4/5 optimise for every physical target")
+    targets = list(case.targets)
+    solutions: dict[int, Solution] = {}
+    for i, t in enumerate(targets):
+        try:
+            solutions[i] = solve_target(model, t.angle_mean, t.angle_sd, condition=t.condition)
+        except OptimizeError as exc:
+            warnings.append(str(exc))
+    if not solutions:
+        raise OptimizeError(f"no physical target of {case.path} is reachable by the fitted surface: "
+                            + "; ".join(warnings[-len(targets):]))
+    write_csv_atomic(solutions_table(list(solutions.values())), out / "solutions.csv")
+
+    _stage(console, "5/5 verify and close the loop")
+    vdir = out / "verify"
+    rows_all: list[pd.DataFrame] = []  # every verification replicate, all rounds
+    iter_rows: list[dict] = []
+    bias: dict[int, float] = {i: 0.0 for i in solutions}
+    pending = set(solutions)
+    final: dict[int, dict] = {}
+    current_model = model
+    for it in range(1, max_iterations + 1):
+        specs = []
+        for i in sorted(pending):
+            specs += _verification_specs(case, solutions[i], i, it, vreps)
+        res = run_specs(case, specs, vdir / f"round{it}", executor=executor, force=force, progress=progress)
+        res = res.assign(target_index=res["run_id"].str.extract(r"T(\d+)$")[0].astype(int) - 1, iteration=it)
+        rows_all.append(res)
+        for i in sorted(pending):
+            t = targets[i]
+            s = solutions[i]
+            r = _ok(res[res["target_index"] == i])
+            n = len(r)
+            mean = float(r["angle_deg"].mean()) if n else math.nan
+            sd = float(r["angle_deg"].std(ddof=1)) if n > 1 else math.nan
+            se = sd / math.sqrt(n) if n > 1 else math.nan
+            miss = mean - t.angle_mean
+            inside = bool(n > 1 and abs(miss) <= max(se, tolerance_deg))
+            row = {"iteration": it, "condition": t.condition, "target_deg": t.angle_mean,
+                   "target_sd_deg": t.angle_sd,
+                   **{n_: float(v) for n_, v in zip(s.factor_names, s.actual)},
+                   "solved_for_deg": t.angle_mean - bias[i], "predicted_deg": s.predicted,
+                   "pi95_low_deg": s.pi_low, "pi95_high_deg": s.pi_high,
+                   "verify_mean_deg": mean, "verify_sd_deg": sd, "verify_n": n, "verify_se_deg": se,
+                   "miss_deg": miss, "error_percent": 100 * abs(miss) / t.angle_mean, "within_noise": inside,
+                   "moisture": t.moisture}
+            iter_rows.append(row)
+            final[i] = row
+            if inside:
+                pending.discard(i)
+        write_csv_atomic(pd.DataFrame(iter_rows), out / "iterations.csv")
+        if not pending or it == max_iterations:
+            break
+        # refit on design + every verification replicate so far, then correct locally per target
+        allv = _ok(pd.concat(rows_all, ignore_index=True))
+        extra = allv[[*case.factor_names, "angle_deg"]].rename(columns={"angle_deg": response})
+        current_model = model.refit(extra)
+        for i in sorted(pending):
+            mine = allv[allv["target_index"] == i]
+            resid = mine["angle_deg"].to_numpy(float) - current_model.predict(mine[case.factor_names], coded=False)
+            bias[i] = float(np.mean(resid)) if len(resid) else 0.0
+            t = targets[i]
+            try:
+                solutions[i] = solve_target(current_model, t.angle_mean - bias[i], t.angle_sd, condition=t.condition)
+            except OptimizeError as exc:
+                warnings.append(f"round {it + 1}, {t.condition}: {exc}; kept the previous point")
+                pending.discard(i)
+
+    if current_model is not model:
+        current_model.to_json(out / "model_refit.json")
+    write_csv_atomic(solutions_table([solutions[i] for i in sorted(solutions)]), out / "solutions_final.csv")
+    verify = pd.DataFrame([final[i] for i in sorted(final)])
+    pe = paper_errors()
+    if len(pe) and "moisture" in verify:
+        verify = verify.merge(pe.rename(columns={"moisture_percent": "moisture",
+                                                 "error_percent": "paper_error_percent"}),
+                              on="moisture", how="left")
+    write_csv_atomic(verify, out / "verify.csv")
+
+    summary = []
+    for r in verify.itertuples():
+        paper = getattr(r, "paper_error_percent", math.nan)
+        ptxt = f" (paper: {paper:.2f} %)" if isinstance(paper, float) and math.isfinite(paper) else ""
+        summary.append(f"{r.condition}: target {r.target_deg:.2f}°, verification {r.verify_mean_deg:.2f} ± "
+                       f"{r.verify_sd_deg:.2f}° (n={r.verify_n}), error {r.error_percent:.2f} %{ptxt}, "
+                       f"{'inside' if r.within_noise else 'outside'} the replicate standard error after "
+                       f"{int(r.iteration)} round(s)")
+    meta = {"schema_version": SCHEMA_VERSION, "tool_version": __version__, "case": str(case.path),
+            "case_name": case.name, "case_hash": case.hash, "replicates": reps, "verify_replicates": vreps,
+            "max_iterations": max_iterations, "summary": summary, "warnings": warnings}
+    write_json_atomic(meta, out / "calibration.json")
+    result = CalibrationResult(out, current_model, [solutions[i] for i in sorted(solutions)], verify,
+                               pd.DataFrame(iter_rows), warnings)
+    if report:
+        from .report import build_report
+
+        result.report = build_report(out)
+    return result
