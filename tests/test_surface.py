@@ -230,3 +230,14 @@ def test_bad_input_one_line_errors(case, paper_case_dir, tmp_path, mutate, cls, 
 
 def test_quadratic_terms_order():
     assert quadratic_terms(2) == ["a", "b", "ab", "a2", "b2"]
+
+
+def test_actual_columns_are_coded_with_the_case(case, paper_case_dir, tmp_path):
+    t3 = pd.read_csv(paper_case_dir / "table3_ccd.csv")
+    df = pd.DataFrame({f.name: f.center + t3[letter] * f.half_range for letter, f in zip("abc", case.factors)})
+    df["angle_deg"] = t3["angle_mean"]
+    df.to_csv(tmp_path / "actual.csv", index=False)
+    data, factors, response = load_fit_data(tmp_path / "actual.csv", case)
+    assert np.allclose(data[["a", "b", "c"]].to_numpy(), t3[["a", "b", "c"]].to_numpy())
+    m = fit_surface(data, factors, response)
+    assert m.coded_coefficients()["c"] == pytest.approx(2.1745, abs=1e-3)
