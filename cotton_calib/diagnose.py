@@ -433,24 +433,29 @@ def profile_features(profile: pd.DataFrame, zones: Sequence[tuple[float, float]]
                      (1 / 3, 2 / 3), (0.0, 1 / 3))) -> dict[str, float]:
     """Zone angles of a heap boundary profile (``side, r_m, h_m``): apex / flank / toe.
 
-    The heap height H is the largest h; each zone is the band of heights ``[lo·H, hi·H]`` and its angle the
-    arctangent of the least-squares slope −dh/dr of the points of both sides in that band (r taken as
-    distance from the axis). Missing zones give NaN.
+    The heap height H is the largest h; each zone is the band of heights ``[lo·H, hi·H]``; per side (and
+    per view/azimuth when the table has them) the zone angle is the arctangent of the robust (Theil–Sen)
+    slope −dh/dr of that side's points in the band (r = distance from the axis); the zone angle is the
+    mean over sides and views. Zones with too few points give NaN.
     """
     for col in ("r_m", "h_m"):
         if col not in profile.columns:
             raise InputError(f"profile: columns = {list(profile.columns)}; allowed: must include '{col}'")
-    r = np.abs(profile["r_m"].to_numpy(float))
-    h = profile["h_m"].to_numpy(float)
-    H = np.nanmax(h) if h.size else np.nan
+    keys = [c for c in ("view", "azimuth_deg", "side") if c in profile.columns]
+    groups = [g for _, g in profile.groupby(keys)] if keys else [profile]
+    H = float(np.nanmax(profile["h_m"].to_numpy(float))) if len(profile) else np.nan
     out = {}
     for (lo, hi), name in zip(zones, ZONES.values()):
-        sel = (h >= lo * H) & (h <= hi * H) & np.isfinite(r) & np.isfinite(h)
-        if sel.sum() < 3 or np.ptp(r[sel]) <= 0:
-            out[name] = np.nan
-            continue
-        slope = np.polyfit(r[sel], h[sel], 1)[0]
-        out[name] = float(np.degrees(np.arctan(-slope)))
+        angles = []
+        for g in groups:
+            r = np.abs(g["r_m"].to_numpy(float))
+            h = g["h_m"].to_numpy(float)
+            sel = (h >= lo * H) & (h <= hi * H) & np.isfinite(r) & np.isfinite(h)
+            if sel.sum() < 3 or np.ptp(r[sel]) <= 0:
+                continue
+            slope = stats.theilslopes(h[sel], r[sel])[0]
+            angles.append(float(np.degrees(np.arctan(-slope))))
+        out[name] = float(np.mean(angles)) if angles else np.nan
     return out
 
 
@@ -748,30 +753,47 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
     """
     physical_path = Path(physical_path) if physical_path else _case_targets_path(case)
     physical = read_physical(physical_path)
-    if verification_path is None:
-        if "verification" not in case.data:
-            raise InputError(f"{case.path}: data.verification = missing; allowed: a verification table, "
-                             "or pass --verification")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if verification_path is None and "verification" in case.data:
         verification_path = case.data["verification"]
+    if verification_path is None and budget <= 0 and signatures_path is None:
+        raise InputError(f"{case.path}: data.verification = missing; allowed: a verification table "
+                         "(--verification), or --budget > 0 to calibrate and verify here")
     conds = [t.condition for t in case.targets] or list(dict.fromkeys(physical["condition"]))
     moist_map = conditions_moisture(case, physical)
-    verification = read_verification(verification_path, case.factor_names, conds,
-                                     [moist_map.get(c) for c in conds])
+    verification = None
+    if verification_path is not None:
+        verification = read_verification(verification_path, case.factor_names, conds,
+                                         [moist_map.get(c) for c in conds])
     try:
         surface = load_surface(case, model_path)
     except InputError:
         if model_path is not None:
             raise
         surface = None  # no surrogate: the budget has no calibration/surrogate split
+    attribution = None
+    if budget > 0 or signatures_path is not None:
+        attribution = attribute_case(case, physical, verification, surface, out_dir=out_dir, budget=budget,
+                                     signatures_path=signatures_path, executor=executor, seed=seed,
+                                     progress=progress)
+        if verification is None:
+            verification = attribution.pop("verification", None)
+            if verification is None:
+                raise InputError(f"diagnose: {attribution['verdict']}")
+            verification_path = out_dir / "verify.csv"
+        attribution.pop("verification", None)
     report = where_gap_lies(case, physical, verification, surface)
     report["inputs"] = {"physical": str(physical_path), "verification": str(verification_path),
                         "model": None if model_path is None else str(model_path),
-                        "surface": "model.json" if model_path else ("case ccd_results" if surface else None)}
-    if budget > 0 or signatures_path is not None:
-        report["attribution"] = attribute_case(case, physical, verification, surface, out_dir=Path(out_dir),
-                                               budget=budget, signatures_path=signatures_path,
-                                               executor=executor, seed=seed, progress=progress,
-                                               significant_gap=report["conclusion"]["facts"]["significant_gap"])
+                        "surface": "model.json" if model_path else ("case ccd_results" if surface else None),
+                        "budget": budget}
+    if attribution is not None:
+        if report["conclusion"]["facts"]["significant_gap"] is False and attribution.get("kind") not in (
+                "none_significant", "insufficient"):
+            attribution["note"] = "step 1 found no significant gap on the budget's own tests"
+        report["attribution"] = attribution
+        report["conclusion"]["text"].append(f"Attribution: {attribution['verdict']}.")
     paths = write_gap_report(report, out_dir, case)
     return {"report": report, "paths": paths}
 
@@ -1061,3 +1083,282 @@ def verdict(result: dict, boot: pd.DataFrame | None, surrogate: LocalSurrogate, 
                        f"(magnitude {st['k']:.3g} ± {st['k_se']:.2g}; held-out RMS gap {st['rms_before_se_units']:.2f}"
                        f" → {st['rms_after_se_units']:.2f} SE)")
     return out
+
+
+# ============================================================ step 2-3: simulations (signatures, shrinkage)
+def gaps_table(physical: pd.DataFrame, sims: pd.DataFrame) -> pd.DataFrame:
+    """``condition, observable, gap, se``: physical − simulation means, SE of the difference."""
+    m = physical.merge(sims, on=["condition", "observable"], suffixes=("_p", "_s"))
+    se = np.sqrt(m["sd_p"] ** 2 / m["n_p"] + m["sd_s"] ** 2 / m["n_s"])
+    return pd.DataFrame({"condition": m["condition"], "observable": m["observable"],
+                         "gap": m["mean_p"] - m["mean_s"], "se": se})
+
+
+def _coded(case, factors: dict) -> dict:
+    return {f"{f.name}_coded": (float(factors[f.name]) - f.center) / f.half_range for f in case.factors}
+
+
+def _actual(case, coded: np.ndarray) -> dict:
+    return {f.name: float(np.clip(f.center + c * f.half_range, *f.bounds)) for f, c in zip(case.factors, coded)}
+
+
+class SimulationBudget:
+    """Counts simulations against ``--budget``; every spend goes through :meth:`run` (runner.run_specs,
+    so finished runs are re-used on a re-run: resumable), measured through the photo path."""
+
+    def __init__(self, case, out_dir: Path, budget: int, executor=None, seed: int = 1, progress=None,
+                 camera: dict | None = None, azimuths: tuple[float, ...] = (0.0, 90.0)):
+        self.case, self.out_dir, self.budget = case, Path(out_dir), int(budget)
+        self.used = 0
+        self.executor, self.seed, self.progress = executor, seed, progress
+        self.camera, self.azimuths = camera, azimuths
+        self._index = 0
+        self.rows: list[dict] = []
+
+    @property
+    def left(self) -> int:
+        return self.budget - self.used
+
+    def run(self, jobs: list[dict], stage: str) -> pd.DataFrame:
+        """``jobs``: dicts with ``name, factors (actual), overrides, effect, magnitude, condition``.
+        Runs as many as the budget allows; returns one row per ok simulation with the photo observables."""
+        from .runner import SimSpec, campaign_seed, run_specs
+        from .synth import measure_run_photo
+
+        jobs = jobs[: max(self.left, 0)]
+        if not jobs:
+            return pd.DataFrame()
+        specs = []
+        for j in jobs:
+            k = self._index
+            self._index += 1
+            specs.append(SimSpec(sim_id=j["name"], run_id=j["name"].rsplit("-", 1)[0], factors=j["factors"],
+                                 coded={n[: -len("_coded")]: v for n, v in _coded(self.case, j["factors"]).items()},
+                                 seed=campaign_seed(self.seed, k), retry_seed=campaign_seed(self.seed, k, 1),
+                                 overrides=j.get("overrides", {})))
+        if self.progress:
+            self.progress(f"diagnose: {stage}: {len(specs)} simulations ({self.used + len(specs)}/{self.budget})")
+        res = run_specs(self.case, specs, self.out_dir, executor=self.executor, progress=False,
+                        results_name=f"results_{stage}.csv")
+        self.used += len(specs)
+        rows = []
+        for j, (_, r) in zip(jobs, res.set_index("sim_id").loc[[s.sim_id for s in specs]].reset_index().iterrows()):
+            if r["status"] != "ok":
+                continue
+            try:
+                obs = measure_run_photo(self.out_dir / "runs" / r["sim_id"], self.camera, self.azimuths)
+            except Exception as exc:  # unmeasurable heap: a recorded miss, not a crash
+                if self.progress:
+                    self.progress(f"diagnose: {r['sim_id']}: photo not measurable ({exc})".splitlines()[0])
+                continue
+            row = {"sim_id": r["sim_id"], "stage": stage, "effect": j.get("effect", "base"),
+                   "magnitude": float(j.get("magnitude", 0.0)), "condition": j.get("condition", ""),
+                   **j["factors"], **_coded(self.case, j["factors"]), **obs}
+            rows.append(row)
+        self.rows.extend(rows)
+        return pd.DataFrame(rows)
+
+
+def _plan_signatures(case, x0: np.ndarray, effects, step: float, reps_base: int, tag: str) -> list[dict]:
+    """Phase-1 jobs: base replicates, one + step per factor, each effect at its largest magnitude."""
+    from .effects import section_overrides
+
+    jobs = [{"name": f"{tag}base-{i + 1}", "factors": _actual(case, x0)} for i in range(reps_base)]
+    for i, f in enumerate(case.factors):
+        x = x0.copy()
+        x[i] += step
+        jobs.append({"name": f"{tag}step-{f.name}-1", "factors": _actual(case, x)})
+    for e in effects:
+        m = max(e.magnitudes, key=abs)
+        jobs.append({"name": f"{tag}{e.name}-m{len(e.magnitudes) - 1}-1", "factors": _actual(case, x0),
+                     "effect": e.name, "magnitude": e.value(m),
+                     "overrides": section_overrides(case, e.apply(case, m))})
+    return jobs
+
+
+def _more_replicates(case, x0, effects, names: list[str], count: int, tag: str, done: dict) -> list[dict]:
+    """Phase-2 jobs: extra replicates (alternating magnitudes) of the discriminating effects ``names``."""
+    from .effects import section_overrides
+
+    jobs = []
+    by = {e.name: e for e in effects}
+    i = 0
+    while len(jobs) < count and names:
+        name = names[i % len(names)]
+        e = by[name]
+        done[name] = done.get(name, 1) + 1
+        mi = (done[name] - 1) % len(e.magnitudes)
+        m = e.magnitudes[mi]
+        jobs.append({"name": f"{tag}{name}-m{mi}-{done[name]}", "factors": _actual(case, x0), "effect": name,
+                     "magnitude": e.value(m), "overrides": section_overrides(case, e.apply(case, m))})
+        i += 1
+    return jobs
+
+
+def scales_for(effects, conditions: Sequence[str], moisture: dict[str, float]) -> dict:
+    """``{effect: {condition: factor}}``: how each effect's magnitude scales at each condition."""
+    return {e.name: {c: e.value(1.0, moisture.get(c)) for c in conditions} for e in effects}
+
+
+def recalibrated_point(sur: LocalSurrogate, x: np.ndarray, delta_target: float, factor_cols,
+                       target: str = TARGET_OBSERVABLE) -> np.ndarray:
+    """Minimum-norm coded step that moves the target observable by ``delta_target`` (local linear)."""
+    jt = sur.J.loc[target, list(factor_cols)].to_numpy(float)
+    return x + jt * delta_target / float(jt @ jt)
+
+
+def attribute_case(case, physical: pd.DataFrame, verification: Verification | None, surface, out_dir: Path,
+                   budget: int = 0, signatures_path=None, executor=None, seed: int = 1, progress=None,
+                   significant_gap: bool | None = None, effects=None, step: float = 0.8, reps_base: int = 2,
+                   reps_verify: int = 2, n_boot: int = 200) -> dict:
+    """Steps 2–3 with simulations: signatures → attribution → verdict → (budget left) shrinkage runs.
+
+    Without verification simulations (e.g. synthetic data on the tiny case) the base model is calibrated
+    here with the local linear surrogate (minimum-norm step from the signature centre to each physical
+    angle) and verified with ``reps_verify`` runs per condition.
+    """
+    from .effects import CATALOGUE
+
+    effects = list(effects or CATALOGUE.values())
+    factor_cols = [f"{f.name}_coded" for f in case.factors]
+    sim = SimulationBudget(case, out_dir / "signature_runs", budget, executor, seed, progress)
+    moist = conditions_moisture(case, physical)
+    conds = list(dict.fromkeys(physical["condition"]))
+    if verification is not None and len(verification.points):
+        x0 = np.array([((verification.points[f.name] - f.center) / f.half_range).mean() for f in case.factors])
+    else:
+        x0 = np.zeros(len(case.factors))
+    if signatures_path is not None:
+        runs = _read_csv(Path(signatures_path))
+    else:
+        runs = sim.run(_plan_signatures(case, x0, effects, step, reps_base, "S"), "signatures")
+    if runs.empty or (runs["effect"] == "base").sum() < 2:
+        return {"verdict": "not enough signature simulations (raise --budget)", "kind": "insufficient",
+                "simulations": sim.used}
+    observables = [o for o in OBSERVABLES if o in runs.columns and runs[o].notna().sum() > len(factor_cols) + 1]
+
+    # the base model's simulations at each condition's calibrated point
+    if verification is None or verification.sims.empty:
+        sur0 = local_linear_surrogate(runs, factor_cols, observables)
+        ang = physical[physical["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
+        jobs, points = [], {}
+        for ci, c in enumerate(conds):
+            x = recalibrated_point(sur0, x0, float(ang.get(c, sur0.base[TARGET_OBSERVABLE]) -
+                                                   sur0.base[TARGET_OBSERVABLE]), factor_cols)
+            x = np.clip(x, -1.682, 1.682)
+            points[c] = x
+            jobs += [{"name": f"V{ci + 1:02d}-{r + 1}", "factors": _actual(case, x), "condition": c}
+                     for r in range(reps_verify)]
+        vrows = sim.run(jobs, "verification")
+        if vrows.empty:
+            return {"verdict": "no verification simulation succeeded (raise --budget)", "kind": "insufficient",
+                    "simulations": sim.used}
+        vsims = summarize_replicates(vrows, ("condition",), observables)
+        vpoints = pd.DataFrame([{"condition": c, **_actual(case, x)} for c, x in points.items()])
+        verification = Verification(vpoints, vsims)
+        vrows.to_csv(out_dir / "verify.csv", index=False)
+    gaps = gaps_table(physical, verification.sims)
+    measured = sorted(set(gaps["observable"]))
+    vref = verification
+    scales = scales_for(effects, conds, moist)
+    bounds = {e.name: (min(e.value(e.bounds[0]), 0.0) if np.isfinite(e.bounds[0]) else -np.inf,
+                       e.value(e.bounds[1]) if np.isfinite(e.bounds[1]) else np.inf) for e in effects}
+    out: dict[str, Any] = {"observables": observables, "measured": measured, "gaps": gaps,
+                           "signature_centre_coded": x0.tolist(), "verification": vref}
+
+    def analyse(runs_now):
+        sur = local_linear_surrogate(runs_now, factor_cols, observables)
+        res = attribute(gaps, sur, scales, bounds)
+        return sur, res
+
+    if not [o for o in measured if o != TARGET_OBSERVABLE]:
+        sur = local_linear_surrogate(runs, factor_cols, observables)
+        R, _ = sur.recalibrated()
+        spread = (R.std(axis=1) / sur.noise.reindex(R.index).clip(lower=1e-12)).drop(TARGET_OBSERVABLE,
+                                                                                       errors="ignore")
+        x = str(spread.idxmax()) if not spread.empty else "height_m"
+        out.update(kind="not_identifiable", measure=x, verdict=(
+            "not identifiable with these observables — the angle alone cannot tell the candidates apart "
+            f"once the base is re-calibrated; also measure {x} (and the heap profile) to separate them"))
+        out["signatures"] = _signature_summary(sur, [e.name for e in effects if e.name in sur.S.columns])
+        return out
+    try:
+        sur, res = analyse(runs)
+    except InputError as exc:
+        return {**out, "verdict": f"attribution impossible: {exc}", "kind": "insufficient", "simulations": sim.used}
+    # phase 2: spend what is left (minus the shrinkage reserve) on the effects that matter for the ranking
+    reserve = len(conds) * reps_verify
+    extra = sim.left - reserve
+    if signatures_path is None and extra > 0:
+        top = res["ranking"][:3]
+        more = sim.run(_more_replicates(case, x0, effects, top, extra, "S", {}), "signatures2")
+        if not more.empty:
+            runs = pd.concat([runs, more], ignore_index=True)
+            sur, res = analyse(runs)
+    runs.to_csv(out_dir / "signature_runs.csv", index=False)
+    boot = bootstrap_attribution(gaps, runs, factor_cols, observables, n_boot=n_boot, seed=seed, scales=scales,
+                                 bounds=bounds)
+    v = verdict(res, boot, sur, measured, significant_gap=significant_gap)
+    out.update(v)
+    out["cells"] = res["cells"]
+    out["signatures"] = _signature_summary(sur, list(res["effects"]))
+    out["predicted_shrinkage"] = _shrinkage_table(res, v)
+    # step 3: re-calibrate with the top effect and re-run the verification (if the budget allows)
+    if v.get("kind") in ("identified", "not_identifiable") and sim.left >= len(conds):
+        out["shrinkage"] = _shrink_runs(case, sim, sur, res, v, verification, physical, conds, scales,
+                                        factor_cols, effects, reps_verify)
+    out["simulations"] = sim.used
+    return out
+
+
+def _signature_summary(sur: LocalSurrogate, names: list[str]) -> dict:
+    R, P = sur.recalibrated()
+    return {e: {"raw": sur.S[e].to_dict(), "raw_se": sur.S_se[e].to_dict(), "recalibrated": R[e].to_dict(),
+                "scale": sur.noise.to_dict()} for e in names}
+
+
+def _shrinkage_table(res: dict, v: dict) -> list[dict]:
+    """Held-out (leave-one-condition-out) gap before → after adding the top effect, per cell."""
+    top = v.get("effect") or (v.get("candidates") or res["ranking"])[0]
+    c = res["cells"]
+    c = c[c["effect"] == top]
+    return [{"effect": top, "condition": r.condition, "observable": r.observable, "before": r.before,
+             "after": r.after, "se": r.se} for r in c.itertuples()]
+
+
+def _shrink_runs(case, sim, sur, res, v, verification, physical, conds, scales, factor_cols, effects,
+                 reps) -> dict:
+    """Re-calibrate with the top effect at its fitted magnitude, run the verification again, compare."""
+    from .effects import section_overrides
+
+    top = v.get("effect") or v["candidates"][0]
+    e = {x.name: x for x in effects}[top]
+    k = res["effects"][top]["k"]
+    moist = conditions_moisture(case, physical)
+    jobs = []
+    pts = verification.points.set_index("condition")
+    for ci, c in enumerate(conds):
+        if c not in pts.index:
+            continue
+        x = np.array([(pts.loc[c, f.name] - f.center) / f.half_range for f in case.factors])
+        val = k * scales[top].get(c, 1.0)
+        # the effect moves the angle by S[angle]·val: step the base back so the target is still met
+        x = np.clip(recalibrated_point(sur, x, -float(sur.S.loc[TARGET_OBSERVABLE, top]) * val, factor_cols),
+                    -1.682, 1.682)
+        mag = val / e.value(1.0, moist.get(c)) if e.value(1.0, moist.get(c)) else 0.0
+        mag = float(np.clip(mag, *e.bounds))
+        ov = section_overrides(case, e.apply(case, mag, moisture=moist.get(c)))
+        jobs += [{"name": f"X{ci + 1:02d}-{r + 1}", "factors": _actual(case, x), "condition": c, "effect": top,
+                  "magnitude": val, "overrides": ov} for r in range(reps)]
+    rows = sim.run(jobs, "shrinkage")
+    if rows.empty:
+        return {"effect": top, "status": "no shrinkage simulation succeeded"}
+    after = gaps_table(physical, summarize_replicates(rows, ("condition",)))
+    before = gaps_table(physical, verification.sims)
+    m = before.merge(after, on=["condition", "observable"], suffixes=("_before", "_after"))
+    m = m[m["observable"] != TARGET_OBSERVABLE]
+    w = 1 / np.maximum(m["se_before"], 1e-12) ** 2
+    rb = float(np.sqrt(np.mean(w * m["gap_before"] ** 2))) if len(m) else float("nan")
+    ra = float(np.sqrt(np.mean(w * m["gap_after"] ** 2))) if len(m) else float("nan")
+    return {"effect": top, "magnitude": k, "cells": m, "rms_before_se_units": rb, "rms_after_se_units": ra,
+            "shrinkage": 1 - ra / rb if rb > 0 else float("nan"), "simulations": int(len(rows))}

@@ -212,12 +212,19 @@ def get_effect(name: str, include_withheld: bool = False) -> Effect:
 
 
 def section_overrides(base, changed) -> dict:
-    """The case sections that differ between ``base`` and ``changed`` (for ``runner.SimSpec.overrides``)."""
+    """``{section: {field: value}}`` of the fields that differ between ``base`` and ``changed`` — the form of
+    ``runner.SimSpec.overrides`` (tuples as lists, so they compare equal after a JSON round trip)."""
     out = {}
     for f in dataclasses.fields(base):
         if f.name in ("path", "name", "description", "factors", "targets", "data", "raw"):
             continue
         a, b = getattr(base, f.name), getattr(changed, f.name)
-        if a != b:
-            out[f.name] = b
+        if a == b:
+            continue
+        diff = {}
+        for g in dataclasses.fields(a):
+            va, vb = getattr(a, g.name), getattr(b, g.name)
+            if va != vb:
+                diff[g.name] = list(vb) if isinstance(vb, tuple) else vb
+        out[f.name] = diff
     return out

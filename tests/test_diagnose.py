@@ -293,3 +293,63 @@ def test_attribution_not_identifiable():
     gaps_all = _gaps(np.random.default_rng(7), "cohesion", k=2.0)
     v2 = d.verdict(d.attribute(gaps_all, sur, scales), None, sur, OBS)
     assert v2["kind"] == "identified" and v2["effect"] == "cohesion"
+
+
+# ------------------------------------------------------- the driver end to end on tables (no simulation)
+def test_diagnose_with_signature_table(tiny_case_dir, tmp_path):
+    """diagnose CASE --physical --verification --signatures: attribution from tables, report + plots."""
+    rng = np.random.default_rng(11)
+    runs = _runs(rng)
+    case = load_case(tiny_case_dir)
+    for f in case.factors:  # actual columns beside the coded ones, as SimulationBudget writes them
+        runs[f.name] = f.center + runs[f"{f.name}_coded"] * f.half_range
+    runs.to_csv(tmp_path / "signature_runs.csv", index=False)
+    conds = {t.condition: t.moisture for t in case.targets}
+    gaps = _gaps(rng, "cohesion", k=2.0)
+    gaps["condition"] = gaps["condition"].map(dict(zip(MOIST, conds)))
+    base = {"angle_deg": 30.0, "height_m": 0.05, "base_diameter_m": 0.2, "toe_angle_deg": 25.0,
+            "apex_angle_deg": 30.0}
+    ver, phys = [], []
+    for _, g in gaps.iterrows():
+        sd = float(NOISE[g["observable"]]) * np.sqrt(4)
+        ver.append({"condition": g["condition"], "observable": g["observable"], "mean": base[g["observable"]],
+                    "sd": sd, "n": 8, "restitution": 0.3, "friction": 0.45, "rolling_friction": 0.04})
+        phys.append({"condition": g["condition"], "observable": g["observable"],
+                     "mean": base[g["observable"]] + g["gap"], "sd": sd, "n": 8,
+                     "moisture": conds[g["condition"]]})
+    pd.DataFrame(ver).to_csv(tmp_path / "verify.csv", index=False)
+    pd.DataFrame(phys).to_csv(tmp_path / "physical.csv", index=False)
+    out = tmp_path / "diag"
+    res = CliRunner().invoke(main, ["diagnose", str(tiny_case_dir), "--physical", str(tmp_path / "physical.csv"),
+                                    "--verification", str(tmp_path / "verify.csv"),
+                                    "--signatures", str(tmp_path / "signature_runs.csv"), "--out-dir", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "attribution: cohesion explains" in res.output
+    rep = json.loads((out / "gap_report.json").read_text())
+    att = rep["attribution"]
+    assert att["kind"] == "identified" and att["effect"] == "cohesion"
+    assert att["effects"]["cohesion"]["explained_ci"][0] > 0.5
+    assert rep["plots"]["signature_plot"] == "signatures.png" and (out / "signatures.png").is_file()
+    assert (out / "profile_residuals.png").is_file()  # zone angles were given
+    assert rep["along_heap"]["zones"]
+    shrink = pd.DataFrame(att["predicted_shrinkage"])
+    assert (shrink["after"].abs().mean() < 0.5 * shrink["before"].abs().mean())
+
+
+def test_diagnose_angle_only_is_not_identifiable(tiny_case_dir, tmp_path):
+    """With only the angle measured, the honest answer names what else to measure."""
+    rng = np.random.default_rng(12)
+    case = load_case(tiny_case_dir)
+    runs = _runs(rng)
+    runs.to_csv(tmp_path / "sig.csv", index=False)
+    rows = [{"condition": t.condition, "observable": "angle_deg", "mean": 30.0, "sd": 1.0, "n": 4,
+             "restitution": 0.3, "friction": 0.45, "rolling_friction": 0.04} for t in case.targets]
+    pd.DataFrame(rows).to_csv(tmp_path / "verify.csv", index=False)
+    phys = pd.DataFrame(rows)[["condition", "observable", "mean", "sd", "n"]]
+    phys["mean"] = 33.0
+    phys.to_csv(tmp_path / "physical.csv", index=False)
+    res = d.diagnose(case, tmp_path / "physical.csv", None, tmp_path / "verify.csv", tmp_path / "o",
+                     signatures_path=tmp_path / "sig.csv")
+    att = res["report"]["attribution"]
+    assert att["kind"] == "not_identifiable"
+    assert att["measure"] in OBS and att["measure"] != "angle_deg"

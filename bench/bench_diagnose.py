@@ -1,0 +1,105 @@
+"""Blind benchmark of the diagnosis: withheld effects, a null case and an effect outside the catalogue.
+
+For each case: ``synth`` makes a "physical" dataset with the effect switched on (LIGGGHTS runs rendered as
+camera-like photos and measured through the photo path; truth kept in truth.json), then ``diagnose``
+calibrates the base model (local linear surrogate from the shared signature runs), runs its verification,
+attributes the gap, and — when an effect is named — re-calibrates with it and re-runs the verification.
+Only afterwards the bench opens truth.json and scores: hit (withheld effect named first; null → "no
+significant structural gap"; outside effect → no catalogue effect blamed) and the held-out shrinkage.
+
+Everything is resumable (runner re-uses finished runs). Costs on the tiny case ≈ 40–70 s per simulation:
+shared signatures 15 + per case (conditions × replicates) × 3.
+
+    python3 bench/bench_diagnose.py --out /tmp/bench_diag [--conditions 2] [--replicates 2] [--workers 1]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from cotton_calib import CASES
+from cotton_calib.case import load_case
+from cotton_calib.diagnose import SimulationBudget, _plan_signatures, diagnose
+from cotton_calib.effects import CATALOGUE
+from cotton_calib.executors import LocalExecutor
+from cotton_calib.synth import synthesize
+
+DEFAULT_CASES = "cohesion:60000,plate_friction:0.4,outlet_height:0.06,none:0,wall_friction:0.3"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--case", default=str(CASES / "tiny"))
+    ap.add_argument("--out", default="/tmp/bench_diagnose")
+    ap.add_argument("--cases", default=DEFAULT_CASES, help="effect:magnitude,… (none:0 = null case)")
+    ap.add_argument("--conditions", type=int, default=2, help="moisture conditions used (extremes first)")
+    ap.add_argument("--replicates", type=int, default=2)
+    ap.add_argument("--workers", type=int, default=1)
+    ap.add_argument("--seed", type=int, default=11)
+    args = ap.parse_args()
+
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    case = load_case(args.case)
+    tg = sorted(case.targets, key=lambda t: t.moisture or 0)
+    keep = [tg[0], tg[-1], *tg[1:-1]][: args.conditions]
+    case = case.with_changes(targets=tuple(keep))
+    ex = LocalExecutor(args.workers)
+    t0 = time.time()
+    log = lambda m: print(f"[{time.time() - t0:7.0f} s] {m}", flush=True)  # noqa: E731
+
+    # shared signature runs of the base model (independent of any physical data)
+    sig = SimulationBudget(case, out / "signatures", 10_000, ex, args.seed, log)
+    runs = sig.run(_plan_signatures(case, np.zeros(len(case.factors)), list(CATALOGUE.values()), 0.8, 2, "S"),
+                   "signatures")
+    runs.to_csv(out / "signature_runs.csv", index=False)
+    log(f"signatures: {len(runs)} ok runs")
+
+    results = []
+    for k, item in enumerate(args.cases.split(",")):
+        effect, mag = item.split(":")
+        name = f"{effect}_{mag}"
+        cdir = out / name
+        syn = synthesize(case, effect, float(mag), cdir / "synth", replicates=args.replicates,
+                         seed=args.seed + 100 * (k + 1), executor=ex, progress=log)
+        budget = 2 * args.conditions * args.replicates
+        res = diagnose(case, syn["physical"], None, None, cdir / "diagnosis", budget=budget,
+                       signatures_path=out / "signature_runs.csv", executor=ex, seed=args.seed + 100 * (k + 1) + 7,
+                       progress=log)
+        att = res["report"].get("attribution", {})
+        truth = json.loads(Path(syn["truth"]).read_text())  # opened only now, to score
+        kind = att.get("kind")
+        named = att.get("effect") or (att.get("candidates") or [None])[0]
+        if truth["effect"] == "none":
+            hit = kind == "none_significant"
+        elif not truth["in_catalogue"]:
+            hit = kind in ("none_significant", "unexplained")
+        else:
+            hit = kind in ("identified", "not_identifiable") and named == truth["effect"]
+        shr = att.get("shrinkage", {}) if isinstance(att.get("shrinkage"), dict) else {}
+        pred = att.get("effects", {}).get(named, {}) if named else {}
+        results.append({"case": name, "truth": truth["effect"], "verdict_kind": kind, "named": named, "hit": hit,
+                        "predicted_shrinkage": pred.get("shrinkage"), "measured_shrinkage": shr.get("shrinkage"),
+                        "verdict": att.get("verdict")})
+        log(f"{name}: {att.get('verdict')} → hit = {hit}")
+    table = pd.DataFrame(results)
+    table.to_csv(out / "bench_results.csv", index=False)
+    pd.set_option("display.width", 200)
+    pd.set_option("display.max_colwidth", 80)
+    print(table.drop(columns="verdict").to_string(index=False))
+    print(f"hit rate: {table['hit'].mean():.2f} ({int(table['hit'].sum())}/{len(table)})")
+    for r in results:
+        print(f"  {r['case']}: {r['verdict']}")
+    print(f"wall time {time.time() - t0:.0f} s")
+    if ex is not None:
+        ex.close()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,190 @@
+"""Synthetic "physical" data with a withheld effect: the ground truth the diagnosis is checked on.
+
+:func:`synthesize` runs LIGGGHTS (through :mod:`cotton_calib.runner`, so resumable and on the same executor
+as ``run``) with an effect switched on that the calibration model lacks, renders every settled heap into a
+side photo like a camera's (:func:`cotton_calib.photos.render_photo`: scale, noise, blur, uneven lighting),
+measures the photos through the photo path (:func:`cotton_calib.photos.measure_photo` plus the zone angles
+of the photo's boundary profile) and writes
+
+- ``physical.csv`` — the documented long format (condition, observable, mean, sd, n, moisture);
+- ``photos/<condition>/*.png`` and ``photo_rows.csv`` — the photos and their per-photo measurements;
+- ``truth.json`` — the effect, its magnitude, the true base parameters per condition. The diagnosis never
+  reads it; only benchmarks compare against it.
+
+:func:`measure_run_photo` is the one photo path used for simulations too, so that physical and simulated
+heaps are measured alike.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import pandas as pd
+
+from . import __version__
+from .effects import get_effect, section_overrides
+from .errors import InputError, MeasureError
+
+SCHEMA_VERSION = 1
+#: camera of the synthetic "physical" photos (per-photo values drawn around these)
+CAMERA = {"mm_per_px": 0.5, "noise": 0.03, "blur": 0.8, "lighting": 0.15}
+#: camera for simulated heaps in the diagnosis (same scale, clean)
+CLEAN_CAMERA = {"mm_per_px": 0.5, "noise": 0.0, "blur": 0.0, "lighting": 0.0}
+PHOTO_OBSERVABLES = ("angle_deg", "angle_left_deg", "angle_right_deg", "height_m", "base_diameter_m",
+                     "apex_angle_deg", "flank_angle_deg", "toe_angle_deg")
+
+
+def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths: tuple[float, ...] = (0.0,),
+                      seed: int = 0, keep: bool = False, dump_name: str = "final.dump") -> dict[str, float]:
+    """Render the settled heap of ``run_dir`` as side photos and measure them like physical photos.
+
+    Returns the photo observables averaged over ``azimuths`` (angles in degrees, lengths in m). Photos are
+    kept as ``run_dir/photo_<az>.png`` when ``keep``.
+    """
+    from .diagnose import profile_features
+    from .dumps import read_dump
+    from .heap import fit_flanks, profile_table
+    from .photos import measure_photo, photo_profile, read_image, render_photo, segment
+
+    cam = {**CLEAN_CAMERA, **(camera or {})}
+    run_dir = Path(run_dir)
+    snap = read_dump(run_dir / dump_name)
+    vals: list[dict] = []
+    for i, az in enumerate(azimuths):
+        out = run_dir / f"photo_{int(round(az)):03d}.png"
+        render_photo(snap.positions, snap.radii, out, mm_per_px=cam["mm_per_px"], azimuth=az,
+                     noise=cam["noise"], blur=cam["blur"], lighting=cam["lighting"], seed=seed + 7919 * i)
+        m = measure_photo(out, mm_per_px=cam["mm_per_px"])
+        row = {k: getattr(m, k) for k in ("angle_deg", "angle_left_deg", "angle_right_deg", "height_m",
+                                          "base_diameter_m")}
+        # zone angles from the photo's own boundary profile (same segmentation as measure_photo)
+        img = read_image(out)
+        mask, _ = segment(img, m.method)
+        prof, _ = photo_profile(img, mask, m.mm_per_px / 1000.0, str(out))
+        width = prof.x_m.max() - prof.x_m.min()
+        fit = fit_flanks(prof, smooth_m=0.01 * width)
+        row.update(profile_features(profile_table([fit])))
+        vals.append(row)
+        if not keep:
+            out.unlink(missing_ok=True)
+    df = pd.DataFrame(vals)
+    return {k: float(df[k].mean()) for k in df.columns}
+
+
+def true_points(case, n: int, spread: float = 0.5) -> pd.DataFrame:
+    """Default true base parameters per condition: the design centre, rolling friction spread over
+    ``±spread`` coded units across the conditions (so conditions differ as moisture levels do)."""
+    conds = [t.condition for t in case.targets] or [f"condition {i + 1}" for i in range(n)]
+    cs = np.linspace(-spread, spread, len(conds)) if len(conds) > 1 else np.zeros(1)
+    rows = []
+    for c, cc in zip(conds, cs):
+        row = {"condition": c}
+        for f in case.factors:
+            coded = cc if f.name == case.factors[-1].name else 0.0
+            row[f.name] = f.center + coded * f.half_range
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates: int = 3,
+               points_path: str | Path | None = None, seed: int = 1, executor: Any = None,
+               camera: dict | None = None, progress: Callable[[str], None] | None = None) -> dict:
+    """Make a synthetic physical dataset of ``case`` with ``effect`` at ``magnitude`` (``none`` = null).
+
+    Returns the paths ``{"physical", "truth", "photos", "rows"}``.
+    """
+    from .runner import SimSpec, campaign_seed, run_specs
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    eff = None if effect in ("none", "", None) else get_effect(effect, include_withheld=True)
+    if eff is None and magnitude != 0:
+        raise InputError(f"synth: magnitude = {magnitude!r} with effect none; allowed: 0")
+    if points_path is not None:
+        pts = pd.read_csv(points_path)
+        missing = [c for c in ["condition", *case.factor_names] if c not in pts.columns]
+        if missing:
+            raise InputError(f"{points_path}: columns = {list(pts.columns)}; allowed: must include {missing[0]}")
+        pts["condition"] = pts["condition"].astype(str)
+    else:
+        pts = true_points(case, len(case.targets))
+    moist = {t.condition: t.moisture for t in case.targets}
+    specs = []
+    for ci, r in pts.iterrows():
+        m = moist.get(r["condition"])
+        ov = {}
+        if eff is not None:
+            ov = _override_dicts(section_overrides(case, eff.apply(case, magnitude, moisture=m)))
+        for rep in range(1, replicates + 1):
+            k = 1000 + ci * 64 + rep
+            specs.append(SimSpec(sim_id=f"P{ci + 1:02d}-{rep}", run_id=f"P{ci + 1:02d}", replicate=rep,
+                                 factors={f: float(r[f]) for f in case.factor_names},
+                                 seed=campaign_seed(seed, k), retry_seed=campaign_seed(seed, k, 1), overrides=ov))
+    if progress:
+        progress(f"synth: {len(specs)} simulations with {effect} = {magnitude:g}")
+    res = run_specs(case, specs, out, executor=executor, progress=progress is not None)
+    cond_of = {f"P{ci + 1:02d}": r["condition"] for ci, r in pts.iterrows()}
+    rng = np.random.default_rng(seed)
+    base_cam = {**CAMERA, **(camera or {})}
+    rows = []
+    (out / "photos").mkdir(exist_ok=True)
+    for _, r in res.iterrows():
+        if r["status"] != "ok":
+            continue
+        cond = cond_of[r["run_id"]]
+        cam = {"mm_per_px": base_cam["mm_per_px"] * float(rng.uniform(0.9, 1.1)),
+               "noise": base_cam["noise"] * float(rng.uniform(0.5, 1.5)),
+               "blur": base_cam["blur"] * float(rng.uniform(0.5, 1.5)),
+               "lighting": base_cam["lighting"] * float(rng.uniform(0.5, 1.5))}
+        az = float(rng.uniform(0, 180))
+        run_dir = out / "runs" / r["sim_id"]
+        try:
+            meas = measure_run_photo(run_dir, cam, azimuths=(az,), seed=int(rng.integers(1 << 30)), keep=True)
+        except MeasureError as exc:
+            if progress:
+                progress(f"synth: photo of {r['sim_id']} not measurable ({exc})")
+            continue
+        dest = out / "photos" / _safe(cond)
+        dest.mkdir(parents=True, exist_ok=True)
+        photo = dest / f"{r['sim_id']}.png"
+        (run_dir / f"photo_{int(round(az)):03d}.png").replace(photo)
+        rows.append({"condition": cond, "photo": str(photo.relative_to(out)), **cam, "azimuth_deg": az, **meas})
+    if not rows:
+        raise InputError(f"synth: no simulation of {out} gave a measurable heap")
+    photo_rows = pd.DataFrame(rows)
+    photo_rows.to_csv(out / "photo_rows.csv", index=False)
+    phys = physical_from_rows(photo_rows, moist)
+    phys.to_csv(out / "physical.csv", index=False)
+    truth = {"schema_version": SCHEMA_VERSION, "tool_version": __version__, "case": case.name,
+             "effect": effect if eff is not None else "none", "magnitude": float(magnitude),
+             "in_catalogue": bool(eff is not None and effect in __import__("cotton_calib.effects",
+                                                                            fromlist=["CATALOGUE"]).CATALOGUE),
+             "scaling": None if eff is None else eff.scaling, "replicates": replicates, "seed": seed,
+             "camera": base_cam, "points": pts.to_dict(orient="records"),
+             "simulations": int(len(res)), "ok": int((res["status"] == "ok").sum())}
+    (out / "truth.json").write_text(json.dumps(truth, indent=2))
+    return {"physical": out / "physical.csv", "truth": out / "truth.json", "photos": out / "photos",
+            "rows": out / "photo_rows.csv"}
+
+
+def physical_from_rows(rows: pd.DataFrame, moisture: dict | None = None) -> pd.DataFrame:
+    """Per-photo rows → the long physical.csv (condition, observable, mean, sd, n[, moisture])."""
+    from .diagnose import summarize_replicates
+
+    phys = summarize_replicates(rows, ("condition",), PHOTO_OBSERVABLES)
+    if moisture:
+        phys["moisture"] = phys["condition"].map(moisture)
+    return phys
+
+
+def _override_dicts(sections: dict) -> dict:
+    """Section dataclasses → ``{section: {field: value}}`` of the changed fields (runner overrides)."""
+    return sections
+
+
+def _safe(name: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in str(name)).strip("_") or "condition"
