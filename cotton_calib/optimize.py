@@ -273,7 +273,7 @@ def on_solution_set(model: SurfaceModel, target: float, actual_point, half_unit)
     h = np.array([f.half_range for f in model.factors])
     half = np.broadcast_to(np.asarray(half_unit, dtype=float), (model.k,)) / h
     box = np.column_stack([x0 - half, x0 + half])
-    (bmin, _), (bmax, _) = reachable_range_small(model, box)
+    (bmin, _), (bmax, _) = reachable_range(model, box)
     # distance to the level set: min ‖x − x0‖² subject to ŷ = target (unbounded box)
     wide = np.column_stack([x0 - 10, x0 + 10])
     g = model.gradient(x0)[0]
@@ -282,11 +282,6 @@ def on_solution_set(model: SurfaceModel, target: float, actual_point, half_unit)
                          target, target)
     dist = float(np.linalg.norm(x - x0)) if ok else math.nan
     return SetCheck(float(target), float(model.predict(x0)), bmin, bmax, bool(bmin <= target <= bmax), dist)
-
-
-def reachable_range_small(model: SurfaceModel, box: np.ndarray):
-    """Extreme predictions over a small box: corners, centre and L-BFGS-B from each."""
-    return reachable_range(model, box)
 
 
 def print_solutions(solutions: Sequence[Solution], console=None) -> None:

@@ -23,7 +23,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from scipy import stats
 
-from .surface import SurfaceModel, fitted_residuals
+from .surface import SurfaceModel, fitted_residuals, model_matrix
 
 DPI = 110
 
@@ -61,7 +61,6 @@ def plot_single_factor(model: SurfaceModel, out_path) -> Path:
         x = np.zeros((len(t), model.k))
         x[:, i] = t
         y = model.predict(x)
-        from .surface import model_matrix
         X = model_matrix(x, model.terms)
         se = np.sqrt(model.sigma2 * np.einsum("ij,jk,ik->i", X, model.xtx_inv, X))
         q = stats.t.ppf(0.975, model.df_resid)
