@@ -30,7 +30,7 @@ from cotton_calib.effects import CATALOGUE
 from cotton_calib.executors import LocalExecutor
 from cotton_calib.synth import synthesize
 
-DEFAULT_CASES = "cohesion:60000,plate_friction:0.4,outlet_height:0.06,none:0,wall_friction:0.3"
+DEFAULT_CASES = "cohesion:80000,none:0,wall_friction:0.3,plate_friction:0.4,outlet_height:0.06"
 
 
 def main() -> None:
@@ -42,6 +42,8 @@ def main() -> None:
     ap.add_argument("--replicates", type=int, default=2)
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--shrink-runs", action="store_true",
+                    help="also re-run the verification with the named effect (measured shrinkage)")
     args = ap.parse_args()
 
     out = Path(args.out)
@@ -68,7 +70,7 @@ def main() -> None:
         cdir = out / name
         syn = synthesize(case, effect, float(mag), cdir / "synth", replicates=args.replicates,
                          seed=args.seed + 100 * (k + 1), executor=ex, progress=log)
-        budget = 2 * args.conditions * args.replicates
+        budget = (2 if args.shrink_runs else 1) * args.conditions * args.replicates
         res = diagnose(case, syn["physical"], None, None, cdir / "diagnosis", budget=budget,
                        signatures_path=out / "signature_runs.csv", executor=ex, seed=args.seed + 100 * (k + 1) + 7,
                        progress=log)

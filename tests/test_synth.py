@@ -1,0 +1,99 @@
+"""Synthetic physical data: the photo path on a heap of known angle, the long physical table, the truth file."""
+
+import json
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from cotton_calib import diagnose as d
+from cotton_calib.case import load_case
+from cotton_calib.errors import InputError
+from cotton_calib.synth import measure_run_photo, physical_from_rows, synthesize, true_points
+
+
+def _write_cone_dump(path, angle_deg=30.0, radius=0.1, r_sphere=0.002, seed=0):
+    """A solid cone of spheres (apex on the axis, base on z = 0) as a LIGGGHTS dump custom file."""
+    rng = np.random.default_rng(seed)
+    H = radius * math.tan(math.radians(angle_deg))
+    pts = []
+    step = 2 * r_sphere
+    for z in np.arange(r_sphere, H, step):
+        rr = (H - z) / math.tan(math.radians(angle_deg))
+        for x in np.arange(-rr, rr + 1e-12, step):
+            for y in np.arange(-rr, rr + 1e-12, step):
+                if x * x + y * y <= rr * rr:
+                    pts.append((x, y, z))
+    pts = np.array(pts) + rng.normal(0, 1e-5, (len(pts), 3))
+    lines = ["ITEM: TIMESTEP", "1", "ITEM: NUMBER OF ATOMS", str(len(pts)), "ITEM: BOX BOUNDS ff ff ff",
+             "-0.3 0.3", "-0.3 0.3", "-0.02 0.3", "ITEM: ATOMS id mol type x y z radius"]
+    lines += [f"{i + 1} {i // 10 + 1} 1 {x:.6f} {y:.6f} {z:.6f} {r_sphere}" for i, (x, y, z) in enumerate(pts)]
+    path.write_text("\n".join(lines) + "\n")
+    return H
+
+
+def test_photo_path_measures_a_known_cone(tmp_path):
+    H = _write_cone_dump(tmp_path / "final.dump", angle_deg=30.0)
+    clean = measure_run_photo(tmp_path, azimuths=(0.0,))
+    assert clean["angle_deg"] == pytest.approx(30.0, abs=2.5)
+    assert clean["height_m"] == pytest.approx(H, rel=0.1)
+    assert clean["base_diameter_m"] == pytest.approx(0.2, rel=0.1)
+    assert clean["flank_angle_deg"] == pytest.approx(30.0, abs=4.0)
+    noisy = measure_run_photo(tmp_path, {"noise": 0.05, "blur": 1.0, "lighting": 0.2}, azimuths=(30.0,), seed=5,
+                              keep=True)
+    assert noisy["angle_deg"] == pytest.approx(30.0, abs=3.0)
+    assert (tmp_path / "photo_030.png").is_file()
+
+
+def test_physical_from_rows_is_the_documented_long_format(tmp_path):
+    rows = pd.DataFrame({"condition": ["A", "A", "B", "B"], "angle_deg": [30.0, 32.0, 35.0, 36.0],
+                         "height_m": [0.05, 0.052, 0.06, 0.061]})
+    phys = physical_from_rows(rows, {"A": 10.0, "B": 50.0})
+    phys.to_csv(tmp_path / "p.csv", index=False)
+    back = d.read_physical(tmp_path / "p.csv")
+    a = back[(back["condition"] == "A") & (back["observable"] == "angle_deg")].iloc[0]
+    assert a["mean"] == pytest.approx(31.0) and a["sd"] == pytest.approx(math.sqrt(2)) and a["n"] == 2
+    assert set(back["moisture"]) == {10.0, 50.0}
+
+
+def test_true_points_spread_and_bad_inputs(tiny_case_dir, tmp_path):
+    case = load_case(tiny_case_dir)
+    pts = true_points(case, len(case.targets))
+    assert len(pts) == len(case.targets)
+    rf = case.factor("rolling_friction")
+    assert pts["rolling_friction"].min() < rf.center < pts["rolling_friction"].max()
+    with pytest.raises(InputError, match="effect"):
+        synthesize(case, "no_such_effect", 1.0, tmp_path)
+    with pytest.raises(InputError, match="magnitude"):
+        synthesize(case, "none", 1.0, tmp_path)
+
+
+@pytest.mark.liggghts
+@pytest.mark.slow
+def test_synth_one_condition_on_tiny(tiny_case_dir, tmp_path):
+    """One real LIGGGHTS run with cohesion on, rendered and measured; truth kept apart (≈ 1 min)."""
+    import dataclasses
+
+    from cotton_calib.executors import LocalExecutor
+
+    case = load_case(tiny_case_dir)
+    case = case.with_changes(targets=case.targets[:1])
+    pts = tmp_path / "points.csv"
+    pd.DataFrame([{"condition": case.targets[0].condition, "restitution": 0.3, "friction": 0.45,
+                   "rolling_friction": 0.04}]).to_csv(pts, index=False)
+    ex = LocalExecutor(1)
+    try:
+        res = synthesize(case, "cohesion", 5e4, tmp_path / "s", replicates=1, points_path=pts, seed=3, executor=ex)
+    finally:
+        ex.close()
+    truth = json.loads(res["truth"].read_text())
+    assert truth["effect"] == "cohesion" and truth["magnitude"] == 5e4 and truth["in_catalogue"]
+    phys = d.read_physical(res["physical"])
+    assert "truth" not in res["physical"].read_text()
+    ang = phys[phys["observable"] == "angle_deg"]["mean"].iloc[0]
+    assert 0 < ang < 90
+    assert list((tmp_path / "s" / "photos").rglob("*.png"))
+    status = json.loads(next((tmp_path / "s" / "runs").glob("*/status.json")).read_text())
+    assert status["overrides"]["simulation"]["cohesion_energy_density"] == pytest.approx(5e4 * 10 / 50)
+    assert dataclasses.is_dataclass(case)
