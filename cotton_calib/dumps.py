@@ -14,6 +14,7 @@ Examples
 
 from __future__ import annotations
 
+import gzip
 import io
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -68,10 +69,12 @@ class Snapshot:
 def _last_snapshot_text(path: Path) -> str:
     try:
         data = path.read_bytes()
+        if path.suffix == ".gz":
+            data = gzip.decompress(data)
     except FileNotFoundError:
         raise InputError(f"{path}: dump file not found") from None
-    except OSError as exc:
-        raise InputError(f"{path}: dump file not readable ({exc.strerror})") from None
+    except (OSError, EOFError) as exc:
+        raise InputError(f"{path}: dump file not readable ({getattr(exc, 'strerror', None) or exc})") from None
     if not data.strip():
         raise InputError(f"{path}: dump file is empty")
     start = data.rfind(b"ITEM: TIMESTEP")
@@ -84,7 +87,7 @@ def _last_snapshot_text(path: Path) -> str:
 
 
 def read_dump(path: str | Path) -> Snapshot:
-    """Read the last snapshot of a LIGGGHTS ``dump custom`` text file.
+    """Read the last snapshot of a LIGGGHTS ``dump custom`` text file (``.gz`` is decompressed).
 
     Raises
     ------

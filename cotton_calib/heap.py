@@ -64,7 +64,9 @@ class HeapProfile:
     """Top boundary of a heap seen from the side: height ``h_m`` above the plate at positions ``x_m``.
 
     ``x_m`` is sorted and measured from the heap axis when ``axis_known``; the left side is x < 0.
-    ``image`` and ``cols``/``rows`` (pixel coordinates of each boundary point) are kept for annotation.
+    ``image`` and ``cols``/``rows`` (pixel coordinates of each boundary point) are kept for annotation;
+    ``contour_x``/``contour_h`` is the ordered outer contour the flank lines are fitted to (when absent,
+    e.g. a profile built from arrays, the top boundary is used).
     """
 
     x_m: np.ndarray
@@ -76,6 +78,8 @@ class HeapProfile:
     image: HeapImage | None = field(default=None, repr=False, compare=False)
     cols: np.ndarray | None = field(default=None, repr=False, compare=False)
     rows: np.ndarray | None = field(default=None, repr=False, compare=False)
+    contour_x: np.ndarray | None = field(default=None, repr=False, compare=False)  # ordered outer contour (m)
+    contour_h: np.ndarray | None = field(default=None, repr=False, compare=False)
 
 
 @dataclass(frozen=True)
@@ -92,7 +96,9 @@ class SideFit:
     base_r_m: float  # r where the line meets the plate (h = 0)
     r_m: np.ndarray = field(repr=False, compare=False, default=None)  # whole side profile (for output)
     h_m: np.ndarray = field(repr=False, compare=False, default=None)
-    fit_mask: np.ndarray = field(repr=False, compare=False, default=None)
+    fit_mask: np.ndarray = field(repr=False, compare=False, default=None)  # r_m/h_m points in the fit band
+    fit_r: np.ndarray = field(repr=False, compare=False, default=None)  # contour points used in the fit
+    fit_h: np.ndarray = field(repr=False, compare=False, default=None)
 
 
 @dataclass(frozen=True)
@@ -188,33 +194,51 @@ def largest_blob(mask: np.ndarray, close_px: int = 0, open_px: int = 0) -> tuple
     return (labels == keep).astype(np.uint8), np.sort(areas)[::-1]
 
 
-def top_boundary(blob: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Columns and topmost rows of the outer contour of a single blob (OpenCV ``findContours``)."""
+def outer_contour(blob: np.ndarray) -> np.ndarray:
+    """Ordered (col, row) pixels of the outer contour of the largest blob (OpenCV ``findContours``)."""
     contours, _ = cv2.findContours(blob.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
+        return np.zeros((0, 2), int)
+    return max(contours, key=len).reshape(-1, 2).astype(np.int64)
+
+
+def top_boundary(contour: np.ndarray, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Columns and topmost contour rows per column: the boundary profile h(x)."""
+    if len(contour) == 0:
         return np.zeros(0, int), np.zeros(0, int)
-    pts = np.concatenate([c.reshape(-1, 2) for c in contours])
-    cols, rows = pts[:, 0], pts[:, 1]
-    top = np.full(blob.shape[1], np.iinfo(np.int32).max, dtype=np.int64)
+    cols, rows = contour[:, 0], contour[:, 1]
+    top = np.full(width, np.iinfo(np.int32).max, dtype=np.int64)
     np.minimum.at(top, cols, rows)
     have = top < np.iinfo(np.int32).max
-    c = np.nonzero(have)[0]
-    return c, top[have]
+    return np.nonzero(have)[0], top[have]
 
 
-def extract_profile(img: HeapImage, *, close_px: int = 0, open_px: int = 0) -> HeapProfile:
-    """Binary side image → top boundary profile h(x) of its largest blob (the shared path for all sources)."""
+def extract_profile(img: HeapImage, *, close_px: int = 0, open_px: int = 0, fill_below: bool = False) -> HeapProfile:
+    """Binary side image → boundary of its largest blob (the shared path for all sources).
+
+    The profile holds the top boundary h(x) (topmost contour pixel per column, at the pixel's top edge)
+    and the ordered outer contour, which ``fit_flanks`` fits. ``fill_below`` fills every column under
+    the top boundary first (rendered views, whose hidden particles may have been culled), so the contour
+    and the stored image show the heap as a camera would.
+    """
     blob, _areas = largest_blob(img.mask, close_px=close_px, open_px=open_px)
-    cols, rows = top_boundary(blob)
-    contours, _ = cv2.findContours(blob, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-    cv2.drawContours(blob, contours, -1, 1, thickness=cv2.FILLED)  # solid heap for display (culled interior)
+    contour = outer_contour(blob)
+    if fill_below and len(contour):
+        cols, rows = top_boundary(contour, blob.shape[1])
+        top = np.full(blob.shape[1], blob.shape[0], dtype=np.int64)
+        top[cols] = rows
+        blob = (np.arange(blob.shape[0])[:, None] >= top[None, :]).astype(np.uint8)
+        contour = outer_contour(blob)
+    cols, rows = top_boundary(contour, blob.shape[1])
     if len(cols) < 5:
         raise MeasureError(f"{img.source} view at azimuth {img.azimuth_deg:g} deg: no heap found in the image")
     p = img.pixel_size
     x = img.x0 + (cols + 0.5) * p
     h = img.z_top - rows * p  # top edge of the topmost pixel: the unbiased boundary estimate
     image = HeapImage(blob, p, img.x0, img.z_top, img.source, img.azimuth_deg, img.axis_known)
-    return HeapProfile(x, h, p, img.source, img.azimuth_deg, img.axis_known, image, cols, rows)
+    cx = img.x0 + (contour[:, 0] + 0.5) * p
+    ch = img.z_top - (contour[:, 1] + 0.5) * p
+    return HeapProfile(x, h, p, img.source, img.azimuth_deg, img.axis_known, image, cols, rows, cx, ch)
 
 
 # ------------------------------------------------------------------------------------ profile → fits
@@ -224,65 +248,114 @@ def _odd(n: float) -> int:
 
 
 def _line_fit(r: np.ndarray, h: np.ndarray) -> tuple[float, float, float, np.ndarray]:
-    """Least-squares line with one pass of 3.5·MAD outlier rejection; returns slope, intercept, r², used."""
+    """Orthogonal (total least squares) line h = a + b r, with 3.5·MAD rejection of outliers.
+
+    Orthogonal regression treats both coordinates of a boundary pixel alike, so a steep flank is not
+    flattened by the scatter in r. Returns slope b, intercept a, r² (of the vertical residuals), used mask.
+    """
     used = np.ones(len(r), bool)
-    for _ in range(2):
-        b, a = np.polyfit(r[used], h[used], 1)
-        res = h - (a + b * r)
+    for _ in range(4):
+        rm, hm = r[used].mean(), h[used].mean()
+        cov = np.cov(np.vstack([r[used] - rm, h[used] - hm]))
+        evals, evecs = np.linalg.eigh(cov)
+        dr, dh = evecs[:, int(np.argmax(evals))]
+        res = (h - hm) * dr - (r - rm) * dh
         mad = 1.4826 * np.median(np.abs(res[used] - np.median(res[used])))
-        new = np.abs(res) <= max(3.5 * mad, 1e-12)
+        new = np.abs(res - np.median(res[used])) <= max(3.5 * mad, 1e-12)
         if new.sum() < max(5, 0.5 * len(r)) or np.array_equal(new, used):
             break
         used = new
-    b, a = np.polyfit(r[used], h[used], 1)
-    res = h[used] - (a + b * r[used])
-    ss_tot = float(np.sum((h[used] - h[used].mean()) ** 2))
-    r2 = 1.0 - float(np.sum(res**2)) / ss_tot if ss_tot > 0 else 0.0
+    rm, hm = r[used].mean(), h[used].mean()
+    evals, evecs = np.linalg.eigh(np.cov(np.vstack([r[used] - rm, h[used] - hm])))
+    dr, dh = evecs[:, int(np.argmax(evals))]
+    b = dh / dr if dr != 0 else -math.inf
+    a = hm - b * rm
+    ss_tot = float(np.sum((h[used] - hm) ** 2))
+    r2 = 1.0 - float(np.sum((h[used] - (a + b * r[used])) ** 2)) / ss_tot if ss_tot > 0 else 0.0
     return float(b), float(a), r2, used
 
 
+def _chains(cx: np.ndarray, chs: np.ndarray, closed: bool, i_apex: int, lo: float) -> list[np.ndarray]:
+    """Index chains walking both ways from the apex along the boundary until it first falls below ``lo``."""
+    n = len(cx)
+    out = []
+    for step in (1, -1):
+        if closed:
+            order = (i_apex + step * np.arange(n)) % n
+        else:
+            order = np.arange(i_apex, n) if step > 0 else np.arange(i_apex, -1, -1)
+        below = np.nonzero(chs[order] < lo)[0]
+        out.append(order[: below[0]] if len(below) else order)
+    return out
+
+
 def fit_flanks(profile: HeapProfile, apex_fraction: float = 0.15, toe_fraction: float = 0.15,
-               smooth_m: float | None = None) -> FlankFit:
+               smooth_m: float | None = None, min_toe_m: float = 0.0) -> FlankFit:
     """Fit a line to each flank of a side profile.
 
-    The apex height H is the maximum of the profile after a running median over ``smooth_m`` (default
-    3 pixels; use about one particle diameter for particle heaps), so a single perched particle does not set
-    it. The split is at the centre of the apex cap (points within ``apex_fraction`` of H from the top).
-    Walking outward from the cap, each flank ends where the smoothed profile first drops below
-    ``toe_fraction`` · H; the points with toe_fraction·H ≤ h ≤ (1 − apex_fraction)·H are fitted.
-    Angles are atan(−slope) of h against r, the distance from the heap axis (x = 0 when the axis is known,
-    else the cap centre).
+    The apex height H is the maximum of the top boundary after a running median over ``smooth_m``
+    (default 3 pixels; about one particle diameter for particle heaps), so a single perched particle does
+    not set it. The cap is the part within ``apex_fraction`` · H of the top; the apex is its centre.
+    Walking both ways along the outer contour from the apex, each flank ends where the (equally smoothed)
+    contour first drops below the toe level ``toe_fraction`` · H — at least ``min_toe_m``: for particle heaps
+    3 radii, so a one-particle carpet of spheres that bounced away (boundary at ≈ 2 r) never counts as
+    flank. The contour points between the toe level and (1 − apex_fraction) · H are fitted by orthogonal
+    regression (contour pixels sample a steep flank as densely as a gentle one). Angles are atan(−slope) of
+    h against r, the distance from the heap axis (x = 0 when the axis is known, else the apex).
     """
     x, h = np.asarray(profile.x_m, float), np.asarray(profile.h_m, float)
     p = profile.pixel_size
     w = _odd((smooth_m if smooth_m else 3 * p) / p)
     hs = median_filter(h, size=min(w, _odd(len(h) // 3 or 1)), mode="nearest") if w > 1 else h
     height = float(hs.max())
+    where = f"{profile.source} view at azimuth {profile.azimuth_deg:g} deg"
     if not height > 0:
-        raise MeasureError(f"{profile.source} view at azimuth {profile.azimuth_deg:g} deg: heap has no height")
-    cap = hs >= (1.0 - apex_fraction) * height
+        raise MeasureError(f"{where}: heap has no height")
+    lo, hi = max(toe_fraction * height, min_toe_m), (1.0 - apex_fraction) * height
+    if lo >= hi:
+        raise MeasureError(f"{where}: heap of height {height:.4g} m is too low: the toe level {lo:.4g} m is "
+                           f"above the apex level {hi:.4g} m")
+    cap = hs >= hi
     apex_x = float(np.mean(x[cap]))
     axis = 0.0 if profile.axis_known else apex_x
-    lo, hi = toe_fraction * height, (1.0 - apex_fraction) * height
-    i_apex = int(np.argmin(np.abs(x - apex_x)))
+
+    closed = profile.contour_x is not None and len(profile.contour_x) > 0
+    cx = np.asarray(profile.contour_x if closed else x, float)
+    ch = np.asarray(profile.contour_h if closed else h, float)
+    chs = median_filter(ch, size=min(w, _odd(len(ch) // 3 or 1)), mode="wrap" if closed else "nearest") \
+        if w > 1 else ch
+    top = np.nonzero(chs >= hi)[0]
+    if len(top) == 0:
+        top = np.arange(len(ch))
+    i_apex = int(top[np.argmin(np.abs(cx[top] - apex_x) - 1e-9 * ch[top])])
+    chains = {}
+    for chain in _chains(cx, chs, closed, i_apex, lo):
+        sel = chain[(ch[chain] >= lo) & (ch[chain] <= hi)]
+        if len(sel) == 0:
+            continue
+        side = "left" if np.median(cx[sel]) < apex_x else "right"
+        if side not in chains or len(sel) > len(chains[side]):
+            chains[side] = sel
     fits = {}
     for side, sign in (("left", -1), ("right", 1)):
-        idx = np.arange(i_apex, -1, -1) if sign < 0 else np.arange(i_apex, len(x))
-        below = np.nonzero(hs[idx] < lo)[0]
-        idx_flank = idx[: below[0]] if len(below) else idx
-        sel = idx_flank[(h[idx_flank] >= lo) & (h[idx_flank] <= hi)]
+        sel = chains.get(side, np.zeros(0, int))
         if len(sel) < 5:
-            raise MeasureError(f"{profile.source} view at azimuth {profile.azimuth_deg:g} deg: {side} flank has "
-                               f"{len(sel)} boundary points between the toe and apex levels; need >= 5")
-        r_all = sign * (x[idx] - axis)
-        r_sel = sign * (x[sel] - axis)
-        slope, intercept, r2, used = _line_fit(r_sel, h[sel])
+            raise MeasureError(f"{where}: {side} flank has {len(sel)} boundary points between the toe and apex "
+                               f"levels; need >= 5")
+        r_sel = sign * (cx[sel] - axis)
+        slope, intercept, r2, used = _line_fit(r_sel, ch[sel])
         angle = math.degrees(math.atan(-slope))
         base_r = -intercept / slope if slope != 0 else math.inf
-        fmask = np.isin(idx, sel[used])
+        # the side's top-boundary profile (for profile.csv) and which of its points lie in the fit band
+        idx = np.nonzero(x < apex_x)[0][::-1] if sign < 0 else np.nonzero(x >= apex_x)[0]
+        r_side = sign * (x[idx] - axis)
+        below = np.nonzero(hs[idx] < lo)[0]
+        in_band = (h[idx] >= lo) & (h[idx] <= hi)
+        if len(below):
+            in_band[below[0]:] = False
         fits[side] = SideFit(side, angle, slope, intercept, r2, int(used.sum()),
                              (float(r_sel[used].min()), float(r_sel[used].max())), float(base_r),
-                             r_all, h[idx], fmask)
+                             r_side, h[idx], in_band, r_sel[used], ch[sel][used])
     return FlankFit(fits["left"], fits["right"], height, apex_x, profile, apex_fraction, toe_fraction)
 
 
@@ -411,10 +484,10 @@ def measure_particles(positions: np.ndarray, radii: np.ndarray, settings, *, bod
     slabs, sils = [], []
     for az in azimuths:
         img = render_view(pos, rad, axis, az, px, slab_thickness=slab)
-        slabs.append(fit_flanks(extract_profile(img, close_px=close), apex_f, toe_f, smooth))
+        slabs.append(fit_flanks(extract_profile(img, close_px=close, fill_below=True), apex_f, toe_f, smooth, 3 * rmed))
         if silhouette:
             img = render_view(pos, rad, axis, az, px)
-            sils.append(fit_flanks(extract_profile(img, close_px=close), apex_f, toe_f, smooth))
+            sils.append(fit_flanks(extract_profile(img, close_px=close, fill_below=True), apex_f, toe_f, smooth, 3 * rmed))
     left = np.array([f.left.angle_deg for f in slabs])
     right = np.array([f.right.angle_deg for f in slabs])
     sides = np.r_[left, right]
@@ -518,9 +591,10 @@ def draw_annotated(fit: FlankFit, out_path: str | Path, *, background: np.ndarra
         canvas = np.full(img.mask.shape + (3,), 255, np.uint8)
         canvas[img.mask > 0] = (200, 200, 200)
     hgt, wid = canvas.shape[:2]
-    scale = max(1, int(math.ceil(900 / max(wid, 1)))) if background is None else 1
+    scale = max(1, int(math.ceil(900 / max(wid, 1))))
     if scale > 1:
-        canvas = cv2.resize(canvas, (wid * scale, hgt * scale), interpolation=cv2.INTER_NEAREST)
+        interp = cv2.INTER_NEAREST if background is None else cv2.INTER_LINEAR
+        canvas = cv2.resize(canvas, (wid * scale, hgt * scale), interpolation=interp)
     pad_top = 60
     canvas = cv2.copyMakeBorder(canvas, pad_top, 10, 10, 10, cv2.BORDER_CONSTANT, value=(255, 255, 255))
     p = img.pixel_size
@@ -541,8 +615,8 @@ def draw_annotated(fit: FlankFit, out_path: str | Path, *, background: np.ndarra
     colors = {"left": (0, 0, 230), "right": (230, 60, 0)}
     sign = {"left": -1, "right": 1}
     for s in (fit.left, fit.right):
-        fx = axis + sign[s.side] * s.r_m[s.fit_mask]
-        fz = s.h_m[s.fit_mask]
+        fx = axis + sign[s.side] * s.fit_r
+        fz = s.fit_h
         for q in to_px(fx, fz):
             cv2.circle(canvas, tuple(q), lw + 1, colors[s.side], -1)
         r_a = (fit.height_m - s.intercept) / s.slope if s.slope != 0 else 0.0
