@@ -190,6 +190,8 @@ def plot_solution_set(model: SurfaceModel, out_path, target: float | None = None
     with the target ± sd level sets and the chosen point. ``target`` defaults to the mean response."""
     from .optimize import level_set_points, solve_target
 
+    if isinstance(out_path, (int, float)) and isinstance(target, (str, Path)):  # tolerate (model, target, path)
+        out_path, target = target, out_path
     if solution is None:
         target = float(model.data[model.response].mean()) if target is None else float(target)
         solution = solve_target(model, target, sd)
@@ -255,6 +257,11 @@ def plot_solution_set(model: SurfaceModel, out_path, target: float | None = None
                                                                                            s.actual)),
                  fontsize=10)
     return _save(fig, out_path)
+
+
+# names used by report.py
+plot_single_factor_effects = plot_single_factor
+plot_residuals = plot_residuals_vs_predicted
 
 
 def plot_all(model: SurfaceModel, out_dir, solutions: Sequence = ()) -> list[Path]:

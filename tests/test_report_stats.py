@@ -33,3 +33,8 @@ def test_plot_all_with_a_solution_set(model, tmp_path):
     assert [p.name for p in paths][-1] == "solution_set_1.png" and len(paths) == 6
     for p in paths:
         _check_png(p)
+
+
+def test_solution_set_for_a_bare_target(model, tmp_path):
+    _check_png(rs.plot_solution_set(model, tmp_path / "s.png", target=34.0))
+    _check_png(rs.plot_solution_set(model, 33.0, tmp_path / "t.png"))  # the order report.py uses
