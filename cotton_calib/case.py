@@ -122,6 +122,8 @@ class Simulation:
     dump_vtk: bool = True
     cohesion_energy_density: float = 0.0  # J/m3, SJKR stem-stem cohesion (0 = off)
     rolling_damping: float = 0.3  # coefficientRollingViscousDamping (epsd2/epsd3 only)
+    rolling_stiffness: float = 100.0  # rollingStiffness (epsd3 only; LIGGGHTS needs >= 1 in SI)
+    rolling_friction_scale: float = 1.0  # multiplies every rolling friction coefficient (lever-arm mapping)
     insert_velocity: float = 0.0  # m/s, downward speed of the stems when inserted above the funnel
 
 
@@ -293,6 +295,8 @@ _RANGES: dict[str, dict[str, tuple]] = {
         "timeout": (1, 1e7, False, False, False),
         "cohesion_energy_density": (0, 1e9, False, False, False),
         "rolling_damping": (0, 10, False, False, False),
+        "rolling_stiffness": (0, 1e12, False, False, False),
+        "rolling_friction_scale": (0, 100, False, False, False),
         "insert_velocity": (0, 100, False, False, False),
     },
     "measurement": {

@@ -73,7 +73,8 @@ def run_solver(run_dir: Path, deck: str = "in.deck", procs: int = 1, timeout: fl
     timed_out = False
     with open(out_path, "wb") as out:
         proc = subprocess.Popen(argv, cwd=run_dir, stdout=out, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, start_new_session=True)
+                                stdin=subprocess.DEVNULL, start_new_session=True,
+                                preexec_fn=_die_with_parent)
         try:
             rc = proc.wait(timeout=timeout)
         except subprocess.TimeoutExpired:
@@ -88,6 +89,16 @@ def run_solver(run_dir: Path, deck: str = "in.deck", procs: int = 1, timeout: fl
     m = _ERROR.search(text)
     return SolverResult(returncode=rc, wall_s=wall, timed_out=timed_out, error=m.group(1).strip() if m else "",
                         output=out_path, markers=_COTTON.findall(text))
+
+
+def _die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
+    """Linux: deliver SIGKILL to the solver when the process that started it dies (e.g. kill -9 campaign)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except Exception:
+        pass
 
 
 def _kill_group(proc: subprocess.Popen) -> None:

@@ -168,7 +168,7 @@ def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str 
     check_steps = max(1, int(round(sim.check_interval / dt)))
     hold_checks = max(1, int(math.ceil(sim.hold_time / sim.check_interval - 1e-9)))
     max_checks = max(hold_checks, int(math.ceil(sim.max_time / sim.check_interval)))
-    half = max(app.plate_diameter / 2, r_top) * 1.05
+    half = max(app.plate_diameter / 2, r_top) * 1.25
     box = [-half, half, -half, half, -0.02, z_high + b + travel + 0.02]
     if sim.procs > 1:
         procs = f"{sim.procs} 1 1"
@@ -180,6 +180,8 @@ def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str 
     plate = {"e": case.plate.restitution, "mu": case.plate.friction, "mur": case.plate.rolling_friction,
              "damp": sim.rolling_damping}
     stem = {**stem_factors(case, factors), "damp": sim.rolling_damping}
+    for d in (wall, plate, stem):  # EDEM-style lever arm: see docs/simulation-notes.md
+        d["mur"] = d["mur"] * sim.rolling_friction_scale
 
     ctx = {
         "run": {"sim_id": sim_id, "seed": int(seed), "case_name": case.name, "case_hash": case.hash,
@@ -193,7 +195,7 @@ def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str 
         "pairs": {"stem": {k: _num(v) for k, v in stem.items()}, "wall": {k: _num(v) for k, v in wall.items()},
                   "plate": {k: _num(v) for k, v in plate.items()}},
         "contact": {"model": contact_model(sim.rolling_model, sim.cohesion_energy_density > 0),
-                    "rolling_model": sim.rolling_model, "rolling_stiffness": 0.0,
+                    "rolling_model": sim.rolling_model, "rolling_stiffness": _num(sim.rolling_stiffness),
                     "cohesion": sim.cohesion_energy_density > 0,
                     "cohesion_energy_density": _num(sim.cohesion_energy_density)},
         "geometry": {"meshes": ["funnel", "gate"] if app.release == "gate" else ["funnel"]},

@@ -1,0 +1,97 @@
+"""The paper's 20 CCD points (Table 3) simulated in our case, compared run by run and term by term.
+
+Builds the design from ``cases/liang2022/table3_ccd.csv`` (coded a, b, c → actual values with the case's
+factor ranges), runs it with replicates, prints our mean angle next to Table 3's, then fits the quadratic
+surface to our replicate rows and prints its coded terms next to Table 4's (coefficient sign, p-value).
+
+    python3 bench/bench_paper_ccd.py [--case cases/quick] [--replicates 2] [--workers 2] [--out DIR]
+
+Long: 20 × replicates runs (about 20–40 min on 2 cores for the quick case). Resumable (same --out).
+"""
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from cotton_calib import CASES
+from cotton_calib.case import load_case
+from cotton_calib.executors import LocalExecutor
+from cotton_calib.runner import run_design
+
+TERMS = {"a": ("a",), "b": ("b",), "c": ("c",), "ab": ("a", "b"), "ac": ("a", "c"), "bc": ("b", "c"),
+         "a2": ("a", "a"), "b2": ("b", "b"), "c2": ("c", "c")}
+
+
+def paper_design(case):
+    t3 = pd.read_csv(CASES / "liang2022" / "table3_ccd.csv")
+    rows = []
+    for r in t3.itertuples():
+        row = {"run_id": f"R{r.run:02d}", "std_order": r.run, "run_order": r.run,
+               "point_type": "center" if (r.a, r.b, r.c) == (0, 0, 0) else
+               ("axial" if sorted(map(abs, (r.a, r.b, r.c)))[1] == 0 else "factorial")}
+        for f, code in zip(case.factors, (r.a, r.b, r.c)):
+            row[f"{f.name}_coded"] = code
+            row[f.name] = f.center + code * f.half_range
+        rows.append(row)
+    return t3, pd.DataFrame(rows)
+
+
+def fit_terms(df, case):
+    """Coded quadratic fit with statsmodels: coefficient and p-value per term."""
+    import statsmodels.api as sm
+
+    names = case.factor_names
+    x = df[[f"{n}_coded" for n in names]].to_numpy(float)
+    cols = {"intercept": np.ones(len(df))}
+    sym = dict(zip("abc", range(3)))
+    for t, fs in TERMS.items():
+        cols[t] = np.prod([x[:, sym[f]] for f in fs], axis=0)
+    X = pd.DataFrame(cols)
+    res = sm.OLS(df["angle_deg"].to_numpy(float), X).fit()
+    return res.params, res.pvalues
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--case", default=str(CASES / "quick"))
+    ap.add_argument("--replicates", type=int, default=2)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", default="bench_paper_ccd_out")
+    a = ap.parse_args()
+    case = load_case(a.case)
+    t3, design = paper_design(case)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    design.to_csv(out / "design.csv", index=False)
+    with LocalExecutor(a.workers) as ex:
+        res = run_design(case, design, out, replicates=a.replicates, executor=ex, progress=True)
+    ok = res[(res.status == "ok") & res.angle_deg.notna()]
+    print(f"\n{len(ok)} of {len(res)} simulations ok and measured (case {case.name})")
+    print(f"{'run':>4} {'a':>6} {'b':>6} {'c':>6} | {'paper':>6} {'sd':>5} | {'ours':>6} {'sd':>5} {'n':>2}")
+    g = ok.groupby("run_id").angle_deg
+    for r in t3.itertuples():
+        rid = f"R{r.run:02d}"
+        m = g.mean().get(rid, np.nan)
+        s = g.std().get(rid, np.nan)
+        n = int(g.count().get(rid, 0))
+        print(f"{r.run:4d} {r.a:6.3f} {r.b:6.3f} {r.c:6.3f} | {r.angle_mean:6.2f} {r.angle_sd:5.2f} | "
+              f"{m:6.2f} {s:5.2f} {n:2d}")
+    centre = ok[ok.run_id.isin([f"R{i}" for i in range(15, 21)])].angle_deg
+    print(f"centre point: paper {t3[t3.run >= 15].angle_mean.mean():.2f}° (sd of runs "
+          f"{t3[t3.run >= 15].angle_mean.std():.2f}); ours {centre.mean():.2f}° (sd {centre.std():.2f}, n {len(centre)})")
+    if len(ok) >= 12:
+        ours, p = fit_terms(ok, case)
+        eq3 = pd.read_csv(CASES / "liang2022" / "equation3_coded_model.csv").set_index("term").coefficient
+        t4 = pd.read_csv(CASES / "liang2022" / "table4_anova.csv").set_index("source").p_value
+        print("\ncoded quadratic terms: Table 4 / Eq. 3 (paper) vs ours (OLS on replicate rows)")
+        print(f"{'term':>9} | {'paper':>7} {'p':>8} | {'ours':>7} {'p':>8} | sign")
+        for t in ours.index:
+            pc = eq3.get(t, np.nan)
+            pp = t4.get(t, "")
+            same = "same" if np.sign(pc) == np.sign(ours[t]) else "DIFFERENT"
+            print(f"{t:>9} | {pc:7.3f} {pp:>8} | {ours[t]:7.3f} {p[t]:8.4f} | {same}")
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,98 @@
+"""Deck rendering: numbers from the case go where LIGGGHTS expects them; switches change the model line."""
+
+import math
+import re
+
+import jinja2
+import pytest
+from numpy.testing import assert_allclose
+
+from cotton_calib.case import load_case
+from cotton_calib.render import build_context, deck_seeds, environment, is_prime, rayleigh_time, render_run
+from cotton_calib.runner import apply_overrides
+
+FACTORS = {"restitution": 0.25, "friction": 0.55, "rolling_friction": 0.033}
+
+
+@pytest.fixture(scope="module")
+def tiny(tiny_case_dir):
+    return load_case(tiny_case_dir)
+
+
+@pytest.fixture(scope="module")
+def deck(tiny, tmp_path_factory):
+    d = tmp_path_factory.mktemp("deck")
+    info = render_run(tiny, FACTORS, 10007, d, "T-1")
+    return d, d.joinpath("in.deck").read_text(), info
+
+
+def _matrix(text, key):
+    m = re.search(rf"property/global {key} peratomtypepair 3 &\s*(.*?)\n\s*(.*?)\n\s*(.*?)\n", text)
+    rows = [r.replace("&", "").split() for r in m.groups()]
+    return [[float(v) for v in r] for r in rows]
+
+
+def test_deck_has_model_materials_and_files(deck, tiny):
+    d, text, info = deck
+    assert "pair_style gran model hertz tangential history rolling_friction cdt" in text
+    assert "cohesion" not in text
+    E = 2 * tiny.material.shear_modulus * (1 + tiny.material.poisson) * tiny.material.youngs_modulus_scale
+    m = re.search(r"youngsModulus peratomtype (\S+) (\S+) (\S+)", text)
+    assert_allclose([float(x) for x in m.groups()], [E] * 3)
+    e = _matrix(text, "coefficientRestitution")
+    mu = _matrix(text, "coefficientFriction")
+    mur = _matrix(text, "coefficientRollingFriction")
+    assert_allclose([e[0][0], mu[0][0], mur[0][0]], [0.25, 0.55, 0.033])  # stem-stem from the design row
+    assert_allclose([mu[0][1], mu[0][2]], [tiny.walls.friction, tiny.plate.friction])  # stem-wall, stem-plate
+    assert_allclose(mu, [[row[j] for row in mu] for j in range(3)])  # symmetric
+    for f in ("funnel.stl", "plate.stl", "stem_1.multisphere", "stem_2.multisphere"):
+        assert (d / f).is_file()
+    assert "check/timestep/gran" in text and "write_dump all custom final.dump id mol type x y z radius" in text
+    assert "jump SELF settle_loop" in text  # settle loop, not a fixed duration
+
+
+def test_timestep_is_a_fraction_of_the_rayleigh_time(deck, tiny):
+    d, text, info = deck
+    dens = [float(x) for x in re.findall(r"density constant (\S+)", text)]
+    radii = [float(line.split()[3]) for f in d.glob("stem_*.multisphere")
+             for line in f.read_text().splitlines() if not line.startswith("#")]
+    G = tiny.material.youngs_modulus / (2 * (1 + tiny.material.poisson))
+    tr = rayleigh_time(min(radii), min(dens), G, tiny.material.poisson)
+    assert_allclose(info.dt, tiny.simulation.timestep_fraction * tr, rtol=1e-6)
+    assert_allclose(float(re.search(r"^timestep\s+(\S+)", text, re.M).group(1)), info.dt, rtol=1e-6)
+
+
+def test_seeds_are_distinct_primes_above_10000(deck):
+    _, text, _ = deck
+    body = "\n".join(ln for ln in text.splitlines() if not ln.startswith("#"))
+    seeds = [int(s) for s in re.findall(r"(?:multisphere|numberbased|seed) (\d{5,})", body)]
+    assert len(seeds) == 4 and len(set(seeds)) == 4  # 2 templates, distribution, insertion
+    assert all(is_prime(s) and s > 10000 for s in seeds)
+    assert deck_seeds(10, 3) == [10007, 10009, 10037]
+
+
+def test_effect_switches_change_the_deck(tiny):
+    coh = apply_overrides(tiny, {"simulation": {"cohesion_energy_density": 500.0, "rolling_model": "epsd2"}})
+    ctx, _ = build_context(coh, FACTORS, 10007)
+    text = environment().get_template("deck.in.j2").render(**ctx)
+    assert "model hertz tangential history cohesion sjkr rolling_friction epsd2" in text
+    assert "cohesionEnergyDensity peratomtypepair 3" in text
+    assert "coefficientRollingViscousDamping" in text
+    scaled = apply_overrides(tiny, {"simulation": {"rolling_friction_scale": 4.0}})
+    ctx, _ = build_context(scaled, FACTORS, 10007)
+    assert_allclose(float(ctx["pairs"]["stem"]["mur"]), 4 * 0.033)
+
+
+def test_gate_release_removes_the_gate(tiny):
+    gate = apply_overrides(tiny, {"apparatus": {"release": "gate"}})
+    ctx, info = build_context(gate, FACTORS, 10007)
+    text = environment().get_template("deck.in.j2").render(**ctx)
+    assert "meshes funnel gate" in text and "unfix gate" in text and "move/mesh" not in text
+    assert info.release_steps == 0
+
+
+def test_strict_undefined_refuses_missing_values(tiny):
+    ctx, _ = build_context(tiny, FACTORS, 10007)
+    del ctx["settle"]
+    with pytest.raises(jinja2.UndefinedError):
+        environment().get_template("deck.in.j2").render(**ctx)

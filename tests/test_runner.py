@@ -1,0 +1,148 @@
+"""The runner with the real LIGGGHTS on the tiny case: end to end, reproducibility, failures, resume."""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from cotton_calib.case import load_case
+from cotton_calib.errors import InputError
+from cotton_calib.executors import LocalExecutor
+from cotton_calib.render import is_prime
+from cotton_calib.runner import SimSpec, run_specs, specs_from_design
+
+pytestmark = [pytest.mark.liggghts,
+              pytest.mark.skipif(shutil.which("liggghts") is None, reason="liggghts not installed")]
+CENTER = {"restitution": 0.3, "friction": 0.45, "rolling_friction": 0.04}
+
+
+def design_table(case, n):
+    rows = []
+    for i in range(n):
+        row = {"run_id": f"R{i + 1:02d}", "std_order": i + 1, "run_order": i + 1, "point_type": "center"}
+        for f in case.factors:
+            row[f"{f.name}_coded"] = 0.0
+            row[f.name] = f.center
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+@pytest.fixture(scope="module")
+def tiny(tiny_case_dir):
+    return load_case(tiny_case_dir)
+
+
+@pytest.fixture(scope="module")
+def twin_runs(tiny, tmp_path_factory):
+    """The same spec (same seed) run in two folders, two workers at once."""
+    a, b = tmp_path_factory.mktemp("a"), tmp_path_factory.mktemp("b")
+    spec = SimSpec("C-1", CENTER, seed=100003, run_id="C", replicate=1)
+    with LocalExecutor(2) as ex:
+        # two campaigns share one pool: submit both through one call of as_completed
+        from cotton_calib.runner import _Job, run_one
+        rows = dict((str(job.out_dir), r) for job, r in ex.as_completed(run_one, [_Job(tiny, spec, a),
+                                                                                 _Job(tiny, spec, b)]))
+    return a, b, rows
+
+
+def _dump(path):
+    lines = Path(path).read_text().splitlines()
+    start = next(i for i, ln in enumerate(lines) if ln.startswith("ITEM: ATOMS"))
+    return np.loadtxt(lines[start + 1:])
+
+
+def test_tiny_case_runs_end_to_end_and_the_heap_settles(twin_runs, tiny):
+    a, _, rows = twin_runs
+    run = a / "runs" / "C-1"
+    st = json.loads((run / "status.json").read_text())
+    assert st["status"] == "ok", st["reason"]
+    assert st["settled"] is True and st["bodies"] == tiny.stems.count
+    assert 0 < st["sim_time_s"] < tiny.simulation.fill_time + 1.0 + tiny.simulation.max_time
+    for f in ("in.deck", "funnel.stl", "plate.stl", "log.liggghts", "final.dump", "final_particles.vtk"):
+        assert (run / f).is_file(), f
+    d = _dump(run / "final.dump")  # id mol type x y z radius
+    z, r = d[:, 5], d[:, 6]
+    assert (z - r).min() > -1e-3  # resting on the plate z = 0
+    assert z.max() > 3 * r.max()  # a heap, not a single layer
+    assert np.hypot(d[:, 3], d[:, 4]).mean() < 0.1  # around the funnel axis x = y = 0
+
+
+def test_same_seed_gives_the_same_heap(twin_runs):
+    a, b, _ = twin_runs
+    da, db = _dump(a / "runs/C-1/final.dump"), _dump(b / "runs/C-1/final.dump")
+    np.testing.assert_array_equal(da, db)
+
+
+def test_broken_parameter_is_a_recorded_failure_with_the_solver_error(tiny, tmp_path):
+    spec = SimSpec("BAD-1", CENTER, seed=100019,
+                   overrides={"simulation": {"rolling_model": "epsd3", "rolling_stiffness": 0.5}})
+    df = run_specs(tiny, [spec], tmp_path, executor=LocalExecutor(1), progress=False)
+    row = df.iloc[0]
+    assert row["status"] == "failed" and row["attempts"] == 2
+    assert "rollingStiffness" in row["reason"] and "attempt 2" in row["reason"]
+    st = json.loads((tmp_path / "runs/BAD-1/status.json").read_text())
+    assert st["solver_error"].startswith("ERROR") and "rollingStiffness" in st["solver_error"]
+    assert pd.read_csv(tmp_path / "results.csv").loc[0, "status"] == "failed"
+
+
+def test_design_specs_have_distinct_prime_seeds(tiny):
+    specs = specs_from_design(tiny, design_table(tiny, 20), replicates=3)
+    seeds = [s.seed for s in specs] + [s.retry_seed for s in specs]
+    assert len(specs) == 60 and len(set(seeds)) == 120
+    assert all(is_prime(s) and s > 10000 for s in seeds)
+    with pytest.raises(InputError, match="missing column"):
+        specs_from_design(tiny, pd.DataFrame({"run_id": ["R01"]}))
+
+
+def _kill_orphans(root: Path):
+    """Kill solver processes whose working directory is under ``root`` (by pid)."""
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            if Path(os.readlink(f"/proc/{pid}/cwd")).is_relative_to(root):
+                os.kill(int(pid), signal.SIGKILL)
+        except (OSError, ValueError):
+            pass
+
+
+def test_resume_after_kill_keeps_completed_runs(tiny, tmp_path):
+    design = tmp_path / "design.csv"
+    design_table(tiny, 3).to_csv(design, index=False)
+    argv = [sys.executable, "-m", "cotton_calib.cli", "run", str(design), "--case", str(tiny.path),
+            "--workers", "1", "--replicates", "1", "--no-progress"]
+    proc = subprocess.Popen(argv, cwd=tmp_path, start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    results = tmp_path / "results.csv"
+    try:
+        deadline = time.time() + 240
+        while time.time() < deadline:
+            if results.is_file() and (pd.read_csv(results).get("status") == "ok").sum() >= 1:
+                break
+            assert proc.poll() is None, "campaign ended before it could be killed"
+            time.sleep(0.5)
+        else:
+            pytest.fail("no run finished in time")
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        _kill_orphans(tmp_path)
+    done = pd.read_csv(results)
+    done = done[done.status == "ok"]
+    assert 1 <= len(done) < 3
+    kept = {s: (tmp_path / "runs" / s / "final.dump").stat().st_mtime_ns for s in done.sim_id}
+    res = subprocess.run(argv, cwd=tmp_path, capture_output=True, text=True, timeout=400)
+    assert res.returncode == 0, res.stderr
+    assert "3 of 3 simulations ok" in res.stdout
+    final = pd.read_csv(results)
+    assert list(final.sim_id) == ["R01-1", "R02-1", "R03-1"] and (final.status == "ok").all()
+    for s, mtime in kept.items():  # completed runs were kept, not re-run
+        assert (tmp_path / "runs" / s / "final.dump").stat().st_mtime_ns == mtime
