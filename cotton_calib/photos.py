@@ -1,0 +1,472 @@
+"""From a side photo of a physical heap to the same ``HeapProfile`` that ``heap.py`` measures for simulations.
+
+Pipeline (``measure_photo``)::
+
+    image ─segment (otsu | adaptive | color)─▶ binary mask ─clean, largest blob─▶ HeapImage
+          ─heap.extract_profile─▶ HeapProfile ─heap.fit_flanks─▶ angles (the very functions used for dumps)
+
+Segmentation methods, each a global Otsu threshold on one feature image:
+
+* ``otsu``     – the grey level (lightly blurred);
+* ``adaptive`` – the grey level divided by a smooth illumination field (a quadratic surface fitted to the
+                 background's log-brightness, re-estimated three times), for uneven lighting;
+* ``color``    – the chroma distance (CIELAB a*, b*) from the background colour, for a heap that differs
+                 from the background in hue more than in brightness.
+
+``auto`` picks the method whose feature image is best split into two classes, measured by Otsu's
+separability η = between-class variance / total variance (1 = two clean levels; ≈ 0.64 for a single
+Gaussian level, i.e. no contrast); ties within 0.01 go to the order otsu, adaptive, color; if the best
+method yields no valid heap the next is tried. The background is what touches the top of the image
+(the top band and the upper part of both side bands).
+
+Kept is the largest 8-connected blob after an opening (noise specks) and a closing (gaps between stems);
+errors are raised when no blob is large enough (< 0.2 % of the image), when a second blob is at least 30 %
+of the largest (ambiguous), or when the heap touches the top border or a side border above the toe level.
+
+The plate: when the outermost 4 % of the boundary on *both* sides is flat (≤ 3 px range) and raised above the
+blob bottom, the blob includes a plate/table strip; the base is its top. Otherwise the base is the lowest
+row of the heap.
+
+Scale: ``mm_per_px`` directly, or ``reference_mm`` = the true width of the plate (or of a bar of known length
+laid under the heap): the widest run of non-background colour through the heap's centre column in the rows
+from the heap's base to a quarter of its height below (``reference_scale``). Without a plate or bar wider
+than the heap that run is the heap's own base, so give ``mm_per_px`` then.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from .errors import InputError, MeasureError
+from .heap import FlankFit, HeapImage, aggregate, draw_annotated, extract_profile, fit_flanks, heap_axis
+
+METHODS = ("otsu", "adaptive", "color")
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+
+
+# -------------------------------------------------------------------------------------------- results
+@dataclass(frozen=True)
+class PhotoMeasurement:
+    """One photo's result (angles in degrees, lengths in metres); ``to_row()`` is its CSV row."""
+
+    photo: str
+    condition: str
+    method: str
+    separability: float
+    mm_per_px: float
+    angle_deg: float
+    angle_left_deg: float
+    angle_right_deg: float
+    height_m: float
+    base_diameter_m: float
+    fit_r2: float
+    n_points: int
+    annotated: str = ""
+
+    def to_row(self) -> dict:
+        return asdict(self)
+
+
+# ------------------------------------------------------------------------------------------- reading
+def read_image(path: str | Path) -> np.ndarray:
+    """Read a photo as BGR uint8; ``InputError`` if it is missing, unreadable or empty."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: photo not found")
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise InputError(f"{path}: not a readable image (allowed: {', '.join(IMAGE_SUFFIXES)})")
+    if img.size == 0 or min(img.shape[:2]) < 16:
+        raise InputError(f"{path}: image is empty or smaller than 16 px ({img.shape[1]}x{img.shape[0]})")
+    return img
+
+
+def expand_photos(items: Iterable[str | Path]) -> list[tuple[Path, str]]:
+    """Files and folders → (photo, condition) pairs; a folder's photos get the folder name as condition."""
+    out = []
+    for item in items:
+        p = Path(item)
+        if p.is_dir():
+            files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+            if not files:
+                raise InputError(f"{p}: folder holds no photos (allowed: {', '.join(IMAGE_SUFFIXES)})")
+            out += [(f, p.name) for f in files]
+        else:
+            out.append((p, p.parent.name or "photo"))
+    return out
+
+
+# ---------------------------------------------------------------------------------------- segmentation
+def _separability(feat: np.ndarray) -> tuple[float, float]:
+    """Otsu threshold of a uint8 image and its separability η = σ_between² / σ_total² at that threshold."""
+    hist = np.bincount(feat.ravel(), minlength=256).astype(float)
+    p = hist / hist.sum()
+    levels = np.arange(256)
+    w0 = np.cumsum(p)
+    mu = np.cumsum(p * levels)
+    mu_t = mu[-1]
+    var_t = float(np.sum(p * (levels - mu_t) ** 2))
+    if var_t <= 0:
+        return 0.0, 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sb = (mu_t * w0 - mu) ** 2 / (w0 * (1 - w0))
+    sb[~np.isfinite(sb)] = 0
+    k = int(np.argmax(sb))
+    return float(k), float(sb[k] / var_t)
+
+
+def _border_samples(shape: tuple[int, int]) -> np.ndarray:
+    """Boolean mask of the background sample: top band and the upper halves of both side bands."""
+    h, w = shape
+    m = np.zeros(shape, bool)
+    bt, bs = max(2, h // 25), max(2, w // 30)
+    m[:bt] = True
+    m[: h // 2, :bs] = True
+    m[: h // 2, -bs:] = True
+    return m
+
+
+def _to_u8(f: np.ndarray) -> np.ndarray:
+    """Stretch a feature image to uint8 between its 0.2 and 99.8 percentiles (estimated on a subsample)."""
+    step = max(1, int(math.sqrt(f.size / 200_000)))
+    lo, hi = np.percentile(f[::step, ::step], [0.2, 99.8])
+    if hi <= lo:
+        hi = lo + 1.0
+    return cv2.convertScaleAbs(np.clip(f, lo, hi) - lo, alpha=255.0 / (hi - lo))
+
+
+def _foreground(feat: np.ndarray, thr: float, border: np.ndarray) -> np.ndarray:
+    high = feat > thr
+    # the background is what the border sample mostly is
+    return ~high if high[border].mean() > 0.5 else high
+
+
+def _smooth_sigma(shape) -> float:
+    return max(0.8, min(shape) / 400.0)
+
+
+def _feature(img: np.ndarray, method: str, border: np.ndarray) -> tuple[np.ndarray, str]:
+    """The uint8 feature image a method thresholds, and its polarity rule ('auto' or 'high')."""
+    sig = _smooth_sigma(img.shape[:2])
+    if method == "otsu":
+        gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        return cv2.GaussianBlur(gray, (0, 0), sig), "auto"
+    if method == "adaptive":
+        gray = cv2.GaussianBlur(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), (0, 0), sig).astype(np.float32)
+        logg = np.log(gray + 1.0)
+        h, w = gray.shape
+        k = max(1.0, max(h, w) / 200.0)  # the illumination field is smooth: fit it on a small copy
+        sw, sh = max(8, int(round(w / k))), max(8, int(round(h / k)))
+        small = cv2.resize(logg, (sw, sh), interpolation=cv2.INTER_AREA)
+        sborder = cv2.resize(border.astype(np.uint8), (sw, sh), interpolation=cv2.INTER_NEAREST) > 0
+        yy, xx = np.mgrid[0:sh, 0:sw]
+        xn, yn = (xx.ravel() + 0.5) / sw - 0.5, (yy.ravel() + 0.5) / sh - 0.5
+        A = np.c_[np.ones_like(xn), xn, yn, xn * xn, xn * yn, yn * yn]
+        u8 = _to_u8(small)
+        bg = ~_foreground(u8, _separability(u8)[0], sborder)
+        illum = np.zeros_like(small)
+        for _ in range(3):
+            sel = bg.ravel()
+            if sel.sum() < 12:
+                break
+            coef, *_ = np.linalg.lstsq(A[sel], small.ravel()[sel], rcond=None)
+            illum = (A @ coef).reshape(sh, sw).astype(np.float32)
+            u8 = _to_u8(small - illum)
+            bg = ~_foreground(u8, _separability(u8)[0], sborder)
+        flat = logg - cv2.resize(illum, (w, h), interpolation=cv2.INTER_LINEAR)
+        return _to_u8(flat), "auto"
+    if method == "color":
+        lab = cv2.cvtColor(cv2.GaussianBlur(img, (0, 0), sig), cv2.COLOR_BGR2LAB).astype(float)
+        a, b = lab[..., 1], lab[..., 2]
+        a0, b0 = np.median(a[border]), np.median(b[border])
+        return _to_u8(np.hypot(a - a0, b - b0)), "high"
+    raise InputError(f"method = {method!r}; allowed: auto, {', '.join(METHODS)}")
+
+
+def segment(img: np.ndarray, method: str = "otsu") -> tuple[np.ndarray, float]:
+    """Binary heap mask (uint8 0/1, before clean-up) by one method, and that method's separability η."""
+    border = _border_samples(img.shape[:2])
+    feat, polarity = _feature(img, method, border)
+    thr, eta = _separability(feat)
+    mask = feat > thr if polarity == "high" else _foreground(feat, thr, border)
+    return mask.astype(np.uint8), eta
+
+
+def rank_methods(img: np.ndarray) -> list[tuple[str, float]]:
+    """Methods sorted by separability η (best first; within 0.01 the order otsu, adaptive, color wins).
+
+    η is computed on a copy of at most 800 px on its longer side (it is a histogram statistic).
+    """
+    k = max(img.shape[:2]) / 800.0
+    if k > 1:
+        img = cv2.resize(img, (int(img.shape[1] / k), int(img.shape[0] / k)), interpolation=cv2.INTER_AREA)
+    border = _border_samples(img.shape[:2])
+    scores = []
+    for i, m in enumerate(METHODS):
+        feat, _ = _feature(img, m, border)
+        scores.append((m, _separability(feat)[1], i))
+    best = max(s for _, s, _ in scores)
+    top = [(m, s) for m, s, _ in scores if s >= best - 0.01]  # near-ties in the fixed order
+    rest = sorted(((m, s) for m, s, _ in scores if s < best - 0.01), key=lambda t: -t[1])
+    return top + rest
+
+
+# ------------------------------------------------------------------------------------ blob → profile
+def _clean(mask: np.ndarray, name: str) -> np.ndarray:
+    """Opening + closing + hole filling; the largest blob; errors for no / ambiguous heaps."""
+    h, w = mask.shape
+    k = max(3, int(round(min(h, w) / 150)) | 1)
+    ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+    m = cv2.morphologyEx(mask, cv2.MORPH_OPEN, ker)
+    m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, ker)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    areas = stats[1:, cv2.CC_STAT_AREA] if n > 1 else np.zeros(0, int)
+    if len(areas) == 0 or areas.max() < 0.002 * h * w:
+        raise MeasureError(f"{name}: no heap found (largest foreground blob "
+                           f"{int(areas.max()) if len(areas) else 0} px < 0.2 % of the image)")
+    order = np.argsort(areas)[::-1]
+    if len(areas) > 1 and areas[order[1]] >= 0.3 * areas[order[0]]:
+        raise MeasureError(f"{name}: several blobs of similar size ({int(areas[order[0]])} and "
+                           f"{int(areas[order[1]])} px); crop the photo to one heap")
+    blob = (labels == order[0] + 1).astype(np.uint8)
+    contours, _ = cv2.findContours(blob, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    cv2.drawContours(blob, contours, -1, 1, thickness=cv2.FILLED)
+    return blob
+
+
+def _base_row(blob: np.ndarray, cols: np.ndarray, rows: np.ndarray) -> tuple[float, bool]:
+    """Row (as a pixel edge, from the top) of the plate surface, and whether a plate strip was found."""
+    bottom_edge = float(np.nonzero(blob.any(axis=1))[0].max() + 1)
+    n = len(cols)
+    k = max(3, int(0.04 * n))
+    ends = [rows[:k], rows[-k:]]
+    flat = all(e.max() - e.min() <= 3 for e in ends)
+    raised = all(bottom_edge - np.median(e) >= 3 for e in ends)
+    if flat and raised:
+        return float(np.mean([np.median(e) for e in ends])), True
+    return bottom_edge, False
+
+
+def photo_profile(img: np.ndarray, mask: np.ndarray, pixel_size: float, name: str = "photo",
+                  toe_fraction: float = 0.15):
+    """Clean a heap mask and turn it into a ``HeapProfile`` (axis unknown: x from the image's left edge)."""
+    blob = _clean(mask, name)
+    h, w = blob.shape
+    if blob[0].any():
+        raise MeasureError(f"{name}: heap touches the top border of the image; allowed: a margin above the apex")
+    probe = extract_profile(HeapImage(blob, 1.0, 0.0, 0.0, "photo", 0.0, False))
+    cols, rows = probe.cols, probe.rows
+    base, plate = _base_row(blob, cols, rows)
+    apex_row = float(rows.min())
+    toe_row = base - toe_fraction * (base - apex_row)
+    for side, col in (("left", 0), ("right", w - 1)):
+        touch = np.nonzero(blob[:, col])[0]
+        if len(touch) and touch.min() < toe_row:
+            raise MeasureError(f"{name}: heap touches the {side} border of the image above the toe; "
+                               f"allowed: the whole heap in view")
+    image = HeapImage(blob, pixel_size, 0.0, base * pixel_size, "photo", 0.0, False)
+    return extract_profile(image), plate
+
+
+def reference_scale(img: np.ndarray, blob: np.ndarray, reference_mm: float, name: str = "photo") -> float:
+    """mm per px from the plate (or a bar of known length) under the heap.
+
+    Everything that differs from the background colour (CIELAB distance from the median colour of the
+    border sample, Otsu threshold) counts as foreground; in the rows from just above the heap's lowest
+    row to a quarter of its height below, the contiguous foreground run through the heap's centre column
+    is measured, and its widest extent (median over 3 rows) is the reference of ``reference_mm``.
+    """
+    border = _border_samples(img.shape[:2])
+    lab = cv2.cvtColor(cv2.GaussianBlur(img, (0, 0), _smooth_sigma(img.shape[:2])), cv2.COLOR_BGR2LAB)
+    lab = lab.astype(np.float32)
+    dist = np.linalg.norm(lab - np.median(lab[border], axis=0), axis=2)
+    feat = _to_u8(dist)
+    fg = feat > _separability(feat)[0]
+    fg = cv2.morphologyEx(fg.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)) > 0
+    rows = np.nonzero(blob.any(axis=1))[0]
+    top, bot = int(rows.min()), int(rows.max())
+    hb = bot - top + 1
+    cols = np.nonzero(blob[bot])[0]
+    c0 = int(np.median(cols))
+    widths = []
+    for r in range(max(0, bot - max(1, hb // 20)), min(img.shape[0], bot + hb // 4 + 1)):
+        line = fg[r]
+        if not line[c0]:
+            widths.append(0)
+            continue
+        off = np.nonzero(~line)[0]
+        left = off[off < c0].max() + 1 if np.any(off < c0) else 0
+        right = off[off > c0].min() if np.any(off > c0) else len(line)
+        widths.append(right - left)
+    w = np.asarray(widths, float)
+    if len(w) >= 3:
+        w = np.array([np.median(w[max(0, i - 1): i + 2]) for i in range(len(w))])
+    wpx = float(w.max()) if len(w) else 0.0
+    if wpx < 10:
+        raise MeasureError(f"{name}: reference_mm: no plate/reference found under the heap (widest run "
+                           f"{wpx:.0f} px); give mm_per_px")
+    if wpx >= img.shape[1] - 1:
+        raise MeasureError(f"{name}: reference_mm: the plate/reference runs across the whole image; "
+                           f"give mm_per_px")
+    return float(reference_mm) / wpx
+
+
+# ------------------------------------------------------------------------------------------- measure
+def measure_photo(path: str | Path, *, mm_per_px: float | None = None, reference_mm: float | None = None,
+                  method: str = "auto", apex_fraction: float = 0.15, toe_fraction: float = 0.15,
+                  annotate: str | Path | None = None, condition: str = "") -> PhotoMeasurement:
+    """Measure the repose angle of the heap in one side photo (see the module docstring for each step).
+
+    Give exactly one of ``mm_per_px`` or ``reference_mm``. ``annotate`` is the PNG path for the annotated
+    image (boundary and both fitted lines drawn over the photo), or None.
+    """
+    path = Path(path)
+    if (mm_per_px is None) == (reference_mm is None):
+        raise InputError(f"{path}: give exactly one of mm_per_px or reference_mm")
+    for fld, v in (("mm_per_px", mm_per_px), ("reference_mm", reference_mm)):
+        if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise InputError(f"{path}: {fld} = {v!r}; allowed: number > 0")
+    if method != "auto" and method not in METHODS:
+        raise InputError(f"{path}: method = {method!r}; allowed: auto, {', '.join(METHODS)}")
+    img = read_image(path)
+    gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    if float(gray.std()) < 1.0 and float(np.ptp(img.reshape(-1, 3), axis=0).max()) < 8:
+        raise MeasureError(f"{path}: image is blank (no contrast); no heap found")
+    candidates = rank_methods(img) if method == "auto" else [(method, None)]
+    first_err = None
+    for m, eta in candidates:
+        try:
+            mask, eta_m = segment(img, m)
+            px_guess = (mm_per_px or 1.0) / 1000.0
+            prof, _plate = photo_profile(img, mask, px_guess, str(path), toe_fraction)
+            if reference_mm is not None:
+                mm = reference_scale(img, prof.image.mask, reference_mm, str(path))
+                prof, _plate = photo_profile(img, mask, mm / 1000.0, str(path), toe_fraction)
+            else:
+                mm = float(mm_per_px)
+            width = prof.x_m.max() - prof.x_m.min()
+            fit = fit_flanks(prof, apex_fraction, toe_fraction, smooth_m=0.01 * width)
+            break
+        except MeasureError as exc:
+            first_err = first_err or exc
+            if method != "auto":
+                raise
+    else:
+        raise first_err  # every method failed: report the best-ranked method's reason
+    out = ""
+    if annotate:
+        out = str(draw_annotated(fit, annotate, background=img, title=f"{path.name} ({m}, eta {eta_m:.2f})"))
+    return PhotoMeasurement(
+        photo=str(path), condition=condition or path.parent.name, method=m, separability=float(eta_m),
+        mm_per_px=mm, angle_deg=fit.angle_deg, angle_left_deg=fit.left.angle_deg,
+        angle_right_deg=fit.right.angle_deg, height_m=fit.height_m, base_diameter_m=fit.base_diameter_m,
+        fit_r2=0.5 * (fit.left.r2 + fit.right.r2), n_points=fit.left.n_points + fit.right.n_points,
+        annotated=out)
+
+
+def measure_photos(items: Sequence[str | Path], *, annotate_dir: str | Path | None = None,
+                   **kw) -> pd.DataFrame:
+    """Measure many photos (files or folders; a folder = one condition) → one row per photo."""
+    rows = []
+    pairs = expand_photos(items)
+    if annotate_dir is not None:
+        Path(annotate_dir).mkdir(parents=True, exist_ok=True)
+    for photo, cond in pairs:
+        ann = Path(annotate_dir) / f"{cond}_{photo.stem}_annotated.png" if annotate_dir is not None else None
+        rows.append(measure_photo(photo, condition=cond, annotate=ann, **kw).to_row())
+    return pd.DataFrame(rows)
+
+
+def summarize(rows: pd.DataFrame) -> pd.DataFrame:
+    """Per condition: angle_mean, angle_sd (ddof=1), n — the format of a case's physical targets CSV."""
+    agg = aggregate(rows, by="condition", value="angle_deg")
+    return agg.rename(columns={"angle_deg_mean": "angle_mean", "angle_deg_sd": "angle_sd"})[
+        ["condition", "angle_mean", "angle_sd", "n"]]
+
+
+# ------------------------------------------------------------------------------------------ rendering
+def render_photo(positions: np.ndarray, radii: np.ndarray, out_path: str | Path, *, mm_per_px: float,
+                 azimuth: float = 0.0, noise: float = 0.0, blur: float = 0.0, lighting: float = 0.0,
+                 seed: int = 0, background: tuple[int, int, int] = (232, 230, 222),
+                 heap_color: tuple[int, int, int] = (150, 116, 78), plate_color: tuple[int, int, int] | None = None,
+                 plate_thickness: float = 0.006, margin: float = 0.25, color_jitter: float = 0.15,
+                 supersample: int = 2) -> Path:
+    """Render a side photo of a particle heap as an orthographic camera would see it.
+
+    The camera looks horizontally along the normal of the vertical plane at ``azimuth`` (degrees) through
+    the heap axis; the image's x axis is u = (x − cx)·cos θ + (y − cy)·sin θ, as in ``heap.render_view``.
+    Spheres are drawn far-to-near (painter's order) as shaded discs with a per-particle colour jitter
+    (rough, textured edges), supersampled and area-averaged. Camera effects, in this order: uneven
+    ``lighting`` (a multiplicative linear gradient of ± lighting across the frame, direction from ``seed``,
+    times a vignette of depth lighting/2), Gaussian ``blur`` (σ in output pixels), Gaussian ``noise``
+    (σ as a fraction of 255). ``plate_color`` draws the plate as a strip of ``plate_thickness`` m under
+    z = 0, 1.3 × the heap's width. Colours are RGB. The file type follows ``out_path``'s suffix.
+    """
+    rng = np.random.default_rng(seed)
+    pos = np.asarray(positions, float).reshape(-1, 3)
+    rad = np.broadcast_to(np.asarray(radii, float), (len(pos),))
+    if len(pos) == 0:
+        raise InputError("render_photo: no particles")
+    if not mm_per_px > 0:
+        raise InputError(f"render_photo: mm_per_px = {mm_per_px!r}; allowed: number > 0")
+    cx, cy = heap_axis(pos, np.asarray(rad, float))
+    th = math.radians(azimuth)
+    dx, dy = pos[:, 0] - cx, pos[:, 1] - cy
+    u = dx * math.cos(th) + dy * math.sin(th)
+    depth = -dx * math.sin(th) + dy * math.cos(th)  # camera at depth -inf
+    z = pos[:, 2]
+    px = mm_per_px / 1000.0 / supersample
+    half = max(abs((u - rad).min()), abs((u + rad).max()))
+    zmax = float((z + rad).max())
+    x_lo = -half * (1 + 2 * margin)
+    z_hi = zmax * (1 + 2 * margin)
+    z_lo = -max(0.25 * zmax, 1.5 * plate_thickness)
+    w = int(math.ceil((2 * half * (1 + 2 * margin)) / px))
+    h = int(math.ceil((z_hi - z_lo) / px))
+    canvas = np.empty((h, w, 3), np.uint8)
+    canvas[:] = background[::-1]
+    shift = 4
+    f = 1 << shift
+    if plate_color is not None:
+        p0 = (int((-1.3 * half - x_lo) / px), int((z_hi - 0.0) / px))
+        p1 = (int((1.3 * half - x_lo) / px), int((z_hi + plate_thickness) / px))
+        cv2.rectangle(canvas, p0, p1, tuple(int(c) for c in plate_color[::-1]), -1)
+    order = np.argsort(-depth)  # far first
+    base = np.array(heap_color[::-1], float)
+    jit = 1.0 + color_jitter * rng.uniform(-1, 1, len(pos))
+    ccol = ((u - x_lo) / px * f).round().astype(np.int64)
+    crow = ((z_hi - z) / px * f).round().astype(np.int64)
+    crad = (rad / px * f).round().astype(np.int64)
+    for i in order:
+        c = tuple(int(v) for v in np.clip(base * jit[i] * 0.8, 0, 255))
+        hi = tuple(int(v) for v in np.clip(base * jit[i] * 1.05, 0, 255))
+        ctr = (int(ccol[i]), int(crow[i]))
+        cv2.circle(canvas, ctr, int(crad[i]), c, -1, cv2.LINE_8, shift)
+        off = int(crad[i] * 0.25)
+        cv2.circle(canvas, (ctr[0] - off, ctr[1] - off), int(crad[i] * 0.55), hi, -1, cv2.LINE_8, shift)
+    if supersample > 1:
+        canvas = cv2.resize(canvas, (w // supersample, h // supersample), interpolation=cv2.INTER_AREA)
+    out = canvas.astype(float)
+    hh, ww = out.shape[:2]
+    if lighting:
+        ang = rng.uniform(0, 2 * math.pi)
+        Y, X = np.mgrid[0:hh, 0:ww]
+        xn, yn = 2 * X / ww - 1, 2 * Y / hh - 1
+        field = (1 + lighting * (math.cos(ang) * xn + math.sin(ang) * yn) / 2) \
+            * (1 - 0.5 * lighting * (xn**2 + yn**2) / 2)
+        out *= field[..., None]
+    if blur:
+        out = cv2.GaussianBlur(out, (0, 0), blur)
+    if noise:
+        out += rng.normal(0, noise * 255, out.shape)
+    out_path = Path(out_path)
+    if not cv2.imwrite(str(out_path), np.clip(out, 0, 255).astype(np.uint8)):
+        raise InputError(f"{out_path}: could not write the image (allowed suffixes: {', '.join(IMAGE_SUFFIXES)})")
+    return out_path

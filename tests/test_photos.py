@@ -1,0 +1,156 @@
+"""Photos of heaps: exact angles on synthetic images, dump-vs-photo agreement, scale, errors."""
+
+import math
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+
+from cotton_calib import heap, photos
+from cotton_calib.case import Measurement
+from cotton_calib.dumps import read_dump
+from cotton_calib.errors import InputError, MeasureError
+
+from synth_images import heap_photo
+from test_heap import cone_heap
+
+DATA = __import__("pathlib").Path(__file__).parent / "data"
+
+# (angle, conditions): every angle 20..50 meets noise, blur, rough edges, uneven lighting and other
+# backgrounds / colours / scales somewhere in this table
+CASES = [
+    (20.0, dict(noise=0.05, blur=2.0, rough_px=3)),
+    (24.0, dict(lighting=0.8, noise=0.03, blur=1.5, rough_px=3)),
+    (29.0, dict(heap_bgr=(205, 205, 200), bg_bgr=(35, 35, 40), noise=0.04, rough_px=3, lighting=0.4)),
+    (33.0, dict(heap_bgr=(60, 140, 60), bg_bgr=(150, 120, 160), noise=0.03, blur=1.5, rough_px=3)),
+    (38.0, dict(plate_bgr=(50, 50, 50), noise=0.03, blur=1.0, rough_px=3, lighting=0.5)),
+    (44.0, dict(height_px=140, noise=0.05, blur=1.2, rough_px=2, lighting=0.6)),
+    (50.0, dict(noise=0.04, blur=1.5, rough_px=3, lighting=0.3, heap_bgr=(40, 40, 40))),
+]
+
+
+@pytest.mark.parametrize("alpha,cond", CASES)
+def test_synthetic_photo_angle_within_half_degree(tmp_path, alpha, cond):
+    path = tmp_path / "heap.png"
+    heap_photo(path, alpha, seed=int(alpha), **cond)
+    r = photos.measure_photo(path, mm_per_px=0.25)
+    assert abs(r.angle_deg - alpha) < 0.5, r
+    assert abs(r.angle_left_deg - alpha) < 1.0 and abs(r.angle_right_deg - alpha) < 1.0
+    assert r.fit_r2 > 0.95
+
+
+def test_asymmetric_heap_sides_and_height(tmp_path):
+    path = tmp_path / "asym.png"
+    heap_photo(path, 26.0, 41.0, height_px=200, noise=0.03, blur=1.0, rough_px=2, seed=4)
+    r = photos.measure_photo(path, mm_per_px=0.5, annotate=tmp_path / "asym_annotated.png")
+    assert abs(r.angle_left_deg - 26.0) < 0.5 and abs(r.angle_right_deg - 41.0) < 0.5
+    assert r.height_m == pytest.approx((1 - 0.08 / 2) * 200 * 0.5e-3, rel=0.02)  # rounded cap: H - cap/2
+    assert (tmp_path / "asym_annotated.png").stat().st_size > 1000
+
+
+def test_forced_methods_and_auto_criterion(tmp_path):
+    # brightness identical, hue different: only the colour feature separates the heap
+    path = tmp_path / "hue.png"
+    heap_photo(path, 35.0, heap_bgr=(80, 150, 200), bg_bgr=(190, 150, 110), noise=0.02, texture=0.05, seed=1)
+    ranked = photos.rank_methods(cv2.imread(str(path)))
+    assert ranked[0][0] == "color" and ranked[0][1] > ranked[-1][1]
+    assert abs(photos.measure_photo(path, mm_per_px=1.0).angle_deg - 35.0) < 0.5
+    # a plain dark heap on a light ground is measured alike by every method
+    path = tmp_path / "plain.png"
+    heap_photo(path, 30.0, noise=0.02, seed=2)
+    angles = [photos.measure_photo(path, mm_per_px=1.0, method=m).angle_deg for m in ("otsu", "adaptive")]
+    assert max(abs(a - 30.0) for a in angles) < 0.5
+
+
+def test_reference_scale_from_plate(tmp_path):
+    path = tmp_path / "plate.png"
+    plate_px = heap_photo(path, 32.0, plate_bgr=(45, 45, 45), noise=0.02, seed=3)
+    r = photos.measure_photo(path, reference_mm=400.0)
+    assert r.mm_per_px == pytest.approx(400.0 / plate_px, rel=0.01)
+    r2 = photos.measure_photo(path, mm_per_px=400.0 / plate_px)
+    assert r.height_m == pytest.approx(r2.height_m, rel=0.01)
+
+
+def _cut(path, shape, fill):
+    img = np.full(shape + (3,), fill, np.uint8)
+    cv2.imwrite(str(path), img)
+    return img
+
+
+def test_error_cases(tmp_path):
+    bad = tmp_path / "bad.png"
+    bad.write_text("not an image")
+    with pytest.raises(InputError, match="not a readable image"):
+        photos.measure_photo(bad, mm_per_px=1)
+    with pytest.raises(InputError, match="not found"):
+        photos.measure_photo(tmp_path / "missing.png", mm_per_px=1)
+    blank = tmp_path / "blank.png"
+    _cut(blank, (200, 300), 128)
+    with pytest.raises(MeasureError, match="blank"):
+        photos.measure_photo(blank, mm_per_px=1)
+    noise = tmp_path / "noise.png"
+    cv2.imwrite(str(noise), np.random.default_rng(0).integers(100, 140, (200, 300, 3)).astype(np.uint8))
+    with pytest.raises(MeasureError):
+        photos.measure_photo(noise, mm_per_px=1)
+    # two heaps of similar size side by side
+    one = tmp_path / "one.png"
+    heap_photo(one, 35.0, height_px=100, seed=5)
+    img = cv2.imread(str(one))
+    two = tmp_path / "two.png"
+    cv2.imwrite(str(two), np.hstack([img, img]))
+    with pytest.raises(MeasureError, match="several blobs"):
+        photos.measure_photo(two, mm_per_px=1)
+    # cropped: the heap runs out of the left border / the top border
+    cv2.imwrite(str(tmp_path / "left.png"), img[:, img.shape[1] // 3:])
+    with pytest.raises(MeasureError, match="left border"):
+        photos.measure_photo(tmp_path / "left.png", mm_per_px=1)
+    top = img.shape[0] - int(1.35 * 100) - 10 + 20  # rows above the apex cut away
+    cv2.imwrite(str(tmp_path / "top.png"), img[top:])
+    with pytest.raises(MeasureError, match="top border"):
+        photos.measure_photo(tmp_path / "top.png", mm_per_px=1)
+    with pytest.raises(InputError, match="exactly one"):
+        photos.measure_photo(one)
+    with pytest.raises(InputError, match="method"):
+        photos.measure_photo(one, mm_per_px=1, method="magic")
+
+
+def test_folder_per_condition_summary(tmp_path):
+    for cond, alpha in (("wet", 30.0), ("dry", 36.0)):
+        d = tmp_path / cond
+        d.mkdir()
+        for i in range(3):
+            heap_photo(d / f"p{i}.png", alpha + i - 1, height_px=120, noise=0.02, seed=i)
+    rows = photos.measure_photos([tmp_path / "wet", tmp_path / "dry"], mm_per_px=1.0,
+                                 annotate_dir=tmp_path / "ann")
+    assert len(rows) == 6 and len(list((tmp_path / "ann").glob("*.png"))) == 6
+    summ = photos.summarize(rows).set_index("condition")
+    assert summ.loc["wet", "n"] == 3 and summ.loc["wet", "angle_mean"] == pytest.approx(30.0, abs=0.3)
+    assert summ.loc["dry", "angle_sd"] == pytest.approx(1.0, abs=0.2)
+
+
+def test_dump_and_rendered_photo_agree_on_a_cone(tmp_path):
+    pos, rad, H, R = cone_heap(38.0, n=5000, rough=0.3, seed=7)
+    m, _, sils = heap.measure_particles(pos, rad, Measurement(azimuths=4))
+    out = photos.render_photo(pos, rad, tmp_path / "cone.png", mm_per_px=0.4, noise=0.03, blur=1.0,
+                              lighting=0.4, seed=1)
+    r = photos.measure_photo(out, mm_per_px=0.4)
+    assert abs(r.angle_deg - m.angle_deg) < 1.0
+    assert abs(r.angle_deg - sils[0].angle_deg) < 0.5  # the very same view
+    assert r.height_m == pytest.approx(m.height_m, abs=2 * 0.4e-3 + rad[0])
+
+
+def test_liggghts_heap_dump_and_photos_agree(tmp_path):
+    """A real settled LIGGGHTS heap (tests/data/in.pour_spheres): dump vs rendered photos, within 1°."""
+    snap = read_dump(DATA / "pour_spheres.dump.gz")
+    m, slabs, sils = heap.measure_particles(snap.positions, snap.radii, Measurement(azimuths=4))
+    assert 10 < m.angle_deg < 45 and m.fit_r2 > 0.9
+    assert abs(m.angle_silhouette_deg - m.angle_deg) < 1.0
+    got = []
+    for az, sil in zip((0.0, 45.0, 90.0, 135.0), sils):
+        out = photos.render_photo(snap.positions, snap.radii, tmp_path / f"az{az:g}.png", mm_per_px=0.25,
+                                  azimuth=az, noise=0.02, blur=0.8, plate_color=(70, 70, 75), seed=int(az))
+        r = photos.measure_photo(out, mm_per_px=0.25)
+        assert abs(r.angle_deg - sil.angle_deg) < 1.0  # the same view of the same heap
+        got.append(r.angle_deg)
+    assert abs(np.mean(got) - m.angle_deg) < 1.0
