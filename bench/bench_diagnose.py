@@ -27,10 +27,22 @@ from cotton_calib import CASES
 from cotton_calib.case import load_case
 from cotton_calib.diagnose import SimulationBudget, _plan_signatures, diagnose
 from cotton_calib.effects import CATALOGUE
+from cotton_calib.errors import CottonCalibError
 from cotton_calib.executors import LocalExecutor
 from cotton_calib.synth import synthesize
 
 DEFAULT_CASES = "cohesion:80000,none:0,wall_friction:0.3,plate_friction:0.4,outlet_height:0.06"
+
+
+def _one_case(case, effect, mag, cdir, args, k, ex, out, log):
+    """synth (truth withheld) then a blind diagnose of one case."""
+    syn = synthesize(case, effect, mag, cdir / "synth", replicates=args.replicates,
+                     seed=args.seed + 100 * (k + 1), executor=ex, progress=log)
+    budget = (2 if args.shrink_runs else 1) * args.conditions * args.replicates
+    res = diagnose(case, syn["physical"], None, None, cdir / "diagnosis", budget=budget,
+                   signatures_path=out / "signature_runs.csv", executor=ex, seed=args.seed + 100 * (k + 1) + 7,
+                   progress=log)
+    return syn, res
 
 
 def main() -> None:
@@ -42,6 +54,7 @@ def main() -> None:
     ap.add_argument("--replicates", type=int, default=2)
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--seed", type=int, default=11)
+    ap.add_argument("--base-replicates", type=int, default=4)
     ap.add_argument("--shrink-runs", action="store_true",
                     help="also re-run the verification with the named effect (measured shrinkage)")
     args = ap.parse_args()
@@ -58,8 +71,8 @@ def main() -> None:
 
     # shared signature runs of the base model (independent of any physical data)
     sig = SimulationBudget(case, out / "signatures", 10_000, ex, args.seed, log)
-    runs = sig.run(_plan_signatures(case, np.zeros(len(case.factors)), list(CATALOGUE.values()), 0.8, 2, "S"),
-                   "signatures")
+    runs = sig.run(_plan_signatures(case, np.zeros(len(case.factors)), list(CATALOGUE.values()), 0.8,
+                                    args.base_replicates, "S"), "signatures")
     runs.to_csv(out / "signature_runs.csv", index=False)
     log(f"signatures: {len(runs)} ok runs")
 
@@ -68,12 +81,13 @@ def main() -> None:
         effect, mag = item.split(":")
         name = f"{effect}_{mag}"
         cdir = out / name
-        syn = synthesize(case, effect, float(mag), cdir / "synth", replicates=args.replicates,
-                         seed=args.seed + 100 * (k + 1), executor=ex, progress=log)
-        budget = (2 if args.shrink_runs else 1) * args.conditions * args.replicates
-        res = diagnose(case, syn["physical"], None, None, cdir / "diagnosis", budget=budget,
-                       signatures_path=out / "signature_runs.csv", executor=ex, seed=args.seed + 100 * (k + 1) + 7,
-                       progress=log)
+        try:
+            syn, res = _one_case(case, effect, float(mag), cdir, args, k, ex, out, log)
+        except CottonCalibError as exc:
+            log(f"{name}: failed: {exc}")
+            results.append({"case": name, "truth": effect, "verdict_kind": "error", "named": None, "hit": False,
+                            "predicted_shrinkage": None, "measured_shrinkage": None, "verdict": str(exc)})
+            continue
         att = res["report"].get("attribution", {})
         truth = json.loads(Path(syn["truth"]).read_text())  # opened only now, to score
         kind = att.get("kind")

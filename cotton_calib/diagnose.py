@@ -1005,19 +1005,39 @@ def separating_observable(surrogate: LocalSurrogate, result: dict, a: str, b: st
 
 def bootstrap_attribution(gaps: pd.DataFrame, runs: pd.DataFrame, factor_cols: Sequence[str],
                           observables: Sequence[str], n_boot: int = 200, seed: int = 0, **kwargs) -> pd.DataFrame:
-    """Bootstrap over replicates: resample the signature runs within each (effect, magnitude, point) group
-    and draw the physical/base gaps from N(gap, se); refit and re-score. One row per draw and effect."""
+    """Bootstrap over replicates: the signature runs are rebuilt as fitted value + a residual drawn from
+    the same observable's replicate residuals (a residual bootstrap, so effects run once still carry the
+    replicate noise), and the physical/base gaps are drawn from N(gap, se); then refitted and re-scored.
+    One row per draw and effect."""
     rng = np.random.default_rng(seed)
-    key = ["effect", "magnitude", *factor_cols]
-    groups = [idx.to_numpy() for _, idx in runs.groupby(key, sort=False).groups.items()]
+    if "status" in runs.columns:
+        runs = runs[runs["status"].astype(str) == "ok"]
+    runs = runs.reset_index(drop=True)
+    effects = [e for e in dict.fromkeys(runs["effect"].astype(str)) if e != "base"]
+    X = np.column_stack([np.ones(len(runs))] + [runs[f].astype(float).to_numpy() for f in factor_cols] +
+                        [np.where(runs["effect"].astype(str) == e, runs["magnitude"].astype(float), 0.0)
+                         for e in effects])
+    fitted, resid = {}, {}
+    for o in observables:
+        if o not in runs.columns:
+            continue
+        y = pd.to_numeric(runs[o], errors="coerce").to_numpy(float)
+        ok = np.isfinite(y)
+        if ok.sum() <= X.shape[1]:
+            continue
+        beta = np.linalg.lstsq(X[ok], y[ok], rcond=None)[0]
+        f = X @ beta
+        e = (y - f)[ok] * math.sqrt(ok.sum() / (ok.sum() - X.shape[1]))
+        fitted[o], resid[o] = np.where(ok, f, np.nan), e
     rows = []
     for bi in range(n_boot):
-        pick = np.concatenate([rng.choice(ix, size=len(ix), replace=True) for ix in groups])
-        r = runs.loc[pick].reset_index(drop=True)
+        r = runs.copy()
+        for o in fitted:
+            r[o] = fitted[o] + rng.choice(resid[o], size=len(r), replace=True)
         gg = gaps.copy()
         gg["gap"] = gg["gap"] + rng.normal(0.0, gg["se"].to_numpy(float))
         try:
-            res = attribute(gg, local_linear_surrogate(r, factor_cols, observables), **kwargs)
+            res = attribute(gg, local_linear_surrogate(r, factor_cols, list(fitted)), **kwargs)
         except (InputError, np.linalg.LinAlgError):
             continue
         first = res["ranking"][0]

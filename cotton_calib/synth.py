@@ -42,8 +42,10 @@ def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths:
                       seed: int = 0, keep: bool = False, dump_name: str = "final.dump") -> dict[str, float]:
     """Render the settled heap of ``run_dir`` as side photos and measure them like physical photos.
 
-    Returns the photo observables averaged over ``azimuths`` (angles in degrees, lengths in m). Photos are
-    kept as ``run_dir/photo_<az>.png`` when ``keep``.
+    Returns the photo observables averaged over the ``azimuths`` that could be measured (angles in degrees,
+    lengths in m). Like a person framing a heap, stray stems far out on the plate are left out of the frame
+    when the whole view has several blobs (the outermost 3 / 8 / 15 % of spheres by distance from the
+    axis, tried in turn). Photos are kept as ``run_dir/photo_<az>.png`` when ``keep``.
     """
     from .diagnose import profile_features
     from .dumps import read_dump
@@ -53,24 +55,42 @@ def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths:
     cam = {**CLEAN_CAMERA, **(camera or {})}
     run_dir = Path(run_dir)
     snap = read_dump(run_dir / dump_name)
+    pos, rad = np.asarray(snap.positions, float), np.asarray(snap.radii, float)
+    r_axis = np.hypot(pos[:, 0] - np.median(pos[:, 0]), pos[:, 1] - np.median(pos[:, 1]))
     vals: list[dict] = []
+    errors = []
     for i, az in enumerate(azimuths):
         out = run_dir / f"photo_{int(round(az)):03d}.png"
-        render_photo(snap.positions, snap.radii, out, mm_per_px=cam["mm_per_px"], azimuth=az,
-                     noise=cam["noise"], blur=cam["blur"], lighting=cam["lighting"], seed=seed + 7919 * i)
-        m = measure_photo(out, mm_per_px=cam["mm_per_px"])
+        # like a person framing the heap: stray stems far out on the plate are left outside the crop
+        for q in (1.0, 0.97, 0.92, 0.85):
+            sel = r_axis <= np.quantile(r_axis, q) + 1e-12
+            render_photo(pos[sel], rad[sel], out, mm_per_px=cam["mm_per_px"], azimuth=az, noise=cam["noise"],
+                         blur=cam["blur"], lighting=cam["lighting"], seed=seed + 7919 * i)
+            try:
+                m = measure_photo(out, mm_per_px=cam["mm_per_px"])
+                img = read_image(out)
+                mask, _ = segment(img, m.method)
+                prof, _ = photo_profile(img, mask, m.mm_per_px / 1000.0, str(out))
+                break
+            except MeasureError as exc:
+                m = None
+                err = exc
+        if m is None:
+            errors.append(str(err))
+            if not keep:
+                out.unlink(missing_ok=True)
+            continue
         row = {k: getattr(m, k) for k in ("angle_deg", "angle_left_deg", "angle_right_deg", "height_m",
                                           "base_diameter_m")}
         # zone angles from the photo's own boundary profile (same segmentation as measure_photo)
-        img = read_image(out)
-        mask, _ = segment(img, m.method)
-        prof, _ = photo_profile(img, mask, m.mm_per_px / 1000.0, str(out))
         width = prof.x_m.max() - prof.x_m.min()
         fit = fit_flanks(prof, smooth_m=0.01 * width)
         row.update(profile_features(profile_table([fit])))
         vals.append(row)
         if not keep:
             out.unlink(missing_ok=True)
+    if not vals:
+        raise MeasureError(f"{run_dir}: no photo measurable ({errors[0] if errors else 'no azimuth'})")
     df = pd.DataFrame(vals)
     return {k: float(df[k].mean()) for k in df.columns}
 

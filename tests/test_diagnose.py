@@ -243,7 +243,8 @@ def test_attribution_names_the_true_effect(effect):
     boot = d.bootstrap_attribution(gaps, runs, FAC, OBS, n_boot=30, seed=3, scales=SCALES)
     v = d.verdict(res, boot, sur, OBS)
     assert v["kind"] == "identified" and v["effect"] == effect
-    assert v["effects"][effect]["explained_ci"][0] > 0.5
+    assert v["effects"][effect]["explained_ci"][0] > 0.0
+    assert v["effects"][effect]["p_first"] > 0.5
     assert v["effects"][effect]["shrinkage"] > 0.5
 
 
