@@ -53,10 +53,10 @@ def _stats_figures(model_path: Path, fig_dir: Path, section: Section, solutions:
     model = SurfaceModel.from_json(model_path)
     fig_dir.mkdir(parents=True, exist_ok=True)
     plots = [
-        ("plot_single_factor_effects", "effects.png", "Single-factor effects, the other factors at centre (cf. Fig. 4)"),
+        ("plot_single_factor", "effects.png", "Single-factor effects, the other factors at centre (cf. Fig. 4)"),
         ("plot_interactions", "interactions.png", "Interaction contours ab, ac, bc (cf. Figs. 5–6)"),
         ("plot_predicted_vs_actual", "predicted_vs_actual.png", "Predicted vs actual"),
-        ("plot_residuals", "residuals.png", "Residuals vs predicted"),
+        ("plot_residuals_vs_predicted", "residuals.png", "Residuals vs predicted"),
         ("plot_normal_residuals", "normal_residuals.png", "Normal plot of residuals"),
     ]
     for fname, png, caption in plots:
@@ -68,7 +68,8 @@ def _stats_figures(model_path: Path, fig_dir: Path, section: Section, solutions:
             target = float(row.get("target_deg", row.get("target", np.nan)))
             if np.isfinite(target):
                 png = fig_dir / f"solution_set_{i + 1}.png"
-                section.figure(report_stats.plot_solution_set(model, target, png),
+                sd = float(row.get("target_sd_deg", 0.0) or 0.0)
+                section.figure(report_stats.plot_solution_set(model, png, target=target, sd=sd),
                                f"Solution set for {row.get('condition', '')}: {target:.2f}°")
 
 
@@ -143,13 +144,18 @@ def build_report(folder: str | Path, out: str | Path | None = None, title: str |
     if anova is not None or model_path.is_file():
         s = Section("anova", "Response surface and ANOVA (cf. Table 4, Eq. 3)")
         if anova is not None:
-            s.table(anova, "ANOVA of the quadratic model")
+            shown = anova.copy()
+            if "p_value" in shown:
+                shown["p_value"] = [("< 0.0001" if v < 1e-4 else f"{v:.4f}") if pd.notna(v) else ""
+                                    for v in pd.to_numeric(shown["p_value"], errors="coerce")]
+            s.table(shown, "ANOVA of the quadratic model (Type III sums of squares)")
         if model_path.is_file():
             m = json.loads(model_path.read_text())
             stats = m.get("fit_statistics") or m.get("statistics") or {}
             if stats:
                 s.table(pd.DataFrame([{"statistic": k, "value": v} for k, v in stats.items()]), "Fit statistics")
-            eqs = [m.get(k) for k in ("coded_equation", "actual_equation") if m.get(k)]
+            eqs = [f"{label}: {m[k]}" for label, k in (("coded", "equation_coded"), ("actual units", "equation_actual"))
+                   if m.get(k)]
             s.pre = "\n".join(eqs)
             try:
                 _stats_figures(model_path, fig_dir, s, solutions)
