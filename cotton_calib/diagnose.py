@@ -58,8 +58,9 @@ LONG_COLUMNS = ("condition", "observable", "mean", "sd", "n")
 def read_physical(path: str | Path) -> pd.DataFrame:
     """Read physical data as a long table ``condition, observable, mean, sd, n[, moisture]``.
 
-    Accepts the documented long format, or the wide per-condition angle file
-    (``condition, angle_mean, angle_sd, n[, moisture]``, as ``cases/*/physical.csv``).
+    Accepts the documented long format, the wide per-condition angle file
+    (``condition, angle_mean, angle_sd, n[, moisture]``, as ``cases/*/physical.csv``), or per-photo rows as
+    ``measure-photo`` writes them (``condition, angle_deg, angle_left_deg, …``; summarised per condition).
     """
     path = Path(path)
     df = _read_csv(path)
@@ -75,6 +76,12 @@ def read_physical(path: str | Path) -> pd.DataFrame:
         })
         if "moisture" in df.columns:
             out["moisture"] = df["moisture"]
+        return _check_long(out, path)
+    if "condition" in df.columns and TARGET_OBSERVABLE in df.columns:  # per-photo rows (measure-photo)
+        df["condition"] = df["condition"].astype(str)
+        out = summarize_replicates(df, ("condition",))
+        if "moisture" in df.columns:
+            out["moisture"] = out["condition"].map(df.groupby("condition")["moisture"].first())
         return _check_long(out, path)
     raise InputError(f"{path}: columns = {list(df.columns)}; allowed: long format "
                      f"({', '.join(LONG_COLUMNS)}) or wide (condition, angle_mean, angle_sd, n)")
@@ -672,7 +679,7 @@ def plot_gap_budget(budget: pd.DataFrame, path: Path) -> Path:
     structural remainder, with the noise band shaded."""
     plt = _plt()
     obs = list(dict.fromkeys(budget["observable"]))
-    fig, axes = plt.subplots(len(obs), 1, figsize=(8, 3.2 * len(obs)), squeeze=False)
+    fig, axes = plt.subplots(len(obs), 1, figsize=(11, 3.2 * len(obs)), squeeze=False)
     for ax, o in zip(axes[:, 0], obs):
         b = budget[budget["observable"] == o].reset_index(drop=True)
         x = np.arange(len(b))
@@ -684,11 +691,16 @@ def plot_gap_budget(budget: pd.DataFrame, path: Path) -> Path:
         ax.bar(x + 1.5 * wd, b["structural_remainder"], wd, label="structural remainder (beyond noise)")
         for i, band in enumerate(b["noise_band"]):
             ax.fill_between([i - 2 * wd, i + 2 * wd], -band, band, color="grey", alpha=0.2, lw=0)
+        # pooled over conditions (inverse-variance): what the noise of one condition hides
+        w = 1 / np.maximum(b["total_se"].to_numpy(float), 1e-12) ** 2
+        pm, pse = float(np.sum(w * b["total"]) / np.sum(w)), float(1 / np.sqrt(np.sum(w)))
+        xp = len(b) + 0.3
+        ax.bar(xp, pm, 2 * wd, yerr=1.96 * pse, capsize=3, color="navy", label="pooled total, 95% CI")
         ax.axhline(0, color="k", lw=0.8)
-        ax.set_xticks(x, b["condition"])
+        ax.set_xticks([*x, xp], [*b["condition"], "pooled"], fontsize=8)
         ax.set_ylabel(f"{o} gap [{OBSERVABLES.get(o, '')}]")
         ax.set_title(f"gap budget: {o} (grey: noise band ±t·SE)")
-    axes[0, 0].legend(fontsize=7, loc="best")
+    axes[0, 0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -354,3 +354,11 @@ def test_diagnose_angle_only_is_not_identifiable(tiny_case_dir, tmp_path):
     att = res["report"]["attribution"]
     assert att["kind"] == "not_identifiable"
     assert att["measure"] in OBS and att["measure"] != "angle_deg"
+
+
+def test_per_photo_rows_are_summarised(tmp_path):
+    p = tmp_path / "photos.csv"
+    p.write_text("photo,condition,angle_deg,angle_left_deg,height_m\na.png,A,30,29,0.05\nb.png,A,32,33,0.06\n")
+    df = d.read_physical(p).set_index("observable")
+    assert df.loc["angle_deg", "mean"] == pytest.approx(31.0) and df.loc["angle_deg", "n"] == 2
+    assert df.loc["height_m", "sd"] == pytest.approx(np.std([0.05, 0.06], ddof=1))
