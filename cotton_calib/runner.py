@@ -267,9 +267,17 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def write_results(rows: Iterable[dict], path: Path, order: list[str]) -> pd.DataFrame:
+def result_columns(case: Case) -> list[str]:
+    """Column order of results.csv (docs/data-formats.md)."""
+    cols = ["sim_id", "run_id", "replicate", "seed", "status", "reason", "attempts"]
+    for n in case.factor_names:
+        cols += [n, f"{n}_coded"]
+    return cols + MEASURE_COLUMNS + SOLVER_COLUMNS
+
+
+def write_results(rows: Iterable[dict], path: Path, order: list[str], columns: list[str] | None = None) -> pd.DataFrame:
     """Write results rows (ordered like ``order`` of sim_ids) atomically; returns the table."""
-    df = pd.DataFrame(list(rows))
+    df = pd.DataFrame(list(rows), columns=columns)
     if len(df):
         df["_o"] = df["sim_id"].map({s: i for i, s in enumerate(order)})
         df = df.sort_values("_o").drop(columns="_o").reset_index(drop=True)
@@ -301,7 +309,8 @@ def run_specs(case: Case, specs: list[SimSpec], out_dir: Path, executor: Executo
         else:
             todo.append(s)
     results_path = out_dir / results_name
-    write_results(rows.values(), results_path, ids)
+    cols = result_columns(case)
+    write_results(rows.values(), results_path, ids, cols)
     own = executor is None
     executor = executor or LocalExecutor()
     jobs = [_Job(case, s, out_dir) for s in todo]
@@ -314,12 +323,12 @@ def run_specs(case: Case, specs: list[SimSpec], out_dir: Path, executor: Executo
                                                    "status": "failed", "attempts": 1,
                                                    "reason": f"worker crashed: {type(result).__name__}: {result}"})
                 rows[job.spec.sim_id] = result
-                write_results(rows.values(), results_path, ids)
+                write_results(rows.values(), results_path, ids, cols)
                 bar.done(result)
     finally:
         if own:
             executor.close()
-    return write_results(rows.values(), results_path, ids)
+    return write_results(rows.values(), results_path, ids, cols)
 
 
 def run_design(case: Case, design_df: pd.DataFrame, out_dir: Path, replicates: int | None = None,

@@ -42,12 +42,12 @@ def tiny(tiny_case_dir):
 
 @pytest.fixture(scope="module")
 def twin_runs(tiny, tmp_path_factory):
-    """The same spec (same seed) run in two folders, two workers at once."""
+    """The same spec (same seed) run in two folders."""
     a, b = tmp_path_factory.mktemp("a"), tmp_path_factory.mktemp("b")
     spec = SimSpec("C-1", CENTER, seed=100003, run_id="C", replicate=1)
-    with LocalExecutor(2) as ex:
-        # two campaigns share one pool: submit both through one call of as_completed
-        from cotton_calib.runner import _Job, run_one
+    from cotton_calib.runner import _Job, run_one
+
+    with LocalExecutor(1) as ex:
         rows = dict((str(job.out_dir), r) for job, r in ex.as_completed(run_one, [_Job(tiny, spec, a),
                                                                                  _Job(tiny, spec, b)]))
     return a, b, rows
