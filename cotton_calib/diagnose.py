@@ -617,6 +617,10 @@ def conclude(budget: pd.DataFrame, patterns: dict, heap: dict, alpha: float = AL
         lines.append(heap["zones_verdict"] + ".")
     if heap.get("sides"):
         lines.append(f"Left vs right: {heap['sides']['verdict']} (p = {heap['sides']['p']:.2f}).")
+    if set(budget["observable"]) == {TARGET_OBSERVABLE}:
+        lines.append("Only the angle is measured: after re-calibration every candidate effect meets the target "
+                     "angle, so none can be told apart from these data; measure heap height, base diameter or the "
+                     "boundary profile (and both sides) to attribute the gap (diagnose --budget).")
     any_sig = bool((budget["total_p"] < alpha).any() or (budget["structural_p"] < alpha).any())
     pooled_sig = any(pat["total"].get("offset_p", 1) < alpha or pat["total"].get("q_p", 1) < alpha
                      for pat in patterns.values())
