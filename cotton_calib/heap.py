@@ -34,7 +34,7 @@ import numpy as np
 import pandas as pd
 from scipy.ndimage import median_filter
 
-from .errors import MeasureError
+from .errors import InputError, MeasureError
 
 SCHEMA_VERSION = 1
 
@@ -550,6 +550,65 @@ def measure_run(run_dir: str | Path, settings, *, dump_name: str = "final.dump",
                            summary=f"mean over {m.n_azimuths} slabs: {m.angle_deg:.1f} +- "
                                    f"{m.angle_azimuth_sd_deg:.1f} deg")
     return m
+
+
+def find_runs(items: Iterable[str | Path], dump_name: str = "final.dump") -> list[Path]:
+    """Run folders among ``items``: a folder holding ``dump_name`` (or a status.json) is a run; any other
+    folder is searched for runs one and two levels down (a campaign folder, or its ``runs/``)."""
+    out: list[Path] = []
+    for item in items:
+        p = Path(item)
+        if not p.is_dir():
+            raise InputError(f"{p}: not a run or campaign folder")
+        if (p / dump_name).is_file() or (p / "status.json").is_file():
+            out.append(p)
+            continue
+        found = sorted({d.parent for pat in (f"*/{dump_name}", f"*/*/{dump_name}", "*/status.json",
+                                             "*/*/status.json") for d in p.glob(pat)})
+        if not found:
+            raise InputError(f"{p}: no run folders (with {dump_name} or status.json) found in it")
+        out += found
+    return list(dict.fromkeys(out))
+
+
+def measure_runs(items: Iterable[str | Path], settings, *, dump_name: str = "final.dump",
+                 progress=None) -> pd.DataFrame:
+    """Measure every run folder found in ``items`` (see ``find_runs``) → one results row per run.
+
+    Each row carries sim_id, run_id, replicate, seed and the factor values from the run's status.json when
+    present, the status (``failed`` with the one-line reason when the run failed or its heap cannot be
+    measured) and the measurement columns of ``HeapMeasurement.to_row``.
+    """
+    rows = []
+    for run in find_runs(items, dump_name):
+        row: dict = {"sim_id": run.name, "run_id": run.name.rsplit("-", 1)[0], "replicate": None}
+        st: dict = {}
+        if (run / "status.json").is_file():
+            try:
+                st = json.loads((run / "status.json").read_text())
+            except (OSError, ValueError):
+                st = {}
+            row.update({k: st.get(k, row.get(k)) for k in ("sim_id", "run_id", "replicate", "seed")})
+            row.update({k: v for k, v in (st.get("factors") or {}).items()})
+            row.update({f"{k}_coded": v for k, v in (st.get("coded") or {}).items()})
+        if st.get("status", "ok") != "ok" and not (run / dump_name).is_file():
+            row.update(status="failed", reason=st.get("reason") or "run failed")
+        else:
+            try:
+                row.update(status="ok", reason="", **measure_run(run, settings, dump_name=dump_name).to_row())
+            except (InputError, MeasureError) as exc:
+                row.update(status="failed", reason=str(exc).splitlines()[0])
+        for k in ("solver_wall_s", "sim_time_s", "steps", "particles", "bodies"):
+            if k in st:
+                row[k] = st[k]
+        rows.append(row)
+        if progress:
+            progress(row)
+    df = pd.DataFrame(rows)
+    for k in ("replicate", "seed", "n_particles", "n_bodies", "steps", "particles", "bodies"):
+        if k in df.columns:
+            df[k] = pd.to_numeric(df[k], errors="coerce").round().astype("Int64")
+    return df
 
 
 # ------------------------------------------------------------------------------------------ replicates

@@ -23,8 +23,8 @@ Kept is the largest 8-connected blob after an opening (noise specks) and a closi
 errors are raised when no blob is large enough (< 0.2 % of the image), when a second blob is at least 30 %
 of the largest (ambiguous), or when the heap touches the top border or a side border above the toe level.
 
-The plate: when the outermost 4 % of the boundary on *both* sides is flat (≤ 3 px range) and raised above the
-blob bottom, the blob includes a plate/table strip; the base is its top. Otherwise the base is the lowest
+The plate: when the outer 1–6 % of the boundary on *both* sides is flat (range ≤ 3 px or 1 % of the blob
+height) and raised above the blob bottom, the blob includes a plate/table strip; the base is its top. Otherwise the base is the lowest
 row of the heap.
 
 Scale: ``mm_per_px`` directly, or ``reference_mm`` = the true width of the plate (or of a bar of known length
@@ -245,9 +245,10 @@ def _base_row(blob: np.ndarray, cols: np.ndarray, rows: np.ndarray) -> tuple[flo
     """Row (as a pixel edge, from the top) of the plate surface, and whether a plate strip was found."""
     bottom_edge = float(np.nonzero(blob.any(axis=1))[0].max() + 1)
     n = len(cols)
-    k = max(3, int(0.04 * n))
-    ends = [rows[:k], rows[-k:]]
-    flat = all(e.max() - e.min() <= 3 for e in ends)
+    k0, k1 = int(0.01 * n), max(int(0.01 * n) + 3, int(0.06 * n))  # skip the rounded outer corners
+    ends = [rows[k0:k1], rows[n - k1: n - k0]]
+    tol = max(3.0, 0.01 * (bottom_edge - rows.min()))
+    flat = all(e.max() - e.min() <= tol for e in ends)
     raised = all(bottom_edge - np.median(e) >= 3 for e in ends)
     if flat and raised:
         return float(np.mean([np.median(e) for e in ends])), True
@@ -372,26 +373,64 @@ def measure_photo(path: str | Path, *, mm_per_px: float | None = None, reference
 
 
 def measure_photos(items: Sequence[str | Path], *, annotate_dir: str | Path | None = None,
-                   **kw) -> pd.DataFrame:
-    """Measure many photos (files or folders; a folder = one condition) → one row per photo."""
+                   keep_going: bool = True, **kw) -> pd.DataFrame:
+    """Measure many photos (files or folders; a folder = one condition) → one row per photo.
+
+    With ``keep_going`` a photo that cannot be measured becomes a row with ``status`` failed and its one-line
+    ``reason`` (the others are still measured); if every photo fails, the first error is raised.
+    Options other than ``annotate_dir`` are passed to ``measure_photo``.
+    """
     rows = []
     pairs = expand_photos(items)
     if annotate_dir is not None:
         Path(annotate_dir).mkdir(parents=True, exist_ok=True)
+    first = None
     for photo, cond in pairs:
         ann = Path(annotate_dir) / f"{cond}_{photo.stem}_annotated.png" if annotate_dir is not None else None
-        rows.append(measure_photo(photo, condition=cond, annotate=ann, **kw).to_row())
+        try:
+            rows.append({**measure_photo(photo, condition=cond, annotate=ann, **kw).to_row(), "status": "ok",
+                         "reason": ""})
+        except (InputError, MeasureError) as exc:
+            if not keep_going:
+                raise
+            first = first or exc
+            rows.append({"photo": str(photo), "condition": cond, "status": "failed",
+                         "reason": str(exc).splitlines()[0]})
+    if first is not None and not any(r["status"] == "ok" for r in rows):
+        raise first
     return pd.DataFrame(rows)
 
 
 def summarize(rows: pd.DataFrame) -> pd.DataFrame:
     """Per condition: angle_mean, angle_sd (ddof=1), n — the format of a case's physical targets CSV."""
+    rows = pd.DataFrame(rows)
+    if "status" in rows.columns:
+        rows = rows[rows.status == "ok"]
     agg = aggregate(rows, by="condition", value="angle_deg")
     return agg.rename(columns={"angle_deg_mean": "angle_mean", "angle_deg_sd": "angle_sd"})[
         ["condition", "angle_mean", "angle_sd", "n"]]
 
 
 # ------------------------------------------------------------------------------------------ rendering
+def _visible(u: np.ndarray, z: np.ndarray, depth: np.ndarray, rad: np.ndarray) -> np.ndarray:
+    """Indices of the spheres that can be seen from the camera (the others are skipped when drawing).
+
+    On a grid of cells of the largest radius in the image plane, f(c) is the nearest sphere front in
+    cell c; a sphere is hidden when in every cell of its 3 × 3 neighbourhood something lies in front of
+    it by more than two largest diameters.
+    """
+    from scipy.ndimage import maximum_filter
+
+    rmax = float(rad.max())
+    front = depth - rad
+    iu = np.floor((u - u.min()) / rmax).astype(np.int64)
+    iz = np.floor((z - z.min()) / rmax).astype(np.int64)
+    grid = np.full((iu.max() + 1, iz.max() + 1), np.inf)
+    np.minimum.at(grid, (iu, iz), front)
+    reach = maximum_filter(grid, size=3, mode="constant", cval=np.inf)
+    return np.nonzero(front <= reach[iu, iz] + 4 * rmax)[0]
+
+
 def render_photo(positions: np.ndarray, radii: np.ndarray, out_path: str | Path, *, mm_per_px: float,
                  azimuth: float = 0.0, noise: float = 0.0, blur: float = 0.0, lighting: float = 0.0,
                  seed: int = 0, background: tuple[int, int, int] = (232, 230, 222),
@@ -438,34 +477,35 @@ def render_photo(positions: np.ndarray, radii: np.ndarray, out_path: str | Path,
         p0 = (int((-1.3 * half - x_lo) / px), int((z_hi - 0.0) / px))
         p1 = (int((1.3 * half - x_lo) / px), int((z_hi + plate_thickness) / px))
         cv2.rectangle(canvas, p0, p1, tuple(int(c) for c in plate_color[::-1]), -1)
-    order = np.argsort(-depth)  # far first
+    vis = _visible(u, z, depth, np.asarray(rad, float))
+    order = vis[np.argsort(-depth[vis])]  # far first
     base = np.array(heap_color[::-1], float)
     jit = 1.0 + color_jitter * rng.uniform(-1, 1, len(pos))
     ccol = ((u - x_lo) / px * f).round().astype(np.int64)
     crow = ((z_hi - z) / px * f).round().astype(np.int64)
     crad = (rad / px * f).round().astype(np.int64)
-    for i in order:
-        c = tuple(int(v) for v in np.clip(base * jit[i] * 0.8, 0, 255))
-        hi = tuple(int(v) for v in np.clip(base * jit[i] * 1.05, 0, 255))
-        ctr = (int(ccol[i]), int(crow[i]))
-        cv2.circle(canvas, ctr, int(crad[i]), c, -1, cv2.LINE_8, shift)
-        off = int(crad[i] * 0.25)
-        cv2.circle(canvas, (ctr[0] - off, ctr[1] - off), int(crad[i] * 0.55), hi, -1, cv2.LINE_8, shift)
+    shade = np.clip(base[None, :] * jit[order, None] * 0.8, 0, 255).astype(int).tolist()
+    light = np.clip(base[None, :] * jit[order, None] * 1.05, 0, 255).astype(int).tolist()
+    off = (crad[order] * 0.25).astype(np.int64)
+    for cc, rr, ra, o, c, hi in zip(ccol[order].tolist(), crow[order].tolist(), crad[order].tolist(),
+                                    off.tolist(), shade, light):
+        cv2.circle(canvas, (cc, rr), ra, c, -1, cv2.LINE_8, shift)
+        cv2.circle(canvas, (cc - o, rr - o), int(ra * 0.55), hi, -1, cv2.LINE_8, shift)
     if supersample > 1:
         canvas = cv2.resize(canvas, (w // supersample, h // supersample), interpolation=cv2.INTER_AREA)
-    out = canvas.astype(float)
+    out = canvas.astype(np.float32)
     hh, ww = out.shape[:2]
     if lighting:
         ang = rng.uniform(0, 2 * math.pi)
-        Y, X = np.mgrid[0:hh, 0:ww]
-        xn, yn = 2 * X / ww - 1, 2 * Y / hh - 1
+        xn = (2 * np.arange(ww, dtype=np.float32) / ww - 1)[None, :]
+        yn = (2 * np.arange(hh, dtype=np.float32) / hh - 1)[:, None]
         field = (1 + lighting * (math.cos(ang) * xn + math.sin(ang) * yn) / 2) \
             * (1 - 0.5 * lighting * (xn**2 + yn**2) / 2)
-        out *= field[..., None]
+        out *= field[..., None].astype(np.float32)
     if blur:
         out = cv2.GaussianBlur(out, (0, 0), blur)
     if noise:
-        out += rng.normal(0, noise * 255, out.shape)
+        out += rng.normal(0, noise * 255, out.shape).astype(np.float32)
     out_path = Path(out_path)
     if not cv2.imwrite(str(out_path), np.clip(out, 0, 255).astype(np.uint8)):
         raise InputError(f"{out_path}: could not write the image (allowed suffixes: {', '.join(IMAGE_SUFFIXES)})")
