@@ -157,6 +157,79 @@ def run_cmd(design, case_path, out_dir, replicates, workers, executor_kind, sche
 
 
 # ==== measurement: measure / measure-photo (issue: measurement) ====
+def _measurement_settings(case_path):
+    from .case import Measurement, load_case
+
+    return load_case(case_path).measurement if case_path else Measurement()
+
+
+def _echo_groups(summary, key):
+    for _, r in summary.iterrows():
+        sd = "" if r.get(f"{key}_sd") != r.get(f"{key}_sd") else f" ± {r[f'{key}_sd']:.2f}"
+        click.echo(f"  {r.iloc[0]}: {r[f'{key}_mean']:.2f}{sd} deg (n={int(r['n'])})")
+
+
+@main.command("measure")
+@click.argument("runs", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--case", "case_path", type=click.Path(path_type=Path), default=None,
+              help="case folder or case.toml whose [measurement] settings to use (default: built-in defaults)")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("results.csv"), show_default=True,
+              help="results table, one row per run")
+@friendly
+def measure_cmd(runs, case_path, out):
+    """Measure the repose angle of settled heaps in RUNS (run folders or campaign folders).
+
+    Writes heap.json, profile.csv and heap.png into every run folder and one row per run to --out.
+    """
+    from . import heap
+
+    table = heap.measure_runs(runs, _measurement_settings(case_path))
+    table.to_csv(out, index=False)
+    ok = table[table.status == "ok"]
+    click.echo(f"measured {len(ok)} of {len(table)} runs -> {out}")
+    for _, r in table[table.status != "ok"].iterrows():
+        click.echo(f"  {r['sim_id']}: failed: {r['reason']}", err=True)
+    if len(ok):
+        _echo_groups(heap.aggregate(ok, by="run_id"), "angle_deg")
+
+
+@main.command("measure-photo")
+@click.argument("photos", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option("--mm-per-px", type=float, default=None, help="image scale")
+@click.option("--reference-mm", type=float, default=None,
+              help="true width of the plate (or a bar) under the heap; the scale is found from it")
+@click.option("--method", type=click.Choice(["auto", "otsu", "adaptive", "color"]), default="auto",
+              show_default=True, help="segmentation; auto = best Otsu separability")
+@click.option("--case", "case_path", type=click.Path(path_type=Path), default=None,
+              help="case whose [measurement] apex/toe fractions to use")
+@click.option("--out", type=click.Path(path_type=Path), default=Path("photos.csv"), show_default=True,
+              help="one row per photo")
+@click.option("--annotate-dir", type=click.Path(path_type=Path), default=None,
+              help="where annotated PNGs go (default: <out>_annotated/ beside --out)")
+@click.option("--targets", type=click.Path(path_type=Path), default=None,
+              help="also write condition, angle_mean, angle_sd, n per folder (a case's physical targets CSV)")
+@friendly
+def measure_photo_cmd(photos, mm_per_px, reference_mm, method, case_path, out, annotate_dir, targets):
+    """Measure the repose angle in side PHOTOS of physical heaps (files, or folders = one condition each)."""
+    from . import photos as ph
+    from .errors import InputError
+
+    if (mm_per_px is None) == (reference_mm is None):
+        raise InputError("give exactly one of --mm-per-px or --reference-mm")
+    st = _measurement_settings(case_path)
+    ann = annotate_dir or out.with_name(out.stem + "_annotated")
+    table = ph.measure_photos(photos, mm_per_px=mm_per_px, reference_mm=reference_mm, method=method,
+                              apex_fraction=st.apex_fraction, toe_fraction=st.toe_fraction, annotate_dir=ann)
+    table.to_csv(out, index=False)
+    ok = table.status == "ok"
+    click.echo(f"measured {int(ok.sum())} of {len(table)} photos -> {out} (annotated: {ann})")
+    for _, r in table[~ok].iterrows():
+        click.echo(f"  {r['photo']}: failed: {r['reason']}", err=True)
+    summary = ph.summarize(table)
+    if targets:
+        summary.to_csv(targets, index=False)
+    _echo_groups(summary.rename(columns={"angle_mean": "a_mean", "angle_sd": "a_sd"}), "a")
+
 
 # ==== chain: calibrate / report (issue: calibrate) ====
 @main.command("calibrate")
