@@ -654,7 +654,8 @@ def draw_annotated(fit: FlankFit, out_path: str | Path, *, background: np.ndarra
     if scale > 1:
         interp = cv2.INTER_NEAREST if background is None else cv2.INTER_LINEAR
         canvas = cv2.resize(canvas, (wid * scale, hgt * scale), interpolation=interp)
-    pad_top = 60
+    fs = float(np.clip((wid * scale + 20) / 1500.0, 0.6, 2.0))  # text scale follows the image width
+    pad_top = int(75 * fs)
     canvas = cv2.copyMakeBorder(canvas, pad_top, 10, 10, 10, cv2.BORDER_CONSTANT, value=(255, 255, 255))
     p = img.pixel_size
     axis = 0.0 if prof.axis_known else fit.apex_x_m
@@ -682,13 +683,12 @@ def draw_annotated(fit: FlankFit, out_path: str | Path, *, background: np.ndarra
         r_b = s.base_r_m if math.isfinite(s.base_r_m) else s.r_fit[1]
         ends = to_px([axis + sign[s.side] * r_a, axis + sign[s.side] * r_b], [fit.height_m, 0.0])
         cv2.line(canvas, tuple(ends[0]), tuple(ends[1]), colors[s.side], lw + 1, cv2.LINE_AA)
-    fs = 0.5 + 0.0006 * canvas.shape[1]
     txt = (f"left {fit.left.angle_deg:.1f} deg (r2 {fit.left.r2:.2f})   right {fit.right.angle_deg:.1f} deg "
            f"(r2 {fit.right.r2:.2f})   mean {fit.angle_deg:.1f} deg   H {fit.height_m * 1000:.0f} mm")
-    cv2.putText(canvas, title or f"{prof.source} az {prof.azimuth_deg:g}", (10, 22), cv2.FONT_HERSHEY_SIMPLEX,
-                fs * 0.8, (0, 0, 0), 1, cv2.LINE_AA)
-    cv2.putText(canvas, txt + ("   " + summary if summary else ""), (10, 48), cv2.FONT_HERSHEY_SIMPLEX,
-                fs * 0.6, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(canvas, title or f"{prof.source} az {prof.azimuth_deg:g}", (10, int(28 * fs)), cv2.FONT_HERSHEY_SIMPLEX,
+                fs * 0.8, (0, 0, 0), max(1, int(fs + 0.5)), cv2.LINE_AA)
+    cv2.putText(canvas, txt + ("   " + summary if summary else ""), (10, int(62 * fs)), cv2.FONT_HERSHEY_SIMPLEX,
+                fs * 0.6, (0, 0, 0), max(1, int(fs * 0.8 + 0.5)), cv2.LINE_AA)
     out_path = Path(out_path)
     if not cv2.imwrite(str(out_path), canvas):
         raise MeasureError(f"{out_path}: could not write the annotated image")

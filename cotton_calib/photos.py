@@ -15,8 +15,9 @@ Segmentation methods, each a global Otsu threshold on one feature image:
 
 ``auto`` picks the method whose feature image is best split into two classes, measured by Otsu's
 separability η = between-class variance / total variance (1 = two clean levels; ≈ 0.64 for a single
-Gaussian level, i.e. no contrast); ties within 0.01 go to the order otsu, adaptive, color; if the best
-method yields no valid heap the next is tried. The background is what touches the top of the image
+Gaussian level, i.e. no contrast); a method whose two classes differ by less than ``MIN_CONTRAST``
+(8 grey levels, or 8 CIELAB a*b* units) is not eligible (η = 0); ties within 0.01 go to the order otsu,
+adaptive, color; if the best method yields no valid heap the next is tried. The background is what touches the top of the image
 (the top band and the upper part of both side bands).
 
 Kept is the largest 8-connected blob after an opening (noise specks) and a closing (gaps between stems);
@@ -152,12 +153,16 @@ def _smooth_sigma(shape) -> float:
     return max(0.8, min(shape) / 400.0)
 
 
-def _feature(img: np.ndarray, method: str, border: np.ndarray) -> tuple[np.ndarray, str]:
-    """The uint8 feature image a method thresholds, and its polarity rule ('auto' or 'high')."""
+MIN_CONTRAST = 8.0  # grey levels (otsu) or CIELAB a*b* units (color) between the two classes' means
+
+
+def _feature(img: np.ndarray, method: str, border: np.ndarray):
+    """The uint8 feature image a method thresholds, its polarity rule ('auto' or 'high') and the feature
+    in natural units (grey levels, a*b* distance; None for adaptive) for the contrast check."""
     sig = _smooth_sigma(img.shape[:2])
     if method == "otsu":
-        gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-        return cv2.GaussianBlur(gray, (0, 0), sig), "auto"
+        gray = cv2.GaussianBlur(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), (0, 0), sig)
+        return gray, "auto", gray
     if method == "adaptive":
         gray = cv2.GaussianBlur(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), (0, 0), sig).astype(np.float32)
         logg = np.log(gray + 1.0)
@@ -181,19 +186,20 @@ def _feature(img: np.ndarray, method: str, border: np.ndarray) -> tuple[np.ndarr
             u8 = _to_u8(small - illum)
             bg = ~_foreground(u8, _separability(u8)[0], sborder)
         flat = logg - cv2.resize(illum, (w, h), interpolation=cv2.INTER_LINEAR)
-        return _to_u8(flat), "auto"
+        return _to_u8(flat), "auto", None
     if method == "color":
         lab = cv2.cvtColor(cv2.GaussianBlur(img, (0, 0), sig), cv2.COLOR_BGR2LAB).astype(float)
         a, b = lab[..., 1], lab[..., 2]
         a0, b0 = np.median(a[border]), np.median(b[border])
-        return _to_u8(np.hypot(a - a0, b - b0)), "high"
+        dist = np.hypot(a - a0, b - b0)
+        return _to_u8(dist), "high", dist
     raise InputError(f"method = {method!r}; allowed: auto, {', '.join(METHODS)}")
 
 
 def segment(img: np.ndarray, method: str = "otsu") -> tuple[np.ndarray, float]:
     """Binary heap mask (uint8 0/1, before clean-up) by one method, and that method's separability η."""
     border = _border_samples(img.shape[:2])
-    feat, polarity = _feature(img, method, border)
+    feat, polarity, _raw = _feature(img, method, border)
     thr, eta = _separability(feat)
     mask = feat > thr if polarity == "high" else _foreground(feat, thr, border)
     return mask.astype(np.uint8), eta
@@ -210,8 +216,13 @@ def rank_methods(img: np.ndarray) -> list[tuple[str, float]]:
     border = _border_samples(img.shape[:2])
     scores = []
     for i, m in enumerate(METHODS):
-        feat, _ = _feature(img, m, border)
-        scores.append((m, _separability(feat)[1], i))
+        feat, _, raw = _feature(img, m, border)
+        thr, eta = _separability(feat)
+        if raw is not None:
+            hi = feat > thr
+            if hi.all() or not hi.any() or abs(float(raw[hi].mean()) - float(raw[~hi].mean())) < MIN_CONTRAST:
+                eta = 0.0  # the classes differ by less than MIN_CONTRAST: noise, not a heap
+        scores.append((m, eta, i))
     best = max(s for _, s, _ in scores)
     top = [(m, s) for m, s, _ in scores if s >= best - 0.01]  # near-ties in the fixed order
     rest = sorted(((m, s) for m, s, _ in scores if s < best - 0.01), key=lambda t: -t[1])
@@ -220,7 +231,12 @@ def rank_methods(img: np.ndarray) -> list[tuple[str, float]]:
 
 # ------------------------------------------------------------------------------------ blob → profile
 def _clean(mask: np.ndarray, name: str) -> np.ndarray:
-    """Opening + closing + hole filling; the largest blob; errors for no / ambiguous heaps."""
+    """Opening + closing + hole filling; keep the heap blob; errors for no / ambiguous heaps.
+
+    The heap is the largest blob that is not a flat strip (bounding box height < 12 % of its width: a
+    plate, table edge or shadow line seen on its own); other blobs of at least 30 % of its area that are
+    not strips make the photo ambiguous.
+    """
     h, w = mask.shape
     k = max(3, int(round(min(h, w) / 150)) | 1)
     ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
@@ -231,8 +247,12 @@ def _clean(mask: np.ndarray, name: str) -> np.ndarray:
     if len(areas) == 0 or areas.max() < 0.002 * h * w:
         raise MeasureError(f"{name}: no heap found (largest foreground blob "
                            f"{int(areas.max()) if len(areas) else 0} px < 0.2 % of the image)")
-    order = np.argsort(areas)[::-1]
-    if len(areas) > 1 and areas[order[1]] >= 0.3 * areas[order[0]]:
+    strip = stats[1:, cv2.CC_STAT_HEIGHT] < 0.12 * stats[1:, cv2.CC_STAT_WIDTH]
+    cand = np.nonzero(~strip & (areas >= 0.002 * h * w))[0]
+    if len(cand) == 0:
+        raise MeasureError(f"{name}: no heap found (only flat strips, e.g. a plate, in the foreground)")
+    order = cand[np.argsort(areas[cand])[::-1]]
+    if len(order) > 1 and areas[order[1]] >= 0.3 * areas[order[0]]:
         raise MeasureError(f"{name}: several blobs of similar size ({int(areas[order[0]])} and "
                            f"{int(areas[order[1]])} px); crop the photo to one heap")
     blob = (labels == order[0] + 1).astype(np.uint8)
