@@ -34,7 +34,7 @@ def one(case, seed, d):
     info = render_run(case, {f.name: f.center for f in case.factors}, seed, d)
     res = run_solver(d, procs=case.simulation.procs, timeout=case.simulation.timeout)
     mk = parse_markers(res.markers)
-    step, _, _ = _read_dump_summary(d / "final.dump")
+    step, _, _, _ = _read_dump_summary(d / "final.dump")
     return step * info.dt, res.wall_s, mk["settled"], measure(d, case)
 
 

@@ -120,17 +120,18 @@ class _Job:
     out_dir: Path
 
 
-def _read_dump_summary(path: Path) -> tuple[int, int, int]:
-    """(timestep, spheres, bodies) of a LIGGGHTS custom dump with an ``mol`` column."""
+def _read_dump_summary(path: Path, above: float = math.inf) -> tuple[int, int, int, int]:
+    """(timestep, spheres, bodies, bodies with a sphere above ``above``) of a custom dump with ``mol``."""
     with open(path) as fh:
         lines = fh.read().splitlines()
     step = int(lines[1])
     start = next(i for i, ln in enumerate(lines) if ln.startswith("ITEM: ATOMS"))
     cols = lines[start].split()[2:]
     data = [ln.split() for ln in lines[start + 1:] if ln.strip()]
-    mol = cols.index("mol")
+    mol, z = cols.index("mol"), cols.index("z")
     bodies = len({d[mol] for d in data})
-    return step, len(data), bodies
+    high = len({d[mol] for d in data if float(d[z]) > above})
+    return step, len(data), bodies, high
 
 
 def _measure(run_dir: Path, case: Case) -> tuple[dict, str]:
@@ -168,13 +169,15 @@ def _attempt(case: Case, spec: SimSpec, run_dir: Path, seed: int) -> dict:
     elif not mk["done"] or not dump.is_file():
         st["reason"] = "deck did not finish (no final.dump)"
     else:
-        step, spheres, bodies = _read_dump_summary(dump)
+        step, spheres, bodies, stuck = _read_dump_summary(dump, above=case.apparatus.outlet_height)
         st.update(steps=step, sim_time_s=step * info.dt, particles=spheres, bodies=bodies)
         inserted = mk["inserted_atoms"] or 0
         if bodies < case.stems.count and inserted == spheres:
             st["reason"] = f"inserted only {bodies} of {case.stems.count} stems (insertion region too small)"
         elif spheres < inserted * (1 - LOST_TOLERANCE):
             st["reason"] = f"lost particles: {inserted - spheres} of {inserted} spheres left the domain"
+        elif stuck:
+            st["reason"] = f"{stuck} stems stuck in the funnel (jammed above the outlet)"
         elif not mk["settled"]:
             st["reason"] = (f"heap never settled: energy {mk['last_energy']:.3g} J > {case.simulation.ke_threshold:g} J "
                             f"after max_time {case.simulation.max_time:g} s")

@@ -146,3 +146,34 @@ def test_resume_after_kill_keeps_completed_runs(tiny, tmp_path):
     assert list(final.sim_id) == ["R01-1", "R02-1", "R03-1"] and (final.status == "ok").all()
     for s, mtime in kept.items():  # completed runs were kept, not re-run
         assert (tmp_path / "runs" / s / "final.dump").stat().st_mtime_ns == mtime
+
+
+def _heap_shape(args):
+    """Run one tiny deck directly; return (height, radius of gyration) of the settled heap."""
+    case, factors, seed, d = args
+    from cotton_calib.liggghts import run_solver
+    from cotton_calib.render import render_run
+
+    render_run(case, factors, seed, d)
+    res = run_solver(d, timeout=case.simulation.timeout)
+    assert res.ok, res.error
+    p = _dump(Path(d) / "final.dump")
+    top = p[:, 5] + p[:, 6]
+    return float(np.percentile(top, 98)), float(np.sqrt(np.mean(p[:, 3] ** 2 + p[:, 4] ** 2)))
+
+
+def test_higher_rolling_friction_gives_a_steeper_heap(tiny, tmp_path):
+    """One-sided over 3 replicates: taller and narrower heaps with rolling friction high vs none."""
+    low = {**CENTER, "rolling_friction": 0.0}
+    high = {**CENTER, "rolling_friction": 0.06}
+    jobs = [(tiny, f, 100043 + 1000 * i, tmp_path / f"{name}{i}")
+            for i in range(3) for name, f in (("low", low), ("high", high))]
+    with LocalExecutor(int(os.environ.get('COTTON_TEST_WORKERS', 2))) as ex:
+        out = {str(job[3].name): r for job, r in ex.as_completed(_heap_shape, jobs)}
+    for v in out.values():
+        assert not isinstance(v, BaseException), v
+    h_low = np.mean([out[f"low{i}"][0] for i in range(3)])
+    h_high = np.mean([out[f"high{i}"][0] for i in range(3)])
+    g_low = np.mean([out[f"low{i}"][1] for i in range(3)])
+    g_high = np.mean([out[f"high{i}"][1] for i in range(3)])
+    assert h_high > h_low and g_high < g_low, (h_low, h_high, g_low, g_high)
