@@ -16,6 +16,7 @@ shared signatures 15 + per case (conditions × replicates) × 3.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -31,7 +32,7 @@ from cotton_calib.errors import CottonCalibError
 from cotton_calib.executors import LocalExecutor
 from cotton_calib.synth import synthesize
 
-DEFAULT_CASES = "cohesion:80000,none:0,wall_friction:0.3,plate_friction:0.4,outlet_height:0.06"
+DEFAULT_CASES = "cohesion:40000,none:0,wall_friction:0.3,plate_friction:0.4,outlet_height:0.06"
 
 
 def _one_case(case, effect, mag, cdir, args, k, ex, out, log):
@@ -55,6 +56,8 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--seed", type=int, default=11)
     ap.add_argument("--base-replicates", type=int, default=4)
+    ap.add_argument("--effect-replicates", type=int, default=1)
+    ap.add_argument("--stems", type=int, default=None, help="override the case's stem count (bigger heaps)")
     ap.add_argument("--shrink-runs", action="store_true",
                     help="also re-run the verification with the named effect (measured shrinkage)")
     args = ap.parse_args()
@@ -65,6 +68,8 @@ def main() -> None:
     tg = sorted(case.targets, key=lambda t: t.moisture or 0)
     keep = [tg[0], tg[-1], *tg[1:-1]][: args.conditions]
     case = case.with_changes(targets=tuple(keep))
+    if args.stems:
+        case = case.with_changes(stems=dataclasses.replace(case.stems, count=args.stems))
     ex = LocalExecutor(args.workers)
     t0 = time.time()
     log = lambda m: print(f"[{time.time() - t0:7.0f} s] {m}", flush=True)  # noqa: E731
@@ -72,7 +77,7 @@ def main() -> None:
     # shared signature runs of the base model (independent of any physical data)
     sig = SimulationBudget(case, out / "signatures", 10_000, ex, args.seed, log)
     runs = sig.run(_plan_signatures(case, np.zeros(len(case.factors)), list(CATALOGUE.values()), 0.8,
-                                    args.base_replicates, "S"), "signatures")
+                                    args.base_replicates, "S", args.effect_replicates), "signatures")
     runs.to_csv(out / "signature_runs.csv", index=False)
     log(f"signatures: {len(runs)} ok runs")
 

@@ -314,6 +314,9 @@ def gap_budget(physical: pd.DataFrame, sims: pd.DataFrame, predictions: pd.DataF
     """
     keys = ["condition", "observable"]
     m = physical.merge(sims, on=keys, suffixes=("_phys", "_sim"))
+    # a side with one value and sd 0 has an unknown SE: such a cell cannot be tested
+    m = m[((m["n_phys"] >= 2) | (m["sd_phys"] > 0)) & ((m["n_sim"] >= 2) | (m["sd_sim"] > 0))]
+    m = m[np.isfinite(m["mean_phys"]) & np.isfinite(m["mean_sim"])].reset_index(drop=True)
     if predictions is not None and not predictions.empty:
         m = m.merge(predictions[keys + ["pred", "pred_se"]], on=keys, how="left")
     else:
@@ -1123,9 +1126,16 @@ def verdict(result: dict, boot: pd.DataFrame | None, surrogate: LocalSurrogate, 
 
 # ============================================================ step 2-3: simulations (signatures, shrinkage)
 def gaps_table(physical: pd.DataFrame, sims: pd.DataFrame) -> pd.DataFrame:
-    """``condition, observable, gap, se``: physical − simulation means, SE of the difference."""
+    """``condition, observable, gap, se``: physical − simulation means, SE of the difference.
+
+    Cells whose SE is unknown (a side with a single value and sd 0) are left out: they would carry an
+    infinite weight."""
     m = physical.merge(sims, on=["condition", "observable"], suffixes=("_p", "_s"))
+    known = ((m["n_p"] >= 2) | (m["sd_p"] > 0)) & ((m["n_s"] >= 2) | (m["sd_s"] > 0))
+    m = m[known & np.isfinite(m["mean_p"]) & np.isfinite(m["mean_s"])].reset_index(drop=True)
     se = np.sqrt(m["sd_p"] ** 2 / m["n_p"] + m["sd_s"] ** 2 / m["n_s"])
+    m = m[se > 0].reset_index(drop=True)
+    se = se[se > 0].reset_index(drop=True)
     return pd.DataFrame({"condition": m["condition"], "observable": m["observable"],
                          "gap": m["mean_p"] - m["mean_s"], "se": se})
 
@@ -1195,8 +1205,10 @@ class SimulationBudget:
         return pd.DataFrame(rows)
 
 
-def _plan_signatures(case, x0: np.ndarray, effects, step: float, reps_base: int, tag: str) -> list[dict]:
-    """Phase-1 jobs: base replicates, one + step per factor, each effect at its largest magnitude."""
+def _plan_signatures(case, x0: np.ndarray, effects, step: float, reps_base: int, tag: str,
+                     reps_effect: int = 1) -> list[dict]:
+    """Phase-1 jobs: base replicates, one + step per factor, each effect at its largest magnitude (and,
+    with ``reps_effect`` > 1, further runs cycling through its other magnitudes)."""
     from .effects import section_overrides
 
     jobs = [{"name": f"{tag}base-{i + 1}", "factors": _actual(case, x0)} for i in range(reps_base)]
@@ -1204,11 +1216,14 @@ def _plan_signatures(case, x0: np.ndarray, effects, step: float, reps_base: int,
         x = x0.copy()
         x[i] += step
         jobs.append({"name": f"{tag}step-{f.name}-1", "factors": _actual(case, x)})
-    for e in effects:
-        m = max(e.magnitudes, key=abs)
-        jobs.append({"name": f"{tag}{e.name}-m{len(e.magnitudes) - 1}-1", "factors": _actual(case, x0),
-                     "effect": e.name, "magnitude": e.value(m),
-                     "overrides": section_overrides(case, e.apply(case, m))})
+    for rep in range(reps_effect):
+        for e in effects:
+            order = sorted(range(len(e.magnitudes)), key=lambda i: -abs(e.magnitudes[i]))
+            mi = order[rep % len(order)]
+            m = e.magnitudes[mi]
+            jobs.append({"name": f"{tag}{e.name}-m{mi}-{rep + 1}", "factors": _actual(case, x0),
+                         "effect": e.name, "magnitude": e.value(m),
+                         "overrides": section_overrides(case, e.apply(case, m))})
     return jobs
 
 
