@@ -1379,7 +1379,8 @@ def _shrinkage_table(res: dict, v: dict) -> list[dict]:
 
 def _shrink_runs(case, sim, sur, res, v, verification, physical, conds, scales, factor_cols, effects,
                  reps) -> dict:
-    """Re-calibrate with the top effect at its fitted magnitude, run the verification again, compare."""
+    """Re-calibrate with the top effect at its magnitude fitted without the condition (LOCO), run the
+    verification again, compare the gap before → after per condition and observable (held-out data)."""
     from .effects import section_overrides
 
     top = v.get("effect") or v["candidates"][0]
@@ -1388,11 +1389,14 @@ def _shrink_runs(case, sim, sur, res, v, verification, physical, conds, scales, 
     moist = conditions_moisture(case, physical)
     jobs = []
     pts = verification.points.set_index("condition")
+    cells = res["cells"]
+    kf = cells[cells["effect"] == top].groupby("condition")["k_fold"].first().to_dict()
     for ci, c in enumerate(conds):
         if c not in pts.index:
             continue
         x = np.array([(pts.loc[c, f.name] - f.center) / f.half_range for f in case.factors])
-        val = k * scales[top].get(c, 1.0)
+        # held out: the magnitude fitted without this condition (leave-one-condition-out)
+        val = kf.get(c, k) * scales[top].get(c, 1.0)
         # the effect moves the angle by S[angle]·val: step the base back so the target is still met
         x = np.clip(recalibrated_point(sur, x, -float(sur.S.loc[TARGET_OBSERVABLE, top]) * val, factor_cols),
                     -1.682, 1.682)
