@@ -134,6 +134,7 @@ class Measurement:
     pixel_size: float = 0.001  # m per pixel when rendering slices
     apex_fraction: float = 0.15  # of heap height left out at the top of the flank fit
     toe_fraction: float = 0.15  # of heap height left out at the bottom
+    view: str = "silhouette"  # angle_deg from: silhouette (a camera's view, like the photos) | slab
 
 
 @dataclass(frozen=True)
@@ -312,6 +313,7 @@ _RANGES["plate"] = _RANGES["walls"]
 _CHOICES = {
     ("apparatus", "release"): ("lift", "gate"),
     ("simulation", "rolling_model"): ("cdt", "epsd2", "epsd3", "off"),
+    ("measurement", "view"): ("silhouette", "slab"),
     ("design", "kind"): ("ccd",),
 }
 _BOOLS = {("design", "randomize"), ("material", "correct_density"), ("simulation", "dump_vtk")}

@@ -126,9 +126,13 @@ class FlankFit:
 class HeapMeasurement:
     """What ``measure`` reports for one heap (angles in degrees, lengths in metres).
 
-    angle_deg is the mean over both sides of all slabs; angle_azimuth_sd_deg is the standard deviation of
-    the 2 × azimuths side angles (each slab side is one direction around the heap); fit_r2 is the mean r²
-    of those side fits; angle_silhouette_deg is the same estimator on the projected silhouettes.
+    The headline columns come from ``view`` (silhouette by default: the projected side view a camera
+    sees, measured exactly like a photo; or slab: thin vertical sections through the axis): angle_deg is
+    the mean over both sides of all azimuths, angle_azimuth_sd_deg the standard deviation of those
+    2 × azimuths side angles (each side is one direction around the heap), fit_r2 the mean r² of the
+    side fits, height_m and base_diameter_m medians over azimuths (the base from the fitted lines'
+    intercepts with the plate). angle_silhouette_deg and angle_slab_deg give both views' means;
+    resting_fraction is the share of spheres resting on the plate (the rest is left out).
     """
 
     angle_deg: float
@@ -141,31 +145,25 @@ class HeapMeasurement:
     n_particles: int
     n_bodies: int = 0
     angle_silhouette_deg: float = math.nan
+    angle_slab_deg: float = math.nan
+    resting_fraction: float = 1.0
+    view: str = "silhouette"
     axis_x_m: float = 0.0
     axis_y_m: float = 0.0
     n_azimuths: int = 0
-    per_azimuth: tuple = field(default=(), compare=False)  # (azimuth_deg, left_deg, right_deg, r2) per slab
+    per_azimuth: tuple = field(default=(), compare=False)  # dicts: view, azimuth_deg, left_deg, right_deg, r2
     source: str = "dump"
 
     def to_row(self) -> dict:
         """Flat dict of the scalar results (the measurement columns of results.csv)."""
-        return {
-            "angle_deg": self.angle_deg,
-            "angle_left_deg": self.angle_left_deg,
-            "angle_right_deg": self.angle_right_deg,
-            "angle_azimuth_sd_deg": self.angle_azimuth_sd_deg,
-            "height_m": self.height_m,
-            "base_diameter_m": self.base_diameter_m,
-            "fit_r2": self.fit_r2,
-            "n_particles": self.n_particles,
-            "n_bodies": self.n_bodies,
-            "angle_silhouette_deg": self.angle_silhouette_deg,
-        }
+        keys = ("angle_deg", "angle_left_deg", "angle_right_deg", "angle_azimuth_sd_deg", "height_m",
+                "base_diameter_m", "fit_r2", "n_particles", "n_bodies", "angle_silhouette_deg",
+                "angle_slab_deg", "resting_fraction")
+        return {k: getattr(self, k) for k in keys}
 
     def to_json(self) -> dict:
         d = asdict(self)
-        d["per_azimuth"] = [dict(zip(("azimuth_deg", "left_deg", "right_deg", "r2"), map(float, t)))
-                            for t in self.per_azimuth]
+        d["per_azimuth"] = [{k: (float(v) if k != "view" else v) for k, v in t.items()} for t in self.per_azimuth]
         return {"schema_version": SCHEMA_VERSION, **d}
 
 
@@ -194,6 +192,30 @@ def largest_blob(mask: np.ndarray, close_px: int = 0, open_px: int = 0) -> tuple
     return (labels == keep).astype(np.uint8), np.sort(areas)[::-1]
 
 
+MIN_HEAP_PX = 250  # rendered views are at least this many pixels tall (pixel_size is refined if needed)
+VIEW_KERNEL = 0.006  # clean-up kernel of a side view (silhouette or photo), as a fraction of the heap's width
+VIEW_SMOOTH = 0.01  # running-median window of a side view's boundary, as a fraction of the heap's width
+
+
+def view_kernel(mask: np.ndarray) -> int:
+    """Clean-up kernel (px, odd, >= 3) of a side view: ``VIEW_KERNEL`` × the width of its largest blob.
+
+    Photos and rendered silhouettes are cleaned with this same rule, so the kernel scales with the heap and
+    not with the framing or the resolution.
+    """
+    m = (np.asarray(mask) > 0).astype(np.uint8)
+    n, _, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    if n <= 1:
+        return 3
+    w = int(stats[1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA])), cv2.CC_STAT_WIDTH])
+    return max(3, _odd(VIEW_KERNEL * w))
+
+
+def view_smooth(profile: "HeapProfile") -> float:
+    """Boundary smoothing window (m) of a side view: ``VIEW_SMOOTH`` × the profile's width."""
+    return VIEW_SMOOTH * float(np.ptp(profile.x_m))
+
+
 def outer_contour(blob: np.ndarray) -> np.ndarray:
     """Ordered (col, row) pixels of the outer contour of the largest blob (OpenCV ``findContours``)."""
     contours, _ = cv2.findContours(blob.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
@@ -217,18 +239,20 @@ def extract_profile(img: HeapImage, *, close_px: int = 0, open_px: int = 0, fill
     """Binary side image → boundary of its largest blob (the shared path for all sources).
 
     The profile holds the top boundary h(x) (topmost contour pixel per column, at the pixel's top edge)
-    and the ordered outer contour, which ``fit_flanks`` fits. ``fill_below`` fills every column under
-    the top boundary first (rendered views, whose hidden particles may have been culled), so the contour
-    and the stored image show the heap as a camera would.
+    and the ordered outer contour, which ``fit_flanks`` fits. ``fill_below`` first fills every column
+    under its topmost pixel (rendered views: the top boundary is unchanged, hidden particles may have been
+    culled and gaps between particles never split the heap), so the contour and the stored image show
+    the heap as a camera would.
     """
-    blob, _areas = largest_blob(img.mask, close_px=close_px, open_px=open_px)
+    m = np.asarray(img.mask) > 0
+    if fill_below:
+        has = m.any(axis=0)
+        top = np.where(has, np.argmax(m, axis=0), m.shape[0])
+        m = np.arange(m.shape[0])[:, None] >= top[None, :]
+    blob, _areas = largest_blob(m, close_px=close_px, open_px=open_px)
     contour = outer_contour(blob)
-    if fill_below and len(contour):
-        cols, rows = top_boundary(contour, blob.shape[1])
-        top = np.full(blob.shape[1], blob.shape[0], dtype=np.int64)
-        top[cols] = rows
-        blob = (np.arange(blob.shape[0])[:, None] >= top[None, :]).astype(np.uint8)
-        contour = outer_contour(blob)
+    if len(contour):  # interior voids are no boundary: fill them (for the stored image)
+        cv2.drawContours(blob, [contour.reshape(-1, 1, 2).astype(np.int32)], -1, 1, thickness=cv2.FILLED)
     cols, rows = top_boundary(contour, blob.shape[1])
     if len(cols) < 5:
         raise MeasureError(f"{img.source} view at azimuth {img.azimuth_deg:g} deg: no heap found in the image")
@@ -268,7 +292,8 @@ def _line_fit(r: np.ndarray, h: np.ndarray) -> tuple[float, float, float, np.nda
     rm, hm = r[used].mean(), h[used].mean()
     evals, evecs = np.linalg.eigh(np.cov(np.vstack([r[used] - rm, h[used] - hm])))
     dr, dh = evecs[:, int(np.argmax(evals))]
-    b = dh / dr if dr != 0 else -math.inf
+    dr = dr if abs(dr) > 1e-9 else math.copysign(1e-9, dr or 1.0)  # a vertical "flank": slope ±1e9
+    b = dh / dr
     a = hm - b * rm
     ss_tot = float(np.sum((h[used] - hm) ** 2))
     r2 = 1.0 - float(np.sum((h[used] - (a + b * r[used])) ** 2)) / ss_tot if ss_tot > 0 else 0.0
@@ -391,31 +416,23 @@ def _cull_hidden(u: np.ndarray, top: np.ndarray, rmax: float, bin_w: float) -> n
 def rasterize_discs(cx: np.ndarray, cy: np.ndarray, rp: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
     """Binary image (uint8) of filled discs, centres/radii in pixel units (pixel (i, j) centre = (j+.5, i+.5)).
 
-    Vectorised over discs with one stencil per integer radius class; each disc lights at least its
-    centre pixel.
+    OpenCV ``circle`` with 1/16-pixel precision (8× faster than a numpy stencil); its fill reaches about
+    0.35 px beyond the radius, which is taken off. Each disc lights at least its centre pixel.
     """
     hgt, wid = shape
-    img = np.zeros(hgt * wid, dtype=np.uint8)
+    img = np.zeros((hgt, wid), dtype=np.uint8)
     if len(cx) == 0:
-        return img.reshape(shape)
-    kr = np.ceil(rp).astype(np.int64)
-    for k in np.unique(kr):
-        sel = np.nonzero(kr == k)[0]
-        off = np.arange(-k - 1, k + 2)
-        oy, ox = np.meshgrid(off, off, indexing="ij")
-        oy, ox = oy.ravel(), ox.ravel()
-        chunk = max(1, 4_000_000 // len(ox))
-        for s in range(0, len(sel), chunk):
-            ii = sel[s: s + chunk]
-            jc = np.floor(cx[ii]).astype(np.int64)[:, None] + ox
-            ic = np.floor(cy[ii]).astype(np.int64)[:, None] + oy
-            inside = (jc + 0.5 - cx[ii, None]) ** 2 + (ic + 0.5 - cy[ii, None]) ** 2 <= rp[ii, None] ** 2
-            inside &= (jc >= 0) & (jc < wid) & (ic >= 0) & (ic < hgt)
-            img[(ic * wid + jc)[inside]] = 1
+        return img
+    f = 16
+    xs = np.round((np.asarray(cx) - 0.5) * f).astype(np.int64).tolist()
+    ys = np.round((np.asarray(cy) - 0.5) * f).astype(np.int64).tolist()
+    rs = np.maximum(np.round((np.asarray(rp) - 0.35) * f), 0).astype(np.int64).tolist()
+    for x, y, r in zip(xs, ys, rs):
+        cv2.circle(img, (x, y), r, 1, -1, cv2.LINE_8, 4)
     j0 = np.clip(np.floor(cx).astype(np.int64), 0, wid - 1)
     i0 = np.clip(np.floor(cy).astype(np.int64), 0, hgt - 1)
-    img[i0 * wid + j0] = 1
-    return img.reshape(shape)
+    img[i0, j0] = 1
+    return img
 
 
 def render_view(positions: np.ndarray, radii: np.ndarray, axis_xy: tuple[float, float], azimuth_deg: float,
@@ -463,51 +480,104 @@ def _settings(settings):
             float(settings.apex_fraction), float(settings.toe_fraction))
 
 
+def resting_on_plate(positions: np.ndarray, radii: np.ndarray, tol_fraction: float = 0.05) -> np.ndarray:
+    """Mask of the spheres that rest on the plate z = 0 through a chain of contacts.
+
+    Two spheres touch when their centres are closer than r_i + r_j + tol, a sphere touches the plate when
+    z − r < tol (tol = ``tol_fraction`` × the smallest radius). Spheres still in the funnel, or in the air,
+    are not part of the heap a camera would measure.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
+    n = len(positions)
+    tol = tol_fraction * float(radii.min())
+    pairs = cKDTree(positions).query_pairs(2 * float(radii.max()) + tol, output_type="ndarray")
+    if len(pairs):
+        d = np.linalg.norm(positions[pairs[:, 0]] - positions[pairs[:, 1]], axis=1)
+        pairs = pairs[d <= radii[pairs[:, 0]] + radii[pairs[:, 1]] + tol]
+    g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n))
+    _, label = connected_components(g, directed=False)
+    on = positions[:, 2] - radii < tol
+    return np.isin(label, np.unique(label[on]))
+
+
+def _summary(fits: list[FlankFit]) -> dict:
+    left = np.array([f.left.angle_deg for f in fits])
+    right = np.array([f.right.angle_deg for f in fits])
+    sides = np.r_[left, right]
+    return dict(angle_deg=float(sides.mean()), angle_left_deg=float(left.mean()),
+                angle_right_deg=float(right.mean()),
+                angle_azimuth_sd_deg=float(sides.std(ddof=1)) if len(sides) > 1 else 0.0,
+                height_m=float(np.median([f.height_m for f in fits])),
+                base_diameter_m=float(np.median([f.base_diameter_m for f in fits])),
+                fit_r2=float(np.mean([[f.left.r2, f.right.r2] for f in fits])))
+
+
 def measure_particles(positions: np.ndarray, radii: np.ndarray, settings, *, bodies: np.ndarray | None = None,
-                      silhouette: bool = True) -> tuple[HeapMeasurement, list[FlankFit], list[FlankFit]]:
+                      min_resting: float = 0.5) -> tuple[HeapMeasurement, list[FlankFit], list[FlankFit]]:
     """Measure a particle heap on the plate z = 0 (positions (n, 3) m, radii (n,) m).
 
+    Views are rendered at ``settings.pixel_size``, refined to make the heap at least ``MIN_HEAP_PX`` pixels
+    tall. Only spheres resting on the plate through contacts are the heap (``resting_on_plate``); fewer than
+    ``min_resting`` of them is a ``MeasureError`` (stems still in the funnel). Both views are rendered at
+    every azimuth; ``settings.view`` (default silhouette, what a camera sees) gives angle_deg and the other
+    headline columns, the other view is reported as angle_slab_deg / angle_silhouette_deg.
     Returns the measurement and the slab and silhouette fits (for profiles and the annotated image).
     """
     n_az, slab, px, apex_f, toe_f = _settings(settings)
+    view = getattr(settings, "view", "silhouette")
     pos = np.asarray(positions, float).reshape(-1, 3)
     rad = np.broadcast_to(np.asarray(radii, float), (len(pos),)).copy()
-    on_plate = pos[:, 2] >= -rad.max()  # spheres that fell off the plate are not part of the heap
-    pos, rad = pos[on_plate], rad[on_plate]
     if len(pos) < 10:
-        raise MeasureError(f"heap has {len(pos)} particles on the plate; need >= 10")
+        raise MeasureError(f"heap has {len(pos)} spheres; need >= 10")
+    rest = resting_on_plate(pos, rad)
+    frac = float(rest.mean())
+    if frac < min_resting:
+        zmed = float(np.median(pos[:, 2]))
+        raise MeasureError(f"no heap on the plate: only {100 * frac:.0f} % of the spheres rest on it through "
+                           f"contacts (median height {zmed:.3g} m; stems still in the funnel?); allowed: "
+                           f">= {100 * min_resting:.0f} %")
+    pos, rad = pos[rest], rad[rest]
+    # resolution: pixel_size, refined so the heap is at least MIN_HEAP_PX tall (a coarse image of a small
+    # heap flips which boundary points fall in the fit band)
+    px = min(px, float(np.max(pos[:, 2] + rad)) / MIN_HEAP_PX)
     axis = heap_axis(pos, rad)
     rmed = float(np.median(rad))
-    close = _odd(2 * rmed / px)  # fill the gaps between neighbouring particles' discs
+    close = _odd(2 * rmed / px)  # slabs: fill the gaps between neighbouring particles' discs
     smooth = 2 * rmed
     azimuths = [180.0 * k / n_az for k in range(n_az)]
     slabs, sils = [], []
     for az in azimuths:
-        img = render_view(pos, rad, axis, az, px, slab_thickness=slab)
-        slabs.append(fit_flanks(extract_profile(img, close_px=close, fill_below=True), apex_f, toe_f, smooth, 3 * rmed))
-        if silhouette:
-            img = render_view(pos, rad, axis, az, px)
-            sils.append(fit_flanks(extract_profile(img, close_px=close, fill_below=True), apex_f, toe_f, smooth, 3 * rmed))
-    left = np.array([f.left.angle_deg for f in slabs])
-    right = np.array([f.right.angle_deg for f in slabs])
-    sides = np.r_[left, right]
-    nb = int(len(np.unique(bodies[on_plate]))) if bodies is not None else int(len(pos))
+        # a slab is a section: its voids are real, so it is neither culled nor filled under its boundary
+        # (a stem crossing the slab above a void would otherwise become a wall); the silhouette is a
+        # projection, solid under its top boundary
+        img = render_view(pos, rad, axis, az, px, slab_thickness=slab, cull=False)
+        prof = extract_profile(img, close_px=close)
+        slabs.append(fit_flanks(prof, apex_f, toe_f, smooth, 3 * rmed))
+        # the silhouette is cleaned and smoothed by the photo rules (view_kernel, view_smooth)
+        img = render_view(pos, rad, axis, az, px)
+        k = view_kernel(img.mask)
+        prof = extract_profile(img, close_px=k, open_px=k, fill_below=True)
+        sils.append(fit_flanks(prof, apex_f, toe_f, view_smooth(prof), 3 * rmed))
+    chosen = sils if view == "silhouette" else slabs
+    nb = int(len(np.unique(bodies[rest]))) if bodies is not None and len(bodies) == len(rest) else int(len(pos))
+    per = tuple({"view": f.profile.source, "azimuth_deg": az, "left_deg": f.left.angle_deg,
+                 "right_deg": f.right.angle_deg, "r2": 0.5 * (f.left.r2 + f.right.r2), "height_m": f.height_m}
+                for fits in (sils, slabs) for az, f in zip(azimuths, fits))
     m = HeapMeasurement(
-        angle_deg=float(sides.mean()),
-        angle_left_deg=float(left.mean()),
-        angle_right_deg=float(right.mean()),
-        angle_azimuth_sd_deg=float(sides.std(ddof=1)) if len(sides) > 1 else 0.0,
-        height_m=float(np.median([f.height_m for f in slabs])),
-        base_diameter_m=float(np.median([f.base_diameter_m for f in slabs])),
-        fit_r2=float(np.mean([[f.left.r2, f.right.r2] for f in slabs])),
+        **_summary(chosen),
         n_particles=int(len(pos)),
         n_bodies=nb,
-        angle_silhouette_deg=float(np.mean([f.angle_deg for f in sils])) if sils else math.nan,
+        angle_silhouette_deg=float(np.mean([f.angle_deg for f in sils])),
+        angle_slab_deg=float(np.mean([f.angle_deg for f in slabs])),
+        resting_fraction=frac,
+        view=view,
         axis_x_m=axis[0],
         axis_y_m=axis[1],
         n_azimuths=n_az,
-        per_azimuth=tuple((az, f.left.angle_deg, f.right.angle_deg, 0.5 * (f.left.r2 + f.right.r2))
-                          for az, f in zip(azimuths, slabs)),
+        per_azimuth=per,
         source="dump",
     )
     return m, slabs, sils
@@ -546,8 +616,9 @@ def measure_run(run_dir: str | Path, settings, *, dump_name: str = "final.dump",
         tab = profile_table(slabs + sils)
         tab.to_csv(run_dir / "profile.csv", index=False, float_format="%.6g")
         if image:
-            draw_annotated(slabs[0], run_dir / "heap.png", title=f"{run_dir.name}: slab az 0",
-                           summary=f"mean over {m.n_azimuths} slabs: {m.angle_deg:.1f} +- "
+            first = (sils if m.view == "silhouette" else slabs)[0]
+            draw_annotated(first, run_dir / "heap.png", title=f"{run_dir.name}: {m.view} at azimuth 0",
+                           summary=f"mean of {m.n_azimuths} azimuths: {m.angle_deg:.1f} +- "
                                    f"{m.angle_azimuth_sd_deg:.1f} deg")
     return m
 

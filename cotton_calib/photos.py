@@ -20,12 +20,14 @@ Gaussian level, i.e. no contrast); a method whose two classes differ by less tha
 adaptive, color; if the best method yields no valid heap the next is tried. The background is what touches the top of the image
 (the top band and the upper part of both side bands).
 
-Kept is the largest 8-connected blob after an opening (noise specks) and a closing (gaps between stems);
+Kept is the largest 8-connected blob after an opening (noise specks) and a closing (gaps between stems), both
+with ``heap.view_kernel`` (0.6 % of the heap's width — the rule used for rendered silhouettes too);
 errors are raised when no blob is large enough (< 0.2 % of the image), when a second blob is at least 30 %
 of the largest (ambiguous), or when the heap touches the top border or a side border above the toe level.
 
-The plate: when the outer 1–6 % of the boundary on *both* sides is flat (range ≤ 3 px or 1 % of the blob
-height) and raised above the blob bottom, the blob includes a plate/table strip; the base is its top. Otherwise the base is the lowest
+The plate: when the outer 1–8 % of the boundary on *both* sides is a straight level edge (row sd ≤ 1 px,
+range and left-right difference ≤ 3 px or 1 % of the blob height) raised above the blob bottom, the blob
+includes a plate/table strip; the base is its top. (A carpet of stems lying around the heap is too rough.) Otherwise the base is the lowest
 row of the heap.
 
 Scale: ``mm_per_px`` directly, or ``reference_mm`` = the true width of the plate (or of a bar of known length
@@ -46,7 +48,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import InputError, MeasureError
-from .heap import FlankFit, HeapImage, aggregate, draw_annotated, extract_profile, fit_flanks, heap_axis
+from .heap import FlankFit, HeapImage, _cull_hidden, aggregate, draw_annotated, extract_profile, fit_flanks, heap_axis, view_kernel, view_smooth
 
 METHODS = ("otsu", "adaptive", "color")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
@@ -238,7 +240,7 @@ def _clean(mask: np.ndarray, name: str) -> np.ndarray:
     not strips make the photo ambiguous.
     """
     h, w = mask.shape
-    k = max(3, int(round(min(h, w) / 150)) | 1)
+    k = view_kernel(cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8)))
     ker = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
     m = cv2.morphologyEx(mask, cv2.MORPH_OPEN, ker)
     m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, ker)
@@ -265,12 +267,13 @@ def _base_row(blob: np.ndarray, cols: np.ndarray, rows: np.ndarray) -> tuple[flo
     """Row (as a pixel edge, from the top) of the plate surface, and whether a plate strip was found."""
     bottom_edge = float(np.nonzero(blob.any(axis=1))[0].max() + 1)
     n = len(cols)
-    k0, k1 = int(0.01 * n), max(int(0.01 * n) + 3, int(0.06 * n))  # skip the rounded outer corners
+    k0, k1 = int(0.01 * n), max(int(0.01 * n) + 5, int(0.08 * n))  # skip the rounded outer corners
     ends = [rows[k0:k1], rows[n - k1: n - k0]]
     tol = max(3.0, 0.01 * (bottom_edge - rows.min()))
-    flat = all(e.max() - e.min() <= tol for e in ends)
+    straight = all(e.std() <= 1.0 and e.max() - e.min() <= tol for e in ends)  # a plate edge, not a carpet
+    level = abs(float(np.median(ends[0])) - float(np.median(ends[1]))) <= tol
     raised = all(bottom_edge - np.median(e) >= 3 for e in ends)
-    if flat and raised:
+    if straight and level and raised:
         return float(np.mean([np.median(e) for e in ends])), True
     return bottom_edge, False
 
@@ -372,8 +375,7 @@ def measure_photo(path: str | Path, *, mm_per_px: float | None = None, reference
                 prof, _plate = photo_profile(img, mask, mm / 1000.0, str(path), toe_fraction)
             else:
                 mm = float(mm_per_px)
-            width = prof.x_m.max() - prof.x_m.min()
-            fit = fit_flanks(prof, apex_fraction, toe_fraction, smooth_m=0.01 * width)
+            fit = fit_flanks(prof, apex_fraction, toe_fraction, smooth_m=view_smooth(prof))
             break
         except MeasureError as exc:
             first_err = first_err or exc
@@ -437,7 +439,8 @@ def _visible(u: np.ndarray, z: np.ndarray, depth: np.ndarray, rad: np.ndarray) -
 
     On a grid of cells of the largest radius in the image plane, f(c) is the nearest sphere front in
     cell c; a sphere is hidden when in every cell of its 3 × 3 neighbourhood something lies in front of
-    it by more than two largest diameters.
+    it by more than two largest diameters — unless it is near the top of its column (it may draw the
+    outline, see ``heap._cull_hidden``).
     """
     from scipy.ndimage import maximum_filter
 
@@ -448,7 +451,10 @@ def _visible(u: np.ndarray, z: np.ndarray, depth: np.ndarray, rad: np.ndarray) -
     grid = np.full((iu.max() + 1, iz.max() + 1), np.inf)
     np.minimum.at(grid, (iu, iz), front)
     reach = maximum_filter(grid, size=3, mode="constant", cval=np.inf)
-    return np.nonzero(front <= reach[iu, iz] + 4 * rmax)[0]
+    near_front = front <= reach[iu, iz] + 4 * rmax
+    # the outline is drawn by the spheres at the top of their column, whatever their depth
+    near_top = _cull_hidden(u, z + rad, rmax, max(float(np.median(rad)), 1e-9))
+    return np.nonzero(near_front | near_top)[0]
 
 
 def render_photo(positions: np.ndarray, radii: np.ndarray, out_path: str | Path, *, mm_per_px: float,

@@ -66,7 +66,7 @@ def test_measure_run_writes_files(tmp_path):
         assert key in row and np.isfinite(row[key])
     assert abs(row["angle_deg"] - 40.0) < 1.0
     data = json.loads((tmp_path / "heap.json").read_text())
-    assert data["schema_version"] == 1 and len(data["per_azimuth"]) == 3
+    assert data["schema_version"] == 1 and len(data["per_azimuth"]) == 2 * 3  # both views
     prof = pd.read_csv(tmp_path / "profile.csv")
     assert {"side", "r_m", "h_m", "azimuth_deg"} <= set(prof.columns)
     assert set(prof.side) == {"left", "right"} and (prof.r_m.max() > 0.5 * R)
@@ -89,3 +89,40 @@ def test_aggregate_replicates():
     assert agg.loc["R01", "n"] == 2 and agg.loc["R02", "n"] == 1
     assert math.isnan(agg.loc["R02", "angle_deg_sd"])
     assert agg.loc["R01", "height_m_mean"] == pytest.approx(0.15)
+
+
+def test_spheres_in_the_funnel_are_not_a_heap():
+    pos, rad, H, R = cone_heap(30.0, n=2000, seed=9)
+    # most of the heap lifted 10 cm (still in the funnel), a few spheres left on the plate
+    lifted = pos.copy()
+    lifted[300:, 2] += 0.10
+    with pytest.raises(MeasureError, match="rest on it"):
+        heap.measure_particles(lifted, rad, Measurement(azimuths=2))
+    # a cluster floating above an otherwise good heap is left out, not measured as a tower
+    cluster = np.c_[np.random.default_rng(0).normal(0, 0.01, (100, 2)), np.full(100, H + 0.08)]
+    m, _, _ = heap.measure_particles(np.r_[pos, cluster], np.r_[rad, rad[:100]], Measurement(azimuths=2))
+    assert m.resting_fraction < 1.0 and m.height_m < H + 3 * rad[0]
+    assert abs(m.angle_deg - 30.0) < 1.0
+
+
+def test_views_and_cli_measure(tmp_path):
+    from click.testing import CliRunner
+
+    from cotton_calib.cli import main
+
+    pos, rad, H, R = cone_heap(35.0, n=3000, seed=11)
+    for name in ("R01-1", "R01-2"):
+        (tmp_path / "runs" / name).mkdir(parents=True)
+        write_dump(tmp_path / "runs" / name / "final.dump", pos, rad)
+    (tmp_path / "runs" / "R02-1").mkdir()
+    (tmp_path / "runs" / "R02-1" / "final.dump").write_text("garbage\n")
+    res = CliRunner().invoke(main, ["measure", str(tmp_path), "--out", str(tmp_path / "r.csv")])
+    assert res.exit_code == 0, res.output
+    tab = pd.read_csv(tmp_path / "r.csv").set_index("sim_id")
+    assert tab.loc["R02-1", "status"] == "failed" and "not a LIGGGHTS dump" in tab.loc["R02-1", "reason"]
+    assert tab.loc["R01-1", "status"] == "ok" and abs(tab.loc["R01-1", "angle_deg"] - 35.0) < 1.0
+    # the slab view gives the same cone angle
+    m, _, _ = heap.measure_particles(pos, rad, Measurement(azimuths=2, view="slab"))
+    assert m.view == "slab" and m.angle_deg == pytest.approx(m.angle_slab_deg) and abs(m.angle_deg - 35.0) < 1.0
+    res = CliRunner().invoke(main, ["measure", str(tmp_path / "nothing")])
+    assert res.exit_code != 0 and res.output.startswith("error:")
