@@ -5,18 +5,21 @@ a line, and the angles are averaged. This module does exactly that, and ``photos
 physical heaps through the *same* two functions, so sim-vs-test differences are never measuring artefacts::
 
     HeapImage (binary side image + its metric frame)
-        └─ extract_profile()  →  HeapProfile (top boundary h(x), x measured from the heap axis)
-              └─ fit_flanks()  →  FlankFit (per side: line, angle, r², base intercept; height)
+        └─ extract_profile()  →  HeapProfile (OpenCV outer contour + top boundary h(x), x from the axis)
+              └─ fit_flanks()  →  FlankFit (per side: orthogonal line fit, angle, r², base intercept; height)
 
-For a simulation (``measure_particles`` / ``measure_run``) the side images are rendered from the spheres:
-``azimuths`` vertical slabs of ``slab_thickness`` through the heap axis (each sphere drawn as the largest disc
-the slab cuts from it) and, at the same azimuths, the projected silhouette a camera would see. The reported
-angle is the mean over both sides of all slabs; the silhouette angle is reported beside it.
+For a simulation (``measure_particles`` / ``measure_run``) the side images are rendered from the spheres
+that rest on the plate (through contacts; stems left in the funnel are no part of the heap), at
+``azimuths`` directions over 180°: the projected silhouette a camera would see (cleaned and smoothed by
+the very rules photos are, ``view_kernel`` / ``view_smooth``), and a vertical slab of ``slab_thickness``
+through the heap axis (each sphere drawn as the largest disc the slab cuts from it). ``measurement.view``
+(default silhouette, so simulated and photographed heaps are measured alike) gives the headline angle:
+the mean over both sides of all azimuths; the other view is reported beside it.
 
 Robustness: the heap axis is the volume-weighted centre of mass of the particles near the median position
 (strays do not drag it); the kept blob is the largest connected component (particles that rolled away are
-separate blobs and are dropped); the flank of each side runs outward from the apex cap until the profile
-first falls below the toe level, and only ``toe_fraction`` … ``1 - apex_fraction`` of the height is fitted
+separate blobs and are dropped); the flank of each side runs along the contour outward from the apex until
+it first falls below the toe level (at least 3 sphere radii above the plate for dumps), and only ``toe_fraction`` … ``1 - apex_fraction`` of the height is fitted
 (the rounded apex and the toe/strays never enter the fit). The base diameter is the distance between the
 two fitted lines' intercepts with the plate, not the extent of the outermost particle.
 """
@@ -749,7 +752,7 @@ def draw_annotated(fit: FlankFit, out_path: str | Path, *, background: np.ndarra
         fx = axis + sign[s.side] * s.fit_r
         fz = s.fit_h
         for q in to_px(fx, fz):
-            cv2.circle(canvas, tuple(q), lw + 1, colors[s.side], -1)
+            cv2.circle(canvas, tuple(q), max(1, lw // 2 + 1), colors[s.side], -1)
         r_a = (fit.height_m - s.intercept) / s.slope if s.slope != 0 else 0.0
         r_b = s.base_r_m if math.isfinite(s.base_r_m) else s.r_fit[1]
         ends = to_px([axis + sign[s.side] * r_a, axis + sign[s.side] * r_b], [fit.height_m, 0.0])
