@@ -483,7 +483,7 @@ def _settings(settings):
             float(settings.apex_fraction), float(settings.toe_fraction))
 
 
-def resting_on_plate(positions: np.ndarray, radii: np.ndarray, tol_fraction: float = 0.05) -> np.ndarray:
+def resting_on_plate(positions: np.ndarray, radii: np.ndarray, tol_fraction: float = 0.25) -> np.ndarray:
     """Mask of the spheres that rest on the plate z = 0 through a chain of contacts.
 
     Two spheres touch when their centres are closer than r_i + r_j + tol, a sphere touches the plate when
@@ -545,9 +545,13 @@ def measure_particles(positions: np.ndarray, radii: np.ndarray, settings, *, bod
     pos, rad = pos[rest], rad[rest]
     # resolution: pixel_size, refined so the heap is at least MIN_HEAP_PX tall (a coarse image of a small
     # heap flips which boundary points fall in the fit band)
-    px = min(px, float(np.max(pos[:, 2] + rad)) / MIN_HEAP_PX)
-    axis = heap_axis(pos, rad)
     rmed = float(np.median(rad))
+    top = float(np.max(pos[:, 2] + rad))
+    if top < 8 * rmed:
+        raise MeasureError(f"no heap on the plate: its top is {top:.3g} m high, less than 4 sphere diameters "
+                           f"({8 * rmed:.3g} m)")
+    px = min(px, max(top / MIN_HEAP_PX, rmed / 8))  # but never finer than 1/8 of a sphere radius
+    axis = heap_axis(pos, rad)
     close = _odd(2 * rmed / px)  # slabs: fill the gaps between neighbouring particles' discs
     smooth = 2 * rmed
     azimuths = [180.0 * k / n_az for k in range(n_az)]
