@@ -11,12 +11,15 @@ come from ``[walls]`` and ``[plate]``.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
+import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import jinja2
+import numpy as np
 
 from . import TEMPLATES, __version__
 from .case import Case
@@ -97,11 +100,37 @@ class DeckInfo:
 _TEMPLATE_CACHE: dict = {}
 
 
+def _cache_dir() -> Path:
+    return Path(os.environ.get("COTTON_CALIB_CACHE", Path.home() / ".cache" / "cotton-calib"))
+
+
 def _classes(case: Case) -> list[StemTemplate]:
+    """Size classes of the case's stems; Monte Carlo volumes (~1 s per class) are cached in memory and on disk."""
     key = (case.stems,)
-    if key not in _TEMPLATE_CACHE:  # Monte Carlo volumes take ~1 s per class; reuse within a process
-        _TEMPLATE_CACHE[key] = size_classes(case.stems)
-    return _TEMPLATE_CACHE[key]
+    if key in _TEMPLATE_CACHE:
+        return _TEMPLATE_CACHE[key]
+    digest = hashlib.sha256(repr(case.stems).encode()).hexdigest()[:16]
+    path = _cache_dir() / f"stems-{digest}.json"
+    classes = None
+    try:
+        data = json.loads(path.read_text())
+        classes = [StemTemplate(c["diameter"], c["length"], np.array(c["spheres"]), c["union_volume"],
+                                np.array(c["union_inertia"]), c["fraction"]) for c in data["classes"]]
+    except (OSError, ValueError, KeyError):
+        classes = size_classes(case.stems)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            blob = {"stems": repr(case.stems), "classes": [
+                {"diameter": c.diameter, "length": c.length, "spheres": c.spheres.tolist(),
+                 "union_volume": c.union_volume, "union_inertia": c.union_inertia.tolist(),
+                 "fraction": c.fraction} for c in classes]}
+            tmp = path.with_suffix(f".{os.getpid()}.tmp")
+            tmp.write_text(json.dumps(blob))
+            os.replace(tmp, path)
+        except OSError:
+            pass  # no cache directory: compute again next time
+    _TEMPLATE_CACHE[key] = classes
+    return classes
 
 
 def stem_factors(case: Case, factors: dict[str, float]) -> dict[str, float]:

@@ -42,8 +42,10 @@ def test_deck_has_model_materials_and_files(deck, tiny):
     e = _matrix(text, "coefficientRestitution")
     mu = _matrix(text, "coefficientFriction")
     mur = _matrix(text, "coefficientRollingFriction")
-    assert_allclose([e[0][0], mu[0][0], mur[0][0]], [0.25, 0.55, 0.033])  # stem-stem from the design row
+    k = tiny.simulation.rolling_friction_scale
+    assert_allclose([e[0][0], mu[0][0], mur[0][0]], [0.25, 0.55, 0.033 * k])  # stem-stem from the design row
     assert_allclose([mu[0][1], mu[0][2]], [tiny.walls.friction, tiny.plate.friction])  # stem-wall, stem-plate
+    assert_allclose([mur[0][1], mur[0][2]], [tiny.walls.rolling_friction * k, tiny.plate.rolling_friction * k])
     assert_allclose(mu, [[row[j] for row in mu] for j in range(3)])  # symmetric
     for f in ("funnel.stl", "plate.stl", "stem_1.multisphere", "stem_2.multisphere"):
         assert (d / f).is_file()
@@ -81,6 +83,7 @@ def test_effect_switches_change_the_deck(tiny):
     scaled = apply_overrides(tiny, {"simulation": {"rolling_friction_scale": 4.0}})
     ctx, _ = build_context(scaled, FACTORS, 10007)
     assert_allclose(float(ctx["pairs"]["stem"]["mur"]), 4 * 0.033)
+    assert_allclose(float(ctx["pairs"]["plate"]["mur"]), 4 * tiny.plate.rolling_friction)
 
 
 def test_gate_release_removes_the_gate(tiny):
