@@ -195,6 +195,7 @@ def largest_blob(mask: np.ndarray, close_px: int = 0, open_px: int = 0) -> tuple
     return (labels == keep).astype(np.uint8), np.sort(areas)[::-1]
 
 
+MAX_FLANK_DEG = 85.0  # a fitted flank steeper than this (or not falling outward) is no heap's
 MIN_HEAP_PX = 250  # rendered views are at least this many pixels tall (pixel_size is refined if needed)
 VIEW_KERNEL = 0.006  # clean-up kernel of a side view (silhouette or photo), as a fraction of the heap's width
 VIEW_SMOOTH = 0.01  # running-median window of a side view's boundary, as a fraction of the heap's width
@@ -373,6 +374,9 @@ def fit_flanks(profile: HeapProfile, apex_fraction: float = 0.15, toe_fraction: 
         r_sel = sign * (cx[sel] - axis)
         slope, intercept, r2, used = _line_fit(r_sel, ch[sel])
         angle = math.degrees(math.atan(-slope))
+        if not 0.0 < angle < MAX_FLANK_DEG:
+            raise MeasureError(f"{where}: {side} flank angle {angle:.1f} deg is not a heap's; allowed: "
+                               f"0-{MAX_FLANK_DEG:g} deg (is the image a side view of one heap?)")
         base_r = -intercept / slope if slope != 0 else math.inf
         # the side's top-boundary profile (for profile.csv) and which of its points lie in the fit band
         idx = np.nonzero(x < apex_x)[0][::-1] if sign < 0 else np.nonzero(x >= apex_x)[0]
@@ -527,7 +531,10 @@ def measure_particles(positions: np.ndarray, radii: np.ndarray, settings, *, bod
     ``min_resting`` of them is a ``MeasureError`` (stems still in the funnel). Both views are rendered at
     every azimuth; ``settings.view`` (default silhouette, what a camera sees) gives angle_deg and the other
     headline columns, the other view is reported as angle_slab_deg / angle_silhouette_deg.
-    Returns the measurement and the slab and silhouette fits (for profiles and the annotated image).
+    A view that cannot be measured (e.g. no flank) is skipped (None in the returned lists); fewer than
+    half of the headline views measured is a ``MeasureError``.
+    Returns the measurement and the slab and silhouette fits per azimuth (for profiles and the annotated
+    image).
     """
     n_az, slab, px, apex_f, toe_f = _settings(settings)
     view = getattr(settings, "view", "silhouette")
@@ -556,29 +563,46 @@ def measure_particles(positions: np.ndarray, radii: np.ndarray, settings, *, bod
     smooth = 2 * rmed
     azimuths = [180.0 * k / n_az for k in range(n_az)]
     slabs, sils = [], []
-    for az in azimuths:
+    errors: dict[str, list[str]] = {"slab": [], "silhouette": []}
+
+    def attempt(kind, fn):
+        try:
+            return fn()
+        except MeasureError as exc:  # one odd view does not sink the heap; too many do (below)
+            errors[kind].append(str(exc))
+            return None
+
+    def slab_fit(az):
         # a slab is a section: its voids are real, so it is neither culled nor filled under its boundary
-        # (a stem crossing the slab above a void would otherwise become a wall); the silhouette is a
-        # projection, solid under its top boundary
+        # (a stem crossing the slab above a void would otherwise become a wall)
         img = render_view(pos, rad, axis, az, px, slab_thickness=slab, cull=False)
-        prof = extract_profile(img, close_px=close)
-        slabs.append(fit_flanks(prof, apex_f, toe_f, smooth, 3 * rmed))
-        # the silhouette is cleaned and smoothed by the photo rules (view_kernel, view_smooth)
+        return fit_flanks(extract_profile(img, close_px=close), apex_f, toe_f, smooth, 3 * rmed)
+
+    def silhouette_fit(az):
+        # a projection, solid under its top boundary, cleaned and smoothed by the photo rules
         img = render_view(pos, rad, axis, az, px)
         k = view_kernel(img.mask)
         prof = extract_profile(img, close_px=k, open_px=k, fill_below=True)
-        sils.append(fit_flanks(prof, apex_f, toe_f, view_smooth(prof), 3 * rmed))
-    chosen = sils if view == "silhouette" else slabs
+        return fit_flanks(prof, apex_f, toe_f, view_smooth(prof), 3 * rmed)
+
+    for az in azimuths:
+        slabs.append(attempt("slab", lambda: slab_fit(az)))
+        sils.append(attempt("silhouette", lambda: silhouette_fit(az)))
+    chosen = [f for f in (sils if view == "silhouette" else slabs) if f is not None]
+    if len(chosen) < max(1, n_az / 2):
+        raise MeasureError(f"{len(errors[view])} of {n_az} {view} views could not be measured: {errors[view][0]}")
+    good_sils = [f for f in sils if f is not None]
+    good_slabs = [f for f in slabs if f is not None]
     nb = int(len(np.unique(bodies[rest]))) if bodies is not None and len(bodies) == len(rest) else int(len(pos))
     per = tuple({"view": f.profile.source, "azimuth_deg": az, "left_deg": f.left.angle_deg,
                  "right_deg": f.right.angle_deg, "r2": 0.5 * (f.left.r2 + f.right.r2), "height_m": f.height_m}
-                for fits in (sils, slabs) for az, f in zip(azimuths, fits))
+                for fits in (sils, slabs) for az, f in zip(azimuths, fits) if f is not None)
     m = HeapMeasurement(
         **_summary(chosen),
         n_particles=int(len(pos)),
         n_bodies=nb,
-        angle_silhouette_deg=float(np.mean([f.angle_deg for f in sils])),
-        angle_slab_deg=float(np.mean([f.angle_deg for f in slabs])),
+        angle_silhouette_deg=float(np.mean([f.angle_deg for f in good_sils])) if good_sils else math.nan,
+        angle_slab_deg=float(np.mean([f.angle_deg for f in good_slabs])) if good_slabs else math.nan,
         resting_fraction=frac,
         view=view,
         axis_x_m=axis[0],
@@ -620,10 +644,10 @@ def measure_run(run_dir: str | Path, settings, *, dump_name: str = "final.dump",
         raise MeasureError(f"{run_dir / dump_name}: {exc}") from None
     if write:
         (run_dir / "heap.json").write_text(json.dumps(m.to_json(), indent=1, allow_nan=True))
-        tab = profile_table(slabs + sils)
+        tab = profile_table([f for f in slabs + sils if f is not None])
         tab.to_csv(run_dir / "profile.csv", index=False, float_format="%.6g")
         if image:
-            first = (sils if m.view == "silhouette" else slabs)[0]
+            first = next(f for f in (sils if m.view == "silhouette" else slabs) if f is not None)
             draw_annotated(first, run_dir / "heap.png", title=f"{run_dir.name}: {m.view} at azimuth 0",
                            summary=f"mean of {m.n_azimuths} azimuths: {m.angle_deg:.1f} +- "
                                    f"{m.angle_azimuth_sd_deg:.1f} deg")

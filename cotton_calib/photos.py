@@ -16,7 +16,7 @@ Segmentation methods, each a global Otsu threshold on one feature image:
 ``auto`` picks the method whose feature image is best split into two classes, measured by Otsu's
 separability η = between-class variance / total variance (1 = two clean levels; ≈ 0.64 for a single
 Gaussian level, i.e. no contrast); a method whose two classes differ by less than ``MIN_CONTRAST``
-(8 grey levels, or 8 CIELAB a*b* units) is not eligible (η = 0); ties within 0.01 go to the order otsu,
+(8 grey levels, 8 CIELAB a*b* units, or 5 % in brightness after flattening) is not eligible (η = 0); ties within 0.01 go to the order otsu,
 adaptive, color; if the best method yields no valid heap the next is tried. The background is what touches the top of the image
 (the top band and the upper part of both side bands).
 
@@ -156,11 +156,13 @@ def _smooth_sigma(shape) -> float:
 
 
 MIN_CONTRAST = 8.0  # grey levels (otsu) or CIELAB a*b* units (color) between the two classes' means
+MIN_CONTRAST_LOG = 0.05  # adaptive: log-brightness (≈ 5 %) between the classes' means
 
 
 def _feature(img: np.ndarray, method: str, border: np.ndarray):
     """The uint8 feature image a method thresholds, its polarity rule ('auto' or 'high') and the feature
-    in natural units (grey levels, a*b* distance; None for adaptive) for the contrast check."""
+    in natural units (grey levels, a*b* distance; log brightness scaled so that MIN_CONTRAST_LOG reads as
+    MIN_CONTRAST) for the contrast check."""
     sig = _smooth_sigma(img.shape[:2])
     if method == "otsu":
         gray = cv2.GaussianBlur(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), (0, 0), sig)
@@ -188,7 +190,7 @@ def _feature(img: np.ndarray, method: str, border: np.ndarray):
             u8 = _to_u8(small - illum)
             bg = ~_foreground(u8, _separability(u8)[0], sborder)
         flat = logg - cv2.resize(illum, (w, h), interpolation=cv2.INTER_LINEAR)
-        return _to_u8(flat), "auto", None
+        return _to_u8(flat), "auto", flat / MIN_CONTRAST_LOG * MIN_CONTRAST  # contrast in the same units
     if method == "color":
         lab = cv2.cvtColor(cv2.GaussianBlur(img, (0, 0), sig), cv2.COLOR_BGR2LAB).astype(float)
         a, b = lab[..., 1], lab[..., 2]
@@ -363,7 +365,11 @@ def measure_photo(path: str | Path, *, mm_per_px: float | None = None, reference
     gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     if float(gray.std()) < 1.0 and float(np.ptp(img.reshape(-1, 3), axis=0).max()) < 8:
         raise MeasureError(f"{path}: image is blank (no contrast); no heap found")
-    candidates = rank_methods(img) if method == "auto" else [(method, None)]
+    if method == "auto":
+        ranked = rank_methods(img)
+        candidates = [c for c in ranked if c[1] > 0] or ranked[:1]  # ineligible (no contrast) never tried
+    else:
+        candidates = [(method, None)]
     first_err = None
     for m, eta in candidates:
         try:
@@ -375,7 +381,10 @@ def measure_photo(path: str | Path, *, mm_per_px: float | None = None, reference
                 prof, _plate = photo_profile(img, mask, mm / 1000.0, str(path), toe_fraction)
             else:
                 mm = float(mm_per_px)
-            fit = fit_flanks(prof, apex_fraction, toe_fraction, smooth_m=view_smooth(prof))
+            try:
+                fit = fit_flanks(prof, apex_fraction, toe_fraction, smooth_m=view_smooth(prof))
+            except MeasureError as exc:  # name the photo, not the view
+                raise MeasureError(f"{path}: " + str(exc).split(": ", 1)[-1]) from None
             break
         except MeasureError as exc:
             first_err = first_err or exc
