@@ -213,7 +213,8 @@ def get_effect(name: str, include_withheld: bool = False) -> Effect:
 
 def section_overrides(base, changed) -> dict:
     """``{section: {field: value}}`` of the fields that differ between ``base`` and ``changed`` — the form of
-    ``runner.SimSpec.overrides`` (tuples as lists, so they compare equal after a JSON round trip)."""
+    ``runner.SimSpec.overrides``. Tuple fields stay tuples (the renderer hashes them); the runner's resume
+    check compares them with their JSON lists, so such runs are re-run rather than re-used."""
     out = {}
     for f in dataclasses.fields(base):
         if f.name in ("path", "name", "description", "factors", "targets", "data", "raw"):
@@ -225,6 +226,6 @@ def section_overrides(base, changed) -> dict:
         for g in dataclasses.fields(a):
             va, vb = getattr(a, g.name), getattr(b, g.name)
             if va != vb:
-                diff[g.name] = list(vb) if isinstance(vb, tuple) else vb
+                diff[g.name] = vb
         out[f.name] = diff
     return out
