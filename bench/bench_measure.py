@@ -1,7 +1,8 @@
 """Time the measurement: one LIGGGHTS-format dump of N spheres (read + 8 slabs + 8 silhouettes) and one photo.
 
 Run: ``python bench/bench_measure.py [--n 50000] [--repeat 3]``. Prints seconds per dump (read, measure,
-files) and per photo (render is separate from measure), and the ratio to the 1 s target. Single process.
+files) and per photo (render is separate from measure), and the ratio to the 1 s target. Single process;
+the best of ``--repeat`` runs is shown (the machine is shared).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from cotton_calib import heap, photos
@@ -57,7 +59,8 @@ def main():
         t_meas, _ = best(lambda: heap.measure_particles(snap.positions, snap.radii, s, bodies=snap.bodies), a.repeat)
         t_run, m = best(lambda: heap.measure_run(run, s), a.repeat)
         print(f"dump of {a.n} spheres ({(run / 'final.dump').stat().st_size / 1e6:.1f} MB), "
-              f"{s.azimuths} slabs + {s.azimuths} silhouettes at {s.pixel_size * 1000:g} mm/px:")
+              f"{s.azimuths} slabs + {s.azimuths} silhouettes at {m.pixel_size_m * 1000:.2f} mm/px "
+              f"(pixel_size {s.pixel_size * 1000:g} mm, refined for a {m.height_m * 1000:.0f} mm heap):")
         print(f"  read_dump          {t_read:7.3f} s")
         print(f"  measure_particles  {t_meas:7.3f} s")
         print(f"  measure_run total  {t_run:7.3f} s  (read + measure + heap.json/profile.csv/heap.png)"
@@ -68,8 +71,6 @@ def main():
                                                            lighting=0.4), 1)
             t_photo, r = best(lambda: photos.measure_photo(photo, mm_per_px=mm), a.repeat)
             t_ann, _ = best(lambda: photos.measure_photo(photo, mm_per_px=mm, annotate=run / "ann.png"), 1)
-            import cv2
-
             hgt, wid = cv2.imread(str(photo)).shape[:2]
             print(f"photo {wid}x{hgt} px ({mm} mm/px): render {t_render:.3f} s, measure {t_photo:.3f} s "
                   f"(+annotated PNG {t_ann:.3f} s), method {r.method}, angle {r.angle_deg:.2f} deg")

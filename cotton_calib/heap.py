@@ -154,6 +154,7 @@ class HeapMeasurement:
     axis_x_m: float = 0.0
     axis_y_m: float = 0.0
     n_azimuths: int = 0
+    pixel_size_m: float = math.nan  # of the rendered views (pixel_size, refined for small heaps)
     per_azimuth: tuple = field(default=(), compare=False)  # dicts: view, azimuth_deg, left_deg, right_deg, r2
     source: str = "dump"
 
@@ -196,7 +197,7 @@ def largest_blob(mask: np.ndarray, close_px: int = 0, open_px: int = 0) -> tuple
 
 
 MAX_FLANK_DEG = 85.0  # a fitted flank steeper than this (or not falling outward) is no heap's
-MIN_HEAP_PX = 250  # rendered views are at least this many pixels tall (pixel_size is refined if needed)
+MIN_HEAP_PX = 200  # rendered views are at least this many pixels tall (pixel_size is refined if needed)
 VIEW_KERNEL = 0.006  # clean-up kernel of a side view (silhouette or photo), as a fraction of the heap's width
 VIEW_SMOOTH = 0.01  # running-median window of a side view's boundary, as a fraction of the heap's width
 
@@ -608,6 +609,7 @@ def measure_particles(positions: np.ndarray, radii: np.ndarray, settings, *, bod
         axis_x_m=axis[0],
         axis_y_m=axis[1],
         n_azimuths=n_az,
+        pixel_size_m=px,
         per_azimuth=per,
         source="dump",
     )
