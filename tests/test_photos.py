@@ -231,3 +231,19 @@ def test_liggghts_heap_dump_and_photos_agree(tmp_path):
         assert abs(r.angle_deg - sil.angle_deg) < 1.0  # the same view of the same heap
         got.append(r.angle_deg)
     assert abs(np.mean(got) - m.angle_deg) < 1.0
+
+
+def test_liggghts_stem_heap_silhouettes_match_rendered_photos(tmp_path):
+    """400 multisphere stems from the quick case (LIGGGHTS 3.8): every camera view, measured from the dump
+    and from a rendered photo of it, agrees within 1° (small rough heaps vary far more between azimuths)."""
+    snap = read_dump(DATA / "stems_quick.dump.gz")
+    assert snap.n_bodies == 400
+    m, slabs, sils = heap.measure_particles(snap.positions, snap.radii, Measurement(azimuths=2),
+                                            bodies=snap.bodies)
+    assert m.n_bodies == 400 and m.resting_fraction > 0.95 and 5 < m.angle_deg < 45
+    for az, sil in zip((0.0, 90.0), sils):
+        out = photos.render_photo(snap.positions, snap.radii, tmp_path / f"s{az:g}.png", mm_per_px=0.3,
+                                  azimuth=az, noise=0.02, blur=1.0, seed=3)
+        r = photos.measure_photo(out, mm_per_px=0.3)
+        assert abs(r.angle_deg - sil.angle_deg) < 1.0
+        assert r.height_m == pytest.approx(sil.height_m, abs=1e-3)
