@@ -680,8 +680,9 @@ def measure_runs(items: Iterable[str | Path], settings, *, dump_name: str = "fin
     """Measure every run folder found in ``items`` (see ``find_runs``) → one results row per run.
 
     Each row carries sim_id, run_id, replicate, seed and the factor values from the run's status.json when
-    present, the status (``failed`` with the one-line reason when the run failed or its heap cannot be
-    measured) and the measurement columns of ``HeapMeasurement.to_row``.
+    present, the status (``failed`` with the one-line reason when status.json says the run failed — its
+    heap is still measured for inspection — or when its heap cannot be measured) and the measurement
+    columns of ``HeapMeasurement.to_row``.
     """
     rows = []
     for run in find_runs(items, dump_name):
@@ -695,13 +696,15 @@ def measure_runs(items: Iterable[str | Path], settings, *, dump_name: str = "fin
             row.update({k: st.get(k, row.get(k)) for k in ("sim_id", "run_id", "replicate", "seed")})
             row.update({k: v for k, v in (st.get("factors") or {}).items()})
             row.update({f"{k}_coded": v for k, v in (st.get("coded") or {}).items()})
-        if st.get("status", "ok") != "ok" and not (run / dump_name).is_file():
-            row.update(status="failed", reason=st.get("reason") or "run failed")
-        else:
+        if (run / dump_name).is_file():
             try:
                 row.update(status="ok", reason="", **measure_run(run, settings, dump_name=dump_name).to_row())
             except (InputError, MeasureError) as exc:
                 row.update(status="failed", reason=str(exc).splitlines()[0])
+        else:
+            row.update(status="failed", reason=f"no {dump_name}")
+        if st.get("status", "ok") != "ok":  # the run's own verdict stands (its heap is still measured)
+            row.update(status="failed", reason=st.get("reason") or "run failed")
         for k in ("solver_wall_s", "sim_time_s", "steps", "particles", "bodies"):
             if k in st:
                 row[k] = st[k]

@@ -182,6 +182,9 @@ def test_error_cases(tmp_path):
     cv2.imwrite(str(tmp_path / "left.png"), img[:, img.shape[1] // 3:])
     with pytest.raises(MeasureError, match="left border"):
         photos.measure_photo(tmp_path / "left.png", mm_per_px=1)
+    cv2.imwrite(str(tmp_path / "right.png"), img[:, : 2 * img.shape[1] // 3])
+    with pytest.raises(MeasureError, match="right border"):
+        photos.measure_photo(tmp_path / "right.png", mm_per_px=1)
     top = img.shape[0] - int(1.35 * 100) - 10 + 20  # rows above the apex cut away
     cv2.imwrite(str(tmp_path / "top.png"), img[top:])
     with pytest.raises(MeasureError, match="top border"):
