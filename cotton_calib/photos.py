@@ -388,8 +388,8 @@ def measure_photo(path: str | Path, *, mm_per_px: float | None = None, reference
             break
         except MeasureError as exc:
             first_err = first_err or exc
-            if method != "auto":
-                raise
+            if method != "auto" or "several blobs" in str(exc):
+                raise  # forced method, or a scene with two heaps: no other segmentation may merge them
     else:
         raise first_err  # every method failed: report the best-ranked method's reason
     out = ""
