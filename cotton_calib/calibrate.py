@@ -34,7 +34,7 @@ from .case import Case
 from .design import design_for_case
 from .errors import InputError, OptimizeError
 from .executors import Executor
-from .optimize import Solution, solutions_table, solve_target
+from .optimize import Solution, coded_bounds, reachable_range, solutions_table, solve_target
 from .runner import SimSpec, campaign_seed, run_design, run_specs
 from .surface import SurfaceModel, anova_table, fit_surface, load_fit_data
 
@@ -114,6 +114,14 @@ def _ok(df: pd.DataFrame) -> pd.DataFrame:
     return out[np.isfinite(pd.to_numeric(out.get("angle_deg"), errors="coerce"))]
 
 
+def _closest_reachable(model: SurfaceModel, target) -> Solution:
+    """The solution for the reachable angle nearest an unreachable target (a bound of the surface's range)."""
+    (ymin, _), (ymax, _) = reachable_range(model, coded_bounds(model))
+    closest = ymin if target.angle_mean < ymin else ymax
+    inward = 1e-6 * (1 if target.angle_mean < ymin else -1)
+    return solve_target(model, closest + inward, target.angle_sd, condition=target.condition)
+
+
 def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None, verify_replicates: int | None = None,
               max_iterations: int = 3, tolerance_deg: float = 0.0, executor: Executor | None = None,
               force: bool = False, progress: bool = True, report: bool = True, console=None) -> CalibrationResult:
@@ -150,14 +158,15 @@ def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None,
     _stage(console, "4/5 optimise for every physical target")
     targets = list(case.targets)
     solutions: dict[int, Solution] = {}
+    unreachable: set[int] = set()
     for i, t in enumerate(targets):
         try:
             solutions[i] = solve_target(model, t.angle_mean, t.angle_sd, condition=t.condition)
         except OptimizeError as exc:
-            warnings.append(str(exc))
-    if not solutions:
-        raise OptimizeError(f"no physical target of {case.path} is reachable by the fitted surface: "
-                            + "; ".join(warnings[-len(targets):]))
+            # honest fallback: verify the closest reachable point, and say so everywhere
+            warnings.append(f"{exc}; verifying the closest reachable point instead")
+            solutions[i] = _closest_reachable(model, t)
+            unreachable.add(i)
     write_csv_atomic(solutions_table(list(solutions.values())), out / "solutions.csv")
 
     _stage(console, "5/5 verify and close the loop")
@@ -185,6 +194,7 @@ def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None,
             se = sd / math.sqrt(n) if n > 1 else math.nan
             miss = mean - t.angle_mean
             inside = bool(n > 1 and abs(miss) <= max(se, tolerance_deg))
+            reachable = i not in unreachable
             row = {"iteration": it, "condition": t.condition, "target_deg": t.angle_mean,
                    "target_sd_deg": t.angle_sd,
                    **{n_: float(v) for n_, v in zip(s.factor_names, s.actual)},
@@ -192,10 +202,10 @@ def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None,
                    "pi95_low_deg": s.pi_low, "pi95_high_deg": s.pi_high,
                    "verify_mean_deg": mean, "verify_sd_deg": sd, "verify_n": n, "verify_se_deg": se,
                    "miss_deg": miss, "error_percent": 100 * abs(miss) / t.angle_mean, "within_noise": inside,
-                   "moisture": t.moisture}
+                   "target_reachable": reachable, "moisture": t.moisture}
             iter_rows.append(row)
             final[i] = row
-            if inside:
+            if inside or not reachable:
                 pending.discard(i)
         write_csv_atomic(pd.DataFrame(iter_rows), out / "iterations.csv")
         if not pending or it == max_iterations:
@@ -210,7 +220,8 @@ def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None,
             bias[i] = float(np.mean(resid)) if len(resid) else 0.0
             t = targets[i]
             try:
-                solutions[i] = solve_target(current_model, t.angle_mean - bias[i], t.angle_sd, condition=t.condition)
+                solutions[i] = solve_target(current_model, t.angle_mean - bias[i], t.angle_sd,
+                                            condition=t.condition)
             except OptimizeError as exc:
                 warnings.append(f"round {it + 1}, {t.condition}: {exc}; kept the previous point")
                 pending.discard(i)
@@ -233,7 +244,9 @@ def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None,
         summary.append(f"{r.condition}: target {r.target_deg:.2f}°, verification {r.verify_mean_deg:.2f} ± "
                        f"{r.verify_sd_deg:.2f}° (n={r.verify_n}), error {r.error_percent:.2f} %{ptxt}, "
                        f"{'inside' if r.within_noise else 'outside'} the replicate standard error after "
-                       f"{int(r.iteration)} round(s)")
+                       f"{int(r.iteration)} round(s)"
+                       + ("" if r.target_reachable else " — TARGET NOT REACHABLE by the surface inside the bounds; "
+                          "this is the closest reachable point"))
     meta = {"schema_version": SCHEMA_VERSION, "tool_version": __version__, "case": str(case.path),
             "case_name": case.name, "case_hash": case.hash, "replicates": reps, "verify_replicates": vreps,
             "max_iterations": max_iterations, "summary": summary, "warnings": warnings}
