@@ -4,7 +4,6 @@ import math
 
 import cv2
 import numpy as np
-import pandas as pd
 import pytest
 
 from cotton_calib import heap, photos
