@@ -48,7 +48,8 @@ import numpy as np
 import pandas as pd
 
 from .errors import InputError, MeasureError
-from .heap import HeapImage, _cull_hidden, aggregate, draw_annotated, extract_profile, fit_flanks, heap_axis, view_kernel, view_smooth
+from .heap import (HeapImage, _cull_hidden, aggregate, draw_annotated, extract_profile, fit_flanks, heap_axis,
+                   view_kernel, view_smooth)
 
 METHODS = ("otsu", "adaptive", "color")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
