@@ -108,6 +108,7 @@ def apply_overrides(case: Case, overrides: dict) -> Case:
             if key in _RANGES.get(section, {}):
                 lo, hi, lo_open, hi_open, integer = _RANGES[section][key]
                 chk.number(f"{section}.{key}", value, lo, hi, lo_open, hi_open, integer)
+        values = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}  # hashable
         changes[section] = replace(obj, **values)
     return case.with_changes(**changes)
 
@@ -250,7 +251,8 @@ def _valid_previous(case: Case, spec: SimSpec, out_dir: Path) -> dict | None:
         return None
     if status.get("status") != "ok" or status.get("case_hash") != case.hash:
         return None
-    if status.get("factors") != spec.factors or (status.get("overrides") or {}) != spec.overrides:
+    same = json.loads(json.dumps({"f": spec.factors, "o": spec.overrides}, default=_json_default))
+    if status.get("factors") != same["f"] or (status.get("overrides") or {}) != same["o"]:
         return None
     if status.get("seed") not in (spec.seed, spec.retry_seed):
         return None
