@@ -179,9 +179,12 @@ def _feature(img: np.ndarray, method: str, border: np.ndarray):
         yy, xx = np.mgrid[0:sh, 0:sw]
         xn, yn = (xx.ravel() + 0.5) / sw - 0.5, (yy.ravel() + 0.5) / sh - 0.5
         A = np.c_[np.ones_like(xn), xn, yn, xn * xn, xn * yn, yn * yn]
-        u8 = _to_u8(small)
+        # start from the known background (the border sample) with a plane, which extrapolates safely to
+        # the bottom of the frame; then refine with a quadratic on everything classified as background
+        coef, *_ = np.linalg.lstsq(A[sborder.ravel(), :3], small.ravel()[sborder.ravel()], rcond=None)
+        illum = (A[:, :3] @ coef).reshape(sh, sw).astype(np.float32)
+        u8 = _to_u8(small - illum)
         bg = ~_foreground(u8, _separability(u8)[0], sborder)
-        illum = np.zeros_like(small)
         for _ in range(3):
             sel = bg.ravel()
             if sel.sum() < 12:
@@ -201,12 +204,34 @@ def _feature(img: np.ndarray, method: str, border: np.ndarray):
     raise InputError(f"method = {method!r}; allowed: auto, {', '.join(METHODS)}")
 
 
+def _strips(mask: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Pixels of the flat strips (plate-like blobs) of a mask, and whether any non-strip blob is large."""
+    h, w = mask.shape
+    m = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+    big = stats[1:, cv2.CC_STAT_AREA] >= 0.002 * h * w
+    strip = stats[1:, cv2.CC_STAT_HEIGHT] < 0.12 * stats[1:, cv2.CC_STAT_WIDTH]
+    ids = 1 + np.nonzero(big & strip)[0]
+    return np.isin(labels, ids), bool(np.any(big & ~strip))
+
+
 def segment(img: np.ndarray, method: str = "otsu") -> tuple[np.ndarray, float]:
-    """Binary heap mask (uint8 0/1, before clean-up) by one method, and that method's separability η."""
+    """Binary heap mask (uint8 0/1, before clean-up) by one method, and that method's separability η.
+
+    When the threshold finds only a flat strip (a plate far more distinct than the heap: three colour
+    classes), the strip is set aside and the rest of the image is thresholded again; the strip stays in
+    the mask (the base is found on it).
+    """
     border = _border_samples(img.shape[:2])
     feat, polarity, _raw = _feature(img, method, border)
     thr, eta = _separability(feat)
     mask = feat > thr if polarity == "high" else _foreground(feat, thr, border)
+    strip, heap_found = _strips(mask)
+    if strip.any() and not heap_found:
+        rest = feat[~strip]
+        thr2, _ = _separability(rest.reshape(1, -1))
+        mask2 = feat > thr2 if polarity == "high" else _foreground(feat, thr2, border)
+        mask = (mask2 & ~strip) | strip
     return mask.astype(np.uint8), eta
 
 
@@ -232,6 +257,22 @@ def rank_methods(img: np.ndarray) -> list[tuple[str, float]]:
     top = [(m, s) for m, s, _ in scores if s >= best - 0.01]  # near-ties in the fixed order
     rest = sorted(((m, s) for m, s, _ in scores if s < best - 0.01), key=lambda t: -t[1])
     return top + rest
+
+
+def fisher_separation(img: np.ndarray, blob: np.ndarray) -> float:
+    """How well a heap mask splits the photo's colours: J = Δμᵀ (Σ_heap + Σ_background)⁻¹ Δμ in CIELAB.
+
+    Method-agnostic, so segmentations by different features can be compared: a mask that leaves part of
+    the heap in the background (or takes background in) mixes the two colour populations and scores lower.
+    """
+    step = max(1, int(math.sqrt(blob.size / 100_000)))
+    lab = cv2.cvtColor(img[::step, ::step], cv2.COLOR_BGR2LAB).reshape(-1, 3).astype(float)
+    m = blob[::step, ::step].ravel() > 0
+    if m.sum() < 10 or (~m).sum() < 10:
+        return 0.0
+    d = lab[m].mean(axis=0) - lab[~m].mean(axis=0)
+    cov = np.cov(lab[m].T) + np.cov(lab[~m].T) + 1e-6 * np.eye(3)
+    return float(d @ np.linalg.solve(cov, d))
 
 
 # ------------------------------------------------------------------------------------ blob → profile
@@ -371,10 +412,26 @@ def measure_photo(path: str | Path, *, mm_per_px: float | None = None, reference
         candidates = [c for c in ranked if c[1] > 0] or ranked[:1]  # ineligible (no contrast) never tried
     else:
         candidates = [(method, None)]
-    first_err = None
-    for m, eta in candidates:
+    # segment with every candidate; the cleaned heap blob that best separates the colours goes first
+    scored, first_err = [], None
+    for m, _eta in candidates:
+        mask, eta_m = segment(img, m)
         try:
-            mask, eta_m = segment(img, m)
+            j = fisher_separation(img, _clean(mask, str(path))) if len(candidates) > 1 else 0.0
+        except MeasureError as exc:
+            first_err = first_err or exc
+            if "several blobs" in str(exc):  # judged like the others: all its blobs against the rest
+                opened = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+                scored.append((fisher_separation(img, opened), m, eta_m, exc))
+            continue
+        scored.append((j, m, eta_m, mask))
+    scored.sort(key=lambda t: -t[0])
+    if scored and isinstance(scored[0][3], MeasureError):
+        raise scored[0][3]  # the best segmentation sees several heaps: no other may merge them
+    for j, m, eta_m, mask in scored:
+        if isinstance(mask, MeasureError):
+            continue
+        try:
             px_guess = (mm_per_px or 1.0) / 1000.0
             prof, _plate = photo_profile(img, mask, px_guess, str(path), toe_fraction)
             if reference_mm is not None:
@@ -389,8 +446,8 @@ def measure_photo(path: str | Path, *, mm_per_px: float | None = None, reference
             break
         except MeasureError as exc:
             first_err = first_err or exc
-            if method != "auto" or "several blobs" in str(exc):
-                raise  # forced method, or a scene with two heaps: no other segmentation may merge them
+            if method != "auto":
+                raise
     else:
         raise first_err  # every method failed: report the best-ranked method's reason
     out = ""
