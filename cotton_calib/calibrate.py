@@ -124,7 +124,8 @@ def _closest_reachable(model: SurfaceModel, target) -> Solution:
 
 def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None, verify_replicates: int | None = None,
               max_iterations: int = 3, tolerance_deg: float = 0.0, executor: Executor | None = None,
-              force: bool = False, progress: bool = True, report: bool = True, console=None) -> CalibrationResult:
+              force: bool = False, progress: bool = True, report: bool = True, diagnose: bool = True,
+              console=None) -> CalibrationResult:
     """Run the whole calibration of ``case`` into ``out_dir`` and return what it found.
 
     ``replicates`` per design point (default ``case.design.replicates``); ``verify_replicates`` per
@@ -236,6 +237,21 @@ def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None,
                                                  "error_percent": "paper_error_percent"}),
                               on="moisture", how="left")
     write_csv_atomic(verify, out / "verify.csv")
+
+    # the replicate rows of each target's final round, for the gap diagnosis (physical vs verification)
+    allv = pd.concat(rows_all, ignore_index=True)
+    last = [allv[(allv["target_index"] == i) & (allv["iteration"] == int(final[i]["iteration"]))]
+            .assign(condition=targets[i].condition, target_angle_deg=targets[i].angle_mean) for i in sorted(final)]
+    write_csv_atomic(pd.concat(last, ignore_index=True), out / "verify_runs.csv")
+    if diagnose:
+        _stage(console, "diagnose the remaining gap")
+        try:
+            from .diagnose import diagnose as run_diagnosis
+
+            run_diagnosis(case, model_path=out / "model.json", verification_path=out / "verify_runs.csv",
+                          out_dir=out / "diagnosis", budget=0)
+        except Exception as exc:  # the diagnosis must never lose a finished calibration
+            warnings.append(f"gap diagnosis not written: {exc}")
 
     summary = []
     for r in verify.itertuples():

@@ -187,8 +187,16 @@ def build_report(folder: str | Path, out: str | Path | None = None, title: str |
     if gap.is_file():
         s = Section("diagnosis", "Sim-to-real gap")
         rep = json.loads(gap.read_text())
-        for line in rep.get("conclusions", rep.get("verdicts", [])):
+        conclusion = rep.get("conclusion", {})
+        for line in conclusion.get("text", []) if isinstance(conclusion, dict) else []:
             s.paragraphs.append(str(line))
+        if rep.get("budget"):
+            cols = ["condition", "observable", "physical_mean", "sim_mean", "pred", "total", "total_ci_low",
+                    "total_ci_high", "calibration_residual", "surrogate_error", "noise_band",
+                    "structural_remainder", "location"]
+            budget = pd.DataFrame(rep["budget"])
+            s.table(budget[[c for c in cols if c in budget]], "Gap budget per condition and observable "
+                    "(physical − simulation, degrees)")
         for png in sorted((folder / "diagnosis").glob("*.png")):
             s.figure(png, png.stem.replace("_", " "))
         sections.append(s)

@@ -48,6 +48,10 @@ def test_chain_writes_every_stage(tiny_chain):
     assert meta["case_hash"] == case.hash and len(meta["summary"]) == 2
     html = (out / "report.html").read_text()
     assert 'id="verification"' in html and 'id="anova"' in html
+    # the remaining gap is diagnosed from the final verification replicates
+    gap = json.loads((out / "diagnosis" / "gap_report.json").read_text())
+    assert {b["condition"] for b in gap["budget"]} == {"low", "high"}
+    assert 'id="diagnosis"' in html
 
 
 def test_chosen_points_hit_what_they_were_solved_for(tiny_chain):
