@@ -199,7 +199,7 @@ def measure_cmd(runs, case_path, out):
 @click.option("--reference-mm", type=float, default=None,
               help="true width of the plate (or a bar) under the heap; the scale is found from it")
 @click.option("--method", type=click.Choice(["auto", "otsu", "adaptive", "color"]), default="auto",
-              show_default=True, help="segmentation; auto = best Otsu separability")
+              show_default=True, help="segmentation; auto = the one whose heap best separates the colours")
 @click.option("--case", "case_path", type=click.Path(path_type=Path), default=None,
               help="case whose [measurement] apex/toe fractions to use")
 @click.option("--out", type=click.Path(path_type=Path), default=Path("photos.csv"), show_default=True,
