@@ -905,8 +905,8 @@ def _fit_k(z, a, w, bounds):
 
 def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, dict[str, float]] | None = None,
               bounds: dict[str, tuple[float, float]] | None = None, target: str = TARGET_OBSERVABLE,
-              fit_observables: Sequence[str] | None = None, heldout_observables: Sequence[str] | None = None
-              ) -> dict:
+              fit_observables: Sequence[str] | None = None, heldout_observables: Sequence[str] | None = None,
+              recal_scale: float = 1.0) -> dict:
     """Fit every effect to the observed gaps with a re-calibrated base; score it on held-out data.
 
     Parameters
@@ -922,80 +922,128 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
     bounds
         ``{effect: (lo, hi)}`` for the fitted magnitude ``k``.
     fit_observables, heldout_observables
-        Observables the magnitude is fitted on / scored on (default: every observable but ``target``).
+        Observables the magnitude is fitted on / scored on (default: all measured, the target included).
+    recal_scale
+        SD (coded units) of the re-calibration freedom: how far the calibrated base point may sit from the
+        truth in each factor.
 
-    Model: at condition c, ``gap[c, o] ≈ P[o]·gap[c, target] + k·scale[c]·R[o, e]`` — the base is re-calibrated
-    so the target is met again (minimum-norm step along the target gradient), the effect adds its
-    constant-target signature ``R``. Folds leave one condition out (fit on the others, score on it); with a
-    single condition, the fit and scored observables must differ.
+    Model, per condition c: ``gap[c] = k·scale[c]·S[:, e] + J·δ_c + ε`` with ε ~ N(0, diag(se²)) and the
+    re-calibration offset δ_c ~ N(0, recal_scale² I) integrated out, so
+    ``gap[c] ~ N(k·scale[c]·S[:, e], Σ_c)``, ``Σ_c = diag(se²) + recal_scale²·J Jᵀ``. A gap that a shift of
+    the calibrated factors can make (e.g. the target angle when it was met) costs little; what no factor
+    shift makes — a changed profile at the same angle, or a target the base model cannot reach inside its
+    bounds — must come from the effect. k is fitted by generalised least squares inside the bounds on all
+    conditions but one and scored on the held-out condition (leave-one-condition-out, ≥ 3 conditions; with
+    two conditions, leave-one-observable-out across both; with one, fit and held-out observables must be
+    given) by the Mahalanobis SSE.
 
     Returns
     -------
     dict with ``effects`` (per effect: ``k``, ``k_se`` from all conditions, ``explained`` = 1 −
-    SSE_heldout(effect)/SSE_heldout(re-calibration only), ``rms_before/after_se_units`` of the held-out gap,
-    ``chi2_after``), ``ranking`` (effect names, best first), ``structural`` (χ² test of the constant-target
-    gaps against zero), and ``cells`` (per held-out cell: before/after per effect).
+    SSE_heldout(effect)/SSE_heldout(no effect), ``rms_before/after_se_units`` of the held-out gap,
+    ``chi2_after``), ``ranking`` (best first), ``structural`` (χ² test of the gaps against Σ: is there any
+    gap the re-calibration and the noise cannot make?), ``cells`` (held-out before/after per effect).
     """
     scales = scales or {}
     bounds = bounds or {}
-    R, P = surrogate.recalibrated(target)
-    g = gaps[gaps["observable"].isin(R.index)].copy()
-    tgt = gaps[gaps["observable"] == target].set_index("condition")["gap"]
-    g = g[g["observable"] != target]
-    if g.empty:
-        raise InputError("attribution: no observable besides the target is both measured and in the "
-                         "signatures; allowed: add height, base diameter, side or profile observables")
-    g["base_shift"] = [P[o] * tgt.get(c, 0.0) for c, o in zip(g["condition"], g["observable"])]
-    g["z"] = g["gap"] - g["base_shift"]  # the gap re-calibration cannot remove
-    tse = gaps[gaps["observable"] == target].set_index("condition")["se"]
-    g["se"] = np.sqrt(g["se"] ** 2 + np.array([(P[o] * tse.get(c, 0.0)) ** 2
-                                               for c, o in zip(g["condition"], g["observable"])]))
-    g["w"] = 1.0 / np.maximum(g["se"].to_numpy(float), 1e-12) ** 2
+    S = surrogate.S
+    J = surrogate.J
+    obs_ok = [o for o in S.index if o in J.index]
+    g = gaps[gaps["observable"].isin(obs_ok)].copy().reset_index(drop=True)
+    if g.empty or g["observable"].nunique() < 1:
+        raise InputError("attribution: no measured observable is in the signatures")
     fit_obs = set(fit_observables or g["observable"])
     held_obs = set(heldout_observables or g["observable"])
     conds = list(dict.fromkeys(g["condition"]))
-    if len(conds) > 1:
-        folds = [(g["condition"] != c) & g["observable"].isin(fit_obs) for c in conds]
-        tests = [(g["condition"] == c) & g["observable"].isin(held_obs) for c in conds]
+    tau2 = float(recal_scale) ** 2
+
+    def block(c, obs_set):
+        """Whitening of the cells of condition c restricted to obs_set: (cells, L⁻¹, g)."""
+        cell = g[(g["condition"] == c) & g["observable"].isin(obs_set)]
+        if cell.empty:
+            return cell, None, None
+        Jc = J.loc[cell["observable"]].to_numpy(float)
+        cov = np.diag(cell["se"].to_numpy(float) ** 2) + tau2 * Jc @ Jc.T
+        Linv = np.linalg.inv(np.linalg.cholesky(cov + 1e-18 * np.eye(len(cell))))
+        return cell, Linv, cell["gap"].to_numpy(float)
+
+    all_obs = sorted(set(g["observable"]))
+    if len(conds) >= 3 or (len(conds) == 2 and len(all_obs) < 3):
+        folds = [([x for x in conds if x != c], fit_obs, [c], held_obs) for c in conds]
+    elif len(conds) == 2 and fit_observables is None and heldout_observables is None:
+        # two conditions: one condition is a poor base for the other (a moisture-scaled effect is ~0 at the
+        # dry one), so hold out one observable at a time across both conditions instead
+        folds = [(conds, set(all_obs) - {o}, conds, {o}) for o in all_obs]
+    elif len(conds) == 2:
+        folds = [([x for x in conds if x != c], fit_obs, [c], held_obs) for c in conds]
     else:
         if fit_obs == held_obs:
             raise InputError("attribution: one condition only; allowed: fit_observables distinct from "
                              "heldout_observables")
-        folds = [g["observable"].isin(fit_obs - held_obs)]
-        tests = [g["observable"].isin(held_obs - fit_obs)]
-    chi2 = float(np.sum(g["w"] * g["z"] ** 2))
+        folds = [(conds, fit_obs - held_obs, conds, held_obs - fit_obs)]
+    blocks_all = {c: block(c, set(g["observable"])) for c in conds}
+    chi2 = float(sum(np.sum((Li @ gv) ** 2) for _, Li, gv in blocks_all.values() if Li is not None))
     structural = {"chi2": chi2, "df": int(len(g)), "p": float(stats.chi2.sf(chi2, len(g)))}
-    held_null = np.concatenate([g.loc[t, "z"].to_numpy() for t in tests])
-    held_w = np.concatenate([g.loc[t, "w"].to_numpy() for t in tests])
-    sse_null = float(np.sum(held_w * held_null ** 2))
+
+    def design(e, c, cell):
+        return scales.get(e, {}).get(c, 1.0) * S.loc[cell["observable"], e].to_numpy(float)
+
     out_effects, cells = {}, []
-    for e in R.columns:
-        sc = np.array([scales.get(e, {}).get(c, 1.0) for c in g["condition"]])
-        a = sc * R.loc[g["observable"], e].to_numpy(float)
+    fold_blocks = [([block(c, fo) for c in train], [block(c, ho) + (c,) for c in test]) for train, fo, test, ho in folds]
+    for e in S.columns:
         bnd = bounds.get(e, (-np.inf, np.inf))
-        resid = []
-        for fmask, tmask in zip(folds, tests):
-            fm, tm = fmask.to_numpy(), tmask.to_numpy()
-            k, _ = _fit_k(g["z"].to_numpy()[fm], a[fm], g["w"].to_numpy()[fm], bnd)
-            resid.append(g["z"].to_numpy()[tm] - k * a[tm])
-            for i in np.flatnonzero(tm):
-                cells.append({"effect": e, "condition": g["condition"].iloc[i], "observable": g["observable"].iloc[i],
-                              "before": float(g["z"].iloc[i]), "after": float(g["z"].iloc[i] - k * a[i]),
-                              "se": float(g["se"].iloc[i]), "k_fold": k})
-        resid = np.concatenate(resid)
-        sse = float(np.sum(held_w * resid ** 2))
-        k_all, k_se = _fit_k(g["z"].to_numpy(), a, g["w"].to_numpy(), bnd)
-        chi_after = float(np.sum(g["w"] * (g["z"] - k_all * a) ** 2))
+        sse, sse0, n_held = 0.0, 0.0, 0
+        for (train, test), (tr_c, _, _, _) in zip(fold_blocks, folds):
+            num = den = 0.0
+            for (cell, Li, gv), c in zip(train, tr_c):
+                if Li is None:
+                    continue
+                wa, wg = Li @ design(e, c, cell), Li @ gv
+                num += float(wa @ wg)
+                den += float(wa @ wa)
+            k = float(np.clip(num / den, *bnd)) if den > 0 else 0.0
+            for cell, Li, gv, c in test:
+                if Li is None:
+                    continue
+                a = design(e, c, cell)
+                r = gv - k * a
+                sse += float(np.sum((Li @ r) ** 2))
+                sse0 += float(np.sum((Li @ gv) ** 2))
+                n_held += len(gv)
+                # report what a re-calibration cannot remove: v − E[Jδ | v] = (Σ − τ²JJᵀ) Σ⁻¹ v
+                noise_cov = np.diag(cell["se"].to_numpy(float) ** 2)
+                keep = noise_cov @ (Li.T @ Li)
+                before, after = keep @ gv, keep @ r
+                for (_, row), b0, a0 in zip(cell.iterrows(), before, after):
+                    cells.append({"effect": e, "condition": c, "observable": row["observable"],
+                                  "gap": float(row["gap"]), "before": float(b0), "after": float(a0),
+                                  "se": float(row["se"]), "k_fold": k})
+        num = den = 0.0
+        chi_after = 0.0
+        whitened = {}
+        for c, (cell, Li, gv) in blocks_all.items():
+            if Li is None:
+                continue
+            wa = Li @ design(e, c, cell)
+            num += float(wa @ (Li @ gv))
+            den += float(wa @ wa)
+            for i, v in enumerate(wa):
+                whitened[(c, i)] = float(v)
+        k_all = float(np.clip(num / den, *bnd)) if den > 0 else 0.0
+        for c, (cell, Li, gv) in blocks_all.items():
+            if Li is not None:
+                chi_after += float(np.sum((Li @ (gv - k_all * design(e, c, cell))) ** 2))
         out_effects[e] = {
-            "k": k_all, "k_se": k_se, "explained": 1.0 - sse / sse_null if sse_null > 0 else 0.0,
-            "rms_before_se_units": float(np.sqrt(np.mean(held_w * held_null ** 2))),
-            "rms_after_se_units": float(np.sqrt(np.mean(held_w * resid ** 2))),
+            "k": k_all, "k_se": 1.0 / math.sqrt(den) if den > 0 else math.inf,
+            "explained": 1.0 - sse / sse0 if sse0 > 0 else 0.0,
+            "rms_before_se_units": math.sqrt(sse0 / max(n_held, 1)),
+            "rms_after_se_units": math.sqrt(sse / max(n_held, 1)),
             "chi2_after": chi_after, "chi2_after_p": float(stats.chi2.sf(chi_after, max(len(g) - 1, 1))),
-            "design": dict(zip(zip(g["condition"], g["observable"]), a * np.sqrt(g["w"].to_numpy()))),
+            "design": whitened,
         }
     ranking = sorted(out_effects, key=lambda e: -out_effects[e]["explained"])
     return {"effects": out_effects, "ranking": ranking, "structural": structural, "cells": pd.DataFrame(cells),
-            "projection": P.to_dict(), "recalibrated": R}
+            "recal_scale": recal_scale}
 
 
 def collinearity(result: dict, a: str, b: str) -> float:
@@ -1074,8 +1122,9 @@ def verdict(result: dict, boot: pd.DataFrame | None, surrogate: LocalSurrogate, 
     - ``none of the candidates explains it`` — the best effect explains < ``min_explained`` of the held-out
       gap, or its lower bootstrap bound is ≤ 0;
     - ``not identifiable with these observables — also measure X to separate A from B`` — the runner-up is
-      as good (it comes first in ≥ 20 % of the bootstrap draws, or explains ≥ ``min_explained`` too) and
-      the two signatures are collinear (|cos| ≥ ``collinear``) on the measured cells;
+      as good (the top effect comes first in < 80 % of the bootstrap draws; without a bootstrap: the
+      runner-up's held-out SSE is within a factor 2) and the two whitened designs are collinear
+      (|cos| ≥ ``collinear``) on the measured cells;
     - ``A explains p % of the held-out gap`` otherwise.
     """
     measured = list(measured)
@@ -1108,7 +1157,10 @@ def verdict(result: dict, boot: pd.DataFrame | None, surrogate: LocalSurrogate, 
     if len(ranking) > 1:
         second = ranking[1]
         s2 = summ[second]
-        close = s2["explained"] >= min_explained or s2.get("p_first", 0.0) >= 0.2
+        if "p_first" in st:  # bootstrap: the top effect does not come first in ≥ 80 % of the draws
+            close = st["p_first"] < 0.8
+        else:  # no bootstrap: the runner-up's held-out SSE is within a factor 2 of the top one's
+            close = (1 - s2["explained"]) <= 2 * max(1 - st["explained"], 1e-12)
         cos = collinearity(result, top, second)
         out["runner_up"] = {"effect": second, "cosine": cos}
         if close and cos >= collinear:
@@ -1261,7 +1313,7 @@ def recalibrated_point(sur: LocalSurrogate, x: np.ndarray, delta_target: float, 
 def attribute_case(case, physical: pd.DataFrame, verification: Verification | None, surface, out_dir: Path,
                    budget: int = 0, signatures_path=None, executor=None, seed: int = 1, progress=None,
                    significant_gap: bool | None = None, effects=None, step: float = 0.8, reps_base: int = 2,
-                   reps_verify: int = 2, n_boot: int = 200) -> dict:
+                   reps_verify: int = 2, n_boot: int = 100) -> dict:
     """Steps 2–3 with simulations: signatures → attribution → verdict → (budget left) shrinkage runs.
 
     Without verification simulations (e.g. synthetic data on the tiny case) the base model is calibrated
