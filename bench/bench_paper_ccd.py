@@ -18,6 +18,7 @@ import pandas as pd
 from cotton_calib import CASES
 from cotton_calib.case import load_case
 from cotton_calib.executors import LocalExecutor
+from cotton_calib.render import MIN_RESTITUTION
 from cotton_calib.runner import run_design
 
 TERMS = {"a": ("a",), "b": ("b",), "c": ("c",), "ab": ("a", "b"), "ac": ("a", "c"), "bc": ("b", "c"),
@@ -34,6 +35,11 @@ def paper_design(case):
         for f, code in zip(case.factors, (r.a, r.b, r.c)):
             row[f"{f.name}_coded"] = code
             row[f.name] = f.center + code * f.half_range
+            if f.name == "restitution" and row[f.name] <= MIN_RESTITUTION:
+                # the paper's axial low e = 0.048 is below LIGGGHTS' limit: run just above it
+                print(f"note: run {r.run}: restitution {row[f.name]:.4f} -> {MIN_RESTITUTION + 0.001:g} "
+                      f"(LIGGGHTS needs > {MIN_RESTITUTION:g})")
+                row[f.name] = MIN_RESTITUTION + 0.001
         rows.append(row)
     return t3, pd.DataFrame(rows)
 

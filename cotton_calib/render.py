@@ -27,6 +27,8 @@ from .errors import CaseError
 from .geometry import LIFT_GAP, funnel_start_height, write_apparatus
 from .stems import StemTemplate, size_classes, write_sphere_file
 
+#: LIGGGHTS refuses coefficientRestitution <= 0.05 (the paper's axial low value 0.048 cannot be run)
+MIN_RESTITUTION = 0.05
 #: factor name → short key used in the materials partial
 FACTOR_KEYS = {"restitution": "e", "friction": "mu", "rolling_friction": "mur"}
 
@@ -142,8 +144,10 @@ def stem_factors(case: Case, factors: dict[str, float]) -> dict[str, float]:
     for name, value in factors.items():
         if name in FACTOR_KEYS:
             out[FACTOR_KEYS[name]] = float(value)
-    if not 0 < out["e"] <= 1:
-        raise CaseError(f"{case.path}: restitution = {out['e']!r}; allowed: number in (0, 1]")
+    for name, e in (("restitution", out["e"]), ("walls.restitution", case.walls.restitution),
+                    ("plate.restitution", case.plate.restitution)):
+        if not MIN_RESTITUTION < e <= 1:  # LIGGGHTS: "0.05 < coefficientRestitution <= 1 required"
+            raise CaseError(f"{case.path}: {name} = {e!r}; allowed: number in ({MIN_RESTITUTION:g}, 1] (LIGGGHTS)")
     for k in ("mu", "mur"):
         if out[k] < 0:
             raise CaseError(f"{case.path}: {k} = {out[k]!r}; allowed: number >= 0")

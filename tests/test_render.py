@@ -99,3 +99,10 @@ def test_strict_undefined_refuses_missing_values(tiny):
     del ctx["settle"]
     with pytest.raises(jinja2.UndefinedError):
         environment().get_template("deck.in.j2").render(**ctx)
+
+
+def test_restitution_at_or_below_the_liggghts_limit_is_refused_before_a_run(tiny):
+    from cotton_calib.errors import CaseError
+
+    with pytest.raises(CaseError, match=r"restitution = 0.048; allowed: number in \(0.05, 1\]"):
+        build_context(tiny, {**FACTORS, "restitution": 0.048}, 10007)
