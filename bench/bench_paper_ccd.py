@@ -25,16 +25,24 @@ TERMS = {"a": ("a",), "b": ("b",), "c": ("c",), "ab": ("a", "b"), "ac": ("a", "c
          "a2": ("a", "a"), "b2": ("b", "b"), "c2": ("c", "c")}
 
 
+def paper_levels():
+    """The paper's factor ranges (Table 2, coded -1 / +1), in the order restitution, friction, rolling."""
+    t2 = pd.read_csv(CASES / "liang2022" / "table2_levels.csv").set_index("level")
+    return [(float(t2.loc[-1.0, c]), float(t2.loc[1.0, c])) for c in t2.columns]
+
+
 def paper_design(case):
+    """Table 3's coded points in the paper's actual units (not the case's ranges, which may be adapted)."""
     t3 = pd.read_csv(CASES / "liang2022" / "table3_ccd.csv")
+    levels = paper_levels()
     rows = []
     for r in t3.itertuples():
         row = {"run_id": f"R{r.run:02d}", "std_order": r.run, "run_order": r.run,
                "point_type": "center" if (r.a, r.b, r.c) == (0, 0, 0) else
                ("axial" if sorted(map(abs, (r.a, r.b, r.c)))[1] == 0 else "factorial")}
-        for f, code in zip(case.factors, (r.a, r.b, r.c)):
+        for f, code, (lo, hi) in zip(case.factors, (r.a, r.b, r.c), levels):
             row[f"{f.name}_coded"] = code
-            row[f.name] = f.center + code * f.half_range
+            row[f.name] = 0.5 * (lo + hi) + code * (0.5 * (hi - lo))
             if f.name == "restitution" and row[f.name] <= MIN_RESTITUTION:
                 # the paper's axial low e = 0.048 is below LIGGGHTS' limit: run just above it
                 print(f"note: run {r.run}: restitution {row[f.name]:.4f} -> {MIN_RESTITUTION + 0.001:g} "
