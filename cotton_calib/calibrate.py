@@ -20,9 +20,7 @@ round is written to ``iterations.csv``.
 
 from __future__ import annotations
 
-import json
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,6 +32,7 @@ from .case import Case
 from .design import design_for_case
 from .errors import InputError, OptimizeError
 from .executors import Executor
+from .files import write_csv_atomic, write_json_atomic
 from .optimize import Solution, coded_bounds, reachable_range, solutions_table, solve_target
 from .runner import SimSpec, campaign_seed, run_design, run_specs
 from .surface import SurfaceModel, anova_table, fit_surface, load_fit_data
@@ -41,35 +40,6 @@ from .surface import SurfaceModel, anova_table, fit_surface, load_fit_data
 SCHEMA_VERSION = 1
 #: the paper's verification errors (Table 5), by moisture content, printed beside ours
 PAPER_TABLE5 = CASES / "liang2022" / "table5_verification.csv"
-
-
-def write_csv_atomic(df: pd.DataFrame, path: Path) -> Path:
-    """Write a CSV through a temporary file and ``os.replace`` (never a half-written table)."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    df.to_csv(tmp, index=False)
-    os.replace(tmp, path)
-    return path
-
-
-def write_json_atomic(obj: dict, path: Path) -> Path:
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=_json_default))
-    os.replace(tmp, path)
-    return path
-
-
-def _json_default(o):
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, (np.floating,)):
-        return None if not math.isfinite(o) else float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    raise TypeError(type(o))
 
 
 @dataclass

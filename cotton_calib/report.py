@@ -20,6 +20,7 @@ import pandas as pd
 
 from . import TEMPLATES, __version__
 from .errors import InputError
+from .files import write_text_atomic
 
 
 @dataclass
@@ -214,7 +215,4 @@ def build_report(folder: str | Path, out: str | Path | None = None, title: str |
         sections=sections,
     )
     out = Path(out) if out else folder / "report.html"
-    tmp = out.with_suffix(".tmp")
-    tmp.write_text(html)
-    tmp.replace(out)
-    return out
+    return write_text_atomic(out, html)
