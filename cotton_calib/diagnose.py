@@ -612,8 +612,8 @@ def conclude(budget: pd.DataFrame, patterns: dict, heap: dict, alpha: float = AL
             facts["location"] = f"structural ({tot['verdict']})"
         lines.append(f"So the gap lies in: {facts['location']}.")
     for obs, pat in patterns.items():
-        if obs == TARGET_OBSERVABLE:
-            continue
+        if obs == TARGET_OBSERVABLE and "surrogate_error" in pat:
+            continue  # told above, step by step
         t = pat["total"]
         lines.append(f"{obs}: gap {t['offset']:+.4g} ± {t['offset_se']:.2g} ({t['verdict']}).")
     if heap.get("zones_verdict"):
