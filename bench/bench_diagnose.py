@@ -26,7 +26,8 @@ import pandas as pd
 
 from cotton_calib import CASES
 from cotton_calib.case import load_case
-from cotton_calib.diagnose import SimulationBudget, _plan_signatures, diagnose
+from cotton_calib.attribution import SimulationBudget, _plan_signatures
+from cotton_calib.diagnose import diagnose
 from cotton_calib.effects import CATALOGUE
 from cotton_calib.errors import CottonCalibError
 from cotton_calib.executors import LocalExecutor

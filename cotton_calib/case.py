@@ -165,6 +165,7 @@ class Case:
     targets: tuple[Target, ...]
     data: dict[str, Path] = field(default_factory=dict)  # named data files beside the case
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
+    file_hash: str = ""  # of the case file's bytes as loaded
 
     @property
     def directory(self) -> Path:
@@ -182,8 +183,21 @@ class Case:
 
     @property
     def hash(self) -> str:
-        """Short content hash of the case file (recorded in run metadata)."""
-        return hashlib.sha256(self.path.read_bytes()).hexdigest()[:12]
+        """Short content hash of the case file as it was loaded (recorded in run metadata)."""
+        return self.file_hash or hashlib.sha256(self.path.read_bytes()).hexdigest()[:12]
+
+    @property
+    def simulation_hash(self) -> str:
+        """Hash of what a simulation depends on: factors and the material, contact, stem, apparatus and
+        simulation sections. Editing targets, measurement or design settings (or comments) leaves it as it
+        is, so resume keeps the simulations those edits cannot have changed."""
+        import json as _json
+        from dataclasses import asdict
+
+        doc = {"factors": [f.name for f in self.factors],
+               **{s: asdict(getattr(self, s)) for s in ("material", "walls", "plate", "stems", "apparatus",
+                                                         "simulation")}}
+        return hashlib.sha256(_json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
     def with_changes(self, **sections: Any) -> "Case":
         """Return a copy with whole sections replaced, e.g. ``case.with_changes(stems=new_stems)``."""
@@ -440,8 +454,9 @@ def load_case(path: str | Path) -> Case:
         path = path / "case.toml"
     if not path.is_file():
         raise CaseError(f"{path}: case file not found")
+    data_bytes = path.read_bytes()
     try:
-        raw = tomllib.loads(path.read_text())
+        raw = tomllib.loads(data_bytes.decode("utf-8", errors="replace"))
     except tomllib.TOMLDecodeError as exc:
         raise CaseError(f"{path}: not valid TOML ({exc})") from None
     chk = _Checker(path)
@@ -512,5 +527,6 @@ def load_case(path: str | Path) -> Case:
         targets=targets,
         data=data,
         raw=raw,
+        file_hash=hashlib.sha256(data_bytes).hexdigest()[:12],
         **sections,
     )

@@ -213,7 +213,8 @@ def run_one(job: _Job) -> dict:
         "seed": seed, "status": st["status"], "reason": "; ".join(reasons), "attempts": attempt,
         **{k: st.get(k) for k in ("solver_wall_s", "sim_time_s", "steps", "particles", "bodies", "settled",
                                   "solver_error", "dt_s", "rayleigh_time_s")},
-        "case_hash": case.hash, "tool_version": __version__, "factors": spec.factors, "coded": spec.coded,
+        "case_hash": case.hash, "simulation_hash": case.simulation_hash, "tool_version": __version__,
+        "factors": spec.factors, "coded": spec.coded,
         "overrides": spec.overrides, "measurement": measured,
     }
     if run_dir.is_dir():
@@ -249,7 +250,9 @@ def _valid_previous(case: Case, spec: SimSpec, out_dir: Path) -> dict | None:
         status = json.loads((run_dir / "status.json").read_text())
     except (OSError, ValueError):
         return None
-    if status.get("status") != "ok" or status.get("case_hash") != case.hash:
+    if status.get("status") != "ok":
+        return None
+    if status.get("simulation_hash", status.get("case_hash")) not in (case.simulation_hash, case.hash):
         return None
     same = json.loads(json.dumps({"f": spec.factors, "o": spec.overrides}, default=_json_default))
     if status.get("factors") != same["f"] or (status.get("overrides") or {}) != same["o"]:

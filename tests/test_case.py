@@ -93,3 +93,11 @@ def test_cli_reports_case_errors_without_traceback(tmp_path):
     assert r.exit_code != 0
     assert r.output.startswith("error: ") and "material.poisson" in r.output
     assert "Traceback" not in r.output and r.output.strip().count("\n") == 0
+
+
+def test_simulation_hash_ignores_what_cannot_change_a_simulation(tmp_path):
+    base = load_case(_write(tmp_path, lambda s: s))
+    same = load_case(_write(tmp_path, lambda s: "# a comment\n" + s.replace("azimuths = 4", "azimuths = 6")))
+    assert same.hash != base.hash and same.simulation_hash == base.simulation_hash
+    other = load_case(_write(tmp_path, lambda s: s.replace("count = 40", "count = 41")))
+    assert other.simulation_hash != base.simulation_hash

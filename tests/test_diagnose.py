@@ -7,6 +7,7 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
+from cotton_calib import attribution as att
 from cotton_calib import diagnose as d
 from cotton_calib.case import load_case
 from cotton_calib.cli import main
@@ -224,7 +225,7 @@ SCALES = {e: {c: w / 50.0 for c, w in MOIST.items()} for e in S_TRUE.columns}
 
 
 def test_surrogate_recovers_signatures():
-    sur = d.local_linear_surrogate(_runs(np.random.default_rng(1)), FAC, OBS)
+    sur = att.local_linear_surrogate(_runs(np.random.default_rng(1)), FAC, OBS)
     np.testing.assert_allclose(sur.S.loc[OBS, S_TRUE.columns], S_TRUE, atol=5 * NOISE.max())
     R, P = sur.recalibrated()
     assert abs(R.loc["angle_deg"]).max() < 1e-9  # constant target by construction
@@ -234,14 +235,14 @@ def test_surrogate_recovers_signatures():
 def test_attribution_names_the_true_effect(effect):
     rng = np.random.default_rng(2)
     runs = _runs(rng)
-    sur = d.local_linear_surrogate(runs, FAC, OBS)
+    sur = att.local_linear_surrogate(runs, FAC, OBS)
     gaps = _gaps(rng, effect, k=2.0)
-    res = d.attribute(gaps, sur, SCALES)
+    res = att.attribute(gaps, sur, SCALES)
     assert res["ranking"][0] == effect
     assert res["effects"][effect]["explained"] > 0.8
     assert res["effects"][effect]["k"] == pytest.approx(2.0, rel=0.25)
-    boot = d.bootstrap_attribution(gaps, runs, FAC, OBS, n_boot=30, seed=3, scales=SCALES)
-    v = d.verdict(res, boot, sur, OBS)
+    boot = att.bootstrap_attribution(gaps, runs, FAC, OBS, n_boot=30, seed=3, scales=SCALES)
+    v = att.verdict(res, boot, sur, OBS)
     assert v["kind"] == "identified" and v["effect"] == effect
     assert v["effects"][effect]["explained_ci"][0] > 0.0
     assert v["effects"][effect]["p_first"] > 0.5
@@ -251,9 +252,9 @@ def test_attribution_names_the_true_effect(effect):
 def test_attribution_null_case():
     rng = np.random.default_rng(4)
     runs = _runs(rng)
-    sur = d.local_linear_surrogate(runs, FAC, OBS)
-    res = d.attribute(_gaps(rng, None), sur, SCALES)
-    v = d.verdict(res, None, sur, OBS)
+    sur = att.local_linear_surrogate(runs, FAC, OBS)
+    res = att.attribute(_gaps(rng, None), sur, SCALES)
+    v = att.verdict(res, None, sur, OBS)
     assert v["kind"] == "none_significant"
     assert v["verdict"].startswith("no significant structural gap")
 
@@ -262,15 +263,15 @@ def test_attribution_outside_catalogue():
     """A gap pattern no candidate can make (orthogonal to all signatures): nobody is blamed."""
     rng = np.random.default_rng(5)
     runs = _runs(rng)
-    sur = d.local_linear_surrogate(runs, FAC, OBS)
+    sur = att.local_linear_surrogate(runs, FAC, OBS)
     R, _ = sur.recalibrated()
     A = (R.drop("angle_deg") / NOISE.drop("angle_deg").to_numpy()[:, None]).to_numpy()
     # a vector orthogonal (in noise units) to every re-calibrated signature
     q, _ = np.linalg.qr(np.column_stack([A, np.eye(4)]))
     v_white = q[:, A.shape[1]] * 8.0
     vec = np.r_[0.0, v_white * NOISE.drop("angle_deg").to_numpy()]
-    res = d.attribute(_gaps(rng, None, vec=vec), sur, SCALES)
-    v = d.verdict(res, None, sur, OBS)
+    res = att.attribute(_gaps(rng, None, vec=vec), sur, SCALES)
+    v = att.verdict(res, None, sur, OBS)
     assert v["kind"] == "unexplained", v["verdict"]
 
 
@@ -281,18 +282,18 @@ def test_attribution_not_identifiable():
     S2.loc["apex_angle_deg", "twin"] = -3.0  # only the apex tells them apart
     rng = np.random.default_rng(6)
     runs = _runs(rng, S=S2)
-    sur = d.local_linear_surrogate(runs, FAC, OBS)
+    sur = att.local_linear_surrogate(runs, FAC, OBS)
     measured = ["angle_deg", "height_m", "base_diameter_m", "toe_angle_deg"]
     gaps = _gaps(rng, "cohesion", k=2.0, observables=measured)
     scales = {**SCALES, "twin": SCALES["cohesion"]}
-    res = d.attribute(gaps, sur, scales)
-    v = d.verdict(res, None, sur, measured)
+    res = att.attribute(gaps, sur, scales)
+    v = att.verdict(res, None, sur, measured)
     assert v["kind"] == "not_identifiable", v["verdict"]
     assert set(v["candidates"]) == {"cohesion", "twin"}
     assert v["measure"] == "apex_angle_deg"
     # once the apex is measured, it is identified
     gaps_all = _gaps(np.random.default_rng(7), "cohesion", k=2.0)
-    v2 = d.verdict(d.attribute(gaps_all, sur, scales), None, sur, OBS)
+    v2 = att.verdict(att.attribute(gaps_all, sur, scales), None, sur, OBS)
     assert v2["kind"] == "identified" and v2["effect"] == "cohesion"
 
 

@@ -1,0 +1,671 @@
+"""Which unmodelled effect causes the sim-to-real gap, and how far it shrinks once the effect is added.
+
+Step 2 and 3 of the diagnosis (step 1, where the gap lies, is :mod:`cotton_calib.diagnose`):
+
+- pure functions over signature tables — :func:`local_linear_surrogate`, :func:`attribute`,
+  :func:`bootstrap_attribution`, :func:`verdict`, :func:`collinearity`, :func:`separating_observable`;
+- the simulations that measure signatures and shrinkage — :class:`SimulationBudget`, :func:`attribute_case`
+  (through :mod:`cotton_calib.runner`, so resumable and on any executor).
+
+The model is written up in ``docs/diagnose.md``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+from .diagnose import (ALPHA, OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_csv, conditions_moisture,
+                       summarize_replicates)
+from .errors import InputError
+
+# =================================================================== step 2: attribution (pure functions)
+@dataclass(frozen=True)
+class LocalSurrogate:
+    """Local linear model of the observables in (calibration factors, effect magnitudes).
+
+    ``J`` (observable × factor, per coded unit) and ``S`` (observable × effect, per unit magnitude) come from
+    one OLS per observable over the signature runs; ``noise`` is the residual SD per observable.
+    """
+
+    J: pd.DataFrame
+    S: pd.DataFrame
+    S_se: pd.DataFrame
+    noise: pd.Series
+    base: pd.Series  # intercept: observables at the base point
+
+    def recalibrated(self, target: str = TARGET_OBSERVABLE) -> tuple[pd.DataFrame, pd.Series]:
+        """Signatures at constant target: ``R[o, e] = S[o, e] − P[o]·S[target, e]`` and the projection
+        ``P[o] = J[o]·J[target] / |J[target]|²`` (how observable o follows a minimum-norm re-calibration that
+        moves the target by one unit)."""
+        jt = self.J.loc[target].to_numpy(float)
+        nt = float(jt @ jt)
+        if nt <= 0:
+            raise InputError(f"signatures: d {target} / d factors = 0; allowed: factor steps that move the target")
+        P = pd.Series(self.J.to_numpy(float) @ jt / nt, index=self.J.index)
+        R = pd.DataFrame(self.S.to_numpy() - np.outer(P.to_numpy(), self.S.loc[target].to_numpy()),
+                         index=self.S.index, columns=self.S.columns)
+        return R, P
+
+
+def local_linear_surrogate(runs: pd.DataFrame, factor_cols: Sequence[str], observables: Sequence[str]
+                           ) -> LocalSurrogate:
+    """Fit :class:`LocalSurrogate` on signature runs.
+
+    ``runs``: one row per simulation with the coded factor columns ``factor_cols``, ``effect`` (``base`` for
+    runs without an effect), ``magnitude`` (the value in force) and the observables. Effects not run are
+    left out; an observable missing in some rows is fitted on the others.
+    """
+    import statsmodels.api as sm
+
+    if "status" in runs.columns:
+        runs = runs[runs["status"].astype(str) == "ok"]
+    effects = [e for e in dict.fromkeys(runs["effect"].astype(str)) if e != "base"]
+    X = pd.DataFrame({f: runs[f].astype(float) for f in factor_cols}, index=runs.index)
+    for e in effects:
+        X[e] = np.where(runs["effect"].astype(str) == e, runs["magnitude"].astype(float), 0.0)
+    X = sm.add_constant(X, has_constant="add")
+    J, S, S_se, noise, base = {}, {}, {}, {}, {}
+    for o in observables:
+        if o not in runs.columns:
+            continue
+        y = pd.to_numeric(runs[o], errors="coerce")
+        ok = y.notna()
+        if ok.sum() <= X.shape[1]:
+            continue
+        fit = sm.OLS(y[ok].to_numpy(float), X[ok].to_numpy(float)).fit()
+        params = pd.Series(fit.params, index=X.columns)
+        bse = pd.Series(fit.bse, index=X.columns)
+        J[o] = params[list(factor_cols)]
+        S[o] = params[effects]
+        S_se[o] = bse[effects]
+        noise[o] = math.sqrt(fit.scale)
+        base[o] = params["const"]
+    if not J:
+        raise InputError(f"signatures: runs = {len(runs)}; allowed: more runs than "
+                         f"{X.shape[1]} terms for at least one observable")
+    return LocalSurrogate(pd.DataFrame(J).T, pd.DataFrame(S).T, pd.DataFrame(S_se).T, pd.Series(noise),
+                          pd.Series(base))
+
+
+def _fit_k(z, a, w, bounds):
+    """Weighted least squares of z ≈ k·a with k clipped into bounds (exact for one parameter)."""
+    den = float(np.sum(w * a * a))
+    if den <= 0:
+        return 0.0, math.inf
+    k = float(np.sum(w * a * z) / den)
+    return float(np.clip(k, bounds[0], bounds[1])), 1.0 / math.sqrt(den)
+
+
+def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, dict[str, float]] | None = None,
+              bounds: dict[str, tuple[float, float]] | None = None, target: str = TARGET_OBSERVABLE,
+              fit_observables: Sequence[str] | None = None, heldout_observables: Sequence[str] | None = None,
+              recal_scale: float = 1.0) -> dict:
+    """Fit every effect to the observed gaps with a re-calibrated base; score it on held-out data.
+
+    Parameters
+    ----------
+    gaps
+        Long ``condition, observable, gap, se``: physical − base simulation at each condition's calibrated
+        point (``se`` combines physical and simulation SEs).
+    surrogate
+        From :func:`local_linear_surrogate`.
+    scales
+        ``{effect: {condition: factor}}``: the effect's value at a condition is ``k × factor`` (moisture
+        scaling); default 1.
+    bounds
+        ``{effect: (lo, hi)}`` for the fitted magnitude ``k``.
+    fit_observables, heldout_observables
+        Observables the magnitude is fitted on / scored on (default: all measured, the target included).
+    recal_scale
+        SD (coded units) of the re-calibration freedom: how far the calibrated base point may sit from the
+        truth in each factor.
+
+    Model, per condition c: ``gap[c] = k·scale[c]·S[:, e] + J·δ_c + ε`` with ε ~ N(0, diag(se²)) and the
+    re-calibration offset δ_c ~ N(0, recal_scale² I) integrated out, so
+    ``gap[c] ~ N(k·scale[c]·S[:, e], Σ_c)``, ``Σ_c = diag(se²) + recal_scale²·J Jᵀ``. A gap that a shift of
+    the calibrated factors can make (e.g. the target angle when it was met) costs little; what no factor
+    shift makes — a changed profile at the same angle, or a target the base model cannot reach inside its
+    bounds — must come from the effect. k is fitted by generalised least squares inside the bounds on all
+    conditions but one and scored on the held-out condition (leave-one-condition-out, ≥ 3 conditions; with
+    two conditions, leave-one-observable-out across both; with one, fit and held-out observables must be
+    given) by the Mahalanobis SSE.
+
+    Returns
+    -------
+    dict with ``effects`` (per effect: ``k``, ``k_se`` from all conditions, ``explained`` = 1 −
+    SSE_heldout(effect)/SSE_heldout(no effect), ``rms_before/after_se_units`` of the held-out gap,
+    ``chi2_after``), ``ranking`` (best first), ``structural`` (χ² test of the gaps against Σ: is there any
+    gap the re-calibration and the noise cannot make?), ``cells`` (held-out before/after per effect).
+    """
+    scales = scales or {}
+    bounds = bounds or {}
+    S = surrogate.S
+    J = surrogate.J
+    obs_ok = [o for o in S.index if o in J.index]
+    g = gaps[gaps["observable"].isin(obs_ok)].copy().reset_index(drop=True)
+    if g.empty or g["observable"].nunique() < 1:
+        raise InputError("attribution: no measured observable is in the signatures")
+    fit_obs = set(fit_observables or g["observable"])
+    held_obs = set(heldout_observables or g["observable"])
+    conds = list(dict.fromkeys(g["condition"]))
+    tau2 = float(recal_scale) ** 2
+
+    def block(c, obs_set):
+        """Whitening of the cells of condition c restricted to obs_set: (cells, L⁻¹, g)."""
+        cell = g[(g["condition"] == c) & g["observable"].isin(obs_set)]
+        if cell.empty:
+            return cell, None, None
+        Jc = J.loc[cell["observable"]].to_numpy(float)
+        cov = np.diag(cell["se"].to_numpy(float) ** 2) + tau2 * Jc @ Jc.T
+        Linv = np.linalg.inv(np.linalg.cholesky(cov + 1e-18 * np.eye(len(cell))))
+        return cell, Linv, cell["gap"].to_numpy(float)
+
+    all_obs = sorted(set(g["observable"]))
+    if len(conds) >= 3 or (len(conds) == 2 and len(all_obs) < 3):
+        folds = [([x for x in conds if x != c], fit_obs, [c], held_obs) for c in conds]
+    elif len(conds) == 2 and fit_observables is None and heldout_observables is None:
+        # two conditions: one condition is a poor base for the other (a moisture-scaled effect is ~0 at the
+        # dry one), so hold out one observable at a time across both conditions instead
+        folds = [(conds, set(all_obs) - {o}, conds, {o}) for o in all_obs]
+    elif len(conds) == 2:
+        folds = [([x for x in conds if x != c], fit_obs, [c], held_obs) for c in conds]
+    else:
+        if fit_obs == held_obs:
+            raise InputError("attribution: one condition only; allowed: fit_observables distinct from "
+                             "heldout_observables")
+        folds = [(conds, fit_obs - held_obs, conds, held_obs - fit_obs)]
+    blocks_all = {c: block(c, set(g["observable"])) for c in conds}
+    chi2 = float(sum(np.sum((Li @ gv) ** 2) for _, Li, gv in blocks_all.values() if Li is not None))
+    structural = {"chi2": chi2, "df": int(len(g)), "p": float(stats.chi2.sf(chi2, len(g)))}
+
+    def design(e, c, cell):
+        return scales.get(e, {}).get(c, 1.0) * S.loc[cell["observable"], e].to_numpy(float)
+
+    out_effects, cells = {}, []
+    fold_blocks = [([block(c, fo) for c in train], [block(c, ho) + (c,) for c in test]) for train, fo, test, ho in folds]
+    for e in S.columns:
+        bnd = bounds.get(e, (-np.inf, np.inf))
+        sse, sse0, n_held = 0.0, 0.0, 0
+        for (train, test), (tr_c, _, _, _) in zip(fold_blocks, folds):
+            num = den = 0.0
+            for (cell, Li, gv), c in zip(train, tr_c):
+                if Li is None:
+                    continue
+                wa, wg = Li @ design(e, c, cell), Li @ gv
+                num += float(wa @ wg)
+                den += float(wa @ wa)
+            k = float(np.clip(num / den, *bnd)) if den > 0 else 0.0
+            for cell, Li, gv, c in test:
+                if Li is None:
+                    continue
+                a = design(e, c, cell)
+                r = gv - k * a
+                sse += float(np.sum((Li @ r) ** 2))
+                sse0 += float(np.sum((Li @ gv) ** 2))
+                n_held += len(gv)
+                # report what a re-calibration cannot remove: v − E[Jδ | v] = (Σ − τ²JJᵀ) Σ⁻¹ v
+                noise_cov = np.diag(cell["se"].to_numpy(float) ** 2)
+                keep = noise_cov @ (Li.T @ Li)
+                before, after = keep @ gv, keep @ r
+                for (_, row), b0, a0 in zip(cell.iterrows(), before, after):
+                    cells.append({"effect": e, "condition": c, "observable": row["observable"],
+                                  "gap": float(row["gap"]), "before": float(b0), "after": float(a0),
+                                  "se": float(row["se"]), "k_fold": k})
+        num = den = 0.0
+        chi_after = 0.0
+        whitened = {}
+        for c, (cell, Li, gv) in blocks_all.items():
+            if Li is None:
+                continue
+            wa = Li @ design(e, c, cell)
+            num += float(wa @ (Li @ gv))
+            den += float(wa @ wa)
+            for i, v in enumerate(wa):
+                whitened[(c, i)] = float(v)
+        k_all = float(np.clip(num / den, *bnd)) if den > 0 else 0.0
+        for c, (cell, Li, gv) in blocks_all.items():
+            if Li is not None:
+                chi_after += float(np.sum((Li @ (gv - k_all * design(e, c, cell))) ** 2))
+        out_effects[e] = {
+            "k": k_all, "k_se": 1.0 / math.sqrt(den) if den > 0 else math.inf,
+            "explained": 1.0 - sse / sse0 if sse0 > 0 else 0.0,
+            "rms_before_se_units": math.sqrt(sse0 / max(n_held, 1)),
+            "rms_after_se_units": math.sqrt(sse / max(n_held, 1)),
+            "chi2_after": chi_after, "chi2_after_p": float(stats.chi2.sf(chi_after, max(len(g) - 1, 1))),
+            "design": whitened,
+        }
+    ranking = sorted(out_effects, key=lambda e: -out_effects[e]["explained"])
+    return {"effects": out_effects, "ranking": ranking, "structural": structural, "cells": pd.DataFrame(cells),
+            "recal_scale": recal_scale}
+
+
+def collinearity(result: dict, a: str, b: str) -> float:
+    """Cosine between two effects' whitened design vectors on the measured cells (1 = indistinguishable)."""
+    da, db = result["effects"][a]["design"], result["effects"][b]["design"]
+    keys = sorted(set(da) & set(db))
+    va, vb = np.array([da[k] for k in keys]), np.array([db[k] for k in keys])
+    na, nb = np.linalg.norm(va), np.linalg.norm(vb)
+    return float(abs(va @ vb) / (na * nb)) if na > 0 and nb > 0 else 1.0
+
+
+def separating_observable(surrogate: LocalSurrogate, result: dict, a: str, b: str, measured: Iterable[str],
+                          target: str = TARGET_OBSERVABLE) -> str | None:
+    """The observable (preferably one not yet measured) where effects a and b, each at its fitted magnitude,
+    differ most in noise units — what to measure to tell them apart."""
+    R, _ = surrogate.recalibrated(target)
+    ka, kb = result["effects"][a]["k"], result["effects"][b]["k"]
+    diff = ((R[a] * ka - R[b] * kb).abs() / surrogate.noise.reindex(R.index).clip(lower=1e-12)).drop(
+        target, errors="ignore")
+    if diff.empty:
+        return None
+    unmeasured = diff.drop([o for o in measured if o in diff.index])
+    pick = unmeasured if not unmeasured.empty and unmeasured.max() > 1.0 else diff
+    return str(pick.idxmax())
+
+
+def bootstrap_attribution(gaps: pd.DataFrame, runs: pd.DataFrame, factor_cols: Sequence[str],
+                          observables: Sequence[str], n_boot: int = 200, seed: int = 0, **kwargs) -> pd.DataFrame:
+    """Bootstrap over replicates: the signature runs are rebuilt as fitted value + a residual drawn from
+    the same observable's replicate residuals (a residual bootstrap, so effects run once still carry the
+    replicate noise), and the physical/base gaps are drawn from N(gap, se); then refitted and re-scored.
+    One row per draw and effect."""
+    rng = np.random.default_rng(seed)
+    if "status" in runs.columns:
+        runs = runs[runs["status"].astype(str) == "ok"]
+    runs = runs.reset_index(drop=True)
+    effects = [e for e in dict.fromkeys(runs["effect"].astype(str)) if e != "base"]
+    X = np.column_stack([np.ones(len(runs))] + [runs[f].astype(float).to_numpy() for f in factor_cols] +
+                        [np.where(runs["effect"].astype(str) == e, runs["magnitude"].astype(float), 0.0)
+                         for e in effects])
+    fitted, resid = {}, {}
+    for o in observables:
+        if o not in runs.columns:
+            continue
+        y = pd.to_numeric(runs[o], errors="coerce").to_numpy(float)
+        ok = np.isfinite(y)
+        if ok.sum() <= X.shape[1]:
+            continue
+        beta = np.linalg.lstsq(X[ok], y[ok], rcond=None)[0]
+        f = X @ beta
+        e = (y - f)[ok] * math.sqrt(ok.sum() / (ok.sum() - X.shape[1]))
+        fitted[o], resid[o] = np.where(ok, f, np.nan), e
+    rows = []
+    for bi in range(n_boot):
+        r = runs.copy()
+        for o in fitted:
+            r[o] = fitted[o] + rng.choice(resid[o], size=len(r), replace=True)
+        gg = gaps.copy()
+        gg["gap"] = gg["gap"] + rng.normal(0.0, gg["se"].to_numpy(float))
+        try:
+            res = attribute(gg, local_linear_surrogate(r, factor_cols, list(fitted)), **kwargs)
+        except (InputError, np.linalg.LinAlgError):
+            continue
+        first = res["ranking"][0]
+        for e, v in res["effects"].items():
+            rows.append({"draw": bi, "effect": e, "explained": v["explained"], "k": v["k"], "first": e == first})
+    return pd.DataFrame(rows)
+
+
+def verdict(result: dict, boot: pd.DataFrame | None, surrogate: LocalSurrogate, measured: Iterable[str],
+            alpha: float = ALPHA, min_explained: float = 0.5, collinear: float = 0.9,
+            significant_gap: bool | None = None) -> dict:
+    """Honest answer from an attribution: one of
+
+    - ``no significant structural gap`` — the constant-target gaps are within their SEs (χ² test);
+    - ``none of the candidates explains it`` — the best effect explains < ``min_explained`` of the held-out
+      gap, or its lower bootstrap bound is ≤ 0;
+    - ``not identifiable with these observables — also measure X to separate A from B`` — the runner-up is
+      as good (the top effect comes first in < 80 % of the bootstrap draws; without a bootstrap: the
+      runner-up's held-out SSE is within a factor 2) and the two whitened designs are collinear
+      (|cos| ≥ ``collinear``) on the measured cells;
+    - ``A explains p % of the held-out gap`` otherwise.
+    """
+    measured = list(measured)
+    summ = {}
+    for e, v in result["effects"].items():
+        rb, ra = v["rms_before_se_units"], v["rms_after_se_units"]
+        s = {"explained": v["explained"], "k": v["k"], "k_se": v["k_se"], "rms_before_se_units": rb,
+             "rms_after_se_units": ra, "shrinkage": 1 - ra / rb if rb > 0 else 0.0}
+        if boot is not None and not boot.empty:
+            b = boot[boot["effect"] == e]
+            s.update({"explained_ci": [float(b["explained"].quantile(0.025)), float(b["explained"].quantile(0.975))],
+                      "explained_median": float(b["explained"].median()), "p_first": float(b["first"].mean()),
+                      "k_ci": [float(b["k"].quantile(0.025)), float(b["k"].quantile(0.975))]})
+        summ[e] = s
+    ranking = result["ranking"]
+    out = {"ranking": ranking, "effects": summ, "structural_test": result["structural"]}
+    struct_sig = result["structural"]["p"] < alpha
+    if significant_gap is False or not struct_sig:
+        out.update(kind="none_significant", verdict="no significant structural gap "
+                   f"(χ² = {result['structural']['chi2']:.1f}, df = {result['structural']['df']}, "
+                   f"p = {result['structural']['p']:.2f})")
+        return out
+    top = ranking[0]
+    st = summ[top]
+    lo = st.get("explained_ci", [st["explained"]])[0]
+    if st["explained"] < min_explained or lo <= 0:
+        out.update(kind="unexplained", verdict="none of the candidates explains it (best: "
+                   f"{top}, {100 * st['explained']:.0f} % of the held-out gap)")
+        return out
+    if len(ranking) > 1:
+        second = ranking[1]
+        s2 = summ[second]
+        if "p_first" in st:  # bootstrap: the top effect does not come first in ≥ 80 % of the draws
+            close = st["p_first"] < 0.8
+        else:  # no bootstrap: the runner-up's held-out SSE is within a factor 2 of the top one's
+            close = (1 - s2["explained"]) <= 2 * max(1 - st["explained"], 1e-12)
+        cos = collinearity(result, top, second)
+        out["runner_up"] = {"effect": second, "cosine": cos}
+        if close and cos >= collinear:
+            x = separating_observable(surrogate, result, top, second, measured)
+            out.update(kind="not_identifiable", candidates=[top, second], measure=x,
+                       verdict=f"not identifiable with these observables — also measure {x} to separate "
+                               f"{top} from {second}")
+            return out
+    out.update(kind="identified", effect=top,
+               verdict=f"{top} explains {100 * st['explained']:.0f} % of the held-out gap "
+                       f"(magnitude {st['k']:.3g} ± {st['k_se']:.2g}; held-out RMS gap {st['rms_before_se_units']:.2f}"
+                       f" → {st['rms_after_se_units']:.2f} SE)")
+    return out
+
+
+# ============================================================ step 2-3: simulations (signatures, shrinkage)
+def gaps_table(physical: pd.DataFrame, sims: pd.DataFrame) -> pd.DataFrame:
+    """``condition, observable, gap, se``: physical − simulation means, SE of the difference.
+
+    Cells whose SE is unknown (a side with a single value and sd 0) are left out: they would carry an
+    infinite weight."""
+    m = physical.merge(sims, on=["condition", "observable"], suffixes=("_p", "_s"))
+    known = ((m["n_p"] >= 2) | (m["sd_p"] > 0)) & ((m["n_s"] >= 2) | (m["sd_s"] > 0))
+    m = m[known & np.isfinite(m["mean_p"]) & np.isfinite(m["mean_s"])].reset_index(drop=True)
+    se = np.sqrt(m["sd_p"] ** 2 / m["n_p"] + m["sd_s"] ** 2 / m["n_s"])
+    m = m[se > 0].reset_index(drop=True)
+    se = se[se > 0].reset_index(drop=True)
+    return pd.DataFrame({"condition": m["condition"], "observable": m["observable"],
+                         "gap": m["mean_p"] - m["mean_s"], "se": se})
+
+
+def _coded(case, factors: dict) -> dict:
+    return {f"{f.name}_coded": (float(factors[f.name]) - f.center) / f.half_range for f in case.factors}
+
+
+def _actual(case, coded: np.ndarray) -> dict:
+    return {f.name: float(np.clip(f.center + c * f.half_range, *f.bounds)) for f, c in zip(case.factors, coded)}
+
+
+class SimulationBudget:
+    """Counts simulations against ``--budget``; every spend goes through :meth:`run` (runner.run_specs,
+    so finished runs are re-used on a re-run: resumable), measured through the photo path."""
+
+    def __init__(self, case, out_dir: Path, budget: int, executor=None, seed: int = 1, progress=None,
+                 camera: dict | None = None, azimuths: tuple[float, ...] = (0.0, 90.0)):
+        self.case, self.out_dir, self.budget = case, Path(out_dir), int(budget)
+        self.used = 0
+        self.executor, self.seed, self.progress = executor, seed, progress
+        self.camera, self.azimuths = camera, azimuths
+        self._index = 0
+        self.rows: list[dict] = []
+
+    @property
+    def left(self) -> int:
+        return self.budget - self.used
+
+    def run(self, jobs: list[dict], stage: str) -> pd.DataFrame:
+        """``jobs``: dicts with ``name, factors (actual), overrides, effect, magnitude, condition``.
+        Runs as many as the budget allows; returns one row per ok simulation with the photo observables."""
+        from .runner import SimSpec, campaign_seed, run_specs
+        from .synth import measure_run_photo
+
+        jobs = jobs[: max(self.left, 0)]
+        if not jobs:
+            return pd.DataFrame()
+        specs = []
+        for j in jobs:
+            k = self._index
+            self._index += 1
+            specs.append(SimSpec(sim_id=j["name"], run_id=j["name"].rsplit("-", 1)[0], factors=j["factors"],
+                                 coded={n[: -len("_coded")]: v for n, v in _coded(self.case, j["factors"]).items()},
+                                 seed=campaign_seed(self.seed, k), retry_seed=campaign_seed(self.seed, k, 1),
+                                 overrides=j.get("overrides", {})))
+        if self.progress:
+            self.progress(f"diagnose: {stage}: {len(specs)} simulations ({self.used + len(specs)}/{self.budget})")
+        res = run_specs(self.case, specs, self.out_dir, executor=self.executor, progress=False,
+                        results_name=f"results_{stage}.csv")
+        self.used += len(specs)
+        rows = []
+        for j, (_, r) in zip(jobs, res.set_index("sim_id").loc[[s.sim_id for s in specs]].reset_index().iterrows()):
+            if r["status"] != "ok":
+                continue
+            try:
+                obs = measure_run_photo(self.out_dir / "runs" / r["sim_id"], self.camera, self.azimuths)
+            except Exception as exc:  # unmeasurable heap: a recorded miss, not a crash
+                if self.progress:
+                    self.progress(f"diagnose: {r['sim_id']}: photo not measurable ({exc})".splitlines()[0])
+                continue
+            row = {"sim_id": r["sim_id"], "stage": stage, "effect": j.get("effect", "base"),
+                   "magnitude": float(j.get("magnitude", 0.0)), "condition": j.get("condition", ""),
+                   **j["factors"], **_coded(self.case, j["factors"]), **obs}
+            rows.append(row)
+        self.rows.extend(rows)
+        return pd.DataFrame(rows)
+
+
+def _plan_signatures(case, x0: np.ndarray, effects, step: float, reps_base: int, tag: str,
+                     reps_effect: int = 1) -> list[dict]:
+    """Phase-1 jobs: base replicates, one + step per factor, each effect at its largest magnitude (and,
+    with ``reps_effect`` > 1, further runs cycling through its other magnitudes)."""
+    from .effects import section_overrides
+
+    jobs = [{"name": f"{tag}base-{i + 1}", "factors": _actual(case, x0)} for i in range(reps_base)]
+    for i, f in enumerate(case.factors):
+        x = x0.copy()
+        x[i] += step
+        jobs.append({"name": f"{tag}step-{f.name}-1", "factors": _actual(case, x)})
+    for rep in range(reps_effect):
+        for e in effects:
+            order = sorted(range(len(e.magnitudes)), key=lambda i: -abs(e.magnitudes[i]))
+            mi = order[rep % len(order)]
+            m = e.magnitudes[mi]
+            jobs.append({"name": f"{tag}{e.name}-m{mi}-{rep + 1}", "factors": _actual(case, x0),
+                         "effect": e.name, "magnitude": e.value(m),
+                         "overrides": section_overrides(case, e.apply(case, m))})
+    return jobs
+
+
+def _more_replicates(case, x0, effects, names: list[str], count: int, tag: str, done: dict) -> list[dict]:
+    """Phase-2 jobs: extra replicates (alternating magnitudes) of the discriminating effects ``names``."""
+    from .effects import section_overrides
+
+    jobs = []
+    by = {e.name: e for e in effects}
+    i = 0
+    while len(jobs) < count and names:
+        name = names[i % len(names)]
+        e = by[name]
+        done[name] = done.get(name, 1) + 1
+        mi = (done[name] - 1) % len(e.magnitudes)
+        m = e.magnitudes[mi]
+        jobs.append({"name": f"{tag}{name}-m{mi}-{done[name]}", "factors": _actual(case, x0), "effect": name,
+                     "magnitude": e.value(m), "overrides": section_overrides(case, e.apply(case, m))})
+        i += 1
+    return jobs
+
+
+def scales_for(effects, conditions: Sequence[str], moisture: dict[str, float]) -> dict:
+    """``{effect: {condition: factor}}``: how each effect's magnitude scales at each condition."""
+    return {e.name: {c: e.value(1.0, moisture.get(c)) for c in conditions} for e in effects}
+
+
+def recalibrated_point(sur: LocalSurrogate, x: np.ndarray, delta_target: float, factor_cols,
+                       target: str = TARGET_OBSERVABLE) -> np.ndarray:
+    """Minimum-norm coded step that moves the target observable by ``delta_target`` (local linear)."""
+    jt = sur.J.loc[target, list(factor_cols)].to_numpy(float)
+    return x + jt * delta_target / float(jt @ jt)
+
+
+def attribute_case(case, physical: pd.DataFrame, verification: Verification | None, surface, out_dir: Path,
+                   budget: int = 0, signatures_path=None, executor=None, seed: int = 1, progress=None,
+                   significant_gap: bool | None = None, effects=None, step: float = 0.8, reps_base: int = 2,
+                   reps_verify: int = 2, n_boot: int = 100) -> dict:
+    """Steps 2–3 with simulations: signatures → attribution → verdict → (budget left) shrinkage runs.
+
+    Without verification simulations (e.g. synthetic data on the tiny case) the base model is calibrated
+    here with the local linear surrogate (minimum-norm step from the signature centre to each physical
+    angle) and verified with ``reps_verify`` runs per condition.
+    """
+    from .effects import CATALOGUE
+
+    effects = list(effects or CATALOGUE.values())
+    factor_cols = [f"{f.name}_coded" for f in case.factors]
+    sim = SimulationBudget(case, out_dir / "signature_runs", budget, executor, seed, progress)
+    moist = conditions_moisture(case, physical)
+    conds = list(dict.fromkeys(physical["condition"]))
+    if verification is not None and len(verification.points):
+        x0 = np.array([((verification.points[f.name] - f.center) / f.half_range).mean() for f in case.factors])
+    else:
+        x0 = np.zeros(len(case.factors))
+    if signatures_path is not None:
+        runs = _read_csv(Path(signatures_path))
+    else:
+        runs = sim.run(_plan_signatures(case, x0, effects, step, reps_base, "S"), "signatures")
+    if runs.empty or (runs["effect"] == "base").sum() < 2:
+        return {"verdict": "not enough signature simulations (raise --budget)", "kind": "insufficient",
+                "simulations": sim.used}
+    observables = [o for o in OBSERVABLES if o in runs.columns and runs[o].notna().sum() > len(factor_cols) + 1]
+
+    # the base model's simulations at each condition's calibrated point
+    if verification is None or verification.sims.empty:
+        sur0 = local_linear_surrogate(runs, factor_cols, observables)
+        ang = physical[physical["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
+        jobs, points = [], {}
+        for ci, c in enumerate(conds):
+            x = recalibrated_point(sur0, x0, float(ang.get(c, sur0.base[TARGET_OBSERVABLE]) -
+                                                   sur0.base[TARGET_OBSERVABLE]), factor_cols)
+            x = np.clip(x, -1.682, 1.682)
+            points[c] = x
+            jobs += [{"name": f"V{ci + 1:02d}-{r + 1}", "factors": _actual(case, x), "condition": c}
+                     for r in range(reps_verify)]
+        vrows = sim.run(jobs, "verification")
+        if vrows.empty:
+            return {"verdict": "no verification simulation succeeded (raise --budget)", "kind": "insufficient",
+                    "simulations": sim.used}
+        vsims = summarize_replicates(vrows, ("condition",), observables)
+        vpoints = pd.DataFrame([{"condition": c, **_actual(case, x)} for c, x in points.items()])
+        verification = Verification(vpoints, vsims)
+        vrows.to_csv(out_dir / "verify.csv", index=False)
+    gaps = gaps_table(physical, verification.sims)
+    measured = sorted(set(gaps["observable"]))
+    vref = verification
+    scales = scales_for(effects, conds, moist)
+    bounds = {e.name: (min(e.value(e.bounds[0]), 0.0) if np.isfinite(e.bounds[0]) else -np.inf,
+                       e.value(e.bounds[1]) if np.isfinite(e.bounds[1]) else np.inf) for e in effects}
+    out: dict[str, Any] = {"observables": observables, "measured": measured, "gaps": gaps,
+                           "signature_centre_coded": x0.tolist(), "verification": vref}
+
+    def analyse(runs_now):
+        sur = local_linear_surrogate(runs_now, factor_cols, observables)
+        res = attribute(gaps, sur, scales, bounds)
+        return sur, res
+
+    if not [o for o in measured if o != TARGET_OBSERVABLE]:
+        sur = local_linear_surrogate(runs, factor_cols, observables)
+        R, _ = sur.recalibrated()
+        spread = (R.std(axis=1) / sur.noise.reindex(R.index).clip(lower=1e-12)).drop(TARGET_OBSERVABLE,
+                                                                                       errors="ignore")
+        x = str(spread.idxmax()) if not spread.empty else "height_m"
+        out.update(kind="not_identifiable", measure=x, verdict=(
+            "not identifiable with these observables — the angle alone cannot tell the candidates apart "
+            f"once the base is re-calibrated; also measure {x} (and the heap profile) to separate them"))
+        out["signatures"] = _signature_summary(sur, [e.name for e in effects if e.name in sur.S.columns])
+        return out
+    try:
+        sur, res = analyse(runs)
+    except InputError as exc:
+        return {**out, "verdict": f"attribution impossible: {exc}", "kind": "insufficient", "simulations": sim.used}
+    # phase 2: spend what is left (minus the shrinkage reserve) on the effects that matter for the ranking
+    reserve = len(conds) * reps_verify
+    extra = sim.left - reserve
+    if signatures_path is None and extra > 0:
+        top = res["ranking"][:3]
+        more = sim.run(_more_replicates(case, x0, effects, top, extra, "S", {}), "signatures2")
+        if not more.empty:
+            runs = pd.concat([runs, more], ignore_index=True)
+            sur, res = analyse(runs)
+    runs.to_csv(out_dir / "signature_runs.csv", index=False)
+    boot = bootstrap_attribution(gaps, runs, factor_cols, observables, n_boot=n_boot, seed=seed, scales=scales,
+                                 bounds=bounds)
+    v = verdict(res, boot, sur, measured, significant_gap=significant_gap)
+    out.update(v)
+    out["cells"] = res["cells"]
+    out["signatures"] = _signature_summary(sur, list(res["effects"]))
+    out["predicted_shrinkage"] = _shrinkage_table(res, v)
+    # step 3: re-calibrate with the top effect and re-run the verification (if the budget allows)
+    if v.get("kind") in ("identified", "not_identifiable") and sim.left >= len(conds):
+        out["shrinkage"] = _shrink_runs(case, sim, sur, res, v, verification, physical, conds, scales,
+                                        factor_cols, effects, reps_verify)
+    out["simulations"] = sim.used
+    return out
+
+
+def _signature_summary(sur: LocalSurrogate, names: list[str]) -> dict:
+    R, P = sur.recalibrated()
+    return {e: {"raw": sur.S[e].to_dict(), "raw_se": sur.S_se[e].to_dict(), "recalibrated": R[e].to_dict(),
+                "scale": sur.noise.to_dict()} for e in names}
+
+
+def _shrinkage_table(res: dict, v: dict) -> list[dict]:
+    """Held-out (leave-one-condition-out) gap before → after adding the top effect, per cell."""
+    top = v.get("effect") or (v.get("candidates") or res["ranking"])[0]
+    c = res["cells"]
+    c = c[c["effect"] == top]
+    return [{"effect": top, "condition": r.condition, "observable": r.observable, "before": r.before,
+             "after": r.after, "se": r.se} for r in c.itertuples()]
+
+
+def _shrink_runs(case, sim, sur, res, v, verification, physical, conds, scales, factor_cols, effects,
+                 reps) -> dict:
+    """Re-calibrate with the top effect at its magnitude fitted without the condition (LOCO), run the
+    verification again, compare the gap before → after per condition and observable (held-out data)."""
+    from .effects import section_overrides
+
+    top = v.get("effect") or v["candidates"][0]
+    e = {x.name: x for x in effects}[top]
+    k = res["effects"][top]["k"]
+    moist = conditions_moisture(case, physical)
+    jobs = []
+    pts = verification.points.set_index("condition")
+    cells = res["cells"]
+    kf = cells[cells["effect"] == top].groupby("condition")["k_fold"].first().to_dict()
+    for ci, c in enumerate(conds):
+        if c not in pts.index:
+            continue
+        x = np.array([(pts.loc[c, f.name] - f.center) / f.half_range for f in case.factors])
+        # held out: the magnitude fitted without this condition (leave-one-condition-out)
+        val = kf.get(c, k) * scales[top].get(c, 1.0)
+        # the effect moves the angle by S[angle]·val: step the base back so the target is still met
+        x = np.clip(recalibrated_point(sur, x, -float(sur.S.loc[TARGET_OBSERVABLE, top]) * val, factor_cols),
+                    -1.682, 1.682)
+        mag = val / e.value(1.0, moist.get(c)) if e.value(1.0, moist.get(c)) else 0.0
+        mag = float(np.clip(mag, *e.bounds))
+        ov = section_overrides(case, e.apply(case, mag, moisture=moist.get(c)))
+        jobs += [{"name": f"X{ci + 1:02d}-{r + 1}", "factors": _actual(case, x), "condition": c, "effect": top,
+                  "magnitude": val, "overrides": ov} for r in range(reps)]
+    rows = sim.run(jobs, "shrinkage")
+    if rows.empty:
+        return {"effect": top, "status": "no shrinkage simulation succeeded"}
+    after = gaps_table(physical, summarize_replicates(rows, ("condition",)))
+    before = gaps_table(physical, verification.sims)
+    m = before.merge(after, on=["condition", "observable"], suffixes=("_before", "_after"))
+    m = m[m["observable"] != TARGET_OBSERVABLE]
+    w = 1 / np.maximum(m["se_before"], 1e-12) ** 2
+    rb = float(np.sqrt(np.mean(w * m["gap_before"] ** 2))) if len(m) else float("nan")
+    ra = float(np.sqrt(np.mean(w * m["gap_after"] ** 2))) if len(m) else float("nan")
+    return {"effect": top, "magnitude": k, "cells": m, "rms_before_se_units": rb, "rms_after_se_units": ra,
+            "shrinkage": 1 - ra / rb if rb > 0 else float("nan"), "simulations": int(len(rows))}
