@@ -19,6 +19,7 @@ from typing import Any
 import pandas as pd
 
 from .errors import CaseError
+from .files import read_csv
 
 SCHEMA_VERSION = 1
 
@@ -418,12 +419,7 @@ def _factors(chk: _Checker, raw: dict) -> tuple[Factor, ...]:
 def load_targets(path: Path) -> tuple[Target, ...]:
     """Read physical targets from a CSV with columns condition, angle_mean, angle_sd, n[, moisture]."""
     chk = _Checker(path)
-    try:
-        df = pd.read_csv(path)
-    except FileNotFoundError:
-        raise CaseError(f"{path}: file not found") from None
-    except Exception as exc:  # pandas raises many types for malformed CSV
-        raise CaseError(f"{path}: not a readable CSV ({exc.__class__.__name__})") from None
+    df = read_csv(path, CaseError)
     for col in ("condition", "angle_mean", "angle_sd", "n"):
         if col not in df.columns:
             chk.fail("columns", list(df.columns), f"must include '{col}'")

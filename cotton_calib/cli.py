@@ -38,6 +38,19 @@ def main():
     """Calibrate DEM contact parameters of chopped cotton stems against angle-of-repose tests (LIGGGHTS)."""
 
 
+def executor_options(fn):
+    """--workers, --executor, --scheduler, --force: where and whether simulations run (run, calibrate)."""
+    for opt in reversed([
+        click.option("--workers", type=click.IntRange(1, 4096), default=None, help="parallel runs (default: CPU cores)"),
+        click.option("--executor", "executor_kind", type=click.Choice(["local", "dask"]), default="local",
+                     show_default=True),
+        click.option("--scheduler", default=None, help="Dask scheduler address (tcp://host:8786); none = LocalCluster"),
+        click.option("--force", is_flag=True, help="re-run simulations that already have valid results"),
+    ]):
+        fn = opt(fn)
+    return fn
+
+
 def case_option(**kw):
     return click.option("--case", "case_path", type=click.Path(path_type=Path), required=True,
                         help="case folder or case.toml", **kw)
@@ -122,10 +135,7 @@ def optimize_cmd(model_path, target_list, sd_list, targets_csv, out):
               help="output folder (default: beside DESIGN)")
 @click.option("--replicates", type=click.IntRange(1, 100), default=None,
               help="simulations per design run (default: case design.replicates)")
-@click.option("--workers", type=click.IntRange(1, 4096), default=None, help="parallel runs (default: CPU cores)")
-@click.option("--executor", "executor_kind", type=click.Choice(["local", "dask"]), default="local", show_default=True)
-@click.option("--scheduler", default=None, help="Dask scheduler address (tcp://host:8786); none = LocalCluster")
-@click.option("--force", is_flag=True, help="re-run simulations that already have valid results")
+@executor_options
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @friendly
 def run_cmd(design, case_path, out_dir, replicates, workers, executor_kind, scheduler, force, no_progress):
@@ -242,10 +252,7 @@ def measure_photo_cmd(photos, mm_per_px, reference_mm, method, case_path, out, a
               help="simulations per verification point (default: max(3, replicates))")
 @click.option("--max-iterations", type=click.IntRange(1, 20), default=3, show_default=True,
               help="verification rounds at most (the verify → refit → re-optimise budget)")
-@click.option("--workers", type=click.IntRange(1, 4096), default=None, help="parallel runs (default: CPU cores)")
-@click.option("--executor", "executor_kind", type=click.Choice(["local", "dask"]), default="local", show_default=True)
-@click.option("--scheduler", default=None, help="Dask scheduler address (tcp://host:8786); none = LocalCluster")
-@click.option("--force", is_flag=True, help="re-run simulations that already have valid results")
+@executor_options
 @click.option("--no-progress", is_flag=True, help="no progress bars")
 @friendly
 def calibrate_cmd(case_path, out_dir, replicates, verify_replicates, max_iterations, workers, executor_kind,

@@ -33,6 +33,7 @@ from scipy import stats
 
 from . import __version__
 from .errors import InputError
+from .files import read_csv
 
 SCHEMA_VERSION = 1
 ALPHA = 0.05
@@ -88,12 +89,7 @@ def read_physical(path: str | Path) -> pd.DataFrame:
 
 
 def _read_csv(path: Path) -> pd.DataFrame:
-    try:
-        return pd.read_csv(path)
-    except FileNotFoundError:
-        raise InputError(f"{path}: file not found") from None
-    except Exception as exc:  # pandas raises many types for malformed CSV
-        raise InputError(f"{path}: not a readable CSV ({exc.__class__.__name__})") from None
+    return read_csv(path)
 
 
 def _check_long(df: pd.DataFrame, path: Path | str) -> pd.DataFrame:

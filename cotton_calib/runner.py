@@ -19,9 +19,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
-import tempfile
 import time
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -34,6 +32,7 @@ from . import __version__
 from .case import _RANGES, Case, _Checker
 from .errors import CaseError, InputError
 from .executors import Executor, LocalExecutor
+from .files import write_text_atomic
 from .liggghts import parse_markers, run_solver
 from .render import next_prime, render_run
 
@@ -265,14 +264,7 @@ def _valid_previous(case: Case, spec: SimSpec, out_dir: Path) -> dict | None:
     return _row(case, spec, status)
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    with os.fdopen(fd, "w") as fh:
-        fh.write(text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+_write_atomic = write_text_atomic
 
 
 def result_columns(case: Case) -> list[str]:

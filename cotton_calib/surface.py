@@ -33,6 +33,7 @@ from scipy import stats
 from .case import Factor
 from .design import LETTERS, coded_names
 from .errors import FitError, InputError
+from .files import read_csv
 
 SCHEMA_VERSION = 1
 SIGNIFICANCE = 0.05
@@ -117,12 +118,7 @@ def load_fit_data(path: str | Path, case=None, response: str | None = None):
     ``response`` defaults to ``angle_deg``, else ``angle_mean``.
     """
     path = Path(path)
-    try:
-        df = pd.read_csv(path)
-    except FileNotFoundError:
-        raise InputError(f"{path}: file not found") from None
-    except Exception as exc:  # pandas raises many types for malformed CSV
-        raise InputError(f"{path}: not a readable CSV ({exc.__class__.__name__})") from None
+    df = read_csv(path)
     if df.empty:
         raise InputError(f"{path}: no rows")
     if "status" in df.columns:

@@ -18,7 +18,6 @@ heaps are measured alike.
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 from typing import Any, Callable
 

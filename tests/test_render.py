@@ -1,6 +1,5 @@
 """Deck rendering: numbers from the case go where LIGGGHTS expects them; switches change the model line."""
 
-import math
 import re
 
 import jinja2
