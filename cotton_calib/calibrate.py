@@ -89,7 +89,10 @@ def _closest_reachable(model: SurfaceModel, target) -> Solution:
     (ymin, _), (ymax, _) = reachable_range(model, coded_bounds(model))
     closest = ymin if target.angle_mean < ymin else ymax
     inward = 1e-6 * (1 if target.angle_mean < ymin else -1)
-    return solve_target(model, closest + inward, target.angle_sd, condition=target.condition)
+    sol = solve_target(model, closest + inward, target.angle_sd, condition=target.condition)
+    sol.target = float(target.angle_mean)  # solutions.csv shows the real target next to the reachable prediction
+    sol.rule = f"target unreachable inside the bounds: the closest reachable angle ({closest:.2f}°), then {sol.rule}"
+    return sol
 
 
 def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None, verify_replicates: int | None = None,
