@@ -7,15 +7,13 @@ and wall time of both and the measured angle of both.
     python3 bench/bench_settle.py [--case cases/tiny] [--runs 2]
 """
 
-import argparse
 import tempfile
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
-from cotton_calib import CASES
-from cotton_calib.case import load_case
+from _common import case_and_runs
 from cotton_calib.liggghts import parse_markers, run_solver
 from cotton_calib.render import render_run
 from cotton_calib.runner import _read_dump_summary, campaign_seed
@@ -39,15 +37,11 @@ def one(case, seed, d):
 
 
 def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--case", default=str(CASES / "tiny"))
-    ap.add_argument("--runs", type=int, default=2)
-    a = ap.parse_args()
-    case = load_case(a.case)
+    case, runs = case_and_runs(2)
     fixed = case.with_changes(simulation=replace(case.simulation, ke_threshold=1e-300))
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for i in range(a.runs):
+        for i in range(runs):
             seed = campaign_seed(13, i)
             s = one(case, seed, Path(tmp) / f"settle{i}")
             f = one(fixed, seed, Path(tmp) / f"fixed{i}")
