@@ -34,6 +34,7 @@ from .errors import InputError, OptimizeError
 from .executors import Executor
 from .files import write_csv_atomic, write_json_atomic
 from .optimize import Solution, coded_bounds, reachable_range, solutions_table, solve_target
+from .progress import CampaignProgress
 from .runner import SimSpec, campaign_seed, run_design, run_specs
 from .surface import SurfaceModel, anova_table, fit_surface, load_fit_data
 
@@ -53,9 +54,11 @@ class CalibrationResult:
     report: Path | None = None
 
 
-def _stage(console, text: str) -> None:
+def _stage(console, bar: CampaignProgress, text: str, key: str | None = None) -> None:
+    """A rule on the console and the stage name on the campaign bar (``key``: the plan it runs under)."""
     if console is not None:
         console.rule(f"[bold green]{text}")
+    bar.stage(text, key=key)
 
 
 def paper_errors() -> pd.DataFrame:
@@ -79,6 +82,42 @@ def _verification_specs(case: Case, solution: Solution, target_index: int, itera
     return specs
 
 
+#: verification points closer than this (actual units, every factor) are one simulated point
+SAME_POINT = 1e-9
+
+
+def _shared_points(solutions: dict[int, Solution], indices) -> list[list[int]]:
+    """Group the targets ``indices`` whose points are equal to ``SAME_POINT`` (sorted target indices).
+
+    A group is simulated once, under the run_id (and seeds) of its lowest target index, so a target that
+    shares nothing keeps exactly the specs it always had (resume of earlier campaigns still works).
+    """
+    groups: dict[tuple, list[int]] = {}
+    for i in sorted(indices):
+        key = tuple(int(round(float(v) / SAME_POINT)) for v in solutions[i].actual)
+        groups.setdefault(key, []).append(i)
+    return list(groups.values())
+
+
+def _verification_round(case: Case, solutions: dict[int, Solution], indices, iteration: int, replicates: int,
+                        ) -> tuple[list[SimSpec], dict[str, list[int]]]:
+    """Specs of one verification round (one set per distinct point) and run_id → target indices using it."""
+    specs: list[SimSpec] = []
+    users: dict[str, list[int]] = {}
+    for members in _shared_points(solutions, indices):
+        group = _verification_specs(case, solutions[members[0]], members[0], iteration, replicates)
+        specs += group
+        users[group[0].run_id] = members
+    return specs, users
+
+
+def _per_target_rows(res: pd.DataFrame, users: dict[str, list[int]], iteration: int) -> pd.DataFrame:
+    """The round's replicate rows once per target using them (a shared point's rows appear per target)."""
+    parts = [res[res["run_id"] == run_id].assign(target_index=i, iteration=iteration)
+             for run_id, members in users.items() for i in members]
+    return pd.concat(parts, ignore_index=True) if parts else res.assign(target_index=[], iteration=[])
+
+
 def _ok(df: pd.DataFrame) -> pd.DataFrame:
     out = df[df["status"] == "ok"] if "status" in df else df
     return out[np.isfinite(pd.to_numeric(out.get("angle_deg"), errors="coerce"))]
@@ -97,39 +136,54 @@ def _closest_reachable(model: SurfaceModel, target) -> Solution:
 
 def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None, verify_replicates: int | None = None,
               max_iterations: int = 3, tolerance_deg: float = 0.0, executor: Executor | None = None,
-              force: bool = False, progress: bool = True, report: bool = True, diagnose: bool = True,
-              console=None) -> CalibrationResult:
+              force: bool = False, progress: bool | CampaignProgress = True, report: bool = True,
+              diagnose: bool = True, console=None) -> CalibrationResult:
     """Run the whole calibration of ``case`` into ``out_dir`` and return what it found.
 
     ``replicates`` per design point (default ``case.design.replicates``); ``verify_replicates`` per
     verification point (default max(3, replicates)); ``max_iterations`` verification rounds at most.
+    ``progress``: one campaign bar (on ``console``) for every stage, False for none, or a
+    :class:`~cotton_calib.progress.CampaignProgress` to report to.
     """
+    bar = progress if isinstance(progress, CampaignProgress) else \
+        CampaignProgress(enabled=bool(progress), console=console, label="campaign")
+    with bar:
+        return _campaign(case, Path(out_dir), replicates, verify_replicates, max_iterations, tolerance_deg,
+                         executor, force, bar, report, diagnose, console)
+
+
+def _campaign(case: Case, out: Path, replicates, verify_replicates, max_iterations: int, tolerance_deg: float,
+              executor: Executor | None, force: bool, bar: CampaignProgress, report: bool, diagnose: bool,
+              console) -> CalibrationResult:
+    """The body of :func:`calibrate`, reporting every simulation to one open campaign bar."""
     if not case.targets:
         raise InputError(f"{case.path}: targets: no physical targets; give targets = \"physical.csv\"")
-    out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     reps = int(replicates or case.design.replicates)
     vreps = int(verify_replicates or max(3, reps))
     warnings: list[str] = []
 
-    _stage(console, "1/5 design")
+    _stage(console, bar, "1/5 design")
     design = design_for_case(case)
     write_csv_atomic(design, out / "design.csv")
+    # planned: the design, and round 1 at most one point per target (fewer when targets share a point)
+    bar.plan("design", len(design) * reps)
+    bar.plan("verify round 1", len(case.targets) * vreps)
 
-    _stage(console, f"2/5 simulate {len(design)} design runs × {reps} replicates")
-    results = run_design(case, design, out, replicates=reps, executor=executor, force=force, progress=progress)
+    _stage(console, bar, f"2/5 simulate {len(design)} design runs × {reps} replicates", key="design")
+    results = run_design(case, design, out, replicates=reps, executor=executor, force=force, progress=bar)
     failed = int((results["status"] != "ok").sum())
     if failed:
         warnings.append(f"{failed} of {len(results)} design simulations failed (see results.csv reasons); "
                         "the surface is fitted on the rest")
 
-    _stage(console, "3/5 fit the response surface")
+    _stage(console, bar, "3/5 fit the response surface")
     data, factors, response = load_fit_data(out / "results.csv", case=case)
     model = fit_surface(data, factors, response, source=str(out / "results.csv"))
     model.to_json(out / "model.json")
     write_csv_atomic(anova_table(model), out / "anova.csv")
 
-    _stage(console, "4/5 optimise for every physical target")
+    _stage(console, bar, "4/5 optimise for every physical target")
     targets = list(case.targets)
     solutions: dict[int, Solution] = {}
     unreachable: set[int] = set()
@@ -143,7 +197,7 @@ def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None,
             unreachable.add(i)
     write_csv_atomic(solutions_table(list(solutions.values())), out / "solutions.csv")
 
-    _stage(console, "5/5 verify and close the loop")
+    _stage(console, bar, "5/5 verify and close the loop")
     vdir = out / "verify"
     rows_all: list[pd.DataFrame] = []  # every verification replicate, all rounds
     iter_rows: list[dict] = []
@@ -152,11 +206,13 @@ def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None,
     final: dict[int, dict] = {}
     current_model = model
     for it in range(1, max_iterations + 1):
-        specs = []
-        for i in sorted(pending):
-            specs += _verification_specs(case, solutions[i], i, it, vreps)
-        res = run_specs(case, specs, vdir / f"round{it}", executor=executor, force=force, progress=progress)
-        res = res.assign(target_index=res["run_id"].str.extract(r"T(\d+)$")[0].astype(int) - 1, iteration=it)
+        # targets whose points coincide (often: several unreachable targets at one corner) share one set
+        specs, users = _verification_round(case, solutions, pending, it, vreps)
+        run_of = {i: run_id for run_id, members in users.items() for i in members}
+        _stage(console, bar, f"verify round {it}: {len(users)} point(s) × {vreps} replicates for "
+                             f"{len(pending)} target(s)", key=f"verify round {it}")
+        res = run_specs(case, specs, vdir / f"round{it}", executor=executor, force=force, progress=bar)
+        res = _per_target_rows(res, users, it)
         rows_all.append(res)
         for i in sorted(pending):
             t = targets[i]
@@ -176,7 +232,7 @@ def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None,
                    "pi95_low_deg": s.pi_low, "pi95_high_deg": s.pi_high,
                    "verify_mean_deg": mean, "verify_sd_deg": sd, "verify_n": n, "verify_se_deg": se,
                    "miss_deg": miss, "error_percent": 100 * abs(miss) / t.angle_mean, "within_noise": inside,
-                   "target_reachable": reachable, "moisture": t.moisture}
+                   "target_reachable": reachable, "moisture": t.moisture, "verify_run_id": run_of[i]}
             iter_rows.append(row)
             final[i] = row
             if inside or not reachable:
@@ -186,7 +242,8 @@ def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None,
             break
         # refit on design + every verification replicate so far, then correct locally per target
         allv = _ok(pd.concat(rows_all, ignore_index=True))
-        extra = allv[[*case.factor_names, "angle_deg"]].rename(columns={"angle_deg": response})
+        once = allv.drop_duplicates(["iteration", "sim_id"])  # a shared replicate is one observation
+        extra = once[[*case.factor_names, "angle_deg"]].rename(columns={"angle_deg": response})
         current_model = model.refit(extra)
         for i in sorted(pending):
             mine = allv[allv["target_index"] == i]
@@ -217,7 +274,7 @@ def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None,
             .assign(condition=targets[i].condition, target_angle_deg=targets[i].angle_mean) for i in sorted(final)]
     write_csv_atomic(pd.concat(last, ignore_index=True), out / "verify_runs.csv")
     if diagnose:
-        _stage(console, "diagnose the remaining gap")
+        _stage(console, bar, "diagnose the remaining gap")
         try:
             from .diagnose import diagnose as run_diagnosis
 

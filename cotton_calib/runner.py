@@ -20,7 +20,6 @@ from __future__ import annotations
 import json
 import math
 import shutil
-import time
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Iterable
@@ -34,6 +33,7 @@ from .errors import CaseError, InputError
 from .executors import Executor, LocalExecutor
 from .files import write_text_atomic
 from .liggghts import parse_markers, run_solver
+from .progress import CampaignProgress
 from .render import next_prime, render_run
 
 STATUS_SCHEMA = 1
@@ -286,11 +286,14 @@ def write_results(rows: Iterable[dict], path: Path, order: list[str], columns: l
 
 
 def run_specs(case: Case, specs: list[SimSpec], out_dir: Path, executor: Executor | None = None,
-              force: bool = False, progress: bool = True, results_name: str = "results.csv") -> pd.DataFrame:
+              force: bool = False, progress: bool | CampaignProgress = True,
+              results_name: str = "results.csv") -> pd.DataFrame:
     """Run ``specs`` (skipping valid earlier runs unless ``force``) and return the results table.
 
     ``out_dir/results.csv`` is rewritten after every finished simulation; run folders are
-    ``out_dir/runs/<sim_id>/``.
+    ``out_dir/runs/<sim_id>/``. ``progress``: True shows a bar for this call, False nothing, a
+    :class:`~cotton_calib.progress.CampaignProgress` is reported to (its owner opens and closes it, so one
+    display can span several calls).
     """
     out_dir = Path(out_dir)
     (out_dir / "runs").mkdir(parents=True, exist_ok=True)
@@ -314,8 +317,10 @@ def run_specs(case: Case, specs: list[SimSpec], out_dir: Path, executor: Executo
     own = executor is None
     executor = executor or LocalExecutor()
     jobs = [_Job(case, s, out_dir) for s in todo]
+    bar = progress if isinstance(progress, CampaignProgress) else CampaignProgress(enabled=bool(progress))
+    bar.begin(len(specs), kept=len(rows), workers=f"{executor.workers} {executor.name} worker(s)")
     try:
-        with _Progress(len(specs), len(rows), executor, enabled=progress) as bar:
+        with bar:
             for job, result in executor.as_completed(run_one, jobs):
                 if isinstance(result, BaseException):
                     result = _row(case, job.spec, {"sim_id": job.spec.sim_id, "run_id": job.spec.run_id,
@@ -332,7 +337,8 @@ def run_specs(case: Case, specs: list[SimSpec], out_dir: Path, executor: Executo
 
 
 def run_design(case: Case, design_df: pd.DataFrame, out_dir: Path, replicates: int | None = None,
-               executor: Executor | None = None, force: bool = False, progress: bool = True) -> pd.DataFrame:
+               executor: Executor | None = None, force: bool = False,
+               progress: bool | CampaignProgress = True) -> pd.DataFrame:
     """Run every design row × replicate; returns the results table (also ``out_dir/results.csv``)."""
     specs = specs_from_design(case, design_df, replicates)
     return run_specs(case, specs, out_dir, executor=executor, force=force, progress=progress)
@@ -343,44 +349,3 @@ def summarize(results: pd.DataFrame) -> dict:
     failed = results[results["status"] != "ok"] if len(results) else results
     return {"total": int(len(results)), "ok": int(len(results) - len(failed)), "failed": int(len(failed)),
             "reasons": {r.sim_id: r.reason for r in failed.itertuples()} if len(failed) else {}}
-
-
-class _Progress:
-    """Rich progress bar with ETA and one line per finished simulation (silent when disabled)."""
-
-    def __init__(self, total: int, already: int, executor: Executor, enabled: bool = True):
-        self.enabled = enabled
-        self.total, self.already = total, already
-        self.executor = executor
-        self.t0 = time.perf_counter()
-
-    def __enter__(self):
-        if self.enabled:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
-                TimeRemainingColumn
-
-            self._p = Progress(TextColumn("[bold]simulations"), BarColumn(), MofNCompleteColumn(),
-                               TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
-                               TextColumn("{task.fields[last]}"), transient=False)
-            self._p.start()
-            self._task = self._p.add_task("run", total=self.total, completed=self.already,
-                                          last=f"{self.already} kept from earlier runs, "
-                                               f"{self.executor.workers} {self.executor.name} worker(s)")
-        return self
-
-    def done(self, row: dict):
-        if not self.enabled:
-            return
-        angle = row.get("angle_deg")
-        a = f" angle {angle:.1f}°" if isinstance(angle, float) and math.isfinite(angle) else ""
-        wall = row.get("solver_wall_s")
-        w = f" {wall:.0f} s" if isinstance(wall, (int, float)) and wall is not None else ""
-        msg = f"{row['sim_id']}: {row['status']}{a}{w}"
-        if row["status"] != "ok":
-            msg += f" — {row['reason']}"
-        self._p.console.print(msg)
-        self._p.update(self._task, advance=1, last=f"last: {row['sim_id']} {row['status']}")
-
-    def __exit__(self, *exc):
-        if self.enabled:
-            self._p.stop()

@@ -1,20 +1,29 @@
 """The whole chain on the tiny case with the real LIGGGHTS: design → run → fit → optimise → verify → report."""
 
+import io
 import json
 import shutil
 
+import numpy as np
 import pandas as pd
 import pytest
+from rich.console import Console
 
 from cotton_calib.calibrate import calibrate
 from cotton_calib.case import load_case
+from cotton_calib.progress import CampaignProgress
 
 pytestmark = pytest.mark.liggghts
 
 
 @pytest.fixture(scope="module")
 def tiny_chain(tmp_path_factory, tiny_case_dir):
-    """A copy of the tiny case with 2 centre points (16 runs) and two targets; calibrated once."""
+    """A copy of the tiny case with 2 centre points (16 runs) and three targets; calibrated once.
+
+    'dry' (6°) and 'low' (12°) are both below what the tiny surface reaches (about 15°), so both are
+    verified at the same closest reachable point: one set of simulations for the two. The campaign
+    progress is captured from a non-terminal console.
+    """
     d = tmp_path_factory.mktemp("chain")
     case_dir = d / "case"
     shutil.copytree(tiny_case_dir, case_dir)
@@ -22,16 +31,20 @@ def tiny_chain(tmp_path_factory, tiny_case_dir):
     assert "[design]" in toml
     toml = toml.replace("[design]", "[design]\ncenter_points = 2", 1).replace("center_points = 6\n", "")
     (case_dir / "case.toml").write_text(toml)
-    pd.DataFrame({"condition": ["low", "high"], "moisture": [10.0, 50.0], "angle_mean": [12.0, 20.0],
-                  "angle_sd": [2.0, 2.0], "n": [20, 20]}).to_csv(case_dir / "physical.csv", index=False)
+    pd.DataFrame({"condition": ["low", "high", "dry"], "moisture": [10.0, 50.0, 5.0],
+                  "angle_mean": [12.0, 20.0, 6.0], "angle_sd": [2.0, 2.0, 2.0],
+                  "n": [20, 20, 20]}).to_csv(case_dir / "physical.csv", index=False)
     case = load_case(case_dir)
     out = d / "out"
-    res = calibrate(case, out, replicates=1, verify_replicates=2, max_iterations=2, progress=False)
-    return case, out, res
+    buf = io.StringIO()
+    console = Console(file=buf, width=200, force_terminal=False)
+    bar = CampaignProgress(console=console, label="campaign")
+    res = calibrate(case, out, replicates=1, verify_replicates=2, max_iterations=2, progress=bar, console=console)
+    return case, out, res, bar, buf.getvalue()
 
 
 def test_chain_writes_every_stage(tiny_chain):
-    case, out, res = tiny_chain
+    case, out, res, _, _ = tiny_chain
     for name in ("design.csv", "results.csv", "model.json", "anova.csv", "solutions.csv", "verify.csv",
                  "iterations.csv", "calibration.json", "report.html"):
         assert (out / name).is_file(), name
@@ -40,22 +53,22 @@ def test_chain_writes_every_stage(tiny_chain):
     results = pd.read_csv(out / "results.csv")
     assert len(results) == 16 and (results["status"] == "ok").sum() >= 11
     verify = pd.read_csv(out / "verify.csv")
-    assert list(verify["condition"]) == ["low", "high"]
+    assert list(verify["condition"]) == ["low", "high", "dry"]
     assert (verify["verify_n"] >= 1).all()
     it = pd.read_csv(out / "iterations.csv")
-    assert 2 <= len(it) <= 4 and set(it["iteration"]) <= {1, 2}
+    assert 3 <= len(it) <= 6 and set(it["iteration"]) <= {1, 2}
     meta = json.loads((out / "calibration.json").read_text())
-    assert meta["case_hash"] == case.hash and len(meta["summary"]) == 2
+    assert meta["case_hash"] == case.hash and len(meta["summary"]) == 3
     html = (out / "report.html").read_text()
     assert 'id="verification"' in html and 'id="anova"' in html
     # the remaining gap is diagnosed from the final verification replicates
     gap = json.loads((out / "diagnosis" / "gap_report.json").read_text())
-    assert {b["condition"] for b in gap["budget"]} == {"low", "high"}
+    assert {b["condition"] for b in gap["budget"]} == {"low", "high", "dry"}
     assert 'id="diagnosis"' in html
 
 
 def test_chosen_points_hit_what_they_were_solved_for(tiny_chain):
-    _, out, res = tiny_chain
+    _, out, res, _, _ = tiny_chain
     it = pd.read_csv(out / "iterations.csv")
     for row in it.itertuples():
         if row.target_reachable:
@@ -74,7 +87,51 @@ def test_chosen_points_hit_what_they_were_solved_for(tiny_chain):
 
 
 def test_chain_resumes_without_new_simulations(tiny_chain):
-    case, out, _ = tiny_chain
+    case, out, _, first, _ = tiny_chain
     stamps = {p: p.stat().st_mtime_ns for p in out.glob("**/status.json")}
-    calibrate(case, out, replicates=1, verify_replicates=2, max_iterations=2, progress=False, report=False)
+    bar = CampaignProgress(enabled=False)
+    calibrate(case, out, replicates=1, verify_replicates=2, max_iterations=2, progress=bar, report=False)
     assert {p: p.stat().st_mtime_ns for p in out.glob("**/status.json")} == stamps
+    # the same campaign, every simulation kept
+    assert bar.total == first.total and bar.kept == bar.total and bar.executed == 0
+
+
+def test_targets_at_one_point_share_one_set_of_verification_runs(tiny_chain):
+    case, out, _, _, _ = tiny_chain
+    names = list(case.factor_names)
+    it = pd.read_csv(out / "iterations.csv")
+    r1 = it[it["iteration"] == 1].set_index("condition")
+    # premise: both low targets are unreachable, so both were given the surface's lowest point
+    assert not r1.loc["dry", "target_reachable"] and not r1.loc["low", "target_reachable"]
+    np.testing.assert_allclose(r1.loc["dry", names].to_numpy(float), r1.loc["low", names].to_numpy(float),
+                               atol=1e-9)
+    assert r1.loc["dry", "verify_run_id"] == r1.loc["low", "verify_run_id"]
+    points = r1[names].round(9).drop_duplicates()
+    assert len(points) < len(r1)
+    runs = pd.read_csv(out / "verify" / "round1" / "results.csv")
+    assert len(runs) == 2 * len(points)  # verify_replicates per distinct point, not per target
+    assert runs["sim_id"].is_unique and runs["seed"].is_unique
+    # every target still has its own verify.csv row and its own replicate rows for the diagnosis
+    verify = pd.read_csv(out / "verify.csv").set_index("condition")
+    assert sorted(verify.index) == ["dry", "high", "low"]
+    assert verify.loc["dry", "verify_n"] == verify.loc["low", "verify_n"] >= 1
+    assert verify.loc["dry", "verify_mean_deg"] == verify.loc["low", "verify_mean_deg"]
+    assert verify.loc["dry", "error_percent"] != verify.loc["low", "error_percent"]
+    vr = pd.read_csv(out / "verify_runs.csv")
+    dry, low = vr[vr["condition"] == "dry"], vr[vr["condition"] == "low"]
+    assert len(dry) == 2 and list(dry["sim_id"]) == list(low["sim_id"])
+    assert (dry["target_angle_deg"] == 6.0).all() and (low["target_angle_deg"] == 12.0).all()
+
+
+def test_one_campaign_progress_counts_every_simulation_run(tiny_chain):
+    _, out, _, bar, text = tiny_chain
+    ran = len(pd.read_csv(out / "results.csv")) + sum(len(pd.read_csv(p))
+                                                       for p in (out / "verify").glob("round*/results.csv"))
+    assert bar.total == ran and bar.executed == ran and bar.kept == 0 and bar.completed == bar.total
+    assert bar.eta_s() == 0.0
+    # one display for the campaign: its final line once, the stages and one line per simulation
+    bars = [ln for ln in text.splitlines() if ln.startswith("campaign")]
+    assert len(bars) == 1 and f"{ran}/{ran}" in bars[0]
+    assert "2/5 simulate" in text and "verify round 1" in text
+    sims = [ln for ln in text.splitlines() if ln.split(":")[0] in set(pd.read_csv(out / "results.csv")["sim_id"])]
+    assert len(sims) == len(pd.read_csv(out / "results.csv"))

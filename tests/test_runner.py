@@ -1,5 +1,6 @@
 """The runner with the real LIGGGHTS on the tiny case: end to end, reproducibility, failures, resume."""
 
+import io
 import json
 import os
 import shutil
@@ -16,6 +17,7 @@ import pytest
 from cotton_calib.case import load_case
 from cotton_calib.errors import InputError
 from cotton_calib.executors import LocalExecutor
+from cotton_calib.progress import CampaignProgress
 from cotton_calib.render import is_prime
 from cotton_calib.runner import SimSpec, run_specs, specs_from_design
 
@@ -84,7 +86,9 @@ def test_same_seed_gives_the_same_heap(twin_runs):
 def test_broken_parameter_is_a_recorded_failure_with_the_solver_error(tiny, tmp_path):
     spec = SimSpec("BAD-1", CENTER, seed=100019,
                    overrides={"simulation": {"rolling_model": "epsd3", "rolling_stiffness": 0.5}})
-    df = run_specs(tiny, [spec], tmp_path, executor=LocalExecutor(1), progress=False)
+    bar = CampaignProgress(enabled=False)
+    df = run_specs(tiny, [spec], tmp_path, executor=LocalExecutor(1), progress=bar)
+    assert (bar.total, bar.executed, bar.failed, bar.kept) == (1, 1, 1, 0)
     row = df.iloc[0]
     assert row["status"] == "failed" and row["attempts"] == 2
     assert "rollingStiffness" in row["reason"] and "attempt 2" in row["reason"]
@@ -177,3 +181,50 @@ def test_higher_rolling_friction_gives_a_steeper_heap(tiny, tmp_path):
     g_low = np.mean([out[f"low{i}"][1] for i in range(3)])
     g_high = np.mean([out[f"high{i}"][1] for i in range(3)])
     assert h_high > h_low and g_high < g_low, (h_low, h_high, g_low, g_high)
+
+
+class _Clock:
+    def __init__(self):
+        self.t = 100.0
+
+    def __call__(self):
+        return self.t
+
+
+def test_campaign_progress_total_grows_by_stage_and_eta_ignores_kept_runs():
+    from rich.console import Console
+
+    buf = io.StringIO()
+    clock = _Clock()
+    bar = CampaignProgress(console=Console(file=buf, width=200, force_terminal=False), label="campaign",
+                           clock=clock)
+    bar.plan("design", 4)
+    bar.plan("round 1", 6)  # an upper bound until the points are known
+    with bar:
+        bar.stage("design", key="design")
+        bar.begin(4, kept=2)
+        assert (bar.total, bar.completed) == (10, 2) and bar.eta_s() is None
+        clock.t = 110.0
+        bar.done({"sim_id": "R03-1", "status": "ok", "angle_deg": 21.25, "solver_wall_s": 9.6})
+        clock.t = 120.0
+        bar.done({"sim_id": "R04-1", "status": "failed", "reason": "lost particles", "angle_deg": float("nan")})
+        # 10 s per simulation run now; the 2 kept ones cost nothing: 6 left -> 60 s, counting down
+        assert bar.eta_s() == pytest.approx(60.0)
+        clock.t = 125.0
+        assert bar.eta_s() == pytest.approx(55.0)
+        bar.stage("verify round 1", key="round 1")
+        bar.begin(4, kept=0)  # two targets shared a point: 4, not 6
+        assert bar.total == 8
+        bar.stage("verify round 2", key="round 2")
+        bar.begin(2)  # a later round grows the total
+        assert (bar.total, bar.completed, bar.failed) == (10, 4, 1)
+    text = buf.getvalue()
+    assert "R03-1: ok angle 21.2° 10 s" in text
+    assert "R04-1: failed — lost particles" in text
+    assert sum(ln.startswith("campaign") for ln in text.splitlines()) == 1 and "4/10" in text
+    silent = io.StringIO()
+    quiet = CampaignProgress(enabled=False, console=Console(file=silent))
+    with quiet:
+        quiet.begin(1)
+        quiet.done({"sim_id": "R01-1", "status": "ok"})
+    assert silent.getvalue() == "" and quiet.completed == 1
