@@ -104,8 +104,9 @@ class Apparatus:
     funnel_height: float = 0.15  # m, of the cone
     outlet_height: float = 0.10  # m, outlet above the plate
     plate_diameter: float = 0.40  # m
-    release: str = "lift"  # lift (funnel rises) | gate (outlet gate removed)
+    release: str = "lift"  # lift (funnel rises) | gate (outlet gate removed) | pour (fed into a fixed funnel)
     lift_speed: float = 0.05  # m/s
+    pour_rate: float = 400.0  # stems/s poured into the funnel (release = "pour")
 
 
 @dataclass(frozen=True)
@@ -298,6 +299,7 @@ _RANGES: dict[str, dict[str, tuple]] = {
         "outlet_height": (0, 10, True, False, False),
         "plate_diameter": (0, 100, True, False, False),
         "lift_speed": (0, 100, True, False, False),
+        "pour_rate": (0, 1e6, True, False, False),
     },
     "simulation": {
         "timestep_fraction": (0, 1, True, False, False),
@@ -326,7 +328,7 @@ _RANGES: dict[str, dict[str, tuple]] = {
 _RANGES["plate"] = _RANGES["walls"]
 
 _CHOICES = {
-    ("apparatus", "release"): ("lift", "gate"),
+    ("apparatus", "release"): ("lift", "gate", "pour"),
     ("simulation", "rolling_model"): ("cdt", "epsd2", "epsd3", "off"),
     ("measurement", "view"): ("silhouette", "slab"),
     ("design", "kind"): ("ccd",),

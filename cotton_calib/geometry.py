@@ -10,6 +10,9 @@ Release modes (``Apparatus.release``):
   outlet while the stems settle and is removed to open it.
 * ``lift``: the funnel starts with its outlet ``lift_gap`` above the plate, so the plate closes it; it is
   lifted at ``lift_speed`` to ``outlet_height`` while the stems run out and form the heap.
+* ``pour``: the funnel is fixed with its outlet ``outlet_height`` above the plate and open; the stems are
+  poured into its top at ``pour_rate`` stems per second and run through it onto the growing heap (the
+  fixed-funnel method: a slow, steady discharge that builds the heap from its apex).
 """
 
 from __future__ import annotations
@@ -94,7 +97,7 @@ def disc(name: str, radius: float, z: float, segments: int = 48, up: bool = True
 
 def funnel_start_height(app: Apparatus) -> float:
     """Height of the funnel outlet above the plate while the stems are filled in."""
-    return LIFT_GAP if app.release == "lift" else app.outlet_height
+    return LIFT_GAP if app.release == "lift" else app.outlet_height  # gate, pour: fixed funnel
 
 
 def apparatus_meshes(app: Apparatus, segments: int = 48) -> dict[str, Mesh]:

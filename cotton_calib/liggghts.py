@@ -115,8 +115,8 @@ def parse_markers(markers: list[str]) -> dict:
                  "last_energy": None}
     for m in markers:
         w = m.split()
-        if w[:2] == ["inserted", "atoms"]:
-            out["inserted_atoms"] = int(float(w[2]))
+        if w[:2] in (["inserted", "atoms"], ["filled", "atoms"]):  # a pour inserts until "filled"
+            out["inserted_atoms"] = max(out["inserted_atoms"] or 0, int(float(w[2])))
         elif w[:2] == ["final", "atoms"]:
             out["final_atoms"] = int(float(w[2]))
         elif w[0] == "settled":

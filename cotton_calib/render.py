@@ -193,8 +193,24 @@ def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str 
     packing = 0.25  # of bounding-sphere volume; random insertion without overlap stays feasible
     height = st.count * v_bound / (packing * math.pi * ins_r**2)
     z_high = z_low + max(height, 2.5 * b)
+    pour = None
+    if app.release == "pour":
+        # batches of stems every t_batch into a slab at the funnel top; a batch must have fallen out of the
+        # slab before the next arrives: slab height h = n_batch*v/(packing*area) <= g*t_batch^2/2
+        area = packing * math.pi * ins_r**2
+        t_batch = max(sim.check_interval, 1.2 * 2 * app.pour_rate * v_bound / (area * g))
+        h = max(app.pour_rate * t_batch * v_bound / area, 2.5 * b)
+        t_batch = max(t_batch, 1.05 * math.sqrt(2 * h / g))  # the slab's minimum height sets the interval
+        h = max(app.pour_rate * t_batch * v_bound / area, 2.5 * b)
+        z_low = z_top - 0.5 * h
+        z_high = z_low + h
+        pour_time = st.count / app.pour_rate
+        pour = {"every": max(1, int(round(t_batch / dt))), "rate": _num(app.pour_rate),
+                "steps": int(math.ceil(pour_time / dt))}
     fall = math.sqrt(2 * max(z_high - z0, 0.0) / g)
     fill_steps = int(math.ceil((sim.fill_time + fall) / dt))
+    if pour is not None:  # the fill phase is the pour itself, plus the fall of the last batch
+        fill_steps = pour["steps"] + int(math.ceil(fall / dt))
 
     travel = (app.outlet_height - LIFT_GAP) if app.release == "lift" else 0.0
     release_steps = int(math.ceil(travel / app.lift_speed / dt)) if app.release == "lift" else 0
@@ -238,7 +254,8 @@ def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str 
                                "density": _num(densities[i]), "file": f"stem_{i + 1}.multisphere",
                                "fraction": _num(c.fraction)} for i, c in enumerate(classes)]},
         "insert": {"seed": seeds[-1], "radius": _num(ins_r), "z_low": _num(z_low), "z_high": _num(z_high),
-                   "count": st.count, "velocity": _num(-sim.insert_velocity), "fill_steps": fill_steps},
+                   "count": st.count, "velocity": _num(-sim.insert_velocity), "fill_steps": fill_steps,
+                   "pour": pour},
         "release": {"mode": app.release, "lift_speed": _num(app.lift_speed), "lift_steps": release_steps},
         "settle": {"ke_threshold": _num(sim.ke_threshold), "hold_checks": hold_checks, "check_steps": check_steps,
                    "max_checks": max_checks},

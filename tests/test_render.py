@@ -93,6 +93,24 @@ def test_gate_release_removes_the_gate(tiny):
     assert info.release_steps == 0
 
 
+def test_pour_release_feeds_a_fixed_open_funnel_at_the_pour_rate(tiny):
+    pour = apply_overrides(tiny, {"apparatus": {"release": "pour", "pour_rate": 200.0}})
+    ctx, info = build_context(pour, FACTORS, 10007)
+    text = environment().get_template("deck.in.j2").render(**ctx)
+    assert "insert/rate/region" in text and "insert/pack" not in text
+    assert "meshes funnel\n" in text and "unfix gate" not in text and "move/mesh" not in text
+    m = re.search(r"nparticles (\d+) particlerate (\S+) insert_every (\d+)", text)
+    assert int(m.group(1)) == tiny.stems.count and float(m.group(2)) == 200.0
+    dt = info.dt
+    every = int(m.group(3)) * dt
+    # a batch has left the insertion slab (free fall from rest) before the next one arrives
+    z = re.search(r"region ins cylinder z 0.0 0.0 \S+ (\S+) (\S+)", text)
+    slab = float(z.group(2)) - float(z.group(1))
+    assert (2 * slab / 9.81) ** 0.5 <= every
+    # the fill phase lasts at least the whole pour (count / rate)
+    assert info.fill_steps * dt >= tiny.stems.count / 200.0
+
+
 def test_strict_undefined_refuses_missing_values(tiny):
     ctx, _ = build_context(tiny, FACTORS, 10007)
     del ctx["settle"]
