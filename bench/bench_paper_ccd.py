@@ -5,8 +5,12 @@ factor ranges), runs it with replicates, prints our mean angle next to Table 3's
 surface to our replicate rows and prints its coded terms next to Table 4's (coefficient sign, p-value).
 
     python3 bench/bench_paper_ccd.py [--case cases/quick] [--replicates 2] [--workers 2] [--out DIR]
+    python3 bench/bench_paper_ccd.py --from-campaign OUT   # compare a finished `calibrate`/`run` campaign
 
 Long: 20 × replicates runs (about 20–40 min on 2 cores for the quick case). Resumable (same --out).
+``--from-campaign`` runs nothing: it reads ``OUT/results.csv`` of a campaign on the case's own CCD (same
+coded points as Table 3, matched by coded coordinates; the case's actual ranges may differ slightly from the
+paper's, e.g. restitution 0.16–0.44 instead of 0.15–0.45) and prints the same comparison.
 """
 
 import argparse
@@ -67,20 +71,41 @@ def fit_terms(df, case):
     return res.params, res.pvalues
 
 
+def campaign_rows(folder: Path, t3: pd.DataFrame, case) -> pd.DataFrame:
+    """A finished campaign's results, with run_id renamed to Table 3's R<run> by matching coded points."""
+    res = pd.read_csv(folder / "results.csv")
+    coded = [f"{n}_coded" for n in case.factor_names]
+    key = {tuple(np.round(v, 2)): f"R{r.run:02d}" for r, v in zip(t3.itertuples(), t3[["a", "b", "c"]].to_numpy())
+           if (r.a, r.b, r.c) != (0, 0, 0)}
+    def name(row):
+        k = tuple(np.round(row[coded].to_numpy(float), 2))
+        return "centre" if k == (0.0, 0.0, 0.0) else key.get(k, "unmatched")
+    res["run_id"] = res.apply(name, axis=1)
+    # the centre replicates stand for runs 15-20 in turn (Table 3 lists six centre runs)
+    centre = res.index[res.run_id == "centre"]
+    res.loc[centre, "run_id"] = [f"R{15 + i % 6}" for i in range(len(centre))]
+    return res
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--case", default=str(CASES / "quick"))
     ap.add_argument("--replicates", type=int, default=2)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", default="bench_paper_ccd_out")
+    ap.add_argument("--from-campaign", default=None, help="folder of a finished campaign to compare instead")
     a = ap.parse_args()
     case = load_case(a.case)
     t3, design = paper_design(case)
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    design.to_csv(out / "design.csv", index=False)
-    with LocalExecutor(a.workers) as ex:
-        res = run_design(case, design, out, replicates=a.replicates, executor=ex, progress=True)
+    if a.from_campaign:
+        res = campaign_rows(Path(a.from_campaign), t3, case)
+        print(f"campaign {a.from_campaign}: the case's own CCD levels, matched to Table 3 by coded point")
+    else:
+        out = Path(a.out)
+        out.mkdir(parents=True, exist_ok=True)
+        design.to_csv(out / "design.csv", index=False)
+        with LocalExecutor(a.workers) as ex:
+            res = run_design(case, design, out, replicates=a.replicates, executor=ex, progress=True)
     ok = res[(res.status == "ok") & res.angle_deg.notna()]
     print(f"\n{len(ok)} of {len(res)} simulations ok and measured (case {case.name})")
     print(f"{'run':>4} {'a':>6} {'b':>6} {'c':>6} | {'paper':>6} {'sd':>5} | {'ours':>6} {'sd':>5} {'n':>2}")
