@@ -68,6 +68,16 @@ def paper_errors() -> pd.DataFrame:
     return pd.read_csv(PAPER_TABLE5)[["moisture_percent", "error_percent"]]
 
 
+def with_paper_errors(verify: pd.DataFrame) -> pd.DataFrame:
+    """``verify`` with the paper's error at the same moisture (``paper_error_percent``; NaN where none)."""
+    pe = paper_errors()
+    if not len(pe) or "moisture" not in verify:
+        return verify
+    verify = verify.assign(moisture=pd.to_numeric(verify["moisture"], errors="coerce"))  # targets may have none
+    return verify.merge(pe.rename(columns={"moisture_percent": "moisture", "error_percent": "paper_error_percent"}),
+                        on="moisture", how="left")
+
+
 def _verification_specs(case: Case, solution: Solution, target_index: int, iteration: int, replicates: int,
                         ) -> list[SimSpec]:
     factors = {n: float(v) for n, v in zip(solution.factor_names, solution.actual)}
@@ -260,12 +270,7 @@ def _campaign(case: Case, out: Path, replicates, verify_replicates, max_iteratio
     if current_model is not model:
         current_model.to_json(out / "model_refit.json")
     write_csv_atomic(solutions_table([solutions[i] for i in sorted(solutions)]), out / "solutions_final.csv")
-    verify = pd.DataFrame([final[i] for i in sorted(final)])
-    pe = paper_errors()
-    if len(pe) and "moisture" in verify:
-        verify = verify.merge(pe.rename(columns={"moisture_percent": "moisture",
-                                                 "error_percent": "paper_error_percent"}),
-                              on="moisture", how="left")
+    verify = with_paper_errors(pd.DataFrame([final[i] for i in sorted(final)]))
     write_csv_atomic(verify, out / "verify.csv")
 
     # the replicate rows of each target's final round, for the gap diagnosis (physical vs verification)

@@ -135,3 +135,13 @@ def test_one_campaign_progress_counts_every_simulation_run(tiny_chain):
     assert "2/5 simulate" in text and "verify round 1" in text
     sims = [ln for ln in text.splitlines() if ln.split(":")[0] in set(pd.read_csv(out / "results.csv")["sim_id"])]
     assert len(sims) == len(pd.read_csv(out / "results.csv"))
+
+
+def test_paper_errors_join_on_moisture_and_targets_without_moisture_still_work():
+    from cotton_calib.calibrate import with_paper_errors
+
+    v = with_paper_errors(pd.DataFrame({"condition": ["wet", "demo"], "moisture": [30.0, None]}))
+    assert v.loc[0, "paper_error_percent"] == pytest.approx(8.69)
+    assert np.isnan(v.loc[1, "paper_error_percent"])
+    none = with_paper_errors(pd.DataFrame({"condition": ["a"], "moisture": [None]}))  # object column
+    assert np.isnan(none.loc[0, "paper_error_percent"])
