@@ -222,6 +222,11 @@ def _campaign(case: Case, out: Path, replicates, verify_replicates, max_iteratio
         _stage(console, bar, f"verify round {it}: {len(users)} point(s) × {vreps} replicates for "
                              f"{len(pending)} target(s)", key=f"verify round {it}")
         res = run_specs(case, specs, vdir / f"round{it}", executor=executor, force=force, progress=bar)
+        bad = res[res["status"] != "ok"]
+        if len(bad):
+            warnings.append(f"verify round {it}: {len(bad)} of {len(res)} simulations failed ("
+                            + "; ".join(f"{r.sim_id}: {r.reason}" for r in bad.itertuples())
+                            + "); the verification means use the rest")
         res = _per_target_rows(res, users, it)
         rows_all.append(res)
         for i in sorted(pending):

@@ -65,13 +65,25 @@ def _stats_figures(model_path: Path, fig_dir: Path, section: Section, solutions:
         if fn is not None:
             section.figure(fn(model, fig_dir / png), caption)
     if solutions is not None and hasattr(report_stats, "plot_solution_set"):
+        from .errors import OptimizeError
+
         for i, row in solutions.iterrows():
             target = float(row.get("target_deg", row.get("target", np.nan)))
-            if np.isfinite(target):
-                png = fig_dir / f"solution_set_{i + 1}.png"
-                sd = float(row.get("target_sd_deg", 0.0) or 0.0)
-                section.figure(report_stats.plot_solution_set(model, png, target=target, sd=sd),
-                               f"Solution set for {row.get('condition', '')}: {target:.2f}°")
+            if not np.isfinite(target):
+                continue
+            png = fig_dir / f"solution_set_{i + 1}.png"
+            sd = float(row.get("target_sd_deg", 0.0) or 0.0)
+            caption = f"Solution set for {row.get('condition', '')}: {target:.2f}°"
+            try:
+                fig = report_stats.plot_solution_set(model, png, target=target, sd=sd)
+            except OptimizeError:  # unreachable target: show where the closest reachable angle was solved
+                solved = float(row.get("predicted_deg", np.nan))
+                if not np.isfinite(solved):
+                    continue
+                fig = report_stats.plot_solution_set(model, png, target=solved, sd=0.0)
+                caption += (f" — NOT reachable inside the bounds; level set of the closest reachable angle "
+                            f"{solved:.2f}°, the point that was verified")
+            section.figure(fig, caption)
 
 
 def _verification_figure(verify: pd.DataFrame, path: Path) -> Path:
