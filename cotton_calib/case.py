@@ -199,11 +199,25 @@ class Case:
         doc = {"factors": [f.name for f in self.factors],
                **{s: asdict(getattr(self, s)) for s in ("material", "walls", "plate", "stems", "apparatus",
                                                          "simulation")}}
+        for (section, name), unused in _NOT_SIMULATED.items():  # fields this case's runs do not depend on
+            if unused(self):
+                doc[section].pop(name, None)
         return hashlib.sha256(_json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
     def with_changes(self, **sections: Any) -> "Case":
         """Return a copy with whole sections replaced, e.g. ``case.with_changes(stems=new_stems)``."""
         return replace(self, **sections)
+
+
+#: Fields a simulation does not depend on in some cases (left out of ``Case.simulation_hash`` there), so
+#: editing them — or a new version adding one with a default — keeps the finished runs.
+_NOT_SIMULATED = {
+    ("apparatus", "lift_speed"): lambda c: c.apparatus.release != "lift",
+    ("apparatus", "pour_rate"): lambda c: c.apparatus.release != "pour",
+    ("simulation", "fill_time"): lambda c: c.apparatus.release == "pour",  # the pour is the fill
+    ("simulation", "rolling_stiffness"): lambda c: c.simulation.rolling_model != "epsd3",
+    ("simulation", "timeout"): lambda c: True,  # a wall-clock limit; a run that finished is the same run
+}
 
 
 # ------------------------------------------------------------------------------------------------ validation

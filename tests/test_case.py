@@ -101,3 +101,19 @@ def test_simulation_hash_ignores_what_cannot_change_a_simulation(tmp_path):
     assert same.hash != base.hash and same.simulation_hash == base.simulation_hash
     other = load_case(_write(tmp_path, lambda s: s.replace("count = 40", "count = 41")))
     assert other.simulation_hash != base.simulation_hash
+
+
+def test_simulation_hash_leaves_out_fields_the_release_mode_does_not_use(tmp_path):
+    from dataclasses import replace
+
+    base = load_case(_write(tmp_path, lambda s: s))
+    assert base.apparatus.release == "lift"
+    pour_rate = base.with_changes(apparatus=replace(base.apparatus, pour_rate=77.0))
+    timeout = base.with_changes(simulation=replace(base.simulation, timeout=99.0))
+    assert pour_rate.simulation_hash == base.simulation_hash == timeout.simulation_hash
+    lift = base.with_changes(apparatus=replace(base.apparatus, lift_speed=base.apparatus.lift_speed * 2))
+    assert lift.simulation_hash != base.simulation_hash
+    pour = base.with_changes(apparatus=replace(base.apparatus, release="pour"))
+    faster = pour.with_changes(apparatus=replace(pour.apparatus, pour_rate=pour.apparatus.pour_rate * 2))
+    slower_lift = pour.with_changes(apparatus=replace(pour.apparatus, lift_speed=0.01))
+    assert faster.simulation_hash != pour.simulation_hash == slower_lift.simulation_hash != base.simulation_hash
