@@ -56,6 +56,7 @@ def main() -> None:
     ap.add_argument("--out", default="bench_loop_out")
     ap.add_argument("--verify-replicates", type=int, default=3)
     ap.add_argument("--max-iterations", type=int, default=3)
+    ap.add_argument("--goal-percent", type=float, default=3.0, help="loop until the error is under this %%")
     ap.add_argument("--workers", type=int, default=2)
     a = ap.parse_args()
 
@@ -69,19 +70,22 @@ def main() -> None:
         model = fit_surface(*load_fit_data(out / "results.csv", case=case))
         targets = reachable_targets(model, [float(x) for x in a.fractions.split(",")], sd)
         res = calibrate(case.with_changes(targets=targets), out, verify_replicates=a.verify_replicates,
-                        max_iterations=a.max_iterations, executor=ex, report=False, diagnose=False)
+                        max_iterations=a.max_iterations, goal_percent=a.goal_percent, executor=ex,
+                        report=False, diagnose=False)
 
     it = pd.read_csv(out / "iterations.csv")
     print(f"\nclosed loop on {len(targets)} reachable targets (case {case.name}, campaign {src})")
-    print(f"{'target':>16} {'angle':>6} {'round':>5} | {'verify':>6} {'sd':>5} {'n':>2} | {'error %':>7} {'in SE':>5}")
+    print(f"{'target':>16} {'angle':>6} {'round':>5} | {'verify':>6} {'sd':>5} {'n':>2} | {'error %':>7} {'in SE':>5} "
+          f"{'goal':>5}")
     for r in it.itertuples():
         print(f"{r.condition:>16} {r.target_deg:6.2f} {r.iteration:5d} | {r.verify_mean_deg:6.2f} "
-              f"{r.verify_sd_deg:5.2f} {r.verify_n:2d} | {r.error_percent:7.2f} {str(bool(r.within_noise)):>5}")
+              f"{r.verify_sd_deg:5.2f} {r.verify_n:2d} | {r.error_percent:7.2f} {str(bool(r.within_noise)):>5} "
+              f"{str(bool(r.meets_goal)):>5}")
     v = res.verify
     pe = paper_errors()
     print(f"\nfinal error: {', '.join(f'{e:.2f} %' for e in v.error_percent)} "
-          f"(mean {v.error_percent.mean():.2f} %; goal < 3 % and inside the SE: "
-          f"{int(((v.error_percent < 3) & v.within_noise).sum())} of {len(v)} targets)")
+          f"(mean {v.error_percent.mean():.2f} %; under {a.goal_percent:g} % and inside the SE: "
+          f"{int(v.meets_goal.sum())} of {len(v)} targets)")
     if len(pe):
         print(f"paper (Table 5): {', '.join(f'{e:.2f} %' for e in pe.error_percent)}")
 

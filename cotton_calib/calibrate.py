@@ -6,7 +6,8 @@ through the runner, so re-running the same command skips what is done and valid.
 Closing the loop (what the paper did not do). The paper fitted its surface on noisy single values and never
 checked it: its verification simulations came out 8.7–9.7 % above the targets (Table 5). Here, after each
 verification round, a target whose verification mean misses it by more than the verification standard
-error (and by more than ``tolerance_deg``) gets a new point:
+error (and by more than ``tolerance_deg``) — or, with ``goal_percent``, by more than that percentage of
+the target — gets a new point:
 
 1. the verification runs of every round are added to the fitted data and the surface is refitted
    (replicate-level rows, so pure error keeps coming from replicates);
@@ -145,13 +146,14 @@ def _closest_reachable(model: SurfaceModel, target) -> Solution:
 
 
 def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None, verify_replicates: int | None = None,
-              max_iterations: int = 3, tolerance_deg: float = 0.0, executor: Executor | None = None,
-              force: bool = False, progress: bool | CampaignProgress = True, report: bool = True,
-              diagnose: bool = True, console=None) -> CalibrationResult:
+              max_iterations: int = 3, tolerance_deg: float = 0.0, goal_percent: float | None = None,
+              executor: Executor | None = None, force: bool = False, progress: bool | CampaignProgress = True,
+              report: bool = True, diagnose: bool = True, console=None) -> CalibrationResult:
     """Run the whole calibration of ``case`` into ``out_dir`` and return what it found.
 
     ``replicates`` per design point (default ``case.design.replicates``); ``verify_replicates`` per
     verification point (default max(3, replicates)); ``max_iterations`` verification rounds at most.
+    ``goal_percent``: a target also needs |miss| ≤ this % of it to stop (e.g. 3); None = the noise alone.
     ``progress``: one campaign bar (on ``console``) for every stage, False for none, or a
     :class:`~cotton_calib.progress.CampaignProgress` to report to.
     """
@@ -159,11 +161,12 @@ def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None,
         CampaignProgress(enabled=bool(progress), console=console, label="campaign")
     with bar:
         return _campaign(case, Path(out_dir), replicates, verify_replicates, max_iterations, tolerance_deg,
-                         executor, force, bar, report, diagnose, console)
+                         goal_percent, executor, force, bar, report, diagnose, console)
 
 
 def _campaign(case: Case, out: Path, replicates, verify_replicates, max_iterations: int, tolerance_deg: float,
-              executor: Executor | None, force: bool, bar: CampaignProgress, report: bool, diagnose: bool,
+              goal_percent: float | None, executor: Executor | None, force: bool, bar: CampaignProgress,
+              report: bool, diagnose: bool,
               console) -> CalibrationResult:
     """The body of :func:`calibrate`, reporting every simulation to one open campaign bar."""
     if not case.targets:
@@ -239,6 +242,8 @@ def _campaign(case: Case, out: Path, replicates, verify_replicates, max_iteratio
             se = sd / math.sqrt(n) if n > 1 else math.nan
             miss = mean - t.angle_mean
             inside = bool(n > 1 and abs(miss) <= max(se, tolerance_deg))
+            err = 100 * abs(miss) / t.angle_mean
+            meets = bool(inside and (goal_percent is None or err <= goal_percent))
             reachable = i not in unreachable
             row = {"iteration": it, "condition": t.condition, "target_deg": t.angle_mean,
                    "target_sd_deg": t.angle_sd,
@@ -246,11 +251,12 @@ def _campaign(case: Case, out: Path, replicates, verify_replicates, max_iteratio
                    "solved_for_deg": t.angle_mean - bias[i], "predicted_deg": s.predicted,
                    "pi95_low_deg": s.pi_low, "pi95_high_deg": s.pi_high,
                    "verify_mean_deg": mean, "verify_sd_deg": sd, "verify_n": n, "verify_se_deg": se,
-                   "miss_deg": miss, "error_percent": 100 * abs(miss) / t.angle_mean, "within_noise": inside,
+                   "miss_deg": miss, "error_percent": err, "within_noise": inside,
+                   "meets_goal": meets,
                    "target_reachable": reachable, "moisture": t.moisture, "verify_run_id": run_of[i]}
             iter_rows.append(row)
             final[i] = row
-            if inside or not reachable:
+            if meets or not reachable:
                 pending.discard(i)
         write_csv_atomic(pd.DataFrame(iter_rows), out / "iterations.csv")
         if not pending or it == max_iterations:
@@ -301,11 +307,13 @@ def _campaign(case: Case, out: Path, replicates, verify_replicates, max_iteratio
                        f"{r.verify_sd_deg:.2f}° (n={r.verify_n}), error {r.error_percent:.2f} %{ptxt}, "
                        f"{'inside' if r.within_noise else 'outside'} the replicate standard error after "
                        f"{int(r.iteration)} round(s)"
+                       + ("" if goal_percent is None else
+                          f", {'meets' if r.meets_goal else 'misses'} the {goal_percent:g} % goal")
                        + ("" if r.target_reachable else " — TARGET NOT REACHABLE by the surface inside the bounds; "
                           "this is the closest reachable point"))
     meta = {"schema_version": SCHEMA_VERSION, "tool_version": __version__, "case": str(case.path),
             "case_name": case.name, "case_hash": case.hash, "replicates": reps, "verify_replicates": vreps,
-            "max_iterations": max_iterations, "summary": summary, "warnings": warnings}
+            "max_iterations": max_iterations, "goal_percent": goal_percent, "summary": summary, "warnings": warnings}
     write_json_atomic(meta, out / "calibration.json")
     result = CalibrationResult(out, current_model, [solutions[i] for i in sorted(solutions)], verify,
                                pd.DataFrame(iter_rows), warnings)

@@ -252,11 +252,13 @@ def measure_photo_cmd(photos, mm_per_px, reference_mm, method, case_path, out, a
               help="simulations per verification point (default: max(3, replicates))")
 @click.option("--max-iterations", type=click.IntRange(1, 20), default=3, show_default=True,
               help="verification rounds at most (the verify → refit → re-optimise budget)")
+@click.option("--goal-percent", type=click.FloatRange(0, 100, min_open=True), default=None,
+              help="also loop until the verification error is under this % of the target (e.g. 3)")
 @executor_options
 @click.option("--no-progress", is_flag=True, help="no progress bars")
 @friendly
-def calibrate_cmd(case_path, out_dir, replicates, verify_replicates, max_iterations, workers, executor_kind,
-                  scheduler, force, no_progress):
+def calibrate_cmd(case_path, out_dir, replicates, verify_replicates, max_iterations, goal_percent, workers,
+                  executor_kind, scheduler, force, no_progress):
     """The whole chain on CASE: design → run → measure → fit → optimise → verify (closing the loop) → report.
 
     Resumable: re-running the same command skips every simulation that is already done and valid.
@@ -272,8 +274,8 @@ def calibrate_cmd(case_path, out_dir, replicates, verify_replicates, max_iterati
     console = Console(stderr=False)
     with make_executor(executor_kind, workers, scheduler) as ex:
         res = calibrate(case, out_dir, replicates=replicates, verify_replicates=verify_replicates,
-                        max_iterations=max_iterations, executor=ex, force=force, progress=not no_progress,
-                        console=console)
+                        max_iterations=max_iterations, goal_percent=goal_percent, executor=ex, force=force,
+                        progress=not no_progress, console=console)
     from .surface import print_report
 
     print_report(res.model, console)

@@ -145,3 +145,17 @@ def test_paper_errors_join_on_moisture_and_targets_without_moisture_still_work()
     assert np.isnan(v.loc[1, "paper_error_percent"])
     none = with_paper_errors(pd.DataFrame({"condition": ["a"], "moisture": [None]}))  # object column
     assert np.isnan(none.loc[0, "paper_error_percent"])
+
+
+def test_goal_percent_is_a_stop_rule_on_top_of_the_noise(tiny_chain, tmp_path):
+    case, out, _, _, _ = tiny_chain
+    copy = tmp_path / "goal"
+    shutil.copytree(out, copy)
+    calibrate(case, copy, replicates=1, verify_replicates=2, max_iterations=1, goal_percent=0.5,
+              progress=False, report=False, diagnose=False)
+    it = pd.read_csv(copy / "iterations.csv")
+    assert set(it.iteration) == {1}  # one round allowed
+    expect = it.within_noise & (it.error_percent <= 0.5)
+    assert (it.meets_goal == expect).all()
+    meta = json.loads((copy / "calibration.json").read_text())
+    assert meta["goal_percent"] == 0.5 and all("0.5 % goal" in line for line in meta["summary"])
