@@ -166,8 +166,7 @@ def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None,
 
 def _campaign(case: Case, out: Path, replicates, verify_replicates, max_iterations: int, tolerance_deg: float,
               goal_percent: float | None, executor: Executor | None, force: bool, bar: CampaignProgress,
-              report: bool, diagnose: bool,
-              console) -> CalibrationResult:
+              report: bool, diagnose: bool, console) -> CalibrationResult:
     """The body of :func:`calibrate`, reporting every simulation to one open campaign bar."""
     if not case.targets:
         raise InputError(f"{case.path}: targets: no physical targets; give targets = \"physical.csv\"")

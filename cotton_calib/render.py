@@ -197,11 +197,12 @@ def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str 
     if app.release == "pour":
         # batches of stems every t_batch into a slab at the funnel top; a batch must have fallen out of the
         # slab before the next arrives: slab height h = n_batch*v/(packing*area) <= g*t_batch^2/2
+        # (a slab thinner than 2.5 bounding radii cannot hold a stem, and its fall time bounds t_batch below)
         area = packing * math.pi * ins_r**2
-        t_batch = max(sim.check_interval, 1.2 * 2 * app.pour_rate * v_bound / (area * g))
-        h = max(app.pour_rate * t_batch * v_bound / area, 2.5 * b)
-        t_batch = max(t_batch, 1.05 * math.sqrt(2 * h / g))  # the slab's minimum height sets the interval
-        h = max(app.pour_rate * t_batch * v_bound / area, 2.5 * b)
+        h_min = 2.5 * b
+        t_batch = max(sim.check_interval, 1.2 * 2 * app.pour_rate * v_bound / (area * g),
+                      1.05 * math.sqrt(2 * h_min / g))
+        h = max(app.pour_rate * t_batch * v_bound / area, h_min)
         z_low = z_top - 0.5 * h
         z_high = z_low + h
         pour_time = st.count / app.pour_rate

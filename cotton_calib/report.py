@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from . import TEMPLATES, __version__
-from .errors import InputError
+from .errors import InputError, OptimizeError
 from .files import write_text_atomic
 
 
@@ -65,8 +65,6 @@ def _stats_figures(model_path: Path, fig_dir: Path, section: Section, solutions:
         if fn is not None:
             section.figure(fn(model, fig_dir / png), caption)
     if solutions is not None and hasattr(report_stats, "plot_solution_set"):
-        from .errors import OptimizeError
-
         for i, row in solutions.iterrows():
             target = float(row.get("target_deg", row.get("target", np.nan)))
             if not np.isfinite(target):

@@ -217,7 +217,7 @@ def run_one(job: _Job) -> dict:
         "overrides": spec.overrides, "measurement": measured,
     }
     if run_dir.is_dir():
-        _write_atomic(run_dir / "status.json", json.dumps(status, indent=1, default=_json_default))
+        write_text_atomic(run_dir / "status.json", json.dumps(status, indent=1, default=_json_default))
     return _row(case, spec, status)
 
 
@@ -264,8 +264,6 @@ def _valid_previous(case: Case, spec: SimSpec, out_dir: Path) -> dict | None:
     return _row(case, spec, status)
 
 
-_write_atomic = write_text_atomic
-
 
 def result_columns(case: Case) -> list[str]:
     """Column order of results.csv (docs/data-formats.md)."""
@@ -281,7 +279,7 @@ def write_results(rows: Iterable[dict], path: Path, order: list[str], columns: l
     if len(df):
         df["_o"] = df["sim_id"].map({s: i for i, s in enumerate(order)})
         df = df.sort_values("_o").drop(columns="_o").reset_index(drop=True)
-    _write_atomic(Path(path), df.to_csv(index=False))
+    write_text_atomic(Path(path), df.to_csv(index=False))
     return df
 
 
