@@ -451,10 +451,17 @@ class SimulationBudget:
                 continue
             row = {"sim_id": r["sim_id"], "stage": stage, "effect": j.get("effect", "base"),
                    "magnitude": float(j.get("magnitude", 0.0)), "condition": j.get("condition", ""),
-                   **j["factors"], **_coded(self.case, j["factors"]), **obs}
+                   **j["factors"], **_coded(self.case, j["factors"]), **obs,
+                   **_timed(r)}
             rows.append(row)
         self.rows.extend(rows)
         return pd.DataFrame(rows)
+
+
+def _timed(row) -> dict:
+    """The discharge time of a results row, when the solver log gave one."""
+    t = pd.to_numeric(pd.Series([row.get("discharge_time_s")]), errors="coerce").iloc[0]
+    return {} if pd.isna(t) else {"discharge_time_s": float(t)}
 
 
 def _plan_signatures(case, x0: np.ndarray, effects, step: float, reps_base: int, tag: str,

@@ -129,3 +129,48 @@ def parse_markers(markers: list[str]) -> dict:
         elif w[0] == "done":
             out["done"] = True
     return out
+
+
+def parse_thermo(log: Path, column: str) -> list[tuple[int, float]]:
+    """(step, value) of one thermo ``column`` over every run of a LIGGGHTS log (header ``Step ...``)."""
+    rows: list[tuple[int, float]] = []
+    idx = None
+    try:
+        text = Path(log).read_text(errors="replace")
+    except OSError:
+        return rows
+    for line in text.splitlines():
+        w = line.split()
+        if w[:1] == ["Step"]:
+            idx = w.index(column) if column in w else None
+            continue
+        if w[:2] == ["Loop", "time"]:
+            idx = None
+        if idx is None or len(w) <= idx:
+            continue
+        try:
+            rows.append((int(w[0]), float(w[idx])))
+        except ValueError:  # an INFO/WARNING line inside a run
+            continue
+    return rows
+
+
+def discharge_time(rows: list[tuple[int, float]], dt: float, start_step: int, end_after: int, total: float,
+                   fraction: float = 0.9) -> float | None:
+    """Time (s) from ``start_step`` until ``fraction`` of ``total`` spheres have passed the outlet plane.
+
+    ``rows`` are (step, spheres above the outlet) thermo rows; the crossing is looked for at steps
+    ≥ ``end_after`` (the release, or the end of a pour) and interpolated linearly between rows. ``None``
+    when it never happens (a jam) or there are no rows.
+    """
+    left = (1.0 - fraction) * total
+    prev = None
+    for step, above in rows:
+        if step >= end_after and above <= left:
+            if prev is not None and prev[0] >= end_after and prev[1] > above:
+                t = prev[0] + (prev[1] - left) / (prev[1] - above) * (step - prev[0])
+            else:
+                t = step
+            return max(0.0, (t - start_step) * dt)
+        prev = (step, above)
+    return None

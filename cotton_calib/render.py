@@ -216,8 +216,16 @@ def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str 
     travel = (app.outlet_height - LIFT_GAP) if app.release == "lift" else 0.0
     release_steps = int(math.ceil(travel / app.lift_speed / dt)) if app.release == "lift" else 0
     check_steps = max(1, int(round(sim.check_interval / dt)))
+    thermo_steps = max(1, check_steps // 5)  # thermo (and check/timestep/gran) 5× per check: discharge time
     hold_checks = max(1, int(math.ceil(sim.hold_time / sim.check_interval - 1e-9)))
     max_checks = max(hold_checks, int(math.ceil(sim.max_time / sim.check_interval)))
+    # the funnel's interior as a cone region (moving with a lifted funnel): spheres in it have not discharged
+    z_hi = z_high + b + 0.01
+    start = 1 + fill_steps
+    funnel = {"r_lo": _num(r_out), "r_hi": _num(r_out + slope * (z_hi - z0)), "z_lo": _num(z0), "z_hi": _num(z_hi),
+              "lift": None if app.release != "lift" else
+              {"start": start, "stop": start + release_steps, "per_step": _num(app.lift_speed * dt),
+               "travel": _num(release_steps * app.lift_speed * dt)}}
     half = max(app.plate_diameter / 2, r_top) * 1.25
     box = [-half, half, -half, half, -0.02, z_high + b + travel + 0.02]
     if sim.procs > 1:
@@ -238,8 +246,8 @@ def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str 
                 "tool_version": __version__, "factors": {k: _num(v) for k, v in factors.items()}},
         "setup": {"processors": procs, "soft_particles": mat.youngs_modulus < 5e6,
                   "box": [_num(x) for x in box], "neighbor_skin": _num(sim.neighbor_skin), "dt": _num(dt),
-                  "check_every": check_steps,
-                  "warn_fraction": _num(min(1.0, sim.timestep_fraction * 1.25)), "thermo_every": check_steps},
+                  "check_every": thermo_steps,
+                  "warn_fraction": _num(min(1.0, sim.timestep_fraction * 1.25)), "thermo_every": thermo_steps},
         "mat": {"E": _num(mat.youngs_modulus), "poisson": _num(mat.poisson),
                 "youngs_modulus_scale": _num(mat.youngs_modulus_scale)},
         "pairs": {"stem": {k: _num(v) for k, v in stem.items()}, "wall": {k: _num(v) for k, v in wall.items()},
@@ -256,7 +264,7 @@ def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str 
                                "fraction": _num(c.fraction)} for i, c in enumerate(classes)]},
         "insert": {"seed": seeds[-1], "radius": _num(ins_r), "z_low": _num(z_low), "z_high": _num(z_high),
                    "count": st.count, "velocity": _num(-sim.insert_velocity), "fill_steps": fill_steps,
-                   "pour": pour},
+                   "pour": pour, "funnel": funnel},
         "release": {"mode": app.release, "lift_speed": _num(app.lift_speed), "lift_steps": release_steps},
         "settle": {"ke_threshold": _num(sim.ke_threshold), "hold_checks": hold_checks, "check_steps": check_steps,
                    "max_checks": max_checks},

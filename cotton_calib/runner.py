@@ -32,14 +32,14 @@ from .case import _RANGES, Case, _Checker
 from .errors import CaseError, InputError
 from .executors import Executor, LocalExecutor
 from .files import write_text_atomic
-from .liggghts import parse_markers, run_solver
+from .liggghts import discharge_time, parse_markers, parse_thermo, run_solver
 from .progress import CampaignProgress
 from .render import next_prime, render_run
 
 STATUS_SCHEMA = 1
 MEASURE_COLUMNS = ["angle_deg", "angle_left_deg", "angle_right_deg", "angle_azimuth_sd_deg", "height_m",
                    "base_diameter_m", "fit_r2"]
-SOLVER_COLUMNS = ["solver_wall_s", "sim_time_s", "steps", "particles", "bodies"]
+SOLVER_COLUMNS = ["solver_wall_s", "sim_time_s", "steps", "particles", "bodies", "discharge_time_s"]
 #: fraction of the stems that may leave the domain before a run counts as failed
 LOST_TOLERANCE = 0.0
 
@@ -148,6 +148,16 @@ def _measure(run_dir: Path, case: Case) -> tuple[dict, str]:
         return {}, f"measurement failed: {exc}".splitlines()[0]
 
 
+def _discharge_time(run_dir: Path, case: Case, info, spheres: int) -> float | None:
+    """Seconds from the outlet opening (the first insertion for a pour) until 90 % of the spheres have
+    left the funnel (its interior cone), from the deck's ``above`` thermo column; None if it cannot be read."""
+    rows = parse_thermo(run_dir / "log.liggghts", "above")
+    released = 1 + info.fill_steps
+    start = 0 if case.apparatus.release == "pour" else released
+    t = discharge_time(rows, info.dt, start, released, float(spheres))
+    return None if t is None else round(t, 4)
+
+
 def _attempt(case: Case, spec: SimSpec, run_dir: Path, seed: int) -> dict:
     """Render and run one attempt; returns the status dict (status ok|failed with reason)."""
     if run_dir.exists():
@@ -170,7 +180,8 @@ def _attempt(case: Case, spec: SimSpec, run_dir: Path, seed: int) -> dict:
         st["reason"] = "deck did not finish (no final.dump)"
     else:
         step, spheres, bodies, stuck = _read_dump_summary(dump, above=case.apparatus.outlet_height)
-        st.update(steps=step, sim_time_s=step * info.dt, particles=spheres, bodies=bodies)
+        st.update(steps=step, sim_time_s=step * info.dt, particles=spheres, bodies=bodies,
+                  discharge_time_s=_discharge_time(run_dir, case, info, spheres))
         inserted = mk["inserted_atoms"] or 0
         if bodies < case.stems.count and inserted == spheres:
             st["reason"] = f"inserted only {bodies} of {case.stems.count} stems (insertion region too small)"
@@ -211,7 +222,7 @@ def run_one(job: _Job) -> dict:
         "schema_version": STATUS_SCHEMA, "sim_id": spec.sim_id, "run_id": spec.run_id, "replicate": spec.replicate,
         "seed": seed, "status": st["status"], "reason": "; ".join(reasons), "attempts": attempt,
         **{k: st.get(k) for k in ("solver_wall_s", "sim_time_s", "steps", "particles", "bodies", "settled",
-                                  "solver_error", "dt_s", "rayleigh_time_s")},
+                                  "solver_error", "dt_s", "rayleigh_time_s", "discharge_time_s")},
         "case_hash": case.hash, "simulation_hash": case.simulation_hash, "tool_version": __version__,
         "factors": spec.factors, "coded": spec.coded,
         "overrides": spec.overrides, "measurement": measured,

@@ -31,10 +31,14 @@ from .errors import InputError, MeasureError
 SCHEMA_VERSION = 1
 #: camera of the synthetic "physical" photos (per-photo values drawn around these)
 CAMERA = {"mm_per_px": 0.5, "noise": 0.03, "blur": 0.8, "lighting": 0.15}
+#: SD (s) of a hand-timed discharge (stopwatch from the outlet opening until the funnel has emptied)
+STOPWATCH_SD = 0.05
 #: camera for simulated heaps in the diagnosis (same scale, clean)
 CLEAN_CAMERA = {"mm_per_px": 0.5, "noise": 0.0, "blur": 0.0, "lighting": 0.0}
 PHOTO_OBSERVABLES = ("angle_deg", "angle_left_deg", "angle_right_deg", "height_m", "base_diameter_m",
                      "apex_angle_deg", "flank_angle_deg", "toe_angle_deg")
+#: what a synthetic physical test records: the photo observables and the stopwatch discharge time
+TEST_OBSERVABLES = (*PHOTO_OBSERVABLES, "discharge_time_s")
 
 
 def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths: tuple[float, ...] = (0.0,),
@@ -171,7 +175,12 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
         dest.mkdir(parents=True, exist_ok=True)
         photo = dest / f"{r['sim_id']}.png"
         (run_dir / f"photo_{int(round(az)):03d}.png").replace(photo)
-        rows.append({"condition": cond, "photo": str(photo.relative_to(out)), **cam, "azimuth_deg": az, **meas})
+        timed = {}
+        if pd.notna(pd.to_numeric(pd.Series([r.get("discharge_time_s")]), errors="coerce").iloc[0]):
+            t = float(r["discharge_time_s"]) + float(rng.normal(0.0, STOPWATCH_SD))
+            timed = {"discharge_time_s": max(t, 0.0)}
+        rows.append({"condition": cond, "photo": str(photo.relative_to(out)), **cam, "azimuth_deg": az, **meas,
+                     **timed})
     if not rows:
         raise InputError(f"synth: no simulation of {out} gave a measurable heap")
     photo_rows = pd.DataFrame(rows)
@@ -194,7 +203,7 @@ def physical_from_rows(rows: pd.DataFrame, moisture: dict | None = None) -> pd.D
     """Per-photo rows → the long physical.csv (condition, observable, mean, sd, n[, moisture])."""
     from .diagnose import summarize_replicates
 
-    phys = summarize_replicates(rows, ("condition",), PHOTO_OBSERVABLES)
+    phys = summarize_replicates(rows, ("condition",), [o for o in TEST_OBSERVABLES if o in rows.columns])
     if moisture:
         phys["moisture"] = phys["condition"].map(moisture)
     return phys

@@ -6,7 +6,7 @@ import time
 import pytest
 
 from cotton_calib.errors import SolverError
-from cotton_calib.liggghts import command, parse_markers, run_solver
+from cotton_calib.liggghts import command, discharge_time, parse_markers, parse_thermo, run_solver
 
 needs_liggghts = pytest.mark.skipif(shutil.which("liggghts") is None, reason="liggghts not installed")
 
@@ -44,3 +44,30 @@ def test_timeout_kills_the_solver(tmp_path):
     assert res.timed_out and res.returncode is None and not res.ok
     assert time.perf_counter() - t0 < 10
     assert parse_markers(res.markers)["last_energy"] == 1.0
+
+
+LOG = """\
+    Step    Atoms             ke          above
+       0        0              0              0
+       1     1000          1e-11           1000
+Loop time of 0.1 on 1 procs for 1 steps with 1000 atoms
+WARNING: something (./src/x.cpp:1)
+    Step    Atoms             ke          above
+     100     1000          1e-05           1000
+     200     1000          1e-05            500
+     300     1000          1e-05             50
+     400     1000          1e-07              0
+Loop time of 0.1 on 1 procs for 300 steps with 1000 atoms
+"""
+
+
+def test_discharge_time_is_interpolated_from_the_thermo_rows(tmp_path):
+    (tmp_path / "log.liggghts").write_text(LOG)
+    rows = parse_thermo(tmp_path / "log.liggghts", "above")
+    assert rows[0] == (0, 0.0) and rows[-1] == (400, 0.0) and len(rows) == 6
+    # 90 % of 1000 out = 100 left: between step 200 (500) and 300 (50) at 200 + 400/450 * 100
+    t = discharge_time(rows, dt=1e-3, start_step=100, end_after=100, total=1000)
+    assert t == pytest.approx((200 + 400 / 450 * 100 - 100) * 1e-3)
+    # the empty box before the insertion (step 0) does not count; a jam never crosses
+    assert discharge_time([(0, 0.0), (1, 1000.0), (100, 800.0)], 1e-3, 1, 1, 1000) is None
+    assert parse_thermo(tmp_path / "missing.log", "above") == []

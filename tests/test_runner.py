@@ -68,6 +68,11 @@ def test_tiny_case_runs_end_to_end_and_the_heap_settles(twin_runs, tiny):
     assert st["status"] == "ok", st["reason"]
     assert st["settled"] is True and st["bodies"] == tiny.stems.count
     assert 0 < st["sim_time_s"] < tiny.simulation.fill_time + 1.0 + tiny.simulation.max_time
+    # the funnel empties during the lift: 90 % out after the release, well before the run ends
+    lift_s = (tiny.apparatus.outlet_height - 0.002) / tiny.apparatus.lift_speed
+    assert 0 < st["discharge_time_s"] <= lift_s + tiny.simulation.max_time
+    assert st["discharge_time_s"] < st["sim_time_s"] - tiny.simulation.fill_time
+    assert rows[str(a)]["discharge_time_s"] == st["discharge_time_s"]
     for f in ("in.deck", "funnel.stl", "plate.stl", "log.liggghts", "final.dump", "final_particles.vtk"):
         assert (run / f).is_file(), f
     d = _dump(run / "final.dump")  # id mol type x y z radius
