@@ -39,6 +39,7 @@ class LocalSurrogate:
     S_se: pd.DataFrame
     noise: pd.Series
     base: pd.Series  # intercept: observables at the base point
+    noise_df: pd.Series | None = None  # residual degrees of freedom behind ``noise``
 
     def recalibrated(self, target: str = TARGET_OBSERVABLE) -> tuple[pd.DataFrame, pd.Series]:
         """Signatures at constant target: ``R[o, e] = S[o, e] − P[o]·S[target, e]`` and the projection
@@ -71,7 +72,7 @@ def local_linear_surrogate(runs: pd.DataFrame, factor_cols: Sequence[str], obser
     for e in effects:
         X[e] = np.where(runs["effect"].astype(str) == e, runs["magnitude"].astype(float), 0.0)
     X = sm.add_constant(X, has_constant="add")
-    J, S, S_se, noise, base = {}, {}, {}, {}, {}
+    J, S, S_se, noise, base, dfs = {}, {}, {}, {}, {}, {}
     for o in observables:
         if o not in runs.columns:
             continue
@@ -86,12 +87,13 @@ def local_linear_surrogate(runs: pd.DataFrame, factor_cols: Sequence[str], obser
         S[o] = params[effects]
         S_se[o] = bse[effects]
         noise[o] = math.sqrt(fit.scale)
+        dfs[o] = float(fit.df_resid)
         base[o] = params["const"]
     if not J:
         raise InputError(f"signatures: runs = {len(runs)}; allowed: more runs than "
                          f"{X.shape[1]} terms for at least one observable")
     return LocalSurrogate(pd.DataFrame(J).T, pd.DataFrame(S).T, pd.DataFrame(S_se).T, pd.Series(noise),
-                          pd.Series(base))
+                          pd.Series(base), pd.Series(dfs))
 
 
 def _fit_k(z, a, w, bounds):
@@ -377,12 +379,35 @@ def verdict(result: dict, boot: pd.DataFrame | None, surrogate: LocalSurrogate, 
 
 
 # ============================================================ step 2-3: simulations (signatures, shrinkage)
-def gaps_table(physical: pd.DataFrame, sims: pd.DataFrame) -> pd.DataFrame:
+def _pooled_sd(table: pd.DataFrame, extra: pd.Series | None = None, extra_df: float = 0.0) -> pd.Series:
+    """Per observable: the SD pooled over conditions, ``sqrt(Σ (n−1) sd² / Σ (n−1))`` (plus an ``extra``
+    per-observable SD with ``extra_df`` degrees of freedom, e.g. the signature runs' residual SD)."""
+    t = table.assign(w=(table["n"] - 1).clip(lower=0))
+    t = t[np.isfinite(t["sd"])]
+    num = (t["w"] * t["sd"] ** 2).groupby(t["observable"]).sum()
+    den = t.groupby("observable")["w"].sum()
+    if extra is not None and extra_df > 0:
+        ex = extra.reindex(num.index.union(extra.index))
+        num = num.reindex(ex.index, fill_value=0.0) + extra_df * ex.fillna(0.0) ** 2
+        den = den.reindex(ex.index, fill_value=0.0) + extra_df * ex.notna()
+    return np.sqrt(num / den.where(den > 0))
+
+
+def gaps_table(physical: pd.DataFrame, sims: pd.DataFrame, pool: bool = True,
+               sim_noise: pd.Series | None = None, sim_noise_df: float = 0.0) -> pd.DataFrame:
     """``condition, observable, gap, se``: physical − simulation means, SE of the difference.
 
-    Cells whose SE is unknown (a side with a single value and sd 0) are left out: they would carry an
-    infinite weight."""
+    With ``pool`` the SD of each side is pooled per observable over the conditions (the replicate scatter
+    of a heap does not depend much on the condition, and an SD from 2–3 replicates is too rough to weight
+    by), the simulation side also with ``sim_noise`` (residual SD of the signature runs, ``sim_noise_df``
+    degrees of freedom). Cells whose SE is unknown (a side with a single value and sd 0) are left out:
+    they would carry an infinite weight."""
     m = physical.merge(sims, on=["condition", "observable"], suffixes=("_p", "_s"))
+    if pool and not m.empty:
+        sd_p = _pooled_sd(physical)
+        sd_s = _pooled_sd(sims, sim_noise, sim_noise_df)
+        m["sd_p"] = m["observable"].map(sd_p).fillna(m["sd_p"])
+        m["sd_s"] = m["observable"].map(sd_s).fillna(m["sd_s"])
     known = ((m["n_p"] >= 2) | (m["sd_p"] > 0)) & ((m["n_s"] >= 2) | (m["sd_s"] > 0))
     m = m[known & np.isfinite(m["mean_p"]) & np.isfinite(m["mean_s"])].reset_index(drop=True)
     se = np.sqrt(m["sd_p"] ** 2 / m["n_p"] + m["sd_s"] ** 2 / m["n_s"])
@@ -567,7 +592,9 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
         vpoints = pd.DataFrame([{"condition": c, **_actual(case, x)} for c, x in points.items()])
         verification = Verification(vpoints, vsims)
         vrows.to_csv(out_dir / "verify.csv", index=False)
-    gaps = gaps_table(physical, verification.sims)
+    sur_n = local_linear_surrogate(runs, factor_cols, observables)
+    pool = {"sim_noise": sur_n.noise, "sim_noise_df": float(sur_n.noise_df.min())}
+    gaps = gaps_table(physical, verification.sims, **pool)
     measured = sorted(set(gaps["observable"]))
     vref = verification
     scales = scales_for(effects, conds, moist)
@@ -667,8 +694,9 @@ def _shrink_runs(case, sim, sur, res, v, verification, physical, conds, scales, 
     rows = sim.run(jobs, "shrinkage")
     if rows.empty:
         return {"effect": top, "status": "no shrinkage simulation succeeded"}
-    after = gaps_table(physical, summarize_replicates(rows, ("condition",)))
-    before = gaps_table(physical, verification.sims)
+    pool = {"sim_noise": sur.noise, "sim_noise_df": float(sur.noise_df.min()) if sur.noise_df is not None else 0.0}
+    after = gaps_table(physical, summarize_replicates(rows, ("condition",)), **pool)
+    before = gaps_table(physical, verification.sims, **pool)
     m = before.merge(after, on=["condition", "observable"], suffixes=("_before", "_after"))
     m = m[m["observable"] != TARGET_OBSERVABLE]
     w = 1 / np.maximum(m["se_before"], 1e-12) ** 2

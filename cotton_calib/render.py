@@ -65,12 +65,19 @@ def next_prime(n: int) -> int:
 
 
 def deck_seeds(seed: int, n: int) -> list[int]:
-    """``n`` distinct primes > 10000 derived from ``seed`` (LIGGGHTS needs every seed in a deck different)."""
-    out, p = [], max(int(seed), 10007)
-    for _ in range(n):
-        p = next_prime(p)
-        out.append(p)
-        p += 1
+    """``n`` distinct primes > 10000 derived from ``seed`` (LIGGGHTS needs every seed in a deck different).
+
+    Each is hashed from (seed, k), so that runs whose seeds are close (e.g. 20035 and 20041) share none
+    of them (consecutive primes from the seed did: their insertions, hence heaps, were identical).
+    """
+    out: list[int] = []
+    k = 0
+    while len(out) < n:
+        k += 1
+        h = int.from_bytes(hashlib.sha256(f"{int(seed)}:{k}".encode()).digest()[:8], "big")
+        p = next_prime(10007 + h % 2_000_000_000)
+        if p not in out:
+            out.append(p)
     return out
 
 

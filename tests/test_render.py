@@ -69,7 +69,10 @@ def test_seeds_are_distinct_primes_above_10000(deck):
     seeds = [int(s) for s in re.findall(r"(?:multisphere|numberbased|seed) (\d{5,})", body)]
     assert len(seeds) == 4 and len(set(seeds)) == 4  # 2 templates, distribution, insertion
     assert all(is_prime(s) and s > 10000 for s in seeds)
-    assert deck_seeds(10, 3) == [10007, 10009, 10037]
+    assert deck_seeds(10, 3) == deck_seeds(10, 3) and len(set(deck_seeds(10, 3))) == 3
+    # close run seeds share no deck seed (consecutive primes did, giving identical heaps)
+    near = [set(deck_seeds(s, 4)) for s in (20035, 20041, 20047)]
+    assert not (near[0] & near[1]) and not (near[1] & near[2]) and not (near[0] & near[2])
 
 
 def test_effect_switches_change_the_deck(tiny):
