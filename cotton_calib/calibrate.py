@@ -79,6 +79,28 @@ def with_paper_errors(verify: pd.DataFrame) -> pd.DataFrame:
                         on="moisture", how="left")
 
 
+#: verification rounds, targets and replicates the seed windows keep distinct
+MAX_VERIFY = {"rounds": 20, "targets": 50, "replicates": 49}
+
+
+def verification_seed_index(iteration: int, target_index: int, replicate: int) -> int:
+    """Seed index (``runner.campaign_seed``) of one verification run, distinct from the design's (< 10 000).
+
+    Where the first scheme (10 000 + 100·round + 10·target + replicate) is unique — ≤ 10 replicates, within
+    the round's 100 — it is kept, so earlier campaigns resume; beyond it (it would give target 1's
+    replicate 11 the seed of target 2's replicate 1) a second window (40 000 + 2 500·round + 50·target +
+    replicate) is used. Both stay below the 2³¹ seed limit of LIGGGHTS.
+    """
+    if not (1 <= iteration <= MAX_VERIFY["rounds"] and 0 <= target_index < MAX_VERIFY["targets"]
+            and 1 <= replicate <= MAX_VERIFY["replicates"]):
+        raise InputError(f"verification: round {iteration}, target {target_index + 1}, replicate {replicate}; "
+                         f"allowed: ≤ {MAX_VERIFY['rounds']} rounds, ≤ {MAX_VERIFY['targets']} targets, "
+                         f"≤ {MAX_VERIFY['replicates']} replicates")
+    if replicate <= 10 and 10 * target_index + replicate <= 99:
+        return 10_000 + 100 * iteration + 10 * target_index + replicate
+    return 40_000 + 2_500 * iteration + 50 * target_index + replicate
+
+
 def _verification_specs(case: Case, solution: Solution, target_index: int, iteration: int, replicates: int,
                         ) -> list[SimSpec]:
     factors = {n: float(v) for n, v in zip(solution.factor_names, solution.actual)}
@@ -86,8 +108,7 @@ def _verification_specs(case: Case, solution: Solution, target_index: int, itera
     run_id = f"V{iteration}T{target_index + 1}"
     specs = []
     for r in range(1, replicates + 1):
-        # verification seeds live in their own window (index offset 10 000 + …), distinct from the design's
-        idx = 10_000 + 100 * iteration + 10 * target_index + r
+        idx = verification_seed_index(iteration, target_index, r)
         specs.append(SimSpec(sim_id=f"{run_id}-{r}", run_id=run_id, replicate=r, factors=factors, coded=coded,
                              seed=campaign_seed(case.design.seed, idx)))
     return specs

@@ -11,6 +11,7 @@ from rich.console import Console
 
 from cotton_calib.calibrate import calibrate
 from cotton_calib.case import load_case
+from cotton_calib.errors import InputError
 from cotton_calib.progress import CampaignProgress
 
 pytestmark = pytest.mark.liggghts
@@ -159,3 +160,19 @@ def test_goal_percent_is_a_stop_rule_on_top_of_the_noise(tiny_chain, tmp_path):
     assert (it.meets_goal == expect).all()
     meta = json.loads((copy / "calibration.json").read_text())
     assert meta["goal_percent"] == 0.5 and all("0.5 % goal" in line for line in meta["summary"])
+
+
+def test_verification_seeds_stay_distinct_for_many_targets_and_replicates():
+    from cotton_calib.calibrate import verification_seed_index
+    from cotton_calib.runner import campaign_seed
+
+    # the first scheme is kept where it was unique (resume of earlier campaigns)
+    assert verification_seed_index(1, 0, 1) == 10_101 and verification_seed_index(2, 3, 10) == 10_240
+    idx = {(it, t, r): verification_seed_index(it, t, r)
+           for it in (1, 2, 3, 20) for t in range(12) for r in range(1, 13)}
+    assert len(set(idx.values())) == len(idx)
+    assert min(idx.values()) >= 10_000  # design runs use indices below
+    seeds = [campaign_seed(s, i) for s in (1, 39) for i in (max(idx.values()), 9_999)]
+    assert max(seeds) < 2**31 - 1
+    with pytest.raises(InputError, match="allowed"):
+        verification_seed_index(1, 0, 50)

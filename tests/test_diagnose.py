@@ -363,3 +363,22 @@ def test_per_photo_rows_are_summarised(tmp_path):
     df = d.read_physical(p).set_index("observable")
     assert df.loc["angle_deg", "mean"] == pytest.approx(31.0) and df.loc["angle_deg", "n"] == 2
     assert df.loc["height_m", "sd"] == pytest.approx(np.std([0.05, 0.06], ddof=1))
+
+
+def test_gap_ses_pool_the_replicate_sd_over_conditions():
+    phys = pd.DataFrame({"condition": ["a", "b"], "observable": ["angle_deg"] * 2, "mean": [30.0, 32.0],
+                         "sd": [0.1, 2.0], "n": [3, 3]})
+    sims = pd.DataFrame({"condition": ["a", "b"], "observable": ["angle_deg"] * 2, "mean": [29.0, 29.0],
+                         "sd": [1.0, 1.0], "n": [2, 2]})
+    raw = att.gaps_table(phys, sims, pool=False).set_index("condition")
+    pooled = att.gaps_table(phys, sims).set_index("condition")
+    assert list(pooled["gap"]) == [1.0, 3.0]
+    # a lucky sd 0.1 from 3 heaps no longer gives condition a a 20× weight: both share sqrt((0.01 + 4) / 2)
+    sd_p = np.sqrt((2 * 0.01 + 2 * 4.0) / 4)
+    assert pooled.loc["a", "se"] == pytest.approx(np.sqrt(sd_p**2 / 3 + 1.0 / 2))
+    assert pooled.loc["a", "se"] == pytest.approx(pooled.loc["b", "se"])
+    assert raw.loc["a", "se"] < pooled.loc["a", "se"]
+    # the simulation side also pools the signature runs' residual SD (here 3.0 with 10 df)
+    wide = att.gaps_table(phys, sims, sim_noise=pd.Series({"angle_deg": 3.0}), sim_noise_df=10)
+    sd_s = np.sqrt((1 + 1 + 10 * 9.0) / 12)
+    assert wide.set_index("condition").loc["a", "se"] == pytest.approx(np.sqrt(sd_p**2 / 3 + sd_s**2 / 2))
