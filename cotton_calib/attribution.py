@@ -393,6 +393,27 @@ def _pooled_sd(table: pd.DataFrame, extra: pd.Series | None = None, extra_df: fl
     return np.sqrt(num / den.where(den > 0))
 
 
+def replicate_noise(runs: pd.DataFrame, observables: Iterable[str]) -> dict:
+    """Pure replicate scatter of the simulations: the SD of the base replicates (same point, other seeds)
+    per observable, as ``gaps_table`` keywords. Not the signature fit's residual SD, which also holds the
+    effects' non-linearity (a 2× slower lift is not 2× the discharge time)."""
+    if runs is None or runs.empty or "effect" not in runs.columns:
+        return {}
+    base = runs[runs["effect"].astype(str) == "base"]
+    cols = [o for o in observables if o in base.columns]
+    fcols = [c for c in base.columns if c.endswith("_coded")]
+    if len(base) < 2 or not cols:
+        return {}
+    # pooled within groups of runs at the same factor point (the base replicates; single steps add nothing)
+    key = base[fcols].round(9).astype(str).agg("|".join, axis=1) if fcols else pd.Series(0, index=base.index)
+    vals = base[cols].apply(pd.to_numeric, errors="coerce")
+    ss = ((vals - vals.groupby(key).transform("mean")) ** 2).sum()
+    df = (vals.notna().groupby(key).sum() - 1).clip(lower=0).sum()  # Σ (n_group − 1) per observable
+    if float(df.max()) <= 0:
+        return {}
+    return {"sim_noise": np.sqrt(ss / df.where(df > 0)), "sim_noise_df": float(df[df > 0].min())}
+
+
 def gaps_table(physical: pd.DataFrame, sims: pd.DataFrame, pool: bool = True,
                sim_noise: pd.Series | None = None, sim_noise_df: float = 0.0) -> pd.DataFrame:
     """``condition, observable, gap, se``: physical − simulation means, SE of the difference.
@@ -592,8 +613,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
         vpoints = pd.DataFrame([{"condition": c, **_actual(case, x)} for c, x in points.items()])
         verification = Verification(vpoints, vsims)
         vrows.to_csv(out_dir / "verify.csv", index=False)
-    sur_n = local_linear_surrogate(runs, factor_cols, observables)
-    pool = {"sim_noise": sur_n.noise, "sim_noise_df": float(sur_n.noise_df.min())}
+    pool = replicate_noise(runs, observables)
     gaps = gaps_table(physical, verification.sims, **pool)
     measured = sorted(set(gaps["observable"]))
     vref = verification
@@ -643,7 +663,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     # step 3: re-calibrate with the top effect and re-run the verification (if the budget allows)
     if v.get("kind") in ("identified", "not_identifiable") and sim.left >= len(conds):
         out["shrinkage"] = _shrink_runs(case, sim, sur, res, v, verification, physical, conds, scales,
-                                        factor_cols, effects, reps_verify)
+                                        factor_cols, effects, reps_verify, pool)
     out["simulations"] = sim.used
     return out
 
@@ -664,7 +684,7 @@ def _shrinkage_table(res: dict, v: dict) -> list[dict]:
 
 
 def _shrink_runs(case, sim, sur, res, v, verification, physical, conds, scales, factor_cols, effects,
-                 reps) -> dict:
+                 reps, pool: dict | None = None) -> dict:
     """Re-calibrate with the top effect at its magnitude fitted without the condition (LOCO), run the
     verification again, compare the gap before → after per condition and observable (held-out data)."""
     from .effects import section_overrides
@@ -694,9 +714,8 @@ def _shrink_runs(case, sim, sur, res, v, verification, physical, conds, scales, 
     rows = sim.run(jobs, "shrinkage")
     if rows.empty:
         return {"effect": top, "status": "no shrinkage simulation succeeded"}
-    pool = {"sim_noise": sur.noise, "sim_noise_df": float(sur.noise_df.min()) if sur.noise_df is not None else 0.0}
-    after = gaps_table(physical, summarize_replicates(rows, ("condition",)), **pool)
-    before = gaps_table(physical, verification.sims, **pool)
+    after = gaps_table(physical, summarize_replicates(rows, ("condition",)), **(pool or {}))
+    before = gaps_table(physical, verification.sims, **(pool or {}))
     m = before.merge(after, on=["condition", "observable"], suffixes=("_before", "_after"))
     m = m[m["observable"] != TARGET_OBSERVABLE]
     w = 1 / np.maximum(m["se_before"], 1e-12) ** 2

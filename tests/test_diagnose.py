@@ -382,3 +382,13 @@ def test_gap_ses_pool_the_replicate_sd_over_conditions():
     wide = att.gaps_table(phys, sims, sim_noise=pd.Series({"angle_deg": 3.0}), sim_noise_df=10)
     sd_s = np.sqrt((1 + 1 + 10 * 9.0) / 12)
     assert wide.set_index("condition").loc["a", "se"] == pytest.approx(np.sqrt(sd_p**2 / 3 + sd_s**2 / 2))
+
+
+def test_replicate_noise_is_the_pure_error_of_the_base_replicates():
+    runs = pd.DataFrame({"effect": ["base"] * 5 + ["cohesion"],
+                         "a_coded": [0, 0, 0, 0.8, 0, 0], "b_coded": [0, 0, 0, 0, 0.8, 0],
+                         "angle_deg": [20.0, 22.0, 24.0, 40.0, 10.0, 35.0]})
+    pool = att.replicate_noise(runs, ["angle_deg", "height_m"])
+    # the factor steps and the effect run are not replicates: only 20, 22, 24 count (sd 2, 2 df)
+    assert pool["sim_noise"]["angle_deg"] == pytest.approx(2.0) and pool["sim_noise_df"] == 2.0
+    assert att.replicate_noise(runs.iloc[3:], ["angle_deg"]) == {}
