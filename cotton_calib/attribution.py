@@ -23,6 +23,7 @@ from scipy import stats
 
 from .diagnose import (ALPHA, OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_csv, conditions_moisture,
                        summarize_replicates)
+from .design import resolve_alpha
 from .errors import InputError
 
 # =================================================================== step 2: attribution (pure functions)
@@ -96,6 +97,19 @@ def local_linear_surrogate(runs: pd.DataFrame, factor_cols: Sequence[str], obser
                           pd.Series(base), pd.Series(dfs))
 
 
+def recalibration_prior(point: Sequence[float] | None, box: float | None, tau: float, n: int
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and variance per factor of the re-calibration offset δ (truth − calibrated point, coded):
+    N(0, τ²), truncated to the searched region ``[−box, box]`` around ``point`` when both are given."""
+    if point is None or box is None or tau <= 0:
+        return np.zeros(n), np.full(n, tau * tau)
+    x = np.asarray(point, float)
+    lo, hi = (-box - x) / tau, (box - x) / tau
+    lo, hi = np.minimum(lo, -1e-6), np.maximum(hi, 1e-6)  # a point on the bound keeps a sliver of freedom
+    t = stats.truncnorm(lo, hi)
+    return tau * np.asarray(t.mean(), float), tau * tau * np.asarray(t.var(), float)
+
+
 def _fit_k(z, a, w, bounds):
     """Weighted least squares of z ≈ k·a with k clipped into bounds (exact for one parameter)."""
     den = float(np.sum(w * a * a))
@@ -108,7 +122,8 @@ def _fit_k(z, a, w, bounds):
 def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, dict[str, float]] | None = None,
               bounds: dict[str, tuple[float, float]] | None = None, target: str = TARGET_OBSERVABLE,
               fit_observables: Sequence[str] | None = None, heldout_observables: Sequence[str] | None = None,
-              recal_scale: float = 1.0) -> dict:
+              recal_scale: float = 1.0, points: dict[str, Sequence[float]] | None = None,
+              box: float | None = None) -> dict:
     """Fit every effect to the observed gaps with a re-calibrated base; score it on held-out data.
 
     Parameters
@@ -128,6 +143,12 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
     recal_scale
         SD (coded units) of the re-calibration freedom: how far the calibrated base point may sit from the
         truth in each factor.
+    points, box
+        Each condition's calibrated point (coded, factor order of ``surrogate.J``) and the half-width of the
+        coded region the calibration searched (e.g. the design's α). The truth lies inside it too, so the
+        offset δ_c is the N(0, recal_scale²) prior truncated to ``[−box − x_c, box − x_c]`` per factor: a
+        point calibrated against a bound (a target the base model cannot reach) keeps no freedom beyond it,
+        and the gap is modelled with the truncated mean ``J·m_c`` and covariance ``J·diag(v_c)·Jᵀ``.
 
     Model, per condition c: ``gap[c] = k·scale[c]·S[:, e] + J·δ_c + ε`` with ε ~ N(0, diag(se²)) and the
     re-calibration offset δ_c ~ N(0, recal_scale² I) integrated out, so
@@ -157,17 +178,20 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
     fit_obs = set(fit_observables or g["observable"])
     held_obs = set(heldout_observables or g["observable"])
     conds = list(dict.fromkeys(g["condition"]))
-    tau2 = float(recal_scale) ** 2
+    tau = float(recal_scale)
+    nf = J.shape[1]
+    prior = {c: recalibration_prior(None if points is None else points.get(c), box, tau, nf) for c in conds}
 
     def block(c, obs_set):
-        """Whitening of the cells of condition c restricted to obs_set: (cells, L⁻¹, g)."""
+        """Whitening of the cells of condition c restricted to obs_set: (cells, L⁻¹, g − J·m_c)."""
         cell = g[(g["condition"] == c) & g["observable"].isin(obs_set)]
         if cell.empty:
             return cell, None, None
         Jc = J.loc[cell["observable"]].to_numpy(float)
-        cov = np.diag(cell["se"].to_numpy(float) ** 2) + tau2 * Jc @ Jc.T
+        mean, var = prior[c]
+        cov = np.diag(cell["se"].to_numpy(float) ** 2) + Jc @ np.diag(var) @ Jc.T
         Linv = np.linalg.inv(np.linalg.cholesky(cov + 1e-18 * np.eye(len(cell))))
-        return cell, Linv, cell["gap"].to_numpy(float)
+        return cell, Linv, cell["gap"].to_numpy(float) - Jc @ mean
 
     all_obs = sorted(set(g["observable"]))
     if len(conds) >= 3 or (len(conds) == 2 and len(all_obs) < 3):
@@ -594,6 +618,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     observables = [o for o in OBSERVABLES if o in runs.columns and runs[o].notna().sum() > len(factor_cols) + 1]
 
     # the base model's simulations at each condition's calibrated point
+    box0 = resolve_alpha(case.design.alpha, len(case.factors), case.design.center_points)
     if verification is None or verification.sims.empty:
         sur0 = local_linear_surrogate(runs, factor_cols, observables)
         ang = physical[physical["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
@@ -601,7 +626,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
         for ci, c in enumerate(conds):
             x = recalibrated_point(sur0, x0, float(ang.get(c, sur0.base[TARGET_OBSERVABLE]) -
                                                    sur0.base[TARGET_OBSERVABLE]), factor_cols)
-            x = np.clip(x, -1.682, 1.682)
+            x = np.clip(x, -box0, box0)
             points[c] = x
             jobs += [{"name": f"V{ci + 1:02d}-{r + 1}", "factors": _actual(case, x), "condition": c}
                      for r in range(reps_verify)]
@@ -623,9 +648,17 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     out: dict[str, Any] = {"observables": observables, "measured": measured, "gaps": gaps,
                            "signature_centre_coded": x0.tolist(), "verification": vref}
 
+    # each condition's calibrated point (coded) and the region the calibration searched: the truth lies
+    # inside it, so a point calibrated against a bound has no re-calibration freedom beyond it
+    vp = verification.points.set_index(verification.points["condition"].astype(str))
+    points = {c: np.array([(float(vp.loc[c, f.name]) - f.center) / f.half_range for f in case.factors])
+              for c in conds if c in vp.index and all(f.name in vp.columns for f in case.factors)}
+    box = resolve_alpha(case.design.alpha, len(case.factors), case.design.center_points)
+    prior_kw = {"points": points, "box": box}
+
     def analyse(runs_now):
         sur = local_linear_surrogate(runs_now, factor_cols, observables)
-        res = attribute(gaps, sur, scales, bounds)
+        res = attribute(gaps, sur, scales, bounds, **prior_kw)
         return sur, res
 
     if not [o for o in measured if o != TARGET_OBSERVABLE]:
@@ -654,7 +687,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
             sur, res = analyse(runs)
     runs.to_csv(out_dir / "signature_runs.csv", index=False)
     boot = bootstrap_attribution(gaps, runs, factor_cols, observables, n_boot=n_boot, seed=seed, scales=scales,
-                                 bounds=bounds)
+                                 bounds=bounds, **prior_kw)
     v = verdict(res, boot, sur, measured, significant_gap=significant_gap)
     out.update(v)
     out["cells"] = res["cells"]
@@ -704,8 +737,9 @@ def _shrink_runs(case, sim, sur, res, v, verification, physical, conds, scales, 
         # held out: the magnitude fitted without this condition (leave-one-condition-out)
         val = kf.get(c, k) * scales[top].get(c, 1.0)
         # the effect moves the angle by S[angle]·val: step the base back so the target is still met
+        box = resolve_alpha(case.design.alpha, len(case.factors), case.design.center_points)
         x = np.clip(recalibrated_point(sur, x, -float(sur.S.loc[TARGET_OBSERVABLE, top]) * val, factor_cols),
-                    -1.682, 1.682)
+                    -box, box)
         mag = val / e.value(1.0, moist.get(c)) if e.value(1.0, moist.get(c)) else 0.0
         mag = float(np.clip(mag, *e.bounds))
         ov = section_overrides(case, e.apply(case, mag, moisture=moist.get(c)))

@@ -392,3 +392,12 @@ def test_replicate_noise_is_the_pure_error_of_the_base_replicates():
     # the factor steps and the effect run are not replicates: only 20, 22, 24 count (sd 2, 2 df)
     assert pool["sim_noise"]["angle_deg"] == pytest.approx(2.0) and pool["sim_noise_df"] == 2.0
     assert att.replicate_noise(runs.iloc[3:], ["angle_deg"]) == {}
+
+
+def test_recalibration_prior_keeps_no_freedom_beyond_the_searched_region():
+    m, v = att.recalibration_prior(None, None, 1.0, 3)
+    assert list(m) == [0, 0, 0] and list(v) == [1, 1, 1]
+    m, v = att.recalibration_prior([0.0, 1.682, -1.682], 1.682, 1.0, 3)
+    assert abs(m[0]) < 1e-9 and 0.6 < v[0] < 1.0  # the centre: nearly the untruncated prior
+    assert m[1] < -0.6 and m[2] > 0.6  # on a bound the truth can only lie inside
+    assert v[1] < 0.5 and v[2] == pytest.approx(v[1])
