@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 from scipy import stats
 
 from cotton_calib import CASES
@@ -34,15 +35,16 @@ def main() -> None:
     case = load_case(a.case)
     soft = case.material.youngs_modulus_scale
     fac = {f.name: f.center for f in case.factors}
-    specs = []
+    soft_specs, stiff_specs = [], []
     for i in range(a.runs):
         seed = campaign_seed(a.seed, i)
-        specs.append(SimSpec(f"soft{i + 1:02d}", fac, seed=seed, run_id="soft", replicate=i + 1))
-        specs.append(SimSpec(f"stiff{i + 1:02d}", fac, seed=seed, run_id="stiff", replicate=i + 1,
-                             overrides={"material": {"youngs_modulus_scale": a.stiff_scale}}))
+        soft_specs.append(SimSpec(f"soft{i + 1:02d}", fac, seed=seed, run_id="soft", replicate=i + 1))
+        stiff_specs.append(SimSpec(f"stiff{i + 1:02d}", fac, seed=seed, run_id="stiff", replicate=i + 1,
+                                   overrides={"material": {"youngs_modulus_scale": a.stiff_scale}}))
     t0 = time.perf_counter()
-    with LocalExecutor(a.workers) as ex:
-        df = run_specs(case, specs, Path(a.out), executor=ex, progress=True).set_index("sim_id")
+    with LocalExecutor(a.workers) as ex:  # two campaigns: a campaign refuses a seed twice
+        df = pd.concat([run_specs(case, sp, Path(a.out) / name, executor=ex, progress=True)
+                        for name, sp in (("soft", soft_specs), ("stiff", stiff_specs))]).set_index("sim_id")
     e_soft = case.material.youngs_modulus
     e_stiff = dataclasses.replace(case.material, youngs_modulus_scale=a.stiff_scale).youngs_modulus
     print(f"case {case.name}: E {e_soft / 1e6:.2f} MPa (scale {soft:g}) vs {e_stiff / 1e6:.2f} MPa "
