@@ -91,7 +91,8 @@ def main() -> None:
             syn, res = _one_case(case, effect, float(mag), cdir, args, k, ex, out, log)
         except CottonCalibError as exc:
             log(f"{name}: failed: {exc}")
-            results.append({"case": name, "truth": effect, "verdict_kind": "error", "named": None, "hit": False,
+            results.append({"case": name, "truth": effect, "true_mag": float(mag), "verdict_kind": "error",
+                            "named": None, "hit": False,
                             "predicted_shrinkage": None, "measured_shrinkage": None, "verdict": str(exc)})
             continue
         att = res["report"].get("attribution", {})
@@ -106,7 +107,12 @@ def main() -> None:
             hit = kind in ("identified", "not_identifiable") and named == truth["effect"]
         shr = att.get("shrinkage", {}) if isinstance(att.get("shrinkage"), dict) else {}
         pred = att.get("effects", {}).get(named, {}) if named else {}
-        results.append({"case": name, "truth": truth["effect"], "verdict_kind": kind, "named": named, "hit": hit,
+        top = (att.get("ranking") or [None])[0]
+        tops = att.get("effects", {}).get(top, {}) if top else {}
+        results.append({"case": name, "truth": truth["effect"], "true_mag": truth["magnitude"],
+                        "verdict_kind": kind, "named": named, "hit": hit,
+                        "ranked_first": top, "first_explained": tops.get("explained"), "first_k": tops.get("k"),
+                        "chi2_p": (att.get("structural_test") or {}).get("p"),
                         "predicted_shrinkage": pred.get("shrinkage"), "measured_shrinkage": shr.get("shrinkage"),
                         "verdict": att.get("verdict")})
         log(f"{name}: {att.get('verdict')} → hit = {hit}")
@@ -114,7 +120,7 @@ def main() -> None:
     table.to_csv(out / "bench_results.csv", index=False)
     pd.set_option("display.width", 200)
     pd.set_option("display.max_colwidth", 80)
-    print(table.drop(columns="verdict").to_string(index=False))
+    print(table.drop(columns="verdict").to_string(index=False, float_format=lambda v: f"{v:.3g}"))
     print(f"hit rate: {table['hit'].mean():.2f} ({int(table['hit'].sum())}/{len(table)})")
     for r in results:
         print(f"  {r['case']}: {r['verdict']}")
