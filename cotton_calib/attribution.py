@@ -694,9 +694,12 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     out["signatures"] = _signature_summary(sur, list(res["effects"]))
     out["predicted_shrinkage"] = _shrinkage_table(res, v)
     # step 3: re-calibrate with the top effect and re-run the verification (if the budget allows)
-    if v.get("kind") in ("identified", "not_identifiable") and sim.left >= len(conds):
+    # (also for the best candidate of an "unexplained" verdict: how far it would shrink the gap, marked as
+    # not confirmed)
+    if v.get("kind") in ("identified", "not_identifiable", "unexplained") and sim.left >= len(conds):
         out["shrinkage"] = _shrink_runs(case, sim, sur, res, v, verification, physical, conds, scales,
                                         factor_cols, effects, reps_verify, pool)
+        out["shrinkage"]["confirmed"] = v.get("kind") != "unexplained"
     out["simulations"] = sim.used
     return out
 
@@ -722,7 +725,7 @@ def _shrink_runs(case, sim, sur, res, v, verification, physical, conds, scales, 
     verification again, compare the gap before → after per condition and observable (held-out data)."""
     from .effects import section_overrides
 
-    top = v.get("effect") or v["candidates"][0]
+    top = v.get("effect") or (v.get("candidates") or res["ranking"])[0]
     e = {x.name: x for x in effects}[top]
     k = res["effects"][top]["k"]
     moist = conditions_moisture(case, physical)

@@ -811,6 +811,12 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
             attribution["note"] = "step 1 found no significant gap on the budget's own tests"
         report["attribution"] = attribution
         report["conclusion"]["text"].append(f"Attribution: {attribution['verdict']}.")
+        shr = attribution.get("shrinkage")
+        if isinstance(shr, dict) and "shrinkage" in shr:
+            report["conclusion"]["text"].append(
+                f"Re-verified with {shr['effect']} added{'' if shr.get('confirmed', True) else ' (best candidate, not confirmed)'}: "
+                f"held-out RMS gap {shr['rms_before_se_units']:.2f} → {shr['rms_after_se_units']:.2f} SE "
+                f"({100 * shr['shrinkage']:+.0f} % shrinkage, {shr['simulations']} simulations).")
     paths = write_gap_report(report, out_dir, case)
     return {"report": report, "paths": paths}
 
