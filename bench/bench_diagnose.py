@@ -7,10 +7,12 @@ attributes the gap, and — when an effect is named — re-calibrates with it an
 Only afterwards the bench opens truth.json and scores: hit (withheld effect named first; null → "no
 significant structural gap"; outside effect → no catalogue effect blamed) and the held-out shrinkage.
 
-Everything is resumable (runner re-uses finished runs). Costs on the tiny case ≈ 40–70 s per simulation:
-shared signatures 15 + per case (conditions × replicates) × 3.
+Everything is resumable (runner re-uses finished runs). Cost: shared signatures (≈ 17 + 10 per extra
+effect replicate) + per case (conditions × replicates) × 3 simulations. The tiny case (5 s per run) is
+too noisy to show any effect; the run in docs/diagnose.md (≈ 45 min on 2 cores, ≈ 85 s per run) is
 
-    python3 bench/bench_diagnose.py --out /tmp/bench_diag [--conditions 2] [--replicates 2] [--workers 1]
+    python3 bench/bench_diagnose.py --case cases/quick --stems 200 --conditions 3 --replicates 2 \
+        --workers 2 --shrink-runs --effect-replicates 2 --base-replicates 4 --out /tmp/bench_diag
 """
 
 from __future__ import annotations
