@@ -40,7 +40,6 @@ class LocalSurrogate:
     S_se: pd.DataFrame
     noise: pd.Series
     base: pd.Series  # intercept: observables at the base point
-    noise_df: pd.Series | None = None  # residual degrees of freedom behind ``noise``
 
     def recalibrated(self, target: str = TARGET_OBSERVABLE) -> tuple[pd.DataFrame, pd.Series]:
         """Signatures at constant target: ``R[o, e] = S[o, e] − P[o]·S[target, e]`` and the projection
@@ -73,7 +72,7 @@ def local_linear_surrogate(runs: pd.DataFrame, factor_cols: Sequence[str], obser
     for e in effects:
         X[e] = np.where(runs["effect"].astype(str) == e, runs["magnitude"].astype(float), 0.0)
     X = sm.add_constant(X, has_constant="add")
-    J, S, S_se, noise, base, dfs = {}, {}, {}, {}, {}, {}
+    J, S, S_se, noise, base = {}, {}, {}, {}, {}
     for o in observables:
         if o not in runs.columns:
             continue
@@ -88,13 +87,12 @@ def local_linear_surrogate(runs: pd.DataFrame, factor_cols: Sequence[str], obser
         S[o] = params[effects]
         S_se[o] = bse[effects]
         noise[o] = math.sqrt(fit.scale)
-        dfs[o] = float(fit.df_resid)
         base[o] = params["const"]
     if not J:
         raise InputError(f"signatures: runs = {len(runs)}; allowed: more runs than "
                          f"{X.shape[1]} terms for at least one observable")
     return LocalSurrogate(pd.DataFrame(J).T, pd.DataFrame(S).T, pd.DataFrame(S_se).T, pd.Series(noise),
-                          pd.Series(base), pd.Series(dfs))
+                          pd.Series(base))
 
 
 def recalibration_prior(point: Sequence[float] | None, box: float | None, tau: float, n: int
@@ -405,7 +403,7 @@ def verdict(result: dict, boot: pd.DataFrame | None, surrogate: LocalSurrogate, 
 # ============================================================ step 2-3: simulations (signatures, shrinkage)
 def _pooled_sd(table: pd.DataFrame, extra: pd.Series | None = None, extra_df: float = 0.0) -> pd.Series:
     """Per observable: the SD pooled over conditions, ``sqrt(Σ (n−1) sd² / Σ (n−1))`` (plus an ``extra``
-    per-observable SD with ``extra_df`` degrees of freedom, e.g. the signature runs' residual SD)."""
+    per-observable SD with ``extra_df`` degrees of freedom, e.g. the pure error of :func:`replicate_noise`)."""
     t = table.assign(w=(table["n"] - 1).clip(lower=0))
     t = t[np.isfinite(t["sd"])]
     num = (t["w"] * t["sd"] ** 2).groupby(t["observable"]).sum()
@@ -444,8 +442,8 @@ def gaps_table(physical: pd.DataFrame, sims: pd.DataFrame, pool: bool = True,
 
     With ``pool`` the SD of each side is pooled per observable over the conditions (the replicate scatter
     of a heap does not depend much on the condition, and an SD from 2–3 replicates is too rough to weight
-    by), the simulation side also with ``sim_noise`` (residual SD of the signature runs, ``sim_noise_df``
-    degrees of freedom). Cells whose SE is unknown (a side with a single value and sd 0) are left out:
+    by), the simulation side also with ``sim_noise`` (the signature base replicates' pure error from
+    :func:`replicate_noise`, ``sim_noise_df`` degrees of freedom). Cells whose SE is unknown (a side with a single value and sd 0) are left out:
     they would carry an infinite weight."""
     m = physical.merge(sims, on=["condition", "observable"], suffixes=("_p", "_s"))
     if pool and not m.empty:
@@ -491,7 +489,7 @@ class SimulationBudget:
         """``jobs``: dicts with ``name, factors (actual), overrides, effect, magnitude, condition``.
         Runs as many as the budget allows; returns one row per ok simulation with the photo observables."""
         from .runner import SimSpec, campaign_seed, run_specs
-        from .synth import measure_run_photo
+        from .synth import measure_run_photo, timed_row
 
         jobs = jobs[: max(self.left, 0)]
         if not jobs:
@@ -522,16 +520,15 @@ class SimulationBudget:
             row = {"sim_id": r["sim_id"], "stage": stage, "effect": j.get("effect", "base"),
                    "magnitude": float(j.get("magnitude", 0.0)), "condition": j.get("condition", ""),
                    **j["factors"], **_coded(self.case, j["factors"]), **obs,
-                   **_timed(r)}
+                   **timed_row(r)}
             rows.append(row)
         self.rows.extend(rows)
         return pd.DataFrame(rows)
 
 
-def _timed(row) -> dict:
-    """The discharge time of a results row, when the solver log gave one."""
-    t = pd.to_numeric(pd.Series([row.get("discharge_time_s")]), errors="coerce").iloc[0]
-    return {} if pd.isna(t) else {"discharge_time_s": float(t)}
+def search_box(case) -> float:
+    """Half-width of the coded region a calibration searches: the design's axial distance α."""
+    return resolve_alpha(case.design.alpha, len(case.factors), case.design.center_points)
 
 
 def _plan_signatures(case, x0: np.ndarray, effects, step: float, reps_base: int, tag: str,
@@ -618,7 +615,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     observables = [o for o in OBSERVABLES if o in runs.columns and runs[o].notna().sum() > len(factor_cols) + 1]
 
     # the base model's simulations at each condition's calibrated point
-    box0 = resolve_alpha(case.design.alpha, len(case.factors), case.design.center_points)
+    box = search_box(case)
     if verification is None or verification.sims.empty:
         sur0 = local_linear_surrogate(runs, factor_cols, observables)
         ang = physical[physical["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
@@ -626,7 +623,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
         for ci, c in enumerate(conds):
             x = recalibrated_point(sur0, x0, float(ang.get(c, sur0.base[TARGET_OBSERVABLE]) -
                                                    sur0.base[TARGET_OBSERVABLE]), factor_cols)
-            x = np.clip(x, -box0, box0)
+            x = np.clip(x, -box, box)
             points[c] = x
             jobs += [{"name": f"V{ci + 1:02d}-{r + 1}", "factors": _actual(case, x), "condition": c}
                      for r in range(reps_verify)]
@@ -653,7 +650,6 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     vp = verification.points.set_index(verification.points["condition"].astype(str))
     points = {c: np.array([(float(vp.loc[c, f.name]) - f.center) / f.half_range for f in case.factors])
               for c in conds if c in vp.index and all(f.name in vp.columns for f in case.factors)}
-    box = resolve_alpha(case.design.alpha, len(case.factors), case.design.center_points)
     prior_kw = {"points": points, "box": box}
 
     def analyse(runs_now):
@@ -729,6 +725,7 @@ def _shrink_runs(case, sim, sur, res, v, verification, physical, conds, scales, 
     e = {x.name: x for x in effects}[top]
     k = res["effects"][top]["k"]
     moist = conditions_moisture(case, physical)
+    box = search_box(case)
     jobs = []
     pts = verification.points.set_index("condition")
     cells = res["cells"]
@@ -740,7 +737,6 @@ def _shrink_runs(case, sim, sur, res, v, verification, physical, conds, scales, 
         # held out: the magnitude fitted without this condition (leave-one-condition-out)
         val = kf.get(c, k) * scales[top].get(c, 1.0)
         # the effect moves the angle by S[angle]·val: step the base back so the target is still met
-        box = resolve_alpha(case.design.alpha, len(case.factors), case.design.center_points)
         x = np.clip(recalibrated_point(sur, x, -float(sur.S.loc[TARGET_OBSERVABLE, top]) * val, factor_cols),
                     -box, box)
         mag = val / e.value(1.0, moist.get(c)) if e.value(1.0, moist.get(c)) else 0.0

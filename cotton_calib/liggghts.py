@@ -157,9 +157,9 @@ def parse_thermo(log: Path, column: str) -> list[tuple[int, float]]:
 
 def discharge_time(rows: list[tuple[int, float]], dt: float, start_step: int, end_after: int, total: float,
                    fraction: float = 0.9) -> float | None:
-    """Time (s) from ``start_step`` until ``fraction`` of ``total`` spheres have passed the outlet plane.
+    """Time (s) from ``start_step`` until ``fraction`` of ``total`` spheres have left the funnel.
 
-    ``rows`` are (step, spheres above the outlet) thermo rows; the crossing is looked for at steps
+    ``rows`` are (step, spheres still inside the funnel) thermo rows; the crossing is looked for at steps
     ≥ ``end_after`` (the release, or the end of a pour) and interpolated linearly between rows. ``None``
     when it never happens (a jam) or there are no rows.
     """

@@ -98,6 +98,12 @@ def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths:
     return {k: float(df[k].mean()) for k in df.columns}
 
 
+def timed_row(row) -> dict:
+    """``{"discharge_time_s": t}`` from a results row when its solver log gave one, else ``{}``."""
+    t = pd.to_numeric(pd.Series([row.get("discharge_time_s")]), errors="coerce").iloc[0]
+    return {} if pd.isna(t) else {"discharge_time_s": float(t)}
+
+
 def true_points(case, n: int, spread: float = 0.5) -> pd.DataFrame:
     """Default true base parameters per condition: the design centre, rolling friction spread over
     ``±spread`` coded units across the conditions (so conditions differ as moisture levels do)."""
@@ -175,10 +181,9 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
         dest.mkdir(parents=True, exist_ok=True)
         photo = dest / f"{r['sim_id']}.png"
         (run_dir / f"photo_{int(round(az)):03d}.png").replace(photo)
-        timed = {}
-        if pd.notna(pd.to_numeric(pd.Series([r.get("discharge_time_s")]), errors="coerce").iloc[0]):
-            t = float(r["discharge_time_s"]) + float(rng.normal(0.0, STOPWATCH_SD))
-            timed = {"discharge_time_s": max(t, 0.0)}
+        timed = timed_row(r)
+        if timed:  # hand-timed: the stopwatch adds its own scatter
+            timed["discharge_time_s"] = max(timed["discharge_time_s"] + float(rng.normal(0.0, STOPWATCH_SD)), 0.0)
         rows.append({"condition": cond, "photo": str(photo.relative_to(out)), **cam, "azimuth_deg": az, **meas,
                      **timed})
     if not rows:
