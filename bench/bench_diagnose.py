@@ -5,7 +5,8 @@ camera-like photos and measured through the photo path; truth kept in truth.json
 calibrates the base model (local linear surrogate from the shared signature runs), runs its verification,
 attributes the gap, and — when an effect is named — re-calibrates with it and re-runs the verification.
 Only afterwards the bench opens truth.json and scores: hit (withheld effect named first; null → "no
-significant structural gap"; outside effect → no catalogue effect blamed) and the held-out shrinkage.
+significant structural gap"; outside effect → no catalogue effect blamed) and the held-out shrinkage, raw
+and structural (the 1-SE noise floor removed; the target is ≥ 50 % of the structural gap).
 
 Everything is resumable (runner re-uses finished runs). Cost: shared signatures (≈ 17 + 10 per extra
 effect replicate) + per case (conditions × replicates) × 3 simulations. The tiny case (5 s per run) is
@@ -95,7 +96,8 @@ def main() -> None:
             log(f"{name}: failed: {exc}")
             results.append({"case": name, "truth": effect, "true_mag": float(mag), "verdict_kind": "error",
                             "named": None, "hit": False,
-                            "predicted_shrinkage": None, "measured_shrinkage": None, "verdict": str(exc)})
+                            "predicted_shrinkage": None, "measured_shrinkage": None,
+                            "structural_shrinkage": None, "goal": False, "verdict": str(exc)})
             continue
         att = res["report"].get("attribution", {})
         truth = json.loads(Path(syn["truth"]).read_text())  # opened only now, to score
@@ -116,6 +118,11 @@ def main() -> None:
                         "ranked_first": top, "first_explained": tops.get("explained"), "first_k": tops.get("k"),
                         "chi2_p": (att.get("structural_test") or {}).get("p"),
                         "predicted_shrinkage": pred.get("shrinkage"), "measured_shrinkage": shr.get("shrinkage"),
+                        "structural_shrinkage": shr.get("structural_shrinkage"),
+                        "structural_ci": shr.get("structural_shrinkage_ci"),
+                        # the issue's target: named first and the held-out (structural) gap halved
+                        "goal": hit and (truth["effect"] == "none" or not truth["in_catalogue"]
+                                         or (shr.get("structural_shrinkage") or 0.0) >= 0.5),
                         "verdict": att.get("verdict")})
         log(f"{name}: {att.get('verdict')} → hit = {hit}")
     table = pd.DataFrame(results)
@@ -123,7 +130,8 @@ def main() -> None:
     pd.set_option("display.width", 200)
     pd.set_option("display.max_colwidth", 80)
     print(table.drop(columns="verdict").to_string(index=False, float_format=lambda v: f"{v:.3g}"))
-    print(f"hit rate: {table['hit'].mean():.2f} ({int(table['hit'].sum())}/{len(table)})")
+    print(f"hit rate: {table['hit'].mean():.2f} ({int(table['hit'].sum())}/{len(table)}); named first and the "
+          f"measured structural gap halved (the issue's target): {int(table['goal'].sum())}/{len(table)}")
     for r in results:
         print(f"  {r['case']}: {r['verdict']}")
     print(f"wall time {time.time() - t0:.0f} s")

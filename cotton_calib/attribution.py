@@ -108,6 +108,26 @@ def recalibration_prior(point: Sequence[float] | None, box: float | None, tau: f
     return tau * np.asarray(t.mean(), float), tau * tau * np.asarray(t.var(), float)
 
 
+def structural_fraction(sse: float, sse0: float, noise: float) -> float:
+    """Share of the *structural* held-out gap an effect removes: ``1 − (SSE − n)/(SSE₀ − n)``.
+
+    In whitened (Mahalanobis) units the noise alone contributes ``n`` (its expectation: one per cell) to
+    both the SSE without the effect (SSE₀) and with it (SSE), so the raw ``1 − SSE/SSE₀`` can never reach
+    1 even for the true effect: with a gap of 2 SE RMS it stops at 75 %. Removing the noise floor from both
+    measures what the issue's gap budget calls the structural remainder. NaN when SSE₀ ≤ n (no gap above
+    the noise floor to explain); the after-part is clipped at 0 (an effect cannot remove noise).
+    """
+    s0 = sse0 - noise
+    if not s0 > 0:
+        return float("nan")
+    return 1.0 - max(sse - noise, 0.0) / s0
+
+
+def structural_rms(rms: float) -> float:
+    """RMS gap in SE units with the noise floor (1 SE) removed in quadrature: ``√max(rms² − 1, 0)``."""
+    return math.sqrt(max(rms * rms - 1.0, 0.0))
+
+
 def _fit_k(z, a, w, bounds):
     """Weighted least squares of z ≈ k·a with k clipped into bounds (exact for one parameter)."""
     den = float(np.sum(w * a * a))
@@ -121,7 +141,7 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
               bounds: dict[str, tuple[float, float]] | None = None, target: str = TARGET_OBSERVABLE,
               fit_observables: Sequence[str] | None = None, heldout_observables: Sequence[str] | None = None,
               recal_scale: float = 1.0, points: dict[str, Sequence[float]] | None = None,
-              box: float | None = None) -> dict:
+              box: float | None = None, noise_floor: float = 1.0) -> dict:
     """Fit every effect to the observed gaps with a re-calibrated base; score it on held-out data.
 
     Parameters
@@ -161,7 +181,9 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
     Returns
     -------
     dict with ``effects`` (per effect: ``k``, ``k_se`` from all conditions, ``explained`` = 1 −
-    SSE_heldout(effect)/SSE_heldout(no effect), ``rms_before/after_se_units`` of the held-out gap,
+    SSE_heldout(effect)/SSE_heldout(no effect), ``explained_structural`` the same with the noise floor
+    (``noise_floor`` per held-out cell; 2 for bootstrap draws, which add a second noise) removed from both
+    (:func:`structural_fraction`), ``rms_before/after_se_units`` of the held-out gap,
     ``chi2_after``), ``ranking`` (best first), ``structural`` (χ² test of the gaps against Σ: is there any
     gap the re-calibration and the noise cannot make?), ``cells`` (held-out before/after per effect).
     """
@@ -260,6 +282,8 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
         out_effects[e] = {
             "k": k_all, "k_se": 1.0 / math.sqrt(den) if den > 0 else math.inf,
             "explained": 1.0 - sse / sse0 if sse0 > 0 else 0.0,
+            "explained_structural": structural_fraction(sse, sse0, n_held * noise_floor),
+            "sse_heldout": sse, "sse0_heldout": sse0, "n_heldout": n_held,
             "rms_before_se_units": math.sqrt(sse0 / max(n_held, 1)),
             "rms_after_se_units": math.sqrt(sse / max(n_held, 1)),
             "chi2_after": chi_after, "chi2_after_p": float(stats.chi2.sf(chi_after, max(len(g) - 1, 1))),
@@ -328,12 +352,13 @@ def bootstrap_attribution(gaps: pd.DataFrame, runs: pd.DataFrame, factor_cols: S
         gg = gaps.copy()
         gg["gap"] = gg["gap"] + rng.normal(0.0, gg["se"].to_numpy(float))
         try:
-            res = attribute(gg, local_linear_surrogate(r, factor_cols, list(fitted)), **kwargs)
+            res = attribute(gg, local_linear_surrogate(r, factor_cols, list(fitted)), noise_floor=2.0, **kwargs)
         except (InputError, np.linalg.LinAlgError):
             continue
         first = res["ranking"][0]
         for e, v in res["effects"].items():
-            rows.append({"draw": bi, "effect": e, "explained": v["explained"], "k": v["k"], "first": e == first})
+            rows.append({"draw": bi, "effect": e, "explained": v["explained"],
+                         "explained_structural": v["explained_structural"], "k": v["k"], "first": e == first})
     return pd.DataFrame(rows)
 
 
@@ -344,7 +369,8 @@ def verdict(result: dict, boot: pd.DataFrame | None, surrogate: LocalSurrogate, 
 
     - ``no significant structural gap`` — the constant-target gaps are within their SEs (χ² test);
     - ``none of the candidates explains it`` — the best effect explains < ``min_explained`` of the held-out
-      gap, or its lower bootstrap bound is ≤ 0;
+      structural gap (the noise floor removed, :func:`structural_fraction`; the raw share when the held-out
+      gap is not above the floor), or its lower bootstrap bound is ≤ 0;
     - ``not identifiable with these observables — also measure X to separate A from B`` — the runner-up is
       as good (the top effect comes first in < 80 % of the bootstrap draws; without a bootstrap: the
       runner-up's held-out SSE is within a factor 2) and the two whitened designs are collinear
@@ -355,12 +381,20 @@ def verdict(result: dict, boot: pd.DataFrame | None, surrogate: LocalSurrogate, 
     summ = {}
     for e, v in result["effects"].items():
         rb, ra = v["rms_before_se_units"], v["rms_after_se_units"]
-        s = {"explained": v["explained"], "k": v["k"], "k_se": v["k_se"], "rms_before_se_units": rb,
-             "rms_after_se_units": ra, "shrinkage": 1 - ra / rb if rb > 0 else 0.0}
+        es = v.get("explained_structural", float("nan"))
+        s = {"explained_raw": v["explained"], "explained_structural": es,
+             # the verdict's figure: the structural share when there is a gap above the noise floor
+             "explained": es if np.isfinite(es) else v["explained"],
+             "k": v["k"], "k_se": v["k_se"], "rms_before_se_units": rb,
+             "rms_after_se_units": ra, "shrinkage": 1 - ra / rb if rb > 0 else 0.0,
+             "structural_shrinkage": (1 - structural_rms(ra) / structural_rms(rb)
+                                      if structural_rms(rb) > 0 else float("nan"))}
         if boot is not None and not boot.empty:
             b = boot[boot["effect"] == e]
-            s.update({"explained_ci": [float(b["explained"].quantile(0.025)), float(b["explained"].quantile(0.975))],
-                      "explained_median": float(b["explained"].median()), "p_first": float(b["first"].mean()),
+            col = b["explained_structural"] if "explained_structural" in b and np.isfinite(es) else b["explained"]
+            col = col.where(np.isfinite(col), b["explained"])
+            s.update({"explained_ci": [float(col.quantile(0.025)), float(col.quantile(0.975))],
+                      "explained_median": float(col.median()), "p_first": float(b["first"].mean()),
                       "k_ci": [float(b["k"].quantile(0.025)), float(b["k"].quantile(0.975))]})
         summ[e] = s
     ranking = result["ranking"]
@@ -376,7 +410,7 @@ def verdict(result: dict, boot: pd.DataFrame | None, surrogate: LocalSurrogate, 
     lo = st.get("explained_ci", [st["explained"]])[0]
     if st["explained"] < min_explained or lo <= 0:
         out.update(kind="unexplained", verdict="none of the candidates explains it (best: "
-                   f"{top}, {100 * st['explained']:.0f} % of the held-out gap)")
+                   f"{top}, {100 * st['explained']:.0f} % of the held-out structural gap)")
         return out
     if len(ranking) > 1:
         second = ranking[1]
@@ -384,7 +418,7 @@ def verdict(result: dict, boot: pd.DataFrame | None, surrogate: LocalSurrogate, 
         if "p_first" in st:  # bootstrap: the top effect does not come first in ≥ 80 % of the draws
             close = st["p_first"] < 0.8
         else:  # no bootstrap: the runner-up's held-out SSE is within a factor 2 of the top one's
-            close = (1 - s2["explained"]) <= 2 * max(1 - st["explained"], 1e-12)
+            close = (1 - s2["explained_raw"]) <= 2 * max(1 - st["explained_raw"], 1e-12)
         cos = collinearity(result, top, second)
         out["runner_up"] = {"effect": second, "cosine": cos}
         if close and cos >= collinear:
@@ -394,7 +428,7 @@ def verdict(result: dict, boot: pd.DataFrame | None, surrogate: LocalSurrogate, 
                                f"{top} from {second}")
             return out
     out.update(kind="identified", effect=top,
-               verdict=f"{top} explains {100 * st['explained']:.0f} % of the held-out gap "
+               verdict=f"{top} explains {100 * st['explained']:.0f} % of the held-out structural gap "
                        f"(magnitude {st['k']:.3g} ± {st['k_se']:.2g}; held-out RMS gap {st['rms_before_se_units']:.2f}"
                        f" → {st['rms_after_se_units']:.2f} SE)")
     return out
@@ -693,11 +727,33 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     # (also for the best candidate of an "unexplained" verdict: how far it would shrink the gap, marked as
     # not confirmed)
     if v.get("kind") in ("identified", "not_identifiable", "unexplained") and sim.left >= len(conds):
-        out["shrinkage"] = _shrink_runs(case, sim, sur, res, v, verification, physical, conds, scales,
-                                        factor_cols, effects, reps_verify, pool)
-        out["shrinkage"]["confirmed"] = v.get("kind") != "unexplained"
+        shr = _shrink_runs(case, sim, sur, res, v, verification, physical, conds, scales,
+                           factor_cols, effects, reps_verify, pool)
+        out["shrinkage"] = shr
+        out.update(confirm_by_reverification(out, shr, min_explained=0.5))
     out["simulations"] = sim.used
     return out
+
+
+def confirm_by_reverification(v: dict, shr: dict, min_explained: float = 0.5) -> dict:
+    """The re-verification is the direct test of a candidate. ``shr["confirmed"]``: once added and
+    re-verified on held-out data, it removes ≥ ``min_explained`` of the structural gap with a bootstrap
+    lower bound > 0. An "unexplained" verdict whose best candidate is confirmed this way becomes
+    "identified (confirmed by re-verification)"; other verdicts are kept (the flag says whether the
+    measurement bore them out)."""
+    ci = shr.get("structural_shrinkage_ci") or [float("nan")]
+    s = shr.get("structural_shrinkage", float("nan"))
+    shr["confirmed"] = bool(np.isfinite(s) and s >= min_explained and np.isfinite(ci[0]) and ci[0] > 0)
+    if v.get("kind") != "unexplained" or not shr["confirmed"]:
+        return {}
+    top = shr["effect"]
+    pred = v.get("effects", {}).get(top, {}).get("explained", float("nan"))
+    return {"kind": "identified", "effect": top, "confirmed_by": "re-verification",
+            "predicted_verdict": v.get("verdict"),
+            "verdict": (f"{top} explains it: added and re-verified on held-out data, it removes "
+                        f"{100 * s:.0f} % of the structural gap (CI {100 * ci[0]:.0f}…{100 * ci[1]:.0f} %; "
+                        f"RMS {shr['rms_before_se_units']:.2f} → {shr['rms_after_se_units']:.2f} SE, noise "
+                        f"floor 1 SE); the linear prediction alone gave {100 * pred:.0f} %")}
 
 
 def _signature_summary(sur: LocalSurrogate, names: list[str]) -> dict:
@@ -751,8 +807,36 @@ def _shrink_runs(case, sim, sur, res, v, verification, physical, conds, scales, 
     before = gaps_table(physical, verification.sims, **(pool or {}))
     m = before.merge(after, on=["condition", "observable"], suffixes=("_before", "_after"))
     m = m[m["observable"] != TARGET_OBSERVABLE]
-    w = 1 / np.maximum(m["se_before"], 1e-12) ** 2
-    rb = float(np.sqrt(np.mean(w * m["gap_before"] ** 2))) if len(m) else float("nan")
-    ra = float(np.sqrt(np.mean(w * m["gap_after"] ** 2))) if len(m) else float("nan")
-    return {"effect": top, "magnitude": k, "cells": m, "rms_before_se_units": rb, "rms_after_se_units": ra,
-            "shrinkage": 1 - ra / rb if rb > 0 else float("nan"), "simulations": int(len(rows))}
+    out = {"effect": top, "magnitude": k, "cells": m, "simulations": int(len(rows))}
+    out.update(shrinkage_stats(m["gap_before"].to_numpy(float), m["gap_after"].to_numpy(float),
+                               m["se_before"].to_numpy(float), seed=len(m)))
+    return out
+
+
+def shrinkage_stats(before: np.ndarray, after: np.ndarray, se: np.ndarray, n_boot: int = 2000,
+                    seed: int = 0, alpha: float = ALPHA) -> dict:
+    """Measured held-out gap before → after, in SE units: raw RMS shrinkage ``1 − rms_after/rms_before`` and
+    the structural one with the 1-SE noise floor removed in quadrature from both (:func:`structural_rms`),
+    with a bootstrap CI over the cells. The raw figure is capped by the noise: re-verified with the true
+    effect, a gap of 2 SE RMS can only fall to ≈ 1 SE (50 %)."""
+    w = 1 / np.maximum(np.asarray(se, float), 1e-12) ** 2
+    zb, za = w * np.asarray(before, float) ** 2, w * np.asarray(after, float) ** 2
+    if not len(zb):
+        return {"rms_before_se_units": float("nan"), "rms_after_se_units": float("nan"),
+                "shrinkage": float("nan"), "structural_shrinkage": float("nan")}
+
+    def stat(ib):
+        rb, ra = math.sqrt(zb[ib].mean()), math.sqrt(za[ib].mean())
+        sb = structural_rms(rb)
+        return rb, ra, (1 - ra / rb if rb > 0 else float("nan")), (1 - structural_rms(ra) / sb if sb > 0
+                                                                     else float("nan"))
+
+    rb, ra, raw, struct = stat(np.arange(len(zb)))
+    rng = np.random.default_rng(seed)
+    draws = np.array([stat(rng.integers(0, len(zb), len(zb)))[3] for _ in range(n_boot)])
+    draws = draws[np.isfinite(draws)]
+    ci = ([float(np.quantile(draws, alpha / 2)), float(np.quantile(draws, 1 - alpha / 2))] if len(draws)
+          else [float("nan"), float("nan")])
+    return {"rms_before_se_units": rb, "rms_after_se_units": ra, "shrinkage": raw,
+            "structural_rms_before": structural_rms(rb), "structural_rms_after": structural_rms(ra),
+            "structural_shrinkage": struct, "structural_shrinkage_ci": ci}

@@ -813,10 +813,15 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
         report["conclusion"]["text"].append(f"Attribution: {attribution['verdict']}.")
         shr = attribution.get("shrinkage")
         if isinstance(shr, dict) and "shrinkage" in shr:
+            ci = shr.get("structural_shrinkage_ci") or [float("nan")] * 2
             report["conclusion"]["text"].append(
-                f"Re-verified with {shr['effect']} added{'' if shr.get('confirmed', True) else ' (best candidate, not confirmed)'}: "
+                f"Re-verified with {shr['effect']} added{'' if shr.get('confirmed', True) else ' (not confirmed)'}: "
                 f"held-out RMS gap {shr['rms_before_se_units']:.2f} → {shr['rms_after_se_units']:.2f} SE "
-                f"({100 * shr['shrinkage']:+.0f} % shrinkage, {shr['simulations']} simulations).")
+                f"({100 * shr['shrinkage']:+.0f} %); structural part above the 1-SE noise floor "
+                f"{shr.get('structural_rms_before', float('nan')):.2f} → "
+                f"{shr.get('structural_rms_after', float('nan')):.2f} SE "
+                f"({100 * shr.get('structural_shrinkage', float('nan')):+.0f} %, CI {100 * ci[0]:.0f}…"
+                f"{100 * ci[1]:.0f} %; {shr['simulations']} simulations).")
     paths = write_gap_report(report, out_dir, case)
     return {"report": report, "paths": paths}
 

@@ -401,3 +401,41 @@ def test_recalibration_prior_keeps_no_freedom_beyond_the_searched_region():
     assert abs(m[0]) < 1e-9 and 0.6 < v[0] < 1.0  # the centre: nearly the untruncated prior
     assert m[1] < -0.6 and m[2] > 0.6  # on a bound the truth can only lie inside
     assert v[1] < 0.5 and v[2] == pytest.approx(v[1])
+
+
+# ------------------------------------------------- the noise floor: how much of the *structural* gap is gone
+def test_structural_fraction_removes_the_noise_floor_the_raw_share_cannot_beat():
+    """z = s + ε in SE units (s = 1.5, ε ~ N(0, 1)): the true effect removes s and leaves the noise."""
+    rng = np.random.default_rng(11)
+    n = 400
+    s = np.full(n, 1.5)
+    before, after = s + rng.normal(size=n), rng.normal(size=n)
+    sse0, sse = float(before @ before), float(after @ after)
+    raw = 1 - sse / sse0
+    assert raw < 0.75  # capped near 1 − 1/(1 + 1.5²) ≈ 0.69 whatever the effect
+    assert att.structural_fraction(sse, sse0, n) > 0.9
+    assert np.isnan(att.structural_fraction(sse, float(n) * 0.9, n))  # nothing above the floor
+    st = att.shrinkage_stats(before, after, np.ones(n), n_boot=300)
+    assert st["shrinkage"] < 0.5 < 0.8 < st["structural_shrinkage"]
+    assert 0 < st["structural_shrinkage_ci"][0] <= st["structural_shrinkage"] <= st["structural_shrinkage_ci"][1]
+    # a useless effect: the structural gap stays
+    st0 = att.shrinkage_stats(before, before + rng.normal(scale=0.1, size=n), np.ones(n), n_boot=300)
+    assert abs(st0["structural_shrinkage"]) < 0.1
+
+
+def test_reverification_confirms_an_unexplained_best_candidate_only_when_it_removes_half_the_structural_gap():
+    base = {"kind": "unexplained", "verdict": "none of the candidates explains it (best: cohesion, 39 %)",
+            "effects": {"cohesion": {"explained": 0.39}}}
+    strong = {"effect": "cohesion", "structural_shrinkage": 0.6, "structural_shrinkage_ci": [0.3, 0.8],
+              "rms_before_se_units": 2.9, "rms_after_se_units": 1.6}
+    up = att.confirm_by_reverification(dict(base), strong)
+    assert up["kind"] == "identified" and up["effect"] == "cohesion" and strong["confirmed"] is True
+    assert up["confirmed_by"] == "re-verification" and "60 %" in up["verdict"]
+    for weak in ({**strong, "structural_shrinkage": 0.4},
+                 {**strong, "structural_shrinkage_ci": [-0.1, 0.8]},
+                 {**strong, "structural_shrinkage": float("nan")}):
+        assert att.confirm_by_reverification(dict(base), weak) == {} and weak["confirmed"] is False
+    # an identified verdict is kept; the flag says whether the measurement bore it out
+    ident = {**base, "kind": "identified", "effect": "cohesion"}
+    flag = {**strong, "structural_shrinkage": 0.2}
+    assert att.confirm_by_reverification(ident, flag) == {} and flag["confirmed"] is False
