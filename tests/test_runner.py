@@ -1,5 +1,6 @@
 """The runner with the real LIGGGHTS on the tiny case: end to end, reproducibility, failures, resume."""
 
+import dataclasses
 import io
 import json
 import os
@@ -157,39 +158,25 @@ def test_resume_after_kill_keeps_completed_runs(tiny, tmp_path):
         assert (tmp_path / "runs" / s / "final.dump").stat().st_mtime_ns == mtime
 
 
-def _heap_shape(args):
-    """Run one tiny deck directly; return (height, radius of gyration) of the settled heap."""
-    case, factors, seed, d = args
-    from cotton_calib.liggghts import run_solver
-    from cotton_calib.render import render_run
-
-    render_run(case, factors, seed, d)
-    res = run_solver(d, timeout=case.simulation.timeout)
-    assert res.ok, res.error
-    p = _dump(Path(d) / "final.dump")
-    top = p[:, 5] + p[:, 6]
-    return float(np.percentile(top, 98)), float(np.sqrt(np.mean(p[:, 3] ** 2 + p[:, 4] ** 2)))
-
-
-@pytest.mark.xfail(strict=False, reason=(
-    "the tiny case cannot resolve it: 8 paired replicates at rolling friction 0 vs 0.06 (and 0.2) gave equal "
-    "heap heights (28.1 vs 26.5 mm); the earlier pass was seed luck, exposed when the deck seeds changed. "
-    "The effect is resolved on the quick case (rolling friction significant in the main job's ANOVA)"))
 def test_higher_rolling_friction_gives_a_steeper_heap(tiny, tmp_path):
-    """One-sided over 3 replicates: taller and narrower heaps with rolling friction high vs none."""
-    low = {**CENTER, "rolling_friction": 0.0}
-    high = {**CENTER, "rolling_friction": 0.06}
-    jobs = [(tiny, f, 100043 + 1000 * i, tmp_path / f"{name}{i}")
-            for i in range(3) for name, f in (("low", low), ("high", high))]
-    with LocalExecutor(int(os.environ.get('COTTON_TEST_WORKERS', 2))) as ex:
-        out = {str(job[3].name): r for job, r in ex.as_completed(_heap_shape, jobs)}
-    for v in out.values():
-        assert not isinstance(v, BaseException), v
-    h_low = np.mean([out[f"low{i}"][0] for i in range(3)])
-    h_high = np.mean([out[f"high{i}"][0] for i in range(3)])
-    g_low = np.mean([out[f"low{i}"][1] for i in range(3)])
-    g_high = np.mean([out[f"high{i}"][1] for i in range(3)])
-    assert h_high > h_low and g_high < g_low, (h_low, h_high, g_low, g_high)
+    """One-sided over 5 paired replicates (same seeds): a steeper heap with rolling friction 0.06 than 0.
+
+    The tiny case's 40 stems lie in one layer and cannot show it (8 paired replicates gave equal heights),
+    so this runs the tiny funnel with 150 stems (≈ 25 s per run): a heap a few stems deep. Probing it with
+    8 other seeds gave 14.3° vs 17.8°, higher in all 8 pairs (paired diff 3.5 ± 2.5°)."""
+    case = tiny.with_changes(stems=dataclasses.replace(tiny.stems, count=150))
+    angles = {}
+    with LocalExecutor(int(os.environ.get("COTTON_TEST_WORKERS", 2))) as ex:
+        for name, g in (("none", 0.0), ("high", 0.06)):
+            specs = [SimSpec(f"{name}{i}", {**CENTER, "rolling_friction": g}, seed=400009 + 2018 * i)
+                     for i in range(5)]
+            df = run_specs(case, specs, tmp_path / name, executor=ex, progress=False)
+            assert (df["status"] == "ok").all(), df["reason"].tolist()
+            angles[name] = df.sort_values("sim_id")["angle_deg"].to_numpy(float)
+    diff = angles["high"] - angles["none"]
+    print(f"rolling friction 0 → 0.06: {angles['none'].mean():.2f}° → {angles['high'].mean():.2f}°, paired "
+          f"differences {np.round(diff, 2).tolist()}")
+    assert diff.mean() > 0, (angles, diff)
 
 
 class _Clock:
