@@ -100,10 +100,22 @@ class DeckInfo:
     check_steps: int
     max_checks: int
 
+    @property
+    def release_step(self) -> int:
+        """The step at which the outlet opens (gate removed / lift starts): after the fill and its settling
+        (``run 1`` comes first in the deck)."""
+        return release_step(self.fill_steps)
+
     def to_dict(self) -> dict:
         d = asdict(self)
         d["deck"] = str(self.deck)
         return d
+
+
+def release_step(fill_steps: int) -> int:
+    """Step of the release in a deck whose fill phase lasts ``fill_steps`` (one home for the deck and the
+    runner's discharge time)."""
+    return 1 + int(fill_steps)
 
 
 _TEMPLATE_CACHE: dict = {}
@@ -228,7 +240,7 @@ def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str 
     max_checks = max(hold_checks, int(math.ceil(sim.max_time / sim.check_interval)))
     # the funnel's interior as a cone region (moving with a lifted funnel): spheres in it have not discharged
     z_hi = z_high + b + 0.01
-    start = 1 + fill_steps
+    start = release_step(fill_steps)
     funnel = {"r_lo": _num(r_out), "r_hi": _num(r_out + slope * (z_hi - z0)), "z_lo": _num(z0), "z_hi": _num(z_hi),
               "lift": None if app.release != "lift" else
               {"start": start, "stop": start + release_steps, "per_step": _num(app.lift_speed * dt),

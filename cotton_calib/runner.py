@@ -152,7 +152,7 @@ def _discharge_time(run_dir: Path, case: Case, info, spheres: int) -> float | No
     """Seconds from the outlet opening (the first insertion for a pour) until 90 % of the spheres have
     left the funnel (its interior cone), from the deck's ``above`` thermo column; None if it cannot be read."""
     rows = parse_thermo(run_dir / "log.liggghts", "above")
-    released = 1 + info.fill_steps
+    released = info.release_step
     start = 0 if case.apparatus.release == "pour" else released
     t = discharge_time(rows, info.dt, start, released, float(spheres))
     return None if t is None else round(t, 4)

@@ -126,3 +126,11 @@ def test_restitution_at_or_below_the_liggghts_limit_is_refused_before_a_run(tiny
 
     with pytest.raises(CaseError, match=r"restitution = 0.048; allowed: number in \(0.05, 1\]"):
         build_context(tiny, {**FACTORS, "restitution": 0.048}, 10007)
+
+
+def test_the_funnel_region_starts_to_rise_at_the_release_step_the_runner_times_from(deck):
+    """One home for the release step: the moving 'above' region and the runner's discharge clock agree."""
+    _, text, info = deck
+    m = re.search(r"variable lift_dz equal \S+\*\(step-(\d+)\)\*\(step>(\d+)\)\*\(step<=(\d+)\)", text)
+    assert m and int(m.group(1)) == int(m.group(2)) == info.release_step == 1 + info.fill_steps
+    assert int(m.group(3)) == info.release_step + info.release_steps
