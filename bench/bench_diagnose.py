@@ -42,7 +42,8 @@ DEFAULT_CASES = "cohesion:40000,none:0,wall_friction:0.3,plate_friction:0.4,outl
 def _one_case(case, effect, mag, cdir, args, k, ex, out, log):
     """synth (truth withheld) then a blind diagnose of one case."""
     syn = synthesize(case, effect, mag, cdir / "synth", replicates=args.replicates,
-                     seed=args.seed + 100 * (k + 1), executor=ex, progress=log)
+                     seed=args.seed + 100 * (k + 1), executor=ex, progress=log,
+                     photos_per_heap=args.photos_per_heap)
     budget = (2 if args.shrink_runs else 1) * args.conditions * args.replicates
     res = diagnose(case, syn["physical"], None, None, cdir / "diagnosis", budget=budget,
                    signatures_path=out / "signature_runs.csv", executor=ex, seed=args.seed + 100 * (k + 1) + 7,
@@ -62,6 +63,8 @@ def main() -> None:
     ap.add_argument("--base-replicates", type=int, default=4)
     ap.add_argument("--effect-replicates", type=int, default=1)
     ap.add_argument("--stems", type=int, default=None, help="override the case's stem count (bigger heaps)")
+    ap.add_argument("--photos-per-heap", type=int, default=2,
+                    help="synth's side photos per 'physical' heap (session 3's documented run used 1)")
     ap.add_argument("--shrink-runs", action="store_true",
                     help="also re-run the verification with the named effect (measured shrinkage)")
     args = ap.parse_args()

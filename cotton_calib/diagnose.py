@@ -80,7 +80,7 @@ def read_physical(path: str | Path) -> pd.DataFrame:
         return _check_long(out, path)
     if "condition" in df.columns and TARGET_OBSERVABLE in df.columns:  # per-photo rows (measure-photo)
         df["condition"] = df["condition"].astype(str)
-        out = summarize_replicates(df, ("condition",))
+        out = summarize_replicates(per_test(df, [o for o in OBSERVABLES if o in df.columns]), ("condition",))
         if "moisture" in df.columns:
             out["moisture"] = out["condition"].map(df.groupby("condition")["moisture"].first())
         return _check_long(out, path)
@@ -116,6 +116,27 @@ def _check_long(df: pd.DataFrame, path: Path | str) -> pd.DataFrame:
         raise InputError(f"{path}: (condition, observable) = ({dup['condition']!r}, {dup['observable']!r}); "
                          "allowed: one row per pair")
     return df.reset_index(drop=True)
+
+
+def per_test(rows: pd.DataFrame, observables: Sequence[str]) -> pd.DataFrame:
+    """Per-photo rows → one row per test: photos sharing a non-empty ``test`` id (several views of one
+    heap) are averaged, so the SD and n that follow count tests, not photos. Without a ``test`` column
+    every photo is its own test."""
+    if "test" not in rows.columns:
+        return rows
+    rows = rows.copy()
+    if "status" in rows.columns:
+        rows = rows[rows["status"].astype(str) == "ok"]
+    tid = rows["test"].astype(str).where(rows["test"].notna() & (rows["test"].astype(str) != ""),
+                                         "_photo_" + rows.index.astype(str))
+    rows["_test"] = tid
+    num = {o: pd.to_numeric(rows[o], errors="coerce") for o in observables if o in rows.columns}
+    rows["condition"] = rows["condition"].astype(str)
+    keys = ["condition", "_test"]
+    keep = [c for c in rows.columns if c not in num and c not in (*keys, "test")]
+    grouped = rows.assign(**num).groupby(keys, sort=False)
+    out = grouped[keep].first().join(grouped[list(num)].mean()).reset_index()
+    return out.rename(columns={"_test": "test"})
 
 
 def summarize_replicates(rows: pd.DataFrame, by: Sequence[str] = ("condition",),

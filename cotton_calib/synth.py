@@ -121,11 +121,17 @@ def true_points(case, n: int, spread: float = 0.5) -> pd.DataFrame:
 
 def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates: int = 3,
                points_path: str | Path | None = None, seed: int = 1, executor: Any = None,
-               camera: dict | None = None, progress: Callable[[str], None] | None = None) -> dict:
+               camera: dict | None = None, progress: Callable[[str], None] | None = None,
+               photos_per_heap: int = 2) -> dict:
     """Make a synthetic physical dataset of ``case`` with ``effect`` at ``magnitude`` (``none`` = null).
 
-    Returns the paths ``{"physical", "truth", "photos", "rows"}``.
+    Each heap (one test) is photographed ``photos_per_heap`` times, from directions 180°/n apart starting at
+    a random azimuth, each photo with its own camera draw (scale, noise, blur, light); the test's value is
+    the mean of its photos (``test`` column of photo_rows.csv), like the simulated heaps, which are measured
+    from 2 directions 90° apart. Returns the paths ``{"physical", "truth", "photos", "rows"}``.
     """
+    if int(photos_per_heap) < 1:
+        raise InputError(f"synth: photos_per_heap = {photos_per_heap!r}; allowed: an integer >= 1")
     from .runner import SimSpec, campaign_seed, run_specs
 
     out = Path(out)
@@ -165,27 +171,29 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
         if r["status"] != "ok":
             continue
         cond = cond_of[r["run_id"]]
-        cam = {"mm_per_px": base_cam["mm_per_px"] * float(rng.uniform(0.9, 1.1)),
-               "noise": base_cam["noise"] * float(rng.uniform(0.5, 1.5)),
-               "blur": base_cam["blur"] * float(rng.uniform(0.5, 1.5)),
-               "lighting": base_cam["lighting"] * float(rng.uniform(0.5, 1.5))}
-        az = float(rng.uniform(0, 180))
         run_dir = out / "runs" / r["sim_id"]
-        try:
-            meas = measure_run_photo(run_dir, cam, azimuths=(az,), seed=int(rng.integers(1 << 30)), keep=True)
-        except MeasureError as exc:
-            if progress:
-                progress(f"synth: photo of {r['sim_id']} not measurable ({exc})")
-            continue
-        dest = out / "photos" / _safe(cond)
-        dest.mkdir(parents=True, exist_ok=True)
-        photo = dest / f"{r['sim_id']}.png"
-        (run_dir / f"photo_{int(round(az)):03d}.png").replace(photo)
         timed = timed_row(r)
-        if timed:  # hand-timed: the stopwatch adds its own scatter
+        if timed:  # hand-timed once per test: the stopwatch adds its own scatter
             timed["discharge_time_s"] = max(timed["discharge_time_s"] + float(rng.normal(0.0, STOPWATCH_SD)), 0.0)
-        rows.append({"condition": cond, "photo": str(photo.relative_to(out)), **cam, "azimuth_deg": az, **meas,
-                     **timed})
+        az0 = float(rng.uniform(0, 180))
+        for i in range(int(photos_per_heap)):
+            cam = {"mm_per_px": base_cam["mm_per_px"] * float(rng.uniform(0.9, 1.1)),
+                   "noise": base_cam["noise"] * float(rng.uniform(0.5, 1.5)),
+                   "blur": base_cam["blur"] * float(rng.uniform(0.5, 1.5)),
+                   "lighting": base_cam["lighting"] * float(rng.uniform(0.5, 1.5))}
+            az = (az0 + i * 180.0 / int(photos_per_heap)) % 180.0
+            try:
+                meas = measure_run_photo(run_dir, cam, azimuths=(az,), seed=int(rng.integers(1 << 30)), keep=True)
+            except MeasureError as exc:
+                if progress:
+                    progress(f"synth: photo of {r['sim_id']} at {az:.0f}° not measurable ({exc})")
+                continue
+            dest = out / "photos" / _safe(cond)
+            dest.mkdir(parents=True, exist_ok=True)
+            photo = dest / (f"{r['sim_id']}.png" if photos_per_heap == 1 else f"{r['sim_id']}_{i + 1}.png")
+            (run_dir / f"photo_{int(round(az)):03d}.png").replace(photo)
+            rows.append({"condition": cond, "test": r["sim_id"], "photo": str(photo.relative_to(out)), **cam,
+                         "azimuth_deg": az, **meas, **timed})
     if not rows:
         raise InputError(f"synth: no simulation of {out} gave a measurable heap")
     photo_rows = pd.DataFrame(rows)
@@ -197,7 +205,7 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
              "in_catalogue": bool(eff is not None and effect in __import__("cotton_calib.effects",
                                                                             fromlist=["CATALOGUE"]).CATALOGUE),
              "scaling": None if eff is None else eff.scaling, "replicates": replicates, "seed": seed,
-             "camera": base_cam, "points": pts.to_dict(orient="records"),
+             "camera": base_cam, "photos_per_heap": int(photos_per_heap), "points": pts.to_dict(orient="records"),
              "simulations": int(len(res)), "ok": int((res["status"] == "ok").sum())}
     (out / "truth.json").write_text(json.dumps(truth, indent=2))
     return {"physical": out / "physical.csv", "truth": out / "truth.json", "photos": out / "photos",
@@ -205,10 +213,12 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
 
 
 def physical_from_rows(rows: pd.DataFrame, moisture: dict | None = None) -> pd.DataFrame:
-    """Per-photo rows → the long physical.csv (condition, observable, mean, sd, n[, moisture])."""
-    from .diagnose import summarize_replicates
+    """Per-photo rows → the long physical.csv (condition, observable, mean, sd, n[, moisture]); photos of
+    one test (``test`` column) are averaged first, so n counts tests."""
+    from .diagnose import per_test, summarize_replicates
 
-    phys = summarize_replicates(rows, ("condition",), [o for o in TEST_OBSERVABLES if o in rows.columns])
+    obs = [o for o in TEST_OBSERVABLES if o in rows.columns]
+    phys = summarize_replicates(per_test(rows, obs), ("condition",), obs)
     if moisture:
         phys["moisture"] = phys["condition"].map(moisture)
     return phys

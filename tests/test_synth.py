@@ -55,6 +55,14 @@ def test_physical_from_rows_is_the_documented_long_format(tmp_path):
     a = back[(back["condition"] == "A") & (back["observable"] == "angle_deg")].iloc[0]
     assert a["mean"] == pytest.approx(31.0) and a["sd"] == pytest.approx(math.sqrt(2)) and a["n"] == 2
     assert set(back["moisture"]) == {10.0, 50.0}
+    # several photos of one test heap are averaged first: n counts tests
+    rows2 = rows.assign(test=["t1", "t1", "t2", "t3"])
+    two = physical_from_rows(rows2).set_index(["condition", "observable"])
+    assert two.loc[("A", "angle_deg"), "mean"] == pytest.approx(31.0) and two.loc[("A", "angle_deg"), "n"] == 1
+    assert two.loc[("B", "angle_deg"), "n"] == 2
+    rows2.to_csv(tmp_path / "photos.csv", index=False)  # measure-photo rows with a test column, via diagnose
+    back2 = d.read_physical(tmp_path / "photos.csv").set_index(["condition", "observable"])
+    assert back2.loc[("A", "angle_deg"), "n"] == 1 and back2.loc[("B", "height_m"), "n"] == 2
 
 
 def test_true_points_spread_and_bad_inputs(tiny_case_dir, tmp_path):
@@ -93,7 +101,14 @@ def test_synth_one_condition_on_tiny(tiny_case_dir, tmp_path):
     assert "truth" not in res["physical"].read_text()
     ang = phys[phys["observable"] == "angle_deg"]["mean"].iloc[0]
     assert 0 < ang < 90
-    assert list((tmp_path / "s" / "photos").rglob("*.png"))
+    # two photos of the one heap, 90° apart, averaged into one test (n counts tests, not photos)
+    photos = sorted((tmp_path / "s" / "photos").rglob("*.png"))
+    assert len(photos) == 2 and truth["photos_per_heap"] == 2
+    rows = pd.read_csv(res["rows"])
+    assert rows["test"].nunique() == 1 and len(rows) == 2
+    assert abs((rows["azimuth_deg"].iloc[1] - rows["azimuth_deg"].iloc[0]) % 180 - 90) < 1e-6
+    assert ang == pytest.approx(rows["angle_deg"].mean())
+    assert int(phys[phys["observable"] == "angle_deg"]["n"].iloc[0]) == 1
     status = json.loads(next((tmp_path / "s" / "runs").glob("*/status.json")).read_text())
     assert status["overrides"]["simulation"]["cohesion_energy_density"] == pytest.approx(5e4 * 10 / 50)
     assert dataclasses.is_dataclass(case)
