@@ -128,6 +128,23 @@ def structural_rms(rms: float) -> float:
     return math.sqrt(max(rms * rms - 1.0, 0.0))
 
 
+def targeted_test(chi2: float, chi2_after: dict[str, float], p_omnibus: float) -> dict:
+    """A second test of "is there a structural gap?", aimed at the candidates' directions.
+
+    The omnibus χ² spreads its power over every cell; a gap that lies along one candidate's signature
+    shows up much more strongly as the drop Δχ² = χ² − χ²(with that effect), ~ χ²₁ under no gap (less with
+    a bounded magnitude: conservative). The largest drop over the m candidates is tested with Bonferroni
+    (p·m), and the decision ``p`` combines both tests with Bonferroni (2·min) so the familywise level stays α.
+    """
+    if not chi2_after:
+        return {"p_omnibus": p_omnibus}
+    drops = {e: max(chi2 - c, 0.0) for e, c in chi2_after.items()}
+    best = max(drops, key=drops.get)
+    p_t = min(1.0, float(stats.chi2.sf(drops[best], 1)) * len(drops))
+    return {"p_omnibus": p_omnibus, "targeted_effect": best, "targeted_delta_chi2": drops[best],
+            "targeted_p": p_t, "p": min(1.0, 2.0 * min(p_omnibus, p_t))}
+
+
 def _fit_k(z, a, w, bounds):
     """Weighted least squares of z ≈ k·a with k clipped into bounds (exact for one parameter)."""
     den = float(np.sum(w * a * a))
@@ -185,7 +202,8 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
     (``noise_floor`` per held-out cell; 2 for bootstrap draws, which add a second noise) removed from both
     (:func:`structural_fraction`), ``rms_before/after_se_units`` of the held-out gap,
     ``chi2_after``), ``ranking`` (best first), ``structural`` (χ² test of the gaps against Σ: is there any
-    gap the re-calibration and the noise cannot make?), ``cells`` (held-out before/after per effect).
+    gap the re-calibration and the noise cannot make? — ``p_omnibus``; plus :func:`targeted_test`; ``p`` is
+    the combined decision), ``cells`` (held-out before/after per effect).
     """
     scales = scales or {}
     bounds = bounds or {}
@@ -290,6 +308,7 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
             "design": whitened,
         }
     ranking = sorted(out_effects, key=lambda e: -out_effects[e]["explained"])
+    structural.update(targeted_test(chi2, {e: v["chi2_after"] for e, v in out_effects.items()}, structural["p"]))
     return {"effects": out_effects, "ranking": ranking, "structural": structural, "cells": pd.DataFrame(cells),
             "recal_scale": recal_scale}
 
@@ -367,7 +386,9 @@ def verdict(result: dict, boot: pd.DataFrame | None, surrogate: LocalSurrogate, 
             significant_gap: bool | None = None) -> dict:
     """Honest answer from an attribution: one of
 
-    - ``no significant structural gap`` — the constant-target gaps are within their SEs (χ² test);
+    - ``no significant structural gap`` — the constant-target gaps are within their SEs: neither the
+      omnibus χ² test nor the targeted test of the best candidate direction (:func:`targeted_test`) rejects,
+      combined with Bonferroni;
     - ``none of the candidates explains it`` — the best effect explains < ``min_explained`` of the held-out
       structural gap (the noise floor removed, :func:`structural_fraction`; the raw share when the held-out
       gap is not above the floor), or its lower bootstrap bound is ≤ 0;
@@ -401,9 +422,12 @@ def verdict(result: dict, boot: pd.DataFrame | None, surrogate: LocalSurrogate, 
     out = {"ranking": ranking, "effects": summ, "structural_test": result["structural"]}
     struct_sig = result["structural"]["p"] < alpha
     if significant_gap is False or not struct_sig:
+        st_ = result["structural"]
+        tgt = (f"; best single candidate {st_['targeted_effect']}: Δχ² = {st_['targeted_delta_chi2']:.1f}, "
+               f"p = {st_['targeted_p']:.2f} over {len(result['effects'])}") if "targeted_p" in st_ else ""
         out.update(kind="none_significant", verdict="no significant structural gap "
-                   f"(χ² = {result['structural']['chi2']:.1f}, df = {result['structural']['df']}, "
-                   f"p = {result['structural']['p']:.2f})")
+                   f"(χ² = {st_['chi2']:.1f}, df = {st_['df']}, p = {st_.get('p_omnibus', st_['p']):.2f}{tgt}; "
+                   f"combined p = {st_['p']:.2f})")
         return out
     top = ranking[0]
     st = summ[top]

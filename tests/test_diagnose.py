@@ -439,3 +439,20 @@ def test_reverification_confirms_an_unexplained_best_candidate_only_when_it_remo
     ident = {**base, "kind": "identified", "effect": "cohesion"}
     flag = {**strong, "structural_shrinkage": 0.2}
     assert att.confirm_by_reverification(ident, flag) == {} and flag["confirmed"] is False
+
+
+def test_targeted_test_finds_a_gap_along_one_candidate_that_the_omnibus_test_misses_and_holds_the_null():
+    """Power and level over 20 draws each: a weak cohesion gap (k = 0.2) and no gap."""
+    rng = np.random.default_rng(2)
+    sur = att.local_linear_surrogate(_runs(rng), FAC, OBS)
+    weak = [att.attribute(_gaps(np.random.default_rng(100 + s), "cohesion", k=0.2), sur, SCALES)["structural"]
+            for s in range(20)]
+    null = [att.attribute(_gaps(np.random.default_rng(200 + s), None), sur, SCALES)["structural"]
+            for s in range(20)]
+    omnibus = np.mean([w["p_omnibus"] < 0.05 for w in weak])
+    combined = np.mean([w["p"] < 0.05 for w in weak])
+    assert combined >= 0.9 and combined > omnibus, (omnibus, combined)
+    assert np.mean([w["targeted_effect"] == "cohesion" for w in weak]) >= 0.5
+    assert np.mean([n["p"] < 0.05 for n in null]) <= 0.1
+    for w in weak:  # the decision is Bonferroni over the two tests
+        assert w["p"] == pytest.approx(min(1.0, 2 * min(w["p_omnibus"], w["targeted_p"])))
