@@ -172,15 +172,17 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
             continue
         cond = cond_of[r["run_id"]]
         run_dir = out / "runs" / r["sim_id"]
-        timed = timed_row(r)
-        if timed:  # hand-timed once per test: the stopwatch adds its own scatter
-            timed["discharge_time_s"] = max(timed["discharge_time_s"] + float(rng.normal(0.0, STOPWATCH_SD)), 0.0)
-        az0 = float(rng.uniform(0, 180))
+        # draw order (camera, azimuth, photo seed per photo; then the stopwatch) keeps one-photo datasets
+        # identical to those made before several photos per heap existed
+        shots = []
+        az0 = 0.0
         for i in range(int(photos_per_heap)):
             cam = {"mm_per_px": base_cam["mm_per_px"] * float(rng.uniform(0.9, 1.1)),
                    "noise": base_cam["noise"] * float(rng.uniform(0.5, 1.5)),
                    "blur": base_cam["blur"] * float(rng.uniform(0.5, 1.5)),
                    "lighting": base_cam["lighting"] * float(rng.uniform(0.5, 1.5))}
+            if i == 0:
+                az0 = float(rng.uniform(0, 180))
             az = (az0 + i * 180.0 / int(photos_per_heap)) % 180.0
             try:
                 meas = measure_run_photo(run_dir, cam, azimuths=(az,), seed=int(rng.integers(1 << 30)), keep=True)
@@ -192,8 +194,12 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
             dest.mkdir(parents=True, exist_ok=True)
             photo = dest / (f"{r['sim_id']}.png" if photos_per_heap == 1 else f"{r['sim_id']}_{i + 1}.png")
             (run_dir / f"photo_{int(round(az)):03d}.png").replace(photo)
-            rows.append({"condition": cond, "test": r["sim_id"], "photo": str(photo.relative_to(out)), **cam,
-                         "azimuth_deg": az, **meas, **timed})
+            shots.append({"condition": cond, "test": r["sim_id"], "photo": str(photo.relative_to(out)), **cam,
+                          "azimuth_deg": az, **meas})
+        timed = timed_row(r)
+        if timed and shots:  # hand-timed once per test: the stopwatch adds its own scatter
+            timed["discharge_time_s"] = max(timed["discharge_time_s"] + float(rng.normal(0.0, STOPWATCH_SD)), 0.0)
+        rows += [{**shot, **timed} for shot in shots]
     if not rows:
         raise InputError(f"synth: no simulation of {out} gave a measurable heap")
     photo_rows = pd.DataFrame(rows)
