@@ -159,17 +159,19 @@ def test_resume_after_kill_keeps_completed_runs(tiny, tmp_path):
 
 
 def test_higher_rolling_friction_gives_a_steeper_heap(tiny, tmp_path):
-    """One-sided over 5 paired replicates (same seeds): a steeper heap with rolling friction 0.06 than 0.
+    """One-sided over 8 paired replicates (same seeds): a steeper heap with rolling friction 0.06 than 0.
 
     The tiny case's 40 stems lie in one layer and cannot show it (8 paired replicates gave equal heights),
     so this runs the tiny funnel with 150 stems (≈ 25 s per run): a heap a few stems deep. Probing it with
-    8 other seeds gave 14.3° vs 17.8°, higher in all 8 pairs (paired diff 3.5 ± 2.5°)."""
+    8 other seeds gave 14.3° vs 17.8°, higher in all 8 pairs (paired diff 3.5 ± 2.5°); these 8 seeds give
+    14.2° vs 15.8° (+1.6 ± 4.1°, 5 of 8 pairs higher): a real but small effect on a heap this size, so the
+    check is the one-sided mean, not a significance test."""
     case = tiny.with_changes(stems=dataclasses.replace(tiny.stems, count=150))
     angles = {}
     with LocalExecutor(int(os.environ.get("COTTON_TEST_WORKERS", 2))) as ex:
         for name, g in (("none", 0.0), ("high", 0.06)):
             specs = [SimSpec(f"{name}{i}", {**CENTER, "rolling_friction": g}, seed=400009 + 2018 * i)
-                     for i in range(5)]
+                     for i in range(8)]
             df = run_specs(case, specs, tmp_path / name, executor=ex, progress=False)
             assert (df["status"] == "ok").all(), df["reason"].tolist()
             angles[name] = df.sort_values("sim_id")["angle_deg"].to_numpy(float)
