@@ -145,15 +145,6 @@ def targeted_test(chi2: float, chi2_after: dict[str, float], p_omnibus: float) -
             "targeted_p": p_t, "p": min(1.0, 2.0 * min(p_omnibus, p_t))}
 
 
-def _fit_k(z, a, w, bounds):
-    """Weighted least squares of z ≈ k·a with k clipped into bounds (exact for one parameter)."""
-    den = float(np.sum(w * a * a))
-    if den <= 0:
-        return 0.0, math.inf
-    k = float(np.sum(w * a * z) / den)
-    return float(np.clip(k, bounds[0], bounds[1])), 1.0 / math.sqrt(den)
-
-
 def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, dict[str, float]] | None = None,
               bounds: dict[str, tuple[float, float]] | None = None, target: str = TARGET_OBSERVABLE,
               fit_observables: Sequence[str] | None = None, heldout_observables: Sequence[str] | None = None,
