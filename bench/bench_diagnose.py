@@ -34,7 +34,7 @@ from cotton_calib.diagnose import diagnose
 from cotton_calib.effects import CATALOGUE
 from cotton_calib.errors import CottonCalibError
 from cotton_calib.executors import LocalExecutor
-from cotton_calib.synth import synthesize
+from cotton_calib.synth import PHOTOS_PER_HEAP, synthesize
 
 DEFAULT_CASES = "cohesion:40000,none:0,wall_friction:0.3,plate_friction:0.4,outlet_height:0.06"
 
@@ -63,7 +63,7 @@ def main() -> None:
     ap.add_argument("--base-replicates", type=int, default=4)
     ap.add_argument("--effect-replicates", type=int, default=1)
     ap.add_argument("--stems", type=int, default=None, help="override the case's stem count (bigger heaps)")
-    ap.add_argument("--photos-per-heap", type=int, default=2,
+    ap.add_argument("--photos-per-heap", type=int, default=PHOTOS_PER_HEAP,
                     help="synth's side photos per 'physical' heap (session 3's documented run used 1)")
     ap.add_argument("--shrink-runs", action="store_true",
                     help="also re-run the verification with the named effect (measured shrinkage)")

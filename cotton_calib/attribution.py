@@ -128,6 +128,12 @@ def structural_rms(rms: float) -> float:
     return math.sqrt(max(rms * rms - 1.0, 0.0))
 
 
+def structural_shrinkage(rms_before: float, rms_after: float) -> float:
+    """``1 − structural_rms(after)/structural_rms(before)``; NaN when nothing is above the floor before."""
+    sb = structural_rms(rms_before)
+    return 1 - structural_rms(rms_after) / sb if sb > 0 else float("nan")
+
+
 def targeted_test(chi2: float, chi2_after: dict[str, float], p_omnibus: float) -> dict:
     """A second test of "is there a structural gap?", aimed at the candidates' directions.
 
@@ -399,8 +405,7 @@ def verdict(result: dict, boot: pd.DataFrame | None, surrogate: LocalSurrogate, 
              "explained": es if np.isfinite(es) else v["explained"],
              "k": v["k"], "k_se": v["k_se"], "rms_before_se_units": rb,
              "rms_after_se_units": ra, "shrinkage": 1 - ra / rb if rb > 0 else 0.0,
-             "structural_shrinkage": (1 - structural_rms(ra) / structural_rms(rb)
-                                      if structural_rms(rb) > 0 else float("nan"))}
+             "structural_shrinkage": structural_shrinkage(rb, ra)}
         if boot is not None and not boot.empty:
             b = boot[boot["effect"] == e]
             col = b["explained_structural"] if "explained_structural" in b and np.isfinite(es) else b["explained"]
@@ -842,9 +847,7 @@ def shrinkage_stats(before: np.ndarray, after: np.ndarray, se: np.ndarray, n_boo
 
     def stat(ib):
         rb, ra = math.sqrt(zb[ib].mean()), math.sqrt(za[ib].mean())
-        sb = structural_rms(rb)
-        return rb, ra, (1 - ra / rb if rb > 0 else float("nan")), (1 - structural_rms(ra) / sb if sb > 0
-                                                                     else float("nan"))
+        return rb, ra, (1 - ra / rb if rb > 0 else float("nan")), structural_shrinkage(rb, ra)
 
     rb, ra, raw, struct = stat(np.arange(len(zb)))
     rng = np.random.default_rng(seed)

@@ -346,8 +346,9 @@ def diagnose_cmd(case_dir, physical, model, verification, out_dir, budget, signa
 @click.option("--points", type=click.Path(path_type=Path), default=None,
               help="CSV condition,<factor>… of the true base parameters [spread around the centre]")
 @click.option("--seed", type=int, default=1, show_default=True)
-@click.option("--photos-per-heap", type=click.IntRange(1, 12), default=2, show_default=True,
-              help="side photos per test heap, 180°/n apart (their mean is the test's value)")
+@click.option("--photos-per-heap", type=click.IntRange(1, 12), default=None,
+              help="side photos per test heap, 180°/n apart (their mean is the test's value) "
+                   "[default: synth.PHOTOS_PER_HEAP, 2, like the simulated heaps' two views]")
 @friendly
 def synth_cmd(case_dir, effect, magnitude, out, replicates, points, seed, photos_per_heap):
     """Make a 'physical' dataset of CASE_DIR with an unmodelled effect switched on (truth in truth.json)."""
@@ -355,7 +356,8 @@ def synth_cmd(case_dir, effect, magnitude, out, replicates, points, seed, photos
     from .synth import synthesize
 
     res = synthesize(load_case(case_dir), effect, magnitude, out, replicates=replicates, points_path=points,
-                     seed=seed, progress=lambda m: click.echo(m, err=True), photos_per_heap=photos_per_heap)
+                     seed=seed, progress=lambda m: click.echo(m, err=True),
+                     **({} if photos_per_heap is None else {"photos_per_heap": photos_per_heap}))
     click.echo(f"wrote {res['physical']} (truth in {res['truth']})")
 
 

@@ -80,7 +80,7 @@ def read_physical(path: str | Path) -> pd.DataFrame:
         return _check_long(out, path)
     if "condition" in df.columns and TARGET_OBSERVABLE in df.columns:  # per-photo rows (measure-photo)
         df["condition"] = df["condition"].astype(str)
-        out = summarize_replicates(per_test(df, [o for o in OBSERVABLES if o in df.columns]), ("condition",))
+        out = summarize_replicates(per_test(df, OBSERVABLES), ("condition",))
         if "moisture" in df.columns:
             out["moisture"] = out["condition"].map(df.groupby("condition")["moisture"].first())
         return _check_long(out, path)

@@ -37,6 +37,8 @@ STOPWATCH_SD = 0.05
 CLEAN_CAMERA = {"mm_per_px": 0.5, "noise": 0.0, "blur": 0.0, "lighting": 0.0}
 PHOTO_OBSERVABLES = ("angle_deg", "angle_left_deg", "angle_right_deg", "height_m", "base_diameter_m",
                      "apex_angle_deg", "flank_angle_deg", "toe_angle_deg")
+#: side photos per synthetic test heap (the simulated heaps are measured from 2 views 90° apart too)
+PHOTOS_PER_HEAP = 2
 #: what a synthetic physical test records: the photo observables and the stopwatch discharge time
 TEST_OBSERVABLES = (*PHOTO_OBSERVABLES, "discharge_time_s")
 
@@ -122,7 +124,7 @@ def true_points(case, n: int, spread: float = 0.5) -> pd.DataFrame:
 def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates: int = 3,
                points_path: str | Path | None = None, seed: int = 1, executor: Any = None,
                camera: dict | None = None, progress: Callable[[str], None] | None = None,
-               photos_per_heap: int = 2) -> dict:
+               photos_per_heap: int = PHOTOS_PER_HEAP) -> dict:
     """Make a synthetic physical dataset of ``case`` with ``effect`` at ``magnitude`` (``none`` = null).
 
     Each heap (one test) is photographed ``photos_per_heap`` times, from directions 180°/n apart starting at
@@ -130,7 +132,8 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
     the mean of its photos (``test`` column of photo_rows.csv), like the simulated heaps, which are measured
     from 2 directions 90° apart. Returns the paths ``{"physical", "truth", "photos", "rows"}``.
     """
-    if int(photos_per_heap) < 1:
+    n_photos = int(photos_per_heap)
+    if n_photos < 1:
         raise InputError(f"synth: photos_per_heap = {photos_per_heap!r}; allowed: an integer >= 1")
     from .runner import SimSpec, campaign_seed, run_specs
 
@@ -176,14 +179,14 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
         # identical to those made before several photos per heap existed
         shots = []
         az0 = 0.0
-        for i in range(int(photos_per_heap)):
+        for i in range(n_photos):
             cam = {"mm_per_px": base_cam["mm_per_px"] * float(rng.uniform(0.9, 1.1)),
                    "noise": base_cam["noise"] * float(rng.uniform(0.5, 1.5)),
                    "blur": base_cam["blur"] * float(rng.uniform(0.5, 1.5)),
                    "lighting": base_cam["lighting"] * float(rng.uniform(0.5, 1.5))}
             if i == 0:
                 az0 = float(rng.uniform(0, 180))
-            az = (az0 + i * 180.0 / int(photos_per_heap)) % 180.0
+            az = (az0 + i * 180.0 / n_photos) % 180.0
             try:
                 meas = measure_run_photo(run_dir, cam, azimuths=(az,), seed=int(rng.integers(1 << 30)), keep=True)
             except MeasureError as exc:
@@ -192,7 +195,7 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
                 continue
             dest = out / "photos" / _safe(cond)
             dest.mkdir(parents=True, exist_ok=True)
-            photo = dest / (f"{r['sim_id']}.png" if photos_per_heap == 1 else f"{r['sim_id']}_{i + 1}.png")
+            photo = dest / (f"{r['sim_id']}.png" if n_photos == 1 else f"{r['sim_id']}_{i + 1}.png")
             (run_dir / f"photo_{int(round(az)):03d}.png").replace(photo)
             shots.append({"condition": cond, "test": r["sim_id"], "photo": str(photo.relative_to(out)), **cam,
                           "azimuth_deg": az, **meas})
@@ -211,7 +214,7 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
              "in_catalogue": bool(eff is not None and effect in __import__("cotton_calib.effects",
                                                                             fromlist=["CATALOGUE"]).CATALOGUE),
              "scaling": None if eff is None else eff.scaling, "replicates": replicates, "seed": seed,
-             "camera": base_cam, "photos_per_heap": int(photos_per_heap), "points": pts.to_dict(orient="records"),
+             "camera": base_cam, "photos_per_heap": n_photos, "points": pts.to_dict(orient="records"),
              "simulations": int(len(res)), "ok": int((res["status"] == "ok").sum())}
     (out / "truth.json").write_text(json.dumps(truth, indent=2))
     return {"physical": out / "physical.csv", "truth": out / "truth.json", "photos": out / "photos",
