@@ -62,6 +62,8 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=11)
     ap.add_argument("--base-replicates", type=int, default=4)
     ap.add_argument("--effect-replicates", type=int, default=1)
+    ap.add_argument("--step-replicates", type=int, default=2,
+                    help="runs per ± factor step of the Jacobian (central differences; session 4 had one + step)")
     ap.add_argument("--stems", type=int, default=None, help="override the case's stem count (bigger heaps)")
     ap.add_argument("--photos-per-heap", type=int, default=PHOTOS_PER_HEAP,
                     help="synth's side photos per 'physical' heap (session 3's documented run used 1)")
@@ -84,7 +86,8 @@ def main() -> None:
     # shared signature runs of the base model (independent of any physical data)
     sig = SimulationBudget(case, out / "signatures", 10_000, ex, args.seed, log)
     runs = sig.run(_plan_signatures(case, np.zeros(len(case.factors)), list(CATALOGUE.values()), 0.8,
-                                    args.base_replicates, "S", args.effect_replicates), "signatures")
+                                    args.base_replicates, "S", args.effect_replicates, args.step_replicates),
+                   "signatures")
     runs.to_csv(out / "signature_runs.csv", index=False)
     log(f"signatures: {len(runs)} ok runs")
 

@@ -586,9 +586,16 @@ def search_box(case) -> float:
 
 
 def _plan_signatures(case, x0: np.ndarray, effects, step: float, reps_base: int, tag: str,
-                     reps_effect: int = 1) -> list[dict]:
+                     reps_effect: int = 1, reps_step: int = 1) -> list[dict]:
     """Phase-1 jobs: base replicates, one + step per factor, each effect at its largest magnitude (and,
-    with ``reps_effect`` > 1, further runs cycling through its other magnitudes)."""
+    with ``reps_effect`` > 1, further runs cycling through its other magnitudes), then central differences:
+    ``reps_step`` − steps per factor and ``reps_step`` − 1 further + steps.
+
+    The Jacobian J sets the blind calibration, the re-calibration term of Σ and the signatures at constant
+    target, so it must not be noise: ± steps (``reps_step`` each) have 1/(2·reps_step) of the variance of one
+    + step against the base mean, and the intercept absorbs the curvature. The central-difference jobs come
+    last so that the seeds of the earlier jobs (their position in the list) do not change.
+    """
     from .effects import section_overrides
 
     jobs = [{"name": f"{tag}base-{i + 1}", "factors": _actual(case, x0)} for i in range(reps_base)]
@@ -604,6 +611,14 @@ def _plan_signatures(case, x0: np.ndarray, effects, step: float, reps_base: int,
             jobs.append({"name": f"{tag}{e.name}-m{mi}-{rep + 1}", "factors": _actual(case, x0),
                          "effect": e.name, "magnitude": e.value(m),
                          "overrides": section_overrides(case, e.apply(case, m))})
+    for rep in range(reps_step):
+        for i, f in enumerate(case.factors):
+            for sign, label in ((-1.0, "stepm"), (1.0, "step")):
+                if sign > 0 and rep == 0:
+                    continue  # the first + step is planned above
+                x = x0.copy()
+                x[i] += sign * step
+                jobs.append({"name": f"{tag}{label}-{f.name}-{rep + 1}", "factors": _actual(case, x)})
     return jobs
 
 
@@ -641,7 +656,7 @@ def recalibrated_point(sur: LocalSurrogate, x: np.ndarray, delta_target: float, 
 def attribute_case(case, physical: pd.DataFrame, verification: Verification | None, surface, out_dir: Path,
                    budget: int = 0, signatures_path=None, executor=None, seed: int = 1, progress=None,
                    significant_gap: bool | None = None, effects=None, step: float = 0.8, reps_base: int = 2,
-                   reps_verify: int = 2, n_boot: int = 100) -> dict:
+                   reps_verify: int = 2, n_boot: int = 100, reps_step: int = 1) -> dict:
     """Steps 2–3 with simulations: signatures → attribution → verdict → (budget left) shrinkage runs.
 
     Without verification simulations (e.g. synthetic data on the tiny case) the base model is calibrated
@@ -662,7 +677,8 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     if signatures_path is not None:
         runs = _read_csv(Path(signatures_path))
     else:
-        runs = sim.run(_plan_signatures(case, x0, effects, step, reps_base, "S"), "signatures")
+        runs = sim.run(_plan_signatures(case, x0, effects, step, reps_base, "S", reps_step=reps_step),
+                       "signatures")
     if runs.empty or (runs["effect"] == "base").sum() < 2:
         return {"verdict": "not enough signature simulations (raise --budget)", "kind": "insufficient",
                 "simulations": sim.used}
