@@ -403,6 +403,37 @@ def test_recalibration_prior_keeps_no_freedom_beyond_the_searched_region():
     assert v[1] < 0.5 and v[2] == pytest.approx(v[1])
 
 
+def test_signature_plan_takes_central_differences_without_reseeding_the_earlier_runs(tiny_case_dir):
+    """The Jacobian comes from ± steps: a one-sided step is biased by the curvature (b·step), central
+    differences are not; the ± jobs are appended, so the earlier jobs keep their place (= their seed)."""
+    from cotton_calib.effects import CATALOGUE
+
+    case = load_case(tiny_case_dir)
+    effects = list(CATALOGUE.values())[:2]
+    one = att._plan_signatures(case, np.zeros(3), effects, 0.8, 2, "S", reps_step=1)
+    two = att._plan_signatures(case, np.zeros(3), effects, 0.8, 2, "S", reps_step=2)
+    assert two[: len(one)] == one and len(two) == len(one) + 2 * 3
+    names = [j["name"] for j in two]
+    assert len(set(names)) == len(names)
+    first_minus = next(i for i, n in enumerate(names) if n.startswith("Sstepm-"))
+    assert all(not n.startswith("Sstepm-") for n in names[:first_minus])
+    assert all(j.get("effect") in (None, "base") for j in two[first_minus:])
+
+    a = np.array([2.0, 1.0, 4.0])  # true slope per coded unit at the centre
+    b = np.array([1.5, -1.0, 3.0])  # curvature
+    rows = []
+    for j in two:
+        x = np.array(list(att._coded(case, j["factors"]).values()))
+        rows.append({**dict(zip(FAC, x)), "effect": j.get("effect", "base"),
+                     "magnitude": float(j.get("magnitude", 0.0)), "angle_deg": float(a @ x + b @ x ** 2)})
+    runs = pd.DataFrame(rows)
+    central = att.local_linear_surrogate(runs, FAC, ["angle_deg"]).J.loc["angle_deg"].to_numpy()
+    plus_only = ~pd.Series(names).str.startswith("Sstepm-").to_numpy()
+    one_sided = att.local_linear_surrogate(runs[plus_only], FAC, ["angle_deg"]).J.loc["angle_deg"].to_numpy()
+    np.testing.assert_allclose(central, a, atol=1e-9)
+    np.testing.assert_allclose(one_sided, a + b * 0.8, atol=1e-9)
+
+
 # ------------------------------------------------- the noise floor: how much of the *structural* gap is gone
 def test_structural_fraction_removes_the_noise_floor_the_raw_share_cannot_beat():
     """z = s + ε in SE units (s = 1.5, ε ~ N(0, 1)): the true effect removes s and leaves the noise."""
