@@ -44,7 +44,7 @@ def _one_case(case, effect, mag, cdir, args, k, ex, out, log):
     syn = synthesize(case, effect, mag, cdir / "synth", replicates=args.replicates,
                      seed=args.seed + 100 * (k + 1), executor=ex, progress=log,
                      photos_per_heap=args.photos_per_heap)
-    budget = (2 if args.shrink_runs else 1) * args.conditions * args.replicates
+    budget = (1 + (args.contenders if args.shrink_runs else 0)) * args.conditions * args.replicates
     res = diagnose(case, syn["physical"], None, None, cdir / "diagnosis", budget=budget,
                    signatures_path=out / "signature_runs.csv", executor=ex, seed=args.seed + 100 * (k + 1) + 7,
                    progress=log)
@@ -69,6 +69,8 @@ def main() -> None:
                     help="synth's side photos per 'physical' heap (session 3's documented run used 1)")
     ap.add_argument("--shrink-runs", action="store_true",
                     help="also re-run the verification with the named effect (measured shrinkage)")
+    ap.add_argument("--contenders", type=int, default=2,
+                    help="with --shrink-runs: budget for re-verifying this many close candidates")
     args = ap.parse_args()
 
     out = Path(args.out)
@@ -126,6 +128,9 @@ def main() -> None:
                         "predicted_shrinkage": pred.get("shrinkage"), "measured_shrinkage": shr.get("shrinkage"),
                         "structural_shrinkage": shr.get("structural_shrinkage"),
                         "structural_ci": shr.get("structural_shrinkage_ci"),
+                        "reverified": "; ".join(f"{r['effect']} {100 * r['structural_shrinkage']:.0f} %"
+                                                f"{' ✓' if r['confirmed'] else ''}"
+                                                for r in att.get("reverified", [])) or None,
                         # the issue's target: named first and the held-out (structural) gap halved
                         "goal": hit and (truth["effect"] == "none" or not truth["in_catalogue"]
                                          or (shr.get("structural_shrinkage") or 0.0) >= 0.5),

@@ -656,7 +656,7 @@ def recalibrated_point(sur: LocalSurrogate, x: np.ndarray, delta_target: float, 
 def attribute_case(case, physical: pd.DataFrame, verification: Verification | None, surface, out_dir: Path,
                    budget: int = 0, signatures_path=None, executor=None, seed: int = 1, progress=None,
                    significant_gap: bool | None = None, effects=None, step: float = 0.8, reps_base: int = 2,
-                   reps_verify: int = 2, n_boot: int = 100, reps_step: int = 1) -> dict:
+                   reps_verify: int = 2, n_boot: int = 100, reps_step: int = 1, max_contenders: int = 2) -> dict:
     """Steps 2–3 with simulations: signatures → attribution → verdict → (budget left) shrinkage runs.
 
     Without verification simulations (e.g. synthetic data on the tiny case) the base model is calibrated
@@ -762,34 +762,103 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     # step 3: re-calibrate with the top effect and re-run the verification (if the budget allows)
     # (also for the best candidate of an "unexplained" verdict: how far it would shrink the gap, marked as
     # not confirmed)
-    if v.get("kind") in ("identified", "not_identifiable", "unexplained") and sim.left >= len(conds):
-        shr = _shrink_runs(case, sim, sur, res, v, verification, physical, conds, scales,
-                           factor_cols, effects, reps_verify, pool)
-        out["shrinkage"] = shr
-        out.update(confirm_by_reverification(out, shr, min_explained=0.5))
+    # (the contenders, when the prediction does not settle it: the measurement decides between them)
+    if v.get("kind") in ("identified", "not_identifiable", "unexplained"):
+        done = []
+        for e in contenders(v, max_n=max_contenders):
+            if sim.left < len(conds):
+                break
+            done.append(_shrink_runs(case, sim, sur, res, e, verification, physical, conds, scales,
+                                     factor_cols, effects, reps_verify, pool))
+        ok = [r for r in done if r.get("effect") and "structural_shrinkage" in r]
+        measure = None
+        if len(ok) > 1:
+            measure = separating_observable(sur, res, ok[0]["effect"], ok[1]["effect"], measured)
+        out.update(settle_by_reverification(out, ok, min_explained=0.5, measure=measure))
+        if done and "shrinkage" not in out:
+            out["shrinkage"] = done[0]
     out["simulations"] = sim.used
     return out
 
 
-def confirm_by_reverification(v: dict, shr: dict, min_explained: float = 0.5) -> dict:
-    """The re-verification is the direct test of a candidate. ``shr["confirmed"]``: once added and
-    re-verified on held-out data, it removes ≥ ``min_explained`` of the structural gap with a bootstrap
-    lower bound > 0. An "unexplained" verdict whose best candidate is confirmed this way becomes
-    "identified (confirmed by re-verification)"; other verdicts are kept (the flag says whether the
-    measurement bore them out)."""
+def contenders(v: dict, max_n: int = 2, p_close: float = 0.2, explained_close: float = 0.1) -> list[str]:
+    """Candidates worth re-verifying, best first: the verdict's effect (or the ranking's first) and, when
+    the prediction does not settle it, the runners-up that come first in ≥ ``p_close`` of the bootstrap
+    draws or explain within ``explained_close`` of the first's share — at most ``max_n``. A decisive
+    prediction (p_first ≥ 0.8 and no close runner-up) spends the budget on its own effect only."""
+    eff = v.get("effects", {})
+    first = v.get("effect") or (v.get("candidates") or v.get("ranking") or [None])[0]
+    if first is None:
+        return []
+    out = [first] + [c for c in v.get("candidates", []) if c != first]
+    top = eff.get(first, {})
+    for e in v.get("ranking", []):
+        if len(out) >= max_n:
+            break
+        if e in out:
+            continue
+        s = eff.get(e, {})
+        if s.get("p_first", 0.0) >= p_close or s.get("explained", -np.inf) >= top.get("explained", np.inf) - \
+                explained_close:
+            out.append(e)
+    return out[:max_n]
+
+
+def _confirmed(shr: dict, min_explained: float) -> bool:
     ci = shr.get("structural_shrinkage_ci") or [float("nan")]
     s = shr.get("structural_shrinkage", float("nan"))
-    shr["confirmed"] = bool(np.isfinite(s) and s >= min_explained and np.isfinite(ci[0]) and ci[0] > 0)
-    if v.get("kind") != "unexplained" or not shr["confirmed"]:
+    return bool(np.isfinite(s) and s >= min_explained and np.isfinite(ci[0]) and ci[0] > 0)
+
+
+def settle_by_reverification(v: dict, reverified: list[dict], min_explained: float = 0.5,
+                             measure: str | None = None) -> dict:
+    """The re-verification is the direct test of a candidate: added at its held-out magnitude, re-calibrated
+    and re-run, does it remove ≥ ``min_explained`` of the held-out structural gap (bootstrap lower bound
+    > 0)? Sets ``confirmed`` on every entry of ``reverified`` and returns the verdict's update:
+
+    - none confirmed: the predicted verdict stands (``shrinkage`` = the first candidate's, not confirmed);
+    - one confirmed: it is named ("identified, confirmed by re-verification"), also over a prediction that
+      ranked another candidate first — the measurement outranks the linear prediction;
+    - several confirmed: "not identifiable" between them (best measured shrinkage first), with the
+      observable ``measure`` that would separate them.
+    """
+    if not reverified:
         return {}
-    top = shr["effect"]
+    for r in reverified:
+        r["confirmed"] = _confirmed(r, min_explained)
+    ok = sorted((r for r in reverified if r["confirmed"]), key=lambda r: -r["structural_shrinkage"])
+    upd: dict[str, Any] = {"shrinkage": ok[0] if ok else reverified[0]}
+    if len(reverified) > 1:
+        upd["reverified"] = [{k: r.get(k) for k in ("effect", "magnitude", "structural_shrinkage",
+                                                     "structural_shrinkage_ci", "shrinkage", "confirmed")}
+                             for r in reverified]
+    if not ok:
+        return upd
+    best = ok[0]
+    top = best["effect"]
+    ci = best["structural_shrinkage_ci"]
+    if len(ok) > 1:
+        others = [r["effect"] for r in ok[1:]]
+        x = measure or "the heap profile"
+        return {**upd, "kind": "not_identifiable", "candidates": [top, *others], "measure": x,
+                "confirmed_by": "re-verification", "predicted_verdict": v.get("verdict"), "effect": None,
+                "verdict": (f"not identifiable with these observables — re-verified, {top} and "
+                            f"{', '.join(others)} each remove ≥ {100 * min_explained:.0f} % of the structural gap "
+                            f"({top}: {100 * best['structural_shrinkage']:.0f} %); also measure {x} to "
+                            f"separate them")}
+    if v.get("kind") == "identified" and v.get("effect") == top:
+        return upd  # the prediction, borne out
     pred = v.get("effects", {}).get(top, {}).get("explained", float("nan"))
-    return {"kind": "identified", "effect": top, "confirmed_by": "re-verification",
-            "predicted_verdict": v.get("verdict"),
+    rest = [r for r in reverified if r is not best]
+    tail = "".join(f"; {r['effect']}, re-verified too, removes {100 * r['structural_shrinkage']:.0f} %"
+                   for r in rest if np.isfinite(r.get("structural_shrinkage", float("nan"))))
+    return {**upd, "kind": "identified", "effect": top, "confirmed_by": "re-verification",
+            "predicted_verdict": v.get("verdict"), "candidates": [],
             "verdict": (f"{top} explains it: added and re-verified on held-out data, it removes "
-                        f"{100 * s:.0f} % of the structural gap (CI {100 * ci[0]:.0f}…{100 * ci[1]:.0f} %; "
-                        f"RMS {shr['rms_before_se_units']:.2f} → {shr['rms_after_se_units']:.2f} SE, noise "
-                        f"floor 1 SE); the linear prediction alone gave {100 * pred:.0f} %")}
+                        f"{100 * best['structural_shrinkage']:.0f} % of the structural gap (CI {100 * ci[0]:.0f}…"
+                        f"{100 * ci[1]:.0f} %; RMS {best['rms_before_se_units']:.2f} → "
+                        f"{best['rms_after_se_units']:.2f} SE, noise floor 1 SE); the linear prediction alone "
+                        f"gave {100 * pred:.0f} %{tail}")}
 
 
 def _signature_summary(sur: LocalSurrogate, names: list[str]) -> dict:
@@ -807,13 +876,12 @@ def _shrinkage_table(res: dict, v: dict) -> list[dict]:
              "after": r.after, "se": r.se} for r in c.itertuples()]
 
 
-def _shrink_runs(case, sim, sur, res, v, verification, physical, conds, scales, factor_cols, effects,
+def _shrink_runs(case, sim, sur, res, top: str, verification, physical, conds, scales, factor_cols, effects,
                  reps, pool: dict | None = None) -> dict:
-    """Re-calibrate with the top effect at its magnitude fitted without the condition (LOCO), run the
+    """Re-calibrate with effect ``top`` at its magnitude fitted without the condition (LOCO), run the
     verification again, compare the gap before → after per condition and observable (held-out data)."""
     from .effects import section_overrides
 
-    top = v.get("effect") or (v.get("candidates") or res["ranking"])[0]
     e = {x.name: x for x in effects}[top]
     k = res["effects"][top]["k"]
     moist = conditions_moisture(case, physical)
@@ -834,9 +902,9 @@ def _shrink_runs(case, sim, sur, res, v, verification, physical, conds, scales, 
         mag = val / e.value(1.0, moist.get(c)) if e.value(1.0, moist.get(c)) else 0.0
         mag = float(np.clip(mag, *e.bounds))
         ov = section_overrides(case, e.apply(case, mag, moisture=moist.get(c)))
-        jobs += [{"name": f"X{ci + 1:02d}-{r + 1}", "factors": _actual(case, x), "condition": c, "effect": top,
+        jobs += [{"name": f"X{ci + 1:02d}-{top}-{r + 1}", "factors": _actual(case, x), "condition": c, "effect": top,
                   "magnitude": val, "overrides": ov} for r in range(reps)]
-    rows = sim.run(jobs, "shrinkage")
+    rows = sim.run(jobs, f"shrinkage_{top}")
     if rows.empty:
         return {"effect": top, "status": "no shrinkage simulation succeeded"}
     after = gaps_table(physical, summarize_replicates(rows, ("condition",)), **(pool or {}))

@@ -843,6 +843,11 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
                 f"{shr.get('structural_rms_after', float('nan')):.2f} SE "
                 f"({100 * shr.get('structural_shrinkage', float('nan')):+.0f} %, CI {100 * ci[0]:.0f}…"
                 f"{100 * ci[1]:.0f} %; {shr['simulations']} simulations).")
+        others = [r for r in attribution.get("reverified", []) if r["effect"] != (shr or {}).get("effect")]
+        if others:
+            report["conclusion"]["text"].append("Also re-verified: " + "; ".join(
+                f"{r['effect']} ({100 * r['structural_shrinkage']:+.0f} % of the structural gap, "
+                f"{'confirmed' if r['confirmed'] else 'not confirmed'})" for r in others) + ".")
     paths = write_gap_report(report, out_dir, case)
     return {"report": report, "paths": paths}
 

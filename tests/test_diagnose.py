@@ -459,17 +459,44 @@ def test_reverification_confirms_an_unexplained_best_candidate_only_when_it_remo
             "effects": {"cohesion": {"explained": 0.39}}}
     strong = {"effect": "cohesion", "structural_shrinkage": 0.6, "structural_shrinkage_ci": [0.3, 0.8],
               "rms_before_se_units": 2.9, "rms_after_se_units": 1.6}
-    up = att.confirm_by_reverification(dict(base), strong)
+    up = att.settle_by_reverification(dict(base), [strong])
     assert up["kind"] == "identified" and up["effect"] == "cohesion" and strong["confirmed"] is True
-    assert up["confirmed_by"] == "re-verification" and "60 %" in up["verdict"]
+    assert up["confirmed_by"] == "re-verification" and "60 %" in up["verdict"] and up["shrinkage"] is strong
     for weak in ({**strong, "structural_shrinkage": 0.4},
                  {**strong, "structural_shrinkage_ci": [-0.1, 0.8]},
                  {**strong, "structural_shrinkage": float("nan")}):
-        assert att.confirm_by_reverification(dict(base), weak) == {} and weak["confirmed"] is False
-    # an identified verdict is kept; the flag says whether the measurement bore it out
+        got = att.settle_by_reverification(dict(base), [weak])
+        assert "kind" not in got and got["shrinkage"] is weak and weak["confirmed"] is False
+    # an identified verdict is kept when borne out, and when nothing is confirmed (the flag says so)
     ident = {**base, "kind": "identified", "effect": "cohesion"}
+    assert "kind" not in att.settle_by_reverification(ident, [dict(strong)])
     flag = {**strong, "structural_shrinkage": 0.2}
-    assert att.confirm_by_reverification(ident, flag) == {} and flag["confirmed"] is False
+    assert "kind" not in att.settle_by_reverification(ident, [flag]) and flag["confirmed"] is False
+
+
+def test_reverified_contenders_the_measurement_decides_between_close_candidates():
+    """Prediction: density first by a hair over cohesion. Re-verified, only cohesion removes half the gap:
+    cohesion is named. If both did, the honest answer is "not identifiable" between them."""
+    v = {"kind": "identified", "effect": "density", "verdict": "density explains 52 %",
+         "ranking": ["density", "cohesion", "curvature"],
+         "effects": {"density": {"explained": 0.52, "p_first": 0.45}, "cohesion": {"explained": 0.50, "p_first": 0.4},
+                     "curvature": {"explained": 0.1, "p_first": 0.0}}}
+    assert att.contenders(v) == ["density", "cohesion"]
+    assert att.contenders(v, max_n=3) == ["density", "cohesion"]  # curvature is not close
+    decisive = {**v, "effects": {**v["effects"], "density": {"explained": 0.9, "p_first": 0.95},
+                                 "cohesion": {"explained": 0.3, "p_first": 0.05}}}
+    assert att.contenders(decisive) == ["density"]
+    rb = {"rms_before_se_units": 2.5, "rms_after_se_units": 1.3}
+    dens = {"effect": "density", "structural_shrinkage": 0.2, "structural_shrinkage_ci": [-0.2, 0.5], **rb}
+    coh = {"effect": "cohesion", "structural_shrinkage": 0.7, "structural_shrinkage_ci": [0.4, 0.9], **rb}
+    up = att.settle_by_reverification(v, [dens, coh])
+    assert up["kind"] == "identified" and up["effect"] == "cohesion" and up["shrinkage"] is coh
+    assert "density, re-verified too, removes 20 %" in up["verdict"]
+    assert [r["confirmed"] for r in up["reverified"]] == [False, True]
+    both = att.settle_by_reverification(v, [{**dens, "structural_shrinkage": 0.55, "structural_shrinkage_ci":
+                                             [0.1, 0.8]}, coh], measure="discharge_time_s")
+    assert both["kind"] == "not_identifiable" and both["candidates"] == ["cohesion", "density"]
+    assert both["measure"] == "discharge_time_s" and both["shrinkage"] is coh
 
 
 def test_targeted_test_finds_a_gap_along_one_candidate_that_the_omnibus_test_misses_and_holds_the_null():
