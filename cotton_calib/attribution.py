@@ -3,7 +3,8 @@
 Step 2 and 3 of the diagnosis (step 1, where the gap lies, is :mod:`cotton_calib.diagnose`):
 
 - pure functions over signature tables — :func:`local_linear_surrogate`, :func:`attribute`,
-  :func:`bootstrap_attribution`, :func:`verdict`, :func:`collinearity`, :func:`separating_observable`;
+  :func:`bootstrap_attribution`, :func:`verdict`, :func:`collinearity`, :func:`separating_observable`,
+  and over re-verification results — :func:`contenders`, :func:`settle_by_reverification`;
 - the simulations that measure signatures and shrinkage — :class:`SimulationBudget`, :func:`attribute_case`
   (through :mod:`cotton_calib.runner`, so resumable and on any executor).
 
@@ -759,10 +760,9 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     out["cells"] = res["cells"]
     out["signatures"] = _signature_summary(sur, list(res["effects"]))
     out["predicted_shrinkage"] = _shrinkage_table(res, v)
-    # step 3: re-calibrate with the top effect and re-run the verification (if the budget allows)
-    # (also for the best candidate of an "unexplained" verdict: how far it would shrink the gap, marked as
-    # not confirmed)
-    # (the contenders, when the prediction does not settle it: the measurement decides between them)
+    # step 3: re-calibrate with the top effect (also the best candidate of an "unexplained" verdict) and
+    # re-run the verification, as far as the budget goes; when the prediction does not settle the ranking,
+    # the close contenders too, and the measurement decides between them
     if v.get("kind") in ("identified", "not_identifiable", "unexplained"):
         done = []
         for e in contenders(v, max_n=max_contenders):
