@@ -9,7 +9,8 @@ significant structural gap"; outside effect → no catalogue effect blamed) and 
 and structural (the 1-SE noise floor removed; the target is ≥ 50 % of the structural gap).
 
 Everything is resumable (runner re-uses finished runs). Cost: shared signatures (≈ 17 + 10 per extra
-effect replicate) + per case (conditions × replicates) × 3 simulations. The tiny case (5 s per run) is
+effect replicate + 3 × (2·step-replicates − 1) for the ± steps) + per case conditions × (replicates +
+verify-replicates × (1 + contenders re-verified)) simulations. The tiny case (5 s per run) is
 too noisy to show any effect; the run in docs/diagnose.md (≈ 45 min on 2 cores, ≈ 85 s per run) is
 
     python3 bench/bench_diagnose.py --case cases/quick --stems 200 --conditions 3 --replicates 2 \
@@ -44,10 +45,10 @@ def _one_case(case, effect, mag, cdir, args, k, ex, out, log):
     syn = synthesize(case, effect, mag, cdir / "synth", replicates=args.replicates,
                      seed=args.seed + 100 * (k + 1), executor=ex, progress=log,
                      photos_per_heap=args.photos_per_heap)
-    budget = (1 + (args.contenders if args.shrink_runs else 0)) * args.conditions * args.replicates
+    budget = (1 + (args.contenders if args.shrink_runs else 0)) * args.conditions * args.verify_replicates
     res = diagnose(case, syn["physical"], None, None, cdir / "diagnosis", budget=budget,
                    signatures_path=out / "signature_runs.csv", executor=ex, seed=args.seed + 100 * (k + 1) + 7,
-                   progress=log)
+                   progress=log, verify_replicates=args.verify_replicates)
     return syn, res
 
 
@@ -57,7 +58,9 @@ def main() -> None:
     ap.add_argument("--out", default="/tmp/bench_diagnose")
     ap.add_argument("--cases", default=DEFAULT_CASES, help="effect:magnitude,… (none:0 = null case)")
     ap.add_argument("--conditions", type=int, default=2, help="moisture conditions used (extremes first)")
-    ap.add_argument("--replicates", type=int, default=2)
+    ap.add_argument("--replicates", type=int, default=2, help="'physical' tests per condition (synth)")
+    ap.add_argument("--verify-replicates", type=int, default=2,
+                    help="simulations per condition of each (re-)verification")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--seed", type=int, default=11)
     ap.add_argument("--base-replicates", type=int, default=4)

@@ -320,15 +320,18 @@ def report_cmd(folder, out_path):
               help="simulations to spend on effect signatures (0: gap budget only)")
 @click.option("--signatures", "signatures", type=click.Path(path_type=Path), default=None,
               help="signature_runs.csv of an earlier diagnosis (re-used instead of simulating)")
+@click.option("--verify-replicates", type=click.IntRange(1, 100), default=2, show_default=True,
+              help="simulations per condition of each (re-)verification the budget pays for")
 @click.option("--seed", type=int, default=1, show_default=True)
 @friendly
-def diagnose_cmd(case_dir, physical, model, verification, out_dir, budget, signatures, seed):
+def diagnose_cmd(case_dir, physical, model, verification, out_dir, budget, signatures, verify_replicates, seed):
     """Diagnose the sim-to-real gap of CASE_DIR: gap budget, effect attribution, gap_report.json + plots."""
     from .case import load_case
     from .diagnose import diagnose
 
     res = diagnose(load_case(case_dir), physical, model, verification, out_dir, budget=budget,
-                   signatures_path=signatures, seed=seed, progress=lambda m: click.echo(m, err=True))
+                   signatures_path=signatures, seed=seed, progress=lambda m: click.echo(m, err=True),
+                   verify_replicates=verify_replicates)
     for line in res["report"]["conclusion"]["text"]:
         click.echo(line)
     att = res["report"].get("attribution")
