@@ -57,6 +57,8 @@ def main() -> None:
     ap.add_argument("--case", default=str(CASES / "tiny"))
     ap.add_argument("--out", default="/tmp/bench_diagnose")
     ap.add_argument("--cases", default=DEFAULT_CASES, help="effect:magnitude,… (none:0 = null case)")
+    ap.add_argument("--only", default=None,
+                    help="run only these effects of --cases (comma list); each keeps the seeds of its place in --cases")
     ap.add_argument("--conditions", type=int, default=2, help="moisture conditions used (extremes first)")
     ap.add_argument("--replicates", type=int, default=2, help="'physical' tests per condition (synth)")
     ap.add_argument("--verify-replicates", type=int, default=2,
@@ -99,6 +101,8 @@ def main() -> None:
     results = []
     for k, item in enumerate(args.cases.split(",")):
         effect, mag = item.split(":")
+        if args.only and effect not in args.only.split(","):
+            continue
         name = f"{effect}_{mag}"
         cdir = out / name
         try:
