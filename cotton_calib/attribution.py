@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 import pandas as pd
@@ -771,10 +771,8 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
             done.append(_shrink_runs(case, sim, sur, res, e, verification, physical, conds, scales,
                                      factor_cols, effects, reps_verify, pool))
         ok = [r for r in done if r.get("effect") and "structural_shrinkage" in r]
-        measure = None
-        if len(ok) > 1:
-            measure = separating_observable(sur, res, ok[0]["effect"], ok[1]["effect"], measured)
-        out.update(settle_by_reverification(out, ok, min_explained=0.5, measure=measure))
+        out.update(settle_by_reverification(
+            out, ok, min_explained=0.5, measure=lambda a, b: separating_observable(sur, res, a, b, measured)))
         if done and "shrinkage" not in out:
             out["shrinkage"] = done[0]
     out["simulations"] = sim.used
@@ -798,8 +796,8 @@ def contenders(v: dict, max_n: int = 2, p_close: float = 0.2, explained_close: f
         if e in out:
             continue
         s = eff.get(e, {})
-        if s.get("p_first", 0.0) >= p_close or s.get("explained", -np.inf) >= top.get("explained", np.inf) - \
-                explained_close:
+        near = s.get("explained", -np.inf) >= top.get("explained", np.inf) - explained_close
+        if s.get("p_first", 0.0) >= p_close or near:
             out.append(e)
     return out[:max_n]
 
@@ -811,7 +809,7 @@ def _confirmed(shr: dict, min_explained: float) -> bool:
 
 
 def settle_by_reverification(v: dict, reverified: list[dict], min_explained: float = 0.5,
-                             measure: str | None = None) -> dict:
+                             measure: Callable[[str, str], str | None] | None = None) -> dict:
     """The re-verification is the direct test of a candidate: added at its held-out magnitude, re-calibrated
     and re-run, does it remove ≥ ``min_explained`` of the held-out structural gap (bootstrap lower bound
     > 0)? Sets ``confirmed`` on every entry of ``reverified`` and returns the verdict's update:
@@ -820,7 +818,7 @@ def settle_by_reverification(v: dict, reverified: list[dict], min_explained: flo
     - one confirmed: it is named ("identified, confirmed by re-verification"), also over a prediction that
       ranked another candidate first — the measurement outranks the linear prediction;
     - several confirmed: "not identifiable" between them (best measured shrinkage first), with the
-      observable ``measure`` that would separate them.
+      observable ``measure(best, second)`` names as the one that would separate them.
     """
     if not reverified:
         return {}
@@ -839,7 +837,7 @@ def settle_by_reverification(v: dict, reverified: list[dict], min_explained: flo
     ci = best["structural_shrinkage_ci"]
     if len(ok) > 1:
         others = [r["effect"] for r in ok[1:]]
-        x = measure or "the heap profile"
+        x = (measure(top, others[0]) if measure else None) or "the heap profile"
         return {**upd, "kind": "not_identifiable", "candidates": [top, *others], "measure": x,
                 "confirmed_by": "re-verification", "predicted_verdict": v.get("verdict"), "effect": None,
                 "verdict": (f"not identifiable with these observables — re-verified, {top} and "

@@ -494,7 +494,7 @@ def test_reverified_contenders_the_measurement_decides_between_close_candidates(
     assert "density, re-verified too, removes 20 %" in up["verdict"]
     assert [r["confirmed"] for r in up["reverified"]] == [False, True]
     both = att.settle_by_reverification(v, [{**dens, "structural_shrinkage": 0.55, "structural_shrinkage_ci":
-                                             [0.1, 0.8]}, coh], measure="discharge_time_s")
+                                             [0.1, 0.8]}, coh], measure=lambda a, b: "discharge_time_s")
     assert both["kind"] == "not_identifiable" and both["candidates"] == ["cohesion", "density"]
     assert both["measure"] == "discharge_time_s" and both["shrinkage"] is coh
 
