@@ -6,7 +6,8 @@ optional overrides of whole case sections (e.g. ``{"plate": {"friction": 0.8}}``
 :func:`run_specs`, which
 
 * skips a simulation whose ``status.json`` says ``ok`` for the same factors, seed and case, and whose
-  ``final.dump`` is there (resume; ``force=True`` re-runs);
+  ``final.dump`` is there, or whose both attempts failed in a way they would repeat (resume; ``force=True``
+  re-runs);
 * runs the rest on an :class:`~cotton_calib.executors.Executor`; a failure (solver error, timeout, lost
   stems, heap never settled, unmeasurable heap) is recorded with its reason and retried once with a new
   seed; the campaign goes on;
@@ -170,6 +171,9 @@ def _attempt(case: Case, spec: SimSpec, run_dir: Path, seed: int) -> dict:
           "steps": None, "particles": mk["final_atoms"], "bodies": None, "settled": mk["settled"],
           "dt_s": info.dt, "rayleigh_time_s": info.rayleigh_time, "solver_error": res.error}
     dump = run_dir / "final.dump"
+    # a failure the same deck and seed would repeat (the solver is deterministic) — unlike a timeout or a
+    # killed solver, which depend on the machine: only the former is kept on resume (see _valid_previous)
+    st["repeatable"] = not (res.timed_out or (res.returncode != 0 and not res.error))
     if res.timed_out:
         st["reason"] = f"timeout after {case.simulation.timeout:g} s wall clock"
     elif res.error:
@@ -197,30 +201,39 @@ def _attempt(case: Case, spec: SimSpec, run_dir: Path, seed: int) -> dict:
     return st
 
 
+def _seeds(spec: SimSpec) -> list[int]:
+    """The seeds of the first attempt and of the retry."""
+    return [spec.seed, spec.retry_seed or next_prime(spec.seed + 500_009)]
+
+
 def run_one(job: _Job) -> dict:
     """Run one simulation with one retry (new seed) on failure; write status.json; return its results row."""
     case, spec = job.case, job.spec
     run_dir = Path(job.out_dir) / "runs" / spec.sim_id
     case_x = apply_overrides(case, spec.overrides)
-    seeds = [spec.seed, spec.retry_seed or next_prime(spec.seed + 500_009)]
+    seeds = _seeds(spec)
     reasons = []
+    repeatable = True
     measured: dict = {}
     st: dict = {}
     for attempt, seed in enumerate(seeds, start=1):
         try:
             st = _attempt(case_x, spec, run_dir, seed)
         except Exception as exc:  # rendering problems etc.: a recorded failure
-            st = {"status": "failed", "reason": f"{type(exc).__name__}: {exc}".splitlines()[0]}
+            st = {"status": "failed", "reason": f"{type(exc).__name__}: {exc}".splitlines()[0],
+                  "repeatable": False}
         if st["status"] == "ok":
             measured, why = _measure(run_dir, case_x)
             if why:
                 st.update(status="failed", reason=why)
         if st["status"] == "ok":
             break
+        repeatable = repeatable and bool(st.get("repeatable"))
         reasons.append(f"attempt {attempt} (seed {seed}): {st['reason']}")
     status = {
         "schema_version": STATUS_SCHEMA, "sim_id": spec.sim_id, "run_id": spec.run_id, "replicate": spec.replicate,
         "seed": seed, "status": st["status"], "reason": "; ".join(reasons), "attempts": attempt,
+        "final_failure": st["status"] != "ok" and attempt == len(seeds) and repeatable,
         **{k: st.get(k) for k in ("solver_wall_s", "sim_time_s", "steps", "particles", "bodies", "settled",
                                   "solver_error", "dt_s", "rayleigh_time_s", "discharge_time_s")},
         "case_hash": case.hash, "simulation_hash": case.simulation_hash, "tool_version": __version__,
@@ -254,23 +267,28 @@ def _row(case: Case, spec: SimSpec, status: dict) -> dict:
 
 
 def _valid_previous(case: Case, spec: SimSpec, out_dir: Path) -> dict | None:
-    """The earlier results row of ``spec`` if its run is complete, valid and made from the same inputs."""
+    """The earlier results row of ``spec`` if its run is complete, valid and made from the same inputs.
+
+    A failure is complete too when both attempts failed in a way the same deck and seeds would repeat
+    (``final_failure``: jammed, lost stems, never settled, a solver ERROR, an unmeasurable heap): re-running
+    it would only fail again. A timeout, a killed solver or a missing binary is re-run."""
     run_dir = Path(out_dir) / "runs" / spec.sim_id
     try:
         status = json.loads((run_dir / "status.json").read_text())
     except (OSError, ValueError):
         return None
-    if status.get("status") != "ok":
+    failed = status.get("status") != "ok"
+    if failed and not status.get("final_failure"):
         return None
     if status.get("simulation_hash", status.get("case_hash")) not in (case.simulation_hash, case.hash):
         return None
     same = json.loads(json.dumps({"f": spec.factors, "o": spec.overrides}, default=_json_default))
     if status.get("factors") != same["f"] or (status.get("overrides") or {}) != same["o"]:
         return None
-    if status.get("seed") not in (spec.seed, spec.retry_seed):
+    if status.get("seed") not in _seeds(spec):
         return None
     dump = run_dir / "final.dump"
-    if not dump.is_file() or dump.stat().st_size == 0:
+    if not failed and (not dump.is_file() or dump.stat().st_size == 0):
         return None
     return _row(case, spec, status)
 

@@ -101,6 +101,21 @@ def test_broken_parameter_is_a_recorded_failure_with_the_solver_error(tiny, tmp_
     st = json.loads((tmp_path / "runs/BAD-1/status.json").read_text())
     assert st["solver_error"].startswith("ERROR") and "rollingStiffness" in st["solver_error"]
     assert pd.read_csv(tmp_path / "results.csv").loc[0, "status"] == "failed"
+    assert st["final_failure"] is True
+    # a resume keeps the repeatable failure (the same deck and seeds fail the same way); --force re-runs it
+    again = CampaignProgress(enabled=False)
+    df2 = run_specs(tiny, [spec], tmp_path, executor=LocalExecutor(1), progress=again)
+    assert (again.executed, again.kept) == (0, 1) and df2.iloc[0]["status"] == "failed"
+    assert "rollingStiffness" in df2.iloc[0]["reason"]
+    forced = CampaignProgress(enabled=False)
+    run_specs(tiny, [spec], tmp_path, executor=LocalExecutor(1), progress=forced, force=True)
+    assert (forced.executed, forced.kept) == (1, 0)
+    # a failure that depends on the machine (here: marked so by hand, like a timeout) is run again
+    st["final_failure"] = False
+    (tmp_path / "runs/BAD-1/status.json").write_text(json.dumps(st))
+    retry = CampaignProgress(enabled=False)
+    run_specs(tiny, [spec], tmp_path, executor=LocalExecutor(1), progress=retry)
+    assert (retry.executed, retry.kept) == (1, 0)
 
 
 def test_design_specs_have_distinct_prime_seeds(tiny):
