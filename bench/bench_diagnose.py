@@ -10,7 +10,7 @@ and structural (the 1-SE noise floor removed; the target is ≥ 50 % of the stru
 
 Everything is resumable (runner re-uses finished runs). Cost: shared signatures (≈ 17 + 10 per extra
 effect replicate + 3 × (2·step-replicates − 1) for the ± steps) + per case conditions × (replicates +
-verify-replicates × (1 + contenders re-verified)) simulations. The tiny case (5 s per run) is
+verify-replicates × (1 + contenders re-verified + 1 secant step)) simulations. The tiny case (5 s per run) is
 too noisy to show any effect; the run in docs/diagnose.md (≈ 45 min on 2 cores, ≈ 85 s per run) is
 
     python3 bench/bench_diagnose.py --case cases/quick --stems 200 --conditions 3 --replicates 2 \
@@ -45,11 +45,19 @@ def _one_case(case, effect, mag, cdir, args, k, ex, out, log):
     syn = synthesize(case, effect, mag, cdir / "synth", replicates=args.replicates,
                      seed=args.seed + 100 * (k + 1), executor=ex, progress=log,
                      photos_per_heap=args.photos_per_heap)
-    budget = (1 + (args.contenders if args.shrink_runs else 0)) * args.conditions * args.verify_replicates
+    reverify = (args.contenders + (0 if args.no_secant else 1)) if args.shrink_runs else 0
+    budget = (1 + reverify) * args.conditions * args.verify_replicates
     res = diagnose(case, syn["physical"], None, None, cdir / "diagnosis", budget=budget,
                    signatures_path=out / "signature_runs.csv", executor=ex, seed=args.seed + 100 * (k + 1) + 7,
-                   progress=log, verify_replicates=args.verify_replicates)
+                   progress=log, verify_replicates=args.verify_replicates, secant=not args.no_secant)
     return syn, res
+
+
+def _reverified(r: dict) -> str:
+    """``effect [first pass →] structural % [✓]`` of one re-verified candidate."""
+    fp = (r.get("first_pass") or {}).get("structural_shrinkage")
+    step = f"{100 * fp:.0f} → " if fp is not None and np.isfinite(fp) else ""
+    return f"{r['effect']} {step}{100 * r['structural_shrinkage']:.0f} %{' ✓' if r.get('confirmed') else ''}"
 
 
 def main() -> None:
@@ -76,6 +84,8 @@ def main() -> None:
                     help="also re-run the verification with the named effect (measured shrinkage)")
     ap.add_argument("--contenders", type=int, default=2,
                     help="with --shrink-runs: budget for re-verifying this many close candidates")
+    ap.add_argument("--no-secant", action="store_true",
+                    help="with --shrink-runs: no second re-verification at the secant-corrected magnitude (session 5)")
     args = ap.parse_args()
 
     out = Path(args.out)
@@ -135,9 +145,8 @@ def main() -> None:
                         "predicted_shrinkage": pred.get("shrinkage"), "measured_shrinkage": shr.get("shrinkage"),
                         "structural_shrinkage": shr.get("structural_shrinkage"),
                         "structural_ci": shr.get("structural_shrinkage_ci"),
-                        "reverified": "; ".join(f"{r['effect']} {100 * r['structural_shrinkage']:.0f} %"
-                                                f"{' ✓' if r['confirmed'] else ''}"
-                                                for r in att.get("reverified", [])) or None,
+                        "reverified": "; ".join(_reverified(r) for r in att.get("reverified") or
+                                                ([shr] if "structural_shrinkage" in shr else [])) or None,
                         # the issue's target: named first and the held-out (structural) gap halved
                         "goal": hit and (truth["effect"] == "none" or not truth["in_catalogue"]
                                          or (shr.get("structural_shrinkage") or 0.0) >= 0.5),

@@ -657,12 +657,15 @@ def recalibrated_point(sur: LocalSurrogate, x: np.ndarray, delta_target: float, 
 def attribute_case(case, physical: pd.DataFrame, verification: Verification | None, surface, out_dir: Path,
                    budget: int = 0, signatures_path=None, executor=None, seed: int = 1, progress=None,
                    significant_gap: bool | None = None, effects=None, step: float = 0.8, reps_base: int = 2,
-                   reps_verify: int = 2, n_boot: int = 100, reps_step: int = 1, max_contenders: int = 2) -> dict:
+                   reps_verify: int = 2, n_boot: int = 100, reps_step: int = 1, max_contenders: int = 2,
+                   secant: bool = True) -> dict:
     """Steps 2–3 with simulations: signatures → attribution → verdict → (budget left) shrinkage runs.
 
     Without verification simulations (e.g. synthetic data on the tiny case) the base model is calibrated
     here with the local linear surrogate (minimum-norm step from the signature centre to each physical
-    angle) and verified with ``reps_verify`` runs per condition.
+    angle) and verified with ``reps_verify`` runs per condition. With ``secant`` and budget left, a best
+    candidate that its re-verification did not confirm is re-verified once more at the magnitude
+    :func:`secant_plan` derives from that measurement.
     """
     from .effects import CATALOGUE
 
@@ -771,6 +774,19 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
             done.append(_shrink_runs(case, sim, sur, res, e, verification, physical, conds, scales,
                                      factor_cols, effects, reps_verify, pool))
         ok = [r for r in done if r.get("effect") and "structural_shrinkage" in r]
+        if secant and ok and not any(_confirmed(r, 0.5) for r in ok) and sim.left >= len(conds):
+            # none confirmed: one more re-verification of the best, its magnitude corrected by the response
+            # the first one measured (leave-one-condition-out); it replaces the first pass
+            i = int(np.argmax([np.nan_to_num(r["structural_shrinkage"], nan=-np.inf) for r in ok]))
+            first = ok[i]
+            plan2 = secant_plan(sur, first, physical, scales, factor_cols, bounds[first["effect"]], box)
+            if plan2:
+                r2 = _shrink_runs(case, sim, sur, res, first["effect"], verification, physical, conds, scales,
+                                  factor_cols, effects, reps_verify, pool, plan=plan2, tag="-secant")
+                if "structural_shrinkage" in r2:
+                    r2["first_pass"] = {k: first.get(k) for k in ("magnitude", "shrinkage", "structural_shrinkage",
+                                                                  "structural_shrinkage_ci")}
+                    ok[i] = r2
         out.update(settle_by_reverification(
             out, ok, min_explained=0.5, measure=lambda a, b: separating_observable(sur, res, a, b, measured)))
         if done and "shrinkage" not in out:
@@ -828,7 +844,8 @@ def settle_by_reverification(v: dict, reverified: list[dict], min_explained: flo
     upd: dict[str, Any] = {"shrinkage": ok[0] if ok else reverified[0]}
     if len(reverified) > 1:
         upd["reverified"] = [{k: r.get(k) for k in ("effect", "magnitude", "structural_shrinkage",
-                                                     "structural_shrinkage_ci", "shrinkage", "confirmed")}
+                                                     "structural_shrinkage_ci", "shrinkage", "confirmed",
+                                                     "first_pass")}
                              for r in reverified]
     if not ok:
         return upd
@@ -847,13 +864,16 @@ def settle_by_reverification(v: dict, reverified: list[dict], min_explained: flo
     if v.get("kind") == "identified" and v.get("effect") == top:
         return upd  # the prediction, borne out
     pred = v.get("effects", {}).get(top, {}).get("explained", float("nan"))
+    fp = best.get("first_pass") or {}
+    step = (f" after a secant step on its magnitude (first pass {100 * fp['structural_shrinkage']:.0f} %)"
+            if np.isfinite(fp.get("structural_shrinkage", float("nan"))) else "")
     rest = [r for r in reverified if r is not best]
     tail = "".join(f"; {r['effect']}, re-verified too, removes {100 * r['structural_shrinkage']:.0f} %"
                    for r in rest if np.isfinite(r.get("structural_shrinkage", float("nan"))))
     return {**upd, "kind": "identified", "effect": top, "confirmed_by": "re-verification",
             "predicted_verdict": v.get("verdict"), "candidates": [],
             "verdict": (f"{top} explains it: added and re-verified on held-out data, it removes "
-                        f"{100 * best['structural_shrinkage']:.0f} % of the structural gap (CI {100 * ci[0]:.0f}…"
+                        f"{100 * best['structural_shrinkage']:.0f} % of the structural gap{step} (CI {100 * ci[0]:.0f}…"
                         f"{100 * ci[1]:.0f} %; RMS {best['rms_before_se_units']:.2f} → "
                         f"{best['rms_after_se_units']:.2f} SE, noise floor 1 SE); the linear prediction alone "
                         f"gave {100 * pred:.0f} %{tail}")}
@@ -874,42 +894,112 @@ def _shrinkage_table(res: dict, v: dict) -> list[dict]:
              "after": r.after, "se": r.se} for r in c.itertuples()]
 
 
-def _shrink_runs(case, sim, sur, res, top: str, verification, physical, conds, scales, factor_cols, effects,
-                 reps, pool: dict | None = None) -> dict:
-    """Re-calibrate with effect ``top`` at its magnitude fitted without the condition (LOCO), run the
-    verification again, compare the gap before → after per condition and observable (held-out data)."""
-    from .effects import section_overrides
-
-    e = {x.name: x for x in effects}[top]
+def _loco_plan(case, sur, res, top: str, verification, physical, conds, scales, factor_cols, effects) -> dict:
+    """First re-verification of effect ``top``: per condition its magnitude fitted without the condition
+    (leave-one-condition-out) and the base point stepped back so the target is still met.
+    ``{condition: {"coded": x, "value": value in force}}``."""
     k = res["effects"][top]["k"]
-    moist = conditions_moisture(case, physical)
     box = search_box(case)
-    jobs = []
     pts = verification.points.set_index("condition")
     cells = res["cells"]
     kf = cells[cells["effect"] == top].groupby("condition")["k_fold"].first().to_dict()
-    for ci, c in enumerate(conds):
+    plan = {}
+    for c in conds:
         if c not in pts.index:
             continue
         x = np.array([(pts.loc[c, f.name] - f.center) / f.half_range for f in case.factors])
-        # held out: the magnitude fitted without this condition (leave-one-condition-out)
         val = kf.get(c, k) * scales[top].get(c, 1.0)
         # the effect moves the angle by S[angle]·val: step the base back so the target is still met
         x = np.clip(recalibrated_point(sur, x, -float(sur.S.loc[TARGET_OBSERVABLE, top]) * val, factor_cols),
                     -box, box)
-        mag = val / e.value(1.0, moist.get(c)) if e.value(1.0, moist.get(c)) else 0.0
-        mag = float(np.clip(mag, *e.bounds))
+        plan[c] = {"coded": x.tolist(), "value": float(val), "k": float(kf.get(c, k))}
+    return plan
+
+
+def secant_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, scales: dict, factor_cols,
+                bounds: tuple[float, float] = (-np.inf, np.inf), box: float = np.inf, max_factor: float = 3.0
+                ) -> dict:
+    """A second re-verification of ``first["effect"]`` with its magnitude corrected by the measured response.
+
+    The first re-verification measured, per condition c', how far the effect at value v_c' moved the
+    held-out gap: ``d = gap_before − gap_after``; the linear signature predicted ``p = v_c'·R`` (R: the
+    signature at constant target). Their ratio ``g = Σ w·d·p / Σ w·p²`` (w = 1/SE², the held-out observables)
+    is the secant gain: below 1 the effect is weaker at that magnitude than its signature says, e.g. a
+    convex response measured from one magnitude. The condition c gets ``k_c / g₋c`` with g pooled over the
+    *other* conditions (leave-one-condition-out, so c's held-out cells stay unused), limited to a factor
+    ``max_factor`` per step and to ``bounds``. The base point is stepped by the measured angle miss at c
+    (the target is calibration data, not held out) and by the signature's angle change for the new value.
+    Returns ``{condition: {"coded", "value", "k", "gain"}}``, empty when no condition measured a usable
+    response (the effect moves nothing the way its signature says: g ≤ 0).
+    """
+    e = first["effect"]
+    R, _ = sur.recalibrated()
+    m = first["cells"]
+    plan0 = first["plan"]
+    num, den = {}, {}
+    for c, grp in m.groupby("condition"):
+        v = plan0.get(c, {}).get("value", 0.0)
+        grp = grp[grp["observable"].isin(R.index)]
+        if not v or grp.empty:
+            continue
+        w = 1 / grp["se_before"].to_numpy(float) ** 2
+        d = (grp["gap_before"] - grp["gap_after"]).to_numpy(float)
+        pr = v * R.loc[grp["observable"], e].to_numpy(float)
+        num[c], den[c] = float(np.sum(w * d * pr)), float(np.sum(w * pr * pr))
+    after = first["after"]
+    ang = physical[physical["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
+    sim_ang = after[after["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
+    plan = {}
+    for c, p0 in plan0.items():
+        nn = sum(v for k, v in num.items() if k != c)
+        dd = sum(v for k, v in den.items() if k != c)
+        if not dd > 0 or not nn > 0 or p0["k"] == 0:
+            continue
+        g = nn / dd
+        lim = sorted((p0["k"] / max_factor, p0["k"] * max_factor))
+        k_new = float(np.clip(p0["k"] / g, *lim))
+        k_new = float(np.clip(k_new, *bounds))
+        val = k_new * scales[e].get(c, 1.0)
+        miss = float(ang.get(c, np.nan) - sim_ang.get(c, np.nan))
+        miss = miss if np.isfinite(miss) else 0.0
+        dt = miss - float(sur.S.loc[TARGET_OBSERVABLE, e]) * (val - p0["value"])
+        x = np.clip(recalibrated_point(sur, np.asarray(p0["coded"], float), dt, factor_cols), -box, box)
+        plan[c] = {"coded": x.tolist(), "value": val, "k": k_new, "gain": g}
+    return plan
+
+
+def _shrink_runs(case, sim, sur, res, effect: str, verification, physical, conds, scales, factor_cols, effects,
+                 reps, pool: dict | None = None, plan: dict | None = None, tag: str = "") -> dict:
+    """Re-calibrate with ``effect`` and run the verification again (``plan``: per condition the coded point
+    and value; default :func:`_loco_plan`), then compare the gap before → after per condition and
+    observable (held-out data: the target angle is left out)."""
+    from .effects import section_overrides
+
+    e = {x.name: x for x in effects}[effect]
+    moist = conditions_moisture(case, physical)
+    if plan is None:
+        plan = _loco_plan(case, sur, res, effect, verification, physical, conds, scales, factor_cols, effects)
+    jobs = []
+    for ci, c in enumerate(conds):
+        if c not in plan:
+            continue
+        x, val = plan[c]["coded"], plan[c]["value"]
+        unit = e.value(1.0, moist.get(c))
+        mag = float(np.clip(val / unit if unit else 0.0, *e.bounds))
         ov = section_overrides(case, e.apply(case, mag, moisture=moist.get(c)))
-        jobs += [{"name": f"X{ci + 1:02d}-{top}-{r + 1}", "factors": _actual(case, x), "condition": c, "effect": top,
-                  "magnitude": val, "overrides": ov} for r in range(reps)]
-    rows = sim.run(jobs, f"shrinkage_{top}")
+        jobs += [{"name": f"X{ci + 1:02d}-{effect}{tag}-{r + 1}", "factors": _actual(case, x), "condition": c,
+                  "effect": effect, "magnitude": val, "overrides": ov} for r in range(reps)]
+    rows = sim.run(jobs, f"shrinkage_{effect}{tag}")
     if rows.empty:
-        return {"effect": top, "status": "no shrinkage simulation succeeded"}
-    after = gaps_table(physical, summarize_replicates(rows, ("condition",)), **(pool or {}))
+        return {"effect": effect, "status": "no shrinkage simulation succeeded"}
+    after = summarize_replicates(rows, ("condition",))
+    a = gaps_table(physical, after, **(pool or {}))
     before = gaps_table(physical, verification.sims, **(pool or {}))
-    m = before.merge(after, on=["condition", "observable"], suffixes=("_before", "_after"))
+    m = before.merge(a, on=["condition", "observable"], suffixes=("_before", "_after"))
     m = m[m["observable"] != TARGET_OBSERVABLE]
-    out = {"effect": top, "magnitude": k, "cells": m, "simulations": int(len(rows))}
+    ks = [p["k"] for p in plan.values()]
+    out = {"effect": effect, "magnitude": float(np.mean(ks)) if ks else res["effects"][effect]["k"],
+           "cells": m, "simulations": int(len(rows)), "plan": plan, "after": after}
     out.update(shrinkage_stats(m["gap_before"].to_numpy(float), m["gap_after"].to_numpy(float),
                                m["se_before"].to_numpy(float), seed=len(m)))
     return out
