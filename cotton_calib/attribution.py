@@ -798,8 +798,8 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
 def contenders(v: dict, max_n: int = 2, p_close: float = 0.2, explained_close: float = 0.1) -> list[str]:
     """Candidates worth re-verifying, best first: the verdict's effect (or the ranking's first) and, when
     the prediction does not settle it, the runners-up that come first in ≥ ``p_close`` of the bootstrap
-    draws or explain within ``explained_close`` of the first's share — at most ``max_n``. A decisive
-    prediction (p_first ≥ 0.8 and no close runner-up) spends the budget on its own effect only."""
+    draws or explain within ``explained_close`` of the first's share — at most ``max_n``. A prediction
+    without such a runner-up spends the budget on its own effect only."""
     eff = v.get("effects", {})
     first = v.get("effect") or (v.get("candidates") or v.get("ranking") or [None])[0]
     if first is None:
