@@ -844,7 +844,10 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
                 f"{shr.get('structural_rms_before', float('nan')):.2f} → "
                 f"{shr.get('structural_rms_after', float('nan')):.2f} SE "
                 f"({100 * shr.get('structural_shrinkage', float('nan')):+.0f} %, CI {100 * ci[0]:.0f}…"
-                f"{100 * ci[1]:.0f} %; {shr['simulations']} simulations).")
+                f"{100 * ci[1]:.0f} %; {shr['simulations']} simulations"
+                + (f"; at the secant-corrected magnitude — the first pass removed "
+                   f"{100 * shr['first_pass']['structural_shrinkage']:+.0f} %"
+                   if (shr.get("first_pass") or {}).get("structural_shrinkage") is not None else "") + ").")
         others = [r for r in attribution.get("reverified", []) if r["effect"] != (shr or {}).get("effect")]
         if others:
             report["conclusion"]["text"].append("Also re-verified: " + "; ".join(
