@@ -916,55 +916,94 @@ def _loco_plan(case, sur, res, top: str, verification, physical, conds, scales, 
     return plan
 
 
+def _response_shape(v: np.ndarray, d: np.ndarray, w: np.ndarray, beta_range=(-0.5, 4.0)) -> tuple[np.ndarray, float]:
+    """Fit ``d[c, o] ≈ a_o · h(v_c)``, ``h(v) = v·(1 + β·v/v_max)``: one response direction ``a`` and one
+    shared curvature β (bounded so h stays monotone) over the conditions' values ``v`` (weights ``w``).
+    Returns ``(a, β / v_max)``."""
+    from scipy.optimize import minimize_scalar
+
+    vmax = float(np.max(np.abs(v)))
+
+    def fit(beta):
+        h = v * (1 + beta * v / vmax)
+        den = (w * h[:, None] ** 2).sum(axis=0)
+        a = np.where(den > 0, (w * h[:, None] * d).sum(axis=0) / np.where(den > 0, den, 1), 0.0)
+        return a, float((w * (d - h[:, None] * a) ** 2).sum())
+
+    best = minimize_scalar(lambda b: fit(b)[1], bounds=beta_range, method="bounded")
+    return fit(best.x)[0], float(best.x) / vmax
+
+
 def secant_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, scales: dict, factor_cols,
                 bounds: tuple[float, float] = (-np.inf, np.inf), box: float = np.inf, max_factor: float = 3.0
                 ) -> dict:
-    """A second re-verification of ``first["effect"]`` with its magnitude corrected by the measured response.
+    """A second re-verification of ``first["effect"]`` at magnitudes re-fitted on the response the first
+    one measured.
 
-    The first re-verification measured, per condition c', how far the effect at value v_c' moved the
-    held-out gap: ``d = gap_before − gap_after``; the linear signature predicted ``p = v_c'·R`` (R: the
-    signature at constant target). Their ratio ``g = Σ w·d·p / Σ w·p²`` (w = 1/SE², the held-out observables)
-    is the secant gain: below 1 the effect is weaker at that magnitude than its signature says, e.g. a
-    convex response measured from one magnitude. The condition c gets ``k_c / g₋c`` with g pooled over the
-    *other* conditions (leave-one-condition-out, so c's held-out cells stay unused), limited to a factor
-    ``max_factor`` per step and to ``bounds``. The base point is stepped by the measured angle miss at c
-    (the target is calibration data, not held out) and by the signature's angle change for the new value.
-    Returns ``{condition: {"coded", "value", "k", "gain"}}``, empty when no condition measured a usable
-    response (the effect moves nothing the way its signature says: g ≤ 0).
+    The first re-verification ran the effect at value v_c at every condition and measured its response on
+    the held-out observables, ``d_c = gap_before − gap_after`` (= simulation after − before: the physical
+    data cancel, so d_c is simulation only). Fitted over all conditions as one direction with a shared
+    curvature, ``d ≈ a·v(1 + β·v)`` (:func:`_response_shape`), it describes the effect between and beyond
+    the magnitudes run — unlike the linear signature from one or two runs at the base point, which
+    misjudges a convex response such as cohesion's. Condition c is then re-run at the k that best explains
+    the physical gaps of the *other* conditions with this response (leave-one-condition-out: c's held-out
+    physical cells stay unused), limited to a factor ``max_factor`` per step and to ``bounds``; its base
+    point is stepped by the measured angle miss at c (the angle is calibration data, not held out) and by
+    the signature's angle change for the new value. Returns ``{condition: {"coded", "value", "k",
+    "curvature"}}``; empty when fewer than two conditions ran the effect or the fitted response runs
+    against the other conditions' gaps.
     """
+    from scipy.optimize import minimize_scalar
+
     e = first["effect"]
     R, _ = sur.recalibrated()
     m = first["cells"]
+    m = m[m["observable"].isin(R.index)]
     plan0 = first["plan"]
-    num, den = {}, {}
-    for c, grp in m.groupby("condition"):
-        v = plan0.get(c, {}).get("value", 0.0)
-        grp = grp[grp["observable"].isin(R.index)]
-        if not v or grp.empty:
-            continue
-        w = 1 / grp["se_before"].to_numpy(float) ** 2
-        d = (grp["gap_before"] - grp["gap_after"]).to_numpy(float)
-        pr = v * R.loc[grp["observable"], e].to_numpy(float)
-        num[c], den[c] = float(np.sum(w * d * pr)), float(np.sum(w * pr * pr))
+    conds = [c for c in plan0 if plan0[c].get("value") and c in set(m["condition"])]
+    obs = sorted(set(m["observable"]))
+    if len(conds) < 2 or not obs:
+        return {}
+    tab = m.set_index(["condition", "observable"])
+
+    def grid(col):
+        return np.array([[float(tab[col].get((c, o), np.nan)) for o in obs] for c in conds])
+
+    b, a_, se = grid("gap_before"), grid("gap_after"), grid("se_before")
+    w = np.where(np.isfinite(b + a_ + se), 1 / np.where(np.isfinite(se) & (se > 0), se, np.inf) ** 2, 0.0)
+    b, d = np.nan_to_num(b), np.nan_to_num(b - a_)
+    v = np.array([plan0[c]["value"] for c in conds])
+    s_c = np.array([scales[e].get(c, 1.0) for c in conds])
+    a, beta = _response_shape(v, d, w)
     after = first["after"]
     ang = physical[physical["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
     sim_ang = after[after["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
     plan = {}
-    for c, p0 in plan0.items():
-        nn = sum(v for k, v in num.items() if k != c)
-        dd = sum(v for k, v in den.items() if k != c)
-        if not dd > 0 or not nn > 0 or p0["k"] == 0:
+    for i, c in enumerate(conds):
+        k0 = plan0[c]["k"]
+        others = [j for j in range(len(conds)) if j != i]
+        if k0 == 0 or not others:
             continue
-        g = nn / dd
-        lim = sorted((p0["k"] / max_factor, p0["k"] * max_factor))
-        k_new = float(np.clip(p0["k"] / g, *lim))
-        k_new = float(np.clip(k_new, *bounds))
-        val = k_new * scales[e].get(c, 1.0)
+
+        def sse(k):
+            vv = k * s_c[others]
+            pred = (vv * (1 + beta * vv))[:, None] * a
+            return float((w[others] * (b[others] - pred) ** 2).sum())
+
+        pred0 = (v[others] * (1 + beta * v[others]))[:, None] * a
+        if not float((w[others] * b[others] * pred0).sum()) > 0:
+            continue  # the measured response runs against the other conditions' gaps
+        lo, hi = sorted((k0 / max_factor, k0 * max_factor))
+        lo, hi = max(lo, bounds[0]), min(hi, bounds[1])
+        if not lo < hi:
+            continue
+        k_new = float(minimize_scalar(sse, bounds=(lo, hi), method="bounded").x)
+        val = k_new * s_c[i]
         miss = float(ang.get(c, np.nan) - sim_ang.get(c, np.nan))
         miss = miss if np.isfinite(miss) else 0.0
-        dt = miss - float(sur.S.loc[TARGET_OBSERVABLE, e]) * (val - p0["value"])
-        x = np.clip(recalibrated_point(sur, np.asarray(p0["coded"], float), dt, factor_cols), -box, box)
-        plan[c] = {"coded": x.tolist(), "value": val, "k": k_new, "gain": g}
+        dt = miss - float(sur.S.loc[TARGET_OBSERVABLE, e]) * (val - plan0[c]["value"])
+        x = np.clip(recalibrated_point(sur, np.asarray(plan0[c]["coded"], float), dt, factor_cols), -box, box)
+        plan[c] = {"coded": x.tolist(), "value": float(val), "k": k_new, "curvature": beta}
     return plan
 
 

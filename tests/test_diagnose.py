@@ -516,38 +516,46 @@ def test_targeted_test_finds_a_gap_along_one_candidate_that_the_omnibus_test_mis
         assert w["p"] == pytest.approx(min(1.0, 2 * min(w["p_omnibus"], w["targeted_p"])))
 
 
-def test_secant_step_corrects_the_magnitude_by_the_response_the_other_conditions_measured():
-    """First re-verification at k = 1: the effect moved the held-out gap by only half of what its linear
-    signature predicts at w10 and w30, and by a tenth at w66. The secant gives each condition k / g with the
-    gain g pooled over the *other* conditions: w66 gets 2 (its own 0.1 unused), w10 the factor-3 cap. The
-    measured angle miss at a condition is stepped out along J; a response against the signature gives no
-    step."""
+def test_secant_step_refits_the_magnitude_on_the_measured_response_leaving_the_condition_out():
+    """Truth: k = 1 and a convex response d = R·v(1 + 0.8 v); the linear signature made the first pass run
+    k = 0.6 everywhere, leaving most of the wet condition's gap. Refitted on the response the first pass
+    measured (simulation only), each condition gets the k that explains the *other* conditions' gaps: 1.
+    Changing a condition's own physical gap does not change its k; the measured angle miss is stepped out
+    along J; a response against the gaps gives no step."""
     sur = att.LocalSurrogate(J=J_TRUE, S=S_TRUE, S_se=S_TRUE * 0, noise=NOISE, base=pd.Series(0.0, index=OBS))
     R, _ = sur.recalibrated()
     conds = {"w10": 0.2, "w30": 0.6, "w66": 1.32}
-    gain = {"w10": 0.5, "w30": 0.5, "w66": 0.1}
-    rows, after = [], []
-    for c, v in conds.items():
-        for o in OBS[1:]:
-            before = 2.0 * v * R.loc[o, "cohesion"]
-            rows.append({"condition": c, "observable": o, "gap_before": before, "se_before": NOISE[o],
-                         "gap_after": before - gain[c] * v * R.loc[o, "cohesion"], "se_after": NOISE[o]})
-        after.append({"condition": c, "observable": "angle_deg", "mean": 30.0 - (1.0 if c == "w66" else 0.0),
-                      "sd": 1.0, "n": 2})
-    first = {"effect": "cohesion", "cells": pd.DataFrame(rows), "after": pd.DataFrame(after),
-             "plan": {c: {"coded": [0.0, 0.0, 0.0], "value": v, "k": 1.0} for c, v in conds.items()}}
+    h = lambda v: v * (1 + 0.8 * v)  # noqa: E731
+
+    def first_pass(extra=None):
+        rows, after = [], []
+        for c, s_ in conds.items():
+            for o in OBS[1:]:
+                r = R.loc[o, "cohesion"]
+                before = h(s_) * r + ((extra or {}).get(c, 0.0) if o == "height_m" else 0.0)
+                rows.append({"condition": c, "observable": o, "gap_before": before, "se_before": NOISE[o],
+                             "gap_after": before - h(0.6 * s_) * r, "se_after": NOISE[o]})
+            after.append({"condition": c, "observable": "angle_deg", "sd": 1.0, "n": 2,
+                          "mean": 30.0 - (1.0 if c == "w66" else 0.0)})
+        return {"effect": "cohesion", "cells": pd.DataFrame(rows), "after": pd.DataFrame(after),
+                "plan": {c: {"coded": [0.0, 0.0, 0.0], "value": 0.6 * s_, "k": 0.6} for c, s_ in conds.items()}}
+
     phys = pd.DataFrame([{"condition": c, "observable": "angle_deg", "mean": 30.0, "sd": 1.0, "n": 2}
                          for c in conds])
-    scales = {"cohesion": {c: v for c, v in conds.items()}}
+    scales = {"cohesion": dict(conds)}
+    first = first_pass()
     plan = att.secant_plan(sur, first, phys, scales, FAC, bounds=(0.0, 100.0))
-    assert plan["w66"]["k"] == pytest.approx(2.0) and plan["w66"]["gain"] == pytest.approx(0.5)
-    assert plan["w66"]["value"] == pytest.approx(2.0 * 1.32)
-    assert plan["w10"]["k"] == pytest.approx(3.0)  # 1 / g over w30 and w66 (g ≈ 0.17), capped at 3×
+    for c, s_ in conds.items():
+        assert plan[c]["k"] == pytest.approx(1.0, abs=2e-3) and plan[c]["value"] == pytest.approx(s_, abs=3e-3)
+    # leave-one-condition-out: w66's own gap does not move its k, but moves the others'
+    moved = att.secant_plan(sur, first_pass({"w66": 5 * NOISE["height_m"]}), phys, scales, FAC, bounds=(0, 100))
+    assert moved["w66"]["k"] == pytest.approx(plan["w66"]["k"], abs=1e-3)
+    assert moved["w10"]["k"] != pytest.approx(plan["w10"]["k"], abs=1e-3)
     jt = J_TRUE.loc["angle_deg"].to_numpy()
-    moved = float(jt @ np.asarray(plan["w66"]["coded"]))
-    assert moved == pytest.approx(1.0 - S_TRUE.loc["angle_deg", "cohesion"] * (2.0 - 1.0) * 1.32)
+    assert float(jt @ np.asarray(plan["w66"]["coded"])) == pytest.approx(
+        1.0 - S_TRUE.loc["angle_deg", "cohesion"] * (plan["w66"]["value"] - 0.6 * 1.32))
     assert float(jt @ np.asarray(plan["w30"]["coded"])) == pytest.approx(
-        -S_TRUE.loc["angle_deg", "cohesion"] * (plan["w30"]["k"] - 1.0) * 0.6)
-    assert att.secant_plan(sur, first, phys, scales, FAC, bounds=(0.0, 1.5))["w66"]["k"] == 1.5
+        -S_TRUE.loc["angle_deg", "cohesion"] * (plan["w30"]["value"] - 0.6 * 0.6))
+    assert att.secant_plan(sur, first, phys, scales, FAC, bounds=(0.0, 0.9))["w66"]["k"] == pytest.approx(0.9, abs=1e-4)
     against = {**first, "cells": first["cells"].assign(gap_after=lambda t: 2 * t["gap_before"] - t["gap_after"])}
     assert att.secant_plan(sur, against, phys, scales, FAC) == {}
