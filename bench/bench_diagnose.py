@@ -30,7 +30,7 @@ import pandas as pd
 
 from cotton_calib import CASES
 from cotton_calib.case import load_case
-from cotton_calib.attribution import SimulationBudget, _plan_signatures
+from cotton_calib.attribution_runs import SimulationBudget, _plan_signatures
 from cotton_calib.diagnose import diagnose
 from cotton_calib.effects import CATALOGUE
 from cotton_calib.errors import CottonCalibError

@@ -1,4 +1,4 @@
-"""The second re-verification (``attribution.secant_plan``) on synthetic gaps: does it mend the magnitude?
+"""The second re-verification (``shrinkage.secant_plan``) on synthetic gaps: does it mend the magnitude?
 
 No LIGGGHTS: a synthetic model in SE units (6 held-out observables, SE 1 per cell, conditions at 10/66/30
 [/50] % moisture, an effect scaled with moisture, truth k = 1). The response is ``a·h(v)`` with
@@ -29,6 +29,7 @@ import numpy as np
 import pandas as pd
 
 from cotton_calib import attribution as att
+from cotton_calib import shrinkage as shr
 
 OBS = ["angle_deg", "h1", "h2", "h3", "h4", "h5", "h6"]
 FAC = ["f1", "f2", "f3"]
@@ -61,14 +62,14 @@ def one_draw(rng, moist, curv, amp, wrong: bool):
     first = {"effect": "x", "cells": pd.DataFrame(rows), "after": pd.DataFrame(after),
              "plan": {c: {"coded": [0.0] * 3, "value": k1[c] * s[i], "k": k1[c]} for i, c in enumerate(conds)}}
     phys = pd.DataFrame([{"condition": c, "observable": "angle_deg", "mean": 0.0} for c in conds])
-    plan = att.secant_plan(sur, first, phys, {"x": dict(zip(conds, s))}, FAC, bounds=(0.0, 20.0))
+    plan = shr.secant_plan(sur, first, phys, {"x": dict(zip(conds, s))}, FAC, bounds=(0.0, 20.0))
     k2 = {c: plan.get(c, {}).get("k", k1[c]) for c in conds}
 
     def share(ks):
         """Measured as diagnose does (shrinkage_stats): structural share and whether it is confirmed."""
         r = np.array([b[i] - resp(ks[c] * s[i]) + rng.normal(scale=1.0, size=6) for i, c in enumerate(conds)])
-        st = att.shrinkage_stats(b.ravel(), r.ravel(), np.ones(b.size), n_boot=200, seed=1)
-        return st["structural_shrinkage"], float(att._confirmed(st, 0.5))
+        st = shr.shrinkage_stats(b.ravel(), r.ravel(), np.ones(b.size), n_boot=200, seed=1)
+        return st["structural_shrinkage"], float(shr._confirmed(st, 0.5))
 
     wet = conds[int(np.argmax(s))]
     return (k1[wet], k2[wet], *share(k1), *share(k2))

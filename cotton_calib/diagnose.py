@@ -812,7 +812,7 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
         surface = None  # no surrogate: the budget has no calibration/surrogate split
     attribution = None
     if budget > 0 or signatures_path is not None:
-        from .attribution import attribute_case
+        from .attribution_runs import attribute_case
 
         attribution = attribute_case(case, physical, verification, surface, out_dir=out_dir, budget=budget,
                                      signatures_path=signatures_path, executor=executor, seed=seed,

@@ -8,6 +8,8 @@ import pytest
 from click.testing import CliRunner
 
 from cotton_calib import attribution as att
+from cotton_calib import attribution_runs as runs_mod
+from cotton_calib import shrinkage as shr
 from cotton_calib import diagnose as d
 from cotton_calib.case import load_case
 from cotton_calib.cli import main
@@ -410,8 +412,8 @@ def test_signature_plan_takes_central_differences_without_reseeding_the_earlier_
 
     case = load_case(tiny_case_dir)
     effects = list(CATALOGUE.values())[:2]
-    one = att._plan_signatures(case, np.zeros(3), effects, 0.8, 2, "S", reps_step=1)
-    two = att._plan_signatures(case, np.zeros(3), effects, 0.8, 2, "S", reps_step=2)
+    one = runs_mod._plan_signatures(case, np.zeros(3), effects, 0.8, 2, "S", reps_step=1)
+    two = runs_mod._plan_signatures(case, np.zeros(3), effects, 0.8, 2, "S", reps_step=2)
     assert two[: len(one)] == one and len(two) == len(one) + 2 * 3
     names = [j["name"] for j in two]
     assert len(set(names)) == len(names)
@@ -423,7 +425,7 @@ def test_signature_plan_takes_central_differences_without_reseeding_the_earlier_
     b = np.array([1.5, -1.0, 3.0])  # curvature
     rows = []
     for j in two:
-        x = np.array(list(att._coded(case, j["factors"]).values()))
+        x = np.array(list(runs_mod._coded(case, j["factors"]).values()))
         rows.append({**dict(zip(FAC, x)), "effect": j.get("effect", "base"),
                      "magnitude": float(j.get("magnitude", 0.0)), "angle_deg": float(a @ x + b @ x ** 2)})
     runs = pd.DataFrame(rows)
@@ -446,11 +448,11 @@ def test_structural_fraction_removes_the_noise_floor_the_raw_share_cannot_beat()
     assert raw < 0.75  # capped near 1 − 1/(1 + 1.5²) ≈ 0.69 whatever the effect
     assert att.structural_fraction(sse, sse0, n) > 0.9
     assert np.isnan(att.structural_fraction(sse, float(n) * 0.9, n))  # nothing above the floor
-    st = att.shrinkage_stats(before, after, np.ones(n), n_boot=300)
+    st = shr.shrinkage_stats(before, after, np.ones(n), n_boot=300)
     assert st["shrinkage"] < 0.5 < 0.8 < st["structural_shrinkage"]
     assert 0 < st["structural_shrinkage_ci"][0] <= st["structural_shrinkage"] <= st["structural_shrinkage_ci"][1]
     # a useless effect: the structural gap stays
-    st0 = att.shrinkage_stats(before, before + rng.normal(scale=0.1, size=n), np.ones(n), n_boot=300)
+    st0 = shr.shrinkage_stats(before, before + rng.normal(scale=0.1, size=n), np.ones(n), n_boot=300)
     assert abs(st0["structural_shrinkage"]) < 0.1
 
 
@@ -459,19 +461,19 @@ def test_reverification_confirms_an_unexplained_best_candidate_only_when_it_remo
             "effects": {"cohesion": {"explained": 0.39}}}
     strong = {"effect": "cohesion", "structural_shrinkage": 0.6, "structural_shrinkage_ci": [0.3, 0.8],
               "rms_before_se_units": 2.9, "rms_after_se_units": 1.6}
-    up = att.settle_by_reverification(dict(base), [strong])
+    up = shr.settle_by_reverification(dict(base), [strong])
     assert up["kind"] == "identified" and up["effect"] == "cohesion" and strong["confirmed"] is True
     assert up["confirmed_by"] == "re-verification" and "60 %" in up["verdict"] and up["shrinkage"] is strong
     for weak in ({**strong, "structural_shrinkage": 0.4},
                  {**strong, "structural_shrinkage_ci": [-0.1, 0.8]},
                  {**strong, "structural_shrinkage": float("nan")}):
-        got = att.settle_by_reverification(dict(base), [weak])
+        got = shr.settle_by_reverification(dict(base), [weak])
         assert "kind" not in got and got["shrinkage"] is weak and weak["confirmed"] is False
     # an identified verdict is kept when borne out, and when nothing is confirmed (the flag says so)
     ident = {**base, "kind": "identified", "effect": "cohesion"}
-    assert "kind" not in att.settle_by_reverification(ident, [dict(strong)])
+    assert "kind" not in shr.settle_by_reverification(ident, [dict(strong)])
     flag = {**strong, "structural_shrinkage": 0.2}
-    assert "kind" not in att.settle_by_reverification(ident, [flag]) and flag["confirmed"] is False
+    assert "kind" not in shr.settle_by_reverification(ident, [flag]) and flag["confirmed"] is False
 
 
 def test_reverified_contenders_the_measurement_decides_between_close_candidates():
@@ -481,19 +483,19 @@ def test_reverified_contenders_the_measurement_decides_between_close_candidates(
          "ranking": ["density", "cohesion", "curvature"],
          "effects": {"density": {"explained": 0.52, "p_first": 0.45}, "cohesion": {"explained": 0.50, "p_first": 0.4},
                      "curvature": {"explained": 0.1, "p_first": 0.0}}}
-    assert att.contenders(v) == ["density", "cohesion"]
-    assert att.contenders(v, max_n=3) == ["density", "cohesion"]  # curvature is not close
+    assert shr.contenders(v) == ["density", "cohesion"]
+    assert shr.contenders(v, max_n=3) == ["density", "cohesion"]  # curvature is not close
     decisive = {**v, "effects": {**v["effects"], "density": {"explained": 0.9, "p_first": 0.95},
                                  "cohesion": {"explained": 0.3, "p_first": 0.05}}}
-    assert att.contenders(decisive) == ["density"]
+    assert shr.contenders(decisive) == ["density"]
     rb = {"rms_before_se_units": 2.5, "rms_after_se_units": 1.3}
     dens = {"effect": "density", "structural_shrinkage": 0.2, "structural_shrinkage_ci": [-0.2, 0.5], **rb}
     coh = {"effect": "cohesion", "structural_shrinkage": 0.7, "structural_shrinkage_ci": [0.4, 0.9], **rb}
-    up = att.settle_by_reverification(v, [dens, coh])
+    up = shr.settle_by_reverification(v, [dens, coh])
     assert up["kind"] == "identified" and up["effect"] == "cohesion" and up["shrinkage"] is coh
     assert "density, re-verified too, removes 20 %" in up["verdict"]
     assert [r["confirmed"] for r in up["reverified"]] == [False, True]
-    both = att.settle_by_reverification(v, [{**dens, "structural_shrinkage": 0.55, "structural_shrinkage_ci":
+    both = shr.settle_by_reverification(v, [{**dens, "structural_shrinkage": 0.55, "structural_shrinkage_ci":
                                              [0.1, 0.8]}, coh], measure=lambda a, b: "discharge_time_s")
     assert both["kind"] == "not_identifiable" and both["candidates"] == ["cohesion", "density"]
     assert both["measure"] == "discharge_time_s" and both["shrinkage"] is coh
@@ -544,11 +546,11 @@ def test_secant_step_refits_the_magnitude_on_the_measured_response_leaving_the_c
                          for c in conds])
     scales = {"cohesion": dict(conds)}
     first = first_pass()
-    plan = att.secant_plan(sur, first, phys, scales, FAC, bounds=(0.0, 100.0))
+    plan = shr.secant_plan(sur, first, phys, scales, FAC, bounds=(0.0, 100.0))
     for c, s_ in conds.items():
         assert plan[c]["k"] == pytest.approx(1.0, abs=2e-3) and plan[c]["value"] == pytest.approx(s_, abs=3e-3)
     # leave-one-condition-out: w66's own gap does not move its k, but moves the others'
-    moved = att.secant_plan(sur, first_pass({"w66": 5 * NOISE["height_m"]}), phys, scales, FAC, bounds=(0, 100))
+    moved = shr.secant_plan(sur, first_pass({"w66": 5 * NOISE["height_m"]}), phys, scales, FAC, bounds=(0, 100))
     assert moved["w66"]["k"] == pytest.approx(plan["w66"]["k"], abs=1e-3)
     assert moved["w10"]["k"] != pytest.approx(plan["w10"]["k"], abs=1e-3)
     jt = J_TRUE.loc["angle_deg"].to_numpy()
@@ -556,6 +558,6 @@ def test_secant_step_refits_the_magnitude_on_the_measured_response_leaving_the_c
         1.0 - S_TRUE.loc["angle_deg", "cohesion"] * (plan["w66"]["value"] - 0.6 * 1.32))
     assert float(jt @ np.asarray(plan["w30"]["coded"])) == pytest.approx(
         -S_TRUE.loc["angle_deg", "cohesion"] * (plan["w30"]["value"] - 0.6 * 0.6))
-    assert att.secant_plan(sur, first, phys, scales, FAC, bounds=(0.0, 0.9))["w66"]["k"] == pytest.approx(0.9, abs=1e-4)
+    assert shr.secant_plan(sur, first, phys, scales, FAC, bounds=(0.0, 0.9))["w66"]["k"] == pytest.approx(0.9, abs=1e-4)
     against = {**first, "cells": first["cells"].assign(gap_after=lambda t: 2 * t["gap_before"] - t["gap_after"])}
-    assert att.secant_plan(sur, against, phys, scales, FAC) == {}
+    assert shr.secant_plan(sur, against, phys, scales, FAC) == {}

@@ -1,0 +1,366 @@
+"""The simulations of the diagnosis' steps 2–3: signatures, the blind base calibration, re-verifications.
+
+:class:`SimulationBudget` spends ``--budget`` through :mod:`cotton_calib.runner` (resumable, on any
+executor) and measures every heap through the photo path; :func:`attribute_case` plans the signature runs
+(:func:`_plan_signatures`), calibrates and verifies the base model when no verification is given,
+attributes the gap (:mod:`cotton_calib.attribution`) and re-verifies the candidates
+(:mod:`cotton_calib.shrinkage`).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from .attribution import (LocalSurrogate, attribute, bootstrap_attribution, gaps_table, local_linear_surrogate,
+                          recalibrated_point, replicate_noise, scales_for, separating_observable, verdict)
+from .design import resolve_alpha
+from .diagnose import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_csv, conditions_moisture,
+                       summarize_replicates)
+from .errors import InputError
+from .shrinkage import contenders, secant_plan, settle_by_reverification, shrinkage_stats, _confirmed
+
+
+def _coded(case, factors: dict) -> dict:
+    return {f"{f.name}_coded": (float(factors[f.name]) - f.center) / f.half_range for f in case.factors}
+
+
+def _actual(case, coded: np.ndarray) -> dict:
+    return {f.name: float(np.clip(f.center + c * f.half_range, *f.bounds)) for f, c in zip(case.factors, coded)}
+
+
+class SimulationBudget:
+    """Counts simulations against ``--budget``; every spend goes through :meth:`run` (runner.run_specs,
+    so finished runs are re-used on a re-run: resumable), measured through the photo path."""
+
+    def __init__(self, case, out_dir: Path, budget: int, executor=None, seed: int = 1, progress=None,
+                 camera: dict | None = None, azimuths: tuple[float, ...] = (0.0, 90.0)):
+        self.case, self.out_dir, self.budget = case, Path(out_dir), int(budget)
+        self.used = 0
+        self.executor, self.seed, self.progress = executor, seed, progress
+        self.camera, self.azimuths = camera, azimuths
+        self._index = 0
+        self.rows: list[dict] = []
+
+    @property
+    def left(self) -> int:
+        return self.budget - self.used
+
+    def run(self, jobs: list[dict], stage: str) -> pd.DataFrame:
+        """``jobs``: dicts with ``name, factors (actual), overrides, effect, magnitude, condition``.
+        Runs as many as the budget allows; returns one row per ok simulation with the photo observables."""
+        from .runner import SimSpec, campaign_seed, run_specs
+        from .synth import measure_run_photo, timed_row
+
+        jobs = jobs[: max(self.left, 0)]
+        if not jobs:
+            return pd.DataFrame()
+        specs = []
+        for j in jobs:
+            k = self._index
+            self._index += 1
+            specs.append(SimSpec(sim_id=j["name"], run_id=j["name"].rsplit("-", 1)[0], factors=j["factors"],
+                                 coded={n[: -len("_coded")]: v for n, v in _coded(self.case, j["factors"]).items()},
+                                 seed=campaign_seed(self.seed, k), retry_seed=campaign_seed(self.seed, k, 1),
+                                 overrides=j.get("overrides", {})))
+        if self.progress:
+            self.progress(f"diagnose: {stage}: {len(specs)} simulations ({self.used + len(specs)}/{self.budget})")
+        res = run_specs(self.case, specs, self.out_dir, executor=self.executor, progress=False,
+                        results_name=f"results_{stage}.csv")
+        self.used += len(specs)
+        rows = []
+        for j, (_, r) in zip(jobs, res.set_index("sim_id").loc[[s.sim_id for s in specs]].reset_index().iterrows()):
+            if r["status"] != "ok":
+                continue
+            try:
+                obs = measure_run_photo(self.out_dir / "runs" / r["sim_id"], self.camera, self.azimuths)
+            except Exception as exc:  # unmeasurable heap: a recorded miss, not a crash
+                if self.progress:
+                    self.progress(f"diagnose: {r['sim_id']}: photo not measurable ({exc})".splitlines()[0])
+                continue
+            row = {"sim_id": r["sim_id"], "stage": stage, "effect": j.get("effect", "base"),
+                   "magnitude": float(j.get("magnitude", 0.0)), "condition": j.get("condition", ""),
+                   **j["factors"], **_coded(self.case, j["factors"]), **obs,
+                   **timed_row(r)}
+            rows.append(row)
+        self.rows.extend(rows)
+        return pd.DataFrame(rows)
+
+
+def search_box(case) -> float:
+    """Half-width of the coded region a calibration searches: the design's axial distance α."""
+    return resolve_alpha(case.design.alpha, len(case.factors), case.design.center_points)
+
+
+def _plan_signatures(case, x0: np.ndarray, effects, step: float, reps_base: int, tag: str,
+                     reps_effect: int = 1, reps_step: int = 1) -> list[dict]:
+    """Phase-1 jobs: base replicates, one + step per factor, each effect at its largest magnitude (and,
+    with ``reps_effect`` > 1, further runs cycling through its other magnitudes), then central differences:
+    ``reps_step`` − steps per factor and ``reps_step`` − 1 further + steps.
+
+    The Jacobian J sets the blind calibration, the re-calibration term of Σ and the signatures at constant
+    target, so it must not be noise: ± steps (``reps_step`` each) have 1/(2·reps_step) of the variance of one
+    + step against the base mean, and the intercept absorbs the curvature. The central-difference jobs come
+    last so that the seeds of the earlier jobs (their position in the list) do not change.
+    """
+    from .effects import section_overrides
+
+    jobs = [{"name": f"{tag}base-{i + 1}", "factors": _actual(case, x0)} for i in range(reps_base)]
+    for i, f in enumerate(case.factors):
+        x = x0.copy()
+        x[i] += step
+        jobs.append({"name": f"{tag}step-{f.name}-1", "factors": _actual(case, x)})
+    for rep in range(reps_effect):
+        for e in effects:
+            order = sorted(range(len(e.magnitudes)), key=lambda i: -abs(e.magnitudes[i]))
+            mi = order[rep % len(order)]
+            m = e.magnitudes[mi]
+            jobs.append({"name": f"{tag}{e.name}-m{mi}-{rep + 1}", "factors": _actual(case, x0),
+                         "effect": e.name, "magnitude": e.value(m),
+                         "overrides": section_overrides(case, e.apply(case, m))})
+    for rep in range(reps_step):
+        for i, f in enumerate(case.factors):
+            for sign, label in ((-1.0, "stepm"), (1.0, "step")):
+                if sign > 0 and rep == 0:
+                    continue  # the first + step is planned above
+                x = x0.copy()
+                x[i] += sign * step
+                jobs.append({"name": f"{tag}{label}-{f.name}-{rep + 1}", "factors": _actual(case, x)})
+    return jobs
+
+
+def _more_replicates(case, x0, effects, names: list[str], count: int, tag: str, done: dict) -> list[dict]:
+    """Phase-2 jobs: extra replicates (alternating magnitudes) of the discriminating effects ``names``."""
+    from .effects import section_overrides
+
+    jobs = []
+    by = {e.name: e for e in effects}
+    i = 0
+    while len(jobs) < count and names:
+        name = names[i % len(names)]
+        e = by[name]
+        done[name] = done.get(name, 1) + 1
+        mi = (done[name] - 1) % len(e.magnitudes)
+        m = e.magnitudes[mi]
+        jobs.append({"name": f"{tag}{name}-m{mi}-{done[name]}", "factors": _actual(case, x0), "effect": name,
+                     "magnitude": e.value(m), "overrides": section_overrides(case, e.apply(case, m))})
+        i += 1
+    return jobs
+
+
+def attribute_case(case, physical: pd.DataFrame, verification: Verification | None, surface, out_dir: Path,
+                   budget: int = 0, signatures_path=None, executor=None, seed: int = 1, progress=None,
+                   significant_gap: bool | None = None, effects=None, step: float = 0.8, reps_base: int = 2,
+                   reps_verify: int = 2, n_boot: int = 100, reps_step: int = 1, max_contenders: int = 2,
+                   secant: bool = True) -> dict:
+    """Steps 2–3 with simulations: signatures → attribution → verdict → (budget left) shrinkage runs.
+
+    Without verification simulations (e.g. synthetic data on the tiny case) the base model is calibrated
+    here with the local linear surrogate (minimum-norm step from the signature centre to each physical
+    angle) and verified with ``reps_verify`` runs per condition. With ``secant`` and budget left, a best
+    candidate that its re-verification did not confirm is re-verified once more at the magnitude
+    :func:`secant_plan` derives from that measurement.
+    """
+    from .effects import CATALOGUE
+
+    effects = list(effects or CATALOGUE.values())
+    factor_cols = [f"{f.name}_coded" for f in case.factors]
+    sim = SimulationBudget(case, out_dir / "signature_runs", budget, executor, seed, progress)
+    moist = conditions_moisture(case, physical)
+    conds = list(dict.fromkeys(physical["condition"]))
+    if verification is not None and len(verification.points):
+        x0 = np.array([((verification.points[f.name] - f.center) / f.half_range).mean() for f in case.factors])
+    else:
+        x0 = np.zeros(len(case.factors))
+    if signatures_path is not None:
+        runs = _read_csv(Path(signatures_path))
+    else:
+        runs = sim.run(_plan_signatures(case, x0, effects, step, reps_base, "S", reps_step=reps_step),
+                       "signatures")
+    if runs.empty or (runs["effect"] == "base").sum() < 2:
+        return {"verdict": "not enough signature simulations (raise --budget)", "kind": "insufficient",
+                "simulations": sim.used}
+    observables = [o for o in OBSERVABLES if o in runs.columns and runs[o].notna().sum() > len(factor_cols) + 1]
+
+    # the base model's simulations at each condition's calibrated point
+    box = search_box(case)
+    if verification is None or verification.sims.empty:
+        sur0 = local_linear_surrogate(runs, factor_cols, observables)
+        ang = physical[physical["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
+        jobs, points = [], {}
+        for ci, c in enumerate(conds):
+            x = recalibrated_point(sur0, x0, float(ang.get(c, sur0.base[TARGET_OBSERVABLE]) -
+                                                   sur0.base[TARGET_OBSERVABLE]), factor_cols)
+            x = np.clip(x, -box, box)
+            points[c] = x
+            jobs += [{"name": f"V{ci + 1:02d}-{r + 1}", "factors": _actual(case, x), "condition": c}
+                     for r in range(reps_verify)]
+        vrows = sim.run(jobs, "verification")
+        if vrows.empty:
+            return {"verdict": "no verification simulation succeeded (raise --budget)", "kind": "insufficient",
+                    "simulations": sim.used}
+        vsims = summarize_replicates(vrows, ("condition",), observables)
+        vpoints = pd.DataFrame([{"condition": c, **_actual(case, x)} for c, x in points.items()])
+        verification = Verification(vpoints, vsims)
+        vrows.to_csv(out_dir / "verify.csv", index=False)
+    pool = replicate_noise(runs, observables)
+    gaps = gaps_table(physical, verification.sims, **pool)
+    measured = sorted(set(gaps["observable"]))
+    vref = verification
+    scales = scales_for(effects, conds, moist)
+    bounds = {e.name: (min(e.value(e.bounds[0]), 0.0) if np.isfinite(e.bounds[0]) else -np.inf,
+                       e.value(e.bounds[1]) if np.isfinite(e.bounds[1]) else np.inf) for e in effects}
+    out: dict[str, Any] = {"observables": observables, "measured": measured, "gaps": gaps,
+                           "signature_centre_coded": x0.tolist(), "verification": vref}
+
+    # each condition's calibrated point (coded) and the region the calibration searched: the truth lies
+    # inside it, so a point calibrated against a bound has no re-calibration freedom beyond it
+    vp = verification.points.set_index(verification.points["condition"].astype(str))
+    points = {c: np.array([(float(vp.loc[c, f.name]) - f.center) / f.half_range for f in case.factors])
+              for c in conds if c in vp.index and all(f.name in vp.columns for f in case.factors)}
+    prior_kw = {"points": points, "box": box}
+
+    def analyse(runs_now):
+        sur = local_linear_surrogate(runs_now, factor_cols, observables)
+        res = attribute(gaps, sur, scales, bounds, **prior_kw)
+        return sur, res
+
+    if not [o for o in measured if o != TARGET_OBSERVABLE]:
+        sur = local_linear_surrogate(runs, factor_cols, observables)
+        R, _ = sur.recalibrated()
+        spread = (R.std(axis=1) / sur.noise.reindex(R.index).clip(lower=1e-12)).drop(TARGET_OBSERVABLE,
+                                                                                       errors="ignore")
+        x = str(spread.idxmax()) if not spread.empty else "height_m"
+        out.update(kind="not_identifiable", measure=x, verdict=(
+            "not identifiable with these observables — the angle alone cannot tell the candidates apart "
+            f"once the base is re-calibrated; also measure {x} (and the heap profile) to separate them"))
+        out["signatures"] = _signature_summary(sur, [e.name for e in effects if e.name in sur.S.columns])
+        return out
+    try:
+        sur, res = analyse(runs)
+    except InputError as exc:
+        return {**out, "verdict": f"attribution impossible: {exc}", "kind": "insufficient", "simulations": sim.used}
+    # phase 2: spend what is left (minus the shrinkage reserve) on the effects that matter for the ranking
+    reserve = len(conds) * reps_verify
+    extra = sim.left - reserve
+    if signatures_path is None and extra > 0:
+        top = res["ranking"][:3]
+        more = sim.run(_more_replicates(case, x0, effects, top, extra, "S", {}), "signatures2")
+        if not more.empty:
+            runs = pd.concat([runs, more], ignore_index=True)
+            sur, res = analyse(runs)
+    runs.to_csv(out_dir / "signature_runs.csv", index=False)
+    boot = bootstrap_attribution(gaps, runs, factor_cols, observables, n_boot=n_boot, seed=seed, scales=scales,
+                                 bounds=bounds, **prior_kw)
+    v = verdict(res, boot, sur, measured, significant_gap=significant_gap)
+    out.update(v)
+    out["cells"] = res["cells"]
+    out["signatures"] = _signature_summary(sur, list(res["effects"]))
+    out["predicted_shrinkage"] = _shrinkage_table(res, v)
+    # step 3: re-calibrate with the top effect (also the best candidate of an "unexplained" verdict) and
+    # re-run the verification, as far as the budget goes; when the prediction does not settle the ranking,
+    # the close contenders too, and the measurement decides between them
+    if v.get("kind") in ("identified", "not_identifiable", "unexplained"):
+        done = []
+        for e in contenders(v, max_n=max_contenders):
+            if sim.left < len(conds):
+                break
+            done.append(_shrink_runs(case, sim, sur, res, e, verification, physical, conds, scales,
+                                     factor_cols, effects, reps_verify, pool))
+        ok = [r for r in done if r.get("effect") and "structural_shrinkage" in r]
+        if secant and ok and not any(_confirmed(r, 0.5) for r in ok) and sim.left >= len(conds):
+            # none confirmed: one more re-verification of the best, its magnitude corrected by the response
+            # the first one measured (leave-one-condition-out); it replaces the first pass
+            i = int(np.argmax([np.nan_to_num(r["structural_shrinkage"], nan=-np.inf) for r in ok]))
+            first = ok[i]
+            plan2 = secant_plan(sur, first, physical, scales, factor_cols, bounds[first["effect"]], box)
+            if plan2:
+                r2 = _shrink_runs(case, sim, sur, res, first["effect"], verification, physical, conds, scales,
+                                  factor_cols, effects, reps_verify, pool, plan=plan2, tag="-secant")
+                if "structural_shrinkage" in r2:
+                    r2["first_pass"] = {k: first.get(k) for k in ("magnitude", "shrinkage", "structural_shrinkage",
+                                                                  "structural_shrinkage_ci")}
+                    ok[i] = r2
+        out.update(settle_by_reverification(
+            out, ok, min_explained=0.5, measure=lambda a, b: separating_observable(sur, res, a, b, measured)))
+        if done and "shrinkage" not in out:
+            out["shrinkage"] = done[0]
+    out["simulations"] = sim.used
+    return out
+
+
+def _signature_summary(sur: LocalSurrogate, names: list[str]) -> dict:
+    R, P = sur.recalibrated()
+    return {e: {"raw": sur.S[e].to_dict(), "raw_se": sur.S_se[e].to_dict(), "recalibrated": R[e].to_dict(),
+                "scale": sur.noise.to_dict()} for e in names}
+
+
+def _shrinkage_table(res: dict, v: dict) -> list[dict]:
+    """Held-out (leave-one-condition-out) gap before → after adding the top effect, per cell."""
+    top = v.get("effect") or (v.get("candidates") or res["ranking"])[0]
+    c = res["cells"]
+    c = c[c["effect"] == top]
+    return [{"effect": top, "condition": r.condition, "observable": r.observable, "before": r.before,
+             "after": r.after, "se": r.se} for r in c.itertuples()]
+
+
+def _loco_plan(case, sur, res, top: str, verification, physical, conds, scales, factor_cols, effects) -> dict:
+    """First re-verification of effect ``top``: per condition its magnitude fitted without the condition
+    (leave-one-condition-out) and the base point stepped back so the target is still met.
+    ``{condition: {"coded": x, "value": value in force}}``."""
+    k = res["effects"][top]["k"]
+    box = search_box(case)
+    pts = verification.points.set_index("condition")
+    cells = res["cells"]
+    kf = cells[cells["effect"] == top].groupby("condition")["k_fold"].first().to_dict()
+    plan = {}
+    for c in conds:
+        if c not in pts.index:
+            continue
+        x = np.array([(pts.loc[c, f.name] - f.center) / f.half_range for f in case.factors])
+        val = kf.get(c, k) * scales[top].get(c, 1.0)
+        # the effect moves the angle by S[angle]·val: step the base back so the target is still met
+        x = np.clip(recalibrated_point(sur, x, -float(sur.S.loc[TARGET_OBSERVABLE, top]) * val, factor_cols),
+                    -box, box)
+        plan[c] = {"coded": x.tolist(), "value": float(val), "k": float(kf.get(c, k))}
+    return plan
+
+
+def _shrink_runs(case, sim, sur, res, effect: str, verification, physical, conds, scales, factor_cols, effects,
+                 reps, pool: dict | None = None, plan: dict | None = None, tag: str = "") -> dict:
+    """Re-calibrate with ``effect`` and run the verification again (``plan``: per condition the coded point
+    and value; default :func:`_loco_plan`), then compare the gap before → after per condition and
+    observable (held-out data: the target angle is left out)."""
+    from .effects import section_overrides
+
+    e = {x.name: x for x in effects}[effect]
+    moist = conditions_moisture(case, physical)
+    if plan is None:
+        plan = _loco_plan(case, sur, res, effect, verification, physical, conds, scales, factor_cols, effects)
+    jobs = []
+    for ci, c in enumerate(conds):
+        if c not in plan:
+            continue
+        x, val = plan[c]["coded"], plan[c]["value"]
+        unit = e.value(1.0, moist.get(c))
+        mag = float(np.clip(val / unit if unit else 0.0, *e.bounds))
+        ov = section_overrides(case, e.apply(case, mag, moisture=moist.get(c)))
+        jobs += [{"name": f"X{ci + 1:02d}-{effect}{tag}-{r + 1}", "factors": _actual(case, x), "condition": c,
+                  "effect": effect, "magnitude": val, "overrides": ov} for r in range(reps)]
+    rows = sim.run(jobs, f"shrinkage_{effect}{tag}")
+    if rows.empty:
+        return {"effect": effect, "status": "no shrinkage simulation succeeded"}
+    after = summarize_replicates(rows, ("condition",))
+    a = gaps_table(physical, after, **(pool or {}))
+    before = gaps_table(physical, verification.sims, **(pool or {}))
+    m = before.merge(a, on=["condition", "observable"], suffixes=("_before", "_after"))
+    m = m[m["observable"] != TARGET_OBSERVABLE]
+    ks = [p["k"] for p in plan.values()]
+    out = {"effect": effect, "magnitude": float(np.mean(ks)) if ks else res["effects"][effect]["k"],
+           "cells": m, "simulations": int(len(rows)), "plan": plan, "after": after}
+    out.update(shrinkage_stats(m["gap_before"].to_numpy(float), m["gap_after"].to_numpy(float),
+                               m["se_before"].to_numpy(float), seed=len(m)))
+    return out

@@ -1,0 +1,221 @@
+"""How far the gap shrinks once an effect is added: step 3 of the diagnosis, as pure functions.
+
+Over re-verification results (the verification re-run with a candidate effect added and the base
+re-calibrated): which candidates to re-verify (:func:`contenders`), what the measurement says
+(:func:`shrinkage_stats`: held-out gap before → after, raw and structural), who is named
+(:func:`settle_by_reverification`), and the magnitudes of a second re-verification fitted on the response
+the first one measured (:func:`secant_plan`). The simulations are :mod:`cotton_calib.attribution_runs`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable
+
+import numpy as np
+import pandas as pd
+
+from .attribution import LocalSurrogate, recalibrated_point, structural_rms, structural_shrinkage
+from .diagnose import ALPHA, TARGET_OBSERVABLE
+
+
+def contenders(v: dict, max_n: int = 2, p_close: float = 0.2, explained_close: float = 0.1) -> list[str]:
+    """Candidates worth re-verifying, best first: the verdict's effect (or the ranking's first) and, when
+    the prediction does not settle it, the runners-up that come first in ≥ ``p_close`` of the bootstrap
+    draws or explain within ``explained_close`` of the first's share — at most ``max_n``. A prediction
+    without such a runner-up spends the budget on its own effect only."""
+    eff = v.get("effects", {})
+    first = v.get("effect") or (v.get("candidates") or v.get("ranking") or [None])[0]
+    if first is None:
+        return []
+    out = [first] + [c for c in v.get("candidates", []) if c != first]
+    top = eff.get(first, {})
+    for e in v.get("ranking", []):
+        if len(out) >= max_n:
+            break
+        if e in out:
+            continue
+        s = eff.get(e, {})
+        near = s.get("explained", -np.inf) >= top.get("explained", np.inf) - explained_close
+        if s.get("p_first", 0.0) >= p_close or near:
+            out.append(e)
+    return out[:max_n]
+
+
+def _confirmed(shr: dict, min_explained: float) -> bool:
+    ci = shr.get("structural_shrinkage_ci") or [float("nan")]
+    s = shr.get("structural_shrinkage", float("nan"))
+    return bool(np.isfinite(s) and s >= min_explained and np.isfinite(ci[0]) and ci[0] > 0)
+
+
+def settle_by_reverification(v: dict, reverified: list[dict], min_explained: float = 0.5,
+                             measure: Callable[[str, str], str | None] | None = None) -> dict:
+    """The re-verification is the direct test of a candidate: added at its held-out magnitude, re-calibrated
+    and re-run, does it remove ≥ ``min_explained`` of the held-out structural gap (bootstrap lower bound
+    > 0)? Sets ``confirmed`` on every entry of ``reverified`` and returns the verdict's update:
+
+    - none confirmed: the predicted verdict stands (``shrinkage`` = the first candidate's, not confirmed);
+    - one confirmed: it is named ("identified, confirmed by re-verification"), also over a prediction that
+      ranked another candidate first — the measurement outranks the linear prediction;
+    - several confirmed: "not identifiable" between them (best measured shrinkage first), with the
+      observable ``measure(best, second)`` names as the one that would separate them.
+    """
+    if not reverified:
+        return {}
+    for r in reverified:
+        r["confirmed"] = _confirmed(r, min_explained)
+    ok = sorted((r for r in reverified if r["confirmed"]), key=lambda r: -r["structural_shrinkage"])
+    upd: dict[str, Any] = {"shrinkage": ok[0] if ok else reverified[0]}
+    if len(reverified) > 1:
+        upd["reverified"] = [{k: r.get(k) for k in ("effect", "magnitude", "structural_shrinkage",
+                                                     "structural_shrinkage_ci", "shrinkage", "confirmed",
+                                                     "first_pass")}
+                             for r in reverified]
+    if not ok:
+        return upd
+    best = ok[0]
+    top = best["effect"]
+    ci = best["structural_shrinkage_ci"]
+    if len(ok) > 1:
+        others = [r["effect"] for r in ok[1:]]
+        x = (measure(top, others[0]) if measure else None) or "the heap profile"
+        return {**upd, "kind": "not_identifiable", "candidates": [top, *others], "measure": x,
+                "confirmed_by": "re-verification", "predicted_verdict": v.get("verdict"), "effect": None,
+                "verdict": (f"not identifiable with these observables — re-verified, {top} and "
+                            f"{', '.join(others)} each remove ≥ {100 * min_explained:.0f} % of the structural gap "
+                            f"({top}: {100 * best['structural_shrinkage']:.0f} %); also measure {x} to "
+                            f"separate them")}
+    if v.get("kind") == "identified" and v.get("effect") == top:
+        return upd  # the prediction, borne out
+    pred = v.get("effects", {}).get(top, {}).get("explained", float("nan"))
+    fp = best.get("first_pass") or {}
+    step = (f" after a secant step on its magnitude (first pass {100 * fp['structural_shrinkage']:.0f} %)"
+            if np.isfinite(fp.get("structural_shrinkage", float("nan"))) else "")
+    rest = [r for r in reverified if r is not best]
+    tail = "".join(f"; {r['effect']}, re-verified too, removes {100 * r['structural_shrinkage']:.0f} %"
+                   for r in rest if np.isfinite(r.get("structural_shrinkage", float("nan"))))
+    return {**upd, "kind": "identified", "effect": top, "confirmed_by": "re-verification",
+            "predicted_verdict": v.get("verdict"), "candidates": [],
+            "verdict": (f"{top} explains it: added and re-verified on held-out data, it removes "
+                        f"{100 * best['structural_shrinkage']:.0f} % of the structural gap{step} (CI {100 * ci[0]:.0f}…"
+                        f"{100 * ci[1]:.0f} %; RMS {best['rms_before_se_units']:.2f} → "
+                        f"{best['rms_after_se_units']:.2f} SE, noise floor 1 SE); the linear prediction alone "
+                        f"gave {100 * pred:.0f} %{tail}")}
+
+
+def _response_shape(v: np.ndarray, d: np.ndarray, w: np.ndarray, beta_range=(-0.5, 4.0)) -> tuple[np.ndarray, float]:
+    """Fit ``d[c, o] ≈ a_o · h(v_c)``, ``h(v) = v·(1 + β·v/v_max)``: one response direction ``a`` and one
+    shared curvature β (bounded so h stays monotone) over the conditions' values ``v`` (weights ``w``).
+    Returns ``(a, β / v_max)``."""
+    from scipy.optimize import minimize_scalar
+
+    vmax = float(np.max(np.abs(v)))
+
+    def fit(beta):
+        h = v * (1 + beta * v / vmax)
+        den = (w * h[:, None] ** 2).sum(axis=0)
+        a = np.where(den > 0, (w * h[:, None] * d).sum(axis=0) / np.where(den > 0, den, 1), 0.0)
+        return a, float((w * (d - h[:, None] * a) ** 2).sum())
+
+    best = minimize_scalar(lambda b: fit(b)[1], bounds=beta_range, method="bounded")
+    return fit(best.x)[0], float(best.x) / vmax
+
+
+def secant_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, scales: dict, factor_cols,
+                bounds: tuple[float, float] = (-np.inf, np.inf), box: float = np.inf, max_factor: float = 3.0
+                ) -> dict:
+    """A second re-verification of ``first["effect"]`` at magnitudes re-fitted on the response the first
+    one measured.
+
+    The first re-verification ran the effect at value v_c at every condition and measured its response on
+    the held-out observables, ``d_c = gap_before − gap_after`` (= simulation after − before: the physical
+    data cancel, so d_c is simulation only). Fitted over all conditions as one direction with a shared
+    curvature, ``d ≈ a·v(1 + β·v)`` (:func:`_response_shape`), it describes the effect between and beyond
+    the magnitudes run — unlike the linear signature from one or two runs at the base point, which
+    misjudges a convex response such as cohesion's. Condition c is then re-run at the k that best explains
+    the physical gaps of the *other* conditions with this response (leave-one-condition-out: c's held-out
+    physical cells stay unused), limited to a factor ``max_factor`` per step and to ``bounds``; its base
+    point is stepped by the measured angle miss at c (the angle is calibration data, not held out) and by
+    the signature's angle change for the new value. Returns ``{condition: {"coded", "value", "k",
+    "curvature"}}``; empty when fewer than two conditions ran the effect or the fitted response runs
+    against the other conditions' gaps.
+    """
+    from scipy.optimize import minimize_scalar
+
+    e = first["effect"]
+    R, _ = sur.recalibrated()
+    m = first["cells"]
+    m = m[m["observable"].isin(R.index)]
+    plan0 = first["plan"]
+    conds = [c for c in plan0 if plan0[c].get("value") and c in set(m["condition"])]
+    obs = sorted(set(m["observable"]))
+    if len(conds) < 2 or not obs:
+        return {}
+    tab = m.set_index(["condition", "observable"])
+
+    def grid(col):
+        return np.array([[float(tab[col].get((c, o), np.nan)) for o in obs] for c in conds])
+
+    b, a_, se = grid("gap_before"), grid("gap_after"), grid("se_before")
+    w = np.where(np.isfinite(b + a_ + se), 1 / np.where(np.isfinite(se) & (se > 0), se, np.inf) ** 2, 0.0)
+    b, d = np.nan_to_num(b), np.nan_to_num(b - a_)
+    v = np.array([plan0[c]["value"] for c in conds])
+    s_c = np.array([scales[e].get(c, 1.0) for c in conds])
+    a, beta = _response_shape(v, d, w)
+    after = first["after"]
+    ang = physical[physical["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
+    sim_ang = after[after["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
+    plan = {}
+    for i, c in enumerate(conds):
+        k0 = plan0[c]["k"]
+        others = [j for j in range(len(conds)) if j != i]
+        if k0 == 0 or not others:
+            continue
+
+        def sse(k):
+            vv = k * s_c[others]
+            pred = (vv * (1 + beta * vv))[:, None] * a
+            return float((w[others] * (b[others] - pred) ** 2).sum())
+
+        pred0 = (v[others] * (1 + beta * v[others]))[:, None] * a
+        if not float((w[others] * b[others] * pred0).sum()) > 0:
+            continue  # the measured response runs against the other conditions' gaps
+        lo, hi = sorted((k0 / max_factor, k0 * max_factor))
+        lo, hi = max(lo, bounds[0]), min(hi, bounds[1])
+        if not lo < hi:
+            continue
+        k_new = float(minimize_scalar(sse, bounds=(lo, hi), method="bounded").x)
+        val = k_new * s_c[i]
+        miss = float(ang.get(c, np.nan) - sim_ang.get(c, np.nan))
+        miss = miss if np.isfinite(miss) else 0.0
+        dt = miss - float(sur.S.loc[TARGET_OBSERVABLE, e]) * (val - plan0[c]["value"])
+        x = np.clip(recalibrated_point(sur, np.asarray(plan0[c]["coded"], float), dt, factor_cols), -box, box)
+        plan[c] = {"coded": x.tolist(), "value": float(val), "k": k_new, "curvature": beta}
+    return plan
+
+
+def shrinkage_stats(before: np.ndarray, after: np.ndarray, se: np.ndarray, n_boot: int = 2000,
+                    seed: int = 0, alpha: float = ALPHA) -> dict:
+    """Measured held-out gap before → after, in SE units: raw RMS shrinkage ``1 − rms_after/rms_before`` and
+    the structural one with the 1-SE noise floor removed in quadrature from both (:func:`structural_rms`),
+    with a bootstrap CI over the cells. The raw figure is capped by the noise: re-verified with the true
+    effect, a gap of 2 SE RMS can only fall to ≈ 1 SE (50 %)."""
+    w = 1 / np.maximum(np.asarray(se, float), 1e-12) ** 2
+    zb, za = w * np.asarray(before, float) ** 2, w * np.asarray(after, float) ** 2
+    if not len(zb):
+        return {"rms_before_se_units": float("nan"), "rms_after_se_units": float("nan"),
+                "shrinkage": float("nan"), "structural_shrinkage": float("nan")}
+
+    def stat(ib):
+        rb, ra = math.sqrt(zb[ib].mean()), math.sqrt(za[ib].mean())
+        return rb, ra, (1 - ra / rb if rb > 0 else float("nan")), structural_shrinkage(rb, ra)
+
+    rb, ra, raw, struct = stat(np.arange(len(zb)))
+    rng = np.random.default_rng(seed)
+    draws = np.array([stat(rng.integers(0, len(zb), len(zb)))[3] for _ in range(n_boot)])
+    draws = draws[np.isfinite(draws)]
+    ci = ([float(np.quantile(draws, alpha / 2)), float(np.quantile(draws, 1 - alpha / 2))] if len(draws)
+          else [float("nan"), float("nan")])
+    return {"rms_before_se_units": rb, "rms_after_se_units": ra, "shrinkage": raw,
+            "structural_rms_before": structural_rms(rb), "structural_rms_after": structural_rms(ra),
+            "structural_shrinkage": struct, "structural_shrinkage_ci": ci}
