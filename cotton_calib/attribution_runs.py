@@ -21,7 +21,7 @@ from .design import resolve_alpha
 from .diagnose import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_csv, conditions_moisture,
                        summarize_replicates)
 from .errors import InputError
-from .shrinkage import contenders, secant_plan, settle_by_reverification, shrinkage_stats, _confirmed
+from .shrinkage import contenders, second_pass_plan, settle_by_reverification, shrinkage_stats, _confirmed
 
 
 def _coded(case, factors: dict) -> dict:
@@ -155,14 +155,14 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
                    budget: int = 0, signatures_path=None, executor=None, seed: int = 1, progress=None,
                    significant_gap: bool | None = None, effects=None, step: float = 0.8, reps_base: int = 2,
                    reps_verify: int = 2, n_boot: int = 100, reps_step: int = 1, max_contenders: int = 2,
-                   secant: bool = True) -> dict:
+                   second_pass: bool = True) -> dict:
     """Steps 2–3 with simulations: signatures → attribution → verdict → (budget left) shrinkage runs.
 
     Without verification simulations (e.g. synthetic data on the tiny case) the base model is calibrated
     here with the local linear surrogate (minimum-norm step from the signature centre to each physical
-    angle) and verified with ``reps_verify`` runs per condition. With ``secant`` and budget left, a best
+    angle) and verified with ``reps_verify`` runs per condition. With ``second_pass`` and budget left, a best
     candidate that its re-verification did not confirm is re-verified once more at the magnitude
-    :func:`secant_plan` derives from that measurement.
+    :func:`second_pass_plan` derives from that measurement.
     """
     from .effects import CATALOGUE
 
@@ -271,15 +271,15 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
             done.append(_shrink_runs(case, sim, sur, res, e, verification, physical, conds, scales,
                                      factor_cols, effects, reps_verify, pool))
         ok = [r for r in done if r.get("effect") and "structural_shrinkage" in r]
-        if secant and ok and not any(_confirmed(r, 0.5) for r in ok) and sim.left >= len(conds):
+        if second_pass and ok and not any(_confirmed(r, 0.5) for r in ok) and sim.left >= len(conds):
             # none confirmed: one more re-verification of the best, its magnitude corrected by the response
             # the first one measured (leave-one-condition-out); it replaces the first pass
             i = int(np.argmax([np.nan_to_num(r["structural_shrinkage"], nan=-np.inf) for r in ok]))
             first = ok[i]
-            plan2 = secant_plan(sur, first, physical, scales, factor_cols, bounds[first["effect"]], box)
+            plan2 = second_pass_plan(sur, first, physical, scales, factor_cols, bounds[first["effect"]], box)
             if plan2:
                 r2 = _shrink_runs(case, sim, sur, res, first["effect"], verification, physical, conds, scales,
-                                  factor_cols, effects, reps_verify, pool, plan=plan2, tag="-secant")
+                                  factor_cols, effects, reps_verify, pool, plan=plan2, tag="-pass2")
                 if "structural_shrinkage" in r2:
                     r2["first_pass"] = {k: first.get(k) for k in ("magnitude", "shrinkage", "structural_shrinkage",
                                                                   "structural_shrinkage_ci")}

@@ -778,7 +778,7 @@ def plot_signatures(signatures: dict, path: Path) -> Path:
 def diagnose(case, physical_path: str | Path | None = None, model_path: str | Path | None = None,
              verification_path: str | Path | None = None, out_dir: str | Path = "diagnosis",
              budget: int = 0, signatures_path: str | Path | None = None, executor: Any = None,
-             seed: int = 1, progress=None, verify_replicates: int = 2, secant: bool = True) -> dict:
+             seed: int = 1, progress=None, verify_replicates: int = 2, second_pass: bool = True) -> dict:
     """Run the diagnosis of ``case`` and write the gap report; return ``{"report": …, "paths": …}``.
 
     Step 1 (the gap budget) needs only summary numbers: physical data (default: the case's targets file),
@@ -786,8 +786,8 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
     case's ``[data] verification``). Step 2 (attribution) runs when ``budget`` > 0 simulations may be spent
     on signatures (through :mod:`cotton_calib.runner`, resumable in ``out_dir/signature_runs``) or when a
     signature table from an earlier run is given (``signatures_path``). ``verify_replicates``: simulations
-    per condition of each verification and re-verification the budget pays for; ``secant``: re-verify an
-    unconfirmed best candidate once more at a magnitude corrected by its measured response (budget left).
+    per condition of each verification and re-verification the budget pays for; ``second_pass``: re-verify an
+    unconfirmed best candidate once more, re-calibrated on what the first re-verification measured.
     """
     physical_path = Path(physical_path) if physical_path else _case_targets_path(case)
     physical = read_physical(physical_path)
@@ -816,7 +816,7 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
 
         attribution = attribute_case(case, physical, verification, surface, out_dir=out_dir, budget=budget,
                                      signatures_path=signatures_path, executor=executor, seed=seed,
-                                     progress=progress, reps_verify=verify_replicates, secant=secant)
+                                     progress=progress, reps_verify=verify_replicates, second_pass=second_pass)
         if verification is None:
             verification = attribution.pop("verification", None)
             if verification is None:
@@ -845,7 +845,7 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
                 f"{shr.get('structural_rms_after', float('nan')):.2f} SE "
                 f"({100 * shr.get('structural_shrinkage', float('nan')):+.0f} %, CI {100 * ci[0]:.0f}…"
                 f"{100 * ci[1]:.0f} %; {shr['simulations']} simulations"
-                + (f"; at the secant-corrected magnitude — the first pass removed "
+                + (f"; second pass, re-calibrated on the first one's measured angle and response — the first removed "
                    f"{100 * shr['first_pass']['structural_shrinkage']:+.0f} %"
                    if (shr.get("first_pass") or {}).get("structural_shrinkage") is not None else "") + ").")
         others = [r for r in attribution.get("reverified", []) if r["effect"] != (shr or {}).get("effect")]

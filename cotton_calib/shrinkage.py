@@ -4,7 +4,7 @@ Over re-verification results (the verification re-run with a candidate effect ad
 re-calibrated): which candidates to re-verify (:func:`contenders`), what the measurement says
 (:func:`shrinkage_stats`: held-out gap before → after, raw and structural), who is named
 (:func:`settle_by_reverification`), and the magnitudes of a second re-verification fitted on the response
-the first one measured (:func:`secant_plan`). The simulations are :mod:`cotton_calib.attribution_runs`.
+the first one measured (:func:`second_pass_plan`). The simulations are :mod:`cotton_calib.attribution_runs`.
 """
 
 from __future__ import annotations
@@ -89,7 +89,7 @@ def settle_by_reverification(v: dict, reverified: list[dict], min_explained: flo
         return upd  # the prediction, borne out
     pred = v.get("effects", {}).get(top, {}).get("explained", float("nan"))
     fp = best.get("first_pass") or {}
-    step = (f" after a secant step on its magnitude (first pass {100 * fp['structural_shrinkage']:.0f} %)"
+    step = (f" in a second pass re-calibrated on what the first measured (first pass {100 * fp['structural_shrinkage']:.0f} %)"
             if np.isfinite(fp.get("structural_shrinkage", float("nan"))) else "")
     rest = [r for r in reverified if r is not best]
     tail = "".join(f"; {r['effect']}, re-verified too, removes {100 * r['structural_shrinkage']:.0f} %"
@@ -121,11 +121,11 @@ def _response_shape(v: np.ndarray, d: np.ndarray, w: np.ndarray, beta_range=(-0.
     return fit(best.x)[0], float(best.x) / vmax
 
 
-def secant_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, scales: dict, factor_cols,
-                bounds: tuple[float, float] = (-np.inf, np.inf), box: float = np.inf, max_factor: float = 3.0
-                ) -> dict:
-    """A second re-verification of ``first["effect"]`` at magnitudes re-fitted on the response the first
-    one measured.
+def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, scales: dict, factor_cols,
+                     bounds: tuple[float, float] = (-np.inf, np.inf), box: float = np.inf,
+                     max_factor: float = 3.0) -> dict:
+    """A second re-verification of ``first["effect"]``, re-calibrated on what the first one measured: the
+    magnitudes re-fitted on its measured response, the base point on its measured angle.
 
     The first re-verification ran the effect at value v_c at every condition and measured its response on
     the held-out observables, ``d_c = gap_before − gap_after`` (= simulation after − before: the physical

@@ -518,7 +518,7 @@ def test_targeted_test_finds_a_gap_along_one_candidate_that_the_omnibus_test_mis
         assert w["p"] == pytest.approx(min(1.0, 2 * min(w["p_omnibus"], w["targeted_p"])))
 
 
-def test_secant_step_refits_the_magnitude_on_the_measured_response_leaving_the_condition_out():
+def test_second_pass_refits_the_magnitude_on_the_measured_response_leaving_the_condition_out():
     """Truth: k = 1 and a convex response d = R·v(1 + 0.8 v); the linear signature made the first pass run
     k = 0.6 everywhere, leaving most of the wet condition's gap. Refitted on the response the first pass
     measured (simulation only), each condition gets the k that explains the *other* conditions' gaps: 1.
@@ -546,11 +546,11 @@ def test_secant_step_refits_the_magnitude_on_the_measured_response_leaving_the_c
                          for c in conds])
     scales = {"cohesion": dict(conds)}
     first = first_pass()
-    plan = shr.secant_plan(sur, first, phys, scales, FAC, bounds=(0.0, 100.0))
+    plan = shr.second_pass_plan(sur, first, phys, scales, FAC, bounds=(0.0, 100.0))
     for c, s_ in conds.items():
         assert plan[c]["k"] == pytest.approx(1.0, abs=2e-3) and plan[c]["value"] == pytest.approx(s_, abs=3e-3)
     # leave-one-condition-out: w66's own gap does not move its k, but moves the others'
-    moved = shr.secant_plan(sur, first_pass({"w66": 5 * NOISE["height_m"]}), phys, scales, FAC, bounds=(0, 100))
+    moved = shr.second_pass_plan(sur, first_pass({"w66": 5 * NOISE["height_m"]}), phys, scales, FAC, bounds=(0, 100))
     assert moved["w66"]["k"] == pytest.approx(plan["w66"]["k"], abs=1e-3)
     assert moved["w10"]["k"] != pytest.approx(plan["w10"]["k"], abs=1e-3)
     jt = J_TRUE.loc["angle_deg"].to_numpy()
@@ -558,6 +558,6 @@ def test_secant_step_refits_the_magnitude_on_the_measured_response_leaving_the_c
         1.0 - S_TRUE.loc["angle_deg", "cohesion"] * (plan["w66"]["value"] - 0.6 * 1.32))
     assert float(jt @ np.asarray(plan["w30"]["coded"])) == pytest.approx(
         -S_TRUE.loc["angle_deg", "cohesion"] * (plan["w30"]["value"] - 0.6 * 0.6))
-    assert shr.secant_plan(sur, first, phys, scales, FAC, bounds=(0.0, 0.9))["w66"]["k"] == pytest.approx(0.9, abs=1e-4)
+    assert shr.second_pass_plan(sur, first, phys, scales, FAC, bounds=(0.0, 0.9))["w66"]["k"] == pytest.approx(0.9, abs=1e-4)
     against = {**first, "cells": first["cells"].assign(gap_after=lambda t: 2 * t["gap_before"] - t["gap_after"])}
-    assert shr.secant_plan(sur, against, phys, scales, FAC) == {}
+    assert shr.second_pass_plan(sur, against, phys, scales, FAC) == {}

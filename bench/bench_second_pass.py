@@ -1,4 +1,5 @@
-"""The second re-verification (``shrinkage.secant_plan``) on synthetic gaps: does it mend the magnitude?
+"""The second re-verification (``shrinkage.second_pass_plan``) on synthetic gaps: does its magnitude refit
+mend the magnitude? (Only the magnitude: the synthetic model has no angle miss to re-calibrate on.)
 
 No LIGGGHTS: a synthetic model in SE units (6 held-out observables, SE 1 per cell, conditions at 10/66/30
 [/50] % moisture, an effect scaled with moisture, truth k = 1). The response is ``a·h(v)`` with
@@ -6,21 +7,25 @@ No LIGGGHTS: a synthetic model in SE units (6 held-out observables, SE 1 per cel
 
 1. the linear signature is one noisy run at v = 1 (slope h(1)·a + N(0, √2)), and the first pass runs each
    condition at the k fitted on the *other* conditions' gaps (LOCO) with that slope;
-2. its measured response (after − before, two runs on each side: noise √(1/2 + 1/2)) feeds ``secant_plan``,
+2. its measured response (after − before, two runs on each side: noise √(1/2 + 1/2)) feeds ``second_pass_plan``,
    and the second pass runs at its k.
 
 Printed per scenario (median over draws): the wettest condition's k in each pass, and the structural share
-of the held-out gap removed (``structural_fraction``, noise floor removed) for the true effect and for a
+of the held-out gap removed (``shrinkage_stats``, noise floor removed; confirmed as settle_by_reverification does) for the true effect and for a
 wrong candidate (a random other direction, run through the same two passes). A wrong candidate's share must
 stay low in both passes: the second pass may not turn a wrong candidate into a confirmed one.
 
-    python3 bench/bench_secant.py [--draws 300] [--conditions 3]
+    python3 bench/bench_second_pass.py [--draws 300] [--conditions 3]
 
 Session 6 (300 draws, ≈ 1 min): the first pass's k is biased low even for a linear response (0.56–0.84),
 because a one-run signature's noise attenuates the least-squares slope; the second pass lifts it where
 the other conditions carry signal (wet gap 4 SE: linear 0.80 → 0.94, convex 0.63 → 0.85 with 3
 conditions, 0.75 → 0.93 with 4) and not where they do not (2 SE). True effects confirmed: convex 4 SE
 17 → 30 % of draws (3 conditions), 45 → 59 % (4); a wrong candidate was confirmed in no draw, in either pass.
+Tried and not adopted: removing the signature noise's expected share from the least-squares denominator
+(errors-in-variables correction) in the first pass. Isotropic noise: unbiased k. The test model's noise,
+proportional to each observable's signature: k overshoots (2.3 for 2) and lands within ±50 % of the truth
+less often than plain least squares (62 against 88 % of draws).
 """
 
 import argparse
@@ -62,7 +67,7 @@ def one_draw(rng, moist, curv, amp, wrong: bool):
     first = {"effect": "x", "cells": pd.DataFrame(rows), "after": pd.DataFrame(after),
              "plan": {c: {"coded": [0.0] * 3, "value": k1[c] * s[i], "k": k1[c]} for i, c in enumerate(conds)}}
     phys = pd.DataFrame([{"condition": c, "observable": "angle_deg", "mean": 0.0} for c in conds])
-    plan = shr.secant_plan(sur, first, phys, {"x": dict(zip(conds, s))}, FAC, bounds=(0.0, 20.0))
+    plan = shr.second_pass_plan(sur, first, phys, {"x": dict(zip(conds, s))}, FAC, bounds=(0.0, 20.0))
     k2 = {c: plan.get(c, {}).get("k", k1[c]) for c in conds}
 
     def share(ks):
