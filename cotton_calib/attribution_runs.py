@@ -271,16 +271,22 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
             done.append(_shrink_runs(case, sim, sur, res, e, verification, physical, conds, scales,
                                      factor_cols, effects, reps_verify, pool))
         ok = [r for r in done if r.get("effect") and "structural_shrinkage" in r]
-        if second_pass and ok and not any(_confirmed(r, 0.5) for r in ok) and sim.left >= len(conds):
-            # none confirmed: one more re-verification of the best, its magnitude corrected by the response
-            # the first one measured (leave-one-condition-out); it replaces the first pass
+        if (second_pass and ok and not any(_confirmed(r, 0.5) for r in ok)
+                and sim.left >= 2 * len(conds) * reps_verify):
+            # none confirmed: one more re-verification of the best, re-calibrated on what the first one
+            # measured (magnitude: leave-one-condition-out), judged against the base model re-calibrated
+            # on its own measured angle; it replaces the first pass
             i = int(np.argmax([np.nan_to_num(r["structural_shrinkage"], nan=-np.inf) for r in ok]))
             first = ok[i]
             plan2 = second_pass_plan(sur, first, physical, scales, factor_cols, bounds[first["effect"]], box)
             if plan2:
                 r2 = _shrink_runs(case, sim, sur, res, first["effect"], verification, physical, conds, scales,
                                   factor_cols, effects, reps_verify, pool, plan=plan2, tag="-pass2")
-                if "structural_shrinkage" in r2:
+                base2 = (_base_pass(case, sim, sur, verification, physical, conds, factor_cols, reps_verify)
+                         if "structural_shrinkage" in r2 else None)
+                if base2 is not None:
+                    r2.update(_compare(physical, base2[0], r2["after"], pool), before="base re-calibrated",
+                              simulations=r2["simulations"] + base2[1])
                     r2["first_pass"] = {k: first.get(k) for k in ("magnitude", "shrinkage", "structural_shrinkage",
                                                                   "structural_shrinkage_ci")}
                     ok[i] = r2
@@ -354,13 +360,42 @@ def _shrink_runs(case, sim, sur, res, effect: str, verification, physical, conds
     if rows.empty:
         return {"effect": effect, "status": "no shrinkage simulation succeeded"}
     after = summarize_replicates(rows, ("condition",))
-    a = gaps_table(physical, after, **(pool or {}))
-    before = gaps_table(physical, verification.sims, **(pool or {}))
-    m = before.merge(a, on=["condition", "observable"], suffixes=("_before", "_after"))
-    m = m[m["observable"] != TARGET_OBSERVABLE]
     ks = [p["k"] for p in plan.values()]
     out = {"effect": effect, "magnitude": float(np.mean(ks)) if ks else res["effects"][effect]["k"],
-           "cells": m, "simulations": int(len(rows)), "plan": plan, "after": after}
-    out.update(shrinkage_stats(m["gap_before"].to_numpy(float), m["gap_after"].to_numpy(float),
-                               m["se_before"].to_numpy(float), seed=len(m)))
+           "simulations": int(len(rows)), "plan": plan, "after": after}
+    out.update(_compare(physical, verification.sims, after, pool))
     return out
+
+
+def _compare(physical, before_sims: pd.DataFrame, after_sims: pd.DataFrame, pool: dict | None) -> dict:
+    """Held-out gap (the target angle left out) of two sets of simulations against the physical data:
+    ``cells`` per condition and observable and :func:`shrinkage_stats` of before → after."""
+    before = gaps_table(physical, before_sims, **(pool or {}))
+    a = gaps_table(physical, after_sims, **(pool or {}))
+    m = before.merge(a, on=["condition", "observable"], suffixes=("_before", "_after"))
+    m = m[m["observable"] != TARGET_OBSERVABLE]
+    return {"cells": m, **shrinkage_stats(m["gap_before"].to_numpy(float), m["gap_after"].to_numpy(float),
+                                          m["se_before"].to_numpy(float), seed=len(m))}
+
+
+def _base_pass(case, sim, sur, verification, physical, conds, factor_cols, reps) -> tuple[pd.DataFrame, int] | None:
+    """The base model re-calibrated on its own verification's measured angle miss (one Newton step along
+    J, inside the searched region): the fair "before" of a second pass, which re-calibrates the effect's
+    base point on the first pass's measured angle. Without it, a better-met target would be credited to
+    whichever effect is re-verified. Returns (summary per condition, simulations run) or None."""
+    box = search_box(case)
+    pts = verification.points.set_index("condition")
+    ang = physical[physical["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
+    vs = verification.sims
+    sim_ang = vs[vs["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
+    jobs = []
+    for ci, c in enumerate(conds):
+        if c not in pts.index:
+            continue
+        x = np.array([(pts.loc[c, f.name] - f.center) / f.half_range for f in case.factors])
+        miss = float(ang.get(c, np.nan) - sim_ang.get(c, np.nan))
+        x = np.clip(recalibrated_point(sur, x, miss if np.isfinite(miss) else 0.0, factor_cols), -box, box)
+        jobs += [{"name": f"B{ci + 1:02d}-base-pass2-{r + 1}", "factors": _actual(case, x), "condition": c}
+                 for r in range(reps)]
+    rows = sim.run(jobs, "recalibrated_base")
+    return None if rows.empty else (summarize_replicates(rows, ("condition",)), len(rows))

@@ -845,8 +845,8 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
                 f"{shr.get('structural_rms_after', float('nan')):.2f} SE "
                 f"({100 * shr.get('structural_shrinkage', float('nan')):+.0f} %, CI {100 * ci[0]:.0f}…"
                 f"{100 * ci[1]:.0f} %; {shr['simulations']} simulations"
-                + (f"; second pass, re-calibrated on the first one's measured angle and response — the first removed "
-                   f"{100 * shr['first_pass']['structural_shrinkage']:+.0f} %"
+                + (f"; second pass, effect and base model both re-calibrated on their measured angles — "
+                   f"the first pass removed {100 * shr['first_pass']['structural_shrinkage']:+.0f} %"
                    if (shr.get("first_pass") or {}).get("structural_shrinkage") is not None else "") + ").")
         others = [r for r in attribution.get("reverified", []) if r["effect"] != (shr or {}).get("effect")]
         if others:

@@ -89,7 +89,8 @@ def settle_by_reverification(v: dict, reverified: list[dict], min_explained: flo
         return upd  # the prediction, borne out
     pred = v.get("effects", {}).get(top, {}).get("explained", float("nan"))
     fp = best.get("first_pass") or {}
-    step = (f" in a second pass re-calibrated on what the first measured (first pass {100 * fp['structural_shrinkage']:.0f} %)"
+    step = (f" in a second pass re-calibrated on what the first measured, against the base model re-calibrated "
+            f"the same way (first pass {100 * fp['structural_shrinkage']:.0f} %)"
             if np.isfinite(fp.get("structural_shrinkage", float("nan"))) else "")
     rest = [r for r in reverified if r is not best]
     tail = "".join(f"; {r['effect']}, re-verified too, removes {100 * r['structural_shrinkage']:.0f} %"
