@@ -561,3 +561,35 @@ def test_second_pass_refits_the_magnitude_on_the_measured_response_leaving_the_c
     assert shr.second_pass_plan(sur, first, phys, scales, FAC, bounds=(0.0, 0.9))["w66"]["k"] == pytest.approx(0.9, abs=1e-4)
     against = {**first, "cells": first["cells"].assign(gap_after=lambda t: 2 * t["gap_before"] - t["gap_after"])}
     assert shr.second_pass_plan(sur, against, phys, scales, FAC) == {}
+
+
+def test_base_pass_recalibrates_the_base_on_its_measured_angle_miss(tiny_case_dir, tmp_path):
+    """The fair "before" of a second pass, with the real solver on the tiny case: each condition's base point
+    is stepped along J by the verification's measured angle miss (clipped to the searched region), run, and
+    compared with the physical data on the held-out observables only."""
+    from cotton_calib.executors import LocalExecutor
+
+    case = load_case(tiny_case_dir)
+    conds = ["low", "high"]
+    miss = {"low": 2.0, "high": -40.0}  # the second lands outside the searched region: clipped
+    J = J_TRUE.copy()
+    J.columns = [f"{f.name}_coded" for f in case.factors]
+    sur = att.LocalSurrogate(J=J, S=S_TRUE, S_se=S_TRUE * 0, noise=NOISE, base=pd.Series(0.0, index=OBS))
+    pts = pd.DataFrame([{"condition": c, **{f.name: f.center for f in case.factors}} for c in conds])
+    sims = pd.DataFrame([{"condition": c, "observable": "angle_deg", "mean": 20.0, "sd": 1.0, "n": 2} for c in conds])
+    phys = pd.DataFrame([{"condition": c, "observable": o, "mean": 20.0 + miss[c] if o == "angle_deg" else 0.03,
+                          "sd": 1.0 if o == "angle_deg" else 0.005, "n": 2} for c in conds
+                         for o in ("angle_deg", "height_m")])
+    with LocalExecutor(2) as ex:
+        sim = runs_mod.SimulationBudget(case, tmp_path, 10, ex, seed=5)
+        before, n = runs_mod._base_pass(case, sim, sur, d.Verification(pts, sims), phys, conds, list(J.columns), 1)
+    assert n == 2 and sim.used == 2 and set(before["condition"]) == set(conds)
+    done = pd.read_csv(tmp_path / "results_recalibrated_base.csv").set_index("sim_id")
+    jt = J.loc["angle_deg"].to_numpy()
+    box = runs_mod.search_box(case)
+    for i, c in enumerate(conds):
+        x = done.loc[f"B{i + 1:02d}-base-pass2-1", list(J.columns)].to_numpy(float)
+        np.testing.assert_allclose(x, np.clip(jt * miss[c] / (jt @ jt), -box, box), atol=1e-9)
+    after = before.assign(mean=lambda t: t["mean"] + 0.01)
+    cmp = runs_mod._compare(phys, before, after, None)
+    assert set(cmp["cells"]["observable"]) == {"height_m"} and "structural_shrinkage" in cmp
