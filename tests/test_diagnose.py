@@ -591,5 +591,6 @@ def test_base_pass_recalibrates_the_base_on_its_measured_angle_miss(tiny_case_di
         x = done.loc[f"B{i + 1:02d}-base-pass2-1", list(J.columns)].to_numpy(float)
         np.testing.assert_allclose(x, np.clip(jt * miss[c] / (jt @ jt), -box, box), atol=1e-9)
     after = before.assign(mean=lambda t: t["mean"] + 0.01)
-    cmp = runs_mod._compare(phys, before, after, None)
+    pool = {"sim_noise": pd.Series({"angle_deg": 1.0, "height_m": 0.005}), "sim_noise_df": 4.0}  # one run each
+    cmp = runs_mod._compare(phys, before, after, pool)
     assert set(cmp["cells"]["observable"]) == {"height_m"} and "structural_shrinkage" in cmp
