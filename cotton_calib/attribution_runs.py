@@ -244,7 +244,9 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     except InputError as exc:
         return {**out, "verdict": f"attribution impossible: {exc}", "kind": "insufficient", "simulations": sim.used}
     # phase 2: spend what is left (minus the shrinkage reserve) on the effects that matter for the ranking
-    reserve = len(conds) * reps_verify
+    # (one re-verification, and two more verifications' worth for a second pass: the measurement decides
+    # more than further signature replicates do)
+    reserve = len(conds) * reps_verify * (3 if second_pass else 1)
     extra = sim.left - reserve
     if signatures_path is None and extra > 0:
         top = res["ranking"][:3]
