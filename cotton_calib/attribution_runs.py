@@ -21,7 +21,8 @@ from .design import resolve_alpha
 from .diagnose import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_csv, conditions_moisture,
                        summarize_replicates)
 from .errors import InputError
-from .shrinkage import contenders, second_pass_plan, settle_by_reverification, shrinkage_stats, _confirmed
+from .shrinkage import (_confirmed, angle_miss, contenders, second_pass_plan, settle_by_reverification,
+                        shrinkage_stats)
 
 
 def _coded(case, factors: dict) -> dict:
@@ -284,7 +285,8 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
             if plan2:
                 r2 = _shrink_runs(case, sim, sur, res, first["effect"], verification, physical, conds, scales,
                                   factor_cols, effects, reps_verify, pool, plan=plan2, tag="-pass2")
-                base2 = (_base_pass(case, sim, sur, verification, physical, conds, factor_cols, reps_verify)
+                base2 = (_base_pass(case, sim, sur, points, verification, physical, conds, factor_cols,
+                                    reps_verify)
                          if "structural_shrinkage" in r2 else None)
                 if base2 is not None:
                     r2.update(_compare(physical, base2[0], r2["after"], pool), before="base re-calibrated",
@@ -315,7 +317,7 @@ def _shrinkage_table(res: dict, v: dict) -> list[dict]:
              "after": r.after, "se": r.se} for r in c.itertuples()]
 
 
-def _loco_plan(case, sur, res, top: str, verification, physical, conds, scales, factor_cols, effects) -> dict:
+def _loco_plan(case, sur, res, top: str, verification, conds, scales, factor_cols) -> dict:
     """First re-verification of effect ``top``: per condition its magnitude fitted without the condition
     (leave-one-condition-out) and the base point stepped back so the target is still met.
     ``{condition: {"coded": x, "value": value in force}}``."""
@@ -347,7 +349,7 @@ def _shrink_runs(case, sim, sur, res, effect: str, verification, physical, conds
     e = {x.name: x for x in effects}[effect]
     moist = conditions_moisture(case, physical)
     if plan is None:
-        plan = _loco_plan(case, sur, res, effect, verification, physical, conds, scales, factor_cols, effects)
+        plan = _loco_plan(case, sur, res, effect, verification, conds, scales, factor_cols)
     jobs = []
     for ci, c in enumerate(conds):
         if c not in plan:
@@ -380,23 +382,20 @@ def _compare(physical, before_sims: pd.DataFrame, after_sims: pd.DataFrame, pool
                                           m["se_before"].to_numpy(float), seed=len(m))}
 
 
-def _base_pass(case, sim, sur, verification, physical, conds, factor_cols, reps) -> tuple[pd.DataFrame, int] | None:
+def _base_pass(case, sim, sur, points: dict, verification, physical, conds, factor_cols, reps
+               ) -> tuple[pd.DataFrame, int] | None:
     """The base model re-calibrated on its own verification's measured angle miss (one Newton step along
     J, inside the searched region): the fair "before" of a second pass, which re-calibrates the effect's
     base point on the first pass's measured angle. Without it, a better-met target would be credited to
-    whichever effect is re-verified. Returns (summary per condition, simulations run) or None."""
+    whichever effect is re-verified. ``points``: each condition's verified point, coded. Returns (summary
+    per condition, simulations run) or None."""
     box = search_box(case)
-    pts = verification.points.set_index("condition")
-    ang = physical[physical["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
-    vs = verification.sims
-    sim_ang = vs[vs["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
+    misses = angle_miss(physical, verification.sims)
     jobs = []
     for ci, c in enumerate(conds):
-        if c not in pts.index:
+        if c not in points:
             continue
-        x = np.array([(pts.loc[c, f.name] - f.center) / f.half_range for f in case.factors])
-        miss = float(ang.get(c, np.nan) - sim_ang.get(c, np.nan))
-        x = np.clip(recalibrated_point(sur, x, miss if np.isfinite(miss) else 0.0, factor_cols), -box, box)
+        x = np.clip(recalibrated_point(sur, points[c], misses.get(c, 0.0), factor_cols), -box, box)
         jobs += [{"name": f"B{ci + 1:02d}-base-pass2-{r + 1}", "factors": _actual(case, x), "condition": c}
                  for r in range(reps)]
     rows = sim.run(jobs, "recalibrated_base")

@@ -104,6 +104,18 @@ def settle_by_reverification(v: dict, reverified: list[dict], min_explained: flo
                         f"gave {100 * pred:.0f} %{tail}")}
 
 
+def angle_miss(physical: pd.DataFrame, sims: pd.DataFrame) -> dict[str, float]:
+    """Per condition the measured miss of the target angle, physical − simulated mean (0 where either is
+    missing): what one more calibration step along J has to add."""
+    ang = physical[physical["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
+    sim_ang = sims[sims["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
+    out = {}
+    for c in ang.index:
+        m = float(ang[c] - sim_ang.get(c, np.nan))
+        out[c] = m if np.isfinite(m) else 0.0
+    return out
+
+
 def _response_shape(v: np.ndarray, d: np.ndarray, w: np.ndarray, beta_range=(-0.5, 4.0)) -> tuple[np.ndarray, float]:
     """Fit ``d[c, o] ≈ a_o · h(v_c)``, ``h(v) = v·(1 + β·v/v_max)``: one response direction ``a`` and one
     shared curvature β (bounded so h stays monotone) over the conditions' values ``v`` (weights ``w``).
@@ -163,9 +175,7 @@ def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, s
     v = np.array([plan0[c]["value"] for c in conds])
     s_c = np.array([scales[e].get(c, 1.0) for c in conds])
     a, beta = _response_shape(v, d, w)
-    after = first["after"]
-    ang = physical[physical["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
-    sim_ang = after[after["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
+    misses = angle_miss(physical, first["after"])
     plan = {}
     for i, c in enumerate(conds):
         k0 = plan0[c]["k"]
@@ -187,9 +197,7 @@ def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, s
             continue
         k_new = float(minimize_scalar(sse, bounds=(lo, hi), method="bounded").x)
         val = k_new * s_c[i]
-        miss = float(ang.get(c, np.nan) - sim_ang.get(c, np.nan))
-        miss = miss if np.isfinite(miss) else 0.0
-        dt = miss - float(sur.S.loc[TARGET_OBSERVABLE, e]) * (val - plan0[c]["value"])
+        dt = misses.get(c, 0.0) - float(sur.S.loc[TARGET_OBSERVABLE, e]) * (val - plan0[c]["value"])
         x = np.clip(recalibrated_point(sur, np.asarray(plan0[c]["coded"], float), dt, factor_cols), -box, box)
         plan[c] = {"coded": x.tolist(), "value": float(val), "k": k_new, "curvature": beta}
     return plan

@@ -582,7 +582,9 @@ def test_base_pass_recalibrates_the_base_on_its_measured_angle_miss(tiny_case_di
                          for o in ("angle_deg", "height_m")])
     with LocalExecutor(2) as ex:
         sim = runs_mod.SimulationBudget(case, tmp_path, 10, ex, seed=5)
-        before, n = runs_mod._base_pass(case, sim, sur, d.Verification(pts, sims), phys, conds, list(J.columns), 1)
+        coded = {c: np.zeros(3) for c in conds}  # the verified points, coded: the centre
+        before, n = runs_mod._base_pass(case, sim, sur, coded, d.Verification(pts, sims), phys, conds,
+                                        list(J.columns), 1)
     assert n == 2 and sim.used == 2 and set(before["condition"]) == set(conds)
     done = pd.read_csv(tmp_path / "results_recalibrated_base.csv").set_index("sim_id")
     jt = J.loc["angle_deg"].to_numpy()
