@@ -10,7 +10,8 @@ and structural (the 1-SE noise floor removed; the target is ≥ 50 % of the stru
 
 Everything is resumable (runner re-uses finished runs). Cost: shared signatures (≈ 17 + 10 per extra
 effect replicate + 3 × (2·step-replicates − 1) for the ± steps) + per case conditions × (replicates +
-verify-replicates × (1 + contenders re-verified + 2 for a second pass)) simulations. The tiny case (5 s per run) is
+verify-replicates × (1 + 1 for the re-calibrated base + contenders re-verified + 2 for a second pass))
+simulations. The tiny case (5 s per run) is
 too noisy to show any effect; the run in docs/diagnose.md (≈ 45 min on 2 cores, ≈ 85 s per run) is
 
     python3 bench/bench_diagnose.py --case cases/quick --stems 200 --conditions 3 --replicates 2 \
@@ -45,12 +46,15 @@ def _one_case(case, effect, mag, cdir, args, k, ex, out, log):
     syn = synthesize(case, effect, mag, cdir / "synth", replicates=args.replicates,
                      seed=args.seed + 100 * (k + 1), executor=ex, progress=log,
                      photos_per_heap=args.photos_per_heap)
-    # the second pass re-runs the effect and the re-calibrated base model: two verifications' worth
-    reverify = (args.contenders + (0 if args.no_second_pass else 2)) if args.shrink_runs else 0
+    # the first pass's re-calibrated base model, then the contenders; the second pass re-runs the effect
+    # and the re-calibrated base model: two verifications' worth
+    reverify = ((0 if args.no_miss_step else 1) + args.contenders + (0 if args.no_second_pass else 2)
+                if args.shrink_runs else 0)
     budget = (1 + reverify) * args.conditions * args.verify_replicates
     res = diagnose(case, syn["physical"], None, None, cdir / "diagnosis", budget=budget,
                    signatures_path=out / "signature_runs.csv", executor=ex, seed=args.seed + 100 * (k + 1) + 7,
-                   progress=log, verify_replicates=args.verify_replicates, second_pass=not args.no_second_pass)
+                   progress=log, verify_replicates=args.verify_replicates, second_pass=not args.no_second_pass,
+                   miss_step=not args.no_miss_step)
     return syn, res
 
 
@@ -87,6 +91,9 @@ def main() -> None:
                     help="with --shrink-runs: budget for re-verifying this many close candidates")
     ap.add_argument("--no-second-pass", action="store_true",
                     help="with --shrink-runs: no second re-verification of an unconfirmed best candidate (session 5)")
+    ap.add_argument("--no-miss-step", action="store_true",
+                    help="with --shrink-runs: first re-verification aimed at the target as if the verification met it "
+                         "(session 6)")
     args = ap.parse_args()
 
     out = Path(args.out)

@@ -156,18 +156,23 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
                    budget: int = 0, signatures_path=None, executor=None, seed: int = 1, progress=None,
                    significant_gap: bool | None = None, effects=None, step: float = 0.8, reps_base: int = 2,
                    reps_verify: int = 2, n_boot: int = 100, reps_step: int = 1, max_contenders: int = 2,
-                   second_pass: bool = True) -> dict:
+                   second_pass: bool = True, miss_step: bool = True) -> dict:
     """Steps 2–3 with simulations: signatures → attribution → verdict → (budget left) shrinkage runs.
 
     Without verification simulations (e.g. synthetic data on the tiny case) the base model is calibrated
     here with the local linear surrogate (minimum-norm step from the signature centre to each physical
-    angle) and verified with ``reps_verify`` runs per condition. With ``second_pass`` and budget left, a best
-    candidate that its re-verification did not confirm is re-verified once more at the magnitude
-    :func:`second_pass_plan` derives from that measurement.
+    angle) and verified with ``reps_verify`` runs per condition. With ``miss_step`` every re-verification's
+    base point is also stepped by the verification's measured angle miss, and judged against the base model
+    stepped the same way (:func:`_base_pass`, one verification more): a target the verification did not
+    meet is then aimed at, not left unmet. With ``second_pass`` and budget left, a best candidate that its
+    re-verification did not confirm is re-verified once more at the magnitude :func:`second_pass_plan`
+    derives from that measurement.
     """
     from .effects import CATALOGUE
 
     effects = list(effects or CATALOGUE.values())
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
     factor_cols = [f"{f.name}_coded" for f in case.factors]
     sim = SimulationBudget(case, out_dir / "signature_runs", budget, executor, seed, progress)
     moist = conditions_moisture(case, physical)
@@ -247,7 +252,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     # phase 2: spend what is left (minus the shrinkage reserve) on the effects that matter for the ranking
     # (one re-verification, and two more verifications' worth for a second pass: the measurement decides
     # more than further signature replicates do)
-    reserve = len(conds) * reps_verify * (3 if second_pass else 1)
+    reserve = len(conds) * reps_verify * (1 + (1 if miss_step else 0) + (2 if second_pass else 0))
     extra = sim.left - reserve
     if signatures_path is None and extra > 0:
         top = res["ranking"][:3]
@@ -267,12 +272,24 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     # re-run the verification, as far as the budget goes; when the prediction does not settle the ranking,
     # the close contenders too, and the measurement decides between them
     if v.get("kind") in ("identified", "not_identifiable", "unexplained"):
+        cands = contenders(v, max_n=max_contenders)
+        # the fair "before" of a re-verification stepped by the measured angle miss: the base model stepped
+        # by the same miss (without the step, the verification itself)
+        before, misses, base_points = None, None, points
+        if miss_step and cands and sim.left >= 2 * len(conds):
+            b1 = _base_pass(case, sim, sur, points, verification.sims, physical, conds, factor_cols, reps_verify,
+                            "pass1")
+            if b1 is not None:
+                before, base_points = b1[0], b1[2]
+                misses = angle_miss(physical, verification.sims)
+                out["base_pass"] = {"simulations": b1[1], "angle_miss": misses,
+                                    "points_coded": {c: x.tolist() for c, x in base_points.items()}}
         done = []
-        for e in contenders(v, max_n=max_contenders):
+        for e in cands:
             if sim.left < len(conds):
                 break
             done.append(_shrink_runs(case, sim, sur, res, e, verification, physical, conds, scales,
-                                     factor_cols, effects, reps_verify, pool))
+                                     factor_cols, effects, reps_verify, pool, misses=misses, before=before))
         ok = [r for r in done if r.get("effect") and "structural_shrinkage" in r]
         if (second_pass and ok and not any(_confirmed(r, 0.5) for r in ok)
                 and sim.left >= 2 * len(conds) * reps_verify):
@@ -285,8 +302,9 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
             if plan2:
                 r2 = _shrink_runs(case, sim, sur, res, first["effect"], verification, physical, conds, scales,
                                   factor_cols, effects, reps_verify, pool, plan=plan2, tag="-pass2")
-                base2 = (_base_pass(case, sim, sur, points, verification, physical, conds, factor_cols,
-                                    reps_verify)
+                base2 = (_base_pass(case, sim, sur, base_points,
+                                    verification.sims if before is None else before, physical, conds,
+                                    factor_cols, reps_verify, "pass2")
                          if "structural_shrinkage" in r2 else None)
                 if base2 is not None:
                     r2.update(_compare(physical, base2[0], r2["after"], pool), before="base re-calibrated",
@@ -317,10 +335,12 @@ def _shrinkage_table(res: dict, v: dict) -> list[dict]:
              "after": r.after, "se": r.se} for r in c.itertuples()]
 
 
-def _loco_plan(case, sur, res, top: str, verification, conds, scales, factor_cols) -> dict:
+def _loco_plan(case, sur, res, top: str, verification, conds, scales, factor_cols,
+               misses: dict | None = None) -> dict:
     """First re-verification of effect ``top``: per condition its magnitude fitted without the condition
-    (leave-one-condition-out) and the base point stepped back so the target is still met.
-    ``{condition: {"coded": x, "value": value in force}}``."""
+    (leave-one-condition-out) and the base point stepped back so the target is still met (``misses``: also
+    stepped by the verification's measured angle miss, physical − simulated, so a target the verification
+    missed is aimed at). ``{condition: {"coded": x, "value": value in force}}``."""
     k = res["effects"][top]["k"]
     box = search_box(case)
     pts = verification.points.set_index("condition")
@@ -333,23 +353,25 @@ def _loco_plan(case, sur, res, top: str, verification, conds, scales, factor_col
         x = np.array([(pts.loc[c, f.name] - f.center) / f.half_range for f in case.factors])
         val = kf.get(c, k) * scales[top].get(c, 1.0)
         # the effect moves the angle by S[angle]·val: step the base back so the target is still met
-        x = np.clip(recalibrated_point(sur, x, -float(sur.S.loc[TARGET_OBSERVABLE, top]) * val, factor_cols),
-                    -box, box)
+        dt = (misses or {}).get(c, 0.0) - float(sur.S.loc[TARGET_OBSERVABLE, top]) * val
+        x = np.clip(recalibrated_point(sur, x, dt, factor_cols), -box, box)
         plan[c] = {"coded": x.tolist(), "value": float(val), "k": float(kf.get(c, k))}
     return plan
 
 
 def _shrink_runs(case, sim, sur, res, effect: str, verification, physical, conds, scales, factor_cols, effects,
-                 reps, pool: dict | None = None, plan: dict | None = None, tag: str = "") -> dict:
+                 reps, pool: dict | None = None, plan: dict | None = None, tag: str = "",
+                 misses: dict | None = None, before: pd.DataFrame | None = None) -> dict:
     """Re-calibrate with ``effect`` and run the verification again (``plan``: per condition the coded point
-    and value; default :func:`_loco_plan`), then compare the gap before → after per condition and
-    observable (held-out data: the target angle is left out)."""
+    and value; default :func:`_loco_plan` with ``misses``), then compare the gap before → after per
+    condition and observable (held-out data: the target angle is left out). ``before``: the simulations to
+    compare with (default the verification's; with ``misses``, the base model stepped by them)."""
     from .effects import section_overrides
 
     e = {x.name: x for x in effects}[effect]
     moist = conditions_moisture(case, physical)
     if plan is None:
-        plan = _loco_plan(case, sur, res, effect, verification, conds, scales, factor_cols)
+        plan = _loco_plan(case, sur, res, effect, verification, conds, scales, factor_cols, misses)
     jobs = []
     for ci, c in enumerate(conds):
         if c not in plan:
@@ -367,7 +389,9 @@ def _shrink_runs(case, sim, sur, res, effect: str, verification, physical, conds
     ks = [p["k"] for p in plan.values()]
     out = {"effect": effect, "magnitude": float(np.mean(ks)) if ks else res["effects"][effect]["k"],
            "simulations": int(len(rows)), "plan": plan, "after": after}
-    out.update(_compare(physical, verification.sims, after, pool))
+    out.update(_compare(physical, verification.sims if before is None else before, after, pool))
+    if before is not None:
+        out["before"] = "base re-calibrated"
     return out
 
 
@@ -382,21 +406,21 @@ def _compare(physical, before_sims: pd.DataFrame, after_sims: pd.DataFrame, pool
                                           m["se_before"].to_numpy(float), seed=len(m))}
 
 
-def _base_pass(case, sim, sur, points: dict, verification, physical, conds, factor_cols, reps
-               ) -> tuple[pd.DataFrame, int] | None:
-    """The base model re-calibrated on its own verification's measured angle miss (one Newton step along
-    J, inside the searched region): the fair "before" of a second pass, which re-calibrates the effect's
-    base point on the first pass's measured angle. Without it, a better-met target would be credited to
-    whichever effect is re-verified. ``points``: each condition's verified point, coded. Returns (summary
-    per condition, simulations run) or None."""
+def _base_pass(case, sim, sur, points: dict, sims: pd.DataFrame, physical, conds, factor_cols, reps,
+               tag: str = "pass2") -> tuple[pd.DataFrame, int, dict] | None:
+    """The base model re-calibrated on its measured angle miss (one Newton step along J from ``points``,
+    each condition's coded point whose simulations are ``sims``, kept inside the searched region): the
+    fair "before" of a re-verification whose base point is stepped by a measured miss. Without it, a
+    better-met target would be credited to whichever effect is re-verified. Returns (summary per
+    condition, simulations run, the stepped coded points) or None."""
     box = search_box(case)
-    misses = angle_miss(physical, verification.sims)
-    jobs = []
+    misses = angle_miss(physical, sims)
+    jobs, stepped = [], {}
     for ci, c in enumerate(conds):
         if c not in points:
             continue
-        x = np.clip(recalibrated_point(sur, points[c], misses.get(c, 0.0), factor_cols), -box, box)
-        jobs += [{"name": f"B{ci + 1:02d}-base-pass2-{r + 1}", "factors": _actual(case, x), "condition": c}
-                 for r in range(reps)]
-    rows = sim.run(jobs, "recalibrated_base")
-    return None if rows.empty else (summarize_replicates(rows, ("condition",)), len(rows))
+        stepped[c] = np.clip(recalibrated_point(sur, points[c], misses.get(c, 0.0), factor_cols), -box, box)
+        jobs += [{"name": f"B{ci + 1:02d}-base-{tag}-{r + 1}", "factors": _actual(case, stepped[c]),
+                  "condition": c} for r in range(reps)]
+    rows = sim.run(jobs, f"recalibrated_base_{tag}")
+    return None if rows.empty else (summarize_replicates(rows, ("condition",)), len(rows), stepped)

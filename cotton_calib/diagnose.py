@@ -778,7 +778,8 @@ def plot_signatures(signatures: dict, path: Path) -> Path:
 def diagnose(case, physical_path: str | Path | None = None, model_path: str | Path | None = None,
              verification_path: str | Path | None = None, out_dir: str | Path = "diagnosis",
              budget: int = 0, signatures_path: str | Path | None = None, executor: Any = None,
-             seed: int = 1, progress=None, verify_replicates: int = 2, second_pass: bool = True) -> dict:
+             seed: int = 1, progress=None, verify_replicates: int = 2, second_pass: bool = True,
+             miss_step: bool = True) -> dict:
     """Run the diagnosis of ``case`` and write the gap report; return ``{"report": …, "paths": …}``.
 
     Step 1 (the gap budget) needs only summary numbers: physical data (default: the case's targets file),
@@ -787,7 +788,9 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
     on signatures (through :mod:`cotton_calib.runner`, resumable in ``out_dir/signature_runs``) or when a
     signature table from an earlier run is given (``signatures_path``). ``verify_replicates``: simulations
     per condition of each verification and re-verification the budget pays for; ``second_pass``: re-verify an
-    unconfirmed best candidate once more, re-calibrated on what the first re-verification measured.
+    unconfirmed best candidate once more, re-calibrated on what the first re-verification measured;
+    ``miss_step``: step every re-verification's base point by the verification's measured angle miss too, and
+    judge it against the base model stepped the same way.
     """
     physical_path = Path(physical_path) if physical_path else _case_targets_path(case)
     physical = read_physical(physical_path)
@@ -816,7 +819,8 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
 
         attribution = attribute_case(case, physical, verification, surface, out_dir=out_dir, budget=budget,
                                      signatures_path=signatures_path, executor=executor, seed=seed,
-                                     progress=progress, reps_verify=verify_replicates, second_pass=second_pass)
+                                     progress=progress, reps_verify=verify_replicates, second_pass=second_pass,
+                                     miss_step=miss_step)
         if verification is None:
             verification = attribution.pop("verification", None)
             if verification is None:
@@ -847,7 +851,9 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
                 f"{100 * ci[1]:.0f} %; {shr['simulations']} simulations"
                 + (f"; second pass, effect and base model both re-calibrated on their measured angles — "
                    f"the first pass removed {100 * shr['first_pass']['structural_shrinkage']:+.0f} %"
-                   if (shr.get("first_pass") or {}).get("structural_shrinkage") is not None else "") + ").")
+                   if (shr.get("first_pass") or {}).get("structural_shrinkage") is not None else
+                   "; effect and base model both stepped by the verification's measured angle miss"
+                   if shr.get("before") == "base re-calibrated" else "") + ").")
         others = [r for r in attribution.get("reverified", []) if r["effect"] != (shr or {}).get("effect")]
         if others:
             report["conclusion"]["text"].append("Also re-verified: " + "; ".join(

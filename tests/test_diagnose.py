@@ -575,7 +575,6 @@ def test_base_pass_recalibrates_the_base_on_its_measured_angle_miss(tiny_case_di
     J = J_TRUE.copy()
     J.columns = [f"{f.name}_coded" for f in case.factors]
     sur = att.LocalSurrogate(J=J, S=S_TRUE, S_se=S_TRUE * 0, noise=NOISE, base=pd.Series(0.0, index=OBS))
-    pts = pd.DataFrame([{"condition": c, **{f.name: f.center for f in case.factors}} for c in conds])
     sims = pd.DataFrame([{"condition": c, "observable": "angle_deg", "mean": 20.0, "sd": 1.0, "n": 2} for c in conds])
     phys = pd.DataFrame([{"condition": c, "observable": o, "mean": 20.0 + miss[c] if o == "angle_deg" else 0.03,
                           "sd": 1.0 if o == "angle_deg" else 0.005, "n": 2} for c in conds
@@ -583,16 +582,95 @@ def test_base_pass_recalibrates_the_base_on_its_measured_angle_miss(tiny_case_di
     with LocalExecutor(2) as ex:
         sim = runs_mod.SimulationBudget(case, tmp_path, 10, ex, seed=5)
         coded = {c: np.zeros(3) for c in conds}  # the verified points, coded: the centre
-        before, n = runs_mod._base_pass(case, sim, sur, coded, d.Verification(pts, sims), phys, conds,
-                                        list(J.columns), 1)
+        before, n, stepped = runs_mod._base_pass(case, sim, sur, coded, sims, phys, conds, list(J.columns), 1)
     assert n == 2 and sim.used == 2 and set(before["condition"]) == set(conds)
-    done = pd.read_csv(tmp_path / "results_recalibrated_base.csv").set_index("sim_id")
+    done = pd.read_csv(tmp_path / "results_recalibrated_base_pass2.csv").set_index("sim_id")
     jt = J.loc["angle_deg"].to_numpy()
     box = runs_mod.search_box(case)
     for i, c in enumerate(conds):
         x = done.loc[f"B{i + 1:02d}-base-pass2-1", list(J.columns)].to_numpy(float)
         np.testing.assert_allclose(x, np.clip(jt * miss[c] / (jt @ jt), -box, box), atol=1e-9)
+        np.testing.assert_allclose(stepped[c], x, atol=1e-9)
     after = before.assign(mean=lambda t: t["mean"] + 0.01)
     pool = {"sim_noise": pd.Series({"angle_deg": 1.0, "height_m": 0.005}), "sim_noise_df": 4.0}  # one run each
     cmp = runs_mod._compare(phys, before, after, pool)
     assert set(cmp["cells"]["observable"]) == {"height_m"} and "structural_shrinkage" in cmp
+
+
+def test_first_pass_aims_at_the_target_the_verification_missed(tiny_case_dir):
+    """With the verification's measured angle misses the first re-verification's base point is stepped so
+    that (locally) base + effect lands on the physical angle: J·(x − x_v) + S·v = miss; without them, only
+    the effect's own angle change is compensated, and a condition without a miss is unchanged."""
+    case = load_case(tiny_case_dir)
+    conds = ["low", "high"]
+    J = J_TRUE.copy()
+    J.columns = [f"{f.name}_coded" for f in case.factors]
+    sur = att.LocalSurrogate(J=J, S=S_TRUE, S_se=S_TRUE * 0, noise=NOISE, base=pd.Series(0.0, index=OBS))
+    pts = pd.DataFrame([{"condition": c, **{f.name: f.center for f in case.factors}} for c in conds])
+    res = {"effects": {"cohesion": {"k": 0.5}},
+           "cells": pd.DataFrame({"effect": "cohesion", "condition": conds, "k_fold": [0.1, 0.2]})}
+    scales = {"cohesion": {"low": 1.0, "high": 2.0}}
+    ver = d.Verification(pts, pd.DataFrame())
+    plain = runs_mod._loco_plan(case, sur, res, "cohesion", ver, conds, scales, list(J.columns))
+    aimed = runs_mod._loco_plan(case, sur, res, "cohesion", ver, conds, scales, list(J.columns),
+                                misses={"low": 0.8, "high": 0.0})
+    jt, s_ang = J.loc["angle_deg"].to_numpy(), S_TRUE.loc["angle_deg", "cohesion"]
+    for c, miss in (("low", 0.8), ("high", 0.0)):
+        assert aimed[c]["value"] == pytest.approx(plain[c]["value"])
+        assert jt @ np.asarray(plain[c]["coded"]) + s_ang * plain[c]["value"] == pytest.approx(0.0, abs=1e-9)
+        assert jt @ np.asarray(aimed[c]["coded"]) + s_ang * aimed[c]["value"] == pytest.approx(miss, abs=1e-9)
+    assert aimed["high"]["coded"] == pytest.approx(plain["high"]["coded"])
+    assert plain["low"]["value"] == pytest.approx(0.1) and plain["high"]["value"] == pytest.approx(0.4)
+
+
+
+def test_reverification_with_the_real_solver_is_judged_against_the_base_stepped_by_the_same_miss(
+        tiny_case_dir, tmp_path):
+    """Step 3 end to end with the real solver on the tiny case (a synthetic signature table and verification,
+    two conditions, one run per verification): the base model is re-run stepped by the verification's
+    measured angle miss, each re-verified candidate is aimed at the same miss, and its held-out gap is
+    compared with the stepped base model's runs, not with the verification's."""
+    from cotton_calib.executors import LocalExecutor
+
+    rng = np.random.default_rng(11)
+    runs = _runs(rng)
+    case = load_case(tiny_case_dir)
+    for f in case.factors:
+        runs[f.name] = f.center + runs[f"{f.name}_coded"] * f.half_range
+    runs.to_csv(tmp_path / "signature_runs.csv", index=False)
+    conds = {t.condition: t.moisture for t in case.targets[2:]}
+    gaps = _gaps(rng, "cohesion", k=2.0)
+    gaps = gaps[gaps["condition"].isin(["w50", "w66"])]
+    gaps["condition"] = gaps["condition"].map(dict(zip(["w50", "w66"], conds)))
+    base = {"angle_deg": 30.0, "height_m": 0.05, "base_diameter_m": 0.2, "toe_angle_deg": 25.0,
+            "apex_angle_deg": 30.0}
+    sd = {o: float(NOISE[o]) * 2 for o in OBS}
+    ver = pd.DataFrame([{"condition": g.condition, "observable": g.observable, "mean": base[g.observable],
+                         "sd": sd[g.observable], "n": 8} for g in gaps.itertuples()])
+    phys = ver.assign(mean=ver["mean"] + gaps["gap"].to_numpy(), moisture=ver["condition"].map(conds))
+    pts = pd.DataFrame([{"condition": c, **{f.name: f.center for f in case.factors}} for c in conds])
+    with LocalExecutor(2) as ex:
+        out = runs_mod.attribute_case(case, phys, d.Verification(pts, ver), None, tmp_path / "o", budget=8,
+                                      signatures_path=tmp_path / "signature_runs.csv", executor=ex, seed=3,
+                                      reps_verify=1, n_boot=20)
+    # the synthetic signatures name cohesion; the real tiny heaps decide whether it is confirmed
+    assert out["kind"] in ("identified", "unexplained") and out["shrinkage"]["effect"] == "cohesion"
+    miss = phys[phys["observable"] == "angle_deg"].set_index("condition")["mean"] - 30.0
+    assert out["base_pass"]["angle_miss"] == pytest.approx(miss.to_dict())
+    done = pd.read_csv(tmp_path / "o" / "signature_runs" / "results_recalibrated_base_pass1.csv")
+    assert sorted(done["sim_id"]) == ["B01-base-pass1-1", "B02-base-pass1-1"]
+    sur = att.local_linear_surrogate(runs, FAC, OBS)
+    jt = sur.J.loc["angle_deg", FAC].to_numpy(float)
+    shr = out["shrinkage"]
+    assert shr["before"] == "base re-calibrated" and out["simulations"] <= 8
+    # the re-verification's gap before is the stepped base model's runs, not the verification's
+    base_runs = runs_mod._read_csv(tmp_path / "o" / "signature_runs" / "results_recalibrated_base_pass1.csv")
+    assert len(base_runs) == 2
+    cells = shr["cells"]
+    vgap = gaps.set_index(["condition", "observable"])["gap"]
+    assert not np.allclose(cells["gap_before"].to_numpy(float),
+                           [vgap[(c, o)] for c, o in zip(cells["condition"], cells["observable"])])
+    if "first_pass" not in shr:  # the first pass is the verdict's: its points aimed at the miss
+        s_ang = float(sur.S.loc["angle_deg", "cohesion"])
+        for c, p in shr["plan"].items():
+            assert jt @ np.asarray(p["coded"]) + s_ang * p["value"] == pytest.approx(miss[c], abs=1e-6)
