@@ -30,7 +30,15 @@ def _coded(case, factors: dict) -> dict:
 
 
 def _actual(case, coded: np.ndarray) -> dict:
-    return {f.name: float(np.clip(f.center + c * f.half_range, *f.bounds)) for f, c in zip(case.factors, coded)}
+    """Actual factor values of a coded point, kept inside each factor's bounds (an exclusive lower bound
+    is not reached: LIGGGHTS rejects restitution = 0.05)."""
+    out = {}
+    for f, c in zip(case.factors, coded):
+        lo, hi = f.bounds
+        if f.min_exclusive:
+            lo = lo + 1e-6 * (hi - lo)
+        out[f.name] = float(np.clip(f.center + c * f.half_range, lo, hi))
+    return out
 
 
 class SimulationBudget:
@@ -300,8 +308,10 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
             first = ok[i]
             plan2 = second_pass_plan(sur, first, physical, scales, factor_cols, bounds[first["effect"]], box)
             if plan2:
+                anchor2 = {c: p["coded"] for c, p in first["plan"].items()}
                 r2 = _shrink_runs(case, sim, sur, res, first["effect"], verification, physical, conds, scales,
-                                  factor_cols, effects, reps_verify, pool, plan=plan2, tag="-pass2")
+                                  factor_cols, effects, reps_verify, pool, plan=plan2, tag="-pass2",
+                                  anchor=anchor2)
                 base2 = (_base_pass(case, sim, sur, base_points,
                                     verification.sims if before is None else before, physical, conds,
                                     factor_cols, reps_verify, "pass2")
@@ -361,28 +371,47 @@ def _loco_plan(case, sur, res, top: str, verification, conds, scales, factor_col
 
 def _shrink_runs(case, sim, sur, res, effect: str, verification, physical, conds, scales, factor_cols, effects,
                  reps, pool: dict | None = None, plan: dict | None = None, tag: str = "",
-                 misses: dict | None = None, before: pd.DataFrame | None = None) -> dict:
+                 misses: dict | None = None, before: pd.DataFrame | None = None,
+                 anchor: dict | None = None) -> dict:
     """Re-calibrate with ``effect`` and run the verification again (``plan``: per condition the coded point
     and value; default :func:`_loco_plan` with ``misses``), then compare the gap before → after per
     condition and observable (held-out data: the target angle is left out). ``before``: the simulations to
-    compare with (default the verification's; with ``misses``, the base model stepped by them)."""
+    compare with (default the verification's; with ``misses``, the base model stepped by them).
+
+    A stepped point can lie where the solver fails (cohesive stems jam in the funnel at high friction and
+    rolling friction, then leave with it). A condition none of whose runs succeeded is re-run once halfway
+    back towards ``anchor`` (its un-stepped coded point; with ``misses`` and no ``anchor``: the plan
+    without them) — a backtracking step, marked ``backtracked`` in the plan."""
     from .effects import section_overrides
 
     e = {x.name: x for x in effects}[effect]
     moist = conditions_moisture(case, physical)
     if plan is None:
         plan = _loco_plan(case, sur, res, effect, verification, conds, scales, factor_cols, misses)
-    jobs = []
-    for ci, c in enumerate(conds):
-        if c not in plan:
-            continue
-        x, val = plan[c]["coded"], plan[c]["value"]
+        if misses and anchor is None:
+            anchor = {c: p["coded"] for c, p in
+                      _loco_plan(case, sur, res, effect, verification, conds, scales, factor_cols).items()}
+
+    def jobs_at(ci, c, x, suffix):
+        val = plan[c]["value"]
         unit = e.value(1.0, moist.get(c))
         mag = float(np.clip(val / unit if unit else 0.0, *e.bounds))
         ov = section_overrides(case, e.apply(case, mag, moisture=moist.get(c)))
-        jobs += [{"name": f"X{ci + 1:02d}-{effect}{tag}-{r + 1}", "factors": _actual(case, x), "condition": c,
-                  "effect": effect, "magnitude": val, "overrides": ov} for r in range(reps)]
+        return [{"name": f"X{ci + 1:02d}-{effect}{suffix}-{r + 1}", "factors": _actual(case, np.asarray(x)),
+                 "condition": c, "effect": effect, "magnitude": val, "overrides": ov} for r in range(reps)]
+
+    jobs = [j for ci, c in enumerate(conds) if c in plan for j in jobs_at(ci, c, plan[c]["coded"], tag)]
     rows = sim.run(jobs, f"shrinkage_{effect}{tag}")
+    ran = set(rows["condition"]) if not rows.empty else set()
+    redo = []
+    for ci, c in enumerate(conds):
+        if c in plan and c not in ran and c in (anchor or {}) and not np.allclose(plan[c]["coded"], anchor[c]):
+            x = (np.asarray(plan[c]["coded"], float) + np.asarray(anchor[c], float)) / 2
+            plan[c] = {**plan[c], "coded": x.tolist(), "backtracked": True}
+            redo += jobs_at(ci, c, x, f"{tag}-bt")
+    if redo:
+        more = sim.run(redo, f"shrinkage_{effect}{tag}-backtrack")
+        rows = pd.concat([rows, more], ignore_index=True)
     if rows.empty:
         return {"effect": effect, "status": "no shrinkage simulation succeeded"}
     after = summarize_replicates(rows, ("condition",))

@@ -674,3 +674,37 @@ def test_reverification_with_the_real_solver_is_judged_against_the_base_stepped_
         s_ang = float(sur.S.loc["angle_deg", "cohesion"])
         for c, p in shr["plan"].items():
             assert jt @ np.asarray(p["coded"]) + s_ang * p["value"] == pytest.approx(miss[c], abs=1e-6)
+
+
+def test_a_reverification_the_solver_cannot_run_backtracks_halfway_to_the_unstepped_point(tiny_case_dir, tmp_path):
+    """A stepped point where every run fails (here: restitution 0, which this case's bounds allow and
+    LIGGGHTS rejects — a recorded failure, like the jam of cohesive stems at the box corner) is re-run once
+    halfway back towards its un-stepped point; a condition whose runs succeed is not re-run."""
+    import dataclasses
+
+    from cotton_calib.effects import CATALOGUE
+    from cotton_calib.executors import LocalExecutor
+
+    case = load_case(tiny_case_dir)
+    e = dataclasses.replace(case.factors[0], bounds=(0.0, 1.0), min_exclusive=False)
+    case = case.with_changes(factors=(e, *case.factors[1:]))
+    conds = ["low", "high"]
+    sims = pd.DataFrame([{"condition": c, "observable": o, "mean": m, "sd": s, "n": 2} for c in conds
+                         for o, m, s in (("angle_deg", 20.0, 1.0), ("height_m", 0.03, 0.005))])
+    phys = sims.assign(mean=sims["mean"] * 1.1)
+    pts = pd.DataFrame([{"condition": c, **{f.name: f.center for f in case.factors}} for c in conds])
+    plan = {"low": {"coded": [-7.0, 0.0, 0.0], "value": 0.0, "k": 0.0},
+            "high": {"coded": [0.5, 0.0, 0.0], "value": 0.0, "k": 0.0}}
+    anchor = {"low": [6.0, 0.0, 0.0], "high": [0.0, 0.0, 0.0]}
+    with LocalExecutor(2) as ex:
+        sim = runs_mod.SimulationBudget(case, tmp_path, 10, ex, seed=5)
+        out = runs_mod._shrink_runs(case, sim, None, None, "plate_friction", d.Verification(pts, sims), phys,
+                                    conds, {}, FAC, list(CATALOGUE.values()), 1, plan=plan, anchor=anchor)
+    first = pd.read_csv(tmp_path / "results_shrinkage_plate_friction.csv").set_index("sim_id")
+    assert first.loc["X01-plate_friction-1", "status"] == "failed" and "restitution" in first.loc[
+        "X01-plate_friction-1", "reason"]
+    bt = pd.read_csv(tmp_path / "results_shrinkage_plate_friction-backtrack.csv")
+    assert list(bt["sim_id"]) == ["X01-plate_friction-bt-1"] and bt.loc[0, "status"] == "ok"
+    assert out["plan"]["low"]["backtracked"] and out["plan"]["low"]["coded"] == pytest.approx([-0.5, 0.0, 0.0])
+    assert "backtracked" not in out["plan"]["high"] and sim.used == 3
+    assert set(out["after"]["condition"]) == set(conds) and "structural_shrinkage" in out
