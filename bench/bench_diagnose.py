@@ -143,6 +143,11 @@ def main() -> None:
         else:
             hit = kind in ("identified", "not_identifiable") and named == truth["effect"]
         shr = att.get("shrinkage", {}) if isinstance(att.get("shrinkage"), dict) else {}
+        # the re-verified magnitude of the named effect: a hit with the wrong sign (lighter stems for
+        # heavier ones) names the right switch but the wrong physics, so it does not meet the target
+        k_fit = shr.get("magnitude") if shr.get("effect") == named else None
+        sign_ok = (k_fit is not None and np.sign(k_fit) == np.sign(truth["magnitude"])
+                   if truth["in_catalogue"] and truth["effect"] != "none" else None)
         pred = att.get("effects", {}).get(named, {}) if named else {}
         top = (att.get("ranking") or [None])[0]
         tops = att.get("effects", {}).get(top, {}) if top else {}
@@ -152,12 +157,13 @@ def main() -> None:
                         "chi2_p": (att.get("structural_test") or {}).get("p"),
                         "predicted_shrinkage": pred.get("shrinkage"), "measured_shrinkage": shr.get("shrinkage"),
                         "structural_shrinkage": shr.get("structural_shrinkage"),
-                        "structural_ci": shr.get("structural_shrinkage_ci"),
+                        "structural_ci": shr.get("structural_shrinkage_ci"), "fitted_k": k_fit, "sign_ok": sign_ok,
                         "reverified": "; ".join(_reverified(r) for r in att.get("reverified") or
                                                 ([shr] if "structural_shrinkage" in shr else [])) or None,
-                        # the target: named first and the held-out (structural) gap halved
+                        # the target: named first and the held-out (structural) gap halved, by the
+                        # effect with the right sign
                         "goal": hit and (truth["effect"] == "none" or not truth["in_catalogue"]
-                                         or (shr.get("structural_shrinkage") or 0.0) >= 0.5),
+                                         or ((shr.get("structural_shrinkage") or 0.0) >= 0.5 and bool(sign_ok))),
                         "verdict": att.get("verdict")})
         log(f"{name}: {att.get('verdict')} → hit = {hit}")
     table = pd.DataFrame(results)
@@ -166,7 +172,8 @@ def main() -> None:
     pd.set_option("display.max_colwidth", 80)
     print(table.drop(columns="verdict").to_string(index=False, float_format=lambda v: f"{v:.3g}"))
     print(f"hit rate: {table['hit'].mean():.2f} ({int(table['hit'].sum())}/{len(table)}); named first and the "
-          f"measured structural gap halved (the issue's target): {int(table['goal'].sum())}/{len(table)}")
+          f"measured structural gap halved with the right sign (the issue's target): "
+          f"{int(table['goal'].sum())}/{len(table)}")
     for r in results:
         print(f"  {r['case']}: {r['verdict']}")
     print(f"wall time {time.time() - t0:.0f} s")
