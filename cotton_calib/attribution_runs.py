@@ -4,7 +4,7 @@
 executor) and measures every heap through the photo path; :func:`attribute_case` plans the signature runs
 (:func:`_plan_signatures`), calibrates and verifies the base model when no verification is given,
 attributes the gap (:mod:`cotton_calib.attribution`) and re-verifies the candidates
-(:mod:`cotton_calib.shrinkage`).
+(:mod:`cotton_calib.reverify`).
 """
 
 from __future__ import annotations
@@ -16,29 +16,15 @@ import numpy as np
 import pandas as pd
 
 from .attribution import (LocalSurrogate, attribute, bootstrap_attribution, gaps_table, local_linear_surrogate,
-                          recalibrated_point, replicate_noise, scales_for, separating_observable, verdict)
-from .design import resolve_alpha
+                          recalibrated_point, replicate_noise, scales_for, verdict)
 from .diagnose import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_csv, conditions_moisture,
                        summarize_replicates)
 from .errors import InputError
-from .shrinkage import (_confirmed, angle_miss, contenders, second_pass_plan, settle_by_reverification,
-                        shrinkage_stats)
+from .reverify import Reverification, _actual, reverify, search_box
 
 
 def _coded(case, factors: dict) -> dict:
     return {f"{f.name}_coded": (float(factors[f.name]) - f.center) / f.half_range for f in case.factors}
-
-
-def _actual(case, coded: np.ndarray) -> dict:
-    """Actual factor values of a coded point, kept inside each factor's bounds (an exclusive lower bound
-    is not reached: LIGGGHTS rejects restitution = 0.05)."""
-    out = {}
-    for f, c in zip(case.factors, coded):
-        lo, hi = f.bounds
-        if f.min_exclusive:
-            lo = lo + 1e-6 * (hi - lo)
-        out[f.name] = float(np.clip(f.center + c * f.half_range, lo, hi))
-    return out
 
 
 class SimulationBudget:
@@ -97,11 +83,6 @@ class SimulationBudget:
             rows.append(row)
         self.rows.extend(rows)
         return pd.DataFrame(rows)
-
-
-def search_box(case) -> float:
-    """Half-width of the coded region a calibration searches: the design's axial distance α."""
-    return resolve_alpha(case.design.alpha, len(case.factors), case.design.center_points)
 
 
 def _plan_signatures(case, x0: np.ndarray, effects, step: float, reps_base: int, tag: str,
@@ -171,7 +152,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     here with the local linear surrogate (minimum-norm step from the signature centre to each physical
     angle) and verified with ``reps_verify`` runs per condition. With ``miss_step`` every re-verification's
     base point is also stepped by the verification's measured angle miss, and judged against the base model
-    stepped the same way (:func:`_base_pass`, one verification more): a target the verification did not
+    stepped the same way (:meth:`~cotton_calib.reverify.Reverification.base_pass`, one verification more): a target the verification did not
     meet is then aimed at, not left unmet. With ``second_pass`` and budget left, a best candidate that its
     re-verification did not confirm is re-verified once more at the magnitude :func:`second_pass_plan`
     derives from that measurement.
@@ -276,56 +257,12 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     out["cells"] = res["cells"]
     out["signatures"] = _signature_summary(sur, list(res["effects"]))
     out["predicted_shrinkage"] = _shrinkage_table(res, v)
-    # step 3: re-calibrate with the top effect (also the best candidate of an "unexplained" verdict) and
-    # re-run the verification, as far as the budget goes; when the prediction does not settle the ranking,
-    # the close contenders too, and the measurement decides between them
+    # step 3: re-calibrate with the top effect (and the close contenders), re-run the verification, and let
+    # the measurement settle the verdict (cotton_calib.reverify)
     if v.get("kind") in ("identified", "not_identifiable", "unexplained"):
-        cands = contenders(v, max_n=max_contenders)
-        # the fair "before" of a re-verification stepped by the measured angle miss: the base model stepped
-        # by the same miss (without the step, the verification itself)
-        before, misses, base_points = None, None, points
-        if miss_step and cands and sim.left >= 2 * len(conds):
-            b1 = _base_pass(case, sim, sur, points, verification.sims, physical, conds, factor_cols, reps_verify,
-                            "pass1")
-            if b1 is not None:
-                before, base_points = b1[0], b1[2]
-                misses = angle_miss(physical, verification.sims)
-                out["base_pass"] = {"simulations": b1[1], "angle_miss": misses,
-                                    "points_coded": {c: x.tolist() for c, x in base_points.items()}}
-        done = []
-        for e in cands:
-            if sim.left < len(conds):
-                break
-            done.append(_shrink_runs(case, sim, sur, res, e, verification, physical, conds, scales,
-                                     factor_cols, effects, reps_verify, pool, misses=misses, before=before))
-        ok = [r for r in done if r.get("effect") and "structural_shrinkage" in r]
-        if (second_pass and ok and not any(_confirmed(r, 0.5) for r in ok)
-                and sim.left >= 2 * len(conds) * reps_verify):
-            # none confirmed: one more re-verification of the best, re-calibrated on what the first one
-            # measured (magnitude: leave-one-condition-out), judged against the base model re-calibrated
-            # on its own measured angle; it replaces the first pass
-            i = int(np.argmax([np.nan_to_num(r["structural_shrinkage"], nan=-np.inf) for r in ok]))
-            first = ok[i]
-            plan2 = second_pass_plan(sur, first, physical, scales, factor_cols, bounds[first["effect"]], box)
-            if plan2:
-                anchor2 = {c: p["coded"] for c, p in first["plan"].items()}
-                r2 = _shrink_runs(case, sim, sur, res, first["effect"], verification, physical, conds, scales,
-                                  factor_cols, effects, reps_verify, pool, plan=plan2, tag="-pass2",
-                                  anchor=anchor2)
-                base2 = (_base_pass(case, sim, sur, base_points,
-                                    verification.sims if before is None else before, physical, conds,
-                                    factor_cols, reps_verify, "pass2")
-                         if "structural_shrinkage" in r2 else None)
-                if base2 is not None:
-                    r2.update(_compare(physical, base2[0], r2["after"], pool), before="base re-calibrated",
-                              simulations=r2["simulations"] + base2[1])
-                    r2["first_pass"] = {k: first.get(k) for k in ("magnitude", "shrinkage", "structural_shrinkage",
-                                                                  "structural_shrinkage_ci")}
-                    ok[i] = r2
-        out.update(settle_by_reverification(
-            out, ok, min_explained=0.5, measure=lambda a, b: separating_observable(sur, res, a, b, measured)))
-        if done and "shrinkage" not in out:
-            out["shrinkage"] = done[0]
+        rv = Reverification(case, sim, sur, res, verification, physical, conds, scales, factor_cols, effects,
+                            reps_verify, pool)
+        out.update(reverify(rv, v, points, bounds, measured, max_contenders, second_pass, miss_step))
     out["simulations"] = sim.used
     return out
 
@@ -343,113 +280,3 @@ def _shrinkage_table(res: dict, v: dict) -> list[dict]:
     c = c[c["effect"] == top]
     return [{"effect": top, "condition": r.condition, "observable": r.observable, "before": r.before,
              "after": r.after, "se": r.se} for r in c.itertuples()]
-
-
-def _loco_plan(case, sur, res, top: str, verification, conds, scales, factor_cols,
-               misses: dict | None = None) -> dict:
-    """First re-verification of effect ``top``: per condition its magnitude fitted without the condition
-    (leave-one-condition-out) and the base point stepped back so the target is still met (``misses``: also
-    stepped by the verification's measured angle miss, physical − simulated, so a target the verification
-    missed is aimed at). ``{condition: {"coded": x, "value": value in force}}``."""
-    k = res["effects"][top]["k"]
-    box = search_box(case)
-    pts = verification.points.set_index("condition")
-    cells = res["cells"]
-    kf = cells[cells["effect"] == top].groupby("condition")["k_fold"].first().to_dict()
-    plan = {}
-    for c in conds:
-        if c not in pts.index:
-            continue
-        x = np.array([(pts.loc[c, f.name] - f.center) / f.half_range for f in case.factors])
-        val = kf.get(c, k) * scales[top].get(c, 1.0)
-        # the effect moves the angle by S[angle]·val: step the base back so the target is still met
-        dt = (misses or {}).get(c, 0.0) - float(sur.S.loc[TARGET_OBSERVABLE, top]) * val
-        x = np.clip(recalibrated_point(sur, x, dt, factor_cols), -box, box)
-        plan[c] = {"coded": x.tolist(), "value": float(val), "k": float(kf.get(c, k))}
-    return plan
-
-
-def _shrink_runs(case, sim, sur, res, effect: str, verification, physical, conds, scales, factor_cols, effects,
-                 reps, pool: dict | None = None, plan: dict | None = None, tag: str = "",
-                 misses: dict | None = None, before: pd.DataFrame | None = None,
-                 anchor: dict | None = None) -> dict:
-    """Re-calibrate with ``effect`` and run the verification again (``plan``: per condition the coded point
-    and value; default :func:`_loco_plan` with ``misses``), then compare the gap before → after per
-    condition and observable (held-out data: the target angle is left out). ``before``: the simulations to
-    compare with (default the verification's; with ``misses``, the base model stepped by them).
-
-    A stepped point can lie where the solver fails (cohesive stems jam in the funnel at high friction and
-    rolling friction, then leave with it). A condition none of whose runs succeeded is re-run once halfway
-    back towards ``anchor`` (its un-stepped coded point; with ``misses`` and no ``anchor``: the plan
-    without them) — a backtracking step, marked ``backtracked`` in the plan."""
-    from .effects import section_overrides
-
-    e = {x.name: x for x in effects}[effect]
-    moist = conditions_moisture(case, physical)
-    if plan is None:
-        plan = _loco_plan(case, sur, res, effect, verification, conds, scales, factor_cols, misses)
-        if misses and anchor is None:
-            anchor = {c: p["coded"] for c, p in
-                      _loco_plan(case, sur, res, effect, verification, conds, scales, factor_cols).items()}
-
-    def jobs_at(ci, c, x, suffix):
-        val = plan[c]["value"]
-        unit = e.value(1.0, moist.get(c))
-        mag = float(np.clip(val / unit if unit else 0.0, *e.bounds))
-        ov = section_overrides(case, e.apply(case, mag, moisture=moist.get(c)))
-        return [{"name": f"X{ci + 1:02d}-{effect}{suffix}-{r + 1}", "factors": _actual(case, np.asarray(x)),
-                 "condition": c, "effect": effect, "magnitude": val, "overrides": ov} for r in range(reps)]
-
-    jobs = [j for ci, c in enumerate(conds) if c in plan for j in jobs_at(ci, c, plan[c]["coded"], tag)]
-    rows = sim.run(jobs, f"shrinkage_{effect}{tag}")
-    ran = set(rows["condition"]) if not rows.empty else set()
-    redo = []
-    for ci, c in enumerate(conds):
-        if c in plan and c not in ran and c in (anchor or {}) and not np.allclose(plan[c]["coded"], anchor[c]):
-            x = (np.asarray(plan[c]["coded"], float) + np.asarray(anchor[c], float)) / 2
-            plan[c] = {**plan[c], "coded": x.tolist(), "backtracked": True}
-            redo += jobs_at(ci, c, x, f"{tag}-bt")
-    if redo:
-        more = sim.run(redo, f"shrinkage_{effect}{tag}-backtrack")
-        rows = pd.concat([rows, more], ignore_index=True)
-    if rows.empty:
-        return {"effect": effect, "status": "no shrinkage simulation succeeded"}
-    after = summarize_replicates(rows, ("condition",))
-    ks = [p["k"] for p in plan.values()]
-    out = {"effect": effect, "magnitude": float(np.mean(ks)) if ks else res["effects"][effect]["k"],
-           "simulations": int(len(rows)), "plan": plan, "after": after}
-    out.update(_compare(physical, verification.sims if before is None else before, after, pool))
-    if before is not None:
-        out["before"] = "base re-calibrated"
-    return out
-
-
-def _compare(physical, before_sims: pd.DataFrame, after_sims: pd.DataFrame, pool: dict | None) -> dict:
-    """Held-out gap (the target angle left out) of two sets of simulations against the physical data:
-    ``cells`` per condition and observable and :func:`shrinkage_stats` of before → after."""
-    before = gaps_table(physical, before_sims, **(pool or {}))
-    a = gaps_table(physical, after_sims, **(pool or {}))
-    m = before.merge(a, on=["condition", "observable"], suffixes=("_before", "_after"))
-    m = m[m["observable"] != TARGET_OBSERVABLE]
-    return {"cells": m, **shrinkage_stats(m["gap_before"].to_numpy(float), m["gap_after"].to_numpy(float),
-                                          m["se_before"].to_numpy(float), seed=len(m))}
-
-
-def _base_pass(case, sim, sur, points: dict, sims: pd.DataFrame, physical, conds, factor_cols, reps,
-               tag: str = "pass2") -> tuple[pd.DataFrame, int, dict] | None:
-    """The base model re-calibrated on its measured angle miss (one Newton step along J from ``points``,
-    each condition's coded point whose simulations are ``sims``, kept inside the searched region): the
-    fair "before" of a re-verification whose base point is stepped by a measured miss. Without it, a
-    better-met target would be credited to whichever effect is re-verified. Returns (summary per
-    condition, simulations run, the stepped coded points) or None."""
-    box = search_box(case)
-    misses = angle_miss(physical, sims)
-    jobs, stepped = [], {}
-    for ci, c in enumerate(conds):
-        if c not in points:
-            continue
-        stepped[c] = np.clip(recalibrated_point(sur, points[c], misses.get(c, 0.0), factor_cols), -box, box)
-        jobs += [{"name": f"B{ci + 1:02d}-base-{tag}-{r + 1}", "factors": _actual(case, stepped[c]),
-                  "condition": c} for r in range(reps)]
-    rows = sim.run(jobs, f"recalibrated_base_{tag}")
-    return None if rows.empty else (summarize_replicates(rows, ("condition",)), len(rows), stepped)

@@ -10,6 +10,7 @@ from click.testing import CliRunner
 from cotton_calib import attribution as att
 from cotton_calib import attribution_runs as runs_mod
 from cotton_calib import shrinkage as shr
+from cotton_calib import reverify as rev
 from cotton_calib import diagnose as d
 from cotton_calib.case import load_case
 from cotton_calib.cli import main
@@ -582,18 +583,19 @@ def test_base_pass_recalibrates_the_base_on_its_measured_angle_miss(tiny_case_di
     with LocalExecutor(2) as ex:
         sim = runs_mod.SimulationBudget(case, tmp_path, 10, ex, seed=5)
         coded = {c: np.zeros(3) for c in conds}  # the verified points, coded: the centre
-        before, n, stepped = runs_mod._base_pass(case, sim, sur, coded, sims, phys, conds, list(J.columns), 1)
+        rv = rev.Reverification(case, sim, sur, {}, None, phys, conds, {}, list(J.columns), [], 1)
+        before, n, stepped = rv.base_pass(coded, sims)
     assert n == 2 and sim.used == 2 and set(before["condition"]) == set(conds)
     done = pd.read_csv(tmp_path / "results_recalibrated_base_pass2.csv").set_index("sim_id")
     jt = J.loc["angle_deg"].to_numpy()
-    box = runs_mod.search_box(case)
+    box = rev.search_box(case)
     for i, c in enumerate(conds):
         x = done.loc[f"B{i + 1:02d}-base-pass2-1", list(J.columns)].to_numpy(float)
         np.testing.assert_allclose(x, np.clip(jt * miss[c] / (jt @ jt), -box, box), atol=1e-9)
         np.testing.assert_allclose(stepped[c], x, atol=1e-9)
     after = before.assign(mean=lambda t: t["mean"] + 0.01)
     pool = {"sim_noise": pd.Series({"angle_deg": 1.0, "height_m": 0.005}), "sim_noise_df": 4.0}  # one run each
-    cmp = runs_mod._compare(phys, before, after, pool)
+    cmp = rev._compare(phys, before, after, pool)
     assert set(cmp["cells"]["observable"]) == {"height_m"} and "structural_shrinkage" in cmp
 
 
@@ -611,9 +613,9 @@ def test_first_pass_aims_at_the_target_the_verification_missed(tiny_case_dir):
            "cells": pd.DataFrame({"effect": "cohesion", "condition": conds, "k_fold": [0.1, 0.2]})}
     scales = {"cohesion": {"low": 1.0, "high": 2.0}}
     ver = d.Verification(pts, pd.DataFrame())
-    plain = runs_mod._loco_plan(case, sur, res, "cohesion", ver, conds, scales, list(J.columns))
-    aimed = runs_mod._loco_plan(case, sur, res, "cohesion", ver, conds, scales, list(J.columns),
-                                misses={"low": 0.8, "high": 0.0})
+    rv = rev.Reverification(case, None, sur, res, ver, pd.DataFrame(), conds, scales, list(J.columns), [], 1)
+    plain = rv.loco_plan("cohesion")
+    aimed = rv.loco_plan("cohesion", misses={"low": 0.8, "high": 0.0})
     jt, s_ang = J.loc["angle_deg"].to_numpy(), S_TRUE.loc["angle_deg", "cohesion"]
     for c, miss in (("low", 0.8), ("high", 0.0)):
         assert aimed[c]["value"] == pytest.approx(plain[c]["value"])
@@ -698,8 +700,9 @@ def test_a_reverification_the_solver_cannot_run_backtracks_halfway_to_the_unstep
     anchor = {"low": [6.0, 0.0, 0.0], "high": [0.0, 0.0, 0.0]}
     with LocalExecutor(2) as ex:
         sim = runs_mod.SimulationBudget(case, tmp_path, 10, ex, seed=5)
-        out = runs_mod._shrink_runs(case, sim, None, None, "plate_friction", d.Verification(pts, sims), phys,
-                                    conds, {}, FAC, list(CATALOGUE.values()), 1, plan=plan, anchor=anchor)
+        rv = rev.Reverification(case, sim, None, None, d.Verification(pts, sims), phys, conds, {}, FAC,
+                                list(CATALOGUE.values()), 1)
+        out = rv.run_effect("plate_friction", plan=plan, anchor=anchor)
     first = pd.read_csv(tmp_path / "results_shrinkage_plate_friction.csv").set_index("sim_id")
     assert first.loc["X01-plate_friction-1", "status"] == "failed" and "restitution" in first.loc[
         "X01-plate_friction-1", "reason"]

@@ -1,0 +1,221 @@
+"""Step 3 of the diagnosis with simulations: re-verify the candidates and measure how far the gap shrinks.
+
+:class:`Reverification` holds what every re-verification plans from and is compared with (the case, the
+budget, the local surrogate, the attribution, the verification and the physical data); :func:`reverify`
+runs the whole step for a verdict: the base model stepped by the verification's measured angle miss (the
+fair "before"), each contender re-calibrated with its effect and re-run, a second pass for an unconfirmed
+best candidate, and the verdict settled by the measurements (:mod:`cotton_calib.shrinkage`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from .attribution import LocalSurrogate, gaps_table, recalibrated_point, separating_observable
+from .diagnose import TARGET_OBSERVABLE, Verification, conditions_moisture, summarize_replicates
+from .shrinkage import (_confirmed, angle_miss, contenders, second_pass_plan, settle_by_reverification,
+                        shrinkage_stats)
+
+
+def _actual(case, coded) -> dict:
+    """Actual factor values of a coded point, kept inside each factor's bounds (an exclusive lower bound
+    is not reached: LIGGGHTS rejects restitution = 0.05)."""
+    out = {}
+    for f, c in zip(case.factors, coded):
+        lo, hi = f.bounds
+        if f.min_exclusive:
+            lo = lo + 1e-6 * (hi - lo)
+        out[f.name] = float(np.clip(f.center + c * f.half_range, lo, hi))
+    return out
+
+
+def search_box(case) -> float:
+    """Half-width of the coded region a calibration searches: the design's axial distance."""
+    from .design import resolve_alpha
+
+    return float(resolve_alpha(case.design.alpha, len(case.factors), case.design.center_points))
+
+
+def _compare(physical, before_sims: pd.DataFrame, after_sims: pd.DataFrame, pool: dict | None) -> dict:
+    """Held-out gap (the target angle left out) of two sets of simulations against the physical data:
+    ``cells`` per condition and observable and :func:`shrinkage_stats` of before → after."""
+    before = gaps_table(physical, before_sims, **(pool or {}))
+    a = gaps_table(physical, after_sims, **(pool or {}))
+    m = before.merge(a, on=["condition", "observable"], suffixes=("_before", "_after"))
+    m = m[m["observable"] != TARGET_OBSERVABLE]
+    return {"cells": m, **shrinkage_stats(m["gap_before"].to_numpy(float), m["gap_after"].to_numpy(float),
+                                          m["se_before"].to_numpy(float), seed=len(m))}
+
+
+@dataclass
+class Reverification:
+    """The shared inputs of step 3's runs. ``sim``: the :class:`~cotton_calib.attribution_runs.SimulationBudget`
+    to spend; ``res``: :func:`~cotton_calib.attribution.attribute`'s result (per-effect k, LOCO cells);
+    ``scales``: per effect and condition the magnitude's scale; ``reps``: runs per condition and pass;
+    ``pool``: the pooled simulation noise of the gap SEs."""
+
+    case: object
+    sim: object
+    sur: LocalSurrogate
+    res: dict
+    verification: Verification
+    physical: pd.DataFrame
+    conds: list
+    scales: dict
+    factor_cols: list
+    effects: list
+    reps: int
+    pool: dict | None = None
+
+    def loco_plan(self, effect: str, misses: dict | None = None) -> dict:
+        """First re-verification of ``effect``: per condition its magnitude fitted without the condition
+        (leave-one-condition-out) and the base point stepped back so the target is still met (``misses``:
+        also stepped by the verification's measured angle miss, physical − simulated, so a target the
+        verification missed is aimed at). ``{condition: {"coded", "value" (in force), "k"}}``."""
+        k = self.res["effects"][effect]["k"]
+        box = search_box(self.case)
+        pts = self.verification.points.set_index("condition")
+        cells = self.res["cells"]
+        kf = cells[cells["effect"] == effect].groupby("condition")["k_fold"].first().to_dict()
+        s_angle = float(self.sur.S.loc[TARGET_OBSERVABLE, effect])
+        plan = {}
+        for c in self.conds:
+            if c not in pts.index:
+                continue
+            x = np.array([(pts.loc[c, f.name] - f.center) / f.half_range for f in self.case.factors])
+            val = kf.get(c, k) * self.scales[effect].get(c, 1.0)
+            # the effect moves the angle by S[angle]·val: step the base back so the target is still met
+            dt = (misses or {}).get(c, 0.0) - s_angle * val
+            x = np.clip(recalibrated_point(self.sur, x, dt, self.factor_cols), -box, box)
+            plan[c] = {"coded": x.tolist(), "value": float(val), "k": float(kf.get(c, k))}
+        return plan
+
+    def run_effect(self, effect: str, plan: dict | None = None, tag: str = "", misses: dict | None = None,
+                   before: pd.DataFrame | None = None, anchor: dict | None = None) -> dict:
+        """Re-calibrate with ``effect`` and run the verification again (``plan``: per condition the coded
+        point and value; default :meth:`loco_plan` with ``misses``), then compare the gap before → after per
+        condition and observable (held-out data: the target angle is left out). ``before``: the
+        simulations to compare with (default the verification's; with ``misses``, the base model stepped by
+        them).
+
+        A stepped point can lie where the solver fails (cohesive stems jam in the funnel at high friction
+        and rolling friction, then leave with it). A condition none of whose runs succeeded is re-run once
+        halfway back towards ``anchor`` (its un-stepped coded point; with ``misses`` and no ``anchor``: the
+        plan without them) — a backtracking step, marked ``backtracked`` in the plan."""
+        from .effects import section_overrides
+
+        e = {x.name: x for x in self.effects}[effect]
+        moist = conditions_moisture(self.case, self.physical)
+        if plan is None:
+            plan = self.loco_plan(effect, misses)
+            if misses and anchor is None:
+                anchor = {c: p["coded"] for c, p in self.loco_plan(effect).items()}
+
+        def jobs_at(ci, c, x, suffix):
+            val = plan[c]["value"]
+            unit = e.value(1.0, moist.get(c))
+            mag = float(np.clip(val / unit if unit else 0.0, *e.bounds))
+            ov = section_overrides(self.case, e.apply(self.case, mag, moisture=moist.get(c)))
+            return [{"name": f"X{ci + 1:02d}-{effect}{suffix}-{r + 1}", "factors": _actual(self.case, x),
+                     "condition": c, "effect": effect, "magnitude": val, "overrides": ov}
+                    for r in range(self.reps)]
+
+        jobs = [j for ci, c in enumerate(self.conds) if c in plan for j in jobs_at(ci, c, plan[c]["coded"], tag)]
+        rows = self.sim.run(jobs, f"shrinkage_{effect}{tag}")
+        ran = set(rows["condition"]) if not rows.empty else set()
+        redo = []
+        for ci, c in enumerate(self.conds):
+            if c in plan and c not in ran and c in (anchor or {}) and not np.allclose(plan[c]["coded"], anchor[c]):
+                x = (np.asarray(plan[c]["coded"], float) + np.asarray(anchor[c], float)) / 2
+                plan[c] = {**plan[c], "coded": x.tolist(), "backtracked": True}
+                redo += jobs_at(ci, c, x, f"{tag}-bt")
+        if redo:
+            more = self.sim.run(redo, f"shrinkage_{effect}{tag}-backtrack")
+            rows = pd.concat([rows, more], ignore_index=True)
+        if rows.empty:
+            return {"effect": effect, "status": "no shrinkage simulation succeeded"}
+        after = summarize_replicates(rows, ("condition",))
+        ks = [p["k"] for p in plan.values()]
+        out = {"effect": effect, "magnitude": float(np.mean(ks)) if ks else self.res["effects"][effect]["k"],
+               "simulations": int(len(rows)), "plan": plan, "after": after}
+        out.update(_compare(self.physical, self.verification.sims if before is None else before, after,
+                            self.pool))
+        if before is not None:
+            out["before"] = "base re-calibrated"
+        return out
+
+    def base_pass(self, points: dict, sims: pd.DataFrame, tag: str = "pass2"
+                  ) -> tuple[pd.DataFrame, int, dict] | None:
+        """The base model re-calibrated on its measured angle miss (one Newton step along J from
+        ``points``, each condition's coded point whose simulations are ``sims``, kept inside the searched
+        region): the fair "before" of a re-verification whose base point is stepped by a measured miss.
+        Without it, a better-met target would be credited to whichever effect is re-verified. Returns
+        (summary per condition, simulations run, the stepped coded points) or None."""
+        box = search_box(self.case)
+        misses = angle_miss(self.physical, sims)
+        jobs, stepped = [], {}
+        for ci, c in enumerate(self.conds):
+            if c not in points:
+                continue
+            stepped[c] = np.clip(recalibrated_point(self.sur, points[c], misses.get(c, 0.0), self.factor_cols),
+                                 -box, box)
+            jobs += [{"name": f"B{ci + 1:02d}-base-{tag}-{r + 1}", "factors": _actual(self.case, stepped[c]),
+                      "condition": c} for r in range(self.reps)]
+        rows = self.sim.run(jobs, f"recalibrated_base_{tag}")
+        return None if rows.empty else (summarize_replicates(rows, ("condition",)), len(rows), stepped)
+
+
+def reverify(rv: Reverification, v: dict, points: dict, bounds: dict, measured: list, max_contenders: int = 2,
+             second_pass: bool = True, miss_step: bool = True) -> dict:
+    """Step 3 for verdict ``v``: re-calibrate with the top effect (also the best candidate of an
+    "unexplained" verdict) and re-run the verification, as far as the budget goes; when the prediction does
+    not settle the ranking, the close contenders too, and the measurement decides between them.
+    ``points``: each condition's verified point, coded; ``bounds``: per effect its allowed values. Returns
+    the verdict's update (``reverified``, ``shrinkage``, ``base_pass``, …)."""
+    sim, n = rv.sim, len(rv.conds)
+    out: dict = {}
+    cands = contenders(v, max_n=max_contenders)
+    # the fair "before" of a re-verification stepped by the measured angle miss: the base model stepped by
+    # the same miss (without the step, the verification itself)
+    before, misses, base_points = None, None, points
+    if miss_step and cands and sim.left >= 2 * n:
+        b1 = rv.base_pass(points, rv.verification.sims, "pass1")
+        if b1 is not None:
+            before, base_points = b1[0], b1[2]
+            misses = angle_miss(rv.physical, rv.verification.sims)
+            out["base_pass"] = {"simulations": b1[1], "angle_miss": misses,
+                                "points_coded": {c: x.tolist() for c, x in base_points.items()}}
+    done = []
+    for e in cands:
+        if sim.left < n:
+            break
+        done.append(rv.run_effect(e, misses=misses, before=before))
+    ok = [r for r in done if r.get("effect") and "structural_shrinkage" in r]
+    if second_pass and ok and not any(_confirmed(r, 0.5) for r in ok) and sim.left >= 2 * n * rv.reps:
+        # none confirmed: one more re-verification of the best, re-calibrated on what the first one measured
+        # (magnitude: leave-one-condition-out), judged against the base model re-calibrated on its own
+        # measured angle; it replaces the first pass
+        i = int(np.argmax([np.nan_to_num(r["structural_shrinkage"], nan=-np.inf) for r in ok]))
+        first = ok[i]
+        plan2 = second_pass_plan(rv.sur, first, rv.physical, rv.scales, rv.factor_cols, bounds[first["effect"]],
+                                 search_box(rv.case))
+        if plan2:
+            r2 = rv.run_effect(first["effect"], plan=plan2, tag="-pass2",
+                               anchor={c: p["coded"] for c, p in first["plan"].items()})
+            base2 = (rv.base_pass(base_points, rv.verification.sims if before is None else before, "pass2")
+                     if "structural_shrinkage" in r2 else None)
+            if base2 is not None:
+                r2.update(_compare(rv.physical, base2[0], r2["after"], rv.pool), before="base re-calibrated",
+                          simulations=r2["simulations"] + base2[1])
+                r2["first_pass"] = {k: first.get(k) for k in ("magnitude", "shrinkage", "structural_shrinkage",
+                                                              "structural_shrinkage_ci")}
+                ok[i] = r2
+    out.update(settle_by_reverification(
+        {**v, **out}, ok, min_explained=0.5,
+        measure=lambda a, b: separating_observable(rv.sur, rv.res, a, b, measured)))
+    if done and "shrinkage" not in out:
+        out["shrinkage"] = done[0]
+    return out
