@@ -20,7 +20,8 @@ from .attribution import (LocalSurrogate, attribute, bootstrap_attribution, gaps
 from .diagnose import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_csv, conditions_moisture,
                        summarize_replicates)
 from .errors import InputError
-from .reverify import Reverification, _actual, reverify, search_box
+from .design import point_actual, search_box
+from .reverify import Reverification, reverify
 
 
 def _coded(case, factors: dict) -> dict:
@@ -98,17 +99,17 @@ def _plan_signatures(case, x0: np.ndarray, effects, step: float, reps_base: int,
     """
     from .effects import section_overrides
 
-    jobs = [{"name": f"{tag}base-{i + 1}", "factors": _actual(case, x0)} for i in range(reps_base)]
+    jobs = [{"name": f"{tag}base-{i + 1}", "factors": point_actual(case.factors, x0)} for i in range(reps_base)]
     for i, f in enumerate(case.factors):
         x = x0.copy()
         x[i] += step
-        jobs.append({"name": f"{tag}step-{f.name}-1", "factors": _actual(case, x)})
+        jobs.append({"name": f"{tag}step-{f.name}-1", "factors": point_actual(case.factors, x)})
     for rep in range(reps_effect):
         for e in effects:
             order = sorted(range(len(e.magnitudes)), key=lambda i: -abs(e.magnitudes[i]))
             mi = order[rep % len(order)]
             m = e.magnitudes[mi]
-            jobs.append({"name": f"{tag}{e.name}-m{mi}-{rep + 1}", "factors": _actual(case, x0),
+            jobs.append({"name": f"{tag}{e.name}-m{mi}-{rep + 1}", "factors": point_actual(case.factors, x0),
                          "effect": e.name, "magnitude": e.value(m),
                          "overrides": section_overrides(case, e.apply(case, m))})
     for rep in range(reps_step):
@@ -118,7 +119,7 @@ def _plan_signatures(case, x0: np.ndarray, effects, step: float, reps_base: int,
                     continue  # the first + step is planned above
                 x = x0.copy()
                 x[i] += sign * step
-                jobs.append({"name": f"{tag}{label}-{f.name}-{rep + 1}", "factors": _actual(case, x)})
+                jobs.append({"name": f"{tag}{label}-{f.name}-{rep + 1}", "factors": point_actual(case.factors, x)})
     return jobs
 
 
@@ -135,8 +136,9 @@ def _more_replicates(case, x0, effects, names: list[str], count: int, tag: str, 
         done[name] = done.get(name, 1) + 1
         mi = (done[name] - 1) % len(e.magnitudes)
         m = e.magnitudes[mi]
-        jobs.append({"name": f"{tag}{name}-m{mi}-{done[name]}", "factors": _actual(case, x0), "effect": name,
-                     "magnitude": e.value(m), "overrides": section_overrides(case, e.apply(case, m))})
+        jobs.append({"name": f"{tag}{name}-m{mi}-{done[name]}", "factors": point_actual(case.factors, x0),
+                     "effect": name, "magnitude": e.value(m),
+                     "overrides": section_overrides(case, e.apply(case, m))})
         i += 1
     return jobs
 
@@ -191,14 +193,14 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
                                                    sur0.base[TARGET_OBSERVABLE]), factor_cols)
             x = np.clip(x, -box, box)
             points[c] = x
-            jobs += [{"name": f"V{ci + 1:02d}-{r + 1}", "factors": _actual(case, x), "condition": c}
+            jobs += [{"name": f"V{ci + 1:02d}-{r + 1}", "factors": point_actual(case.factors, x), "condition": c}
                      for r in range(reps_verify)]
         vrows = sim.run(jobs, "verification")
         if vrows.empty:
             return {"verdict": "no verification simulation succeeded (raise --budget)", "kind": "insufficient",
                     "simulations": sim.used}
         vsims = summarize_replicates(vrows, ("condition",), observables)
-        vpoints = pd.DataFrame([{"condition": c, **_actual(case, x)} for c, x in points.items()])
+        vpoints = pd.DataFrame([{"condition": c, **point_actual(case.factors, x)} for c, x in points.items()])
         verification = Verification(vpoints, vsims)
         vrows.to_csv(out_dir / "verify.csv", index=False)
     pool = replicate_noise(runs, observables)

@@ -124,6 +124,23 @@ def actual_to_coded(actual: pd.DataFrame, factors: Sequence) -> pd.DataFrame:
     return pd.DataFrame(out, index=actual.index)
 
 
+def point_actual(factors: Sequence, coded) -> dict:
+    """Actual values of one coded point, ``{name: value}``, kept inside each factor's bounds (an exclusive
+    lower bound is not reached: LIGGGHTS rejects restitution = 0.05)."""
+    out = {}
+    for f, c in zip(factors, coded):
+        lo, hi = f.bounds
+        if f.min_exclusive:
+            lo = lo + 1e-6 * (hi - lo)
+        out[f.name] = float(np.clip(f.center + c * f.half_range, lo, hi))
+    return out
+
+
+def search_box(case) -> float:
+    """Half-width of the coded region a calibration searches: the design's axial distance."""
+    return float(resolve_alpha(case.design.alpha, len(case.factors), case.design.center_points))
+
+
 def _coded_column(df: pd.DataFrame, letter: str, name: str) -> str:
     for col in (letter, f"{name}_coded"):
         if col in df.columns:

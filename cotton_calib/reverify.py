@@ -15,28 +15,10 @@ import numpy as np
 import pandas as pd
 
 from .attribution import LocalSurrogate, gaps_table, recalibrated_point, separating_observable
+from .design import point_actual, search_box
 from .diagnose import TARGET_OBSERVABLE, Verification, conditions_moisture, summarize_replicates
 from .shrinkage import (_confirmed, angle_miss, contenders, second_pass_plan, settle_by_reverification,
                         shrinkage_stats)
-
-
-def _actual(case, coded) -> dict:
-    """Actual factor values of a coded point, kept inside each factor's bounds (an exclusive lower bound
-    is not reached: LIGGGHTS rejects restitution = 0.05)."""
-    out = {}
-    for f, c in zip(case.factors, coded):
-        lo, hi = f.bounds
-        if f.min_exclusive:
-            lo = lo + 1e-6 * (hi - lo)
-        out[f.name] = float(np.clip(f.center + c * f.half_range, lo, hi))
-    return out
-
-
-def search_box(case) -> float:
-    """Half-width of the coded region a calibration searches: the design's axial distance."""
-    from .design import resolve_alpha
-
-    return float(resolve_alpha(case.design.alpha, len(case.factors), case.design.center_points))
 
 
 def _compare(physical, before_sims: pd.DataFrame, after_sims: pd.DataFrame, pool: dict | None) -> dict:
@@ -119,7 +101,7 @@ class Reverification:
             unit = e.value(1.0, moist.get(c))
             mag = float(np.clip(val / unit if unit else 0.0, *e.bounds))
             ov = section_overrides(self.case, e.apply(self.case, mag, moisture=moist.get(c)))
-            return [{"name": f"X{ci + 1:02d}-{effect}{suffix}-{r + 1}", "factors": _actual(self.case, x),
+            return [{"name": f"X{ci + 1:02d}-{effect}{suffix}-{r + 1}", "factors": point_actual(self.case.factors, x),
                      "condition": c, "effect": effect, "magnitude": val, "overrides": ov}
                     for r in range(self.reps)]
 
@@ -162,8 +144,9 @@ class Reverification:
                 continue
             stepped[c] = np.clip(recalibrated_point(self.sur, points[c], misses.get(c, 0.0), self.factor_cols),
                                  -box, box)
-            jobs += [{"name": f"B{ci + 1:02d}-base-{tag}-{r + 1}", "factors": _actual(self.case, stepped[c]),
-                      "condition": c} for r in range(self.reps)]
+            jobs += [{"name": f"B{ci + 1:02d}-base-{tag}-{r + 1}",
+                      "factors": point_actual(self.case.factors, stepped[c]), "condition": c}
+                     for r in range(self.reps)]
         rows = self.sim.run(jobs, f"recalibrated_base_{tag}")
         return None if rows.empty else (summarize_replicates(rows, ("condition",)), len(rows), stepped)
 

@@ -95,3 +95,17 @@ def test_axial_point_outside_bounds_names_point_bound_and_alpha(case):
     assert len(design_for_case(c, alpha=1.2)) == 20  # a smaller alpha fits
     with pytest.raises(DesignError):  # restitution = 0 is excluded: alpha exactly 1.25 must fail too
         design_for_case(c, alpha=1.25)
+
+
+def test_point_actual_clips_to_the_bounds_and_never_reaches_an_exclusive_one(case):
+    """Restitution's lower bound 0.05 is exclusive in LIGGGHTS: a coded point far below maps just above it."""
+    from cotton_calib.design import point_actual
+
+    e = next(f for f in case.factors if f.name == "restitution")
+    assert e.min_exclusive
+    far = point_actual(case.factors, [-100.0, 0.0, 1e4])
+    assert e.bounds[0] < far["restitution"] < e.bounds[0] + 1e-5
+    assert far["rolling_friction"] == case.factors[2].bounds[1]
+    centre = point_actual(case.factors, [0.0, 0.0, 0.0])
+    assert centre == {f.name: pytest.approx(f.center) for f in case.factors}
+

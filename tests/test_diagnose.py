@@ -13,6 +13,7 @@ from cotton_calib import shrinkage as shr
 from cotton_calib import reverify as rev
 from cotton_calib import diagnose as d
 from cotton_calib.case import load_case
+from cotton_calib.design import search_box
 from cotton_calib.cli import main
 from cotton_calib.errors import InputError
 
@@ -588,7 +589,7 @@ def test_base_pass_recalibrates_the_base_on_its_measured_angle_miss(tiny_case_di
     assert n == 2 and sim.used == 2 and set(before["condition"]) == set(conds)
     done = pd.read_csv(tmp_path / "results_recalibrated_base_pass2.csv").set_index("sim_id")
     jt = J.loc["angle_deg"].to_numpy()
-    box = rev.search_box(case)
+    box = search_box(case)
     for i, c in enumerate(conds):
         x = done.loc[f"B{i + 1:02d}-base-pass2-1", list(J.columns)].to_numpy(float)
         np.testing.assert_allclose(x, np.clip(jt * miss[c] / (jt @ jt), -box, box), atol=1e-9)
