@@ -154,8 +154,8 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     here with the local linear surrogate (minimum-norm step from the signature centre to each physical
     angle) and verified with ``reps_verify`` runs per condition. With ``miss_step`` every re-verification's
     base point is also stepped by the verification's measured angle miss, and judged against the base model
-    stepped the same way (:meth:`~cotton_calib.reverify.Reverification.base_pass`, one verification more): a target the verification did not
-    meet is then aimed at, not left unmet. With ``second_pass`` and budget left, a best candidate that its
+    stepped the same way (:meth:`~cotton_calib.reverify.Reverification.base_pass`, one verification more):
+    a target the verification did not meet is then aimed at, not left unmet. With ``second_pass`` and budget left, a best candidate that its
     re-verification did not confirm is re-verified once more at the magnitude :func:`second_pass_plan`
     derives from that measurement.
     """
@@ -241,8 +241,8 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     except InputError as exc:
         return {**out, "verdict": f"attribution impossible: {exc}", "kind": "insufficient", "simulations": sim.used}
     # phase 2: spend what is left (minus the shrinkage reserve) on the effects that matter for the ranking
-    # (one re-verification, and two more verifications' worth for a second pass: the measurement decides
-    # more than further signature replicates do)
+    # (one re-verification, one for the base model stepped by the measured miss, and two more verifications'
+    # worth for a second pass: the measurement decides more than further signature replicates do)
     reserve = len(conds) * reps_verify * (1 + (1 if miss_step else 0) + (2 if second_pass else 0))
     extra = sim.left - reserve
     if signatures_path is None and extra > 0:
