@@ -28,16 +28,27 @@ def _coded(case, factors: dict) -> dict:
     return {f"{f.name}_coded": (float(factors[f.name]) - f.center) / f.half_range for f in case.factors}
 
 
+def sim_azimuths(case) -> tuple[float, ...]:
+    """The side views every simulated heap is photographed from: ``[measurement] azimuths`` spread over
+    180° (a view and its opposite show the same silhouette, mirrored). A simulated heap costs a minute or
+    more, a view about a second, so the simulation side takes all of them: on 200-stem heaps 8 views
+    instead of 2 cut the between-run SD of the angle by 13 %, of each side's angle by 24 % and of the toe
+    angle by 28 % (docs/diagnose.md, session 8). The physical side keeps the photos it has."""
+    n = int(case.measurement.azimuths)
+    return tuple(180.0 * k / n for k in range(n))
+
+
 class SimulationBudget:
     """Counts simulations against ``--budget``; every spend goes through :meth:`run` (runner.run_specs,
-    so finished runs are re-used on a re-run: resumable), measured through the photo path."""
+    so finished runs are re-used on a re-run: resumable), measured through the photo path from
+    ``azimuths`` (default :func:`sim_azimuths`)."""
 
     def __init__(self, case, out_dir: Path, budget: int, executor=None, seed: int = 1, progress=None,
-                 camera: dict | None = None, azimuths: tuple[float, ...] = (0.0, 90.0)):
+                 camera: dict | None = None, azimuths: tuple[float, ...] | None = None):
         self.case, self.out_dir, self.budget = case, Path(out_dir), int(budget)
         self.used = 0
         self.executor, self.seed, self.progress = executor, seed, progress
-        self.camera, self.azimuths = camera, azimuths
+        self.camera, self.azimuths = camera, sim_azimuths(case) if azimuths is None else tuple(azimuths)
         self._index = 0
         self.rows: list[dict] = []
 

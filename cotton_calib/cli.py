@@ -351,7 +351,7 @@ def diagnose_cmd(case_dir, physical, model, verification, out_dir, budget, signa
 @click.option("--seed", type=int, default=1, show_default=True)
 @click.option("--photos-per-heap", type=click.IntRange(1, 12), default=None,
               help="side photos per test heap, 180°/n apart (their mean is the test's value) "
-                   "[default: synth.PHOTOS_PER_HEAP, 2, like the simulated heaps' two views]")
+                   "[default: synth.PHOTOS_PER_HEAP, 2: a front and a side view]")
 @friendly
 def synth_cmd(case_dir, effect, magnitude, out, replicates, points, seed, photos_per_heap):
     """Make a 'physical' dataset of CASE_DIR with an unmodelled effect switched on (truth in truth.json)."""

@@ -37,7 +37,7 @@ STOPWATCH_SD = 0.05
 CLEAN_CAMERA = {"mm_per_px": 0.5, "noise": 0.0, "blur": 0.0, "lighting": 0.0}
 PHOTO_OBSERVABLES = ("angle_deg", "angle_left_deg", "angle_right_deg", "height_m", "base_diameter_m",
                      "apex_angle_deg", "flank_angle_deg", "toe_angle_deg")
-#: side photos per synthetic test heap (the simulated heaps are measured from 2 views 90° apart too)
+#: side photos per synthetic test heap (a lab's front and side view; simulated heaps take every case azimuth)
 PHOTOS_PER_HEAP = 2
 #: what a synthetic physical test records: the photo observables and the stopwatch discharge time
 TEST_OBSERVABLES = (*PHOTO_OBSERVABLES, "discharge_time_s")
@@ -129,8 +129,8 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
 
     Each heap (one test) is photographed ``photos_per_heap`` times, from directions 180°/n apart starting at
     a random azimuth, each photo with its own camera draw (scale, noise, blur, light); the test's value is
-    the mean of its photos (``test`` column of photo_rows.csv), like the simulated heaps, which are measured
-    from 2 directions 90° apart. Returns the paths ``{"physical", "truth", "photos", "rows"}``.
+    the mean of its photos (``test`` column of photo_rows.csv), as a simulated heap's value is the mean of
+    its views (``attribution_runs.sim_azimuths``). Returns the paths ``{"physical", "truth", "photos", "rows"}``.
     """
     n_photos = int(photos_per_heap)
     if n_photos < 1:
