@@ -20,7 +20,7 @@ from .attribution import (LocalSurrogate, attribute, bootstrap_attribution, gaps
 from .diagnose import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_csv, conditions_moisture,
                        summarize_replicates)
 from .errors import InputError
-from .design import point_actual, search_box
+from .design import point_actual, point_coded, search_box
 from .reverify import Reverification, reverify
 
 
@@ -227,7 +227,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     # each condition's calibrated point (coded) and the region the calibration searched: the truth lies
     # inside it, so a point calibrated against a bound has no re-calibration freedom beyond it
     vp = verification.points.set_index(verification.points["condition"].astype(str))
-    points = {c: np.array([(float(vp.loc[c, f.name]) - f.center) / f.half_range for f in case.factors])
+    points = {c: point_coded(case.factors, vp.loc[c])
               for c in conds if c in vp.index and all(f.name in vp.columns for f in case.factors)}
     prior_kw = {"points": points, "box": box}
 
@@ -274,8 +274,8 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     # the measurement settle the verdict (cotton_calib.reverify)
     if v.get("kind") in ("identified", "not_identifiable", "unexplained"):
         rv = Reverification(case, sim, sur, res, verification, physical, conds, scales, factor_cols, effects,
-                            reps_verify, pool)
-        out.update(reverify(rv, v, points, bounds, measured, max_contenders, second_pass, miss_step))
+                            reps_verify, pool, points)
+        out.update(reverify(rv, v, bounds, measured, max_contenders, second_pass, miss_step))
     out["simulations"] = sim.used
     return out
 

@@ -136,6 +136,11 @@ def point_actual(factors: Sequence, coded) -> dict:
     return out
 
 
+def point_coded(factors: Sequence, actual) -> np.ndarray:
+    """Coded values of one actual point (a mapping or row with a value per factor name)."""
+    return np.array([(float(actual[f.name]) - f.center) / f.half_range for f in factors])
+
+
 def search_box(case) -> float:
     """Half-width of the coded region a calibration searches: the design's axial distance."""
     return float(resolve_alpha(case.design.alpha, len(case.factors), case.design.center_points))

@@ -9,13 +9,13 @@ best candidate, and the verdict settled by the measurements (:mod:`cotton_calib.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
 
 from .attribution import LocalSurrogate, gaps_table, recalibrated_point, separating_observable
-from .design import point_actual, search_box
+from .design import point_actual, point_coded, search_box
 from .diagnose import TARGET_OBSERVABLE, Verification, conditions_moisture, summarize_replicates
 from .shrinkage import (_confirmed, angle_miss, contenders, second_pass_plan, settle_by_reverification,
                         shrinkage_stats)
@@ -37,7 +37,8 @@ class Reverification:
     """The shared inputs of step 3's runs. ``sim``: the :class:`~cotton_calib.attribution_runs.SimulationBudget`
     to spend; ``res``: :func:`~cotton_calib.attribution.attribute`'s result (per-effect k, LOCO cells);
     ``scales``: per effect and condition the magnitude's scale; ``reps``: runs per condition and pass;
-    ``pool``: the pooled simulation noise of the gap SEs."""
+    ``pool``: the pooled simulation noise of the gap SEs; ``points``: each condition's verified point, coded
+    (default: from the verification's points)."""
 
     case: object
     sim: object
@@ -51,28 +52,35 @@ class Reverification:
     effects: list
     reps: int
     pool: dict | None = None
+    points: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if not self.points and self.verification is not None and len(self.verification.points):
+            vp = self.verification.points.set_index(self.verification.points["condition"].astype(str))
+            self.points = {c: point_coded(self.case.factors, vp.loc[c]) for c in self.conds if c in vp.index}
 
     def loco_plan(self, effect: str, misses: dict | None = None) -> dict:
         """First re-verification of ``effect``: per condition its magnitude fitted without the condition
         (leave-one-condition-out) and the base point stepped back so the target is still met (``misses``:
         also stepped by the verification's measured angle miss, physical − simulated, so a target the
-        verification missed is aimed at). ``{condition: {"coded", "value" (in force), "k"}}``."""
+        verification missed is aimed at). ``{condition: {"coded", "value" (in force), "k", "anchor"}}``;
+        ``anchor``: the point without the miss step, where a failed condition backtracks to."""
         k = self.res["effects"][effect]["k"]
         box = search_box(self.case)
-        pts = self.verification.points.set_index("condition")
         cells = self.res["cells"]
         kf = cells[cells["effect"] == effect].groupby("condition")["k_fold"].first().to_dict()
         s_angle = float(self.sur.S.loc[TARGET_OBSERVABLE, effect])
         plan = {}
         for c in self.conds:
-            if c not in pts.index:
+            if c not in self.points:
                 continue
-            x = np.array([(pts.loc[c, f.name] - f.center) / f.half_range for f in self.case.factors])
             val = kf.get(c, k) * self.scales[effect].get(c, 1.0)
             # the effect moves the angle by S[angle]·val: step the base back so the target is still met
-            dt = (misses or {}).get(c, 0.0) - s_angle * val
-            x = np.clip(recalibrated_point(self.sur, x, dt, self.factor_cols), -box, box)
-            plan[c] = {"coded": x.tolist(), "value": float(val), "k": float(kf.get(c, k))}
+            # (and, with a measured miss, on by it)
+            x, x_anchor = (np.clip(recalibrated_point(self.sur, self.points[c], dt, self.factor_cols), -box, box)
+                           for dt in ((misses or {}).get(c, 0.0) - s_angle * val, -s_angle * val))
+            plan[c] = {"coded": x.tolist(), "value": float(val), "k": float(kf.get(c, k)),
+                       "anchor": x_anchor.tolist()}
         return plan
 
     def run_effect(self, effect: str, plan: dict | None = None, tag: str = "", misses: dict | None = None,
@@ -85,16 +93,16 @@ class Reverification:
 
         A stepped point can lie where the solver fails (cohesive stems jam in the funnel at high friction
         and rolling friction, then leave with it). A condition none of whose runs succeeded is re-run once
-        halfway back towards ``anchor`` (its un-stepped coded point; with ``misses`` and no ``anchor``: the
-        plan without them) — a backtracking step, marked ``backtracked`` in the plan."""
+        halfway back towards ``anchor`` (its un-stepped coded point; default: the plan's own ``anchor``, the
+        point without the miss step) — a backtracking step, marked ``backtracked`` in the plan."""
         from .effects import section_overrides
 
         e = {x.name: x for x in self.effects}[effect]
         moist = conditions_moisture(self.case, self.physical)
         if plan is None:
             plan = self.loco_plan(effect, misses)
-            if misses and anchor is None:
-                anchor = {c: p["coded"] for c, p in self.loco_plan(effect).items()}
+        if anchor is None:
+            anchor = {c: p["anchor"] for c, p in plan.items() if "anchor" in p}
 
         def jobs_at(ci, c, x, suffix):
             val = plan[c]["value"]
@@ -151,21 +159,21 @@ class Reverification:
         return None if rows.empty else (summarize_replicates(rows, ("condition",)), len(rows), stepped)
 
 
-def reverify(rv: Reverification, v: dict, points: dict, bounds: dict, measured: list, max_contenders: int = 2,
+def reverify(rv: Reverification, v: dict, bounds: dict, measured: list, max_contenders: int = 2,
              second_pass: bool = True, miss_step: bool = True) -> dict:
     """Step 3 for verdict ``v``: re-calibrate with the top effect (also the best candidate of an
     "unexplained" verdict) and re-run the verification, as far as the budget goes; when the prediction does
     not settle the ranking, the close contenders too, and the measurement decides between them.
-    ``points``: each condition's verified point, coded; ``bounds``: per effect its allowed values. Returns
+    ``bounds``: per effect its allowed values. Returns
     the verdict's update (``reverified``, ``shrinkage``, ``base_pass``, …)."""
     sim, n = rv.sim, len(rv.conds)
     out: dict = {}
     cands = contenders(v, max_n=max_contenders)
     # the fair "before" of a re-verification stepped by the measured angle miss: the base model stepped by
     # the same miss (without the step, the verification itself)
-    before, misses, base_points = None, None, points
+    before, misses, base_points = None, None, rv.points
     if miss_step and cands and sim.left >= 2 * n:
-        b1 = rv.base_pass(points, rv.verification.sims, "pass1")
+        b1 = rv.base_pass(rv.points, rv.verification.sims, "pass1")
         if b1 is not None:
             before, base_points = b1[0], b1[2]
             misses = angle_miss(rv.physical, rv.verification.sims)

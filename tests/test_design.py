@@ -109,3 +109,10 @@ def test_point_actual_clips_to_the_bounds_and_never_reaches_an_exclusive_one(cas
     centre = point_actual(case.factors, [0.0, 0.0, 0.0])
     assert centre == {f.name: pytest.approx(f.center) for f in case.factors}
 
+
+
+def test_point_coded_inverts_point_actual_inside_the_bounds(case):
+    from cotton_calib.design import point_actual, point_coded
+
+    x = np.array([0.7, -1.2, 1.5])
+    assert point_coded(case.factors, point_actual(case.factors, x)) == pytest.approx(x)

@@ -624,6 +624,19 @@ def test_first_pass_aims_at_the_target_the_verification_missed(tiny_case_dir):
         assert jt @ np.asarray(aimed[c]["coded"]) + s_ang * aimed[c]["value"] == pytest.approx(miss, abs=1e-9)
     assert aimed["high"]["coded"] == pytest.approx(plain["high"]["coded"])
     assert plain["low"]["value"] == pytest.approx(0.1) and plain["high"]["value"] == pytest.approx(0.4)
+    # a failed condition backtracks towards the point without the miss step
+    for c in conds:
+        assert aimed[c]["anchor"] == pytest.approx(plain[c]["coded"])
+
+
+def test_simulated_heaps_are_photographed_from_every_case_azimuth(tiny_case_dir, tmp_path):
+    """The simulation side of the diagnosis measures each heap from the case's azimuths over 180° (a view
+    costs a second, a run a minute), unless told otherwise."""
+    case = load_case(tiny_case_dir)
+    n = case.measurement.azimuths
+    sim = runs_mod.SimulationBudget(case, tmp_path, 1)
+    assert sim.azimuths == pytest.approx([180.0 * k / n for k in range(n)]) and n >= 4
+    assert runs_mod.SimulationBudget(case, tmp_path, 1, azimuths=(0.0,)).azimuths == (0.0,)
 
 
 
