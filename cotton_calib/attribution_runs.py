@@ -25,7 +25,7 @@ from .reverify import Reverification, reverify
 
 
 def _coded(case, factors: dict) -> dict:
-    return {f"{f.name}_coded": (float(factors[f.name]) - f.center) / f.half_range for f in case.factors}
+    return {f"{f.name}_coded": float(v) for f, v in zip(case.factors, point_coded(case.factors, factors))}
 
 
 def sim_azimuths(case) -> tuple[float, ...]:
