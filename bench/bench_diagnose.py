@@ -11,7 +11,7 @@ and structural (the 1-SE noise floor removed; the target is ≥ 50 % of the stru
 Everything is resumable (runner re-uses finished runs). Cost: shared signatures (≈ 17 + 10 per extra
 effect replicate + 3 × (2·step-replicates − 1) for the ± steps) + per case conditions × (replicates +
 verify-replicates × (1 + 1 for the re-calibrated base + contenders re-verified + 2 for a second pass))
-simulations. The tiny case (5 s per run) is
+simulations, and verify-replicates per pass for a condition re-run backtracked. The tiny case (5 s per run) is
 too noisy to show any effect; the run in docs/diagnose.md (≈ 45 min on 2 cores, ≈ 85 s per run) is
 
     python3 bench/bench_diagnose.py --case cases/quick --stems 200 --conditions 3 --replicates 2 \
@@ -47,10 +47,12 @@ def _one_case(case, effect, mag, cdir, args, k, ex, out, log):
                      seed=args.seed + 100 * (k + 1), executor=ex, progress=log,
                      photos_per_heap=args.photos_per_heap)
     # the first pass's re-calibrated base model, then the contenders; the second pass re-runs the effect
-    # and the re-calibrated base model: two verifications' worth
+    # and the re-calibrated base model: two verifications' worth; each pass may re-run one condition
+    # backtracked where the solver failed
     reverify = ((0 if args.no_miss_step else 1) + args.contenders + (0 if args.no_second_pass else 2)
                 if args.shrink_runs else 0)
-    budget = (1 + reverify) * args.conditions * args.verify_replicates
+    backtrack = (1 + (0 if args.no_second_pass else 1)) * args.verify_replicates if args.shrink_runs else 0
+    budget = (1 + reverify) * args.conditions * args.verify_replicates + backtrack
     res = diagnose(case, syn["physical"], None, None, cdir / "diagnosis", budget=budget,
                    signatures_path=out / "signature_runs.csv", executor=ex, seed=args.seed + 100 * (k + 1) + 7,
                    progress=log, verify_replicates=args.verify_replicates, second_pass=not args.no_second_pass,

@@ -253,8 +253,10 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
         return {**out, "verdict": f"attribution impossible: {exc}", "kind": "insufficient", "simulations": sim.used}
     # phase 2: spend what is left (minus the shrinkage reserve) on the effects that matter for the ranking
     # (one re-verification, one for the base model stepped by the measured miss, and two more verifications'
-    # worth for a second pass: the measurement decides more than further signature replicates do)
-    reserve = len(conds) * reps_verify * (1 + (1 if miss_step else 0) + (2 if second_pass else 0))
+    # worth for a second pass: the measurement decides more than further signature replicates do; and per
+    # pass one condition re-run backtracked, where the solver failed)
+    passes = 1 + (1 if second_pass else 0)
+    reserve = len(conds) * reps_verify * (1 + (1 if miss_step else 0) + (2 if second_pass else 0)) + reps_verify * passes
     extra = sim.left - reserve
     if signatures_path is None and extra > 0:
         top = res["ranking"][:3]

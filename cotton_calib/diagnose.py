@@ -854,6 +854,12 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
                    if (shr.get("first_pass") or {}).get("structural_shrinkage") is not None else
                    "; effect and base model both stepped by the verification's measured angle miss"
                    if shr.get("before") == "base re-calibrated" else "") + ").")
+            sp = shr.get("second_pass") or {}
+            if sp.get("lost_conditions"):
+                report["conclusion"]["text"].append(
+                    f"A second pass was run but not used: no run succeeded at {', '.join(sp['lost_conditions'])} "
+                    f"(the solver failed there, also backtracked); judged on the other conditions alone it would "
+                    f"not compare with the first pass, which stands.")
         others = [r for r in attribution.get("reverified", []) if r["effect"] != (shr or {}).get("effect")]
         if others:
             report["conclusion"]["text"].append("Also re-verified: " + "; ".join(

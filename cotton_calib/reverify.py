@@ -32,6 +32,12 @@ def _compare(physical, before_sims: pd.DataFrame, after_sims: pd.DataFrame, pool
                                           m["se_before"].to_numpy(float), seed=len(m))}
 
 
+def lost_conditions(first: dict, second: dict) -> list[str]:
+    """Conditions the ``first`` re-verification has and the ``second`` does not (none of its runs succeeded)."""
+    have = set(second["after"]["condition"]) if "after" in second else set()
+    return sorted(set(first["after"]["condition"]) - have)
+
+
 @dataclass
 class Reverification:
     """The shared inputs of step 3's runs. ``sim``: the :class:`~cotton_calib.attribution_runs.SimulationBudget`
@@ -91,10 +97,12 @@ class Reverification:
         simulations to compare with (default the verification's; with ``misses``, the base model stepped by
         them).
 
-        A stepped point can lie where the solver fails (cohesive stems jam in the funnel at high friction
-        and rolling friction, then leave with it). A condition none of whose runs succeeded is re-run once
-        halfway back towards ``anchor`` (its un-stepped coded point; default: the plan's own ``anchor``, the
-        point without the miss step) — a backtracking step, marked ``backtracked`` in the plan."""
+        A stepped plan can lie where the solver fails (cohesive stems jam in the funnel at high friction,
+        rolling friction and cohesion, then leave with it). A condition none of whose runs succeeded is
+        re-run once halfway back towards ``anchor`` — per condition a plan entry (``coded``, optionally
+        ``value``) nearer the verified point: by default the plan's own ``anchor``, the point without the miss
+        step; for a second pass the first pass's plan, so the magnitude is halved back too — a
+        backtracking step, marked ``backtracked`` in the plan."""
         from .effects import section_overrides
 
         e = {x.name: x for x in self.effects}[effect]
@@ -102,7 +110,7 @@ class Reverification:
         if plan is None:
             plan = self.loco_plan(effect, misses)
         if anchor is None:
-            anchor = {c: p["anchor"] for c, p in plan.items() if "anchor" in p}
+            anchor = {c: {"coded": p["anchor"]} for c, p in plan.items() if "anchor" in p}
 
         def jobs_at(ci, c, x, suffix):
             val = plan[c]["value"]
@@ -118,10 +126,16 @@ class Reverification:
         ran = set(rows["condition"]) if not rows.empty else set()
         redo = []
         for ci, c in enumerate(self.conds):
-            if c in plan and c not in ran and c in (anchor or {}) and not np.allclose(plan[c]["coded"], anchor[c]):
-                x = (np.asarray(plan[c]["coded"], float) + np.asarray(anchor[c], float)) / 2
-                plan[c] = {**plan[c], "coded": x.tolist(), "backtracked": True}
-                redo += jobs_at(ci, c, x, f"{tag}-bt")
+            if c not in plan or c in ran or c not in anchor:
+                continue
+            p, a = plan[c], anchor[c]
+            x = (np.asarray(p["coded"], float) + np.asarray(a["coded"], float)) / 2
+            val = (p["value"] + a.get("value", p["value"])) / 2
+            if np.allclose(x, p["coded"]) and np.isclose(val, p["value"]):
+                continue  # nowhere to go back to
+            k = p["k"] * val / p["value"] if p["value"] else p["k"]
+            plan[c] = {**p, "coded": x.tolist(), "value": float(val), "k": float(k), "backtracked": True}
+            redo += jobs_at(ci, c, x, f"{tag}-bt")
         if redo:
             more = self.sim.run(redo, f"shrinkage_{effect}{tag}-backtrack")
             rows = pd.concat([rows, more], ignore_index=True)
@@ -194,10 +208,16 @@ def reverify(rv: Reverification, v: dict, bounds: dict, measured: list, max_cont
         plan2 = second_pass_plan(rv.sur, first, rv.physical, rv.scales, rv.factor_cols, bounds[first["effect"]],
                                  search_box(rv.case))
         if plan2:
-            r2 = rv.run_effect(first["effect"], plan=plan2, tag="-pass2",
-                               anchor={c: p["coded"] for c, p in first["plan"].items()})
+            r2 = rv.run_effect(first["effect"], plan=plan2, tag="-pass2", anchor=first["plan"])
+            # a second pass that lost a condition of the first (no run succeeded, even backtracked) would be
+            # judged on fewer cells — where the effect is strongest it is also likeliest to fail — so it
+            # does not replace the first pass
+            lost = lost_conditions(first, r2)
+            if lost:
+                first["second_pass"] = {"used": False, "lost_conditions": lost, "plan": r2.get("plan"),
+                                        "simulations": r2.get("simulations", 0)}
             base2 = (rv.base_pass(base_points, rv.verification.sims if before is None else before, "pass2")
-                     if "structural_shrinkage" in r2 else None)
+                     if "structural_shrinkage" in r2 and not lost else None)
             if base2 is not None:
                 r2.update(_compare(rv.physical, base2[0], r2["after"], rv.pool), before="base re-calibrated",
                           simulations=r2["simulations"] + base2[1])

@@ -69,7 +69,7 @@ def settle_by_reverification(v: dict, reverified: list[dict], min_explained: flo
     if len(reverified) > 1:
         upd["reverified"] = [{k: r.get(k) for k in ("effect", "magnitude", "structural_shrinkage",
                                                      "structural_shrinkage_ci", "shrinkage", "confirmed",
-                                                     "first_pass")}
+                                                     "first_pass", "second_pass")}
                              for r in reverified]
     if not ok:
         return upd

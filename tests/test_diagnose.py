@@ -709,9 +709,10 @@ def test_a_reverification_the_solver_cannot_run_backtracks_halfway_to_the_unstep
                          for o, m, s in (("angle_deg", 20.0, 1.0), ("height_m", 0.03, 0.005))])
     phys = sims.assign(mean=sims["mean"] * 1.1)
     pts = pd.DataFrame([{"condition": c, **{f.name: f.center for f in case.factors}} for c in conds])
-    plan = {"low": {"coded": [-7.0, 0.0, 0.0], "value": 0.0, "k": 0.0},
+    plan = {"low": {"coded": [-7.0, 0.0, 0.0], "value": 0.2, "k": 0.2},
             "high": {"coded": [0.5, 0.0, 0.0], "value": 0.0, "k": 0.0}}
-    anchor = {"low": [6.0, 0.0, 0.0], "high": [0.0, 0.0, 0.0]}
+    # the anchor of a second pass: the first pass's plan, with its (smaller) magnitude
+    anchor = {"low": {"coded": [6.0, 0.0, 0.0], "value": 0.1}, "high": {"coded": [0.0, 0.0, 0.0]}}
     with LocalExecutor(2) as ex:
         sim = runs_mod.SimulationBudget(case, tmp_path, 10, ex, seed=5)
         rv = rev.Reverification(case, sim, None, None, d.Verification(pts, sims), phys, conds, {}, FAC,
@@ -723,5 +724,17 @@ def test_a_reverification_the_solver_cannot_run_backtracks_halfway_to_the_unstep
     bt = pd.read_csv(tmp_path / "results_shrinkage_plate_friction-backtrack.csv")
     assert list(bt["sim_id"]) == ["X01-plate_friction-bt-1"] and bt.loc[0, "status"] == "ok"
     assert out["plan"]["low"]["backtracked"] and out["plan"]["low"]["coded"] == pytest.approx([-0.5, 0.0, 0.0])
+    assert out["plan"]["low"]["value"] == pytest.approx(0.15) and out["plan"]["low"]["k"] == pytest.approx(0.15)
+    bt_row = next(r for r in sim.rows if r["sim_id"] == "X01-plate_friction-bt-1")
+    assert bt_row["magnitude"] == pytest.approx(0.15)  # it ran with the halved-back stem–plate friction
     assert "backtracked" not in out["plan"]["high"] and sim.used == 3
     assert set(out["after"]["condition"]) == set(conds) and "structural_shrinkage" in out
+
+
+def test_a_second_pass_that_lost_a_condition_is_not_judged_on_the_rest():
+    """The second pass replaces the first only where it covers every condition the first had: a condition
+    lost (its runs all failed, even backtracked) is named, and a pass without any run loses them all."""
+    first = {"after": pd.DataFrame({"condition": ["dry", "wet", "dry", "wet"], "observable": ["a", "a", "b", "b"]})}
+    assert rev.lost_conditions(first, {"after": first["after"][first["after"]["condition"] == "dry"]}) == ["wet"]
+    assert rev.lost_conditions(first, first) == []
+    assert rev.lost_conditions(first, {"status": "no shrinkage simulation succeeded"}) == ["dry", "wet"]
