@@ -56,7 +56,7 @@ def _one_case(case, effect, mag, cdir, args, k, ex, out, log):
     res = diagnose(case, syn["physical"], None, None, cdir / "diagnosis", budget=budget,
                    signatures_path=out / "signature_runs.csv", executor=ex, seed=args.seed + 100 * (k + 1) + 7,
                    progress=log, verify_replicates=args.verify_replicates, second_pass=not args.no_second_pass,
-                   miss_step=not args.no_miss_step)
+                   miss_step=not args.no_miss_step, max_cost=args.max_cost)
     return syn, res
 
 
@@ -96,6 +96,8 @@ def main() -> None:
     ap.add_argument("--no-miss-step", action="store_true",
                     help="with --shrink-runs: first re-verification aimed at the target as if the verification met it "
                          "(session 6)")
+    ap.add_argument("--max-cost", type=float, default=4.0,
+                    help="with --shrink-runs: re-verify no candidate whose runs cost more than this many base runs")
     args = ap.parse_args()
 
     out = Path(args.out)

@@ -158,7 +158,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
                    budget: int = 0, signatures_path=None, executor=None, seed: int = 1, progress=None,
                    significant_gap: bool | None = None, effects=None, step: float = 0.8, reps_base: int = 2,
                    reps_verify: int = 2, n_boot: int = 100, reps_step: int = 1, max_contenders: int = 2,
-                   second_pass: bool = True, miss_step: bool = True) -> dict:
+                   second_pass: bool = True, miss_step: bool = True, max_cost: float = 4.0) -> dict:
     """Steps 2–3 with simulations: signatures → attribution → verdict → (budget left) shrinkage runs.
 
     Without verification simulations (e.g. synthetic data on the tiny case) the base model is calibrated
@@ -168,7 +168,8 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     stepped the same way (:meth:`~cotton_calib.reverify.Reverification.base_pass`, one verification more):
     a target the verification did not meet is then aimed at, not left unmet. With ``second_pass`` and budget left, a best candidate that its
     re-verification did not confirm is re-verified once more at the magnitude :func:`second_pass_plan`
-    derives from that measurement.
+    derives from that measurement. A candidate whose runs would each cost more than ``max_cost`` base runs
+    is not re-verified (:meth:`~cotton_calib.reverify.Reverification.cost_ratio`).
     """
     from .effects import CATALOGUE
 
@@ -276,7 +277,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     # the measurement settle the verdict (cotton_calib.reverify)
     if v.get("kind") in ("identified", "not_identifiable", "unexplained"):
         rv = Reverification(case, sim, sur, res, verification, physical, conds, scales, factor_cols, effects,
-                            reps_verify, pool, points)
+                            reps_verify, pool, points, max_cost)
         out.update(reverify(rv, v, bounds, measured, max_contenders, second_pass, miss_step))
     out["simulations"] = sim.used
     return out

@@ -779,7 +779,7 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
              verification_path: str | Path | None = None, out_dir: str | Path = "diagnosis",
              budget: int = 0, signatures_path: str | Path | None = None, executor: Any = None,
              seed: int = 1, progress=None, verify_replicates: int = 2, second_pass: bool = True,
-             miss_step: bool = True) -> dict:
+             miss_step: bool = True, max_cost: float = 4.0) -> dict:
     """Run the diagnosis of ``case`` and write the gap report; return ``{"report": …, "paths": …}``.
 
     Step 1 (the gap budget) needs only summary numbers: physical data (default: the case's targets file),
@@ -820,7 +820,7 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
         attribution = attribute_case(case, physical, verification, surface, out_dir=out_dir, budget=budget,
                                      signatures_path=signatures_path, executor=executor, seed=seed,
                                      progress=progress, reps_verify=verify_replicates, second_pass=second_pass,
-                                     miss_step=miss_step)
+                                     miss_step=miss_step, max_cost=max_cost)
         if verification is None:
             verification = attribution.pop("verification", None)
             if verification is None:
@@ -860,6 +860,8 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
                     f"A second pass was run but not used: no run succeeded at {', '.join(sp['lost_conditions'])} "
                     f"(the solver failed there, also backtracked); judged on the other conditions alone it would "
                     f"not compare with the first pass, which stands.")
+        elif isinstance(shr, dict) and shr.get("status"):
+            report["conclusion"]["text"].append(f"Re-verification of {shr['effect']}: {shr['status']}.")
         others = [r for r in attribution.get("reverified", []) if r["effect"] != (shr or {}).get("effect")]
         if others:
             report["conclusion"]["text"].append("Also re-verified: " + "; ".join(

@@ -295,6 +295,16 @@ def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str 
     return ctx, info
 
 
+def run_cost(case: Case, factors: dict[str, float]) -> float:
+    """Relative solver cost of one run: spheres in the sample × steps up to the end of the release (the part
+    of a run that does not depend on how the heap settles). Finer spheres cost twice over — more spheres and
+    a shorter Rayleigh timestep — so a run's cost can grow by far more than its sphere count."""
+    _, info = build_context(case, factors, seed=1)
+    fractions = [c.fraction for c in _classes(case)]
+    spheres = info.bodies * sum(f * n for f, n in zip(fractions, info.spheres_per_class)) / sum(fractions)
+    return float(spheres * (info.fill_steps + info.release_steps))
+
+
 def _num(x: float) -> str | int:
     """Format a number for a deck: integers stay integers, floats get 8 significant digits."""
     if isinstance(x, bool):

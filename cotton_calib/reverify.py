@@ -44,7 +44,9 @@ class Reverification:
     to spend; ``res``: :func:`~cotton_calib.attribution.attribute`'s result (per-effect k, LOCO cells);
     ``scales``: per effect and condition the magnitude's scale; ``reps``: runs per condition and pass;
     ``pool``: the pooled simulation noise of the gap SEs; ``points``: each condition's verified point, coded
-    (default: from the verification's points)."""
+    (default: from the verification's points); ``max_cost``: a candidate whose runs would each cost more than
+    this many base runs (:func:`~cotton_calib.render.run_cost`) is not re-verified — the budget counts
+    simulations, and one re-verification of finer spheres ran for about an hour per run."""
 
     case: object
     sim: object
@@ -59,6 +61,7 @@ class Reverification:
     reps: int
     pool: dict | None = None
     points: dict = field(default_factory=dict)
+    max_cost: float = 4.0
 
     def __post_init__(self):
         if not self.points and self.verification is not None and len(self.verification.points):
@@ -89,6 +92,21 @@ class Reverification:
                        "anchor": x_anchor.tolist()}
         return plan
 
+    def cost_ratio(self, effect, plan: dict) -> float:
+        """The largest cost of one of the plan's runs relative to a base run (taken at the factors' centre:
+        the calibrated contact coefficients do not change the timestep or the sphere count)."""
+        from .render import run_cost
+
+        moist = conditions_moisture(self.case, self.physical)
+        x = {f.name: f.center for f in self.case.factors}
+        base = run_cost(self.case, x)
+        worst = 1.0
+        for c, p in plan.items():
+            unit = effect.value(1.0, moist.get(c))
+            mag = float(np.clip(p["value"] / unit if unit else 0.0, *effect.bounds))
+            worst = max(worst, run_cost(effect.apply(self.case, mag, moisture=moist.get(c)), x) / base)
+        return worst
+
     def run_effect(self, effect: str, plan: dict | None = None, tag: str = "", misses: dict | None = None,
                    before: pd.DataFrame | None = None, anchor: dict | None = None) -> dict:
         """Re-calibrate with ``effect`` and run the verification again (``plan``: per condition the coded
@@ -111,6 +129,11 @@ class Reverification:
             plan = self.loco_plan(effect, misses)
         if anchor is None:
             anchor = {c: {"coded": p["anchor"]} for c, p in plan.items() if "anchor" in p}
+        cost = self.cost_ratio(e, plan)
+        if cost > self.max_cost:
+            return {"effect": effect, "cost_ratio": cost,
+                    "status": f"not re-verified: a run would cost ≈ {cost:.1f}× a base run (limit {self.max_cost:g}×, "
+                              f"diagnose --max-cost)"}
 
         def jobs_at(ci, c, x, suffix):
             val = plan[c]["value"]

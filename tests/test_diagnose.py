@@ -738,3 +738,27 @@ def test_a_second_pass_that_lost_a_condition_is_not_judged_on_the_rest():
     assert rev.lost_conditions(first, {"after": first["after"][first["after"]["condition"] == "dry"]}) == ["wet"]
     assert rev.lost_conditions(first, first) == []
     assert rev.lost_conditions(first, {"status": "no shrinkage simulation succeeded"}) == ["dry", "wet"]
+
+
+def test_a_candidate_too_costly_to_run_is_not_reverified(tiny_case_dir, tmp_path):
+    """Finer spheres cost twice over (more spheres, a shorter timestep): a re-verification whose runs would
+    each cost more than ``max_cost`` base runs is reported as not re-verified and spends nothing; a contact
+    effect costs what a base run costs."""
+    from cotton_calib.effects import CATALOGUE
+    from cotton_calib.render import run_cost
+
+    case = load_case(tiny_case_dir)
+    conds = ["low", "high"]
+    pts = pd.DataFrame([{"condition": c, **{f.name: f.center for f in case.factors}} for c in conds])
+    sim = runs_mod.SimulationBudget(case, tmp_path, 10)
+    rv = rev.Reverification(case, sim, None, None, d.Verification(pts, pd.DataFrame()), pd.DataFrame(), conds,
+                            {}, FAC, list(CATALOGUE.values()), 1, max_cost=2.0)
+    plan = {c: {"coded": [0.0, 0.0, 0.0], "value": -0.4, "k": -0.4} for c in conds}
+    finer = rv.cost_ratio(CATALOGUE["sphere_resolution"], plan)
+    x = {f.name: f.center for f in case.factors}
+    assert finer == pytest.approx(run_cost(CATALOGUE["sphere_resolution"].apply(case, -0.4), x) / run_cost(case, x))
+    assert finer > 2.0
+    out = rv.run_effect("sphere_resolution", plan=plan)
+    assert "not re-verified" in out["status"] and "structural_shrinkage" not in out and sim.used == 0
+    plate = {c: {**p, "value": 0.3, "k": 0.3} for c, p in plan.items()}
+    assert rv.cost_ratio(CATALOGUE["plate_friction"], plate) == pytest.approx(1.0)
