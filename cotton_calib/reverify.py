@@ -32,6 +32,11 @@ def _compare(physical, before_sims: pd.DataFrame, after_sims: pd.DataFrame, pool
                                           m["se_before"].to_numpy(float), seed=len(m))}
 
 
+def next_candidate(ranking: list[str], tried: list[str]) -> str | None:
+    """The best-ranked effect not yet tried (or queued), or None."""
+    return next((e for e in ranking if e not in tried), None)
+
+
 def lost_conditions(first: dict, second: dict) -> list[str]:
     """Conditions the ``first`` re-verification has and the ``second`` does not (none of its runs succeeded)."""
     have = set(second["after"]["condition"]) if "after" in second else set()
@@ -216,11 +221,14 @@ def reverify(rv: Reverification, v: dict, bounds: dict, measured: list, max_cont
             misses = angle_miss(rv.physical, rv.verification.sims)
             out["base_pass"] = {"simulations": b1[1], "angle_miss": misses,
                                 "points_coded": {c: x.tolist() for c, x in base_points.items()}}
-    done = []
-    for e in cands:
-        if sim.left < n:
-            break
-        done.append(rv.run_effect(e, misses=misses, before=before))
+    done, queue = [], list(cands)
+    while queue and sim.left >= n:
+        r = rv.run_effect(queue.pop(0), misses=misses, before=before)
+        done.append(r)
+        if "cost_ratio" in r:  # too costly to run: its place goes to the best-ranked effect not yet tried
+            nxt = next_candidate(v.get("ranking", []), [x["effect"] for x in done] + queue)
+            if nxt:
+                queue.append(nxt)
     ok = [r for r in done if r.get("effect") and "structural_shrinkage" in r]
     if second_pass and ok and not any(_confirmed(r, 0.5) for r in ok) and sim.left >= 2 * n * rv.reps:
         # none confirmed: one more re-verification of the best, re-calibrated on what the first one measured

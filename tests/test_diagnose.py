@@ -762,3 +762,10 @@ def test_a_candidate_too_costly_to_run_is_not_reverified(tiny_case_dir, tmp_path
     assert "not re-verified" in out["status"] and "structural_shrinkage" not in out and sim.used == 0
     plate = {c: {**p, "value": 0.3, "k": 0.3} for c, p in plan.items()}
     assert rv.cost_ratio(CATALOGUE["plate_friction"], plate) == pytest.approx(1.0)
+
+
+def test_the_place_of_a_candidate_too_costly_to_run_goes_to_the_next_ranked():
+    ranking = ["sphere_resolution", "curvature", "size_width", "aspect_ratio"]
+    assert rev.next_candidate(ranking, ["sphere_resolution"]) == "curvature"
+    assert rev.next_candidate(ranking, ["sphere_resolution", "curvature", "size_width"]) == "aspect_ratio"
+    assert rev.next_candidate(ranking, ranking) is None
