@@ -860,8 +860,8 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
                     f"A second pass was run but not used: no run succeeded at {', '.join(sp['lost_conditions'])} "
                     f"(the solver failed there, also backtracked); judged on the other conditions alone it would "
                     f"not compare with the first pass, which stands.")
-        elif isinstance(shr, dict) and shr.get("status"):
-            report["conclusion"]["text"].append(f"Re-verification of {shr['effect']}: {shr['status']}.")
+        for r in attribution.get("not_reverified") or ([shr] if isinstance(shr, dict) and shr.get("status") else []):
+            report["conclusion"]["text"].append(f"Re-verification of {r['effect']}: {r['status']}.")
         others = [r for r in attribution.get("reverified", []) if r["effect"] != (shr or {}).get("effect")]
         if others:
             report["conclusion"]["text"].append("Also re-verified: " + "; ".join(

@@ -230,6 +230,9 @@ def reverify(rv: Reverification, v: dict, bounds: dict, measured: list, max_cont
             if nxt:
                 queue.append(nxt)
     ok = [r for r in done if r.get("effect") and "structural_shrinkage" in r]
+    skipped = [{"effect": r["effect"], "status": r["status"]} for r in done if "cost_ratio" in r]
+    if skipped:
+        out["not_reverified"] = skipped
     if second_pass and ok and not any(_confirmed(r, 0.5) for r in ok) and sim.left >= 2 * n * rv.reps:
         # none confirmed: one more re-verification of the best, re-calibrated on what the first one measured
         # (magnitude: leave-one-condition-out), judged against the base model re-calibrated on its own
@@ -244,7 +247,9 @@ def reverify(rv: Reverification, v: dict, bounds: dict, measured: list, max_cont
             # judged on fewer cells — where the effect is strongest it is also likeliest to fail — so it
             # does not replace the first pass
             lost = lost_conditions(first, r2)
-            if lost:
+            if "cost_ratio" in r2:
+                first["second_pass"] = {"used": False, "status": r2["status"]}
+            elif lost:
                 first["second_pass"] = {"used": False, "lost_conditions": lost, "plan": r2.get("plan"),
                                         "simulations": r2.get("simulations", 0)}
             base2 = (rv.base_pass(base_points, rv.verification.sims if before is None else before, "pass2")
