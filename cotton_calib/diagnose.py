@@ -857,9 +857,9 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
             sp = shr.get("second_pass") or {}
             if sp.get("lost_conditions"):
                 report["conclusion"]["text"].append(
-                    f"A second pass was run but not used: no run succeeded at {', '.join(sp['lost_conditions'])} "
-                    f"(the solver failed there, also backtracked); judged on the other conditions alone it would "
-                    f"not compare with the first pass, which stands.")
+                    f"A second pass was run but not used: it has no runs at {', '.join(sp['lost_conditions'])} "
+                    f"(not planned there, or none succeeded, also backtracked); judged on the other conditions "
+                    f"alone it would not compare with the first pass, which stands.")
         for r in attribution.get("not_reverified") or ([shr] if isinstance(shr, dict) and shr.get("status") else []):
             report["conclusion"]["text"].append(f"Re-verification of {r['effect']}: {r['status']}.")
         others = [r for r in attribution.get("reverified", []) if r["effect"] != (shr or {}).get("effect")]

@@ -38,7 +38,8 @@ def next_candidate(ranking: list[str], tried: list[str]) -> str | None:
 
 
 def lost_conditions(first: dict, second: dict) -> list[str]:
-    """Conditions the ``first`` re-verification has and the ``second`` does not (none of its runs succeeded)."""
+    """Conditions the ``first`` re-verification has and the ``second`` does not (not planned there, or none
+    of its runs succeeded)."""
     have = set(second["after"]["condition"]) if "after" in second else set()
     return sorted(set(first["after"]["condition"]) - have)
 
@@ -243,9 +244,9 @@ def reverify(rv: Reverification, v: dict, bounds: dict, measured: list, max_cont
                                  search_box(rv.case))
         if plan2:
             r2 = rv.run_effect(first["effect"], plan=plan2, tag="-pass2", anchor=first["plan"])
-            # a second pass that lost a condition of the first (no run succeeded, even backtracked) would be
-            # judged on fewer cells — where the effect is strongest it is also likeliest to fail — so it
-            # does not replace the first pass
+            # a second pass that lost a condition of the first (not planned there, or no run succeeded, even
+            # backtracked) would be judged on fewer cells — where the effect is strongest it is also likeliest
+            # to fail — so it does not replace the first pass
             lost = lost_conditions(first, r2)
             if "cost_ratio" in r2:
                 first["second_pass"] = {"used": False, "status": r2["status"]}
