@@ -21,7 +21,7 @@ from .diagnose import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_csv, 
                        summarize_replicates)
 from .errors import InputError
 from .design import point_actual, point_coded, search_box
-from .reverify import Reverification, reverify
+from .reverify import Reverification, reverify, verified_points
 
 
 def _coded(case, factors: dict) -> dict:
@@ -227,9 +227,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
 
     # each condition's calibrated point (coded) and the region the calibration searched: the truth lies
     # inside it, so a point calibrated against a bound has no re-calibration freedom beyond it
-    vp = verification.points.set_index(verification.points["condition"].astype(str))
-    points = {c: point_coded(case.factors, vp.loc[c])
-              for c in conds if c in vp.index and all(f.name in vp.columns for f in case.factors)}
+    points = verified_points(case, verification, conds)
     prior_kw = {"points": points, "box": box}
 
     def analyse(runs_now):

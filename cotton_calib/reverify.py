@@ -32,6 +32,19 @@ def _compare(physical, before_sims: pd.DataFrame, after_sims: pd.DataFrame, pool
                                           m["se_before"].to_numpy(float), seed=len(m))}
 
 
+def verified_points(case, verification: Verification, conds) -> dict:
+    """Each condition's verified point, coded (``{condition: array}``), for the conditions in ``conds``."""
+    vp = verification.points.set_index(verification.points["condition"].astype(str))
+    return {c: point_coded(case.factors, vp.loc[c]) for c in conds
+            if c in vp.index and all(f.name in vp.columns for f in case.factors)}
+
+
+def _magnitude(effect, value: float, moisture: float | None) -> float:
+    """The effect's magnitude (inside its bounds) that puts ``value`` in force at this moisture."""
+    unit = effect.value(1.0, moisture)
+    return float(np.clip(value / unit if unit else 0.0, *effect.bounds))
+
+
 def next_candidate(ranking: list[str], tried: list[str]) -> str | None:
     """The best-ranked effect not yet tried (or queued), or None."""
     return next((e for e in ranking if e not in tried), None)
@@ -52,7 +65,8 @@ class Reverification:
     ``pool``: the pooled simulation noise of the gap SEs; ``points``: each condition's verified point, coded
     (default: from the verification's points); ``max_cost``: a candidate whose runs would each cost more than
     this many base runs (:func:`~cotton_calib.render.run_cost`) is not re-verified — the budget counts
-    simulations, and one re-verification of finer spheres ran for about an hour per run."""
+    simulations, and a re-verification run of finer spheres was unfinished after 20 minutes (1.5 for a
+    base run)."""
 
     case: object
     sim: object
@@ -71,8 +85,7 @@ class Reverification:
 
     def __post_init__(self):
         if not self.points and self.verification is not None and len(self.verification.points):
-            vp = self.verification.points.set_index(self.verification.points["condition"].astype(str))
-            self.points = {c: point_coded(self.case.factors, vp.loc[c]) for c in self.conds if c in vp.index}
+            self.points = verified_points(self.case, self.verification, self.conds)
 
     def loco_plan(self, effect: str, misses: dict | None = None) -> dict:
         """First re-verification of ``effect``: per condition its magnitude fitted without the condition
@@ -108,8 +121,7 @@ class Reverification:
         base = run_cost(self.case, x)
         worst = 1.0
         for c, p in plan.items():
-            unit = effect.value(1.0, moist.get(c))
-            mag = float(np.clip(p["value"] / unit if unit else 0.0, *effect.bounds))
+            mag = _magnitude(effect, p["value"], moist.get(c))
             worst = max(worst, run_cost(effect.apply(self.case, mag, moisture=moist.get(c)), x) / base)
         return worst
 
@@ -143,8 +155,7 @@ class Reverification:
 
         def jobs_at(ci, c, x, suffix):
             val = plan[c]["value"]
-            unit = e.value(1.0, moist.get(c))
-            mag = float(np.clip(val / unit if unit else 0.0, *e.bounds))
+            mag = _magnitude(e, val, moist.get(c))
             ov = section_overrides(self.case, e.apply(self.case, mag, moisture=moist.get(c)))
             return [{"name": f"X{ci + 1:02d}-{effect}{suffix}-{r + 1}", "factors": point_actual(self.case.factors, x),
                      "condition": c, "effect": effect, "magnitude": val, "overrides": ov}
