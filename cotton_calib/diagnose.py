@@ -854,12 +854,6 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
                    if (shr.get("first_pass") or {}).get("structural_shrinkage") is not None else
                    "; effect and base model both stepped by the verification's measured angle miss"
                    if shr.get("before") == "base re-calibrated" else "") + ").")
-            sp = shr.get("second_pass") or {}
-            if sp.get("lost_conditions"):
-                report["conclusion"]["text"].append(
-                    f"A second pass was run but not used: it has no runs at {', '.join(sp['lost_conditions'])} "
-                    f"(not planned there, or none succeeded, also backtracked); judged on the other conditions "
-                    f"alone it would not compare with the first pass, which stands.")
         for r in attribution.get("not_reverified") or ([shr] if isinstance(shr, dict) and shr.get("status") else []):
             report["conclusion"]["text"].append(f"Re-verification of {r['effect']}: {r['status']}.")
         others = [r for r in attribution.get("reverified", []) if r["effect"] != (shr or {}).get("effect")]
@@ -867,8 +861,29 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
             report["conclusion"]["text"].append("Also re-verified: " + "; ".join(
                 f"{r['effect']} ({100 * r['structural_shrinkage']:+.0f} % of the structural gap, "
                 f"{'confirmed' if r['confirmed'] else 'not confirmed'})" for r in others) + ".")
+        for r in [shr, *others] if isinstance(shr, dict) else others:
+            report["conclusion"]["text"] += _second_pass_text(r)
     paths = write_gap_report(report, out_dir, case)
     return {"report": report, "paths": paths}
+
+
+def _second_pass_text(r: dict) -> list[str]:
+    """The conclusion's sentences on a re-verified candidate's second pass: where its magnitude took the
+    smallest step (the other conditions' gaps ran against the first pass's response), or why it was not used."""
+    out = []
+    sp = r.get("second_pass") or {}
+    against = r.get("against") or sp.get("against")  # r's own: a second pass that replaced the first
+    if against:
+        out.append(f"Second pass of {r['effect']}: at {', '.join(against)} the other conditions' gaps ran against "
+                   f"the response the first pass measured, so the magnitude there took the smallest step allowed.")
+    if sp.get("lost_conditions"):
+        out.append(f"A second pass of {r['effect']} was run but not used: it has no runs at "
+                   f"{', '.join(sp['lost_conditions'])} (no room to step there within the effect's bounds, or "
+                   f"none succeeded, also backtracked); judged on the other conditions alone it would not "
+                   f"compare with the first pass, which stands.")
+    elif sp.get("status"):
+        out.append(f"Second pass of {r['effect']}: {sp['status']}.")
+    return out
 
 
 def _case_targets_path(case) -> Path:

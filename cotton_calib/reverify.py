@@ -51,7 +51,7 @@ def next_candidate(ranking: list[str], tried: list[str]) -> str | None:
 
 
 def lost_conditions(first: dict, second: dict) -> list[str]:
-    """Conditions the ``first`` re-verification has and the ``second`` does not (not planned there, or none
+    """Conditions the ``first`` re-verification has and the ``second`` does not (no room to step there, or none
     of its runs succeeded)."""
     have = set(second["after"]["condition"]) if "after" in second else set()
     return sorted(set(first["after"]["condition"]) - have)
@@ -255,15 +255,18 @@ def reverify(rv: Reverification, v: dict, bounds: dict, measured: list, max_cont
                                  search_box(rv.case))
         if plan2:
             r2 = rv.run_effect(first["effect"], plan=plan2, tag="-pass2", anchor=first["plan"])
-            # a second pass that lost a condition of the first (not planned there, or no run succeeded, even
+            # a second pass that lost a condition of the first (no room to step there, or no run succeeded, even
             # backtracked) would be judged on fewer cells — where the effect is strongest it is also likeliest
             # to fail — so it does not replace the first pass
             lost = lost_conditions(first, r2)
+            against = [c for c, p in plan2.items() if p.get("against")]
+            if against:  # where the other conditions' gaps ran against the measured response (smallest step)
+                r2["against"] = against
             if "cost_ratio" in r2:
                 first["second_pass"] = {"used": False, "status": r2["status"]}
             elif lost:
                 first["second_pass"] = {"used": False, "lost_conditions": lost, "plan": r2.get("plan"),
-                                        "simulations": r2.get("simulations", 0)}
+                                        "simulations": r2.get("simulations", 0), "against": against}
             base2 = (rv.base_pass(base_points, rv.verification.sims if before is None else before, "pass2")
                      if "structural_shrinkage" in r2 and not lost else None)
             if base2 is not None:

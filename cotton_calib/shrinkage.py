@@ -69,7 +69,7 @@ def settle_by_reverification(v: dict, reverified: list[dict], min_explained: flo
     if len(reverified) > 1:
         upd["reverified"] = [{k: r.get(k) for k in ("effect", "magnitude", "structural_shrinkage",
                                                      "structural_shrinkage_ci", "shrinkage", "confirmed",
-                                                     "first_pass", "second_pass")}
+                                                     "first_pass", "second_pass", "against")}
                              for r in reverified]
     if not ok:
         return upd
@@ -150,8 +150,9 @@ def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, s
     physical cells stay unused), limited to a factor ``max_factor`` per step and to ``bounds``; its base
     point is stepped by the measured angle miss at c (the angle is calibration data, not held out) and by
     the signature's angle change for the new value. Returns ``{condition: {"coded", "value", "k",
-    "curvature"}}``; empty when fewer than two conditions ran the effect or the fitted response runs
-    against the other conditions' gaps.
+    "curvature"}}``, with ``"against": True`` where the response runs against the other conditions' gaps
+    (that condition then takes the smallest step allowed, ``k0 / max_factor``); empty when fewer than two
+    conditions ran the effect or the response runs against the gaps at every condition.
     """
     from scipy.optimize import minimize_scalar
 
@@ -189,17 +190,23 @@ def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, s
             return float((w[others] * (b[others] - pred) ** 2).sum())
 
         pred0 = (v[others] * (1 + beta * v[others]))[:, None] * a
-        if not float((w[others] * b[others] * pred0).sum()) > 0:
-            continue  # the measured response runs against the other conditions' gaps
         lo, hi = sorted((k0 / max_factor, k0 * max_factor))
         lo, hi = max(lo, bounds[0]), min(hi, bounds[1])
         if not lo < hi:
             continue
-        k_new = float(minimize_scalar(sse, bounds=(lo, hi), method="bounded").x)
+        against = not float((w[others] * b[others] * pred0).sum()) > 0
+        # the other conditions' gaps run against the measured response: their evidence is "less of the
+        # effect", so c takes the smallest step allowed rather than dropping out of the second pass (which
+        # would then be judged on fewer conditions than the first and could not replace it)
+        k_new = (min((lo, hi), key=abs) if against
+                 else float(minimize_scalar(sse, bounds=(lo, hi), method="bounded").x))
         val = k_new * s_c[i]
         dt = misses.get(c, 0.0) - float(sur.S.loc[TARGET_OBSERVABLE, e]) * (val - plan0[c]["value"])
         x = np.clip(recalibrated_point(sur, np.asarray(plan0[c]["coded"], float), dt, factor_cols), -box, box)
-        plan[c] = {"coded": x.tolist(), "value": float(val), "k": k_new, "curvature": beta}
+        plan[c] = {"coded": x.tolist(), "value": float(val), "k": float(k_new), "curvature": beta,
+                   **({"against": True} if against else {})}
+    if plan and all(p.get("against") for p in plan.values()):
+        return {}  # the measured response runs against the gaps everywhere: no second pass
     return plan
 
 

@@ -563,6 +563,15 @@ def test_second_pass_refits_the_magnitude_on_the_measured_response_leaving_the_c
     assert shr.second_pass_plan(sur, first, phys, scales, FAC, bounds=(0.0, 0.9))["w66"]["k"] == pytest.approx(0.9, abs=1e-4)
     against = {**first, "cells": first["cells"].assign(gap_after=lambda t: 2 * t["gap_before"] - t["gap_after"])}
     assert shr.second_pass_plan(sur, against, phys, scales, FAC) == {}
+    # w66's gaps against the response (and outweighing w30's): w10 and w30, judged on the others, take the
+    # smallest step (k0 / 3) but stay in the plan, so the second pass keeps every condition of the first
+    sign = np.where(first["cells"]["condition"] == "w66", -1.0, 1.0)  # the gap flips, the response does not
+    m = first["cells"]
+    flip = {**first, "cells": m.assign(gap_before=sign * m["gap_before"],
+                                       gap_after=sign * m["gap_before"] - (m["gap_before"] - m["gap_after"]))}
+    part = shr.second_pass_plan(sur, flip, phys, scales, FAC, bounds=(0.0, 100.0))
+    assert set(part) == set(conds) and not part["w66"].get("against"), part
+    assert part["w10"]["against"] and part["w10"]["k"] == pytest.approx(0.2) and part["w30"]["k"] == pytest.approx(0.2)
 
 
 def test_base_pass_recalibrates_the_base_on_its_measured_angle_miss(tiny_case_dir, tmp_path):
@@ -769,3 +778,17 @@ def test_the_place_of_a_candidate_too_costly_to_run_goes_to_the_next_ranked():
     assert rev.next_candidate(ranking, ["sphere_resolution"]) == "curvature"
     assert rev.next_candidate(ranking, ["sphere_resolution", "curvature", "size_width"]) == "aspect_ratio"
     assert rev.next_candidate(ranking, ranking) is None
+
+
+def test_the_conclusion_names_every_candidates_unused_or_stepped_down_second_pass():
+    """Not only the candidate shown as the shrinkage: each re-verified one whose second pass was not used (and
+    why) or took the smallest step at a condition is named in the conclusion's text."""
+    unused = {"effect": "lift_speed", "second_pass": {"used": False, "lost_conditions": ["moisture 30%"],
+                                                      "against": ["moisture 10%"]}}
+    text = d._second_pass_text(unused)
+    assert len(text) == 2 and "moisture 10%" in text[0] and "smallest step" in text[0]
+    assert "lift_speed" in text[1] and "moisture 30%" in text[1] and "not used" in text[1]
+    assert d._second_pass_text({"effect": "cohesion", "against": ["w66"], "first_pass": {}})[0].startswith(
+        "Second pass of cohesion: at w66")
+    assert "limit 4" in d._second_pass_text({"effect": "x", "second_pass": {"status": "not re-verified: limit 4×"}})[0]
+    assert d._second_pass_text({"effect": "aspect_ratio", "structural_shrinkage": 0.6}) == []
