@@ -792,3 +792,41 @@ def test_the_conclusion_names_every_candidates_unused_or_stepped_down_second_pas
         "Second pass of cohesion: at w66")
     assert "limit 4" in d._second_pass_text({"effect": "x", "second_pass": {"status": "not re-verified: limit 4×"}})[0]
     assert d._second_pass_text({"effect": "aspect_ratio", "structural_shrinkage": 0.6}) == []
+
+
+def test_a_candidate_too_costly_to_reverify_gives_its_place_to_the_next_ranked(tiny_case_dir, tmp_path):
+    """reverify() end to end with the real solver on the tiny case: the prediction's only contender (finer
+    spheres at −0.6, ≈ 30× a base run) is skipped for cost without a run and named in ``not_reverified``;
+    its place goes to the best-ranked effect not yet tried (density), which is re-run and compared."""
+    from cotton_calib.effects import CATALOGUE
+    from cotton_calib.executors import LocalExecutor
+
+    case = load_case(tiny_case_dir)
+    conds = ["dry", "wet"]
+    sims = pd.DataFrame([{"condition": c, "observable": o, "mean": m, "sd": s, "n": 2} for c in conds
+                         for o, m, s in (("angle_deg", 20.0, 1.0), ("height_m", 0.03, 0.005))])
+    phys = sims.assign(mean=sims["mean"] * 1.1)
+    pts = pd.DataFrame([{"condition": c, **{f.name: f.center for f in case.factors}} for c in conds])
+    obs, effs = ["angle_deg", "height_m"], ["sphere_resolution", "density", "cohesion"]
+    sur = att.LocalSurrogate(J=pd.DataFrame([[1.0, 0.5, 2.0], [0.002, 0.001, 0.004]], index=obs, columns=FAC),
+                             S=pd.DataFrame([[-2.0, 0.5, 1e-4], [0.01, 0.001, 1e-7]], index=obs, columns=effs),
+                             S_se=pd.DataFrame(0.0, index=obs, columns=effs), noise=pd.Series([1.0, 0.005], index=obs),
+                             base=pd.Series([20.0, 0.03], index=obs))
+    res = {"effects": {"sphere_resolution": {"k": -0.6}, "density": {"k": 0.5}, "cohesion": {"k": 2e4}},
+           "cells": pd.DataFrame(columns=["effect", "condition", "k_fold"])}
+    v = {"kind": "unexplained", "ranking": ["sphere_resolution", "density", "cohesion"],
+         "effects": {"sphere_resolution": {"explained": 0.4, "p_first": 0.9},
+                     "density": {"explained": 0.1, "p_first": 0.05}, "cohesion": {"explained": 0.0, "p_first": 0.05}}}
+    with LocalExecutor(2) as ex:
+        sim = runs_mod.SimulationBudget(case, tmp_path, 6, ex, seed=7)
+        rv = rev.Reverification(case, sim, sur, res, d.Verification(pts, sims), phys, conds,
+                                {e: {} for e in effs}, FAC, list(CATALOGUE.values()), 1)
+        out = rev.reverify(rv, v, {e: (-1.0, 1e6) for e in effs}, obs, max_contenders=1, second_pass=False,
+                           miss_step=False)
+    assert [r["effect"] for r in out["not_reverified"]] == ["sphere_resolution"]
+    assert "not re-verified" in out["not_reverified"][0]["status"] and "×" in out["not_reverified"][0]["status"]
+    assert not (tmp_path / "results_shrinkage_sphere_resolution.csv").exists()
+    ran = pd.read_csv(tmp_path / "results_shrinkage_density.csv")
+    assert sorted(ran["sim_id"]) == ["X01-density-1", "X02-density-1"] and sim.used == 2
+    assert out["shrinkage"]["effect"] == "density" and "structural_shrinkage" in out["shrinkage"]
+    assert not (tmp_path / "results_shrinkage_cohesion.csv").exists()  # one replacement, not the whole ranking
