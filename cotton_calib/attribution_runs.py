@@ -181,7 +181,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     moist = conditions_moisture(case, physical)
     conds = list(dict.fromkeys(physical["condition"]))
     if verification is not None and len(verification.points):
-        x0 = np.array([((verification.points[f.name] - f.center) / f.half_range).mean() for f in case.factors])
+        x0 = np.mean([point_coded(case.factors, row) for _, row in verification.points.iterrows()], axis=0)
     else:
         x0 = np.zeros(len(case.factors))
     if signatures_path is not None:
