@@ -31,8 +31,10 @@ import pandas as pd
 
 from cotton_calib import CASES
 from cotton_calib.case import load_case
-from cotton_calib.attribution_runs import SimulationBudget, _plan_signatures
-from cotton_calib.diagnose import diagnose
+from cotton_calib.attribution import attribute, local_linear_surrogate
+from cotton_calib.attribution_runs import SimulationBudget, _plan_signatures, prediction_inputs
+from cotton_calib.design import search_box
+from cotton_calib.diagnose import Verification, _read_csv, diagnose, read_physical, summarize_replicates
 from cotton_calib.effects import CATALOGUE
 from cotton_calib.errors import CottonCalibError
 from cotton_calib.executors import LocalExecutor
@@ -58,6 +60,31 @@ def _one_case(case, effect, mag, cdir, args, k, ex, out, log):
                    progress=log, verify_replicates=args.verify_replicates, second_pass=not args.no_second_pass,
                    miss_step=not args.no_miss_step, max_cost=args.max_cost)
     return syn, res
+
+
+def _oracle(case, syn: dict, cdir: Path, out: Path, truth: dict, att: dict) -> dict:
+    """Scored only after the verdict, with the truth: where the prediction ranked the withheld effect and
+    what share of the held-out structural gap its own signature would explain at the true magnitude (the
+    prediction's ceiling — below 50 % the linear signatures at the base point cannot name it, and only a
+    re-verification at the conditions can)."""
+    e = truth["effect"]
+    eff = att.get("effects") or {}
+    if e not in eff or not (cdir / "diagnosis" / "verify.csv").exists():
+        return {}
+    runs = _read_csv(out / "signature_runs.csv")
+    obs = att["observables"]
+    vrows = _read_csv(cdir / "diagnosis" / "verify.csv")
+    factor_cols = [f"{f.name}_coded" for f in case.factors]
+    points = vrows.groupby("condition")[[f.name for f in case.factors]].first().reset_index()
+    ver = Verification(points, summarize_replicates(vrows, ("condition",), obs))
+    physical = read_physical(syn["physical"])
+    inp = prediction_inputs(case, physical, ver, runs, list(CATALOGUE.values()), obs)
+    val = CATALOGUE[e].value(truth["magnitude"])
+    res = attribute(inp["gaps"], local_linear_surrogate(runs, factor_cols, obs), inp["scales"],
+                    {**inp["bounds"], e: (val, val)}, points=inp["points"], box=search_box(case))
+    rank = att.get("ranking") or []
+    return {"truth_rank": rank.index(e) + 1 if e in rank else None, "truth_explained": eff[e].get("explained"),
+            "oracle_explained": res["effects"][e]["explained_structural"]}
 
 
 def _reverified(r: dict) -> str:
@@ -168,6 +195,7 @@ def main() -> None:
                         # effect with the right sign
                         "goal": hit and (truth["effect"] == "none" or not truth["in_catalogue"]
                                          or ((shr.get("structural_shrinkage") or 0.0) >= 0.5 and bool(sign_ok))),
+                        **_oracle(case, syn, cdir, out, truth, att),
                         "verdict": att.get("verdict")})
         log(f"{name}: {att.get('verdict')} → hit = {hit}")
     table = pd.DataFrame(results)

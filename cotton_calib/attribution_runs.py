@@ -178,7 +178,6 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     out_dir.mkdir(parents=True, exist_ok=True)
     factor_cols = [f"{f.name}_coded" for f in case.factors]
     sim = SimulationBudget(case, out_dir / "signature_runs", budget, executor, seed, progress)
-    moist = conditions_moisture(case, physical)
     conds = list(dict.fromkeys(physical["condition"]))
     if verification is not None and len(verification.points):
         x0 = np.mean([point_coded(case.factors, row) for _, row in verification.points.iterrows()], axis=0)
@@ -215,19 +214,12 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
         vpoints = pd.DataFrame([{"condition": c, **point_actual(case.factors, x)} for c, x in points.items()])
         verification = Verification(vpoints, vsims)
         vrows.to_csv(out_dir / "verify.csv", index=False)
-    pool = replicate_noise(runs, observables)
-    gaps = gaps_table(physical, verification.sims, **pool)
+    inp = prediction_inputs(case, physical, verification, runs, effects, observables)
+    pool, gaps, scales, bounds, points = inp["pool"], inp["gaps"], inp["scales"], inp["bounds"], inp["points"]
     measured = sorted(set(gaps["observable"]))
     vref = verification
-    scales = scales_for(effects, conds, moist)
-    bounds = {e.name: (min(e.value(e.bounds[0]), 0.0) if np.isfinite(e.bounds[0]) else -np.inf,
-                       e.value(e.bounds[1]) if np.isfinite(e.bounds[1]) else np.inf) for e in effects}
     out: dict[str, Any] = {"observables": observables, "measured": measured, "gaps": gaps,
                            "signature_centre_coded": x0.tolist(), "verification": vref}
-
-    # each condition's calibrated point (coded) and the region the calibration searched: the truth lies
-    # inside it, so a point calibrated against a bound has no re-calibration freedom beyond it
-    points = verified_points(case, verification, conds)
     prior_kw = {"points": points, "box": box}
 
     def analyse(runs_now):
@@ -279,6 +271,25 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
         out.update(reverify(rv, v, bounds, measured, max_contenders, second_pass, miss_step))
     out["simulations"] = sim.used
     return out
+
+
+def effect_bounds(effects) -> dict[str, tuple[float, float]]:
+    """Per effect the values its fitted magnitude may take (in force, as ``Effect.value``), 0 always inside."""
+    return {e.name: (min(e.value(e.bounds[0]), 0.0) if np.isfinite(e.bounds[0]) else -np.inf,
+                     e.value(e.bounds[1]) if np.isfinite(e.bounds[1]) else np.inf) for e in effects}
+
+
+def prediction_inputs(case, physical: pd.DataFrame, verification: Verification, runs: pd.DataFrame, effects,
+                      observables: list[str]) -> dict:
+    """What step 2's prediction rests on besides the surrogate: the gaps (physical − verification, SEs pooled
+    with the signature runs' replicate noise), each effect's moisture scale and bounds, and each condition's
+    verified point, coded — the calibration searched a bounded region and the truth lies inside it, so a
+    point calibrated against a bound has no re-calibration freedom beyond it."""
+    conds = list(dict.fromkeys(physical["condition"]))
+    pool = replicate_noise(runs, observables)
+    return {"pool": pool, "gaps": gaps_table(physical, verification.sims, **pool),
+            "scales": scales_for(effects, conds, conditions_moisture(case, physical)),
+            "bounds": effect_bounds(effects), "points": verified_points(case, verification, conds)}
 
 
 def _signature_summary(sur: LocalSurrogate, names: list[str]) -> dict:
