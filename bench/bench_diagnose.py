@@ -84,7 +84,8 @@ def _oracle(case, syn: dict, cdir: Path, out: Path, truth: dict, att: dict) -> d
                     {**inp["bounds"], e: (val, val)}, points=inp["points"], box=search_box(case))
     rank = att.get("ranking") or []
     return {"truth_rank": rank.index(e) + 1 if e in rank else None, "truth_explained": eff[e].get("explained"),
-            "oracle_explained": res["effects"][e]["explained_structural"]}
+            "oracle_explained": res["effects"][e]["explained_structural"],  # nan: no gap above the noise floor
+            "oracle_explained_raw": res["effects"][e]["explained"]}
 
 
 def _reverified(r: dict) -> str:
