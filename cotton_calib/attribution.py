@@ -153,7 +153,7 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
               bounds: dict[str, tuple[float, float]] | None = None, target: str = TARGET_OBSERVABLE,
               fit_observables: Sequence[str] | None = None, heldout_observables: Sequence[str] | None = None,
               recal_scale: float = 1.0, points: dict[str, Sequence[float]] | None = None,
-              box: float | None = None, noise_floor: float = 1.0) -> dict:
+              box: float | None = None, noise_floor: float = 1.0, calibrate: bool = True) -> dict:
     """Fit every effect to the observed gaps with a re-calibrated base; score it on held-out data.
 
     Parameters
@@ -303,9 +303,83 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
             "design": whitened,
         }
     ranking = sorted(out_effects, key=lambda e: -out_effects[e]["explained"])
-    structural.update(targeted_test(chi2, {e: v["chi2_after"] for e, v in out_effects.items()}, structural["p"]))
+    chi2_after = {e: v["chi2_after"] for e, v in out_effects.items()}
+    structural.update(targeted_test(chi2, chi2_after, structural["p"]))
+    cal = None
+    if calibrate and chi2_after:
+        designs = {c: np.column_stack([design(e, c, cell) for e in chi2_after])
+                   for c, (cell, Li, _) in blocks_all.items() if Li is not None}
+        cal = _calibrated_null(g, J, prior, conds, chi2, designs, structural["targeted_delta_chi2"])
+    if cal is not None:  # the SEs are estimates: both references are calibrated on their roughness
+        p_omni, p_t = cal
+        structural.update(p_plugin=structural["p"], p_omnibus_plugin=structural["p_omnibus"],
+                          targeted_p_plugin=structural["targeted_p"], p_omnibus=p_omni, targeted_p=p_t,
+                          p=min(1.0, 2.0 * min(p_omni, p_t)), calibrated=True)
     return {"effects": out_effects, "ranking": ranking, "structural": structural, "cells": pd.DataFrame(cells),
             "recal_scale": recal_scale}
+
+
+def _calibrated_null(g: pd.DataFrame, J: pd.DataFrame, prior: dict, conds, chi2: float, designs: dict,
+                     max_drop: float, n_draw: int = 4000, seed: int = 0) -> tuple[float, float] | None:
+    """P-values of the structural χ² and of the targeted test's largest drop when the gap SEs are
+    estimates (parametric bootstrap); ``designs``: per condition the candidates' signature columns
+    (cells × effects), ``max_drop``: the data's largest Δχ² over the candidates.
+
+    The plug-in χ² treats every cell's SE as known. With 2–3 heaps per condition an SE is rough (a pooled
+    SD from 3 degrees of freedom is off by a factor ~2 either way), and one pooled SD scales all conditions
+    of its observable together, so the statistic's spread is far wider than χ²'s — the plug-in p-value then
+    depends on which variance estimates a campaign happened to draw (on one benchmark case, 4·10⁻⁴ to 0.4
+    with two signature sets of the same size). Here the null distribution is drawn: gaps under "no
+    structural gap" (the re-calibration prior's mean plus noise of the estimated covariance), each variance
+    part re-estimated as ``var·χ²_df/df`` (one draw per observable where the SDs are pooled, per cell
+    otherwise; a part without degrees of freedom is taken as known), and the χ² recomputed with the drawn
+    SEs, as the data's was. The targeted test's largest Δχ² over the candidates (a t² in each direction,
+    heavier-tailed than χ²₁ with rough SEs) is referred to the largest drop of the same draws — which also
+    replaces the Bonferroni factor over the candidates. Its magnitudes are unbounded in the draws, so that
+    reference is conservative. ``None`` when the table has no variance parts (an older gaps table)."""
+    need = {"var_p", "var_s", "df_p", "df_s"}
+    if not need <= set(g.columns) or g.empty:
+        return None
+    rng = np.random.default_rng(seed)
+    pooled = bool(g["pooled"].iloc[0]) if "pooled" in g.columns else False
+    keys = g["observable"] if pooled else g["condition"].astype(str) + "|" + g["observable"]
+    uniq = list(dict.fromkeys(keys))
+    kidx = keys.map({k: i for i, k in enumerate(uniq)}).to_numpy()
+
+    def factors(df_col):
+        df = g.groupby(keys)[df_col].first().reindex(uniq).to_numpy(float)
+        f = np.ones((n_draw, len(uniq)))
+        ok = np.isfinite(df) & (df > 0)
+        f[:, ok] = rng.chisquare(df[ok], size=(n_draw, int(ok.sum()))) / df[ok]
+        return f[:, kidx]
+
+    fp, fs = factors("df_p"), factors("df_s")
+    vp, vs = g["var_p"].to_numpy(float), g["var_s"].to_numpy(float)
+    total = np.zeros(n_draw)
+    n_eff = max((d.shape[1] for d in designs.values()), default=0)
+    num, den = np.zeros((n_draw, n_eff)), np.zeros((n_draw, n_eff))
+    for c in conds:
+        idx = np.flatnonzero((g["condition"] == c).to_numpy())
+        if not len(idx):
+            continue
+        Jc = J.loc[g["observable"].iloc[idx]].to_numpy(float)
+        _, var = prior[c]
+        jj = Jc @ np.diag(var) @ Jc.T
+        L = np.linalg.cholesky(np.diag(vp[idx] + vs[idx]) + jj + 1e-18 * np.eye(len(idx)))
+        r = rng.standard_normal((n_draw, len(idx))) @ L.T  # gap − J·m_c under the null
+        cov = np.einsum("dk,kl->dkl", fp[:, idx] * vp[idx] + fs[:, idx] * vs[idx], np.eye(len(idx))) + jj
+        Ld = np.linalg.cholesky(cov + 1e-18 * np.eye(len(idx)))
+        z = np.linalg.solve(Ld, r[..., None])[..., 0]
+        total += (z ** 2).sum(axis=1)
+        if n_eff and c in designs:
+            wa = np.linalg.solve(Ld, np.broadcast_to(designs[c], (n_draw, *designs[c].shape)))
+            num += np.einsum("dke,dk->de", wa, z)
+            den += np.einsum("dke,dke->de", wa, wa)
+    p_omni = float((1 + np.sum(total >= chi2)) / (n_draw + 1))
+    if not n_eff:
+        return p_omni, float("nan")
+    drops = np.where(den > 0, num ** 2 / np.where(den > 0, den, 1.0), 0.0).max(axis=1)
+    return p_omni, float((1 + np.sum(drops >= max_drop)) / (n_draw + 1))
 
 
 def collinearity(result: dict, a: str, b: str) -> float:
@@ -366,7 +440,8 @@ def bootstrap_attribution(gaps: pd.DataFrame, runs: pd.DataFrame, factor_cols: S
         gg = gaps.copy()
         gg["gap"] = gg["gap"] + rng.normal(0.0, gg["se"].to_numpy(float))
         try:
-            res = attribute(gg, local_linear_surrogate(r, factor_cols, list(fitted)), noise_floor=2.0, **kwargs)
+            res = attribute(gg, local_linear_surrogate(r, factor_cols, list(fitted)), noise_floor=2.0,
+                            calibrate=False, **kwargs)
         except (InputError, np.linalg.LinAlgError):
             continue
         first = res["ranking"][0]
@@ -421,7 +496,9 @@ def verdict(result: dict, boot: pd.DataFrame | None, surrogate: LocalSurrogate, 
                f"p = {st_['targeted_p']:.2f} over {len(result['effects'])}") if "targeted_p" in st_ else ""
         out.update(kind="none_significant", verdict="no significant structural gap "
                    f"(χ² = {st_['chi2']:.1f}, df = {st_['df']}, p = {st_.get('p_omnibus', st_['p']):.2f}{tgt}; "
-                   f"combined p = {st_['p']:.2f})")
+                   f"combined p = {st_['p']:.2f}"
+                   + (f"; calibrated on the SEs' degrees of freedom, χ²-referred p = {st_['p_plugin']:.2g}"
+                      if st_.get("calibrated") else "") + ")")
         return out
     top = ranking[0]
     st = summ[top]
@@ -464,9 +541,11 @@ def scales_for(effects, conditions: Sequence[str], moisture: dict[str, float]) -
     return {e.name: {c: e.value(1.0, moisture.get(c)) for c in conditions} for e in effects}
 
 
-def _pooled_sd(table: pd.DataFrame, extra: pd.Series | None = None, extra_df: float = 0.0) -> pd.Series:
+def _pooled_sd(table: pd.DataFrame, extra: pd.Series | None = None, extra_df: float = 0.0,
+               with_df: bool = False):
     """Per observable: the SD pooled over conditions, ``sqrt(Σ (n−1) sd² / Σ (n−1))`` (plus an ``extra``
-    per-observable SD with ``extra_df`` degrees of freedom, e.g. the pure error of :func:`replicate_noise`)."""
+    per-observable SD with ``extra_df`` degrees of freedom, e.g. the pure error of :func:`replicate_noise`).
+    ``with_df``: also its degrees of freedom, ``(sd, df)``."""
     t = table.assign(w=(table["n"] - 1).clip(lower=0))
     t = t[np.isfinite(t["sd"])]
     num = (t["w"] * t["sd"] ** 2).groupby(t["observable"]).sum()
@@ -475,7 +554,8 @@ def _pooled_sd(table: pd.DataFrame, extra: pd.Series | None = None, extra_df: fl
         ex = extra.reindex(num.index.union(extra.index))
         num = num.reindex(ex.index, fill_value=0.0) + extra_df * ex.fillna(0.0) ** 2
         den = den.reindex(ex.index, fill_value=0.0) + extra_df * ex.notna()
-    return np.sqrt(num / den.where(den > 0))
+    sd = np.sqrt(num / den.where(den > 0))
+    return (sd, den) if with_df else sd
 
 
 def replicate_noise(runs: pd.DataFrame, observables: Iterable[str]) -> dict:
@@ -509,15 +589,22 @@ def gaps_table(physical: pd.DataFrame, sims: pd.DataFrame, pool: bool = True,
     :func:`replicate_noise`, ``sim_noise_df`` degrees of freedom). Cells whose SE is unknown (a side with a single value and sd 0) are left out:
     they would carry an infinite weight."""
     m = physical.merge(sims, on=["condition", "observable"], suffixes=("_p", "_s"))
+    m["df_p"], m["df_s"] = (m["n_p"] - 1).clip(lower=0), (m["n_s"] - 1).clip(lower=0)
     if pool and not m.empty:
-        sd_p = _pooled_sd(physical)
-        sd_s = _pooled_sd(sims, sim_noise, sim_noise_df)
-        m["sd_p"] = m["observable"].map(sd_p).fillna(m["sd_p"])
-        m["sd_s"] = m["observable"].map(sd_s).fillna(m["sd_s"])
+        sd_p, df_p = _pooled_sd(physical, with_df=True)
+        sd_s, df_s = _pooled_sd(sims, sim_noise, sim_noise_df, with_df=True)
+        for side, sd, df in (("p", sd_p, df_p), ("s", sd_s, df_s)):
+            pooled = m["observable"].map(sd)
+            m[f"df_{side}"] = np.where(pooled.notna(), m["observable"].map(df), m[f"df_{side}"])
+            m[f"sd_{side}"] = pooled.fillna(m[f"sd_{side}"])
     known = ((m["n_p"] >= 2) | (m["sd_p"] > 0)) & ((m["n_s"] >= 2) | (m["sd_s"] > 0))
     m = m[known & np.isfinite(m["mean_p"]) & np.isfinite(m["mean_s"])].reset_index(drop=True)
-    se = np.sqrt(m["sd_p"] ** 2 / m["n_p"] + m["sd_s"] ** 2 / m["n_s"])
-    m = m[se > 0].reset_index(drop=True)
-    se = se[se > 0].reset_index(drop=True)
+    var_p, var_s = m["sd_p"] ** 2 / m["n_p"], m["sd_s"] ** 2 / m["n_s"]
+    se = np.sqrt(var_p + var_s)
+    keep = (se > 0).to_numpy()
+    m, se, var_p, var_s = (x[keep].reset_index(drop=True) for x in (m, se, var_p, var_s))
+    # the two variance parts and their degrees of freedom: the SEs are estimates, and the structural test
+    # calibrates its null distribution on how rough they are (attribute's ``p_omnibus``)
     return pd.DataFrame({"condition": m["condition"], "observable": m["observable"],
-                         "gap": m["mean_p"] - m["mean_s"], "se": se})
+                         "gap": m["mean_p"] - m["mean_s"], "se": se, "var_p": var_p, "df_p": m["df_p"],
+                         "var_s": var_s, "df_s": m["df_s"], "pooled": bool(pool)})

@@ -830,3 +830,40 @@ def test_a_candidate_too_costly_to_reverify_gives_its_place_to_the_next_ranked(t
     assert sorted(ran["sim_id"]) == ["X01-density-1", "X02-density-1"] and sim.used == 2
     assert out["shrinkage"]["effect"] == "density" and "structural_shrinkage" in out["shrinkage"]
     assert not (tmp_path / "results_shrinkage_cohesion.csv").exists()  # one replacement, not the whole ranking
+
+
+def test_the_structural_test_holds_its_level_when_the_gap_ses_are_rough_estimates():
+    """Three conditions of two "physical" heaps each, the physical scatter 3× the simulation's: the pooled
+    physical SD has 3 degrees of freedom. Referred to χ², the plug-in test then finds a structural gap in
+    far more than 5 % of null datasets; the calibrated one (variance estimates re-drawn in its null)
+    holds the level, and still finds a real gap."""
+    conds = {"w10": 10.0, "w50": 50.0, "w66": 66.0}
+    scales = {e: {c: w / 50.0 for c, w in conds.items()} for e in S_TRUE.columns}
+    sur = att.local_linear_surrogate(_runs(np.random.default_rng(1)), FAC, OBS)
+    sim_noise = pd.Series(NOISE.to_numpy() * np.sqrt(2), index=OBS)
+    jt = J_TRUE.loc["angle_deg"].to_numpy()
+    P = J_TRUE.to_numpy() @ jt / (jt @ jt)
+
+    def structural(seed, k=0.0):
+        rng = np.random.default_rng(seed)
+        rows = {"p": [], "s": []}
+        for c, w in conds.items():
+            v = S_TRUE["cohesion"].to_numpy() * k * w / 50.0
+            v = v - P * v[0]  # re-calibrated on the angle
+            for i, o in enumerate(OBS):
+                for side, f, shift in (("p", 3.0, v[i]), ("s", 1.0, 0.0)):
+                    x = rng.normal(shift, float(NOISE[o]) * np.sqrt(2) * f, 2)
+                    rows[side].append({"condition": c, "observable": o, "mean": x.mean(), "sd": x.std(ddof=1), "n": 2})
+        g = att.gaps_table(pd.DataFrame(rows["p"]), pd.DataFrame(rows["s"]), sim_noise=sim_noise, sim_noise_df=12)
+        assert {"var_p", "df_p", "var_s", "df_s"} <= set(g.columns) and (g["df_p"] == 3).all()
+        return att.attribute(g, sur, scales)["structural"]
+
+    null = [structural(3000 + s) for s in range(160)]
+    plug_in = np.mean([st["p_plugin"] < 0.05 for st in null])
+    calibrated = np.mean([st["p"] < 0.05 for st in null])
+    print(f"null rejection: plug-in {plug_in:.3f}, calibrated {calibrated:.3f}")
+    assert plug_in > 0.12 and calibrated <= 0.08, (plug_in, calibrated)
+    assert all(st["calibrated"] for st in null)
+    gap = [structural(4000 + s, k=1.0)["p"] < 0.05 for s in range(20)]
+    print(f"power at k = 1: {np.mean(gap):.2f}")
+    assert np.mean(gap) >= 0.8
