@@ -63,9 +63,10 @@ def _one_case(case, effect, mag, cdir, args, k, ex, out, log):
 
 
 def _oracle(case, syn: dict, cdir: Path, out: Path, truth: dict, att: dict) -> dict:
-    """Scored only after the verdict, with the truth: where the prediction ranked the withheld effect and
-    what share of the held-out structural gap its own signature would explain at the true magnitude (the
-    prediction's ceiling — below 50 % the linear signatures at the base point cannot name it, and only a
+    """Scored only after the verdict, with the truth: where the prediction ranked the withheld effect, its
+    predicted share, and the share of the held-out structural gap its own signature explains at the *true*
+    magnitude (oracle). Beside the fitted share it tells a signature of the wrong size (fitted high, oracle
+    low) from one of the wrong shape (both low: no ranking could name the effect from it; only a
     re-verification at the conditions can)."""
     e = truth["effect"]
     eff = att.get("effects") or {}
