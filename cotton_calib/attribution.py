@@ -198,7 +198,9 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
     (:func:`structural_fraction`), ``rms_before/after_se_units`` of the held-out gap,
     ``chi2_after``), ``ranking`` (best first), ``structural`` (χ² test of the gaps against Σ: is there any
     gap the re-calibration and the noise cannot make? — ``p_omnibus``; plus :func:`targeted_test`; ``p`` is
-    the combined decision), ``cells`` (held-out before/after per effect).
+    the combined decision; with ``calibrate`` and a gaps table that carries its variance parts, both
+    p-values come from :func:`_calibrated_null` and the χ²-referred ones are kept as ``*_plugin``),
+    ``cells`` (held-out before/after per effect).
     """
     scales = scales or {}
     bounds = bounds or {}
@@ -329,7 +331,7 @@ def _calibrated_null(g: pd.DataFrame, J: pd.DataFrame, prior: dict, conds, chi2:
     SD from 3 degrees of freedom is off by a factor ~2 either way), and one pooled SD scales all conditions
     of its observable together, so the statistic's spread is far wider than χ²'s — the plug-in p-value then
     depends on which variance estimates a campaign happened to draw (on one benchmark case, 4·10⁻⁴ to 0.4
-    with two signature sets of the same size). Here the null distribution is drawn: gaps under "no
+    with two signature sets of similar size). Here the null distribution is drawn: gaps under "no
     structural gap" (the re-calibration prior's mean plus noise of the estimated covariance), each variance
     part re-estimated as ``var·χ²_df/df`` (one draw per observable where the SDs are pooled, per cell
     otherwise; a part without degrees of freedom is taken as known), and the χ² recomputed with the drawn
