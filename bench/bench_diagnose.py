@@ -34,7 +34,7 @@ from cotton_calib.case import load_case
 from cotton_calib.attribution import attribute, local_linear_surrogate
 from cotton_calib.attribution_runs import SimulationBudget, _plan_signatures, prediction_inputs
 from cotton_calib.design import search_box
-from cotton_calib.diagnose import Verification, _read_csv, diagnose, read_physical, summarize_replicates
+from cotton_calib.diagnose import _read_csv, diagnose, read_physical, read_verification
 from cotton_calib.effects import CATALOGUE
 from cotton_calib.errors import CottonCalibError
 from cotton_calib.executors import LocalExecutor
@@ -74,10 +74,8 @@ def _oracle(case, syn: dict, cdir: Path, out: Path, truth: dict, att: dict) -> d
         return {}
     runs = _read_csv(out / "signature_runs.csv")
     obs = att["observables"]
-    vrows = _read_csv(cdir / "diagnosis" / "verify.csv")
+    ver = read_verification(cdir / "diagnosis" / "verify.csv", case.factor_names)
     factor_cols = [f"{f.name}_coded" for f in case.factors]
-    points = vrows.groupby("condition")[[f.name for f in case.factors]].first().reset_index()
-    ver = Verification(points, summarize_replicates(vrows, ("condition",), obs))
     physical = read_physical(syn["physical"])
     inp = prediction_inputs(case, physical, ver, runs, list(CATALOGUE.values()), obs)
     val = CATALOGUE[e].value(truth["magnitude"])

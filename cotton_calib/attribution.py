@@ -369,7 +369,7 @@ def _calibrated_null(g: pd.DataFrame, J: pd.DataFrame, prior: dict, conds, chi2:
         jj = Jc @ np.diag(var) @ Jc.T
         L = np.linalg.cholesky(np.diag(vp[idx] + vs[idx]) + jj + 1e-18 * np.eye(len(idx)))
         r = rng.standard_normal((n_draw, len(idx))) @ L.T  # gap − J·m_c under the null
-        cov = np.einsum("dk,kl->dkl", fp[:, idx] * vp[idx] + fs[:, idx] * vs[idx], np.eye(len(idx))) + jj
+        cov = (fp[:, idx] * vp[idx] + fs[:, idx] * vs[idx])[..., None] * np.eye(len(idx)) + jj  # per draw
         Ld = np.linalg.cholesky(cov + 1e-18 * np.eye(len(idx)))
         z = np.linalg.solve(Ld, r[..., None])[..., 0]
         total += (z ** 2).sum(axis=1)

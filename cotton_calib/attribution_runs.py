@@ -20,7 +20,7 @@ from .attribution import (LocalSurrogate, attribute, bootstrap_attribution, gaps
 from .diagnose import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_csv, conditions_moisture,
                        summarize_replicates)
 from .errors import InputError
-from .design import point_actual, point_coded, search_box
+from .design import actual_to_coded, point_actual, point_coded, search_box
 from .reverify import Reverification, reverify, verified_points
 
 
@@ -180,7 +180,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     sim = SimulationBudget(case, out_dir / "signature_runs", budget, executor, seed, progress)
     conds = list(dict.fromkeys(physical["condition"]))
     if verification is not None and len(verification.points):
-        x0 = np.mean([point_coded(case.factors, row) for _, row in verification.points.iterrows()], axis=0)
+        x0 = actual_to_coded(verification.points, case.factors).to_numpy(float).mean(axis=0)
     else:
         x0 = np.zeros(len(case.factors))
     if signatures_path is not None:

@@ -32,7 +32,7 @@ import pandas as pd
 from scipy import stats
 
 from . import __version__
-from .design import point_coded
+from .design import actual_to_coded
 from .errors import InputError
 from .files import read_csv
 
@@ -532,7 +532,7 @@ def along_heap(budget: pd.DataFrame, alpha: float = ALPHA) -> dict:
 # ============================================================================== step 1: where the gap lies
 def chosen_point_predictions(surface, points: pd.DataFrame, case) -> pd.DataFrame:
     """Surface prediction (and its SE) of the target observable at each condition's chosen point."""
-    coded = np.array([point_coded(case.factors, row) for _, row in points.iterrows()]).reshape(-1, len(case.factors))
+    coded = actual_to_coded(points, case.factors).to_numpy(float)
     mean, se = surface.predict(coded)
     return pd.DataFrame({"condition": points["condition"].to_numpy(), "observable": TARGET_OBSERVABLE,
                          "pred": mean, "pred_se": se})
