@@ -10,6 +10,7 @@ best candidate, and the verdict settled by the measurements (:mod:`cotton_calib.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 import pandas as pd
@@ -111,6 +112,14 @@ class Reverification:
                        "anchor": x_anchor.tolist()}
         return plan
 
+    @cached_property
+    def _base_cost(self) -> float:
+        """:func:`~cotton_calib.render.run_cost` of a base run at the factors' centre (≈ 1 s to build:
+        once per diagnosis, not once per candidate)."""
+        from .render import run_cost
+
+        return run_cost(self.case, {f.name: f.center for f in self.case.factors})
+
     def cost_ratio(self, effect, plan: dict) -> float:
         """The largest cost of one of the plan's runs relative to a base run (taken at the factors' centre:
         the calibrated contact coefficients do not change the timestep or the sphere count)."""
@@ -118,11 +127,10 @@ class Reverification:
 
         moist = conditions_moisture(self.case, self.physical)
         x = {f.name: f.center for f in self.case.factors}
-        base = run_cost(self.case, x)
         worst = 1.0
         for c, p in plan.items():
             mag = _magnitude(effect, p["value"], moist.get(c))
-            worst = max(worst, run_cost(effect.apply(self.case, mag, moisture=moist.get(c)), x) / base)
+            worst = max(worst, run_cost(effect.apply(self.case, mag, moisture=moist.get(c)), x) / self._base_cost)
         return worst
 
     def run_effect(self, effect: str, plan: dict | None = None, tag: str = "", misses: dict | None = None,
