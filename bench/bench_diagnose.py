@@ -34,6 +34,7 @@ from cotton_calib.case import load_case
 from cotton_calib.attribution import attribute, local_linear_surrogate
 from cotton_calib.attribution_runs import SimulationBudget, _plan_signatures, prediction_inputs
 from cotton_calib.design import search_box
+from cotton_calib.detectability import detection_power
 from cotton_calib.diagnose import _read_csv, diagnose, read_physical, read_verification
 from cotton_calib.effects import CATALOGUE
 from cotton_calib.errors import CottonCalibError
@@ -79,12 +80,17 @@ def _oracle(case, syn: dict, cdir: Path, out: Path, truth: dict, att: dict) -> d
     physical = read_physical(syn["physical"])
     inp = prediction_inputs(case, physical, ver, runs, list(CATALOGUE.values()), obs)
     val = CATALOGUE[e].value(truth["magnitude"])
-    res = attribute(inp["gaps"], local_linear_surrogate(runs, factor_cols, obs), inp["scales"],
+    sur = local_linear_surrogate(runs, factor_cols, obs)
+    res = attribute(inp["gaps"], sur, inp["scales"],
                     {**inp["bounds"], e: (val, val)}, points=inp["points"], box=search_box(case))
     rank = att.get("ranking") or []
     return {"truth_rank": rank.index(e) + 1 if e in rank else None, "truth_explained": eff[e].get("explained"),
             "oracle_explained": res["effects"][e]["explained_structural"],  # nan: no gap above the noise floor
-            "oracle_explained_raw": res["effects"][e]["explained"]}
+            "oracle_explained_raw": res["effects"][e]["explained"],
+            # could this campaign's test see the truth at all? (its power at the true magnitude, from the
+            # gaps' SEs and the truth's own signature: below ½ a "no gap" verdict is the likely outcome)
+            "truth_power": detection_power(inp["gaps"], sur, e, val, scales=inp["scales"], points=inp["points"],
+                                           box=search_box(case))}
 
 
 def _reverified(r: dict) -> str:
@@ -206,6 +212,10 @@ def main() -> None:
     print(f"hit rate: {table['hit'].mean():.2f} ({int(table['hit'].sum())}/{len(table)}); named first and the "
           f"measured structural gap halved with the right sign (the issue's target): "
           f"{int(table['goal'].sum())}/{len(table)}")
+    if "truth_power" in table.columns:
+        miss = table[~table["goal"].astype(bool) & table["truth_power"].notna()]
+        print(f"misses the test could hardly see (power at the true magnitude < 0.5): "
+              f"{int((miss['truth_power'] < 0.5).sum())}/{len(miss)}")
     for r in results:
         print(f"  {r['case']}: {r['verdict']}")
     print(f"wall time {time.time() - t0:.0f} s")

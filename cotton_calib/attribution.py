@@ -206,16 +206,10 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
     bounds = bounds or {}
     S = surrogate.S
     J = surrogate.J
-    obs_ok = [o for o in S.index if o in J.index]
-    g = gaps[gaps["observable"].isin(obs_ok)].copy().reset_index(drop=True)
-    if g.empty or g["observable"].nunique() < 1:
-        raise InputError("attribution: no measured observable is in the signatures")
+    fr = structural_frame(gaps, surrogate, scales, points, box, recal_scale)
+    g, conds, prior = fr.gaps, fr.conditions, fr.prior
     fit_obs = set(fit_observables or g["observable"])
     held_obs = set(heldout_observables or g["observable"])
-    conds = list(dict.fromkeys(g["condition"]))
-    tau = float(recal_scale)
-    nf = J.shape[1]
-    prior = {c: recalibration_prior(None if points is None else points.get(c), box, tau, nf) for c in conds}
 
     def block(c, obs_set):
         """Whitening of the cells of condition c restricted to obs_set: (cells, L⁻¹, g − J·m_c)."""
@@ -309,9 +303,7 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
     structural.update(targeted_test(chi2, chi2_after, structural["p"]))
     cal = None
     if calibrate and chi2_after:
-        designs = {c: np.column_stack([design(e, c, cell) for e in chi2_after])
-                   for c, (cell, Li, _) in blocks_all.items() if Li is not None}
-        cal = _calibrated_null(g, J, prior, conds, chi2, designs, structural["targeted_delta_chi2"])
+        cal = _calibrated_null(fr, chi2, structural["targeted_delta_chi2"])
     if cal is not None:  # the SEs are estimates: both references are calibrated on their roughness
         p_omni, p_t = cal
         structural.update(p_plugin=structural["p"], p_omnibus_plugin=structural["p_omnibus"],
@@ -321,24 +313,58 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
             "recal_scale": recal_scale}
 
 
-def _calibrated_null(g: pd.DataFrame, J: pd.DataFrame, prior: dict, conds, chi2: float, designs: dict,
-                     max_drop: float, n_draw: int = 4000, seed: int = 0) -> tuple[float, float] | None:
-    """P-values of the structural χ² and of the targeted test's largest drop when the gap SEs are
-    estimates (parametric bootstrap); ``designs``: per condition the candidates' signature columns
-    (cells × effects), ``max_drop``: the data's largest Δχ² over the candidates.
+@dataclass(frozen=True)
+class StructuralFrame:
+    """What the structural test is computed on: the gap cells the signatures cover (``gaps``, condition by
+    condition), each condition's re-calibration prior ``(mean, var)`` (:func:`recalibration_prior`), and per
+    condition the candidates' signature columns (cells × ``effects``, moisture-scaled)."""
+
+    gaps: pd.DataFrame
+    J: pd.DataFrame
+    conditions: list
+    prior: dict
+    effects: list
+    designs: dict
+
+
+def structural_frame(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict | None = None,
+                     points: dict | None = None, box: float | None = None, recal_scale: float = 1.0,
+                     signatures: pd.DataFrame | None = None) -> StructuralFrame:
+    """The :class:`StructuralFrame` of :func:`attribute` (same arguments); ``signatures``: columns to use
+    instead of the surrogate's ``S`` (e.g. the re-calibrated ones, :meth:`LocalSurrogate.recalibrated`)."""
+    scales = scales or {}
+    S, J = (surrogate.S if signatures is None else signatures), surrogate.J
+    obs_ok = [o for o in S.index if o in J.index]
+    g = gaps[gaps["observable"].isin(obs_ok)].copy().reset_index(drop=True)
+    if g.empty:
+        raise InputError("attribution: no measured observable is in the signatures")
+    conds = list(dict.fromkeys(g["condition"]))
+    prior = {c: recalibration_prior(None if points is None else points.get(c), box, float(recal_scale), J.shape[1])
+             for c in conds}
+    effects = list(S.columns)
+    designs = {}
+    for c in conds:
+        obs = g.loc[g["condition"] == c, "observable"]
+        designs[c] = np.column_stack([scales.get(e, {}).get(c, 1.0) * S.loc[obs, e].to_numpy(float)
+                                      for e in effects]) if effects else np.zeros((len(obs), 0))
+    return StructuralFrame(g, J, conds, prior, effects, designs)
+
+
+def null_draws(fr: StructuralFrame, n_draw: int = 4000, seed: int = 0) -> tuple[np.ndarray, np.ndarray] | None:
+    """Draws of the structural test's whitened gaps under "no structural gap", with the SEs re-estimated
+    in every draw as the data's were: ``(z, W)``, z (draws × cells) and the candidates' whitened signature
+    columns W (draws × cells × effects), cells in the frame's order. With them the omnibus χ² of a draw is
+    ``Σ z²`` and a structural gap ``k·a_e`` adds ``k·W[..., e]`` to z (the whitening is linear), so the
+    null distribution and the power at any magnitude come from the same draws.
 
     The plug-in χ² treats every cell's SE as known. With 2–3 heaps per condition an SE is rough (a pooled
     SD from 3 degrees of freedom is off by a factor ~2 either way), and one pooled SD scales all conditions
-    of its observable together, so the statistic's spread is far wider than χ²'s — the plug-in p-value then
-    depends on which variance estimates a campaign happened to draw (on one benchmark case, 4·10⁻⁴ to 0.4
-    with two signature sets of similar size). Here the null distribution is drawn: gaps under "no
-    structural gap" (the re-calibration prior's mean plus noise of the estimated covariance), each variance
+    of its observable together, so the statistic's spread is far wider than χ²'s. Here gaps are drawn
+    under the null (the re-calibration prior's mean plus noise of the estimated covariance), each variance
     part re-estimated as ``var·χ²_df/df`` (one draw per observable where the SDs are pooled, per cell
-    otherwise; a part without degrees of freedom is taken as known), and the χ² recomputed with the drawn
-    SEs, as the data's was. The targeted test's largest Δχ² over the candidates (a t² in each direction,
-    heavier-tailed than χ²₁ with rough SEs) is referred to the largest drop of the same draws — which also
-    replaces the Bonferroni factor over the candidates. Its magnitudes are unbounded in the draws, so that
-    reference is conservative. ``None`` when the table has no variance parts (an older gaps table)."""
+    otherwise; a part without degrees of freedom is taken as known) and the gaps whitened with the drawn
+    SEs. ``None`` when the table has no variance parts (an older gaps table)."""
+    g = fr.gaps
     need = {"var_p", "var_s", "df_p", "df_s"}
     if not need <= set(g.columns) or g.empty:
         return None
@@ -357,31 +383,45 @@ def _calibrated_null(g: pd.DataFrame, J: pd.DataFrame, prior: dict, conds, chi2:
 
     fp, fs = factors("df_p"), factors("df_s")
     vp, vs = g["var_p"].to_numpy(float), g["var_s"].to_numpy(float)
-    total = np.zeros(n_draw)
-    n_eff = max((d.shape[1] for d in designs.values()), default=0)
-    num, den = np.zeros((n_draw, n_eff)), np.zeros((n_draw, n_eff))
-    for c in conds:
+    z = np.zeros((n_draw, len(g)))
+    W = np.zeros((n_draw, len(g), len(fr.effects)))
+    for c in fr.conditions:
         idx = np.flatnonzero((g["condition"] == c).to_numpy())
-        if not len(idx):
-            continue
-        Jc = J.loc[g["observable"].iloc[idx]].to_numpy(float)
-        _, var = prior[c]
+        Jc = fr.J.loc[g["observable"].iloc[idx]].to_numpy(float)
+        _, var = fr.prior[c]
         jj = Jc @ np.diag(var) @ Jc.T
         L = np.linalg.cholesky(np.diag(vp[idx] + vs[idx]) + jj + 1e-18 * np.eye(len(idx)))
         r = rng.standard_normal((n_draw, len(idx))) @ L.T  # gap − J·m_c under the null
         cov = (fp[:, idx] * vp[idx] + fs[:, idx] * vs[idx])[..., None] * np.eye(len(idx)) + jj  # per draw
         Ld = np.linalg.cholesky(cov + 1e-18 * np.eye(len(idx)))
-        z = np.linalg.solve(Ld, r[..., None])[..., 0]
-        total += (z ** 2).sum(axis=1)
-        if n_eff and c in designs:
-            wa = np.linalg.solve(Ld, np.broadcast_to(designs[c], (n_draw, *designs[c].shape)))
-            num += np.einsum("dke,dk->de", wa, z)
-            den += np.einsum("dke,dke->de", wa, wa)
-    p_omni = float((1 + np.sum(total >= chi2)) / (n_draw + 1))
-    if not n_eff:
+        z[:, idx] = np.linalg.solve(Ld, r[..., None])[..., 0]
+        if fr.effects:
+            W[:, idx, :] = np.linalg.solve(Ld, np.broadcast_to(fr.designs[c], (n_draw, *fr.designs[c].shape)))
+    return z, W
+
+
+def max_drop(z: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """Per draw the targeted test's statistic: the largest Δχ² over the candidates, ``max_e (W_e·z)²/|W_e|²``."""
+    num = np.einsum("dke,dk->de", W, z)
+    den = np.einsum("dke,dke->de", W, W)
+    return np.where(den > 0, num ** 2 / np.where(den > 0, den, 1.0), 0.0).max(axis=1)
+
+
+def _calibrated_null(fr: StructuralFrame, chi2: float, drop: float, n_draw: int = 4000,
+                     seed: int = 0) -> tuple[float, float] | None:
+    """P-values of the structural χ² and of the targeted test's largest drop ``drop`` when the gap SEs are
+    estimates (parametric bootstrap, :func:`null_draws`). The targeted test's largest Δχ² over the
+    candidates (a t² in each direction, heavier-tailed than χ²₁ with rough SEs) is referred to the largest
+    drop of the same draws — which also replaces the Bonferroni factor over the candidates. Its magnitudes
+    are unbounded in the draws, so that reference is conservative."""
+    d = null_draws(fr, n_draw, seed)
+    if d is None:
+        return None
+    z, W = d
+    p_omni = float((1 + np.sum((z ** 2).sum(axis=1) >= chi2)) / (n_draw + 1))
+    if not fr.effects:
         return p_omni, float("nan")
-    drops = np.where(den > 0, num ** 2 / np.where(den > 0, den, 1.0), 0.0).max(axis=1)
-    return p_omni, float((1 + np.sum(drops >= max_drop)) / (n_draw + 1))
+    return p_omni, float((1 + np.sum(max_drop(z, W) >= drop)) / (n_draw + 1))
 
 
 def collinearity(result: dict, a: str, b: str) -> float:
@@ -609,4 +649,5 @@ def gaps_table(physical: pd.DataFrame, sims: pd.DataFrame, pool: bool = True,
     # calibrates its null distribution on how rough they are (attribute's ``p_omnibus``)
     return pd.DataFrame({"condition": m["condition"], "observable": m["observable"],
                          "gap": m["mean_p"] - m["mean_s"], "se": se, "var_p": var_p, "df_p": m["df_p"],
-                         "var_s": var_s, "df_s": m["df_s"], "pooled": bool(pool)})
+                         "var_s": var_s, "df_s": m["df_s"], "n_p": m["n_p"], "n_s": m["n_s"],
+                         "pooled": bool(pool)})

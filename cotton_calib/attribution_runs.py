@@ -3,7 +3,8 @@
 :class:`SimulationBudget` spends ``--budget`` through :mod:`cotton_calib.runner` (resumable, on any
 executor) and measures every heap through the photo path; :func:`attribute_case` plans the signature runs
 (:func:`_plan_signatures`), calibrates and verifies the base model when no verification is given,
-attributes the gap (:mod:`cotton_calib.attribution`) and re-verifies the candidates
+attributes the gap (:mod:`cotton_calib.attribution`), reports what its test could detect
+(:mod:`cotton_calib.detectability`) and re-verifies the candidates
 (:mod:`cotton_calib.reverify`).
 """
 
@@ -21,6 +22,7 @@ from .diagnose import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_csv, 
                        summarize_replicates)
 from .errors import InputError
 from .design import actual_to_coded, point_actual, point_coded, search_box
+from .detectability import detectable_magnitudes, step_ranges
 from .reverify import Reverification, reverify, verified_points
 
 
@@ -260,6 +262,9 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
                                  bounds=bounds, **prior_kw)
     v = verdict(res, boot, sur, measured, significant_gap=significant_gap)
     out.update(v)
+    # what the test could have found at all: beside a "no gap" verdict it tells "nothing there" from "too
+    # few heaps to see it"
+    out["detectable"] = detectable_magnitudes(gaps, sur, scales, bounds, points, box, step_range=step_ranges(runs))
     out["cells"] = res["cells"]
     out["signatures"] = _signature_summary(sur, list(res["effects"]))
     out["predicted_shrinkage"] = _shrinkage_table(res, v)

@@ -679,6 +679,11 @@ def write_gap_report(report: dict, out_dir: str | Path, case=None) -> dict[str, 
         paths["profile_plot"] = prof
     if report.get("attribution") and report["attribution"].get("signatures"):
         paths["signature_plot"] = plot_signatures(report["attribution"]["signatures"], out / "signatures.png")
+    if (report.get("attribution") or {}).get("detectable"):
+        from .detectability import plot_detectability
+
+        paths["detectability_plot"] = plot_detectability(report["attribution"]["detectable"],
+                                                         out / "detectability.png")
     doc = {"schema_version": SCHEMA_VERSION, "tool_version": __version__,
            "case": None if case is None else case.name,
            "case_hash": None if case is None else case.hash,
@@ -839,6 +844,16 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
             attribution["note"] = "step 1 found no significant gap on the budget's own tests"
         report["attribution"] = attribution
         report["conclusion"]["text"].append(f"Attribution: {attribution['verdict']}.")
+        det = attribution.get("detectable")
+        if det and attribution.get("kind") == "none_significant":
+            from .detectability import describe
+            from .effects import CATALOGUE
+
+            units = {e: CATALOGUE[e].unit for e in det["plans"][0]["effects"] if e in CATALOGUE}
+            report["conclusion"]["text"].append(
+                f"No gap is not no effect: {describe(det, units)}; smaller effects can hide in the noise"
+                + (f" (with {describe(det, units, len(det['plans']) - 1).removeprefix('with ')})"
+                   if len(det["plans"]) > 1 else "") + ".")
         shr = attribution.get("shrinkage")
         if isinstance(shr, dict) and "shrinkage" in shr:
             ci = shr.get("structural_shrinkage_ci") or [float("nan")] * 2

@@ -302,16 +302,16 @@ def test_attribution_not_identifiable():
 
 
 # ------------------------------------------------------- the driver end to end on tables (no simulation)
-def test_diagnose_with_signature_table(tiny_case_dir, tmp_path):
-    """diagnose CASE --physical --verification --signatures: attribution from tables, report + plots."""
-    rng = np.random.default_rng(11)
+def _table_inputs(tiny_case_dir, tmp_path, effect="cohesion", seed=11):
+    """Signature, verification and physical tables of the tiny case with ``effect`` (k = 2) in reality."""
+    rng = np.random.default_rng(seed)
     runs = _runs(rng)
     case = load_case(tiny_case_dir)
     for f in case.factors:  # actual columns beside the coded ones, as SimulationBudget writes them
         runs[f.name] = f.center + runs[f"{f.name}_coded"] * f.half_range
     runs.to_csv(tmp_path / "signature_runs.csv", index=False)
     conds = {t.condition: t.moisture for t in case.targets}
-    gaps = _gaps(rng, "cohesion", k=2.0)
+    gaps = _gaps(rng, effect, k=2.0)
     gaps["condition"] = gaps["condition"].map(dict(zip(MOIST, conds)))
     base = {"angle_deg": 30.0, "height_m": 0.05, "base_diameter_m": 0.2, "toe_angle_deg": 25.0,
             "apex_angle_deg": 30.0}
@@ -325,6 +325,11 @@ def test_diagnose_with_signature_table(tiny_case_dir, tmp_path):
                      "moisture": conds[g["condition"]]})
     pd.DataFrame(ver).to_csv(tmp_path / "verify.csv", index=False)
     pd.DataFrame(phys).to_csv(tmp_path / "physical.csv", index=False)
+
+
+def test_diagnose_with_signature_table(tiny_case_dir, tmp_path):
+    """diagnose CASE --physical --verification --signatures: attribution from tables, report + plots."""
+    _table_inputs(tiny_case_dir, tmp_path)
     out = tmp_path / "diag"
     res = CliRunner().invoke(main, ["diagnose", str(tiny_case_dir), "--physical", str(tmp_path / "physical.csv"),
                                     "--verification", str(tmp_path / "verify.csv"),
@@ -340,6 +345,26 @@ def test_diagnose_with_signature_table(tiny_case_dir, tmp_path):
     assert rep["along_heap"]["zones"]
     shrink = pd.DataFrame(att["predicted_shrinkage"])
     assert (shrink["after"].abs().mean() < 0.5 * shrink["before"].abs().mean())
+    # what the test could detect, per candidate, at 8 heaps and more
+    plans = att["detectable"]["plans"]
+    assert (plans[0]["heaps"], plans[0]["sims"]) == (8, 8) and plans[0]["current"]
+    assert plans[0]["effects"]["cohesion"]["positive"] > 0
+    assert rep["plots"]["detectability_plot"] == "detectability.png" and (out / "detectability.png").is_file()
+
+
+def test_diagnose_without_a_gap_says_what_it_could_have_detected(tiny_case_dir, tmp_path):
+    """A null campaign: "no significant structural gap", and beside it the magnitude of each candidate the
+    test would have found — the smaller with more replicates."""
+    _table_inputs(tiny_case_dir, tmp_path, effect=None, seed=13)
+    res = d.diagnose(load_case(tiny_case_dir), tmp_path / "physical.csv", None, tmp_path / "verify.csv",
+                     tmp_path / "o", signatures_path=tmp_path / "signature_runs.csv")
+    rep = res["report"]
+    assert rep["attribution"]["kind"] == "none_significant"
+    text = " ".join(rep["conclusion"]["text"])
+    assert "No gap is not no effect: with 8 heaps and 8 simulations per condition" in text
+    assert "with 32 heaps and 32 simulations per condition" in text and "cohesion ≥" in text
+    plans = rep["attribution"]["detectable"]["plans"]
+    assert plans[-1]["effects"]["cohesion"]["positive"] < plans[0]["effects"]["cohesion"]["positive"]
 
 
 def test_diagnose_angle_only_is_not_identifiable(tiny_case_dir, tmp_path):
@@ -832,31 +857,46 @@ def test_a_candidate_too_costly_to_reverify_gives_its_place_to_the_next_ranked(t
     assert not (tmp_path / "results_shrinkage_cohesion.csv").exists()  # one replacement, not the whole ranking
 
 
+ROUGH_CONDS = {"w10": 10.0, "w50": 50.0, "w66": 66.0}
+ROUGH_SCALES = {e: {c: w / 50.0 for c, w in ROUGH_CONDS.items()} for e in S_TRUE.columns}
+
+
+def _rough_gaps(seed, k=0.0, effect="cohesion", heaps=2, sims=2, exact=False):
+    """Gaps of three conditions, ``heaps`` "physical" heaps and ``sims`` simulations each, the physical
+    scatter 3× the simulation's, the base re-calibrated on the angle; ``exact``: the true means and SDs
+    (the campaign's expected table) instead of a draw."""
+    rng = np.random.default_rng(seed)
+    jt = J_TRUE.loc["angle_deg"].to_numpy()
+    P = J_TRUE.to_numpy() @ jt / (jt @ jt)
+    rows = {"p": [], "s": []}
+    for c, w in ROUGH_CONDS.items():
+        v = S_TRUE[effect].to_numpy() * k * w / 50.0
+        v = v - P * v[0]  # re-calibrated on the angle
+        for i, o in enumerate(OBS):
+            for side, f, shift, n in (("p", 3.0, v[i], heaps), ("s", 1.0, 0.0, sims)):
+                sd = float(NOISE[o]) * np.sqrt(2) * f
+                x = rng.normal(shift, sd, n)
+                mean, sd_ = (shift, sd) if exact else (x.mean(), x.std(ddof=1))
+                rows[side].append({"condition": c, "observable": o, "mean": mean, "sd": sd_, "n": n})
+    sim_noise = pd.Series(NOISE.to_numpy() * np.sqrt(2), index=OBS)
+    return att.gaps_table(pd.DataFrame(rows["p"]), pd.DataFrame(rows["s"]), sim_noise=sim_noise, sim_noise_df=12)
+
+
+def _rough_surrogate():
+    return att.local_linear_surrogate(_runs(np.random.default_rng(1)), FAC, OBS)
+
+
 def test_the_structural_test_holds_its_level_when_the_gap_ses_are_rough_estimates():
     """Three conditions of two "physical" heaps each, the physical scatter 3× the simulation's: the pooled
     physical SD has 3 degrees of freedom. Referred to χ², the plug-in test then finds a structural gap in
     far more than 5 % of null datasets; the calibrated one (variance estimates re-drawn in its null)
     holds the level, and still finds a real gap."""
-    conds = {"w10": 10.0, "w50": 50.0, "w66": 66.0}
-    scales = {e: {c: w / 50.0 for c, w in conds.items()} for e in S_TRUE.columns}
-    sur = att.local_linear_surrogate(_runs(np.random.default_rng(1)), FAC, OBS)
-    sim_noise = pd.Series(NOISE.to_numpy() * np.sqrt(2), index=OBS)
-    jt = J_TRUE.loc["angle_deg"].to_numpy()
-    P = J_TRUE.to_numpy() @ jt / (jt @ jt)
+    sur = _rough_surrogate()
 
     def structural(seed, k=0.0):
-        rng = np.random.default_rng(seed)
-        rows = {"p": [], "s": []}
-        for c, w in conds.items():
-            v = S_TRUE["cohesion"].to_numpy() * k * w / 50.0
-            v = v - P * v[0]  # re-calibrated on the angle
-            for i, o in enumerate(OBS):
-                for side, f, shift in (("p", 3.0, v[i]), ("s", 1.0, 0.0)):
-                    x = rng.normal(shift, float(NOISE[o]) * np.sqrt(2) * f, 2)
-                    rows[side].append({"condition": c, "observable": o, "mean": x.mean(), "sd": x.std(ddof=1), "n": 2})
-        g = att.gaps_table(pd.DataFrame(rows["p"]), pd.DataFrame(rows["s"]), sim_noise=sim_noise, sim_noise_df=12)
+        g = _rough_gaps(seed, k)
         assert {"var_p", "df_p", "var_s", "df_s"} <= set(g.columns) and (g["df_p"] == 3).all()
-        return att.attribute(g, sur, scales)["structural"]
+        return att.attribute(g, sur, ROUGH_SCALES)["structural"]
 
     null = [structural(3000 + s) for s in range(160)]
     plug_in = np.mean([st["p_plugin"] < 0.05 for st in null])
@@ -867,3 +907,51 @@ def test_the_structural_test_holds_its_level_when_the_gap_ses_are_rough_estimate
     gap = [structural(4000 + s, k=1.0)["p"] < 0.05 for s in range(20)]
     print(f"power at k = 1: {np.mean(gap):.2f}")
     assert np.mean(gap) >= 0.8
+
+
+# ------------------------------------------------------------------- what the structural test can detect
+def test_detection_power_predicts_how_often_the_structural_test_finds_the_gap():
+    """The power computed from the campaign's expected gaps table (no data, only its SEs and degrees of
+    freedom) is the share of simulated campaigns whose calibrated structural test rejects — at no effect
+    (the level), at a magnitude it mostly misses and at one it mostly finds."""
+    from cotton_calib.detectability import power_curve
+
+    sur = _rough_surrogate()
+    curve = power_curve(_rough_gaps(0, exact=True), sur, ROUGH_SCALES)
+    ks = [0.0, 0.25, 0.5]
+    predicted = curve.power("cohesion", ks)
+    assert predicted[0] < 0.09 and predicted[1] < 0.5 < predicted[2], predicted
+    for k, pred in zip(ks, predicted):
+        found = np.mean([att.attribute(_rough_gaps(6000 + s, k), sur, ROUGH_SCALES)["structural"]["p"] < 0.05
+                         for s in range(50)])
+        print(f"k = {k}: predicted power {pred:.2f}, found in {found:.2f} of the campaigns")
+        assert abs(found - pred) < 0.2, (k, pred, found)
+
+
+def test_more_replicates_give_the_table_a_campaign_of_that_size_would():
+    from cotton_calib.detectability import with_replicates
+
+    big = _rough_gaps(0, heaps=6, sims=5, exact=True)
+    projected = with_replicates(_rough_gaps(0, exact=True), heaps=6, sims=5)
+    for col in ("var_p", "df_p", "var_s", "df_s", "se", "n_p", "n_s"):
+        np.testing.assert_allclose(projected[col].to_numpy(float), big[col].to_numpy(float), err_msg=col)
+
+
+def test_detectable_magnitude_is_where_the_power_reaches_the_target_and_falls_with_replicates():
+    from cotton_calib.detectability import describe, detectable_magnitudes, power_curve
+
+    sur = _rough_surrogate()
+    g = _rough_gaps(0, exact=True)
+    bounds = {"cohesion": (0.0, 50.0), "density": (-0.9, 5.0)}
+    det = detectable_magnitudes(g, sur, ROUGH_SCALES, bounds, step_range={"cohesion": 1.0, "density": 1.0})
+    plans = det["plans"]
+    assert [(p["heaps"], p["sims"]) for p in plans] == [(2, 2), (4, 2), (8, 2), (8, 8)] and plans[0]["current"]
+    k = plans[0]["effects"]["cohesion"]["positive"]
+    curve = power_curve(g, sur, ROUGH_SCALES)
+    assert curve.power("cohesion", k)[0] >= 0.8 > curve.power("cohesion", 0.9 * k)[0]
+    assert plans[0]["effects"]["cohesion"]["negative"] is None  # cohesion cannot be negative
+    ks = [p["effects"]["cohesion"]["positive"] for p in plans]
+    assert ks[0] > ks[1] > ks[2] > ks[3]
+    dens = plans[0]["effects"]["density"]
+    assert dens["negative"] is None or dens["negative"] >= -0.9
+    assert "cohesion ≥" in describe(det) and "2 heaps and 2 simulations" in describe(det)

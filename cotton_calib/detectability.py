@@ -1,0 +1,258 @@
+"""What the structural test can see: its power against an effect of a given magnitude, and the smallest
+magnitude of each candidate it would detect — at this campaign's number of heaps or at more.
+
+A verdict "no significant structural gap" is only worth what the test could have found: with two heaps per
+condition a doubled stem density may leave no trace a test could see, while a tenth of the catalogue's
+cohesion already would. So the diagnosis reports, beside the verdict, per candidate the magnitude the test
+detects with 80 % power (``detectable_magnitudes``), and how that falls with more heaps. The power is
+computed on the draws the calibrated test refers its p-values to (:func:`cotton_calib.attribution.null_draws`:
+the SEs re-estimated in every draw), with the structural gap ``k × scale × signature`` added; a structural
+gap along the re-calibration directions is partly absorbed by the prior, as in the test itself. It rests on
+the linear signatures: a magnitude far beyond the signature steps is an extrapolation (flagged).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Sequence
+
+import numpy as np
+import pandas as pd
+
+from .attribution import LocalSurrogate, StructuralFrame, max_drop, null_draws, structural_frame
+from .diagnose import ALPHA
+
+
+def with_replicates(gaps: pd.DataFrame, heaps: int | None = None, sims: int | None = None) -> pd.DataFrame:
+    """The gaps table as ``heaps`` physical heaps and ``sims`` verification simulations per condition would
+    give it, the scatter unchanged: each variance part scaled by ``n / new n`` and its degrees of freedom
+    re-counted (pooled over the table's conditions when the SDs were pooled). ``None`` keeps a side as it
+    is. Needs ``n_p``/``n_s`` (:func:`~cotton_calib.attribution.gaps_table`)."""
+    g = gaps.copy()
+    pooled = bool(g["pooled"].iloc[0]) if "pooled" in g.columns and len(g) else False
+    for side, new in (("p", heaps), ("s", sims)):
+        if new is None:
+            continue
+        if f"n_{side}" not in g.columns:
+            raise ValueError(f"gaps table without n_{side}: re-run gaps_table")
+        n = g[f"n_{side}"].astype(float)
+        g[f"var_{side}"] = g[f"var_{side}"] * n / new
+        if pooled:  # Σ_c (n_c − 1) per observable, each condition now with `new`
+            g[f"df_{side}"] = g[f"df_{side}"] + g.groupby("observable")[f"n_{side}"].transform(
+                lambda x: (new - x).sum())
+        else:
+            g[f"df_{side}"] = new - 1
+        g[f"n_{side}"] = new
+    g["se"] = np.sqrt(g["var_p"] + g["var_s"])
+    return g
+
+
+class PowerCurve:
+    """Power of the calibrated structural test (combined p < α) against each candidate, at any magnitude.
+
+    ``test`` is the frame the test is computed on; ``present``, the same cells with the structural gap each
+    effect leaves per unit magnitude (default: ``test``'s own columns; the diagnosis passes the signatures
+    re-calibrated on the target, as a calibration that meets the target angle leaves them). Null draws fix
+    the rejection thresholds (each part of the combined test at α/2); independent draws give the datasets
+    the power is counted on. A structural gap ``k·a_e`` adds ``k·W̃_e`` to a draw's whitened gaps, so its
+    χ² is quadratic and each candidate's Δχ² numerator linear in k: one set of draws serves every k.
+    """
+
+    def __init__(self, test: StructuralFrame, present: StructuralFrame | None = None, alpha: float = ALPHA,
+                 n_draw: int = 2000, seed: int = 0):
+        n = len(test.effects)
+        present = present or test
+        both = dataclasses.replace(test, effects=[*test.effects, *(f"~{e}" for e in present.effects)],
+                                   designs={c: np.hstack([test.designs[c], present.designs[c]])
+                                            for c in test.conditions})
+        null, alt = null_draws(both, n_draw, seed), null_draws(both, n_draw, seed + 1)
+        if null is None or alt is None:
+            raise ValueError("gaps table without variance parts: re-run gaps_table")
+        z0, W0 = null
+        self.q_omnibus = float(np.quantile((z0 ** 2).sum(axis=1), 1 - alpha / 2))
+        self.q_targeted = float(np.quantile(max_drop(z0, W0[..., :n]), 1 - alpha / 2)) if n else math.inf
+        self.effects = list(present.effects)
+        self.z, self.W, self.V = alt[0], alt[1][..., :n], alt[1][..., n:]
+        self._num0 = np.einsum("dke,dk->de", self.W, self.z)
+        self._den = np.einsum("dke,dke->de", self.W, self.W)
+        self._A = (self.z ** 2).sum(axis=1)
+
+    def power(self, effect: str, ks: Sequence[float] | float) -> np.ndarray:
+        """Share of datasets whose structural test rejects when ``effect`` is present at each magnitude."""
+        ks = np.atleast_1d(np.asarray(ks, float))
+        w = self.V[..., self.effects.index(effect)]
+        B = np.einsum("dk,dk->d", self.z, w)
+        C = np.einsum("dk,dk->d", w, w)
+        G = np.einsum("dkf,dk->df", self.W, w)  # W_f·W̃_e per draw
+        out = np.empty(len(ks))
+        for i, k in enumerate(ks):
+            chi2 = self._A + 2 * k * B + k * k * C
+            num = self._num0 + k * G
+            drop = np.where(self._den > 0, num ** 2 / np.where(self._den > 0, self._den, 1.0), 0.0).max(axis=1)
+            out[i] = np.mean((chi2 > self.q_omnibus) | (drop > self.q_targeted))
+        return out
+
+    def unit_signal(self, effect: str) -> float:
+        """The magnitude whose structural gap is 1 in whitened units (RMS over draws): the curve's scale."""
+        v = self.V[..., self.effects.index(effect)]
+        c = float(np.sqrt(np.mean(np.einsum("dk,dk->d", v, v))))
+        return 1.0 / c if c > 0 else math.inf
+
+    def detectable(self, effect: str, power: float = 0.8, sign: float = 1.0, limit: float = math.inf,
+                   tol: float = 0.01) -> float:
+        """Smallest magnitude (of ``sign``) up to ``limit`` detected with ``power``; inf if none."""
+        k1 = self.unit_signal(effect)
+        if not math.isfinite(k1):
+            return math.inf
+        grid = sign * np.minimum(k1 * np.geomspace(0.05, 200, 48), limit)
+        pw = self.power(effect, grid)
+        hit = np.flatnonzero(pw >= power)
+        if not len(hit):
+            return math.inf
+        i = int(hit[0])
+        if i == 0:
+            return float(abs(grid[0]))
+        lo, hi = abs(grid[i - 1]), abs(grid[i])
+        while hi - lo > tol * hi:
+            mid = 0.5 * (lo + hi)
+            if self.power(effect, sign * mid)[0] >= power:
+                hi = mid
+            else:
+                lo = mid
+        return float(hi)
+
+
+def power_curve(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict | None = None,
+                points: dict | None = None, box: float | None = None, recal_scale: float = 1.0,
+                alpha: float = ALPHA, heaps: int | None = None, sims: int | None = None,
+                recalibrated: bool = True, n_draw: int = 2000, seed: int = 0) -> PowerCurve:
+    """The :class:`PowerCurve` of :func:`~cotton_calib.attribution.attribute`'s structural test on these
+    gaps' SEs (``heaps``, ``sims``: as that many heaps and verification simulations per condition would give
+    them, :func:`with_replicates`). With ``recalibrated`` the effect is present as a calibration meeting the
+    target angle leaves it (the signatures at constant target); otherwise as its raw signature."""
+    g = gaps if heaps is None and sims is None else with_replicates(gaps, heaps, sims)
+    test = structural_frame(g, surrogate, scales, points, box, recal_scale)
+    present = (structural_frame(g, surrogate, scales, points, box, recal_scale,
+                                signatures=surrogate.recalibrated()[0]) if recalibrated else None)
+    return PowerCurve(test, present, alpha, n_draw, seed)
+
+
+def detection_power(gaps: pd.DataFrame, surrogate: LocalSurrogate, effect: str, k: float, **kw) -> float:
+    """Power of the structural test against ``effect`` at magnitude ``k`` (force units at scale 1, as
+    :func:`~cotton_calib.attribution.attribute`'s ``k``); keywords as :func:`power_curve`."""
+    return float(power_curve(gaps, surrogate, **kw).power(effect, k)[0])
+
+
+def _count(gaps: pd.DataFrame, col: str) -> int | None:
+    return int(round(float(gaps[col].median()))) if col in gaps.columns and len(gaps) else None
+
+
+def detectable_magnitudes(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict | None = None,
+                          bounds: dict | None = None, points: dict | None = None, box: float | None = None,
+                          recal_scale: float = 1.0, power: float = 0.8, alpha: float = ALPHA,
+                          plans: Sequence[tuple[int, int]] | None = None, step_range: dict | None = None,
+                          n_draw: int = 2000, seed: int = 0) -> dict:
+    """Per candidate the smallest magnitude the structural test detects with ``power``, in each direction
+    the candidate's ``bounds`` allow (``None``: not within them), for each plan ``(heaps, sims)`` per
+    condition (default: the campaign's own, 2× and 4× the heaps, and 4× both — where the verification's
+    simulation noise is what limits, more heaps alone buy little). ``step_range``: per effect the largest
+    |magnitude| its signature was measured at; a detectable magnitude beyond 1.5× that is flagged
+    ``extrapolated``.
+
+    Returns ``{"power", "alpha", "step_range", "plans": [{"heaps", "sims", "current", "effects": {e:
+    {"positive", "negative", "extrapolated"}}}, …]}`` (the campaign's own plan first)."""
+    bounds = bounds or {}
+    n, m = _count(gaps, "n_p"), _count(gaps, "n_s")
+    if plans is None:
+        plans = [(n, m), (2 * n, m), (4 * n, m), (4 * n, 4 * m)] if n and m else [(n, m)]
+    out: dict = {"power": power, "alpha": alpha, "step_range": dict(step_range or {}), "plans": []}
+    for heaps, sims in plans:
+        current = (heaps, sims) == (n, m)
+        curve = power_curve(gaps, surrogate, scales, points, box, recal_scale, alpha,
+                            None if current else heaps, None if current else sims, n_draw=n_draw, seed=seed)
+        effects = {}
+        for e in curve.effects:
+            lo, hi = bounds.get(e, (-math.inf, math.inf))
+            pos = curve.detectable(e, power, 1.0, hi) if hi > 0 else math.inf
+            neg = curve.detectable(e, power, -1.0, -lo) if lo < 0 else math.inf
+            rng = (step_range or {}).get(e)
+            ext = rng is not None and any(math.isfinite(v) and v > 1.5 * rng for v in (pos, neg))
+            effects[e] = {"positive": pos if math.isfinite(pos) else None,
+                          "negative": -neg if math.isfinite(neg) else None, "extrapolated": bool(ext)}
+        out["plans"].append({"heaps": heaps, "sims": sims, "current": current, "effects": effects})
+    return out
+
+
+def step_ranges(runs: pd.DataFrame) -> dict[str, float]:
+    """Per effect the largest |magnitude| its signature runs were made at (the linear signatures' range)."""
+    if runs is None or runs.empty or "effect" not in runs.columns:
+        return {}
+    r = runs[runs["effect"].astype(str) != "base"]
+    return {str(e): float(v) for e, v in r.groupby(r["effect"].astype(str))["magnitude"]
+            .apply(lambda s: pd.to_numeric(s, errors="coerce").abs().max()).items() if np.isfinite(v)}
+
+
+def _plan_name(plan: dict) -> str:
+    return f"{plan['heaps']} heaps and {plan['sims']} simulations per condition"
+
+
+def describe(det: dict, units: dict[str, str] | None = None, plan: int = 0) -> str:
+    """One sentence: what magnitude of each candidate the test detects under ``det["plans"][plan]``."""
+    units = units or {}
+    pl = det["plans"][plan]
+    parts = []
+    for e, d in pl["effects"].items():
+        p, m = d["positive"], d["negative"]
+        u = f" {units[e]}" if units.get(e) not in (None, "-") else ""
+        star = "*" if d["extrapolated"] else ""
+        if p is not None and m is not None:
+            parts.append(f"{e} ≥ {p:.3g} or ≤ {m:.3g}{u}{star}")
+        elif p is not None:
+            parts.append(f"{e} ≥ {p:.3g}{u}{star}")
+        elif m is not None:
+            parts.append(f"{e} ≤ {m:.3g}{u}{star}")
+        else:
+            parts.append(f"{e} not within its bounds")
+    ext = any(d["extrapolated"] for d in pl["effects"].values())
+    return (f"with {_plan_name(pl)} the structural test detects, with {100 * det['power']:.0f} % power: "
+            + "; ".join(parts) + (" (* beyond 1.5× the signature's largest step: linear extrapolation)"
+                                  if ext else ""))
+
+
+def plot_detectability(det: dict, path) -> object:
+    """Per candidate the magnitude detected with the report's power, relative to its signature's largest
+    step, under each plan (log scale; hatched at the right edge: not within the effect's bounds)."""
+    from .diagnose import _plt
+
+    plt = _plt()
+    ranges = det.get("step_range") or {}
+    plans = det["plans"]
+    effects = [e for e in plans[0]["effects"] if ranges.get(e)]
+    vals = {}
+    for j, pl in enumerate(plans):
+        for i, e in enumerate(effects):
+            d = pl["effects"][e]
+            v = [abs(x) for x in (d["positive"], d["negative"]) if x is not None]
+            vals[(i, j)] = min(v) / ranges[e] if v else None
+    edge = 2 * max([1.0, *(v for v in vals.values() if v is not None)])
+    fig, ax = plt.subplots(figsize=(11, 1.2 + 0.4 * len(effects)))
+    h = 0.8 / max(len(plans), 1)
+    for j, pl in enumerate(plans):
+        ys = [i + (j - (len(plans) - 1) / 2) * h for i in range(len(effects))]
+        xs = [vals[(i, j)] if vals[(i, j)] is not None else edge for i in range(len(effects))]
+        bars = ax.barh(ys, xs, h, label=_plan_name(pl) + (" (this campaign)" if pl["current"] else ""))
+        for i, b in enumerate(bars):
+            if vals[(i, j)] is None:
+                b.set_hatch("//")
+    ax.axvline(1.0, color="k", lw=0.8)
+    ax.set_xscale("log")
+    ax.set_yticks(range(len(effects)), effects, fontsize=7)
+    ax.invert_yaxis()
+    ax.set_xlabel("magnitude detected / signature's largest step (hatched: not within the bounds)")
+    ax.set_title(f"what the structural test detects with {100 * det['power']:.0f} % power")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
