@@ -55,11 +55,12 @@ def _one_case(case, effect, mag, cdir, args, k, ex, out, log):
     reverify = ((0 if args.no_miss_step else 1) + args.contenders + (0 if args.no_second_pass else 2)
                 if args.shrink_runs else 0)
     backtrack = (1 + (0 if args.no_second_pass else 1)) * args.verify_replicates if args.shrink_runs else 0
-    budget = (1 + reverify) * args.conditions * args.verify_replicates + backtrack
+    budget = ((1 + reverify) * args.conditions * args.verify_replicates + backtrack
+              + args.conditions * max(args.verify_max - args.verify_replicates, 0))
     res = diagnose(case, syn["physical"], None, None, cdir / "diagnosis", budget=budget,
                    signatures_path=out / "signature_runs.csv", executor=ex, seed=args.seed + 100 * (k + 1) + 7,
                    progress=log, verify_replicates=args.verify_replicates, second_pass=not args.no_second_pass,
-                   miss_step=not args.no_miss_step, max_cost=args.max_cost)
+                   miss_step=not args.no_miss_step, max_cost=args.max_cost, verify_max=args.verify_max)
     return syn, res
 
 
@@ -111,6 +112,9 @@ def main() -> None:
     ap.add_argument("--replicates", type=int, default=2, help="'physical' tests per condition (synth)")
     ap.add_argument("--verify-replicates", type=int, default=2,
                     help="simulations per condition of each (re-)verification")
+    ap.add_argument("--verify-max", type=int, default=0,
+                    help="top the blind verification up to this many simulations per condition where they buy "
+                         "the structural test power (the budget pays for them)")
     ap.add_argument("--workers", type=int, default=1)
     ap.add_argument("--seed", type=int, default=11)
     ap.add_argument("--base-replicates", type=int, default=4)
@@ -192,6 +196,7 @@ def main() -> None:
                         "verdict_kind": kind, "named": named, "hit": hit,
                         "ranked_first": top, "first_explained": tops.get("explained"), "first_k": tops.get("k"),
                         "chi2_p": (att.get("structural_test") or {}).get("p"),
+                        "verify_sims": (att.get("verification_size") or {}).get("sims"),
                         "predicted_shrinkage": pred.get("shrinkage"), "measured_shrinkage": shr.get("shrinkage"),
                         "structural_shrinkage": shr.get("structural_shrinkage"),
                         "structural_ci": shr.get("structural_shrinkage_ci"), "fitted_k": k_fit, "sign_ok": sign_ok,

@@ -22,7 +22,7 @@ from .diagnose import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_csv, 
                        summarize_replicates)
 from .errors import InputError
 from .design import actual_to_coded, point_actual, point_coded, search_box
-from .detectability import detectable_magnitudes, step_ranges
+from .detectability import detectable_magnitudes, step_ranges, verification_size
 from .reverify import Reverification, reverify, verified_points
 
 
@@ -160,7 +160,8 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
                    budget: int = 0, signatures_path=None, executor=None, seed: int = 1, progress=None,
                    significant_gap: bool | None = None, effects=None, step: float = 0.8, reps_base: int = 2,
                    reps_verify: int = 2, n_boot: int = 100, reps_step: int = 1, max_contenders: int = 2,
-                   second_pass: bool = True, miss_step: bool = True, max_cost: float = 4.0) -> dict:
+                   second_pass: bool = True, miss_step: bool = True, max_cost: float = 4.0,
+                   verify_max: int = 0) -> dict:
     """Steps 2–3 with simulations: signatures → attribution → verdict → (budget left) shrinkage runs.
 
     Without verification simulations (e.g. synthetic data on the tiny case) the base model is calibrated
@@ -171,7 +172,10 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     a target the verification did not meet is then aimed at, not left unmet. With ``second_pass`` and budget left, a best candidate that its
     re-verification did not confirm is re-verified once more at the magnitude :func:`second_pass_plan`
     derives from that measurement. A candidate whose runs would each cost more than ``max_cost`` base runs
-    is not re-verified (:meth:`~cotton_calib.reverify.Reverification.cost_ratio`).
+    is not re-verified (:meth:`~cotton_calib.reverify.Reverification.cost_ratio`). With ``verify_max`` >
+    ``reps_verify`` the verification made here is topped up to the size
+    :func:`~cotton_calib.detectability.verification_size` finds worth running (at most ``verify_max`` per
+    condition, budget allowing): decided on the SEs alone, before the gaps are tested.
     """
     from .effects import CATALOGUE
 
@@ -197,6 +201,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
 
     # the base model's simulations at each condition's calibrated point
     box = search_box(case)
+    out_size = None
     if verification is None or verification.sims.empty:
         sur0 = local_linear_surrogate(runs, factor_cols, observables)
         ang = physical[physical["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
@@ -212,9 +217,18 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
         if vrows.empty:
             return {"verdict": "no verification simulation succeeded (raise --budget)", "kind": "insufficient",
                     "simulations": sim.used}
-        vsims = summarize_replicates(vrows, ("condition",), observables)
         vpoints = pd.DataFrame([{"condition": c, **point_actual(case.factors, x)} for c, x in points.items()])
-        verification = Verification(vpoints, vsims)
+        verification = Verification(vpoints, summarize_replicates(vrows, ("condition",), observables))
+        if verify_max > reps_verify:  # more verification runs where they buy the test power heaps cannot
+            size = _verification_size(case, physical, verification, runs, effects, observables, sur0, verify_max,
+                                      (sim.left - _reserve(len(conds), reps_verify, second_pass, miss_step))
+                                      // max(len(conds), 1))
+            more = [{"name": f"V{ci + 1:02d}-{r + 1}", "factors": point_actual(case.factors, points[c]),
+                     "condition": c} for ci, c in enumerate(conds) for r in range(reps_verify, size["sims"])]
+            if more:
+                vrows = pd.concat([vrows, sim.run(more, "verification2")], ignore_index=True)
+                verification = Verification(vpoints, summarize_replicates(vrows, ("condition",), observables))
+            out_size = size
         vrows.to_csv(out_dir / "verify.csv", index=False)
     inp = prediction_inputs(case, physical, verification, runs, effects, observables)
     pool, gaps, scales, bounds, points = inp["pool"], inp["gaps"], inp["scales"], inp["bounds"], inp["points"]
@@ -222,6 +236,8 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     vref = verification
     out: dict[str, Any] = {"observables": observables, "measured": measured, "gaps": gaps,
                            "signature_centre_coded": x0.tolist(), "verification": vref}
+    if out_size is not None:
+        out["verification_size"] = out_size
     prior_kw = {"points": points, "box": box}
 
     def analyse(runs_now):
@@ -248,9 +264,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     # (one re-verification, one for the base model stepped by the measured miss, and two more verifications'
     # worth for a second pass: the measurement decides more than further signature replicates do; and per
     # pass one condition re-run backtracked, where the solver failed)
-    passes = 1 + (1 if second_pass else 0)
-    reserve = len(conds) * reps_verify * (1 + (1 if miss_step else 0) + (2 if second_pass else 0)) + reps_verify * passes
-    extra = sim.left - reserve
+    extra = sim.left - _reserve(len(conds), reps_verify, second_pass, miss_step)
     if signatures_path is None and extra > 0:
         top = res["ranking"][:3]
         more = sim.run(_more_replicates(case, x0, effects, top, extra, "S", {}), "signatures2")
@@ -276,6 +290,24 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
         out.update(reverify(rv, v, bounds, measured, max_contenders, second_pass, miss_step))
     out["simulations"] = sim.used
     return out
+
+
+def _reserve(n_conds: int, reps_verify: int, second_pass: bool, miss_step: bool) -> int:
+    """Simulations kept for step 3: one re-verification, one for the base model stepped by the measured miss,
+    two more verifications' worth for a second pass, and per pass one condition re-run backtracked."""
+    passes = 1 + (1 if second_pass else 0)
+    return n_conds * reps_verify * (1 + (1 if miss_step else 0) + (2 if second_pass else 0)) + reps_verify * passes
+
+
+def _verification_size(case, physical, verification, runs, effects, observables, sur, most: int,
+                       affordable: int) -> dict:
+    """:func:`~cotton_calib.detectability.verification_size` of the first verification, at most ``most``
+    and what the budget affords beside step 3's reserve (``affordable`` more per condition)."""
+    inp = prediction_inputs(case, physical, verification, runs, effects, observables)
+    n_s = int(round(float(inp["gaps"]["n_s"].median()))) if len(inp["gaps"]) else 0
+    size = verification_size(inp["gaps"], sur, min(most, n_s + max(affordable, 0)), inp["scales"], inp["bounds"],
+                             inp["points"], search_box(case), step_ranges(runs))
+    return {**size, "asked": most}
 
 
 def effect_bounds(effects) -> dict[str, tuple[float, float]]:

@@ -322,20 +322,23 @@ def report_cmd(folder, out_path):
               help="signature_runs.csv of an earlier diagnosis (re-used instead of simulating)")
 @click.option("--verify-replicates", type=click.IntRange(1, 100), default=2, show_default=True,
               help="simulations per condition of each (re-)verification the budget pays for")
+@click.option("--verify-max", type=click.IntRange(0, 100), default=0, show_default=True,
+              help="top the verification made here up to this many simulations per condition where they buy "
+                   "the structural test power (decided on the SEs alone; 0: never)")
 @click.option("--max-cost", type=click.FloatRange(1.0, 1000.0), default=4.0, show_default=True,
               help="re-verify no candidate whose runs would each cost more than this many base runs "
                    "(finer spheres, wider size distributions, slower discharge)")
 @click.option("--seed", type=int, default=1, show_default=True)
 @friendly
-def diagnose_cmd(case_dir, physical, model, verification, out_dir, budget, signatures, verify_replicates, max_cost,
-                 seed):
+def diagnose_cmd(case_dir, physical, model, verification, out_dir, budget, signatures, verify_replicates,
+                 verify_max, max_cost, seed):
     """Diagnose the sim-to-real gap of CASE_DIR: gap budget, effect attribution, gap_report.json + plots."""
     from .case import load_case
     from .diagnose import diagnose
 
     res = diagnose(load_case(case_dir), physical, model, verification, out_dir, budget=budget,
                    signatures_path=signatures, seed=seed, progress=lambda m: click.echo(m, err=True),
-                   verify_replicates=verify_replicates, max_cost=max_cost)
+                   verify_replicates=verify_replicates, verify_max=verify_max, max_cost=max_cost)
     for line in res["report"]["conclusion"]["text"]:
         click.echo(line)
     att = res["report"].get("attribution")

@@ -256,3 +256,44 @@ def plot_detectability(det: dict, path) -> object:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def verification_size(gaps: pd.DataFrame, surrogate: LocalSurrogate, most: int, scales: dict | None = None,
+                      bounds: dict | None = None, points: dict | None = None, box: float | None = None,
+                      step_range: dict | None = None, share: float = 0.75, min_gain: float = 0.02,
+                      alpha: float = ALPHA, n_draw: int = 1000, seed: int = 0) -> dict:
+    """How many verification simulations per condition are worth running: the smallest ``m`` between the
+    table's own ``n_s`` and ``most`` whose mean power against the candidates (each at its signature's
+    largest step, both signs its bounds allow) gains ``share`` of what ``most`` would gain (nothing when
+    that gain is below ``min_gain``).
+
+    Where the physical heaps are few the simulation side rarely limits and ``m`` stays put; where the
+    verification's own noise is as large as the heaps', more simulations buy the power heaps cannot. The
+    choice rests on the SEs only, never on the gaps themselves, so the test run on the larger table keeps
+    its level (an internal pilot: sample size re-estimated from the nuisance variances alone).
+
+    Returns ``{"sims", "from", "most", "power": {m: mean power}}``."""
+    bounds, step_range = bounds or {}, step_range or {}
+    now = _count(gaps, "n_s")
+    out = {"sims": now, "from": now, "most": most, "power": {}}
+    if not now or most <= now:
+        return out
+    ladder = sorted({now, most, *np.unique(np.round(np.geomspace(now, most, 6)).astype(int))})
+
+    def mean_power(m):
+        curve = power_curve(gaps, surrogate, scales, points, box, alpha=alpha, sims=None if m == now else m,
+                            n_draw=n_draw, seed=seed)
+        pw = []
+        for e in curve.effects:
+            k = step_range.get(e)
+            if not k:
+                continue
+            lo, hi = bounds.get(e, (-math.inf, math.inf))
+            pw += [float(curve.power(e, s * k)[0]) for s in (1.0, -1.0) if lo <= s * k <= hi]
+        return float(np.mean(pw)) if pw else 0.0
+
+    out["power"] = {int(m): mean_power(m) for m in ladder}
+    gain = out["power"][most] - out["power"][now]
+    if gain >= min_gain:
+        out["sims"] = next(int(m) for m in ladder if out["power"][m] - out["power"][now] >= share * gain)
+    return out

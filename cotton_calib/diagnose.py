@@ -785,7 +785,7 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
              verification_path: str | Path | None = None, out_dir: str | Path = "diagnosis",
              budget: int = 0, signatures_path: str | Path | None = None, executor: Any = None,
              seed: int = 1, progress=None, verify_replicates: int = 2, second_pass: bool = True,
-             miss_step: bool = True, max_cost: float = 4.0) -> dict:
+             miss_step: bool = True, max_cost: float = 4.0, verify_max: int = 0) -> dict:
     """Run the diagnosis of ``case`` and write the gap report; return ``{"report": …, "paths": …}``.
 
     Step 1 (the gap budget) needs only summary numbers: physical data (default: the case's targets file),
@@ -796,7 +796,9 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
     per condition of each verification and re-verification the budget pays for; ``second_pass``: re-verify an
     unconfirmed best candidate once more, re-calibrated on what the first re-verification measured;
     ``miss_step``: step every re-verification's base point by the verification's measured angle miss too, and
-    judge it against the base model stepped the same way.
+    judge it against the base model stepped the same way; ``verify_max``: top a verification made here up to
+    as many simulations per condition as buy the structural test power (decided on the SEs alone,
+    :func:`~cotton_calib.detectability.verification_size`).
     """
     physical_path = Path(physical_path) if physical_path else _case_targets_path(case)
     physical = read_physical(physical_path)
@@ -826,7 +828,7 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
         attribution = attribute_case(case, physical, verification, surface, out_dir=out_dir, budget=budget,
                                      signatures_path=signatures_path, executor=executor, seed=seed,
                                      progress=progress, reps_verify=verify_replicates, second_pass=second_pass,
-                                     miss_step=miss_step, max_cost=max_cost)
+                                     miss_step=miss_step, max_cost=max_cost, verify_max=verify_max)
         if verification is None:
             verification = attribution.pop("verification", None)
             if verification is None:
@@ -843,6 +845,17 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
                 "none_significant", "insufficient"):
             attribution["note"] = "step 1 found no significant gap on the budget's own tests"
         report["attribution"] = attribution
+        vs = attribution.get("verification_size")
+        if vs and vs.get("from") is not None:
+            pw = {int(k): v for k, v in vs["power"].items()}
+            report["conclusion"]["text"].append(
+                f"Verification: {vs['sims']} simulations per condition "
+                + (f"(topped up from {vs['from']}: the test's mean power against the candidates at their signature "
+                   f"steps {pw[vs['from']]:.2f} → {pw[vs['sims']]:.2f}, {pw[vs['most']]:.2f} with {vs['most']}; "
+                   "decided on the SEs alone, before the gaps were tested)" if vs["sims"] > vs["from"] else
+                   f"(not topped up: {vs['most']} would raise the test's mean power only "
+                   f"{pw.get(vs['from'], float('nan')):.2f} → {pw.get(vs['most'], float('nan')):.2f})" if pw else "")
+                + ".")
         report["conclusion"]["text"].append(f"Attribution: {attribution['verdict']}.")
         det = attribution.get("detectable")
         if det and attribution.get("kind") == "none_significant":

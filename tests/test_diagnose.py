@@ -861,9 +861,9 @@ ROUGH_CONDS = {"w10": 10.0, "w50": 50.0, "w66": 66.0}
 ROUGH_SCALES = {e: {c: w / 50.0 for c, w in ROUGH_CONDS.items()} for e in S_TRUE.columns}
 
 
-def _rough_gaps(seed, k=0.0, effect="cohesion", heaps=2, sims=2, exact=False):
+def _rough_gaps(seed, k=0.0, effect="cohesion", heaps=2, sims=2, exact=False, phys_scale=3.0):
     """Gaps of three conditions, ``heaps`` "physical" heaps and ``sims`` simulations each, the physical
-    scatter 3× the simulation's, the base re-calibrated on the angle; ``exact``: the true means and SDs
+    scatter ``phys_scale``× the simulation's, the base re-calibrated on the angle; ``exact``: the true means and SDs
     (the campaign's expected table) instead of a draw."""
     rng = np.random.default_rng(seed)
     jt = J_TRUE.loc["angle_deg"].to_numpy()
@@ -873,7 +873,7 @@ def _rough_gaps(seed, k=0.0, effect="cohesion", heaps=2, sims=2, exact=False):
         v = S_TRUE[effect].to_numpy() * k * w / 50.0
         v = v - P * v[0]  # re-calibrated on the angle
         for i, o in enumerate(OBS):
-            for side, f, shift, n in (("p", 3.0, v[i], heaps), ("s", 1.0, 0.0, sims)):
+            for side, f, shift, n in (("p", phys_scale, v[i], heaps), ("s", 1.0, 0.0, sims)):
                 sd = float(NOISE[o]) * np.sqrt(2) * f
                 x = rng.normal(shift, sd, n)
                 mean, sd_ = (shift, sd) if exact else (x.mean(), x.std(ddof=1))
@@ -955,3 +955,53 @@ def test_detectable_magnitude_is_where_the_power_reaches_the_target_and_falls_wi
     dens = plans[0]["effects"]["density"]
     assert dens["negative"] is None or dens["negative"] >= -0.9
     assert "cohesion ≥" in describe(det) and "2 heaps and 2 simulations" in describe(det)
+
+
+def test_the_verification_is_topped_up_only_where_its_own_noise_limits_the_test():
+    """Two heaps with 3× the simulation's scatter: more verification runs buy the test almost nothing.
+    Eight heaps with the same scatter as the simulation: the verification's two runs are what limits, and
+    the size found gains most of what 16 would."""
+    from cotton_calib.detectability import verification_size
+
+    sur = _rough_surrogate()
+    steps = {"cohesion": 0.2, "plate_friction": 0.2, "density": 0.4}
+    few = verification_size(_rough_gaps(0, exact=True), sur, 16, ROUGH_SCALES, step_range=steps)
+    assert few["sims"] == 2 and few["power"][16] - few["power"][2] < 0.05, few
+    many = verification_size(_rough_gaps(0, heaps=8, exact=True, phys_scale=1.0), sur, 16, ROUGH_SCALES,
+                             step_range=steps)
+    gain = many["power"][16] - many["power"][2]
+    assert gain > 0.1 and 2 < many["sims"] < 16, many
+    assert many["power"][many["sims"]] - many["power"][2] >= 0.75 * gain
+
+
+def test_a_verification_made_here_is_topped_up_before_the_gaps_are_tested(tiny_case_dir, tmp_path):
+    """attribute_case with the real solver on the tiny case, no verification given: it calibrates and
+    verifies with two runs per condition; against eight tightly scattered "physical" heaps those two runs
+    are what limits the test, so the verification grows (as far as the budget leaves beside step 3) and
+    the gaps are tested on all of its runs."""
+    from cotton_calib.executors import LocalExecutor
+
+    runs = _runs(np.random.default_rng(11))
+    case = load_case(tiny_case_dir)
+    for f in case.factors:
+        runs[f.name] = f.center + runs[f"{f.name}_coded"] * f.half_range
+    runs.to_csv(tmp_path / "signature_runs.csv", index=False)
+    base = {"angle_deg": 22.0, "height_m": 0.03, "base_diameter_m": 0.15, "toe_angle_deg": 20.0,
+            "apex_angle_deg": 25.0}
+    phys = pd.DataFrame([{"condition": t.condition, "observable": o, "mean": m + 0.3 * i,
+                          "sd": 0.05 * float(NOISE[o]), "n": 8, "moisture": t.moisture}
+                         for i, t in enumerate(case.targets) for o, m in base.items()])
+    n = len(case.targets)
+    with LocalExecutor(2) as ex:
+        out = runs_mod.attribute_case(case, phys, None, None, tmp_path / "o", budget=6 * n + 2,
+                                      signatures_path=tmp_path / "signature_runs.csv", executor=ex, seed=3,
+                                      reps_verify=2, n_boot=10, second_pass=False, miss_step=False,
+                                      significant_gap=False, verify_max=8)
+    size = out["verification_size"]
+    # the budget keeps one re-verification of two runs per condition and a backtracked condition for step 3
+    assert (size["from"], size["most"], size["asked"]) == (2, 4, 8)
+    assert size["sims"] > 2 and size["power"][size["sims"]] > size["power"][2]
+    ver = pd.read_csv(tmp_path / "o" / "verify.csv")
+    assert ver.groupby("condition").size().min() > 2
+    assert (tmp_path / "o" / "signature_runs" / "results_verification2.csv").is_file()
+    assert int(out["gaps"]["n_s"].max()) == size["sims"]
