@@ -322,7 +322,7 @@ def report_cmd(folder, out_path):
               help="signature_runs.csv of an earlier diagnosis (re-used instead of simulating)")
 @click.option("--verify-replicates", type=click.IntRange(1, 100), default=2, show_default=True,
               help="simulations per condition of each (re-)verification the budget pays for")
-@click.option("--verify-max", type=click.IntRange(0, 100), default=0, show_default=True,
+@click.option("--verify-max", type=click.IntRange(0, 100), default=8, show_default=True,
               help="top the verification made here up to this many simulations per condition where they buy "
                    "the structural test power (decided on the SEs alone; 0: never)")
 @click.option("--max-cost", type=click.FloatRange(1.0, 1000.0), default=4.0, show_default=True,
