@@ -854,7 +854,8 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
                    f"steps {pw[vs['from']]:.2f} → {pw[vs['sims']]:.2f}, {pw[vs['most']]:.2f} with {vs['most']}; "
                    "decided on the SEs alone, before the gaps were tested)" if vs["sims"] > vs["from"] else
                    f"(not topped up: {vs['most']} would raise the test's mean power only "
-                   f"{pw.get(vs['from'], float('nan')):.2f} → {pw.get(vs['most'], float('nan')):.2f})" if pw else "")
+                   f"{pw.get(vs['from'], float('nan')):.2f} → {pw.get(vs['most'], float('nan')):.2f})" if pw else
+                   f"(not topped up towards {vs.get('asked', vs['most'])}: no budget left beside step 3's reserve)")
                 + ".")
         report["conclusion"]["text"].append(f"Attribution: {attribution['verdict']}.")
         det = attribution.get("detectable")
