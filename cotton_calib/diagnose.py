@@ -32,6 +32,7 @@ import pandas as pd
 from scipy import stats
 
 from . import __version__
+from .attribution_text import attribution_sentences
 from .design import actual_to_coded
 from .errors import InputError
 from .files import read_csv
@@ -845,75 +846,9 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
                 "none_significant", "insufficient"):
             attribution["note"] = "step 1 found no significant gap on the budget's own tests"
         report["attribution"] = attribution
-        vs = attribution.get("verification_size")
-        if vs and vs.get("from") is not None:
-            pw = {int(k): v for k, v in vs["power"].items()}
-            report["conclusion"]["text"].append(
-                f"Verification: {vs['sims']} simulations per condition "
-                + (f"(topped up from {vs['from']}: the test's mean power against the candidates at their signature "
-                   f"steps {pw[vs['from']]:.2f} → {pw[vs['sims']]:.2f}, {pw[vs['most']]:.2f} with {vs['most']}; "
-                   "decided on the SEs alone, before the gaps were tested)" if vs["sims"] > vs["from"] else
-                   f"(not topped up: {vs['most']} would raise the test's mean power only "
-                   f"{pw.get(vs['from'], float('nan')):.2f} → {pw.get(vs['most'], float('nan')):.2f})" if pw else
-                   f"(not topped up towards {vs.get('asked', vs['most'])}: no budget left beside step 3's reserve)")
-                + ".")
-        report["conclusion"]["text"].append(f"Attribution: {attribution['verdict']}.")
-        det = attribution.get("detectable")
-        if det and attribution.get("kind") == "none_significant":
-            from .detectability import describe
-            from .effects import CATALOGUE
-
-            units = {e: CATALOGUE[e].unit for e in det["plans"][0]["effects"] if e in CATALOGUE}
-            report["conclusion"]["text"].append(
-                f"No gap is not no effect: {describe(det, units)}; smaller effects can hide in the noise"
-                + (f" (with {describe(det, units, len(det['plans']) - 1).removeprefix('with ')})"
-                   if len(det["plans"]) > 1 else "") + ".")
-        shr = attribution.get("shrinkage")
-        if isinstance(shr, dict) and "shrinkage" in shr:
-            ci = shr.get("structural_shrinkage_ci") or [float("nan")] * 2
-            report["conclusion"]["text"].append(
-                f"Re-verified with {shr['effect']} added{'' if shr.get('confirmed', True) else ' (not confirmed)'}: "
-                f"held-out RMS gap {shr['rms_before_se_units']:.2f} → {shr['rms_after_se_units']:.2f} SE "
-                f"({100 * shr['shrinkage']:+.0f} %); structural part above the 1-SE noise floor "
-                f"{shr.get('structural_rms_before', float('nan')):.2f} → "
-                f"{shr.get('structural_rms_after', float('nan')):.2f} SE "
-                f"({100 * shr.get('structural_shrinkage', float('nan')):+.0f} %, CI {100 * ci[0]:.0f}…"
-                f"{100 * ci[1]:.0f} %; {shr['simulations']} simulations"
-                + (f"; second pass, effect and base model both re-calibrated on their measured angles — "
-                   f"the first pass removed {100 * shr['first_pass']['structural_shrinkage']:+.0f} %"
-                   if (shr.get("first_pass") or {}).get("structural_shrinkage") is not None else
-                   "; effect and base model both stepped by the verification's measured angle miss"
-                   if shr.get("before") == "base re-calibrated" else "") + ").")
-        for r in attribution.get("not_reverified") or ([shr] if isinstance(shr, dict) and shr.get("status") else []):
-            report["conclusion"]["text"].append(f"Re-verification of {r['effect']}: {r['status']}.")
-        others = [r for r in attribution.get("reverified", []) if r["effect"] != (shr or {}).get("effect")]
-        if others:
-            report["conclusion"]["text"].append("Also re-verified: " + "; ".join(
-                f"{r['effect']} ({100 * r['structural_shrinkage']:+.0f} % of the structural gap, "
-                f"{'confirmed' if r['confirmed'] else 'not confirmed'})" for r in others) + ".")
-        for r in [shr, *others] if isinstance(shr, dict) else others:
-            report["conclusion"]["text"] += _second_pass_text(r)
+        report["conclusion"]["text"] += attribution_sentences(attribution)
     paths = write_gap_report(report, out_dir, case)
     return {"report": report, "paths": paths}
-
-
-def _second_pass_text(r: dict) -> list[str]:
-    """The conclusion's sentences on a re-verified candidate's second pass: where its magnitude took the
-    smallest step (the other conditions' gaps ran against the first pass's response), or why it was not used."""
-    out = []
-    sp = r.get("second_pass") or {}
-    against = r.get("against") or sp.get("against")  # r's own: a second pass that replaced the first
-    if against:
-        out.append(f"Second pass of {r['effect']}: at {', '.join(against)} the other conditions' gaps ran against "
-                   f"the response the first pass measured, so the magnitude there took the smallest step allowed.")
-    if sp.get("lost_conditions"):
-        out.append(f"A second pass of {r['effect']} was run but not used: it has no runs at "
-                   f"{', '.join(sp['lost_conditions'])} (no room to step there within the effect's bounds, or "
-                   f"none succeeded, also backtracked); judged on the other conditions alone it would not "
-                   f"compare with the first pass, which stands.")
-    elif sp.get("status"):
-        out.append(f"Second pass of {r['effect']}: {sp['status']}.")
-    return out
 
 
 def _case_targets_path(case) -> Path:

@@ -12,6 +12,7 @@ from cotton_calib import attribution_runs as runs_mod
 from cotton_calib import shrinkage as shr
 from cotton_calib import reverify as rev
 from cotton_calib import diagnose as d
+from cotton_calib.attribution_text import second_pass_sentences
 from cotton_calib.case import load_case
 from cotton_calib.design import search_box
 from cotton_calib.cli import main
@@ -810,13 +811,13 @@ def test_the_conclusion_names_every_candidates_unused_or_stepped_down_second_pas
     why) or took the smallest step at a condition is named in the conclusion's text."""
     unused = {"effect": "lift_speed", "second_pass": {"used": False, "lost_conditions": ["moisture 30%"],
                                                       "against": ["moisture 10%"]}}
-    text = d._second_pass_text(unused)
+    text = second_pass_sentences(unused)
     assert len(text) == 2 and "moisture 10%" in text[0] and "smallest step" in text[0]
     assert "lift_speed" in text[1] and "moisture 30%" in text[1] and "not used" in text[1]
-    assert d._second_pass_text({"effect": "cohesion", "against": ["w66"], "first_pass": {}})[0].startswith(
+    assert second_pass_sentences({"effect": "cohesion", "against": ["w66"], "first_pass": {}})[0].startswith(
         "Second pass of cohesion: at w66")
-    assert "limit 4" in d._second_pass_text({"effect": "x", "second_pass": {"status": "not re-verified: limit 4×"}})[0]
-    assert d._second_pass_text({"effect": "aspect_ratio", "structural_shrinkage": 0.6}) == []
+    assert "limit 4" in second_pass_sentences({"effect": "x", "second_pass": {"status": "not re-verified: limit 4×"}})[0]
+    assert second_pass_sentences({"effect": "aspect_ratio", "structural_shrinkage": 0.6}) == []
 
 
 def test_a_candidate_too_costly_to_reverify_gives_its_place_to_the_next_ranked(tiny_case_dir, tmp_path):
