@@ -247,6 +247,12 @@ def plot_detectability(det: dict, path) -> object:
                 b.set_hatch("//")
     ax.axvline(1.0, color="k", lw=0.8)
     ax.set_xscale("log")
+    from matplotlib.ticker import NullFormatter
+
+    lo, hi = ax.get_xlim()
+    ticks = [t for t in (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100) if lo <= t <= hi]
+    ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
+    ax.xaxis.set_minor_formatter(NullFormatter())
     ax.set_yticks(range(len(effects)), effects, fontsize=7)
     ax.invert_yaxis()
     ax.set_xlabel("magnitude detected / signature's largest step (hatched: not within the bounds)")
