@@ -34,7 +34,7 @@ from cotton_calib.case import load_case
 from cotton_calib.attribution import attribute, local_linear_surrogate
 from cotton_calib.attribution_runs import SimulationBudget, _plan_signatures, prediction_inputs
 from cotton_calib.design import search_box
-from cotton_calib.detectability import detection_power
+from cotton_calib.detectability import detection_power, two_sided
 from cotton_calib.diagnose import _read_csv, diagnose, read_physical, read_verification
 from cotton_calib.effects import CATALOGUE
 from cotton_calib.errors import CottonCalibError
@@ -91,7 +91,8 @@ def _oracle(case, syn: dict, cdir: Path, out: Path, truth: dict, att: dict) -> d
             # could this campaign's test see the truth at all? (its power at the true magnitude, from the
             # gaps' SEs and the truth's own signature: below ½ a "no gap" verdict is the likely outcome)
             "truth_power": detection_power(inp["gaps"], sur, e, val, scales=inp["scales"], points=inp["points"],
-                                           box=search_box(case))}
+                                           box=search_box(case),
+                                           sided=local_linear_surrogate(two_sided(runs), factor_cols, obs))}
 
 
 def _reverified(r: dict) -> str:

@@ -22,7 +22,7 @@ from .diagnose import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_csv, 
                        summarize_replicates)
 from .errors import InputError
 from .design import actual_to_coded, point_actual, point_coded, search_box
-from .detectability import detectable_magnitudes, step_ranges, verification_size
+from .detectability import detectable_magnitudes, step_ranges, two_sided, verification_size
 from .reverify import Reverification, reverify, verified_points
 
 
@@ -278,7 +278,9 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     out.update(v)
     # what the test could have found at all: beside a "no gap" verdict it tells "nothing there" from "too
     # few heaps to see it"
-    out["detectable"] = detectable_magnitudes(gaps, sur, scales, bounds, points, box, step_range=step_ranges(runs))
+    sided = local_linear_surrogate(two_sided(runs), factor_cols, observables)
+    out["detectable"] = detectable_magnitudes(gaps, sur, scales, bounds, points, box,
+                                              step_range=step_ranges(two_sided(runs)), sided=sided)
     out["cells"] = res["cells"]
     out["signatures"] = _signature_summary(sur, list(res["effects"]))
     out["predicted_shrinkage"] = _shrinkage_table(res, v)
@@ -305,8 +307,9 @@ def _verification_size(case, physical, verification, runs, effects, observables,
     and what the budget affords beside step 3's reserve (``affordable`` more per condition)."""
     inp = prediction_inputs(case, physical, verification, runs, effects, observables)
     n_s = int(round(float(inp["gaps"]["n_s"].median()))) if len(inp["gaps"]) else 0
+    sided = local_linear_surrogate(two_sided(runs), [f"{f.name}_coded" for f in case.factors], observables)
     size = verification_size(inp["gaps"], sur, min(most, n_s + max(affordable, 0)), inp["scales"], inp["bounds"],
-                             inp["points"], search_box(case), step_ranges(runs))
+                             inp["points"], search_box(case), step_ranges(two_sided(runs)), sided=sided)
     return {**size, "asked": most}
 
 

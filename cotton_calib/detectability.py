@@ -72,37 +72,48 @@ class PowerCurve:
         z0, W0 = null
         self.q_omnibus = float(np.quantile((z0 ** 2).sum(axis=1), 1 - alpha / 2))
         self.q_targeted = float(np.quantile(max_drop(z0, W0[..., :n]), 1 - alpha / 2)) if n else math.inf
+        self.candidates = list(test.effects)
         self.effects = list(present.effects)
         self.z, self.W, self.V = alt[0], alt[1][..., :n], alt[1][..., n:]
         self._num0 = np.einsum("dke,dk->de", self.W, self.z)
         self._den = np.einsum("dke,dke->de", self.W, self.W)
         self._A = (self.z ** 2).sum(axis=1)
+        self._terms: dict[int, tuple] = {}
+
+    def column(self, effect: str, sign: float = 1.0) -> int:
+        """The present column of ``effect`` at magnitudes of ``sign``: its own side (``effect+``/``effect-``,
+        :func:`two_sided`) where the signatures were split by sign, else ``effect``."""
+        side = f"{effect}{'+' if sign >= 0 else '-'}"
+        return self.effects.index(side if side in self.effects else effect)
+
+    def _terms_of(self, j: int) -> tuple:
+        if j not in self._terms:
+            w = self.V[..., j]
+            self._terms[j] = (np.einsum("dk,dk->d", self.z, w), np.einsum("dk,dk->d", w, w),
+                              np.einsum("dkf,dk->df", self.W, w))  # z·W̃, |W̃|², W_f·W̃ per draw
+        return self._terms[j]
 
     def power(self, effect: str, ks: Sequence[float] | float) -> np.ndarray:
         """Share of datasets whose structural test rejects when ``effect`` is present at each magnitude."""
         ks = np.atleast_1d(np.asarray(ks, float))
-        w = self.V[..., self.effects.index(effect)]
-        B = np.einsum("dk,dk->d", self.z, w)
-        C = np.einsum("dk,dk->d", w, w)
-        G = np.einsum("dkf,dk->df", self.W, w)  # W_f·W̃_e per draw
         out = np.empty(len(ks))
         for i, k in enumerate(ks):
+            B, C, G = self._terms_of(self.column(effect, k))
             chi2 = self._A + 2 * k * B + k * k * C
             num = self._num0 + k * G
             drop = np.where(self._den > 0, num ** 2 / np.where(self._den > 0, self._den, 1.0), 0.0).max(axis=1)
             out[i] = np.mean((chi2 > self.q_omnibus) | (drop > self.q_targeted))
         return out
 
-    def unit_signal(self, effect: str) -> float:
+    def unit_signal(self, effect: str, sign: float = 1.0) -> float:
         """The magnitude whose structural gap is 1 in whitened units (RMS over draws): the curve's scale."""
-        v = self.V[..., self.effects.index(effect)]
-        c = float(np.sqrt(np.mean(np.einsum("dk,dk->d", v, v))))
+        c = float(np.sqrt(np.mean(self._terms_of(self.column(effect, sign))[1])))
         return 1.0 / c if c > 0 else math.inf
 
     def detectable(self, effect: str, power: float = 0.8, sign: float = 1.0, limit: float = math.inf,
                    tol: float = 0.01) -> float:
         """Smallest magnitude (of ``sign``) up to ``limit`` detected with ``power``; inf if none."""
-        k1 = self.unit_signal(effect)
+        k1 = self.unit_signal(effect, sign)
         if not math.isfinite(k1):
             return math.inf
         grid = sign * np.minimum(k1 * np.geomspace(0.05, 200, 48), limit)
@@ -123,18 +134,39 @@ class PowerCurve:
         return float(hi)
 
 
+def two_sided(runs: pd.DataFrame) -> pd.DataFrame:
+    """The signature runs with each effect run at both signs split into ``effect+`` and ``effect-``, so that
+    a surrogate fitted on them has a slope per side: a one-sided response (stem–plate friction below the
+    case's value lets stems slide, above it changes nothing) is not averaged into one line."""
+    r = runs.copy()
+    eff, mag = r["effect"].astype(str), pd.to_numeric(r["magnitude"], errors="coerce")
+    both = {e for e, m in mag[eff != "base"].groupby(eff[eff != "base"]) if (m > 0).any() and (m < 0).any()}
+    split = eff.isin(both)
+    r.loc[split, "effect"] = eff[split] + np.where(mag[split] >= 0, "+", "-")
+    return r
+
+
+def _side_base(name: str) -> str:
+    return name[:-1] if name.endswith(("+", "-")) else name
+
+
 def power_curve(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict | None = None,
                 points: dict | None = None, box: float | None = None, recal_scale: float = 1.0,
                 alpha: float = ALPHA, heaps: int | None = None, sims: int | None = None,
-                recalibrated: bool = True, n_draw: int = 2000, seed: int = 0) -> PowerCurve:
+                recalibrated: bool = True, sided: LocalSurrogate | None = None, n_draw: int = 2000,
+                seed: int = 0) -> PowerCurve:
     """The :class:`PowerCurve` of :func:`~cotton_calib.attribution.attribute`'s structural test on these
     gaps' SEs (``heaps``, ``sims``: as that many heaps and verification simulations per condition would give
     them, :func:`with_replicates`). With ``recalibrated`` the effect is present as a calibration meeting the
-    target angle leaves it (the signatures at constant target); otherwise as its raw signature."""
+    target angle leaves it (the signatures at constant target); otherwise as its raw signature. ``sided``: a
+    surrogate fitted on :func:`two_sided` runs, whose per-side signatures give the gap present (the test
+    itself keeps ``surrogate``'s, as the attribution does)."""
     g = gaps if heaps is None and sims is None else with_replicates(gaps, heaps, sims)
     test = structural_frame(g, surrogate, scales, points, box, recal_scale)
-    present = (structural_frame(g, surrogate, scales, points, box, recal_scale,
-                                signatures=surrogate.recalibrated()[0]) if recalibrated else None)
+    src = sided or surrogate
+    sc = {e: (scales or {}).get(_side_base(e), {}) for e in src.S.columns}
+    present = (structural_frame(g, src, sc, points, box, recal_scale, signatures=src.recalibrated()[0])
+               if recalibrated else structural_frame(g, src, sc, points, box, recal_scale))
     return PowerCurve(test, present, alpha, n_draw, seed)
 
 
@@ -152,13 +184,13 @@ def detectable_magnitudes(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales:
                           bounds: dict | None = None, points: dict | None = None, box: float | None = None,
                           recal_scale: float = 1.0, power: float = 0.8, alpha: float = ALPHA,
                           plans: Sequence[tuple[int, int]] | None = None, step_range: dict | None = None,
-                          n_draw: int = 2000, seed: int = 0) -> dict:
+                          sided: LocalSurrogate | None = None, n_draw: int = 2000, seed: int = 0) -> dict:
     """Per candidate the smallest magnitude the structural test detects with ``power``, in each direction
     the candidate's ``bounds`` allow (``None``: not within them), for each plan ``(heaps, sims)`` per
     condition (default: the campaign's own, 2× and 4× the heaps, and 4× both — where the verification's
     simulation noise is what limits, more heaps alone buy little). ``step_range``: per effect the largest
-    |magnitude| its signature was measured at; a detectable magnitude beyond 1.5× that is flagged
-    ``extrapolated``.
+    |magnitude| its signature was measured at (per side as ``effect+``/``effect-`` with ``sided``); a
+    detectable magnitude beyond 1.5× that is flagged ``extrapolated``. ``sided``: see :func:`power_curve`.
 
     Returns ``{"power", "alpha", "step_range", "plans": [{"heaps", "sims", "current", "effects": {e:
     {"positive", "negative", "extrapolated"}}}, …]}`` (the campaign's own plan first)."""
@@ -170,18 +202,25 @@ def detectable_magnitudes(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales:
     for heaps, sims in plans:
         current = (heaps, sims) == (n, m)
         curve = power_curve(gaps, surrogate, scales, points, box, recal_scale, alpha,
-                            None if current else heaps, None if current else sims, n_draw=n_draw, seed=seed)
+                            None if current else heaps, None if current else sims, sided=sided, n_draw=n_draw,
+                            seed=seed)
         effects = {}
-        for e in curve.effects:
+        for e in curve.candidates:
             lo, hi = bounds.get(e, (-math.inf, math.inf))
             pos = curve.detectable(e, power, 1.0, hi) if hi > 0 else math.inf
             neg = curve.detectable(e, power, -1.0, -lo) if lo < 0 else math.inf
-            rng = (step_range or {}).get(e)
-            ext = rng is not None and any(math.isfinite(v) and v > 1.5 * rng for v in (pos, neg))
+            ext = any(math.isfinite(v) and (r := _step(step_range, e, sg)) is not None and v > 1.5 * r
+                      for v, sg in ((pos, 1.0), (neg, -1.0)))
             effects[e] = {"positive": pos if math.isfinite(pos) else None,
                           "negative": -neg if math.isfinite(neg) else None, "extrapolated": bool(ext)}
         out["plans"].append({"heaps": heaps, "sims": sims, "current": current, "effects": effects})
     return out
+
+
+def _step(step_range: dict | None, effect: str, sign: float) -> float | None:
+    """The signature's largest |magnitude| on ``sign``'s side (its own where split by sign)."""
+    sr = step_range or {}
+    return sr.get(f"{effect}{'+' if sign >= 0 else '-'}", sr.get(effect))
 
 
 def step_ranges(runs: pd.DataFrame) -> dict[str, float]:
@@ -222,19 +261,20 @@ def describe(det: dict, units: dict[str, str] | None = None, plan: int = 0) -> s
 
 def plot_detectability(det: dict, path) -> object:
     """Per candidate the magnitude detected with the report's power, relative to its signature's largest
-    step, under each plan (log scale; hatched at the right edge: not within the effect's bounds)."""
+    step on that side (the nearer side), under each plan (log scale; hatched at the right edge: not within the effect's bounds)."""
     from .diagnose import _plt
 
     plt = _plt()
     ranges = det.get("step_range") or {}
     plans = det["plans"]
-    effects = [e for e in plans[0]["effects"] if ranges.get(e)]
+    effects = [e for e in plans[0]["effects"] if _step(ranges, e, 1.0) or _step(ranges, e, -1.0)]
     vals = {}
     for j, pl in enumerate(plans):
         for i, e in enumerate(effects):
             d = pl["effects"][e]
-            v = [abs(x) for x in (d["positive"], d["negative"]) if x is not None]
-            vals[(i, j)] = min(v) / ranges[e] if v else None
+            v = [abs(x) / r for x, sg in ((d["positive"], 1.0), (d["negative"], -1.0))
+                 if x is not None and (r := _step(ranges, e, sg))]
+            vals[(i, j)] = min(v) if v else None
     edge = 2 * max([1.0, *(v for v in vals.values() if v is not None)])
     fig, ax = plt.subplots(figsize=(11, 1.2 + 0.4 * len(effects)))
     h = 0.8 / max(len(plans), 1)
@@ -267,7 +307,8 @@ def plot_detectability(det: dict, path) -> object:
 def verification_size(gaps: pd.DataFrame, surrogate: LocalSurrogate, most: int, scales: dict | None = None,
                       bounds: dict | None = None, points: dict | None = None, box: float | None = None,
                       step_range: dict | None = None, share: float = 0.75, min_gain: float = 0.02,
-                      alpha: float = ALPHA, n_draw: int = 1000, seed: int = 0) -> dict:
+                      alpha: float = ALPHA, sided: LocalSurrogate | None = None, n_draw: int = 1000,
+                      seed: int = 0) -> dict:
     """How many verification simulations per condition are worth running: the smallest ``m`` between the
     table's own ``n_s`` and ``most`` whose mean power against the candidates (each at its signature's
     largest step, both signs its bounds allow) gains ``share`` of what ``most`` would gain (nothing when
@@ -288,14 +329,14 @@ def verification_size(gaps: pd.DataFrame, surrogate: LocalSurrogate, most: int, 
 
     def mean_power(m):
         curve = power_curve(gaps, surrogate, scales, points, box, alpha=alpha, sims=None if m == now else m,
-                            n_draw=n_draw, seed=seed)
+                            sided=sided, n_draw=n_draw, seed=seed)
         pw = []
-        for e in curve.effects:
-            k = step_range.get(e)
-            if not k:
-                continue
+        for e in curve.candidates:
             lo, hi = bounds.get(e, (-math.inf, math.inf))
-            pw += [float(curve.power(e, s * k)[0]) for s in (1.0, -1.0) if lo <= s * k <= hi]
+            for sg in (1.0, -1.0):
+                k = _step(step_range, e, sg)
+                if k and lo <= sg * k <= hi:
+                    pw.append(float(curve.power(e, sg * k)[0]))
         return float(np.mean(pw)) if pw else 0.0
 
     out["power"] = {int(m): mean_power(m) for m in ladder}

@@ -1006,3 +1006,30 @@ def test_a_verification_made_here_is_topped_up_before_the_gaps_are_tested(tiny_c
     assert ver.groupby("condition").size().min() > 2
     assert (tmp_path / "o" / "signature_runs" / "results_verification2.csv").is_file()
     assert int(out["gaps"]["n_s"].max()) == size["sims"]
+
+
+def test_a_one_sided_response_gets_the_power_of_its_own_side():
+    """An effect that moves the heap only below the case's value (stems slide on a smoother plate, a rougher
+    one changes nothing): fitted with one slope, its signature claims power on both sides; split by sign
+    (two_sided), the test is as blind above as it really is, and as sharp below."""
+    from cotton_calib.detectability import power_curve, two_sided
+
+    rng = np.random.default_rng(21)
+    kink = np.array([6.0, 0.012, -0.06, 8.0, 4.0])
+    runs = _runs(rng)
+    rows = []
+    for _ in range(3):
+        for m in (-1.0, -0.5, 0.5, 1.0):
+            y = kink * min(m, 0.0) + rng.normal(0, NOISE.to_numpy())
+            rows.append({**dict(zip(FAC, np.zeros(3))), "effect": "kink", "magnitude": m, **dict(zip(OBS, y))})
+    runs = pd.concat([runs, pd.DataFrame(rows)], ignore_index=True)
+    assert set(two_sided(runs)["effect"]) == {"base", "cohesion", "plate_friction", "density", "kink+", "kink-"}
+    sur = att.local_linear_surrogate(runs, FAC, OBS)
+    sided = att.local_linear_surrogate(two_sided(runs), FAC, OBS)
+    scales = {**ROUGH_SCALES, "kink": {c: 1.0 for c in ROUGH_CONDS}}
+    g = _rough_gaps(0, exact=True)
+    one, both = power_curve(g, sur, scales), power_curve(g, sur, scales, sided=sided)
+    print("one slope ±1:", one.power("kink", [1.0, -1.0]), "per side ±1:", both.power("kink", [1.0, -1.0]))
+    up, down = one.power("kink", [1.0, -1.0])
+    assert up > 0.25 and abs(up - down) < 0.05  # one slope: half the real one, on both sides
+    assert both.power("kink", 1.0)[0] < 0.1 and both.power("kink", -1.0)[0] > 0.8
