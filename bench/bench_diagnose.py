@@ -35,7 +35,8 @@ from cotton_calib.attribution import attribute, local_linear_surrogate
 from cotton_calib.attribution_runs import SimulationBudget, _plan_signatures, prediction_inputs
 from cotton_calib.design import search_box
 from cotton_calib.detectability import detection_power, two_sided
-from cotton_calib.diagnose import _read_csv, diagnose, read_physical, read_verification
+from cotton_calib.diagnose import diagnose
+from cotton_calib.observations import _read_csv, read_physical, read_verification
 from cotton_calib.effects import CATALOGUE
 from cotton_calib.errors import CottonCalibError
 from cotton_calib.executors import LocalExecutor

@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from .diagnose import ALPHA, TARGET_OBSERVABLE
+from .observations import ALPHA, TARGET_OBSERVABLE
 from .errors import InputError
 
 

@@ -18,8 +18,8 @@ import pandas as pd
 
 from .attribution import (LocalSurrogate, attribute, bootstrap_attribution, gaps_table, local_linear_surrogate,
                           recalibrated_point, replicate_noise, scales_for, verdict)
-from .diagnose import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_csv, conditions_moisture,
-                       summarize_replicates)
+from .observations import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_csv, conditions_moisture,
+                           summarize_replicates)
 from .errors import InputError
 from .design import actual_to_coded, point_actual, point_coded, search_box
 from .detectability import detectable_magnitudes, step_ranges, two_sided, verification_size

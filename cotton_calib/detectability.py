@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from .attribution import LocalSurrogate, StructuralFrame, max_drop, null_draws, structural_frame
-from .diagnose import ALPHA
+from .observations import ALPHA
 
 
 def with_replicates(gaps: pd.DataFrame, heaps: int | None = None, sims: int | None = None) -> pd.DataFrame:
@@ -262,9 +262,9 @@ def describe(det: dict, units: dict[str, str] | None = None, plan: int = 0) -> s
 def plot_detectability(det: dict, path) -> object:
     """Per candidate the magnitude detected with the report's power, relative to its signature's largest
     step on that side (the nearer side), under each plan (log scale; hatched at the right edge: not within the effect's bounds)."""
-    from .diagnose import _plt
+    from .plots import pyplot
 
-    plt = _plt()
+    plt = pyplot()
     ranges = det.get("step_range") or {}
     plans = det["plans"]
     effects = [e for e in plans[0]["effects"] if _step(ranges, e, 1.0) or _step(ranges, e, -1.0)]

@@ -13,19 +13,21 @@ Three layers, each usable alone:
    Each candidate effect's magnitude is fitted to the observed gaps with the base parameters re-calibrated so
    the target angle is still met; effects are ranked by the held-out gap they explain (leave-one-condition-
    out), with bootstrap uncertainties over replicates, and honest verdicts.
-3. **Simulation driver** (:func:`run_signatures`, :func:`diagnose_case`): spends a simulation budget through
-   :mod:`cotton_calib.runner` to measure the signatures and the verification runs.
+3. **Simulations** (:func:`cotton_calib.attribution_runs.attribute_case`, :mod:`cotton_calib.reverify`):
+   spend a simulation budget through :mod:`cotton_calib.runner` on the signatures, the verification and the
+   re-verifications; :mod:`cotton_calib.detectability` says what the structural test could have found.
 
-All angles in degrees, lengths in metres. See ``docs/diagnose.md``.
+The tables it reads (physical tests, verification runs) are :mod:`cotton_calib.observations`; this module
+adds the surrogate, the gap budget, the report and :func:`diagnose`, the command's entry point. All angles
+in degrees, lengths in metres. See ``docs/diagnose.md``.
 """
 
 from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import pandas as pd
@@ -35,207 +37,11 @@ from . import __version__
 from .attribution_text import attribution_sentences
 from .design import actual_to_coded
 from .errors import InputError
-from .files import read_csv
+from .observations import (ALPHA, OBSERVABLES, TARGET_OBSERVABLE, ZONES, Verification, conditions_moisture,
+                           read_physical, read_verification)
+from .plots import pyplot
 
 SCHEMA_VERSION = 1
-ALPHA = 0.05
-
-#: Observables the diagnosis knows, with their unit. Profile zone angles come from ``profile.csv``.
-OBSERVABLES: dict[str, str] = {
-    "angle_deg": "deg",
-    "angle_left_deg": "deg",
-    "angle_right_deg": "deg",
-    "height_m": "m",
-    "base_diameter_m": "m",
-    "apex_angle_deg": "deg",
-    "flank_angle_deg": "deg",
-    "toe_angle_deg": "deg",
-    "discharge_time_s": "s",
-    "bulk_density_kg_m3": "kg/m3",
-}
-TARGET_OBSERVABLE = "angle_deg"
-LONG_COLUMNS = ("condition", "observable", "mean", "sd", "n")
-
-
-# =========================================================================================== input tables
-def read_physical(path: str | Path) -> pd.DataFrame:
-    """Read physical data as a long table ``condition, observable, mean, sd, n[, moisture]``.
-
-    Accepts the documented long format, the wide per-condition angle file
-    (``condition, angle_mean, angle_sd, n[, moisture]``, as ``cases/*/physical.csv``), or per-photo rows as
-    ``measure-photo`` writes them (``condition, angle_deg, angle_left_deg, …``; summarised per condition).
-    """
-    path = Path(path)
-    df = _read_csv(path)
-    if {"observable", "mean"} <= set(df.columns):
-        return _check_long(df, path)
-    if {"condition", "angle_mean", "angle_sd", "n"} <= set(df.columns):
-        out = pd.DataFrame({
-            "condition": df["condition"].astype(str),
-            "observable": TARGET_OBSERVABLE,
-            "mean": df["angle_mean"],
-            "sd": df["angle_sd"],
-            "n": df["n"],
-        })
-        if "moisture" in df.columns:
-            out["moisture"] = df["moisture"]
-        return _check_long(out, path)
-    if "condition" in df.columns and TARGET_OBSERVABLE in df.columns:  # per-photo rows (measure-photo)
-        df["condition"] = df["condition"].astype(str)
-        out = summarize_replicates(per_test(df, OBSERVABLES), ("condition",))
-        if "moisture" in df.columns:
-            out["moisture"] = out["condition"].map(df.groupby("condition")["moisture"].first())
-        return _check_long(out, path)
-    raise InputError(f"{path}: columns = {list(df.columns)}; allowed: long format "
-                     f"({', '.join(LONG_COLUMNS)}) or wide (condition, angle_mean, angle_sd, n)")
-
-
-def _read_csv(path: Path) -> pd.DataFrame:
-    return read_csv(path)
-
-
-def _check_long(df: pd.DataFrame, path: Path | str) -> pd.DataFrame:
-    for col in LONG_COLUMNS:
-        if col not in df.columns:
-            raise InputError(f"{path}: columns = {list(df.columns)}; allowed: must include '{col}'")
-    df = df.copy()
-    df["condition"] = df["condition"].astype(str)
-    df["observable"] = df["observable"].astype(str)
-    for i, row in df.iterrows():
-        obs = row["observable"]
-        if obs not in OBSERVABLES:
-            raise InputError(f"{path}: row {i + 2}.observable = {obs!r}; allowed: one of {', '.join(OBSERVABLES)}")
-        for col, lo in (("mean", -np.inf), ("sd", 0.0), ("n", 1.0)):
-            v = pd.to_numeric(row[col], errors="coerce")
-            if not np.isfinite(v) or v < lo:
-                raise InputError(f"{path}: row {i + 2}.{col} = {row[col]!r}; allowed: number >= {lo:g}")
-    for col in ("mean", "sd", "n"):
-        df[col] = pd.to_numeric(df[col])
-    if "moisture" in df.columns:
-        df["moisture"] = pd.to_numeric(df["moisture"], errors="coerce")
-    if df.duplicated(["condition", "observable"]).any():
-        dup = df[df.duplicated(["condition", "observable"])].iloc[0]
-        raise InputError(f"{path}: (condition, observable) = ({dup['condition']!r}, {dup['observable']!r}); "
-                         "allowed: one row per pair")
-    return df.reset_index(drop=True)
-
-
-def per_test(rows: pd.DataFrame, observables: Sequence[str]) -> pd.DataFrame:
-    """Per-photo rows → one row per test: photos sharing a non-empty ``test`` id (several views of one
-    heap) are averaged, so the SD and n that follow count tests, not photos. Without a ``test`` column
-    every photo is its own test."""
-    if "test" not in rows.columns:
-        return rows
-    rows = rows.copy()
-    if "status" in rows.columns:
-        rows = rows[rows["status"].astype(str) == "ok"]
-    tid = rows["test"].astype(str).where(rows["test"].notna() & (rows["test"].astype(str) != ""),
-                                         "_photo_" + rows.index.astype(str))
-    rows["_test"] = tid
-    num = {o: pd.to_numeric(rows[o], errors="coerce") for o in observables if o in rows.columns}
-    rows["condition"] = rows["condition"].astype(str)
-    keys = ["condition", "_test"]
-    keep = [c for c in rows.columns if c not in num and c not in (*keys, "test")]
-    grouped = rows.assign(**num).groupby(keys, sort=False)
-    out = grouped[keep].first().join(grouped[list(num)].mean()).reset_index()
-    return out.rename(columns={"_test": "test"})
-
-
-def summarize_replicates(rows: pd.DataFrame, by: Sequence[str] = ("condition",),
-                         observables: Iterable[str] | None = None) -> pd.DataFrame:
-    """Per-replicate rows (a results.csv-like table) → long summary ``by…, observable, mean, sd, n``.
-
-    Rows with ``status`` other than ``ok`` are dropped; an observable missing in a row is ignored there.
-    """
-    if "status" in rows.columns:
-        rows = rows[rows["status"].astype(str) == "ok"]
-    obs = [o for o in (observables or OBSERVABLES) if o in rows.columns]
-    out = []
-    for key, grp in rows.groupby(list(by), sort=False):
-        key = key if isinstance(key, tuple) else (key,)
-        for o in obs:
-            v = pd.to_numeric(grp[o], errors="coerce").dropna().to_numpy(float)
-            if v.size == 0:
-                continue
-            out.append({**dict(zip(by, key)), "observable": o, "mean": float(v.mean()),
-                        "sd": float(v.std(ddof=1)) if v.size > 1 else 0.0, "n": int(v.size)})
-    return pd.DataFrame(out, columns=[*by, "observable", "mean", "sd", "n"])
-
-
-@dataclass(frozen=True)
-class Verification:
-    """Verification simulations: per condition the chosen factor point and the simulated observables."""
-
-    points: pd.DataFrame  # condition, target_angle_deg (optional), <factor> actual values
-    sims: pd.DataFrame  # long: condition, observable, mean, sd, n
-
-
-def read_verification(path: str | Path, factor_names: Sequence[str],
-                      conditions: Sequence[str] | None = None, moisture: Sequence[float] | None = None
-                      ) -> Verification:
-    """Read verification simulations in one of three shapes.
-
-    - the paper's Table 5 (``moisture_percent, target_angle, restitution_e, static_friction_mu,
-      rolling_friction_gamma, sim_angle_mean, sim_angle_sd, sim_replicates``), matched to ``conditions`` by
-      moisture;
-    - per-replicate rows like results.csv with a ``condition`` column and the factor columns;
-    - a long summary (``condition, observable, mean, sd, n`` plus the factor columns).
-    """
-    path = Path(path)
-    df = _read_csv(path)
-    cols = set(df.columns)
-    if {"sim_angle_mean", "sim_angle_sd", "sim_replicates"} <= cols:
-        return _verification_from_table5(df, path, factor_names, conditions, moisture)
-    if "condition" not in cols:
-        raise InputError(f"{path}: columns = {list(df.columns)}; allowed: must include 'condition' "
-                         "(or be the paper's Table 5)")
-    missing = [f for f in factor_names if f not in cols]
-    if missing:
-        raise InputError(f"{path}: columns = {list(df.columns)}; allowed: must include factor '{missing[0]}'")
-    df["condition"] = df["condition"].astype(str)
-    points = df.groupby("condition", sort=False)[list(factor_names)].mean().reset_index()
-    if "target_angle_deg" in cols:
-        points = points.merge(df.groupby("condition", sort=False)["target_angle_deg"].first().reset_index())
-    if {"observable", "mean"} <= cols:
-        sims = _check_long(df[list(LONG_COLUMNS)], path)
-    else:
-        sims = summarize_replicates(df, ("condition",))
-        if sims.empty:
-            raise InputError(f"{path}: no ok rows with any of {', '.join(OBSERVABLES)}")
-    return Verification(points, sims)
-
-
-_T5_FACTORS = {"restitution": "restitution_e", "friction": "static_friction_mu",
-               "rolling_friction": "rolling_friction_gamma"}
-
-
-def _verification_from_table5(df, path, factor_names, conditions, moisture) -> Verification:
-    if conditions is None or moisture is None:
-        conditions = [f"moisture {m:g}%" for m in df["moisture_percent"]]
-        moisture = list(df["moisture_percent"])
-    cond_of = {}
-    for c, m in zip(conditions, moisture):
-        if m is not None and not pd.isna(m):
-            cond_of[round(float(m), 2)] = c
-    rows, sims = [], []
-    for i, r in df.iterrows():
-        key = round(float(r["moisture_percent"]), 2)
-        if key not in cond_of:
-            raise InputError(f"{path}: row {i + 2}.moisture_percent = {r['moisture_percent']!r}; "
-                             f"allowed: one of the case's moistures {sorted(cond_of)}")
-        c = cond_of[key]
-        pt = {"condition": c, "target_angle_deg": float(r["target_angle"])}
-        for f in factor_names:
-            col = _T5_FACTORS.get(f, f)
-            if col not in df.columns:
-                raise InputError(f"{path}: columns = {list(df.columns)}; allowed: must include '{col}'")
-            pt[f] = float(r[col])
-        rows.append(pt)
-        sims.append({"condition": c, "observable": TARGET_OBSERVABLE, "mean": float(r["sim_angle_mean"]),
-                     "sd": float(r["sim_angle_sd"]), "n": int(r["sim_replicates"])})
-    return Verification(pd.DataFrame(rows), pd.DataFrame(sims))
-
-
 # ================================================================================ surface (the surrogate)
 class Surrogate:
     """The angle surrogate as the diagnosis needs it: ``predict(coded) -> (mean, se of the mean)`` and
@@ -454,40 +260,6 @@ def gap_pattern(values: Sequence[float], ses: Sequence[float], moisture: Sequenc
     return out
 
 
-#: Zones of the heap profile (fractions of heap height) and the observables that describe them.
-ZONES = {"apex": "apex_angle_deg", "flank": "flank_angle_deg", "toe": "toe_angle_deg"}
-
-
-def profile_features(profile: pd.DataFrame, zones: Sequence[tuple[float, float]] = ((2 / 3, 1.0),
-                     (1 / 3, 2 / 3), (0.0, 1 / 3))) -> dict[str, float]:
-    """Zone angles of a heap boundary profile (``side, r_m, h_m``): apex / flank / toe.
-
-    The heap height H is the largest h; each zone is the band of heights ``[lo·H, hi·H]``; per side (and
-    per view/azimuth when the table has them) the zone angle is the arctangent of the robust (Theil–Sen)
-    slope −dh/dr of that side's points in the band (r = distance from the axis); the zone angle is the
-    mean over sides and views. Zones with too few points give NaN.
-    """
-    for col in ("r_m", "h_m"):
-        if col not in profile.columns:
-            raise InputError(f"profile: columns = {list(profile.columns)}; allowed: must include '{col}'")
-    keys = [c for c in ("view", "azimuth_deg", "side") if c in profile.columns]
-    groups = [g for _, g in profile.groupby(keys)] if keys else [profile]
-    H = float(np.nanmax(profile["h_m"].to_numpy(float))) if len(profile) else np.nan
-    out = {}
-    for (lo, hi), name in zip(zones, ZONES.values()):
-        angles = []
-        for g in groups:
-            r = np.abs(g["r_m"].to_numpy(float))
-            h = g["h_m"].to_numpy(float)
-            sel = (h >= lo * H) & (h <= hi * H) & np.isfinite(r) & np.isfinite(h)
-            if sel.sum() < 3 or np.ptp(r[sel]) <= 0:
-                continue
-            slope = stats.theilslopes(h[sel], r[sel])[0]
-            angles.append(float(np.degrees(np.arctan(-slope))))
-        out[name] = float(np.mean(angles)) if angles else np.nan
-    return out
-
-
 def along_heap(budget: pd.DataFrame, alpha: float = ALPHA) -> dict:
     """Pattern of the gap along the heap: apex / flank / toe zones and left / right sides.
 
@@ -537,16 +309,6 @@ def chosen_point_predictions(surface, points: pd.DataFrame, case) -> pd.DataFram
     mean, se = surface.predict(coded)
     return pd.DataFrame({"condition": points["condition"].to_numpy(), "observable": TARGET_OBSERVABLE,
                          "pred": mean, "pred_se": se})
-
-
-def conditions_moisture(case, physical: pd.DataFrame) -> dict[str, float]:
-    """Moisture per condition from the physical table (column ``moisture``) or the case targets."""
-    out = {t.condition: t.moisture for t in case.targets if t.moisture is not None}
-    if "moisture" in physical.columns:
-        for c, m in physical.groupby("condition")["moisture"].first().items():
-            if pd.notna(m):
-                out[c] = float(m)
-    return out
 
 
 def where_gap_lies(case, physical: pd.DataFrame, verification: Verification, surface=None,
@@ -696,19 +458,10 @@ def write_gap_report(report: dict, out_dir: str | Path, case=None) -> dict[str, 
     return paths
 
 
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
 def plot_gap_budget(budget: pd.DataFrame, path: Path) -> Path:
     """Bars per condition and observable: total gap (95% CI), calibration residual, surrogate error,
     structural remainder, with the noise band shaded."""
-    plt = _plt()
+    plt = pyplot()
     obs = list(dict.fromkeys(budget["observable"]))
     fig, axes = plt.subplots(len(obs), 1, figsize=(11, 3.2 * len(obs)), squeeze=False)
     for ax, o in zip(axes[:, 0], obs):
@@ -743,7 +496,7 @@ def plot_profile_residuals(budget: pd.DataFrame, path: Path) -> Path | None:
     zones = [z for z in ("toe", "flank", "apex") if ZONES[z] in set(budget["observable"])]
     if not zones:
         return None
-    plt = _plt()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 3.5))
     for c, b in budget.groupby("condition", sort=False):
         b = b.set_index("observable")
@@ -763,7 +516,7 @@ def plot_profile_residuals(budget: pd.DataFrame, path: Path) -> Path | None:
 
 def plot_signatures(signatures: dict, path: Path) -> Path:
     """Heat map of the (re-calibrated) signatures: observable change per unit magnitude, in SE units."""
-    plt = _plt()
+    plt = pyplot()
     effects = list(signatures)
     obs = sorted({o for s in signatures.values() for o in s.get("recalibrated", {})})
     Z = np.array([[signatures[e]["recalibrated"].get(o, np.nan) / max(signatures[e].get("scale", {}).get(o, 1.0),

@@ -86,10 +86,9 @@ def _stats_figures(model_path: Path, fig_dir: Path, section: Section, solutions:
 
 def _verification_figure(verify: pd.DataFrame, path: Path) -> Path:
     """Verification means ± sd against the physical targets, one pair of bars per condition."""
-    import matplotlib
+    from .plots import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(7, 4))
     x = np.arange(len(verify))

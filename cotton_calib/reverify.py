@@ -17,7 +17,7 @@ import pandas as pd
 
 from .attribution import LocalSurrogate, gaps_table, recalibrated_point, separating_observable
 from .design import point_actual, point_coded, search_box
-from .diagnose import TARGET_OBSERVABLE, Verification, conditions_moisture, summarize_replicates
+from .observations import TARGET_OBSERVABLE, Verification, conditions_moisture, summarize_replicates
 from .shrinkage import (_confirmed, angle_miss, contenders, second_pass_plan, settle_by_reverification,
                         shrinkage_stats)
 

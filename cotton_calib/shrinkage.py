@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from .attribution import LocalSurrogate, recalibrated_point, structural_rms, structural_shrinkage
-from .diagnose import ALPHA, TARGET_OBSERVABLE
+from .observations import ALPHA, TARGET_OBSERVABLE
 
 
 def contenders(v: dict, max_n: int = 2, p_close: float = 0.2, explained_close: float = 0.1) -> list[str]:

@@ -52,7 +52,7 @@ def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths:
     when the whole view has several blobs (the outermost 3 / 8 / 15 % of spheres by distance from the
     axis, tried in turn). Photos are kept as ``run_dir/photo_<az>.png`` when ``keep``.
     """
-    from .diagnose import profile_features
+    from .observations import profile_features
     from .dumps import read_dump
     from .heap import fit_flanks, profile_table
     from .photos import measure_photo, photo_profile, read_image, render_photo, segment
@@ -224,7 +224,7 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
 def physical_from_rows(rows: pd.DataFrame, moisture: dict | None = None) -> pd.DataFrame:
     """Per-photo rows → the long physical.csv (condition, observable, mean, sd, n[, moisture]); photos of
     one test (``test`` column) are averaged first, so n counts tests."""
-    from .diagnose import per_test, summarize_replicates
+    from .observations import per_test, summarize_replicates
 
     obs = [o for o in TEST_OBSERVABLES if o in rows.columns]
     phys = summarize_replicates(per_test(rows, obs), ("condition",), obs)

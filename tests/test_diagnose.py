@@ -12,6 +12,7 @@ from cotton_calib import attribution_runs as runs_mod
 from cotton_calib import shrinkage as shr
 from cotton_calib import reverify as rev
 from cotton_calib import diagnose as d
+from cotton_calib import observations as ov
 from cotton_calib.attribution_text import second_pass_sentences
 from cotton_calib.case import load_case
 from cotton_calib.design import search_box
@@ -22,9 +23,9 @@ from cotton_calib.errors import InputError
 @pytest.fixture(scope="module")
 def paper(paper_case_dir):
     case = load_case(paper_case_dir)
-    phys = d.read_physical(paper_case_dir / "physical.csv")
+    phys = ov.read_physical(paper_case_dir / "physical.csv")
     conds = [t.condition for t in case.targets]
-    ver = d.read_verification(case.data["verification"], case.factor_names, conds,
+    ver = ov.read_verification(case.data["verification"], case.factor_names, conds,
                               [t.moisture for t in case.targets])
     return case, phys, ver, d.load_surface(case)
 
@@ -66,7 +67,7 @@ def _with(ver, **sim_means):
     sims = ver.sims.copy()
     for i, v in sim_means.items():
         sims.loc[int(i), "mean"] = v
-    return d.Verification(ver.points, sims)
+    return ov.Verification(ver.points, sims)
 
 
 def test_verdict_follows_the_numbers_trend(paper):
@@ -99,7 +100,7 @@ def test_verdict_follows_the_numbers_calibration(paper):
     pts["target_angle_deg"] = preds - 4.0
     phys2 = phys.copy()
     phys2["mean"] = preds - 4.0
-    rep = d.where_gap_lies(case, phys2, d.Verification(pts, _with(ver, **{str(i): v for i, v in
+    rep = d.where_gap_lies(case, phys2, ov.Verification(pts, _with(ver, **{str(i): v for i, v in
                                                                             enumerate(preds)}).sims), surf)
     f = rep["conclusion"]["facts"]
     assert not f["surface_predicts_targets"]
@@ -133,7 +134,7 @@ def test_profile_features_of_a_cone():
     r = np.linspace(0, 0.1, 101)
     h = 0.1 * np.tan(np.radians(30)) - r * np.tan(np.radians(30))
     prof = pd.DataFrame({"side": ["left"] * 101 + ["right"] * 101, "r_m": np.r_[-r, r], "h_m": np.r_[h, h]})
-    f = d.profile_features(prof)
+    f = ov.profile_features(prof)
     for v in f.values():
         assert v == pytest.approx(30.0, abs=1e-6)
 
@@ -141,14 +142,14 @@ def test_profile_features_of_a_cone():
 def test_long_physical_format_and_errors(tmp_path):
     p = tmp_path / "physical.csv"
     p.write_text("condition,observable,mean,sd,n\nA,angle_deg,30,2,10\nA,height_m,0.05,0.004,10\n")
-    df = d.read_physical(p)
+    df = ov.read_physical(p)
     assert set(df["observable"]) == {"angle_deg", "height_m"}
     p.write_text("condition,observable,mean,sd,n\nA,slope,30,2,10\n")
     with pytest.raises(InputError, match="observable"):
-        d.read_physical(p)
+        ov.read_physical(p)
     p.write_text("condition,observable,mean,sd,n\nA,angle_deg,30,-2,10\n")
     with pytest.raises(InputError, match="sd"):
-        d.read_physical(p)
+        ov.read_physical(p)
 
 
 def test_cli_diagnose_paper(paper_case_dir, tmp_path):
@@ -390,7 +391,7 @@ def test_diagnose_angle_only_is_not_identifiable(tiny_case_dir, tmp_path):
 def test_per_photo_rows_are_summarised(tmp_path):
     p = tmp_path / "photos.csv"
     p.write_text("photo,condition,angle_deg,angle_left_deg,height_m\na.png,A,30,29,0.05\nb.png,A,32,33,0.06\n")
-    df = d.read_physical(p).set_index("observable")
+    df = ov.read_physical(p).set_index("observable")
     assert df.loc["angle_deg", "mean"] == pytest.approx(31.0) and df.loc["angle_deg", "n"] == 2
     assert df.loc["height_m", "sd"] == pytest.approx(np.std([0.05, 0.06], ddof=1))
 
@@ -648,7 +649,7 @@ def test_first_pass_aims_at_the_target_the_verification_missed(tiny_case_dir):
     res = {"effects": {"cohesion": {"k": 0.5}},
            "cells": pd.DataFrame({"effect": "cohesion", "condition": conds, "k_fold": [0.1, 0.2]})}
     scales = {"cohesion": {"low": 1.0, "high": 2.0}}
-    ver = d.Verification(pts, pd.DataFrame())
+    ver = ov.Verification(pts, pd.DataFrame())
     rv = rev.Reverification(case, None, sur, res, ver, pd.DataFrame(), conds, scales, list(J.columns), [], 1)
     plain = rv.loco_plan("cohesion")
     aimed = rv.loco_plan("cohesion", misses={"low": 0.8, "high": 0.0})
@@ -701,7 +702,7 @@ def test_reverification_with_the_real_solver_is_judged_against_the_base_stepped_
     phys = ver.assign(mean=ver["mean"] + gaps["gap"].to_numpy(), moisture=ver["condition"].map(conds))
     pts = pd.DataFrame([{"condition": c, **{f.name: f.center for f in case.factors}} for c in conds])
     with LocalExecutor(2) as ex:
-        out = runs_mod.attribute_case(case, phys, d.Verification(pts, ver), None, tmp_path / "o", budget=8,
+        out = runs_mod.attribute_case(case, phys, ov.Verification(pts, ver), None, tmp_path / "o", budget=8,
                                       signatures_path=tmp_path / "signature_runs.csv", executor=ex, seed=3,
                                       reps_verify=1, n_boot=20)
     # the synthetic signatures name cohesion; the real tiny heaps decide whether it is confirmed
@@ -750,7 +751,7 @@ def test_a_reverification_the_solver_cannot_run_backtracks_halfway_to_the_unstep
     anchor = {"low": {"coded": [6.0, 0.0, 0.0], "value": 0.1}, "high": {"coded": [0.0, 0.0, 0.0]}}
     with LocalExecutor(2) as ex:
         sim = runs_mod.SimulationBudget(case, tmp_path, 10, ex, seed=5)
-        rv = rev.Reverification(case, sim, None, None, d.Verification(pts, sims), phys, conds, {}, FAC,
+        rv = rev.Reverification(case, sim, None, None, ov.Verification(pts, sims), phys, conds, {}, FAC,
                                 list(CATALOGUE.values()), 1)
         out = rv.run_effect("plate_friction", plan=plan, anchor=anchor)
     first = pd.read_csv(tmp_path / "results_shrinkage_plate_friction.csv").set_index("sim_id")
@@ -786,7 +787,7 @@ def test_a_candidate_too_costly_to_run_is_not_reverified(tiny_case_dir, tmp_path
     conds = ["low", "high"]
     pts = pd.DataFrame([{"condition": c, **{f.name: f.center for f in case.factors}} for c in conds])
     sim = runs_mod.SimulationBudget(case, tmp_path, 10)
-    rv = rev.Reverification(case, sim, None, None, d.Verification(pts, pd.DataFrame()), pd.DataFrame(), conds,
+    rv = rev.Reverification(case, sim, None, None, ov.Verification(pts, pd.DataFrame()), pd.DataFrame(), conds,
                             {}, FAC, list(CATALOGUE.values()), 1, max_cost=2.0)
     plan = {c: {"coded": [0.0, 0.0, 0.0], "value": -0.4, "k": -0.4} for c in conds}
     finer = rv.cost_ratio(CATALOGUE["sphere_resolution"], plan)
@@ -845,7 +846,7 @@ def test_a_candidate_too_costly_to_reverify_gives_its_place_to_the_next_ranked(t
                      "density": {"explained": 0.1, "p_first": 0.05}, "cohesion": {"explained": 0.0, "p_first": 0.05}}}
     with LocalExecutor(2) as ex:
         sim = runs_mod.SimulationBudget(case, tmp_path, 6, ex, seed=7)
-        rv = rev.Reverification(case, sim, sur, res, d.Verification(pts, sims), phys, conds,
+        rv = rev.Reverification(case, sim, sur, res, ov.Verification(pts, sims), phys, conds,
                                 {e: {} for e in effs}, FAC, list(CATALOGUE.values()), 1)
         out = rev.reverify(rv, v, {e: (-1.0, 1e6) for e in effs}, obs, max_contenders=1, second_pass=False,
                            miss_step=False)

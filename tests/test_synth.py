@@ -7,7 +7,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from cotton_calib import diagnose as d
+from cotton_calib import observations as ov
 from cotton_calib.case import load_case
 from cotton_calib.errors import InputError
 from cotton_calib.synth import measure_run_photo, physical_from_rows, synthesize, true_points
@@ -51,7 +51,7 @@ def test_physical_from_rows_is_the_documented_long_format(tmp_path):
                          "height_m": [0.05, 0.052, 0.06, 0.061]})
     phys = physical_from_rows(rows, {"A": 10.0, "B": 50.0})
     phys.to_csv(tmp_path / "p.csv", index=False)
-    back = d.read_physical(tmp_path / "p.csv")
+    back = ov.read_physical(tmp_path / "p.csv")
     a = back[(back["condition"] == "A") & (back["observable"] == "angle_deg")].iloc[0]
     assert a["mean"] == pytest.approx(31.0) and a["sd"] == pytest.approx(math.sqrt(2)) and a["n"] == 2
     assert set(back["moisture"]) == {10.0, 50.0}
@@ -61,7 +61,7 @@ def test_physical_from_rows_is_the_documented_long_format(tmp_path):
     assert two.loc[("A", "angle_deg"), "mean"] == pytest.approx(31.0) and two.loc[("A", "angle_deg"), "n"] == 1
     assert two.loc[("B", "angle_deg"), "n"] == 2
     rows2.to_csv(tmp_path / "photos.csv", index=False)  # measure-photo rows with a test column, via diagnose
-    back2 = d.read_physical(tmp_path / "photos.csv").set_index(["condition", "observable"])
+    back2 = ov.read_physical(tmp_path / "photos.csv").set_index(["condition", "observable"])
     assert back2.loc[("A", "angle_deg"), "n"] == 1 and back2.loc[("B", "height_m"), "n"] == 2
 
 
@@ -97,7 +97,7 @@ def test_synth_one_condition_on_tiny(tiny_case_dir, tmp_path):
         ex.close()
     truth = json.loads(res["truth"].read_text())
     assert truth["effect"] == "cohesion" and truth["magnitude"] == 5e4 and truth["in_catalogue"]
-    phys = d.read_physical(res["physical"])
+    phys = ov.read_physical(res["physical"])
     assert "truth" not in res["physical"].read_text()
     ang = phys[phys["observable"] == "angle_deg"]["mean"].iloc[0]
     assert 0 < ang < 90
