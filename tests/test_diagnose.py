@@ -1034,3 +1034,35 @@ def test_a_one_sided_response_gets_the_power_of_its_own_side():
     up, down = one.power("kink", [1.0, -1.0])
     assert up > 0.25 and abs(up - down) < 0.05  # one slope: half the real one, on both sides
     assert both.power("kink", 1.0)[0] < 0.1 and both.power("kink", -1.0)[0] > 0.8
+
+
+def test_a_verification_topped_up_on_its_ses_keeps_the_tests_level():
+    """The internal pilot: null campaigns (8 tight heaps per condition; each condition's calibrated point off
+    the truth by a draw of the re-calibration prior, so that the test's null holds exactly), the
+    verification's size chosen from its first two runs' SEs, then the test run on all its runs — it calls
+    no more than its 5 % significant."""
+    from cotton_calib.detectability import verification_size
+
+    sur = _rough_surrogate()
+    sim_noise = pd.Series(NOISE.to_numpy() * np.sqrt(2), index=OBS)
+    steps = {"cohesion": 0.2, "plate_friction": 0.2, "density": 0.4}
+
+    def summary(draws, n):
+        return pd.DataFrame([{"condition": c, "observable": o, "mean": x[:n].mean(), "sd": x[:n].std(ddof=1), "n": n}
+                             for (c, o), x in draws.items()])
+
+    rejected, sizes = [], []
+    for seed in range(200):
+        rng = np.random.default_rng(20000 + seed)
+        sd = {o: float(NOISE[o]) * np.sqrt(2) for o in OBS}
+        off = {c: J_TRUE.to_numpy() @ rng.normal(0.0, 1.0, 3) for c in ROUGH_CONDS}
+        phys = {(c, o): rng.normal(off[c][i], sd[o], 8) for c in ROUGH_CONDS for i, o in enumerate(OBS)}
+        sims = {(c, o): rng.normal(0.0, sd[o], 16) for c in ROUGH_CONDS for o in OBS}
+        first = att.gaps_table(summary(phys, 8), summary(sims, 2), sim_noise=sim_noise, sim_noise_df=12)
+        m = verification_size(first, sur, 16, ROUGH_SCALES, step_range=steps, n_draw=400)["sims"]
+        g = att.gaps_table(summary(phys, 8), summary(sims, m), sim_noise=sim_noise, sim_noise_df=12)
+        rejected.append(att.attribute(g, sur, ROUGH_SCALES)["structural"]["p"] < 0.05)
+        sizes.append(m)
+    print(f"verification sizes {np.bincount(sizes)}; null rejection {np.mean(rejected):.3f}")
+    assert max(sizes) > 2  # the runs were topped up
+    assert np.mean(rejected) <= 0.09  # 200 campaigns: 5 % + 2.5 binomial SEs
