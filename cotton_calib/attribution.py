@@ -30,7 +30,8 @@ class LocalSurrogate:
     """Local linear model of the observables in (calibration factors, effect magnitudes).
 
     ``J`` (observable × factor, per coded unit) and ``S`` (observable × effect, per unit magnitude) come from
-    one OLS per observable over the signature runs; ``noise`` is the residual SD per observable.
+    one OLS per observable over the signature runs; ``noise`` is the residual SD per observable; ``S_se`` and
+    ``J_se`` the standard errors of the slopes (``J_se`` None: J taken as known).
     """
 
     J: pd.DataFrame
@@ -38,6 +39,7 @@ class LocalSurrogate:
     S_se: pd.DataFrame
     noise: pd.Series
     base: pd.Series  # intercept: observables at the base point
+    J_se: pd.DataFrame | None = None
 
     def recalibrated(self, target: str = TARGET_OBSERVABLE) -> tuple[pd.DataFrame, pd.Series]:
         """Signatures at constant target: ``R[o, e] = S[o, e] − P[o]·S[target, e]`` and the projection
@@ -70,7 +72,7 @@ def local_linear_surrogate(runs: pd.DataFrame, factor_cols: Sequence[str], obser
     for e in effects:
         X[e] = np.where(runs["effect"].astype(str) == e, runs["magnitude"].astype(float), 0.0)
     X = sm.add_constant(X, has_constant="add")
-    J, S, S_se, noise, base = {}, {}, {}, {}, {}
+    J, S, S_se, J_se, noise, base = {}, {}, {}, {}, {}, {}
     for o in observables:
         if o not in runs.columns:
             continue
@@ -84,13 +86,21 @@ def local_linear_surrogate(runs: pd.DataFrame, factor_cols: Sequence[str], obser
         J[o] = params[list(factor_cols)]
         S[o] = params[effects]
         S_se[o] = bse[effects]
+        # J rests on the base runs (replicates and factor steps): its SEs come from their own fit, not from
+        # the pooled residual, which also holds the effects' non-linearity (two magnitudes off one line)
+        base_rows = ok & (runs["effect"].astype(str) == "base")
+        Xb = X.loc[base_rows, ["const", *factor_cols]].to_numpy(float)
+        if base_rows.sum() > Xb.shape[1]:
+            J_se[o] = pd.Series(sm.OLS(y[base_rows].to_numpy(float), Xb).fit().bse[1:], index=list(factor_cols))
+        else:
+            J_se[o] = bse[list(factor_cols)]
         noise[o] = math.sqrt(fit.scale)
         base[o] = params["const"]
     if not J:
         raise InputError(f"signatures: runs = {len(runs)}; allowed: more runs than "
                          f"{X.shape[1]} terms for at least one observable")
     return LocalSurrogate(pd.DataFrame(J).T, pd.DataFrame(S).T, pd.DataFrame(S_se).T, pd.Series(noise),
-                          pd.Series(base))
+                          pd.Series(base), pd.DataFrame(J_se).T)
 
 
 def recalibration_prior(point: Sequence[float] | None, box: float | None, tau: float, n: int
@@ -316,8 +326,9 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
 @dataclass(frozen=True)
 class StructuralFrame:
     """What the structural test is computed on: the gap cells the signatures cover (``gaps``, condition by
-    condition), each condition's re-calibration prior ``(mean, var)`` (:func:`recalibration_prior`), and per
-    condition the candidates' signature columns (cells × ``effects``, moisture-scaled)."""
+    condition), each condition's re-calibration prior ``(mean, var)`` (:func:`recalibration_prior`), per
+    condition the candidates' signature columns (cells × ``effects``, moisture-scaled), and the Jacobian with
+    its standard errors (``J_se`` None: known)."""
 
     gaps: pd.DataFrame
     J: pd.DataFrame
@@ -325,6 +336,7 @@ class StructuralFrame:
     prior: dict
     effects: list
     designs: dict
+    J_se: pd.DataFrame | None = None
 
 
 def structural_frame(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict | None = None,
@@ -347,7 +359,7 @@ def structural_frame(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict
         obs = g.loc[g["condition"] == c, "observable"]
         designs[c] = np.column_stack([scales.get(e, {}).get(c, 1.0) * S.loc[obs, e].to_numpy(float)
                                       for e in effects]) if effects else np.zeros((len(obs), 0))
-    return StructuralFrame(g, J, conds, prior, effects, designs)
+    return StructuralFrame(g, J, conds, prior, effects, designs, surrogate.J_se)
 
 
 def null_draws(fr: StructuralFrame, n_draw: int = 4000, seed: int = 0) -> tuple[np.ndarray, np.ndarray] | None:
@@ -363,7 +375,11 @@ def null_draws(fr: StructuralFrame, n_draw: int = 4000, seed: int = 0) -> tuple[
     under the null (the re-calibration prior's mean plus noise of the estimated covariance), each variance
     part re-estimated as ``var·χ²_df/df`` (one draw per observable where the SDs are pooled, per cell
     otherwise; a part without degrees of freedom is taken as known) and the gaps whitened with the drawn
-    SEs. ``None`` when the table has no variance parts (an older gaps table)."""
+    SEs. The Jacobian is an estimate too, from a few noisy signature runs: where the frame has its SEs, each
+    draw's gap comes from the estimate and is whitened with a Jacobian re-estimated around it (``J + E``,
+    E ~ N(0, J_se²)), as the data's gap comes from the truth and is whitened with its estimate — with precise
+    heaps a mis-estimated re-calibration direction would otherwise read as a structural gap. ``None`` when
+    the table has no variance parts (an older gaps table)."""
     g = fr.gaps
     need = {"var_p", "var_s", "df_p", "df_s"}
     if not need <= set(g.columns) or g.empty:
@@ -378,7 +394,10 @@ def null_draws(fr: StructuralFrame, n_draw: int = 4000, seed: int = 0) -> tuple[
         df = g.groupby(keys)[df_col].first().reindex(uniq).to_numpy(float)
         f = np.ones((n_draw, len(uniq)))
         ok = np.isfinite(df) & (df > 0)
-        f[:, ok] = rng.chisquare(df[ok], size=(n_draw, int(ok.sum()))) / df[ok]
+        # by the inverse CDF, so that each draw takes the same random numbers whatever the degrees of
+        # freedom: tables that differ only in their replicates (detectability's plans) get common draws
+        u = rng.random((n_draw, len(uniq)))
+        f[:, ok] = stats.chi2.ppf(u[:, ok], df[ok]) / df[ok]
         return f[:, kidx]
 
     fp, fs = factors("df_p"), factors("df_s")
@@ -387,12 +406,19 @@ def null_draws(fr: StructuralFrame, n_draw: int = 4000, seed: int = 0) -> tuple[
     W = np.zeros((n_draw, len(g), len(fr.effects)))
     for c in fr.conditions:
         idx = np.flatnonzero((g["condition"] == c).to_numpy())
-        Jc = fr.J.loc[g["observable"].iloc[idx]].to_numpy(float)
-        _, var = fr.prior[c]
+        obs = g["observable"].iloc[idx]
+        Jc = fr.J.loc[obs].to_numpy(float)
+        mean, var = fr.prior[c]
         jj = Jc @ np.diag(var) @ Jc.T
         L = np.linalg.cholesky(np.diag(vp[idx] + vs[idx]) + jj + 1e-18 * np.eye(len(idx)))
         r = rng.standard_normal((n_draw, len(idx))) @ L.T  # gap − J·m_c under the null
-        cov = (fp[:, idx] * vp[idx] + fs[:, idx] * vs[idx])[..., None] * np.eye(len(idx)) + jj  # per draw
+        if fr.J_se is None:
+            jjd = jj
+        else:  # the draw's estimate of J is the estimate's give or take its SEs (the bootstrap's world)
+            Jd = Jc + rng.standard_normal((n_draw, *Jc.shape)) * fr.J_se.loc[obs].to_numpy(float)
+            r = r - (Jd - Jc) @ mean
+            jjd = np.einsum("dkf,f,dlf->dkl", Jd, var, Jd)
+        cov = (fp[:, idx] * vp[idx] + fs[:, idx] * vs[idx])[..., None] * np.eye(len(idx)) + jjd  # per draw
         Ld = np.linalg.cholesky(cov + 1e-18 * np.eye(len(idx)))
         z[:, idx] = np.linalg.solve(Ld, r[..., None])[..., 0]
         if fr.effects:

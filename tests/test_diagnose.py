@@ -972,7 +972,7 @@ def test_the_verification_is_topped_up_only_where_its_own_noise_limits_the_test(
     many = verification_size(_rough_gaps(0, heaps=8, exact=True, phys_scale=1.0), sur, 16, ROUGH_SCALES,
                              step_range=steps)
     gain = many["power"][16] - many["power"][2]
-    assert gain > 0.1 and 2 < many["sims"] < 16, many
+    assert gain > 0.05 and 2 < many["sims"] < 16, many
     assert many["power"][many["sims"]] - many["power"][2] >= 0.75 * gain
 
 
@@ -1016,7 +1016,7 @@ def test_a_one_sided_response_gets_the_power_of_its_own_side():
     from cotton_calib.detectability import power_curve, two_sided
 
     rng = np.random.default_rng(21)
-    kink = np.array([6.0, 0.012, -0.06, 8.0, 4.0])
+    kink = np.array([7.5, 0.015, -0.075, 10.0, 5.0])
     runs = _runs(rng)
     rows = []
     for _ in range(3):
