@@ -55,9 +55,11 @@ def _one_case(case, effect, mag, cdir, args, k, ex, out, log):
     # backtracked where the solver failed
     reverify = ((0 if args.no_miss_step else 1) + args.contenders + (0 if args.no_second_pass else 2)
                 if args.shrink_runs else 0)
-    backtrack = (1 + (0 if args.no_second_pass else 1)) * args.verify_replicates if args.shrink_runs else 0
-    budget = ((1 + reverify) * args.conditions * args.verify_replicates + backtrack
-              + args.conditions * max(args.verify_max - args.verify_replicates, 0))
+    vr = max(args.verify_replicates, args.verify_max)
+    backtrack = (1 + (0 if args.no_second_pass else 1)) * vr if args.shrink_runs else 0
+    # with --verify-max the verification may grow to that many runs per condition, and the re-verifications
+    # with it
+    budget = (1 + reverify) * args.conditions * vr + backtrack
     res = diagnose(case, syn["physical"], None, None, cdir / "diagnosis", budget=budget,
                    signatures_path=out / "signature_runs.csv", executor=ex, seed=args.seed + 100 * (k + 1) + 7,
                    progress=log, verify_replicates=args.verify_replicates, second_pass=not args.no_second_pass,

@@ -175,7 +175,8 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     is not re-verified (:meth:`~cotton_calib.reverify.Reverification.cost_ratio`). With ``verify_max`` >
     ``reps_verify`` the verification made here is topped up to the size
     :func:`~cotton_calib.detectability.verification_size` finds worth running (at most ``verify_max`` per
-    condition, budget allowing): decided on the SEs alone, before the gaps are tested.
+    condition, budget allowing): decided on the SEs alone, before the gaps are tested; the re-verifications
+    then run as many per condition.
     """
     from .effects import CATALOGUE
 
@@ -220,14 +221,18 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
         vpoints = pd.DataFrame([{"condition": c, **point_actual(case.factors, x)} for c, x in points.items()])
         verification = Verification(vpoints, summarize_replicates(vrows, ("condition",), observables))
         if verify_max > reps_verify:  # more verification runs where they buy the test power heaps cannot
-            size = _verification_size(case, physical, verification, runs, effects, observables, sur0, verify_max,
-                                      (sim.left - _reserve(len(conds), reps_verify, second_pass, miss_step))
-                                      // max(len(conds), 1))
+            # the re-verifications then run as many per condition, so step 3 compares at the same precision:
+            # the budget must hold m − reps_verify more verification runs and step 3's reserve at m
+            n = len(conds)
+            afford = (sim.left + n * reps_verify) // (n + _reserve(n, 1, second_pass, miss_step))
+            size = _verification_size(case, physical, verification, runs, effects, observables, sur0,
+                                      min(verify_max, max(afford, reps_verify)), verify_max)
             more = [{"name": f"V{ci + 1:02d}-{r + 1}", "factors": point_actual(case.factors, points[c]),
                      "condition": c} for ci, c in enumerate(conds) for r in range(reps_verify, size["sims"])]
             if more:
                 vrows = pd.concat([vrows, sim.run(more, "verification2")], ignore_index=True)
                 verification = Verification(vpoints, summarize_replicates(vrows, ("condition",), observables))
+                reps_verify = size["sims"]
             out_size = size
         vrows.to_csv(out_dir / "verify.csv", index=False)
     inp = prediction_inputs(case, physical, verification, runs, effects, observables)
@@ -302,15 +307,14 @@ def _reserve(n_conds: int, reps_verify: int, second_pass: bool, miss_step: bool)
 
 
 def _verification_size(case, physical, verification, runs, effects, observables, sur, most: int,
-                       affordable: int) -> dict:
-    """:func:`~cotton_calib.detectability.verification_size` of the first verification, at most ``most``
-    and what the budget affords beside step 3's reserve (``affordable`` more per condition)."""
+                       asked: int) -> dict:
+    """:func:`~cotton_calib.detectability.verification_size` of the first verification, at most ``most`` runs
+    per condition (what the budget affords of the ``asked``)."""
     inp = prediction_inputs(case, physical, verification, runs, effects, observables)
-    n_s = int(round(float(inp["gaps"]["n_s"].median()))) if len(inp["gaps"]) else 0
     sided = local_linear_surrogate(two_sided(runs), [f"{f.name}_coded" for f in case.factors], observables)
-    size = verification_size(inp["gaps"], sur, min(most, n_s + max(affordable, 0)), inp["scales"], inp["bounds"],
-                             inp["points"], search_box(case), step_ranges(two_sided(runs)), sided=sided)
-    return {**size, "asked": most}
+    size = verification_size(inp["gaps"], sur, most, inp["scales"], inp["bounds"], inp["points"], search_box(case),
+                             step_ranges(two_sided(runs)), sided=sided)
+    return {**size, "asked": asked}
 
 
 def effect_bounds(effects) -> dict[str, tuple[float, float]]:

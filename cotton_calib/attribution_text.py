@@ -33,7 +33,7 @@ def _verification_size(vs: dict | None) -> list[str]:
     if vs["sims"] > vs["from"]:
         why = (f"topped up from {vs['from']}: the test's mean power against the candidates at their signature "
                f"steps {pw[vs['from']]:.2f} → {pw[vs['sims']]:.2f}, {pw[vs['most']]:.2f} with {vs['most']}; "
-               "decided on the SEs alone, before the gaps were tested")
+               "decided on the SEs alone, before the gaps were tested; the re-verifications run as many)")
     elif pw:
         why = (f"not topped up: {vs['most']} would raise the test's mean power only "
                f"{pw.get(vs['from'], float('nan')):.2f} → {pw.get(vs['most'], float('nan')):.2f}")

@@ -995,12 +995,13 @@ def test_a_verification_made_here_is_topped_up_before_the_gaps_are_tested(tiny_c
                          for i, t in enumerate(case.targets) for o, m in base.items()])
     n = len(case.targets)
     with LocalExecutor(2) as ex:
-        out = runs_mod.attribute_case(case, phys, None, None, tmp_path / "o", budget=6 * n + 2,
+        out = runs_mod.attribute_case(case, phys, None, None, tmp_path / "o", budget=8 * n + 4,
                                       signatures_path=tmp_path / "signature_runs.csv", executor=ex, seed=3,
                                       reps_verify=2, n_boot=10, second_pass=False, miss_step=False,
                                       significant_gap=False, verify_max=8)
     size = out["verification_size"]
-    # the budget keeps one re-verification of two runs per condition and a backtracked condition for step 3
+    # the budget holds 4 runs per condition and step 3's reserve at 4 (one re-verification of 4 per condition,
+    # one condition re-run backtracked)
     assert (size["from"], size["most"], size["asked"]) == (2, 4, 8)
     assert size["sims"] > 2 and size["power"][size["sims"]] > size["power"][2]
     ver = pd.read_csv(tmp_path / "o" / "verify.csv")
