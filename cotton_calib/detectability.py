@@ -153,15 +153,18 @@ def _side_base(name: str) -> str:
 def power_curve(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict | None = None,
                 points: dict | None = None, box: float | None = None, recal_scale: float = 1.0,
                 alpha: float = ALPHA, heaps: int | None = None, sims: int | None = None,
-                recalibrated: bool = True, sided: LocalSurrogate | None = None, n_draw: int = 2000,
-                seed: int = 0) -> PowerCurve:
+                recalibrated: bool = True, sided: LocalSurrogate | None = None, step_runs: float = 1.0,
+                n_draw: int = 2000, seed: int = 0) -> PowerCurve:
     """The :class:`PowerCurve` of :func:`~cotton_calib.attribution.attribute`'s structural test on these
     gaps' SEs (``heaps``, ``sims``: as that many heaps and verification simulations per condition would give
     them, :func:`with_replicates`). With ``recalibrated`` the effect is present as a calibration meeting the
     target angle leaves it (the signatures at constant target); otherwise as its raw signature. ``sided``: a
     surrogate fitted on :func:`two_sided` runs, whose per-side signatures give the gap present (the test
-    itself keeps ``surrogate``'s, as the attribution does)."""
+    itself keeps ``surrogate``'s, as the attribution does). ``step_runs``: as that many times the signature's
+    factor-step runs would give the Jacobian (its SEs / √step_runs)."""
     g = gaps if heaps is None and sims is None else with_replicates(gaps, heaps, sims)
+    if step_runs != 1.0 and surrogate.J_se is not None:
+        surrogate = dataclasses.replace(surrogate, J_se=surrogate.J_se / math.sqrt(step_runs))
     test = structural_frame(g, surrogate, scales, points, box, recal_scale)
     src = sided or surrogate
     sc = {e: (scales or {}).get(_side_base(e), {}) for e in src.S.columns}
@@ -183,27 +186,31 @@ def _count(gaps: pd.DataFrame, col: str) -> int | None:
 def detectable_magnitudes(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict | None = None,
                           bounds: dict | None = None, points: dict | None = None, box: float | None = None,
                           recal_scale: float = 1.0, power: float = 0.8, alpha: float = ALPHA,
-                          plans: Sequence[tuple[int, int]] | None = None, step_range: dict | None = None,
+                          plans: Sequence[tuple] | None = None, step_range: dict | None = None,
                           sided: LocalSurrogate | None = None, n_draw: int = 2000, seed: int = 0) -> dict:
     """Per candidate the smallest magnitude the structural test detects with ``power``, in each direction
-    the candidate's ``bounds`` allow (``None``: not within them), for each plan ``(heaps, sims)`` per
-    condition (default: the campaign's own, 2× and 4× the heaps, and 4× both — where the verification's
-    simulation noise is what limits, more heaps alone buy little). ``step_range``: per effect the largest
+    the candidate's ``bounds`` allow (``None``: not within them), for each plan ``(heaps, sims[, steps])``
+    per condition (``steps``: times the signature's factor-step runs; default: the campaign's own, 2× and 4×
+    the heaps, 4× heaps and simulations, and those with 4× the step runs — where the verification's noise
+    limits, more heaps alone buy little; where the Jacobian's does, only more step runs help). ``step_range``: per effect the largest
     |magnitude| its signature was measured at (per side as ``effect+``/``effect-`` with ``sided``); a
     detectable magnitude beyond 1.5× that is flagged ``extrapolated``. ``sided``: see :func:`power_curve`.
 
-    Returns ``{"power", "alpha", "step_range", "plans": [{"heaps", "sims", "current", "effects": {e:
-    {"positive", "negative", "extrapolated"}}}, …]}`` (the campaign's own plan first)."""
+    Returns ``{"power", "alpha", "step_range", "plans": [{"heaps", "sims", "steps", "current", "effects":
+    {e: {"positive", "negative", "extrapolated"}}}, …]}`` (the campaign's own plan first)."""
     bounds = bounds or {}
     n, m = _count(gaps, "n_p"), _count(gaps, "n_s")
     if plans is None:
-        plans = [(n, m), (2 * n, m), (4 * n, m), (4 * n, 4 * m)] if n and m else [(n, m)]
+        plans = ([(n, m), (2 * n, m), (4 * n, m), (4 * n, 4 * m), (4 * n, 4 * m, 4)] if n and m else [(n, m)])
+        if surrogate.J_se is None:
+            plans = plans[:-1]
     out: dict = {"power": power, "alpha": alpha, "step_range": dict(step_range or {}), "plans": []}
-    for heaps, sims in plans:
-        current = (heaps, sims) == (n, m)
+    for plan in plans:
+        heaps, sims, steps = (*plan, 1)[:3]
+        current = (heaps, sims, steps) == (n, m, 1)
         curve = power_curve(gaps, surrogate, scales, points, box, recal_scale, alpha,
-                            None if current else heaps, None if current else sims, sided=sided, n_draw=n_draw,
-                            seed=seed)
+                            None if current else heaps, None if current else sims, sided=sided,
+                            step_runs=steps, n_draw=n_draw, seed=seed)
         effects = {}
         for e in curve.candidates:
             lo, hi = bounds.get(e, (-math.inf, math.inf))
@@ -213,7 +220,7 @@ def detectable_magnitudes(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales:
                       for v, sg in ((pos, 1.0), (neg, -1.0)))
             effects[e] = {"positive": pos if math.isfinite(pos) else None,
                           "negative": -neg if math.isfinite(neg) else None, "extrapolated": bool(ext)}
-        out["plans"].append({"heaps": heaps, "sims": sims, "current": current, "effects": effects})
+        out["plans"].append({"heaps": heaps, "sims": sims, "steps": steps, "current": current, "effects": effects})
     return out
 
 
@@ -233,7 +240,9 @@ def step_ranges(runs: pd.DataFrame) -> dict[str, float]:
 
 
 def _plan_name(plan: dict) -> str:
-    return f"{plan['heaps']} heaps and {plan['sims']} simulations per condition"
+    steps = plan.get("steps", 1)
+    return (f"{plan['heaps']} heaps and {plan['sims']} simulations per condition"
+            + (f", {steps:g}× the factor-step runs" if steps != 1 else ""))
 
 
 def describe(det: dict, units: dict[str, str] | None = None, plan: int = 0) -> str:

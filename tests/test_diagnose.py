@@ -364,7 +364,7 @@ def test_diagnose_without_a_gap_says_what_it_could_have_detected(tiny_case_dir, 
     assert rep["attribution"]["kind"] == "none_significant"
     text = " ".join(rep["conclusion"]["text"])
     assert "No gap is not no effect: with 8 heaps and 8 simulations per condition" in text
-    assert "with 32 heaps and 32 simulations per condition" in text and "cohesion ≥" in text
+    assert "with 32 heaps and 32 simulations per condition, 4× the factor-step runs" in text and "cohesion ≥" in text
     plans = rep["attribution"]["detectable"]["plans"]
     assert plans[-1]["effects"]["cohesion"]["positive"] < plans[0]["effects"]["cohesion"]["positive"]
 
@@ -947,13 +947,14 @@ def test_detectable_magnitude_is_where_the_power_reaches_the_target_and_falls_wi
     bounds = {"cohesion": (0.0, 50.0), "density": (-0.9, 5.0)}
     det = detectable_magnitudes(g, sur, ROUGH_SCALES, bounds, step_range={"cohesion": 1.0, "density": 1.0})
     plans = det["plans"]
-    assert [(p["heaps"], p["sims"]) for p in plans] == [(2, 2), (4, 2), (8, 2), (8, 8)] and plans[0]["current"]
+    assert [(p["heaps"], p["sims"], p["steps"]) for p in plans] == [(2, 2, 1), (4, 2, 1), (8, 2, 1), (8, 8, 1),
+                                                                    (8, 8, 4)] and plans[0]["current"]
     k = plans[0]["effects"]["cohesion"]["positive"]
     curve = power_curve(g, sur, ROUGH_SCALES)
     assert curve.power("cohesion", k)[0] >= 0.8 > curve.power("cohesion", 0.9 * k)[0]
     assert plans[0]["effects"]["cohesion"]["negative"] is None  # cohesion cannot be negative
     ks = [p["effects"]["cohesion"]["positive"] for p in plans]
-    assert ks[0] > ks[1] > ks[2] > ks[3]
+    assert ks[0] > ks[1] > ks[2] > ks[3] > ks[4]
     dens = plans[0]["effects"]["density"]
     assert dens["negative"] is None or dens["negative"] >= -0.9
     assert "cohesion ≥" in describe(det) and "2 heaps and 2 simulations" in describe(det)
