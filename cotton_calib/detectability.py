@@ -242,7 +242,7 @@ def step_ranges(runs: pd.DataFrame) -> dict[str, float]:
 def _plan_name(plan: dict) -> str:
     steps = plan.get("steps", 1)
     return (f"{plan['heaps']} heaps and {plan['sims']} simulations per condition"
-            + (f", {steps:g}× the factor-step runs" if steps != 1 else ""))
+            + (f", and {steps:g}× the signature's factor-step runs" if steps != 1 else ""))
 
 
 def describe(det: dict, units: dict[str, str] | None = None, plan: int = 0) -> str:
@@ -263,7 +263,7 @@ def describe(det: dict, units: dict[str, str] | None = None, plan: int = 0) -> s
         else:
             parts.append(f"{e} not within its bounds")
     ext = any(d["extrapolated"] for d in pl["effects"].values())
-    return (f"with {_plan_name(pl)} the structural test detects, with {100 * det['power']:.0f} % power: "
+    return (f"with {_plan_name(pl)}, the structural test detects with {100 * det['power']:.0f} % power: "
             + "; ".join(parts) + (" (* beyond 1.5× the signature's largest step: linear extrapolation)"
                                   if ext else ""))
 

@@ -364,7 +364,8 @@ def test_diagnose_without_a_gap_says_what_it_could_have_detected(tiny_case_dir, 
     assert rep["attribution"]["kind"] == "none_significant"
     text = " ".join(rep["conclusion"]["text"])
     assert "No gap is not no effect: with 8 heaps and 8 simulations per condition" in text
-    assert "with 32 heaps and 32 simulations per condition, 4× the factor-step runs" in text and "cohesion ≥" in text
+    assert "with 32 heaps and 32 simulations per condition, and 4× the signature's factor-step runs" in text
+    assert "cohesion ≥" in text
     plans = rep["attribution"]["detectable"]["plans"]
     assert plans[-1]["effects"]["cohesion"]["positive"] < plans[0]["effects"]["cohesion"]["positive"]
 
