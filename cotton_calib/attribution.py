@@ -415,7 +415,9 @@ def null_draws(fr: StructuralFrame, n_draw: int = 4000, seed: int = 0) -> tuple[
         if fr.J_se is None:
             jjd = jj
         else:  # the draw's estimate of J is the estimate's give or take its SEs (the bootstrap's world)
-            Jd = Jc + rng.standard_normal((n_draw, *Jc.shape)) * fr.J_se.loc[obs].to_numpy(float)
+            se = fr.J_se.reindex(index=obs, columns=fr.J.columns).to_numpy(float)
+            se = np.where(np.isfinite(se), se, 0.0)  # an SE the fit could not give: that slope taken as known
+            Jd = Jc + rng.standard_normal((n_draw, *Jc.shape)) * se
             r = r - (Jd - Jc) @ mean
             jjd = np.einsum("dkf,f,dlf->dkl", Jd, var, Jd)
         cov = (fp[:, idx] * vp[idx] + fs[:, idx] * vs[idx])[..., None] * np.eye(len(idx)) + jjd  # per draw
