@@ -1,12 +1,13 @@
 """What the structural test can see: its power against an effect of a given magnitude, and the smallest
-magnitude of each candidate it would detect — at this campaign's number of heaps or at more.
+magnitude of each candidate it would detect — with this campaign's heaps, verification runs and signature
+step runs, or with more of them — and how many verification runs are worth making.
 
 A verdict "no significant structural gap" is only worth what the test could have found: with two heaps per
 condition a doubled stem density may leave no trace a test could see, while a tenth of the catalogue's
 cohesion already would. So the diagnosis reports, beside the verdict, per candidate the magnitude the test
-detects with 80 % power (``detectable_magnitudes``), and how that falls with more heaps. The power is
+detects with 80 % power (``detectable_magnitudes``), and how that falls with more replicates. The power is
 computed on the draws the calibrated test refers its p-values to (:func:`cotton_calib.attribution.null_draws`:
-the SEs re-estimated in every draw), with the structural gap ``k × scale × signature`` added; a structural
+the SEs and the Jacobian re-estimated in every draw), with the structural gap ``k × scale × signature`` added; a structural
 gap along the re-calibration directions is partly absorbed by the prior, as in the test itself. It rests on
 the linear signatures: a magnitude far beyond the signature steps is an extrapolation (flagged).
 """
@@ -192,8 +193,8 @@ def detectable_magnitudes(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales:
     the candidate's ``bounds`` allow (``None``: not within them), for each plan ``(heaps, sims[, steps])``
     per condition (``steps``: times the signature's factor-step runs; default: the campaign's own, 2× and 4×
     the heaps, 4× heaps and simulations, and those with 4× the step runs — where the verification's noise
-    limits, more heaps alone buy little; where the Jacobian's does, only more step runs help). ``step_range``: per effect the largest
-    |magnitude| its signature was measured at (per side as ``effect+``/``effect-`` with ``sided``); a
+    limits, more heaps alone buy little; where the Jacobian's does, only more step runs help).
+    ``step_range``: per effect the largest |magnitude| its signature was measured at (per side as ``effect+``/``effect-`` with ``sided``); a
     detectable magnitude beyond 1.5× that is flagged ``extrapolated``. ``sided``: see :func:`power_curve`.
 
     Returns ``{"power", "alpha", "step_range", "plans": [{"heaps", "sims", "steps", "current", "effects":
