@@ -34,7 +34,7 @@ from cotton_calib.case import load_case
 from cotton_calib.attribution import attribute, local_linear_surrogate
 from cotton_calib.attribution_runs import SimulationBudget, _plan_signatures, prediction_inputs
 from cotton_calib.design import search_box
-from cotton_calib.detectability import detection_power, two_sided
+from cotton_calib.detectability import detection_power, sided_signatures
 from cotton_calib.diagnose import diagnose
 from cotton_calib.observations import _read_csv, read_physical, read_verification
 from cotton_calib.effects import CATALOGUE
@@ -94,8 +94,7 @@ def _oracle(case, syn: dict, cdir: Path, out: Path, truth: dict, att: dict) -> d
             # could this campaign's test see the truth at all? (its power at the true magnitude, from the
             # gaps' SEs and the truth's own signature: below ½ a "no gap" verdict is the likely outcome)
             "truth_power": detection_power(inp["gaps"], sur, e, val, scales=inp["scales"], points=inp["points"],
-                                           box=search_box(case),
-                                           sided=local_linear_surrogate(two_sided(runs), factor_cols, obs))}
+                                           box=search_box(case), sided=sided_signatures(runs, factor_cols, obs)[0])}
 
 
 def _reverified(r: dict) -> str:

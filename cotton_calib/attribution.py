@@ -430,8 +430,11 @@ def null_draws(fr: StructuralFrame, n_draw: int = 4000, seed: int = 0) -> tuple[
 
 def max_drop(z: np.ndarray, W: np.ndarray) -> np.ndarray:
     """Per draw the targeted test's statistic: the largest Δχ² over the candidates, ``max_e (W_e·z)²/|W_e|²``."""
-    num = np.einsum("dke,dk->de", W, z)
-    den = np.einsum("dke,dke->de", W, W)
+    return largest_drop(np.einsum("dke,dk->de", W, z), np.einsum("dke,dke->de", W, W))
+
+
+def largest_drop(num: np.ndarray, den: np.ndarray) -> np.ndarray:
+    """``max_e num_e²/den_e`` per draw (a candidate with ``den`` 0 drops nothing)."""
     return np.where(den > 0, num ** 2 / np.where(den > 0, den, 1.0), 0.0).max(axis=1)
 
 

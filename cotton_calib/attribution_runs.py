@@ -22,7 +22,7 @@ from .observations import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_c
                            summarize_replicates)
 from .errors import InputError
 from .design import actual_to_coded, point_actual, point_coded, search_box
-from .detectability import detectable_magnitudes, step_ranges, two_sided, verification_size
+from .detectability import detectable_magnitudes, sided_signatures, verification_size
 from .reverify import Reverification, reverify, verified_points
 
 
@@ -283,9 +283,8 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     out.update(v)
     # what the test could have found at all: beside a "no gap" verdict it tells "nothing there" from "too
     # few heaps to see it"
-    sided = local_linear_surrogate(two_sided(runs), factor_cols, observables)
-    out["detectable"] = detectable_magnitudes(gaps, sur, scales, bounds, points, box,
-                                              step_range=step_ranges(two_sided(runs)), sided=sided)
+    sided, steps = sided_signatures(runs, factor_cols, observables)
+    out["detectable"] = detectable_magnitudes(gaps, sur, scales, bounds, points, box, step_range=steps, sided=sided)
     out["cells"] = res["cells"]
     out["signatures"] = _signature_summary(sur, list(res["effects"]))
     out["predicted_shrinkage"] = _shrinkage_table(res, v)
@@ -311,9 +310,9 @@ def _verification_size(case, physical, verification, runs, effects, observables,
     """:func:`~cotton_calib.detectability.verification_size` of the first verification, at most ``most`` runs
     per condition (what the budget affords of the ``asked``)."""
     inp = prediction_inputs(case, physical, verification, runs, effects, observables)
-    sided = local_linear_surrogate(two_sided(runs), [f"{f.name}_coded" for f in case.factors], observables)
+    sided, steps = sided_signatures(runs, [f"{f.name}_coded" for f in case.factors], observables)
     size = verification_size(inp["gaps"], sur, most, inp["scales"], inp["bounds"], inp["points"], search_box(case),
-                             step_ranges(two_sided(runs)), sided=sided)
+                             steps, sided=sided)
     return {**size, "asked": asked}
 
 

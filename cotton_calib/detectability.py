@@ -21,7 +21,8 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
-from .attribution import LocalSurrogate, StructuralFrame, max_drop, null_draws, structural_frame
+from .attribution import (LocalSurrogate, StructuralFrame, largest_drop, local_linear_surrogate, max_drop,
+                          null_draws, structural_frame)
 from .observations import ALPHA
 
 
@@ -84,7 +85,7 @@ class PowerCurve:
     def column(self, effect: str, sign: float = 1.0) -> int:
         """The present column of ``effect`` at magnitudes of ``sign``: its own side (``effect+``/``effect-``,
         :func:`two_sided`) where the signatures were split by sign, else ``effect``."""
-        side = f"{effect}{'+' if sign >= 0 else '-'}"
+        side = _side(effect, sign)
         return self.effects.index(side if side in self.effects else effect)
 
     def _terms_of(self, j: int) -> tuple:
@@ -101,8 +102,7 @@ class PowerCurve:
         for i, k in enumerate(ks):
             B, C, G = self._terms_of(self.column(effect, k))
             chi2 = self._A + 2 * k * B + k * k * C
-            num = self._num0 + k * G
-            drop = np.where(self._den > 0, num ** 2 / np.where(self._den > 0, self._den, 1.0), 0.0).max(axis=1)
+            drop = largest_drop(self._num0 + k * G, self._den)
             out[i] = np.mean((chi2 > self.q_omnibus) | (drop > self.q_targeted))
         return out
 
@@ -147,6 +147,18 @@ def two_sided(runs: pd.DataFrame) -> pd.DataFrame:
     return r
 
 
+def _side(effect: str, sign: float) -> str:
+    """The name :func:`two_sided` gives ``effect``'s runs of ``sign``."""
+    return f"{effect}{'+' if sign >= 0 else '-'}"
+
+
+def sided_signatures(runs: pd.DataFrame, factor_cols, observables) -> tuple[LocalSurrogate, dict[str, float]]:
+    """The surrogate fitted on :func:`two_sided` runs and its per-side step ranges (:func:`step_ranges`): what
+    the power is computed with."""
+    r = two_sided(runs)
+    return local_linear_surrogate(r, factor_cols, observables), step_ranges(r)
+
+
 def _side_base(name: str) -> str:
     return name[:-1] if name.endswith(("+", "-")) else name
 
@@ -169,8 +181,8 @@ def power_curve(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict | No
     test = structural_frame(g, surrogate, scales, points, box, recal_scale)
     src = sided or surrogate
     sc = {e: (scales or {}).get(_side_base(e), {}) for e in src.S.columns}
-    present = (structural_frame(g, src, sc, points, box, recal_scale, signatures=src.recalibrated()[0])
-               if recalibrated else structural_frame(g, src, sc, points, box, recal_scale))
+    present = structural_frame(g, src, sc, points, box, recal_scale,
+                               signatures=src.recalibrated()[0] if recalibrated else None)
     return PowerCurve(test, present, alpha, n_draw, seed)
 
 
@@ -228,7 +240,7 @@ def detectable_magnitudes(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales:
 def _step(step_range: dict | None, effect: str, sign: float) -> float | None:
     """The signature's largest |magnitude| on ``sign``'s side (its own where split by sign)."""
     sr = step_range or {}
-    return sr.get(f"{effect}{'+' if sign >= 0 else '-'}", sr.get(effect))
+    return sr.get(_side(effect, sign), sr.get(effect))
 
 
 def step_ranges(runs: pd.DataFrame) -> dict[str, float]:
