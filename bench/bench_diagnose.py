@@ -33,7 +33,7 @@ from cotton_calib import CASES
 from cotton_calib.case import load_case
 from cotton_calib.attribution import attribute, local_linear_surrogate
 from cotton_calib.attribution_runs import SimulationBudget, _plan_signatures, prediction_inputs
-from cotton_calib.design import search_box
+from cotton_calib.design import coded_columns, search_box
 from cotton_calib.detectability import detection_power, sided_signatures
 from cotton_calib.diagnose import diagnose
 from cotton_calib.observations import _read_csv, read_physical, read_verification
@@ -80,7 +80,7 @@ def _oracle(case, syn: dict, cdir: Path, out: Path, truth: dict, att: dict) -> d
     runs = _read_csv(out / "signature_runs.csv")
     obs = att["observables"]
     ver = read_verification(cdir / "diagnosis" / "verify.csv", case.factor_names)
-    factor_cols = [f"{f.name}_coded" for f in case.factors]
+    factor_cols = coded_columns(case.factors)
     physical = read_physical(syn["physical"])
     inp = prediction_inputs(case, physical, ver, runs, list(CATALOGUE.values()), obs)
     val = CATALOGUE[e].value(truth["magnitude"])

@@ -385,8 +385,7 @@ def null_draws(fr: StructuralFrame, n_draw: int = 4000, seed: int = 0) -> tuple[
     if not need <= set(g.columns) or g.empty:
         return None
     rng = np.random.default_rng(seed)
-    pooled = bool(g["pooled"].iloc[0]) if "pooled" in g.columns else False
-    keys = g["observable"] if pooled else g["condition"].astype(str) + "|" + g["observable"]
+    keys = g["observable"] if sds_pooled(g) else g["condition"].astype(str) + "|" + g["observable"]
     uniq = list(dict.fromkeys(keys))
     kidx = keys.map({k: i for i, k in enumerate(uniq)}).to_numpy()
 
@@ -650,6 +649,12 @@ def replicate_noise(runs: pd.DataFrame, observables: Iterable[str]) -> dict:
     if float(df.max()) <= 0:
         return {}
     return {"sim_noise": np.sqrt(ss / df.where(df > 0)), "sim_noise_df": float(df[df > 0].min())}
+
+
+def sds_pooled(gaps: pd.DataFrame) -> bool:
+    """Whether :func:`gaps_table` pooled this table's SDs per observable over the conditions (then its
+    degrees of freedom, too, are per observable)."""
+    return bool(gaps["pooled"].iloc[0]) if "pooled" in gaps.columns and len(gaps) else False
 
 
 def gaps_table(physical: pd.DataFrame, sims: pd.DataFrame, pool: bool = True,

@@ -21,13 +21,13 @@ from .attribution import (LocalSurrogate, attribute, bootstrap_attribution, gaps
 from .observations import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_csv, conditions_moisture,
                            summarize_replicates)
 from .errors import InputError
-from .design import actual_to_coded, point_actual, point_coded, search_box
+from .design import actual_to_coded, coded_columns, point_actual, point_coded, search_box
 from .detectability import detectable_magnitudes, sided_signatures, verification_size
 from .reverify import Reverification, reverify, verified_points
 
 
 def _coded(case, factors: dict) -> dict:
-    return {f"{f.name}_coded": float(v) for f, v in zip(case.factors, point_coded(case.factors, factors))}
+    return dict(zip(coded_columns(case.factors), map(float, point_coded(case.factors, factors))))
 
 
 def sim_azimuths(case) -> tuple[float, ...]:
@@ -183,7 +183,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     effects = list(effects or CATALOGUE.values())
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    factor_cols = [f"{f.name}_coded" for f in case.factors]
+    factor_cols = coded_columns(case.factors)
     sim = SimulationBudget(case, out_dir / "signature_runs", budget, executor, seed, progress)
     conds = list(dict.fromkeys(physical["condition"]))
     if verification is not None and len(verification.points):
@@ -310,7 +310,7 @@ def _verification_size(case, physical, verification, runs, effects, observables,
     """:func:`~cotton_calib.detectability.verification_size` of the first verification, at most ``most`` runs
     per condition (what the budget affords of the ``asked``)."""
     inp = prediction_inputs(case, physical, verification, runs, effects, observables)
-    sided, steps = sided_signatures(runs, [f"{f.name}_coded" for f in case.factors], observables)
+    sided, steps = sided_signatures(runs, coded_columns(case.factors), observables)
     size = verification_size(inp["gaps"], sur, most, inp["scales"], inp["bounds"], inp["points"], search_box(case),
                              steps, sided=sided)
     return {**size, "asked": asked}

@@ -136,6 +136,11 @@ def point_actual(factors: Sequence, coded) -> dict:
     return out
 
 
+def coded_columns(factors: Sequence) -> list[str]:
+    """The columns a run table holds each factor's coded value in (``<name>_coded``, as the runner writes)."""
+    return [f"{f.name}_coded" for f in factors]
+
+
 def point_coded(factors: Sequence, actual) -> np.ndarray:
     """Coded values of one actual point (a mapping or row with a value per factor name)."""
     return np.array([(float(actual[f.name]) - f.center) / f.half_range for f in factors])

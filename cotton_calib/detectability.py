@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from .attribution import (LocalSurrogate, StructuralFrame, largest_drop, local_linear_surrogate, max_drop,
-                          null_draws, structural_frame)
+                          null_draws, sds_pooled, structural_frame)
 from .observations import ALPHA
 
 
@@ -32,7 +32,7 @@ def with_replicates(gaps: pd.DataFrame, heaps: int | None = None, sims: int | No
     re-counted (pooled over the table's conditions when the SDs were pooled). ``None`` keeps a side as it
     is. Needs ``n_p``/``n_s`` (:func:`~cotton_calib.attribution.gaps_table`)."""
     g = gaps.copy()
-    pooled = bool(g["pooled"].iloc[0]) if "pooled" in g.columns and len(g) else False
+    pooled = sds_pooled(g)
     for side, new in (("p", heaps), ("s", sims)):
         if new is None:
             continue

@@ -31,7 +31,7 @@ import statsmodels.api as sm
 from scipy import stats
 
 from .case import Factor
-from .design import LETTERS, coded_names
+from .design import LETTERS, coded_columns, coded_names
 from .errors import FitError, InputError
 from .files import read_csv
 
@@ -216,7 +216,7 @@ class SurfaceModel:
     def _as_array(self, x, by_name: bool) -> np.ndarray:
         keys = [f.name for f in self.factors] if by_name else self.letters
         if isinstance(x, pd.DataFrame):
-            alt = self.letters if by_name else [f"{f.name}_coded" for f in self.factors]
+            alt = self.letters if by_name else coded_columns(self.factors)
             cols = keys if all(c in x.columns for c in keys) else alt
             return x[cols].to_numpy(float)
         if isinstance(x, dict):
@@ -263,8 +263,8 @@ class SurfaceModel:
         if extra is not None and len(extra):
             if all(c in extra.columns for c in self.letters):
                 xc = extra[self.letters].to_numpy(float)
-            elif all(f"{f.name}_coded" in extra.columns for f in self.factors):
-                xc = extra[[f"{f.name}_coded" for f in self.factors]].to_numpy(float)
+            elif all(c in extra.columns for c in coded_columns(self.factors)):
+                xc = extra[coded_columns(self.factors)].to_numpy(float)
             else:
                 xc = self.to_coded(extra)
             add = pd.DataFrame(xc, columns=self.letters)

@@ -602,6 +602,19 @@ def test_second_pass_refits_the_magnitude_on_the_measured_response_leaving_the_c
     assert part["w10"]["against"] and part["w10"]["k"] == pytest.approx(0.2) and part["w30"]["k"] == pytest.approx(0.2)
 
 
+def _centre_points(case, conds) -> pd.DataFrame:
+    """Each condition's verified point at the factors' centre."""
+    return pd.DataFrame([{"condition": c, **{f.name: f.center for f in case.factors}} for c in conds])
+
+
+def _reverify_tables(case, conds):
+    """A verification (two runs per condition of the angle and the heap height), "physical" data 10 % above
+    it, and the verified points at the centre: the inputs of a re-verification on the tiny case."""
+    sims = pd.DataFrame([{"condition": c, "observable": o, "mean": m, "sd": s, "n": 2} for c in conds
+                         for o, m, s in (("angle_deg", 20.0, 1.0), ("height_m", 0.03, 0.005))])
+    return sims, sims.assign(mean=sims["mean"] * 1.1), _centre_points(case, conds)
+
+
 def test_base_pass_recalibrates_the_base_on_its_measured_angle_miss(tiny_case_dir, tmp_path):
     """The fair "before" of a second pass, with the real solver on the tiny case: each condition's base point
     is stepped along J by the verification's measured angle miss (clipped to the searched region), run, and
@@ -646,7 +659,7 @@ def test_first_pass_aims_at_the_target_the_verification_missed(tiny_case_dir):
     J = J_TRUE.copy()
     J.columns = [f"{f.name}_coded" for f in case.factors]
     sur = att.LocalSurrogate(J=J, S=S_TRUE, S_se=S_TRUE * 0, noise=NOISE, base=pd.Series(0.0, index=OBS))
-    pts = pd.DataFrame([{"condition": c, **{f.name: f.center for f in case.factors}} for c in conds])
+    pts = _centre_points(case, conds)
     res = {"effects": {"cohesion": {"k": 0.5}},
            "cells": pd.DataFrame({"effect": "cohesion", "condition": conds, "k_fold": [0.1, 0.2]})}
     scales = {"cohesion": {"low": 1.0, "high": 2.0}}
@@ -701,7 +714,7 @@ def test_reverification_with_the_real_solver_is_judged_against_the_base_stepped_
     ver = pd.DataFrame([{"condition": g.condition, "observable": g.observable, "mean": base[g.observable],
                          "sd": sd[g.observable], "n": 8} for g in gaps.itertuples()])
     phys = ver.assign(mean=ver["mean"] + gaps["gap"].to_numpy(), moisture=ver["condition"].map(conds))
-    pts = pd.DataFrame([{"condition": c, **{f.name: f.center for f in case.factors}} for c in conds])
+    pts = _centre_points(case, conds)
     with LocalExecutor(2) as ex:
         out = runs_mod.attribute_case(case, phys, ov.Verification(pts, ver), None, tmp_path / "o", budget=8,
                                       signatures_path=tmp_path / "signature_runs.csv", executor=ex, seed=3,
@@ -742,10 +755,7 @@ def test_a_reverification_the_solver_cannot_run_backtracks_halfway_to_the_unstep
     e = dataclasses.replace(case.factors[0], bounds=(0.0, 1.0), min_exclusive=False)
     case = case.with_changes(factors=(e, *case.factors[1:]))
     conds = ["low", "high"]
-    sims = pd.DataFrame([{"condition": c, "observable": o, "mean": m, "sd": s, "n": 2} for c in conds
-                         for o, m, s in (("angle_deg", 20.0, 1.0), ("height_m", 0.03, 0.005))])
-    phys = sims.assign(mean=sims["mean"] * 1.1)
-    pts = pd.DataFrame([{"condition": c, **{f.name: f.center for f in case.factors}} for c in conds])
+    sims, phys, pts = _reverify_tables(case, conds)
     plan = {"low": {"coded": [-7.0, 0.0, 0.0], "value": 0.2, "k": 0.2},
             "high": {"coded": [0.5, 0.0, 0.0], "value": 0.0, "k": 0.0}}
     # the anchor of a second pass: the first pass's plan, with its (smaller) magnitude
@@ -786,7 +796,7 @@ def test_a_candidate_too_costly_to_run_is_not_reverified(tiny_case_dir, tmp_path
 
     case = load_case(tiny_case_dir)
     conds = ["low", "high"]
-    pts = pd.DataFrame([{"condition": c, **{f.name: f.center for f in case.factors}} for c in conds])
+    pts = _centre_points(case, conds)
     sim = runs_mod.SimulationBudget(case, tmp_path, 10)
     rv = rev.Reverification(case, sim, None, None, ov.Verification(pts, pd.DataFrame()), pd.DataFrame(), conds,
                             {}, FAC, list(CATALOGUE.values()), 1, max_cost=2.0)
@@ -831,10 +841,7 @@ def test_a_candidate_too_costly_to_reverify_gives_its_place_to_the_next_ranked(t
 
     case = load_case(tiny_case_dir)
     conds = ["dry", "wet"]
-    sims = pd.DataFrame([{"condition": c, "observable": o, "mean": m, "sd": s, "n": 2} for c in conds
-                         for o, m, s in (("angle_deg", 20.0, 1.0), ("height_m", 0.03, 0.005))])
-    phys = sims.assign(mean=sims["mean"] * 1.1)
-    pts = pd.DataFrame([{"condition": c, **{f.name: f.center for f in case.factors}} for c in conds])
+    sims, phys, pts = _reverify_tables(case, conds)
     obs, effs = ["angle_deg", "height_m"], ["sphere_resolution", "density", "cohesion"]
     sur = att.LocalSurrogate(J=pd.DataFrame([[1.0, 0.5, 2.0], [0.002, 0.001, 0.004]], index=obs, columns=FAC),
                              S=pd.DataFrame([[-2.0, 0.5, 1e-4], [0.01, 0.001, 1e-7]], index=obs, columns=effs),
