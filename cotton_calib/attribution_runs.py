@@ -22,7 +22,7 @@ from .observations import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_c
                            summarize_replicates)
 from .errors import InputError
 from .design import actual_to_coded, coded_columns, point_actual, point_coded, search_box
-from .detectability import detectable_magnitudes, sided_signatures, verification_size
+from .detectability import detectable_magnitudes, sided_signatures, step_rounds, verification_size
 from .reverify import Reverification, reverify, verified_points
 
 
@@ -125,11 +125,18 @@ def _plan_signatures(case, x0: np.ndarray, effects, step: float, reps_base: int,
             jobs.append({"name": f"{tag}{e.name}-m{mi}-{rep + 1}", "factors": point_actual(case.factors, x0),
                          "effect": e.name, "magnitude": e.value(m),
                          "overrides": section_overrides(case, e.apply(case, m))})
-    for rep in range(reps_step):
+    return jobs + _step_jobs(case, x0, step, tag, range(reps_step))
+
+
+def _step_jobs(case, x0: np.ndarray, step: float, tag: str, rounds) -> list[dict]:
+    """Central-difference jobs of the given ``rounds`` (0-based): per round and factor a − and a + step (the
+    first round's + step is :func:`_plan_signatures`' one-sided step, planned before the effects)."""
+    jobs = []
+    for rep in rounds:
         for i, f in enumerate(case.factors):
             for sign, label in ((-1.0, "stepm"), (1.0, "step")):
                 if sign > 0 and rep == 0:
-                    continue  # the first + step is planned above
+                    continue
                 x = x0.copy()
                 x[i] += sign * step
                 jobs.append({"name": f"{tag}{label}-{f.name}-{rep + 1}", "factors": point_actual(case.factors, x)})
@@ -176,7 +183,10 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     ``reps_verify`` the verification made here is topped up to the size
     :func:`~cotton_calib.detectability.verification_size` finds worth running (at most ``verify_max`` per
     condition, budget allowing): decided on the SEs alone, before the gaps are tested; the re-verifications
-    then run as many per condition.
+    then run as many per condition. Budget left after step 3's reserve goes first to more rounds of the
+    factor steps, as many as :func:`~cotton_calib.detectability.step_rounds` finds worth running (at most
+    3 × ``reps_step`` more; the Jacobian's SEs, not the gaps, decide), then to replicates of the top-ranked
+    effects.
     """
     from .effects import CATALOGUE
 
@@ -265,11 +275,26 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
         sur, res = analyse(runs)
     except InputError as exc:
         return {**out, "verdict": f"attribution impossible: {exc}", "kind": "insufficient", "simulations": sim.used}
-    # phase 2: spend what is left (minus the shrinkage reserve) on the effects that matter for the ranking
-    # (one re-verification, one for the base model stepped by the measured miss, and two more verifications'
-    # worth for a second pass: the measurement decides more than further signature replicates do; and per
-    # pass one condition re-run backtracked, where the solver failed)
+    # phase 2: spend what is left (minus the shrinkage reserve: one re-verification, one for the base model
+    # stepped by the measured miss, and two more verifications' worth for a second pass — the measurement
+    # decides more than further signature replicates do — and per pass one condition re-run backtracked,
+    # where the solver failed) on factor steps where J limits the test, then on the effects that matter
+    # for the ranking
     extra = sim.left - _reserve(len(conds), reps_verify, second_pass, miss_step)
+    if signatures_path is None and extra >= 2 * len(case.factors):
+        # first more factor-step rounds where an uncertain Jacobian is what limits the test (decided on the
+        # SEs alone), then replicates of the effects that matter for the ranking
+        sided, steps = sided_signatures(runs, factor_cols, observables)
+        size = step_rounds(gaps, sur, max(reps_step, 1), min(extra // (2 * len(case.factors)), 3 * reps_step),
+                           scales, bounds, points, box, steps, sided=sided)
+        out["step_rounds"] = size
+        if size["more"]:
+            r0 = max(reps_step, 1)
+            more = sim.run(_step_jobs(case, x0, step, "S", range(r0, r0 + size["more"])), "signatures_steps")
+            if not more.empty:
+                runs = pd.concat([runs, more], ignore_index=True)
+                sur, res = analyse(runs)
+        extra = sim.left - _reserve(len(conds), reps_verify, second_pass, miss_step)
     if signatures_path is None and extra > 0:
         top = res["ranking"][:3]
         more = sim.run(_more_replicates(case, x0, effects, top, extra, "S", {}), "signatures2")

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 def attribution_sentences(attribution: dict) -> list[str]:
     """Every sentence the conclusion says about the attribution, in reading order."""
-    out = _verification_size(attribution.get("verification_size"))
+    out = _verification_size(attribution.get("verification_size")) + _step_rounds(attribution.get("step_rounds"))
     out.append(f"Attribution: {attribution['verdict']}.")
     if attribution.get("kind") == "none_significant":
         out += _detectable(attribution.get("detectable"))
@@ -40,6 +40,19 @@ def _verification_size(vs: dict | None) -> list[str]:
     else:
         why = f"not topped up towards {vs.get('asked', vs['most'])}: no budget left beside step 3's reserve"
     return [f"Verification: {vs['sims']} simulations per condition ({why})."]
+
+
+def _step_rounds(sr: dict | None) -> list[str]:
+    if not sr or not sr.get("power"):
+        return []
+    pw = {int(k): v for k, v in sr["power"].items()}
+    n, m, most = sr["rounds"], sr["more"], sr["most"]
+    if m:
+        return [f"Signature factor steps: {m} more round(s) run after the first {n} (the test's mean power "
+                f"against the candidates at their signature steps {pw[0]:.2f} → {pw[m]:.2f}, {pw[most]:.2f} "
+                f"with {most}: the Jacobian's uncertainty limited it; decided on the SEs alone)."]
+    return [f"Signature factor steps: no more rounds ({most} more would raise the test's mean power only "
+            f"{pw[0]:.2f} → {pw[most]:.2f})."]
 
 
 def _detectable(det: dict | None) -> list[str]:

@@ -326,6 +326,37 @@ def plot_detectability(det: dict, path) -> object:
     return path
 
 
+def mean_power(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict | None = None, bounds: dict | None = None,
+               points: dict | None = None, box: float | None = None, step_range: dict | None = None,
+               alpha: float = ALPHA, sided: LocalSurrogate | None = None, sims: int | None = None,
+               step_runs: float = 1.0, n_draw: int = 1000, seed: int = 0) -> float:
+    """Mean power of the structural test against the candidates, each at its signature's largest step on
+    every side its bounds allow: one figure for "how much can this campaign see", as ``sims`` verification
+    runs per condition and ``step_runs`` × the factor-step runs would give it (:func:`power_curve`)."""
+    bounds, step_range = bounds or {}, step_range or {}
+    curve = power_curve(gaps, surrogate, scales, points, box, alpha=alpha, sims=sims, sided=sided,
+                        step_runs=step_runs, n_draw=n_draw, seed=seed)
+    pw = []
+    for e in curve.candidates:
+        lo, hi = bounds.get(e, (-math.inf, math.inf))
+        for sg in (1.0, -1.0):
+            k = _step(step_range, e, sg)
+            if k and lo <= sg * k <= hi:
+                pw.append(float(curve.power(e, sg * k)[0]))
+    return float(np.mean(pw)) if pw else 0.0
+
+
+def _smallest_worth(power: dict, share: float, min_gain: float):
+    """The smallest key of the ladder ``power`` ({size: mean power}, ascending, the first the current size)
+    that gains ``share`` of what the largest gains; the current one if that gain is below ``min_gain``."""
+    sizes = sorted(power)
+    now, most = sizes[0], sizes[-1]
+    gain = power[most] - power[now]
+    if gain < min_gain:
+        return now
+    return next(m for m in sizes if power[m] - power[now] >= share * gain)
+
+
 def verification_size(gaps: pd.DataFrame, surrogate: LocalSurrogate, most: int, scales: dict | None = None,
                       bounds: dict | None = None, points: dict | None = None, box: float | None = None,
                       step_range: dict | None = None, share: float = 0.75, min_gain: float = 0.02,
@@ -333,8 +364,8 @@ def verification_size(gaps: pd.DataFrame, surrogate: LocalSurrogate, most: int, 
                       seed: int = 0) -> dict:
     """How many verification simulations per condition are worth running: the smallest ``m`` between the
     table's own ``n_s`` and ``most`` whose mean power against the candidates (each at its signature's
-    largest step, both signs its bounds allow) gains ``share`` of what ``most`` would gain (nothing when
-    that gain is below ``min_gain``).
+    largest step, both signs its bounds allow; :func:`mean_power`) gains ``share`` of what ``most`` would
+    gain (nothing when that gain is below ``min_gain``).
 
     Where the physical heaps are few the simulation side rarely limits and ``m`` stays put; where the
     verification's own noise is as large as the heaps', more simulations buy the power heaps cannot. The
@@ -342,27 +373,38 @@ def verification_size(gaps: pd.DataFrame, surrogate: LocalSurrogate, most: int, 
     its level (an internal pilot: sample size re-estimated from the nuisance variances alone).
 
     Returns ``{"sims", "from", "most", "power": {m: mean power}}``."""
-    bounds, step_range = bounds or {}, step_range or {}
     now = _count(gaps, "n_s")
     out = {"sims": now, "from": now, "most": most, "power": {}}
     if not now or most <= now:
         return out
     ladder = sorted({now, most, *np.unique(np.round(np.geomspace(now, most, 6)).astype(int))})
+    out["power"] = {int(m): mean_power(gaps, surrogate, scales, bounds, points, box, step_range, alpha, sided,
+                                       sims=None if m == now else int(m), n_draw=n_draw, seed=seed)
+                    for m in ladder}
+    out["sims"] = int(_smallest_worth(out["power"], share, min_gain))
+    return out
 
-    def mean_power(m):
-        curve = power_curve(gaps, surrogate, scales, points, box, alpha=alpha, sims=None if m == now else m,
-                            sided=sided, n_draw=n_draw, seed=seed)
-        pw = []
-        for e in curve.candidates:
-            lo, hi = bounds.get(e, (-math.inf, math.inf))
-            for sg in (1.0, -1.0):
-                k = _step(step_range, e, sg)
-                if k and lo <= sg * k <= hi:
-                    pw.append(float(curve.power(e, sg * k)[0]))
-        return float(np.mean(pw)) if pw else 0.0
 
-    out["power"] = {int(m): mean_power(m) for m in ladder}
-    gain = out["power"][most] - out["power"][now]
-    if gain >= min_gain:
-        out["sims"] = next(int(m) for m in ladder if out["power"][m] - out["power"][now] >= share * gain)
+def step_rounds(gaps: pd.DataFrame, surrogate: LocalSurrogate, rounds: int, most: int,
+                scales: dict | None = None, bounds: dict | None = None, points: dict | None = None,
+                box: float | None = None, step_range: dict | None = None, share: float = 0.75,
+                min_gain: float = 0.02, alpha: float = ALPHA, sided: LocalSurrogate | None = None,
+                n_draw: int = 1000, seed: int = 0) -> dict:
+    """How many more rounds of the signature's factor steps (a round: one − and one + step per factor) are
+    worth running, from ``rounds`` done, at most ``most`` more: the smallest number whose mean power
+    (:func:`mean_power`, the Jacobian's SEs scaled by √(rounds / (rounds + more))) gains ``share`` of what
+    ``most`` would (none below ``min_gain``).
+
+    The structural test's null re-estimates J, so an uncertain J widens it: with precise heaps the factor
+    steps, not the heaps, are what limits the power (docs/diagnose.md, session 10). Like
+    :func:`verification_size` the choice rests on the SEs alone (J's and the gaps'), not on the gaps.
+
+    Returns ``{"more", "rounds", "most", "power": {more: mean power}}``."""
+    out = {"more": 0, "rounds": rounds, "most": most, "power": {}}
+    if surrogate.J_se is None or rounds < 1 or most < 1:
+        return out
+    out["power"] = {m: mean_power(gaps, surrogate, scales, bounds, points, box, step_range, alpha, sided,
+                                  step_runs=(rounds + m) / rounds, n_draw=n_draw, seed=seed)
+                    for m in range(most + 1)}
+    out["more"] = int(_smallest_worth(out["power"], share, min_gain))
     return out

@@ -1076,3 +1076,63 @@ def test_a_verification_topped_up_on_its_ses_keeps_the_tests_level():
     print(f"verification sizes {np.bincount(sizes)}; null rejection {np.mean(rejected):.3f}")
     assert max(sizes) > 2  # the runs were topped up
     assert np.mean(rejected) <= 0.09  # 200 campaigns: 5 % + 2.5 binomial SEs
+
+
+def test_factor_step_rounds_are_added_only_where_the_jacobians_uncertainty_limits_the_test():
+    """More rounds of the signature's factor steps raise the test's power only as far as an uncertain J held
+    it down: with J's SEs 5× the fitted ones they are worth running (the power rises with each round), with
+    a tenth of them or J known they are not."""
+    import dataclasses
+
+    from cotton_calib.detectability import step_rounds
+
+    sur = _rough_surrogate()
+    g = _rough_gaps(0, heaps=8, sims=8, exact=True, phys_scale=1.0)
+    steps = {e: 1.0 for e in S_TRUE.columns}
+    loose = step_rounds(g, dataclasses.replace(sur, J_se=sur.J_se * 5), 1, 3, ROUGH_SCALES, step_range=steps)
+    pw = [loose["power"][m] for m in range(4)]
+    assert loose["more"] >= 1 and all(b >= a for a, b in zip(pw, pw[1:])) and pw[3] - pw[0] > 0.1, loose
+    tight = step_rounds(g, dataclasses.replace(sur, J_se=sur.J_se * 0.1), 1, 3, ROUGH_SCALES, step_range=steps)
+    assert tight["more"] == 0 and tight["power"][3] - tight["power"][0] < 0.02
+    assert step_rounds(g, dataclasses.replace(sur, J_se=None), 1, 3, ROUGH_SCALES, step_range=steps)["more"] == 0
+
+
+def test_the_budget_left_goes_to_factor_steps_before_effect_replicates(tiny_case_dir, tmp_path):
+    """attribute_case making its own signatures with the real solver on the tiny case (two candidates, one
+    round of factor steps, two conditions), against tightly scattered "physical" heaps: the budget left
+    beside step 3's reserve is offered to more factor-step rounds first (here room for one). Whatever step_rounds decides is what ran: that many
+    − and + steps per factor, named as further rounds, in the signature table the attribution used; the
+    rest went to effect replicates."""
+    from cotton_calib.effects import CATALOGUE
+    from cotton_calib.executors import LocalExecutor
+
+    case = load_case(tiny_case_dir)
+    base = {"angle_deg": 22.0, "height_m": 0.03, "base_diameter_m": 0.15, "toe_angle_deg": 20.0,
+            "apex_angle_deg": 25.0}
+    phys = pd.DataFrame([{"condition": t.condition, "observable": o, "mean": m + 0.3 * i,
+                          "sd": 0.05 * float(NOISE[o]), "n": 8, "moisture": t.moisture}
+                         for i, t in enumerate(case.targets[:2]) for o, m in base.items()])
+    n, k = 2, len(case.factors)
+    effects = [CATALOGUE["cohesion"], CATALOGUE["density"]]
+    # signatures (2 base, 3 one-sided steps, 2 effects, 3 − steps), the verification, a round more, one more
+    # effect run and step 3's reserve (one re-verification of 2 per condition, one condition backtracked)
+    budget = 10 + 2 * n + 2 * k + 1 + (2 * n + 2)
+    with LocalExecutor(2) as ex:
+        out = runs_mod.attribute_case(case, phys, None, None, tmp_path / "o", budget=budget, executor=ex, seed=3,
+                                      effects=effects, reps_verify=2, n_boot=10, second_pass=False,
+                                      miss_step=False, significant_gap=False)
+    sr = out["step_rounds"]
+    assert (sr["rounds"], sr["most"]) == (1, 1) and set(sr["power"]) == {0, 1}, sr
+    print("step rounds:", sr)
+    done = tmp_path / "o" / "signature_runs"
+    table = pd.read_csv(tmp_path / "o" / "signature_runs.csv")
+    if sr["more"]:
+        ran = pd.read_csv(done / "results_signatures_steps.csv")
+        want = {f"S{lab}-{f.name}-{r}" for f in case.factors for lab in ("step", "stepm")
+                for r in range(2, 2 + sr["more"])}
+        assert set(ran["sim_id"]) == want
+        assert want & set(table["sim_id"])  # the ok ones are in the table the attribution used
+    else:
+        assert not (done / "results_signatures_steps.csv").exists()
+    more = pd.read_csv(done / "results_signatures2.csv")
+    assert len(more) == budget - (2 * n + 2) - 10 - 2 * n - 6 * sr["more"]
