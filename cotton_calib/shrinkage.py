@@ -54,7 +54,9 @@ def settle_by_reverification(v: dict, reverified: list[dict], min_explained: flo
     and re-run, does it remove ≥ ``min_explained`` of the held-out structural gap (bootstrap lower bound
     > 0)? Sets ``confirmed`` on every entry of ``reverified`` and returns the verdict's update:
 
-    - none confirmed: the predicted verdict stands (``shrinkage`` = the first candidate's, not confirmed);
+    - none confirmed: the predicted verdict stands (``shrinkage`` = the first candidate's, not confirmed),
+      unless every effect it named was re-verified and clearly removed less (:func:`_refuted`): then
+      "none of the candidates explains it";
     - one confirmed: it is named ("identified, confirmed by re-verification"), also over a prediction that
       ranked another candidate first — the measurement outranks the linear prediction;
     - several confirmed: "not identifiable" between them (best measured shrinkage first), with the
@@ -72,7 +74,7 @@ def settle_by_reverification(v: dict, reverified: list[dict], min_explained: flo
                                                      "first_pass", "second_pass", "against")}
                              for r in reverified]
     if not ok:
-        return upd
+        return {**upd, **_refuted(v, reverified, min_explained)}
     best = ok[0]
     top = best["effect"]
     ci = best["structural_shrinkage_ci"]
@@ -102,6 +104,36 @@ def settle_by_reverification(v: dict, reverified: list[dict], min_explained: flo
                         f"{100 * ci[1]:.0f} %; RMS {best['rms_before_se_units']:.2f} → "
                         f"{best['rms_after_se_units']:.2f} SE, noise floor 1 SE); the linear prediction alone "
                         f"gave {100 * pred:.0f} %{tail}")}
+
+
+def _refuted(v: dict, reverified: list[dict], min_explained: float) -> dict:
+    """The verdict's update when no re-verification confirmed a candidate: a prediction that named effects
+    (identified, or not identifiable between two) whose every named effect was re-verified and removed
+    clearly less than ``min_explained`` of the structural gap (the CI's upper bound below it) is refuted by the
+    measurement — "none of the candidates explains it". A re-verification whose CI reaches ``min_explained``
+    is inconclusive and leaves the prediction standing (``shrinkage.confirmed`` false)."""
+    named = [v["effect"]] if v.get("kind") == "identified" and v.get("effect") else (
+        list(v.get("candidates") or []) if v.get("kind") == "not_identifiable" else [])
+    by = {r.get("effect"): r for r in reverified}
+    if not named or any(e not in by for e in named):
+        return {}
+
+    def upper(r):
+        ci = r.get("structural_shrinkage_ci") or [float("nan")] * 2
+        return float(ci[1]) if np.isfinite(ci[1]) else float("nan")
+
+    if not all(upper(by[e]) < min_explained for e in named):
+        return {}
+    pred = v.get("effects", {})
+    said = "; ".join(
+        f"{e}, predicted to explain {100 * pred.get(e, {}).get('explained', float('nan')):.0f} %, removed "
+        f"{100 * by[e]['structural_shrinkage']:.0f} % (CI {100 * by[e]['structural_shrinkage_ci'][0]:.0f}…"
+        f"{100 * upper(by[e]):.0f} %)" for e in named)
+    return {"kind": "unexplained", "effect": None, "candidates": [], "refuted_by": "re-verification",
+            "predicted_verdict": v.get("verdict"),
+            "verdict": (f"none of the candidates explains it — refuted by re-verification: {said} of the held-out "
+                        f"structural gap when added and re-run (less than {100 * min_explained:.0f} % at the "
+                        f"CI's upper bound)")}
 
 
 def angle_miss(physical: pd.DataFrame, sims: pd.DataFrame) -> dict[str, float]:

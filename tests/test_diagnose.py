@@ -506,6 +506,29 @@ def test_reverification_confirms_an_unexplained_best_candidate_only_when_it_remo
     assert "kind" not in shr.settle_by_reverification(ident, [flag]) and flag["confirmed"] is False
 
 
+def test_a_prediction_its_reverification_clearly_refutes_becomes_unexplained():
+    """Identified by the prediction, but added and re-run the effect removes clearly less than half the
+    structural gap (the CI's upper bound below 50 %): the measurement refutes it, and the verdict says so
+    — an effect outside the catalogue must not be blamed on the nearest candidate. A CI that reaches 50 %
+    is inconclusive and leaves the prediction; "not identifiable" between two is refuted only when both
+    were re-verified and both fall short."""
+    rb = {"rms_before_se_units": 2.5, "rms_after_se_units": 2.3}
+    v = {"kind": "identified", "effect": "lift_speed", "verdict": "lift_speed explains 80 %",
+         "effects": {"lift_speed": {"explained": 0.8}, "density": {"explained": 0.4}}}
+    low = {"effect": "lift_speed", "structural_shrinkage": 0.1, "structural_shrinkage_ci": [-0.3, 0.4], **rb}
+    up = shr.settle_by_reverification(dict(v), [low])
+    assert up["kind"] == "unexplained" and up["effect"] is None and up["refuted_by"] == "re-verification"
+    assert "lift_speed, predicted to explain 80 %, removed 10 % (CI -30…40 %)" in up["verdict"]
+    assert up["predicted_verdict"] == v["verdict"] and up["shrinkage"] is low and low["confirmed"] is False
+    unsure = {**low, "structural_shrinkage_ci": [-0.3, 0.6]}
+    assert "kind" not in shr.settle_by_reverification(dict(v), [unsure])
+    two = {**v, "kind": "not_identifiable", "effect": None, "candidates": ["lift_speed", "density"]}
+    dens = {**low, "effect": "density", "structural_shrinkage": 0.2, "structural_shrinkage_ci": [-0.1, 0.45]}
+    assert "kind" not in shr.settle_by_reverification(dict(two), [low])  # density not re-verified
+    got = shr.settle_by_reverification(dict(two), [low, dens])
+    assert got["kind"] == "unexplained" and "density, predicted to explain 40 %" in got["verdict"]
+
+
 def test_reverified_contenders_the_measurement_decides_between_close_candidates():
     """Prediction: density first by a hair over cohesion. Re-verified, only cohesion removes half the gap:
     cohesion is named. If both did, the honest answer is "not identifiable" between them."""
