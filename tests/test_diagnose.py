@@ -13,7 +13,7 @@ from cotton_calib import shrinkage as shr
 from cotton_calib import reverify as rev
 from cotton_calib import diagnose as d
 from cotton_calib import observations as ov
-from cotton_calib.attribution_text import second_pass_sentences
+from cotton_calib.attribution_text import attribution_sentences, second_pass_sentences
 from cotton_calib.case import load_case
 from cotton_calib.design import search_box
 from cotton_calib.cli import main
@@ -1159,3 +1159,5 @@ def test_the_budget_left_goes_to_factor_steps_before_effect_replicates(tiny_case
         assert not (done / "results_signatures_steps.csv").exists()
     more = pd.read_csv(done / "results_signatures2.csv")
     assert len(more) == budget - (2 * n + 2) - 10 - 2 * n - 6 * sr["more"]
+    said = [t for t in attribution_sentences(out) if t.startswith("Signature factor steps:")]
+    assert len(said) == 1 and (("more round" in said[0]) == bool(sr["more"])), said
