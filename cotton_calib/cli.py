@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import functools
 import sys
+from contextlib import nullcontext
 from pathlib import Path
 
 import click
@@ -38,17 +39,22 @@ def main():
     """Calibrate DEM contact parameters of chopped cotton stems against angle-of-repose tests (LIGGGHTS)."""
 
 
-def executor_options(fn):
-    """--workers, --executor, --scheduler, --force: where and whether simulations run (run, calibrate)."""
+def where_options(fn):
+    """--workers, --executor, --scheduler: where simulations run (run, calibrate, diagnose, synth)."""
     for opt in reversed([
         click.option("--workers", type=click.IntRange(1, 4096), default=None, help="parallel runs (default: CPU cores)"),
         click.option("--executor", "executor_kind", type=click.Choice(["local", "dask"]), default="local",
                      show_default=True),
         click.option("--scheduler", default=None, help="Dask scheduler address (tcp://host:8786); none = LocalCluster"),
-        click.option("--force", is_flag=True, help="re-run simulations that already have valid results"),
     ]):
         fn = opt(fn)
     return fn
+
+
+def executor_options(fn):
+    """:func:`where_options` and --force: where and whether simulations run (run, calibrate)."""
+    return where_options(click.option("--force", is_flag=True,
+                                      help="re-run simulations that already have valid results")(fn))
 
 
 def case_option(**kw):
@@ -329,16 +335,22 @@ def report_cmd(folder, out_path):
               help="re-verify no candidate whose runs would each cost more than this many base runs "
                    "(finer spheres, wider size distributions, slower discharge)")
 @click.option("--seed", type=int, default=1, show_default=True)
+@where_options
 @friendly
 def diagnose_cmd(case_dir, physical, model, verification, out_dir, budget, signatures, verify_replicates,
-                 verify_max, max_cost, seed):
-    """Diagnose the sim-to-real gap of CASE_DIR: gap budget, effect attribution, gap_report.json + plots."""
+                 verify_max, max_cost, seed, workers, executor_kind, scheduler):
+    """Diagnose the sim-to-real gap of CASE_DIR: gap budget, effect attribution, gap_report.json + plots.
+    Its simulations (--budget) run through the executor `run` uses, resumably (finished runs are kept)."""
     from .case import load_case
     from .diagnose import diagnose
+    from .executors import make_executor
 
-    res = diagnose(load_case(case_dir), physical, model, verification, out_dir, budget=budget,
-                   signatures_path=signatures, seed=seed, progress=lambda m: click.echo(m, err=True),
-                   verify_replicates=verify_replicates, verify_max=verify_max, max_cost=max_cost)
+    case = load_case(case_dir)
+    with make_executor(executor_kind, workers, scheduler) if budget > 0 else nullcontext() as ex:
+        res = diagnose(case, physical, model, verification, out_dir, budget=budget,
+                       signatures_path=signatures, executor=ex, seed=seed,
+                       progress=lambda m: click.echo(m, err=True), verify_replicates=verify_replicates,
+                       verify_max=verify_max, max_cost=max_cost)
     for line in res["report"]["conclusion"]["text"]:
         click.echo(line)
     att = res["report"].get("attribution")
@@ -359,15 +371,20 @@ def diagnose_cmd(case_dir, physical, model, verification, out_dir, budget, signa
 @click.option("--photos-per-heap", type=click.IntRange(1, 12), default=None,
               help="side photos per test heap, 180°/n apart (their mean is the test's value) "
                    "[default: synth.PHOTOS_PER_HEAP, 2: a front and a side view]")
+@where_options
 @friendly
-def synth_cmd(case_dir, effect, magnitude, out, replicates, points, seed, photos_per_heap):
+def synth_cmd(case_dir, effect, magnitude, out, replicates, points, seed, photos_per_heap, workers,
+              executor_kind, scheduler):
     """Make a 'physical' dataset of CASE_DIR with an unmodelled effect switched on (truth in truth.json)."""
     from .case import load_case
+    from .executors import make_executor
     from .synth import synthesize
 
-    res = synthesize(load_case(case_dir), effect, magnitude, out, replicates=replicates, points_path=points,
-                     seed=seed, progress=lambda m: click.echo(m, err=True),
-                     **({} if photos_per_heap is None else {"photos_per_heap": photos_per_heap}))
+    case = load_case(case_dir)
+    with make_executor(executor_kind, workers, scheduler) as ex:
+        res = synthesize(case, effect, magnitude, out, replicates=replicates, points_path=points,
+                         seed=seed, executor=ex, progress=lambda m: click.echo(m, err=True),
+                         **({} if photos_per_heap is None else {"photos_per_heap": photos_per_heap}))
     click.echo(f"wrote {res['physical']} (truth in {res['truth']})")
 
 

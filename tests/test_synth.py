@@ -112,3 +112,27 @@ def test_synth_one_condition_on_tiny(tiny_case_dir, tmp_path):
     status = json.loads(next((tmp_path / "s" / "runs").glob("*/status.json")).read_text())
     assert status["overrides"]["simulation"]["cohesion_energy_density"] == pytest.approx(5e4 * 10 / 50)
     assert dataclasses.is_dataclass(case)
+
+
+@pytest.mark.liggghts
+def test_cli_synth_runs_on_a_dask_scheduler(dask_cluster, tiny_case_dir, tmp_path):
+    """`cotton-calib synth --executor dask --scheduler ADDR` sends its LIGGGHTS runs to a real scheduler and
+    its two workers on loopback (a one-condition copy of the tiny case, one heap), like `run` does."""
+    import shutil
+
+    from click.testing import CliRunner
+
+    from cotton_calib.cli import main
+
+    case_dir = tmp_path / "case"
+    shutil.copytree(tiny_case_dir, case_dir)
+    phys = pd.read_csv(case_dir / "physical.csv")
+    phys.head(1).to_csv(case_dir / "physical.csv", index=False)
+    res = CliRunner().invoke(main, ["synth", str(case_dir), "--effect", "none", "--out", str(tmp_path / "s"),
+                                    "--replicates", "1", "--photos-per-heap", "1", "--executor", "dask",
+                                    "--scheduler", dask_cluster])
+    assert res.exit_code == 0, res.output
+    table = ov.read_physical(tmp_path / "s" / "physical.csv")
+    assert set(table["condition"]) == {phys["condition"].iloc[0]}
+    done = list((tmp_path / "s").rglob("status.json"))
+    assert len(done) == 1 and json.loads(done[0].read_text())["status"] == "ok"
