@@ -281,9 +281,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     # where the solver failed) on factor steps where J limits the test, then on the effects that matter
     # for the ranking
     extra = sim.left - _reserve(len(conds), reps_verify, second_pass, miss_step)
-    if signatures_path is None and extra >= 2 * len(case.factors):
-        # first more factor-step rounds where an uncertain Jacobian is what limits the test (decided on the
-        # SEs alone), then replicates of the effects that matter for the ranking
+    if signatures_path is None and extra >= 2 * len(case.factors):  # decided on the SEs alone
         sided, steps = sided_signatures(runs, factor_cols, observables)
         size = step_rounds(gaps, sur, max(reps_step, 1), min(extra // (2 * len(case.factors)), 3 * reps_step),
                            scales, bounds, points, box, steps, sided=sided)
