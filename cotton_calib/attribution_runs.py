@@ -43,7 +43,8 @@ def sim_azimuths(case) -> tuple[float, ...]:
 class SimulationBudget:
     """Counts simulations against ``--budget``; every spend goes through :meth:`run` (runner.run_specs,
     so finished runs are re-used on a re-run: resumable), measured through the photo path from
-    ``azimuths`` (default :func:`sim_azimuths`)."""
+    ``azimuths`` (default :func:`sim_azimuths`). With a ``progress`` callback each stage also shows the
+    runner's progress bar with ETA."""
 
     def __init__(self, case, out_dir: Path, budget: int, executor=None, seed: int = 1, progress=None,
                  camera: dict | None = None, azimuths: tuple[float, ...] | None = None):
@@ -77,7 +78,8 @@ class SimulationBudget:
                                  overrides=j.get("overrides", {})))
         if self.progress:
             self.progress(f"diagnose: {stage}: {len(specs)} simulations ({self.used + len(specs)}/{self.budget})")
-        res = run_specs(self.case, specs, self.out_dir, executor=self.executor, progress=False,
+        # a bar with ETA per stage where the caller follows progress (the CLI): a stage can take an hour
+        res = run_specs(self.case, specs, self.out_dir, executor=self.executor, progress=self.progress is not None,
                         results_name=f"results_{stage}.csv")
         self.used += len(specs)
         rows = []
