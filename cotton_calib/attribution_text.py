@@ -10,6 +10,7 @@ def attribution_sentences(attribution: dict) -> list[str]:
     out = _verification_size(attribution.get("verification_size")) + _step_rounds(attribution.get("step_rounds"))
     out.append(f"Attribution: {attribution['verdict']}.")
     if attribution.get("kind") == "none_significant":
+        out += _within_recalibration(attribution.get("within_recalibration"))
         out += _detectable(attribution.get("detectable"))
     shr = attribution.get("shrinkage")
     if isinstance(shr, dict) and "shrinkage" in shr:
@@ -40,6 +41,16 @@ def _verification_size(vs: dict | None) -> list[str]:
     else:
         why = f"not topped up towards {vs.get('asked', vs['most'])}: no budget left beside step 3's reserve"
     return [f"Verification: {vs['sims']} simulations per condition ({why})."]
+
+
+def _within_recalibration(observables: list[str] | None) -> list[str]:
+    """Beside a "no gap" verdict: the held-out gaps step 1 found are not an unmodelled effect's."""
+    if not observables:
+        return []
+    return [f"The held-out gaps step 1 finds ({', '.join(observables)}) are within what the noise and a "
+            "re-calibration of the factors at the same target angle can make: the angle alone does not pin "
+            "the calibrated parameters, and a parameter set that meets it can differ from the truth in these "
+            "observables. They are no evidence of an unmodelled effect."]
 
 
 def _step_rounds(sr: dict | None) -> list[str]:

@@ -598,6 +598,11 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
         if report["conclusion"]["facts"]["significant_gap"] is False and attribution.get("kind") not in (
                 "none_significant", "insufficient"):
             attribution["note"] = "step 1 found no significant gap on the budget's own tests"
+        if attribution.get("kind") == "none_significant":
+            # step 1's held-out gaps that step 2 finds within the re-calibration's reach, named for the text
+            attribution["within_recalibration"] = [
+                o for o, pat in report["patterns"].items()
+                if o != TARGET_OBSERVABLE and pat["total"]["verdict"] != "no significant gap"]
         report["attribution"] = attribution
         report["conclusion"]["text"] += attribution_sentences(attribution)
     paths = write_gap_report(report, out_dir, case)

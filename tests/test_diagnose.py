@@ -368,6 +368,20 @@ def test_diagnose_without_a_gap_says_what_it_could_have_detected(tiny_case_dir, 
     assert "cohesion ≥" in text
     plans = rep["attribution"]["detectable"]["plans"]
     assert plans[-1]["effects"]["cohesion"]["positive"] < plans[0]["effects"]["cohesion"]["positive"]
+    # step 1's held-out gaps, if it found any, are named as within the re-calibration's reach
+    held = [o for o, pat in rep["patterns"].items()
+            if o != "angle_deg" and pat["total"]["verdict"] != "no significant gap"]
+    assert rep["attribution"]["within_recalibration"] == held
+    assert ("are within what the noise and a re-calibration" in text) == bool(held)
+
+
+def test_a_no_gap_verdict_names_the_held_out_gaps_a_recalibration_can_make():
+    said = attribution_sentences({"kind": "none_significant", "verdict": "no significant structural gap",
+                                  "within_recalibration": ["apex_angle_deg", "discharge_time_s"]})
+    assert said[0] == "Attribution: no significant structural gap."
+    assert said[1].startswith("The held-out gaps step 1 finds (apex_angle_deg, discharge_time_s) are within")
+    assert "no evidence of an unmodelled effect" in said[1]
+    assert len(attribution_sentences({"kind": "none_significant", "verdict": "x", "within_recalibration": []})) == 1
 
 
 def test_diagnose_angle_only_is_not_identifiable(tiny_case_dir, tmp_path):
