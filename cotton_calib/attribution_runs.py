@@ -205,8 +205,11 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     if signatures_path is not None:
         runs = _read_csv(Path(signatures_path))
     else:
-        runs = sim.run(_plan_signatures(case, x0, effects, step, reps_base, "S", reps_step=reps_step),
-                       "signatures")
+        plan = _plan_signatures(case, x0, effects, step, reps_base, "S", reps_step=reps_step)
+        make_verification = verification is None or verification.sims.empty
+        check_budget(budget, len(plan), len(conds) * reps_verify if make_verification else 0,
+                     _reserve(len(conds), reps_verify, second_pass, miss_step))
+        runs = sim.run(plan, "signatures")
     if runs.empty or (runs["effect"] == "base").sum() < 2:
         return {"verdict": "not enough signature simulations (raise --budget)", "kind": "insufficient",
                 "simulations": sim.used}
@@ -321,6 +324,18 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
         out.update(reverify(rv, v, bounds, measured, max_contenders, second_pass, miss_step))
     out["simulations"] = sim.used
     return out
+
+
+def check_budget(budget: int, signatures: int, verification: int, reserve: int) -> None:
+    """A ``--budget`` too small for the signature runs (every candidate once, the factor steps) and the
+    verification is refused up front, with the sizes: spent in plan order it would drop the last candidates
+    and leave no verification. Step 3's reserve is named as what would also re-verify."""
+    need = signatures + verification
+    if budget < need:
+        raise InputError(
+            f"diagnose: --budget = {budget}; allowed: ≥ {need} simulations (signatures {signatures}"
+            + (f", verification {verification}" if verification else "")
+            + f"), ≥ {need + reserve} to re-verify the top candidate too")
 
 
 def _reserve(n_conds: int, reps_verify: int, second_pass: bool, miss_step: bool) -> int:

@@ -171,6 +171,15 @@ def test_cli_diagnose_bad_physical(paper_case_dir, tmp_path):
     assert res.output.startswith("error:") and "Traceback" not in res.output
 
 
+def test_cli_diagnose_budget_too_small_is_refused_before_any_run(tiny_case_dir, tmp_path):
+    """A --budget that cannot pay for the signatures and the verification is a one-line error with the sizes,
+    before a simulation runs (spent in plan order it would drop the last candidates)."""
+    res = CliRunner().invoke(main, ["diagnose", str(tiny_case_dir), "--budget", "5", "--out-dir", str(tmp_path)])
+    assert res.exit_code != 0 and "Traceback" not in res.output
+    line = res.output.strip()
+    assert "\n" not in line and line.startswith("error: diagnose: --budget = 5; allowed: ≥ ") and "signatures" in line
+    assert not (tmp_path / "signature_runs").exists()
+
 # ------------------------------------------------------------------ attribution on synthetic signature numbers
 OBS = ["angle_deg", "height_m", "base_diameter_m", "toe_angle_deg", "apex_angle_deg"]
 FAC = ["restitution_coded", "friction_coded", "rolling_friction_coded"]
