@@ -202,11 +202,11 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
         x0 = actual_to_coded(verification.points, case.factors).to_numpy(float).mean(axis=0)
     else:
         x0 = np.zeros(len(case.factors))
+    make_verification = verification is None or verification.sims.empty
     if signatures_path is not None:
         runs = _read_csv(Path(signatures_path))
     else:
         plan = _plan_signatures(case, x0, effects, step, reps_base, "S", reps_step=reps_step)
-        make_verification = verification is None or verification.sims.empty
         check_budget(budget, len(plan), len(conds) * reps_verify if make_verification else 0,
                      _reserve(len(conds), reps_verify, second_pass, miss_step))
         runs = sim.run(plan, "signatures")
@@ -218,7 +218,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     # the base model's simulations at each condition's calibrated point
     box = search_box(case)
     out_size = None
-    if verification is None or verification.sims.empty:
+    if make_verification:
         sur0 = local_linear_surrogate(runs, factor_cols, observables)
         ang = physical[physical["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
         jobs, points = [], {}
@@ -286,13 +286,13 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     # where the solver failed) on factor steps where J limits the test, then on the effects that matter
     # for the ranking
     extra = sim.left - _reserve(len(conds), reps_verify, second_pass, miss_step)
-    if signatures_path is None and extra >= 2 * len(case.factors):  # decided on the SEs alone
+    per_round, r0 = 2 * len(case.factors), max(reps_step, 1)  # a round: a − and a + step per factor
+    if signatures_path is None and extra >= per_round:  # decided on the SEs alone
         sided, steps = sided_signatures(runs, factor_cols, observables)
-        size = step_rounds(gaps, sur, max(reps_step, 1), min(extra // (2 * len(case.factors)), 3 * reps_step),
-                           scales, bounds, points, box, steps, sided=sided)
+        size = step_rounds(gaps, sur, r0, min(extra // per_round, 3 * reps_step), scales, bounds, points, box,
+                           steps, sided=sided)
         out["step_rounds"] = size
         if size["more"]:
-            r0 = max(reps_step, 1)
             more = sim.run(_step_jobs(case, x0, step, "S", range(r0, r0 + size["more"])), "signatures_steps")
             if not more.empty:
                 runs = pd.concat([runs, more], ignore_index=True)

@@ -42,10 +42,16 @@ def contenders(v: dict, max_n: int = 2, p_close: float = 0.2, explained_close: f
     return out[:max_n]
 
 
+def _shrinkage_ci(shr: dict) -> tuple[float, float]:
+    """A re-verification's bootstrap CI of the structural shrinkage (NaN where it has none)."""
+    ci = [float(x) for x in (shr.get("structural_shrinkage_ci") or [])] + [float("nan")] * 2
+    return ci[0], ci[1]
+
+
 def _confirmed(shr: dict, min_explained: float) -> bool:
-    ci = shr.get("structural_shrinkage_ci") or [float("nan")]
+    lo, _ = _shrinkage_ci(shr)
     s = shr.get("structural_shrinkage", float("nan"))
-    return bool(np.isfinite(s) and s >= min_explained and np.isfinite(ci[0]) and ci[0] > 0)
+    return bool(np.isfinite(s) and s >= min_explained and np.isfinite(lo) and lo > 0)
 
 
 def settle_by_reverification(v: dict, reverified: list[dict], min_explained: float = 0.5,
@@ -118,17 +124,14 @@ def _refuted(v: dict, reverified: list[dict], min_explained: float) -> dict:
     if not named or any(e not in by for e in named):
         return {}
 
-    def upper(r):
-        ci = r.get("structural_shrinkage_ci") or [float("nan")] * 2
-        return float(ci[1]) if np.isfinite(ci[1]) else float("nan")
-
-    if not all(upper(by[e]) < min_explained for e in named):
+    ci = {e: _shrinkage_ci(by[e]) for e in named}
+    if not all(ci[e][1] < min_explained for e in named):  # NaN: no CI, not refuted
         return {}
     pred = v.get("effects", {})
     said = "; ".join(
         f"{e}, predicted to explain {100 * pred.get(e, {}).get('explained', float('nan')):.0f} %, removed "
-        f"{100 * by[e]['structural_shrinkage']:.0f} % (CI {100 * by[e]['structural_shrinkage_ci'][0]:.0f}…"
-        f"{100 * upper(by[e]):.0f} %)" for e in named)
+        f"{100 * by[e]['structural_shrinkage']:.0f} % (CI {100 * ci[e][0]:.0f}…{100 * ci[e][1]:.0f} %)"
+        for e in named)
     return {"kind": "unexplained", "effect": None, "candidates": [], "refuted_by": "re-verification",
             "predicted_verdict": v.get("verdict"),
             "verdict": (f"none of the candidates explains it — refuted by re-verification: {said} of the held-out "

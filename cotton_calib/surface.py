@@ -261,10 +261,11 @@ class SurfaceModel:
         ``<factor>_coded`` columns, or actual ``<factor>`` columns, and the response column)."""
         data = self.data
         if extra is not None and len(extra):
+            coded = coded_columns(self.factors)
             if all(c in extra.columns for c in self.letters):
                 xc = extra[self.letters].to_numpy(float)
-            elif all(c in extra.columns for c in coded_columns(self.factors)):
-                xc = extra[coded_columns(self.factors)].to_numpy(float)
+            elif all(c in extra.columns for c in coded):
+                xc = extra[coded].to_numpy(float)
             else:
                 xc = self.to_coded(extra)
             add = pd.DataFrame(xc, columns=self.letters)
