@@ -224,8 +224,11 @@ def measure_cmd(runs, case_path, out):
               help="where annotated PNGs go (default: <out>_annotated/ beside --out)")
 @click.option("--targets", type=click.Path(path_type=Path), default=None,
               help="also write condition, angle_mean, angle_sd, n per folder (a case's physical targets CSV)")
+@click.option("--masses", type=click.Path(path_type=Path), default=None,
+              help="CSV of photo (file name) or test, mass_g: each heap weighed; adds bulk_density_kg_m3 "
+                   "(the mass over the volume the photo's profile implies)")
 @friendly
-def measure_photo_cmd(photos, mm_per_px, reference_mm, method, case_path, out, annotate_dir, targets):
+def measure_photo_cmd(photos, mm_per_px, reference_mm, method, case_path, out, annotate_dir, targets, masses):
     """Measure the repose angle in side PHOTOS of physical heaps (files, or folders = one condition each)."""
     from . import photos as ph
     from .errors import InputError
@@ -236,6 +239,10 @@ def measure_photo_cmd(photos, mm_per_px, reference_mm, method, case_path, out, a
     ann = annotate_dir or out.with_name(out.stem + "_annotated")
     table = ph.measure_photos(photos, mm_per_px=mm_per_px, reference_mm=reference_mm, method=method,
                               apex_fraction=st.apex_fraction, toe_fraction=st.toe_fraction, annotate_dir=ann)
+    if masses:
+        from .files import read_csv
+
+        table = ph.add_bulk_density(table, read_csv(masses), str(masses))
     table.to_csv(out, index=False)
     ok = table.status == "ok"
     click.echo(f"measured {int(ok.sum())} of {len(table)} photos -> {out} (annotated: {ann})")

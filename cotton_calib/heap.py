@@ -35,6 +35,7 @@ from typing import Iterable, Sequence
 import cv2
 import numpy as np
 import pandas as pd
+from scipy.integrate import trapezoid
 from scipy.ndimage import median_filter
 
 from .errors import InputError, MeasureError
@@ -102,6 +103,7 @@ class SideFit:
     fit_mask: np.ndarray = field(repr=False, compare=False, default=None)  # r_m/h_m points in the fit band
     fit_r: np.ndarray = field(repr=False, compare=False, default=None)  # contour points used in the fit
     fit_h: np.ndarray = field(repr=False, compare=False, default=None)
+    toe_r_m: float = math.nan  # r where the side's (smoothed) profile first drops below the toe level
 
 
 @dataclass(frozen=True)
@@ -386,10 +388,27 @@ def fit_flanks(profile: HeapProfile, apex_fraction: float = 0.15, toe_fraction: 
         in_band = (h[idx] >= lo) & (h[idx] <= hi)
         if len(below):
             in_band[below[0]:] = False
+        toe_r = float(r_side[below[0]] if len(below) else r_side[-1]) if len(idx) else math.nan
         fits[side] = SideFit(side, angle, slope, intercept, r2, int(used.sum()),
                              (float(r_sel[used].min()), float(r_sel[used].max())), float(base_r),
-                             r_side, h[idx], in_band, r_sel[used], ch[sel][used])
+                             r_side, h[idx], in_band, r_sel[used], ch[sel][used], toe_r)
     return FlankFit(fits["left"], fits["right"], height, apex_x, profile, apex_fraction, toe_fraction)
+
+
+def heap_volume(fit: FlankFit) -> float:
+    """Heap volume (m³) a side view implies: each side's top boundary h(r), out to its toe (``toe_r_m``), turned
+    about the axis through the apex (2π ∫ r h dr), the mean of the two sides. A photo shows the silhouette,
+    the highest point along each line of sight, so a heap that is not round comes out larger than it is;
+    physical and simulated heaps go through the same views, so the bias is shared. Cutting at the toe leaves
+    out the thin skirt of stems that rolled away (≈ 6 % of a cone's volume)."""
+    vols = []
+    for s in (fit.left, fit.right):
+        r, h = np.asarray(s.r_m, float), np.clip(np.asarray(s.h_m, float), 0.0, None)
+        keep = r <= s.toe_r_m if math.isfinite(s.toe_r_m) else np.ones(len(r), bool)
+        r, h = r[keep], h[keep]
+        o = np.argsort(r)
+        vols.append(2.0 * math.pi * float(trapezoid(r[o] * h[o], r[o])) if len(r) > 1 else 0.0)
+    return float(np.mean(vols))
 
 
 # --------------------------------------------------------------------------------- particles → images
@@ -509,6 +528,38 @@ def resting_on_plate(positions: np.ndarray, radii: np.ndarray, tol_fraction: flo
     _, label = connected_components(g, directed=False)
     on = positions[:, 2] - radii < tol
     return np.isin(label, np.unique(label[on]))
+
+
+def heap_mass(positions: np.ndarray, radii: np.ndarray, bodies: np.ndarray | None,
+              mass_per_class: Sequence[float], spheres_per_class: Sequence[int],
+              fractions: Sequence[float] | None = None) -> float:
+    """Mass (kg) of the stems resting on the plate — what a balance under the plate would read.
+
+    A body rests on the plate when one of its spheres does (:func:`resting_on_plate`) and none lies wholly
+    below the plate's plane (a stem falling past the edge). A body's class
+    is known by its sphere count; classes sharing a count get their mean mass (weighted by ``fractions``).
+    """
+    masses = np.asarray(mass_per_class, float)
+    counts = np.asarray(spheres_per_class, int)
+    if len(masses) == 0 or len(masses) != len(counts):
+        raise MeasureError(f"heap mass needs one mass per size class; got {len(masses)} masses for "
+                           f"{len(counts)} classes")
+    w = np.ones(len(masses)) if fractions is None else np.asarray(fractions, float)
+    rest = resting_on_plate(positions, radii)
+    below = positions[:, 2] + radii < -0.25 * float(radii.min())
+    if bodies is None:  # single spheres: each is a body of the only (or mean) class
+        bodies = np.arange(len(radii))
+    ids, inv, n_sph = np.unique(bodies, return_inverse=True, return_counts=True)
+    on = np.zeros(len(ids), bool)
+    np.logical_or.at(on, inv, rest)
+    off = np.zeros(len(ids), bool)
+    np.logical_or.at(off, inv, below)
+    total = 0.0
+    for n in np.unique(n_sph[on & ~off]):
+        same = counts == n
+        m = float(np.average(masses[same], weights=w[same])) if same.any() else float(np.average(masses, weights=w))
+        total += m * int(np.sum(on & ~off & (n_sph == n)))
+    return total
 
 
 def _summary(fits: list[FlankFit]) -> dict:

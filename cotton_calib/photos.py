@@ -49,7 +49,7 @@ import pandas as pd
 
 from .errors import InputError, MeasureError
 from .heap import (HeapImage, _cull_hidden, aggregate, draw_annotated, extract_profile, fit_flanks, heap_axis,
-                   view_kernel, view_smooth)
+                   heap_volume, view_kernel, view_smooth)
 
 METHODS = ("otsu", "adaptive", "color")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
@@ -73,6 +73,7 @@ class PhotoMeasurement:
     fit_r2: float
     n_points: int
     annotated: str = ""
+    heap_volume_m3: float = math.nan  # the volume the profile implies (heap.heap_volume), for the bulk density
 
     def to_row(self) -> dict:
         return asdict(self)
@@ -307,8 +308,13 @@ def _clean(mask: np.ndarray, name: str) -> np.ndarray:
     return blob
 
 
-def _base_row(blob: np.ndarray, cols: np.ndarray, rows: np.ndarray) -> tuple[float, bool]:
-    """Row (as a pixel edge, from the top) of the plate surface, and whether a plate strip was found."""
+def _base_row(blob: np.ndarray, cols: np.ndarray, rows: np.ndarray,
+              img: np.ndarray | None = None) -> tuple[float, bool]:
+    """Row (as a pixel edge, from the top) of the plate surface, and whether a plate strip was found.
+
+    A plate shows as straight, level ends of the blob raised above its bottom edge. A carpet of equal stems
+    lying flat on the plate can look the same in outline, so with the photo (``img``) the strip must also
+    differ in colour from the heap above it (:func:`_same_material`)."""
     bottom_edge = float(np.nonzero(blob.any(axis=1))[0].max() + 1)
     n = len(cols)
     k0, k1 = int(0.01 * n), max(int(0.01 * n) + 5, int(0.08 * n))  # skip the rounded outer corners
@@ -318,8 +324,32 @@ def _base_row(blob: np.ndarray, cols: np.ndarray, rows: np.ndarray) -> tuple[flo
     level = abs(float(np.median(ends[0])) - float(np.median(ends[1]))) <= tol
     raised = all(bottom_edge - np.median(e) >= 3 for e in ends)
     if straight and level and raised:
-        return float(np.mean([np.median(e) for e in ends])), True
+        top = float(np.mean([np.median(e) for e in ends]))
+        strip_cols = np.concatenate([cols[k0:k1], cols[n - k1: n - k0]]).astype(int)
+        if img is None or not _same_material(img, blob, strip_cols, top, bottom_edge, float(rows.min())):
+            return top, True
     return bottom_edge, False
+
+
+def _same_material(img: np.ndarray, blob: np.ndarray, strip_cols: np.ndarray, top: float, bottom: float,
+                   apex: float) -> bool:
+    """Whether the strip under the ends (``strip_cols``, rows ``top``…``bottom``) has the heap's colour: its
+    median CIELAB colour is nearer the heap's (the blob's rows between the apex and the strip) than a third
+    of the way from the heap's to the background's. A plate contrasts with the stems; a carpet of stems
+    does not."""
+    lab = cv2.cvtColor(img, cv2.COLOR_BGR2LAB).astype(np.float32)
+    t, b = int(np.ceil(top)), int(bottom)
+    strip = np.zeros(blob.shape, bool)
+    strip[t:b, strip_cols] = True
+    strip &= blob > 0
+    heap = np.zeros(blob.shape, bool)
+    heap[int(apex): int(apex + 0.8 * (top - apex)) + 1] = True
+    heap &= blob > 0
+    if strip.sum() < 10 or heap.sum() < 10:
+        return False
+    c_strip, c_heap = np.median(lab[strip], axis=0), np.median(lab[heap], axis=0)
+    c_bg = np.median(lab[blob == 0], axis=0)
+    return float(np.linalg.norm(c_strip - c_heap)) < float(np.linalg.norm(c_bg - c_heap)) / 3.0
 
 
 def photo_profile(img: np.ndarray, mask: np.ndarray, pixel_size: float, name: str = "photo",
@@ -331,7 +361,7 @@ def photo_profile(img: np.ndarray, mask: np.ndarray, pixel_size: float, name: st
         raise MeasureError(f"{name}: heap touches the top border of the image; allowed: a margin above the apex")
     probe = extract_profile(HeapImage(blob, 1.0, 0.0, 0.0, "photo", 0.0, False))
     cols, rows = probe.cols, probe.rows
-    base, plate = _base_row(blob, cols, rows)
+    base, plate = _base_row(blob, cols, rows, img if img.ndim == 3 else None)
     apex_row = float(rows.min())
     toe_row = base - toe_fraction * (base - apex_row)
     for side, col in (("left", 0), ("right", w - 1)):
@@ -453,12 +483,50 @@ def measure_photo(path: str | Path, *, mm_per_px: float | None = None, reference
     out = ""
     if annotate:
         out = str(draw_annotated(fit, annotate, background=img, title=f"{path.name} ({m}, eta {eta_m:.2f})"))
+    volume = photo_volume(prof, apex_fraction, toe_fraction)
     return PhotoMeasurement(
         photo=str(path), condition=condition or path.parent.name, method=m, separability=float(eta_m),
         mm_per_px=mm, angle_deg=fit.angle_deg, angle_left_deg=fit.left.angle_deg,
         angle_right_deg=fit.right.angle_deg, height_m=fit.height_m, base_diameter_m=fit.base_diameter_m,
         fit_r2=0.5 * (fit.left.r2 + fit.right.r2), n_points=fit.left.n_points + fit.right.n_points,
-        annotated=out)
+        annotated=out, heap_volume_m3=volume)
+
+
+def photo_volume(prof, apex_fraction: float = 0.15, toe_fraction: float = 0.15) -> float:
+    """Heap volume (m³) from a photo's profile (:func:`cotton_calib.heap.heap_volume`), the profile smoothed
+    over 1 % of its width like the zone angles' fit; nan when the flanks cannot be fitted that way."""
+    width = float(prof.x_m.max() - prof.x_m.min())
+    try:
+        return heap_volume(fit_flanks(prof, apex_fraction, toe_fraction, smooth_m=0.01 * width))
+    except MeasureError:
+        return math.nan
+
+
+def add_bulk_density(rows: pd.DataFrame, masses: pd.DataFrame, source: str = "masses") -> pd.DataFrame:
+    """``bulk_density_kg_m3`` = the weighed heap (``mass_g`` of ``masses``, matched to the rows by the photo's
+    file name, or by ``test`` when both tables have one) over the photo's ``heap_volume_m3``.
+
+    Photos with no mass keep no bulk density; a mass that is not a positive number, or names no photo, is an
+    ``InputError`` naming ``source``, the row and the field."""
+    key = "test" if "test" in masses.columns and "test" in rows.columns else "photo"
+    for col in (key, "mass_g"):
+        if col not in masses.columns:
+            raise InputError(f"{source}: columns = {list(masses.columns)}; allowed: must include '{col}' "
+                             f"(and mass_g, grams)")
+    names = rows[key].astype(str).map(lambda v: Path(v).name if key == "photo" else v)
+    mass = {}
+    for i, r in masses.iterrows():
+        name = Path(str(r[key])).name if key == "photo" else str(r[key])
+        v = pd.to_numeric(pd.Series([r["mass_g"]]), errors="coerce").iloc[0]
+        if not (math.isfinite(v) and v > 0):
+            raise InputError(f"{source}: row {i + 2}.mass_g = {r['mass_g']!r}; allowed: number > 0 (grams)")
+        if name not in set(names):
+            raise InputError(f"{source}: row {i + 2}.{key} = {r[key]!r}; allowed: one of the measured photos' "
+                             f"{'tests' if key == 'test' else 'file names'}")
+        mass[name] = float(v) / 1000.0
+    out = rows.copy()
+    out["bulk_density_kg_m3"] = names.map(mass) / out["heap_volume_m3"]
+    return out
 
 
 def measure_photos(items: Sequence[str | Path], *, annotate_dir: str | Path | None = None,

@@ -99,6 +99,9 @@ class DeckInfo:
     release_steps: int
     check_steps: int
     max_checks: int
+    #: kg per body of each class (template density × union volume, as LIGGGHTS gives it); the heap's mass
+    #: for its bulk density (:func:`cotton_calib.heap.heap_mass`)
+    mass_per_class: tuple[float, ...] = ()
 
     @property
     def release_step(self) -> int:
@@ -291,7 +294,8 @@ def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str 
     }
     info = DeckInfo(deck=Path("in.deck"), dt=dt, rayleigh_time=t_r, bodies=st.count,
                     spheres_per_class=tuple(c.n_spheres for c in classes), fill_steps=fill_steps,
-                    release_steps=release_steps, check_steps=check_steps, max_checks=max_checks)
+                    release_steps=release_steps, check_steps=check_steps, max_checks=max_checks,
+                    mass_per_class=tuple(float(d * c.union_volume) for d, c in zip(densities, classes)))
     return ctx, info
 
 

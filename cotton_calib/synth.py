@@ -33,14 +33,17 @@ SCHEMA_VERSION = 1
 CAMERA = {"mm_per_px": 0.5, "noise": 0.03, "blur": 0.8, "lighting": 0.15}
 #: SD (s) of a hand-timed discharge (stopwatch from the outlet opening until the funnel has emptied)
 STOPWATCH_SD = 0.05
+#: relative SD of weighing a test heap (the stems on the plate: balance, stems lost or added in handling)
+BALANCE_SD = 0.005
 #: camera for simulated heaps in the diagnosis (same scale, clean)
 CLEAN_CAMERA = {"mm_per_px": 0.5, "noise": 0.0, "blur": 0.0, "lighting": 0.0}
 PHOTO_OBSERVABLES = ("angle_deg", "angle_left_deg", "angle_right_deg", "height_m", "base_diameter_m",
                      "apex_angle_deg", "flank_angle_deg", "toe_angle_deg")
 #: side photos per synthetic test heap (a lab's front and side view; simulated heaps take every case azimuth)
 PHOTOS_PER_HEAP = 2
-#: what a synthetic physical test records: the photo observables and the stopwatch discharge time
-TEST_OBSERVABLES = (*PHOTO_OBSERVABLES, "discharge_time_s")
+#: what a synthetic physical test records: the photo observables, the heap's bulk density (weighed, over
+#: the photo's volume) and the stopwatch discharge time
+TEST_OBSERVABLES = (*PHOTO_OBSERVABLES, "bulk_density_kg_m3", "discharge_time_s")
 
 
 def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths: tuple[float, ...] = (0.0,),
@@ -48,7 +51,9 @@ def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths:
     """Render the settled heap of ``run_dir`` as side photos and measure them like physical photos.
 
     Returns the photo observables averaged over the ``azimuths`` that could be measured (angles in degrees,
-    lengths in m). Like a person framing a heap, stray stems far out on the plate are left out of the frame
+    lengths in m) and, when the run's deck.json gives its stems' masses, the heap's bulk density: the mass
+    of the stems on the plate (:func:`~cotton_calib.heap.heap_mass`, what a balance reads) over the volume
+    the photo's profile implies (``heap_volume_m3`` of :func:`~cotton_calib.photos.measure_photo`). Like a person framing a heap, stray stems far out on the plate are left out of the frame
     when the whole view has several blobs (the outermost 3 / 8 / 15 % of spheres by distance from the
     axis, tried in turn). Photos are kept as ``run_dir/photo_<az>.png`` when ``keep``.
     """
@@ -62,6 +67,7 @@ def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths:
     snap = read_dump(run_dir / dump_name)
     pos, rad = np.asarray(snap.positions, float), np.asarray(snap.radii, float)
     r_axis = np.hypot(pos[:, 0] - np.median(pos[:, 0]), pos[:, 1] - np.median(pos[:, 1]))
+    mass = _heap_mass(run_dir, snap)
     vals: list[dict] = []
     errors = []
     for i, az in enumerate(azimuths):
@@ -91,6 +97,9 @@ def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths:
         width = prof.x_m.max() - prof.x_m.min()
         fit = fit_flanks(prof, smooth_m=0.01 * width)
         row.update(profile_features(profile_table([fit])))
+        volume = m.heap_volume_m3  # the same volume measure-photo reports for a physical photo
+        if mass is not None and volume > 0:
+            row["bulk_density_kg_m3"] = mass / volume
         vals.append(row)
         if not keep:
             out.unlink(missing_ok=True)
@@ -98,6 +107,22 @@ def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths:
         raise MeasureError(f"{run_dir}: no photo measurable ({errors[0] if errors else 'no azimuth'})")
     df = pd.DataFrame(vals)
     return {k: float(df[k].mean()) for k in df.columns}
+
+
+def _heap_mass(run_dir: Path, snap) -> float | None:
+    """Mass (kg) of the stems on the plate of a run, from its deck.json's masses per size class; None for a
+    run rendered before the deck recorded them."""
+    from .heap import heap_mass
+
+    try:
+        info = json.loads((run_dir / "deck.json").read_text())
+    except (OSError, ValueError):
+        return None
+    masses = info.get("mass_per_class") or ()
+    if not masses:
+        return None
+    return heap_mass(np.asarray(snap.positions, float), np.asarray(snap.radii, float), snap.bodies, masses,
+                     info.get("spheres_per_class", ()))
 
 
 def timed_row(row) -> dict:
@@ -167,6 +192,7 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
     res = run_specs(case, specs, out, executor=executor, progress=progress is not None)
     cond_of = {f"P{ci + 1:02d}": r["condition"] for ci, r in pts.iterrows()}
     rng = np.random.default_rng(seed)
+    balance = np.random.default_rng([seed, 7])  # its own stream: the camera and stopwatch draws stay as before
     base_cam = {**CAMERA, **(camera or {})}
     rows = []
     (out / "photos").mkdir(exist_ok=True)
@@ -202,6 +228,10 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
         timed = timed_row(r)
         if timed and shots:  # hand-timed once per test: the stopwatch adds its own scatter
             timed["discharge_time_s"] = max(timed["discharge_time_s"] + float(rng.normal(0.0, STOPWATCH_SD)), 0.0)
+        weighed = 1.0 + float(balance.normal(0.0, BALANCE_SD)) if shots else 1.0  # one weighing per test
+        for shot in shots:
+            if "bulk_density_kg_m3" in shot:
+                shot["bulk_density_kg_m3"] *= weighed
         rows += [{**shot, **timed} for shot in shots]
     if not rows:
         raise InputError(f"synth: no simulation of {out} gave a measurable heap")

@@ -126,3 +126,37 @@ def test_views_and_cli_measure(tmp_path):
     assert m.view == "slab" and m.angle_deg == pytest.approx(m.angle_slab_deg) and abs(m.angle_deg - 35.0) < 1.0
     res = CliRunner().invoke(main, ["measure", str(tmp_path / "nothing")])
     assert res.exit_code != 0 and res.output.startswith("error:")
+
+
+def test_heap_mass_weighs_the_bodies_resting_on_the_plate():
+    """The balance reads the bodies in contact with the plate through other bodies; a body still in the air,
+    or one falling past the plate's edge, is not weighed. Bodies are told apart by their sphere count."""
+    r = 0.002
+
+    def rod(x0, z, n):  # n touching spheres along x
+        return [(x0 + 2 * r * k, 0.0, z) for k in range(n)]
+
+    parts = [rod(0.0, r, 3), rod(0.0, 3 * r, 2),  # on the plate, and on top of it (2 classes)
+             rod(0.05, 0.05, 3),  # in the air
+             rod(0.1, -0.01, 2)]  # below the plate's plane
+    pos = np.array([p for body in parts for p in body])
+    bodies = np.concatenate([[i + 1] * len(b) for i, b in enumerate(parts)])
+    rad = np.full(len(pos), r)
+    assert heap.heap_mass(pos, rad, bodies, [1.0, 5.0], [2, 3]) == pytest.approx(6.0)
+    # classes that share a sphere count are weighed at their mean mass (by number fraction)
+    assert heap.heap_mass(pos, rad, bodies, [1.0, 3.0], [3, 3], [0.5, 0.5]) == pytest.approx(2.0 + 2.0)
+    with pytest.raises(MeasureError, match="one mass per size class"):
+        heap.heap_mass(pos, rad, bodies, [1.0], [2, 3])
+
+
+def test_heap_volume_of_a_cone_profile_out_to_its_toe():
+    """A cone's side profile turned about its apex: 94 % of πR²H/3, the rest is the skirt below the toe level."""
+    R, H = 0.05, 0.03
+    x = np.linspace(-0.07, 0.07, 1401)
+    fit = heap.fit_flanks(heap.HeapProfile(x, np.clip(H * (1 - np.abs(x) / R), 0, None), 1e-4))
+    assert fit.left.toe_r_m == pytest.approx(0.85 * R, rel=0.01)
+    assert heap.heap_volume(fit) == pytest.approx(0.939 * math.pi * R**2 * H / 3, rel=0.005)
+    # off-centre in the frame (a photo: axis unknown) the same volume
+    off = heap.fit_flanks(heap.HeapProfile(x + 0.3, np.clip(H * (1 - np.abs(x) / R), 0, None), 1e-4,
+                                           axis_known=False))
+    assert heap.heap_volume(off) == pytest.approx(heap.heap_volume(fit), rel=1e-3)

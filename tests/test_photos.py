@@ -148,6 +148,21 @@ def test_reference_scale_from_plate(tmp_path):
     assert r2.height_m == pytest.approx((1 - 0.08 / 2) * 260 * 0.4 / plate_px, rel=0.015)
 
 
+def test_a_carpet_of_stems_is_not_taken_for_the_plate(tmp_path):
+    """A flat strip under the heap in the heap's own colour (stems lying flat all round it) is part of the
+    heap: the base stays at the strip's bottom. The same strip in a contrasting colour is the plate."""
+    heights = {}
+    for name, strip in (("carpet", (60, 95, 140)), ("plate", (45, 45, 45))):
+        path = tmp_path / f"{name}.png"
+        heap_photo(path, 32.0, plate_bgr=strip, noise=0.02, seed=3)
+        img = photos.read_image(path)
+        mask, _ = photos.segment(img, "otsu")
+        prof, plate = photos.photo_profile(img, mask, 1e-3, name)
+        heights[name] = (prof.h_m.max(), plate)
+    assert heights["plate"][1] and not heights["carpet"][1]
+    assert heights["carpet"][0] - heights["plate"][0] == pytest.approx(14e-3, abs=2e-3)  # the strip, 14 px
+
+
 def _cut(path, shape, fill):
     img = np.full(shape + (3,), fill, np.uint8)
     cv2.imwrite(str(path), img)
@@ -249,3 +264,32 @@ def test_liggghts_stem_heap_silhouettes_match_rendered_photos(tmp_path):
         r = photos.measure_photo(out, mm_per_px=0.3)
         assert abs(r.angle_deg - sil.angle_deg) < 1.0
         assert r.height_m == pytest.approx(sil.height_m, abs=1e-3)
+
+
+def test_cli_measure_photo_bulk_density_from_weighed_heaps(tmp_path):
+    """`measure-photo --masses` divides each weighed heap by the volume its photo implies: for a 30° cone
+    photo (260 px high at 1 mm/px) that is ≈ 94 % of π R² H / 3 (the skirt below the toe level is left out),
+    twice the mass gives twice the bulk density, and a bad mass is one line naming the file, row and field."""
+    from click.testing import CliRunner
+
+    from cotton_calib.cli import main
+
+    folder = tmp_path / "wet"
+    folder.mkdir()
+    for name in ("a.png", "b.png"):
+        heap_photo(folder / name, 30.0, noise=0.01, seed=len(name))
+    (tmp_path / "m.csv").write_text("photo,mass_g\na.png,100\nwet/b.png,200\n")
+    out = tmp_path / "p.csv"
+    res = CliRunner().invoke(main, ["measure-photo", str(folder), "--mm-per-px", "1", "--out", str(out),
+                                    "--masses", str(tmp_path / "m.csv")])
+    assert res.exit_code == 0, res.output
+    rows = __import__("pandas").read_csv(out).set_index("photo")
+    a, b = rows.loc[str(folder / "a.png")], rows.loc[str(folder / "b.png")]
+    H, R = 0.260, 0.260 / math.tan(math.radians(30.0))
+    assert a["heap_volume_m3"] == pytest.approx(0.94 * math.pi * R**2 * H / 3, rel=0.08)
+    assert a["bulk_density_kg_m3"] == pytest.approx(0.1 / a["heap_volume_m3"])
+    assert b["bulk_density_kg_m3"] / a["bulk_density_kg_m3"] == pytest.approx(2.0, rel=0.02)
+    (tmp_path / "bad.csv").write_text("photo,mass_g\na.png,-3\n")
+    bad = CliRunner().invoke(main, ["measure-photo", str(folder), "--mm-per-px", "1", "--out", str(out),
+                                    "--masses", str(tmp_path / "bad.csv")])
+    assert bad.exit_code != 0 and "bad.csv: row 2.mass_g = -3" in bad.output and "Traceback" not in bad.output

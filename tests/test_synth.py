@@ -44,6 +44,21 @@ def test_photo_path_measures_a_known_cone(tmp_path):
                               keep=True)
     assert noisy["angle_deg"] == pytest.approx(30.0, abs=3.0)
     assert (tmp_path / "photo_030.png").is_file()
+    assert "bulk_density_kg_m3" not in clean  # a run whose deck.json does not give the stems' masses
+
+
+def test_photo_path_bulk_density_of_a_known_cone(tmp_path):
+    """Bulk density = the weighed stems over the volume the photo implies: for a cone of 10-sphere bodies of
+    known mass, the bodies' mass over the cone's volume out to the toe (94 % of the whole cone's)."""
+    H = _write_cone_dump(tmp_path / "final.dump", angle_deg=30.0)
+    n_bodies = len(np.unique(np.loadtxt(tmp_path / "final.dump", skiprows=9)[:, 1]))
+    (tmp_path / "deck.json").write_text(json.dumps({"spheres_per_class": [10], "mass_per_class": [2e-4]}))
+    cone = math.pi * 0.1**2 * H / 3
+    bd = measure_run_photo(tmp_path, azimuths=(0.0, 90.0))["bulk_density_kg_m3"]
+    assert bd == pytest.approx(n_bodies * 2e-4 / (0.94 * cone), rel=0.1)
+    # twice the mass per body, twice the bulk density; the photo's volume does not depend on the masses
+    (tmp_path / "deck.json").write_text(json.dumps({"spheres_per_class": [10], "mass_per_class": [4e-4]}))
+    assert measure_run_photo(tmp_path, azimuths=(0.0, 90.0))["bulk_density_kg_m3"] == pytest.approx(2 * bd)
 
 
 def test_physical_from_rows_is_the_documented_long_format(tmp_path):
@@ -111,6 +126,14 @@ def test_synth_one_condition_on_tiny(tiny_case_dir, tmp_path):
     assert int(phys[phys["observable"] == "angle_deg"]["n"].iloc[0]) == 1
     status = json.loads(next((tmp_path / "s" / "runs").glob("*/status.json")).read_text())
     assert status["overrides"]["simulation"]["cohesion_energy_density"] == pytest.approx(5e4 * 10 / 50)
+    # the heap is weighed: each body has its cylinder's mass, and a stem heap is looser than its stems
+    deck = json.loads(next((tmp_path / "s" / "runs").glob("*/deck.json")).read_text())
+    from cotton_calib.stems import size_classes
+    cyl = [case.material.density * c.cylinder_volume for c in size_classes(case.stems)]
+    assert deck["mass_per_class"] == pytest.approx(cyl, rel=1e-6)
+    bulk = phys[phys["observable"] == "bulk_density_kg_m3"]["mean"].iloc[0]
+    assert 0.1 * case.material.density < bulk < case.material.density
+    assert bulk == pytest.approx(rows["bulk_density_kg_m3"].mean())
     assert dataclasses.is_dataclass(case)
 
 
