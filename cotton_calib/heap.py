@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Iterable, Sequence
 
@@ -159,12 +159,14 @@ class HeapMeasurement:
     pixel_size_m: float = math.nan  # of the rendered views (pixel_size, refined for small heaps)
     per_azimuth: tuple = field(default=(), compare=False)  # dicts: view, azimuth_deg, left_deg, right_deg, r2
     source: str = "dump"
+    heap_volume_m3: float = math.nan  # median over the headline views of heap_volume
+    bulk_density_kg_m3: float = math.nan  # heap_mass / heap_volume_m3 when the run's deck.json gives the masses
 
     def to_row(self) -> dict:
         """Flat dict of the scalar results (the measurement columns of results.csv)."""
         keys = ("angle_deg", "angle_left_deg", "angle_right_deg", "angle_azimuth_sd_deg", "height_m",
                 "base_diameter_m", "fit_r2", "n_particles", "n_bodies", "angle_silhouette_deg",
-                "angle_slab_deg", "resting_fraction")
+                "angle_slab_deg", "resting_fraction", "bulk_density_kg_m3")
         return {k: getattr(self, k) for k in keys}
 
     def to_json(self) -> dict:
@@ -562,6 +564,20 @@ def heap_mass(positions: np.ndarray, radii: np.ndarray, bodies: np.ndarray | Non
     return total
 
 
+def run_heap_mass(run_dir: str | Path, snap) -> float | None:
+    """:func:`heap_mass` of a run's dump ``snap``, the masses per size class from its deck.json; None for a
+    run rendered before the deck recorded them."""
+    try:
+        info = json.loads((Path(run_dir) / "deck.json").read_text())
+    except (OSError, ValueError):
+        return None
+    masses = info.get("mass_per_class") or ()
+    if not masses:
+        return None
+    return heap_mass(np.asarray(snap.positions, float), np.asarray(snap.radii, float), snap.bodies, masses,
+                     info.get("spheres_per_class", ()))
+
+
 def _summary(fits: list[FlankFit]) -> dict:
     left = np.array([f.left.angle_deg for f in fits])
     right = np.array([f.right.angle_deg for f in fits])
@@ -663,6 +679,7 @@ def measure_particles(positions: np.ndarray, radii: np.ndarray, settings, *, bod
         pixel_size_m=px,
         per_azimuth=per,
         source="dump",
+        heap_volume_m3=float(np.median([heap_volume(f) for f in chosen])),
     )
     return m, slabs, sils
 
@@ -695,6 +712,9 @@ def measure_run(run_dir: str | Path, settings, *, dump_name: str = "final.dump",
         m, slabs, sils = measure_particles(snap.positions, snap.radii, settings, bodies=snap.bodies)
     except MeasureError as exc:
         raise MeasureError(f"{run_dir / dump_name}: {exc}") from None
+    mass = run_heap_mass(run_dir, snap)
+    if mass is not None and m.heap_volume_m3 > 0:
+        m = replace(m, bulk_density_kg_m3=mass / m.heap_volume_m3)
     if write:
         (run_dir / "heap.json").write_text(json.dumps(m.to_json(), indent=1, allow_nan=True))
         tab = profile_table([f for f in slabs + sils if f is not None])

@@ -39,7 +39,7 @@ from .render import next_prime, render_run
 
 STATUS_SCHEMA = 1
 MEASURE_COLUMNS = ["angle_deg", "angle_left_deg", "angle_right_deg", "angle_azimuth_sd_deg", "height_m",
-                   "base_diameter_m", "fit_r2"]
+                   "base_diameter_m", "fit_r2", "bulk_density_kg_m3"]
 SOLVER_COLUMNS = ["solver_wall_s", "sim_time_s", "steps", "particles", "bodies", "discharge_time_s"]
 #: fraction of the stems that may leave the domain before a run counts as failed
 LOST_TOLERANCE = 0.0

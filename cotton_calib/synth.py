@@ -59,7 +59,7 @@ def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths:
     """
     from .observations import profile_features
     from .dumps import read_dump
-    from .heap import fit_flanks, profile_table
+    from .heap import fit_flanks, profile_table, run_heap_mass
     from .photos import measure_photo, photo_profile, read_image, render_photo, segment
 
     cam = {**CLEAN_CAMERA, **(camera or {})}
@@ -67,7 +67,7 @@ def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths:
     snap = read_dump(run_dir / dump_name)
     pos, rad = np.asarray(snap.positions, float), np.asarray(snap.radii, float)
     r_axis = np.hypot(pos[:, 0] - np.median(pos[:, 0]), pos[:, 1] - np.median(pos[:, 1]))
-    mass = _heap_mass(run_dir, snap)
+    mass = run_heap_mass(run_dir, snap)
     vals: list[dict] = []
     errors = []
     for i, az in enumerate(azimuths):
@@ -107,22 +107,6 @@ def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths:
         raise MeasureError(f"{run_dir}: no photo measurable ({errors[0] if errors else 'no azimuth'})")
     df = pd.DataFrame(vals)
     return {k: float(df[k].mean()) for k in df.columns}
-
-
-def _heap_mass(run_dir: Path, snap) -> float | None:
-    """Mass (kg) of the stems on the plate of a run, from its deck.json's masses per size class; None for a
-    run rendered before the deck recorded them."""
-    from .heap import heap_mass
-
-    try:
-        info = json.loads((run_dir / "deck.json").read_text())
-    except (OSError, ValueError):
-        return None
-    masses = info.get("mass_per_class") or ()
-    if not masses:
-        return None
-    return heap_mass(np.asarray(snap.positions, float), np.asarray(snap.radii, float), snap.bodies, masses,
-                     info.get("spheres_per_class", ()))
 
 
 def timed_row(row) -> dict:

@@ -81,6 +81,16 @@ def test_tiny_case_runs_end_to_end_and_the_heap_settles(twin_runs, tiny):
     assert (z - r).min() > -1e-3  # resting on the plate z = 0
     assert z.max() > 3 * r.max()  # a heap, not a single layer
     assert np.hypot(d[:, 3], d[:, 4]).mean() < 0.1  # around the funnel axis x = y = 0
+    # every stem came to rest on the plate: the heap weighs all of them, and it is looser than a stem
+    from cotton_calib.dumps import read_dump
+    from cotton_calib.heap import run_heap_mass
+    deck = json.loads((run / "deck.json").read_text())
+    weighed = run_heap_mass(run, read_dump(run / "final.dump"))
+    _, per_body = np.unique(d[:, 1], return_counts=True)  # spheres per body tell the size class
+    by_count = dict(zip(deck["spheres_per_class"], deck["mass_per_class"]))
+    assert len(per_body) == tiny.stems.count
+    assert weighed == pytest.approx(sum(by_count[n] for n in per_body), rel=1e-9)
+    assert 0.05 * tiny.material.density < rows[str(a)]["bulk_density_kg_m3"] < tiny.material.density
 
 
 def test_same_seed_gives_the_same_heap(twin_runs):
