@@ -538,8 +538,8 @@ def heap_mass(positions: np.ndarray, radii: np.ndarray, bodies: np.ndarray | Non
     """Mass (kg) of the stems resting on the plate — what a balance under the plate would read.
 
     A body rests on the plate when one of its spheres does (:func:`resting_on_plate`) and none lies wholly
-    below the plate's plane (a stem falling past the edge). A body's class
-    is known by its sphere count; classes sharing a count get their mean mass (weighted by ``fractions``).
+    below the plate's plane (a stem falling past the edge). A body's class is known by its sphere count;
+    classes sharing a count get their mean mass (weighted by ``fractions``).
     """
     masses = np.asarray(mass_per_class, float)
     counts = np.asarray(spheres_per_class, int)
