@@ -27,8 +27,13 @@ of the largest (ambiguous), or when the heap touches the top border or a side bo
 
 The plate: when the outer 1–8 % of the boundary on *both* sides is a straight level edge (row sd ≤ 1 px,
 range and left-right difference ≤ 3 px or 1 % of the blob height) raised above the blob bottom, the blob
-includes a plate/table strip; the base is its top. (A carpet of stems lying around the heap is too rough.) Otherwise the base is the lowest
-row of the heap.
+includes a plate/table strip; the base is its top — if the strip also differs in colour from the heap
+(``_same_material``): a carpet of equal stems lying flat around the heap can be as straight, and is part of
+the heap. Otherwise the base is the lowest row of the heap. (So a plate of the stems' own colour is measured
+as heap: photograph the heap on a contrasting plate.)
+
+The volume (``heap_volume_m3``): the profile turned about the apex out to the toe (``heap.heap_volume``);
+with the heap's mass (``add_bulk_density``, ``measure-photo --masses``) it gives the heap's bulk density.
 
 Scale: ``mm_per_px`` directly, or ``reference_mm`` = the true width of the plate (or of a bar of known length
 laid under the heap): the widest run of non-background colour through the heap's centre column in the rows
