@@ -575,7 +575,7 @@ def run_heap_mass(run_dir: str | Path, snap) -> float | None:
     if not masses:
         return None
     return heap_mass(np.asarray(snap.positions, float), np.asarray(snap.radii, float), snap.bodies, masses,
-                     info.get("spheres_per_class", ()))
+                     info.get("spheres_per_class", ()), info.get("fraction_per_class") or None)
 
 
 def _summary(fits: list[FlankFit]) -> dict:

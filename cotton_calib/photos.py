@@ -497,12 +497,17 @@ def measure_photo(path: str | Path, *, mm_per_px: float | None = None, reference
         annotated=out, heap_volume_m3=volume)
 
 
+def zone_fit(prof, apex_fraction: float = 0.15, toe_fraction: float = 0.15):
+    """The flank fit of a photo's profile smoothed over 1 % of its width: the fit the zone angles
+    (``synth.measure_run_photo``) and the heap volume (:func:`photo_volume`) are read from."""
+    return fit_flanks(prof, apex_fraction, toe_fraction, smooth_m=0.01 * float(prof.x_m.max() - prof.x_m.min()))
+
+
 def photo_volume(prof, apex_fraction: float = 0.15, toe_fraction: float = 0.15) -> float:
-    """Heap volume (m³) from a photo's profile (:func:`cotton_calib.heap.heap_volume`), the profile smoothed
-    over 1 % of its width like the zone angles' fit; nan when the flanks cannot be fitted that way."""
-    width = float(prof.x_m.max() - prof.x_m.min())
+    """Heap volume (m³) from a photo's profile (:func:`cotton_calib.heap.heap_volume` of :func:`zone_fit`);
+    nan when the flanks cannot be fitted that way."""
     try:
-        return heap_volume(fit_flanks(prof, apex_fraction, toe_fraction, smooth_m=0.01 * width))
+        return heap_volume(zone_fit(prof, apex_fraction, toe_fraction))
     except MeasureError:
         return math.nan
 
@@ -519,13 +524,14 @@ def add_bulk_density(rows: pd.DataFrame, masses: pd.DataFrame, source: str = "ma
             raise InputError(f"{source}: columns = {list(masses.columns)}; allowed: must include '{col}' "
                              f"(and mass_g, grams)")
     names = rows[key].astype(str).map(lambda v: Path(v).name if key == "photo" else v)
+    known = set(names)
     mass = {}
     for i, r in masses.iterrows():
         name = Path(str(r[key])).name if key == "photo" else str(r[key])
         v = pd.to_numeric(pd.Series([r["mass_g"]]), errors="coerce").iloc[0]
         if not (math.isfinite(v) and v > 0):
             raise InputError(f"{source}: row {i + 2}.mass_g = {r['mass_g']!r}; allowed: number > 0 (grams)")
-        if name not in set(names):
+        if name not in known:
             raise InputError(f"{source}: row {i + 2}.{key} = {r[key]!r}; allowed: one of the measured photos' "
                              f"{'tests' if key == 'test' else 'file names'}")
         mass[name] = float(v) / 1000.0

@@ -102,6 +102,7 @@ class DeckInfo:
     #: kg per body of each class (template density × union volume, as LIGGGHTS gives it); the heap's mass
     #: for its bulk density (:func:`cotton_calib.heap.heap_mass`)
     mass_per_class: tuple[float, ...] = ()
+    fraction_per_class: tuple[float, ...] = ()  # number fractions (weigh classes that share a sphere count)
 
     @property
     def release_step(self) -> int:
@@ -295,7 +296,8 @@ def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str 
     info = DeckInfo(deck=Path("in.deck"), dt=dt, rayleigh_time=t_r, bodies=st.count,
                     spheres_per_class=tuple(c.n_spheres for c in classes), fill_steps=fill_steps,
                     release_steps=release_steps, check_steps=check_steps, max_checks=max_checks,
-                    mass_per_class=tuple(float(d * c.union_volume) for d, c in zip(densities, classes)))
+                    mass_per_class=tuple(float(d * c.union_volume) for d, c in zip(densities, classes)),
+                    fraction_per_class=tuple(float(c.fraction) for c in classes))
     return ctx, info
 
 

@@ -53,14 +53,15 @@ def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths:
     Returns the photo observables averaged over the ``azimuths`` that could be measured (angles in degrees,
     lengths in m) and, when the run's deck.json gives its stems' masses, the heap's bulk density: the mass
     of the stems on the plate (:func:`~cotton_calib.heap.heap_mass`, what a balance reads) over the volume
-    the photo's profile implies (``heap_volume_m3`` of :func:`~cotton_calib.photos.measure_photo`). Like a person framing a heap, stray stems far out on the plate are left out of the frame
+    the photo's profile implies (``heap_volume_m3`` of :func:`~cotton_calib.photos.measure_photo`). Like a
+    person framing a heap, stray stems far out on the plate are left out of the frame
     when the whole view has several blobs (the outermost 3 / 8 / 15 % of spheres by distance from the
     axis, tried in turn). Photos are kept as ``run_dir/photo_<az>.png`` when ``keep``.
     """
     from .observations import profile_features
     from .dumps import read_dump
-    from .heap import fit_flanks, profile_table, run_heap_mass
-    from .photos import measure_photo, photo_profile, read_image, render_photo, segment
+    from .heap import profile_table, run_heap_mass
+    from .photos import measure_photo, photo_profile, read_image, render_photo, segment, zone_fit
 
     cam = {**CLEAN_CAMERA, **(camera or {})}
     run_dir = Path(run_dir)
@@ -94,8 +95,7 @@ def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths:
         row = {k: getattr(m, k) for k in ("angle_deg", "angle_left_deg", "angle_right_deg", "height_m",
                                           "base_diameter_m")}
         # zone angles from the photo's own boundary profile (same segmentation as measure_photo)
-        width = prof.x_m.max() - prof.x_m.min()
-        fit = fit_flanks(prof, smooth_m=0.01 * width)
+        fit = zone_fit(prof)
         row.update(profile_features(profile_table([fit])))
         volume = m.heap_volume_m3  # the same volume measure-photo reports for a physical photo
         if mass is not None and volume > 0:
