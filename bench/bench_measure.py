@@ -16,7 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from cotton_calib import heap, photos
+from cotton_calib import particles, photos
 from cotton_calib.case import Measurement
 from cotton_calib.dumps import read_dump, write_dump
 
@@ -56,8 +56,8 @@ def main():
         run = Path(tmp)
         write_dump(run / "final.dump", pos, rad, bodies=np.arange(a.n) // 20)
         t_read, snap = best(lambda: read_dump(run / "final.dump"), a.repeat)
-        t_meas, _ = best(lambda: heap.measure_particles(snap.positions, snap.radii, s, bodies=snap.bodies), a.repeat)
-        t_run, m = best(lambda: heap.measure_run(run, s), a.repeat)
+        t_meas, _ = best(lambda: particles.measure_particles(snap.positions, snap.radii, s, bodies=snap.bodies), a.repeat)
+        t_run, m = best(lambda: particles.measure_run(run, s), a.repeat)
         print(f"dump of {a.n} spheres ({(run / 'final.dump').stat().st_size / 1e6:.1f} MB), "
               f"{s.azimuths} slabs + {s.azimuths} silhouettes at {m.pixel_size_m * 1000:.2f} mm/px "
               f"(pixel_size {s.pixel_size * 1000:g} mm, refined for a {m.height_m * 1000:.0f} mm heap):")

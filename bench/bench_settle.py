@@ -21,7 +21,7 @@ from cotton_calib.runner import _read_dump_summary, campaign_seed
 
 def measure(run_dir, case):
     try:
-        from cotton_calib.heap import measure_run
+        from cotton_calib.particles import measure_run
         return measure_run(run_dir, case.measurement).to_row()["angle_deg"]
     except Exception as exc:  # pragma: no cover - report, do not stop
         print(f"  (measurement failed: {exc})")

@@ -197,9 +197,9 @@ def measure_cmd(runs, case_path, out):
 
     Writes heap.json, profile.csv and heap.png into every run folder and one row per run to --out.
     """
-    from . import heap
+    from . import heap, particles
 
-    table = heap.measure_runs(runs, _measurement_settings(case_path))
+    table = particles.measure_runs(runs, _measurement_settings(case_path))
     table.to_csv(out, index=False)
     ok = table[table.status == "ok"]
     click.echo(f"measured {len(ok)} of {len(table)} runs -> {out}")

@@ -217,6 +217,8 @@ def _verification_from_table5(df, path, factor_names, conditions, moisture) -> V
 
 #: Zones of the heap profile (fractions of heap height) and the observables that describe them.
 ZONES = {"apex": "apex_angle_deg", "flank": "flank_angle_deg", "toe": "toe_angle_deg"}
+#: boundary points lower than this fraction of the heap height lie on the plate (no zone uses them)
+PLATE_LEVEL = 0.02
 
 
 def profile_features(profile: pd.DataFrame, zones: Sequence[tuple[float, float]] = ((2 / 3, 1.0),
@@ -226,7 +228,9 @@ def profile_features(profile: pd.DataFrame, zones: Sequence[tuple[float, float]]
     The heap height H is the largest h; each zone is the band of heights ``[lo·H, hi·H]``; per side (and
     per view/azimuth when the table has them) the zone angle is the arctangent of the robust (Theil–Sen)
     slope −dh/dr of that side's points in the band (r = distance from the axis); the zone angle is the
-    mean over sides and views. Zones with too few points give NaN.
+    mean over sides and views. Zones with too few points give NaN. Points within ``PLATE_LEVEL`` × H of the
+    plate are the plate's, not the heap's (a photo's plate strip reaches past the heap, as far as the
+    frame shows it): they would make the toe angle depend on the framing.
     """
     for col in ("r_m", "h_m"):
         if col not in profile.columns:
@@ -240,7 +244,7 @@ def profile_features(profile: pd.DataFrame, zones: Sequence[tuple[float, float]]
         for g in groups:
             r = np.abs(g["r_m"].to_numpy(float))
             h = g["h_m"].to_numpy(float)
-            sel = (h >= lo * H) & (h <= hi * H) & np.isfinite(r) & np.isfinite(h)
+            sel = (h >= max(lo, PLATE_LEVEL) * H) & (h <= hi * H) & np.isfinite(r) & np.isfinite(h)
             if sel.sum() < 3 or np.ptp(r[sel]) <= 0:
                 continue
             slope = stats.theilslopes(h[sel], r[sel])[0]

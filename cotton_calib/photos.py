@@ -1,4 +1,4 @@
-"""From a side photo of a physical heap to the same ``HeapProfile`` that ``heap.py`` measures for simulations.
+"""From a side photo of a physical heap to the same ``HeapProfile`` that ``particles.py`` renders for simulations.
 
 Pipeline (``measure_photo``)::
 
@@ -32,8 +32,10 @@ includes a plate/table strip; the base is its top — if the strip also differs 
 the heap. Otherwise the base is the lowest row of the heap. (So a plate of the stems' own colour is measured
 as heap: photograph the heap on a contrasting plate.)
 
-The volume (``heap_volume_m3``): the profile turned about the apex out to the toe (``heap.heap_volume``);
-with the heap's mass (``add_bulk_density``, ``measure-photo --masses``) it gives the heap's bulk density.
+The heap's shape beyond its angle (``photo_shape``, from one fit of the profile smoothed over 1 % of its
+width, ``zone_fit``): the volume (``heap_volume_m3``, the profile turned about the apex out to the toe,
+``heap.heap_volume``), which with the heap's mass (``add_bulk_density``, ``measure-photo --masses``) gives its
+bulk density; and the apex / flank / toe angles (``observations.profile_features``).
 
 Scale: ``mm_per_px`` directly, or ``reference_mm`` = the true width of the plate (or of a bar of known length
 laid under the heap): the widest run of non-background colour through the heap's centre column in the rows
@@ -53,8 +55,10 @@ import numpy as np
 import pandas as pd
 
 from .errors import InputError, MeasureError
-from .heap import (HeapImage, _cull_hidden, aggregate, draw_annotated, extract_profile, fit_flanks, heap_axis,
-                   heap_volume, view_kernel, view_smooth)
+from .heap import (HeapImage, aggregate, draw_annotated, extract_profile, fit_flanks, heap_volume, profile_table,
+                   view_kernel, view_smooth)
+from .observations import ZONES, profile_features
+from .particles import cull_hidden, heap_axis
 
 METHODS = ("otsu", "adaptive", "color")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
@@ -79,6 +83,9 @@ class PhotoMeasurement:
     n_points: int
     annotated: str = ""
     heap_volume_m3: float = math.nan  # the volume the profile implies (heap.heap_volume), for the bulk density
+    apex_angle_deg: float = math.nan  # zone angles of the boundary profile (observations.profile_features)
+    flank_angle_deg: float = math.nan
+    toe_angle_deg: float = math.nan
 
     def to_row(self) -> dict:
         return asdict(self)
@@ -488,28 +495,30 @@ def measure_photo(path: str | Path, *, mm_per_px: float | None = None, reference
     out = ""
     if annotate:
         out = str(draw_annotated(fit, annotate, background=img, title=f"{path.name} ({m}, eta {eta_m:.2f})"))
-    volume = photo_volume(prof, apex_fraction, toe_fraction)
+    volume, zones = photo_shape(prof, apex_fraction, toe_fraction)
     return PhotoMeasurement(
         photo=str(path), condition=condition or path.parent.name, method=m, separability=float(eta_m),
         mm_per_px=mm, angle_deg=fit.angle_deg, angle_left_deg=fit.left.angle_deg,
         angle_right_deg=fit.right.angle_deg, height_m=fit.height_m, base_diameter_m=fit.base_diameter_m,
         fit_r2=0.5 * (fit.left.r2 + fit.right.r2), n_points=fit.left.n_points + fit.right.n_points,
-        annotated=out, heap_volume_m3=volume)
+        annotated=out, heap_volume_m3=volume, **zones)
 
 
 def zone_fit(prof, apex_fraction: float = 0.15, toe_fraction: float = 0.15):
-    """The flank fit of a photo's profile smoothed over 1 % of its width: the fit the zone angles
-    (``synth.measure_run_photo``) and the heap volume (:func:`photo_volume`) are read from."""
+    """The flank fit of a photo's profile smoothed over 1 % of its width: the fit the zone angles and the
+    heap volume (:func:`photo_shape`) are read from."""
     return fit_flanks(prof, apex_fraction, toe_fraction, smooth_m=0.01 * float(prof.x_m.max() - prof.x_m.min()))
 
 
-def photo_volume(prof, apex_fraction: float = 0.15, toe_fraction: float = 0.15) -> float:
-    """Heap volume (m³) from a photo's profile (:func:`cotton_calib.heap.heap_volume` of :func:`zone_fit`);
-    nan when the flanks cannot be fitted that way."""
+def photo_shape(prof, apex_fraction: float = 0.15, toe_fraction: float = 0.15) -> tuple[float, dict[str, float]]:
+    """The heap's shape beyond its angle, from a photo's profile (both from one :func:`zone_fit`): its volume
+    (m³, :func:`cotton_calib.heap.heap_volume`) and its apex / flank / toe angles (degrees,
+    :func:`cotton_calib.observations.profile_features`); nan where the flanks cannot be fitted that way."""
     try:
-        return heap_volume(zone_fit(prof, apex_fraction, toe_fraction))
+        fit = zone_fit(prof, apex_fraction, toe_fraction)
     except MeasureError:
-        return math.nan
+        return math.nan, dict.fromkeys(ZONES.values(), math.nan)
+    return heap_volume(fit), profile_features(profile_table([fit]))
 
 
 def add_bulk_density(rows: pd.DataFrame, masses: pd.DataFrame, source: str = "masses") -> pd.DataFrame:
@@ -586,7 +595,7 @@ def _visible(u: np.ndarray, z: np.ndarray, depth: np.ndarray, rad: np.ndarray) -
     On a grid of cells of the largest radius in the image plane, f(c) is the nearest sphere front in
     cell c; a sphere is hidden when in every cell of its 3 × 3 neighbourhood something lies in front of
     it by more than two largest diameters — unless it is near the top of its column (it may draw the
-    outline, see ``heap._cull_hidden``).
+    outline, see ``particles.cull_hidden``).
     """
     from scipy.ndimage import maximum_filter
 
@@ -599,7 +608,7 @@ def _visible(u: np.ndarray, z: np.ndarray, depth: np.ndarray, rad: np.ndarray) -
     reach = maximum_filter(grid, size=3, mode="constant", cval=np.inf)
     near_front = front <= reach[iu, iz] + 4 * rmax
     # the outline is drawn by the spheres at the top of their column, whatever their depth
-    near_top = _cull_hidden(u, z + rad, rmax, max(float(np.median(rad)), 1e-9))
+    near_top = cull_hidden(u, z + rad, rmax, max(float(np.median(rad)), 1e-9))
     return np.nonzero(near_front | near_top)[0]
 
 
@@ -612,7 +621,7 @@ def render_photo(positions: np.ndarray, radii: np.ndarray, out_path: str | Path,
     """Render a side photo of a particle heap as an orthographic camera would see it.
 
     The camera looks horizontally along the normal of the vertical plane at ``azimuth`` (degrees) through
-    the heap axis; the image's x axis is u = (x − cx)·cos θ + (y − cy)·sin θ, as in ``heap.render_view``.
+    the heap axis; the image's x axis is u = (x − cx)·cos θ + (y − cy)·sin θ, as in ``particles.render_view``.
     Spheres are drawn far-to-near (painter's order) as shaded discs with a per-particle colour jitter
     (rough, textured edges), supersampled and area-averaged. Camera effects, in this order: uneven
     ``lighting`` (a multiplicative linear gradient of ± lighting across the frame, direction from ``seed``,

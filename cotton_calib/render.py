@@ -100,7 +100,7 @@ class DeckInfo:
     check_steps: int
     max_checks: int
     #: kg per body of each class (template density × union volume, as LIGGGHTS gives it); the heap's mass
-    #: for its bulk density (:func:`cotton_calib.heap.heap_mass`)
+    #: for its bulk density (:func:`cotton_calib.particles.heap_mass`)
     mass_per_class: tuple[float, ...] = ()
     fraction_per_class: tuple[float, ...] = ()  # number fractions (weigh classes that share a sphere count)
 

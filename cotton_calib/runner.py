@@ -11,7 +11,7 @@ optional overrides of whole case sections (e.g. ``{"plate": {"friction": 0.8}}``
 * runs the rest on an :class:`~cotton_calib.executors.Executor`; a failure (solver error, timeout, lost
   stems, heap never settled, unmeasurable heap) is recorded with its reason and retried once with a new
   seed; the campaign goes on;
-* measures each heap right after its run (``cotton_calib.heap.measure_run`` when it is installed);
+* measures each heap right after its run (``cotton_calib.particles.measure_run`` when it is installed);
 * rewrites ``results.csv`` atomically (temporary file + ``os.replace``) after every finished simulation,
   so a killed campaign loses no completed run.
 """
@@ -136,10 +136,10 @@ def _read_dump_summary(path: Path, above: float = math.inf) -> tuple[int, int, i
 
 
 def _measure(run_dir: Path, case: Case) -> tuple[dict, str]:
-    """Measure the heap through cotton_calib.heap if it exists; ({}, '') when it does not."""
+    """Measure the heap through cotton_calib.particles if it exists; ({}, '') when it does not."""
     try:
-        from . import heap  # lazy: the measurement module is optional for the runner
-        measure_run = heap.measure_run
+        from . import particles  # lazy: the measurement module is optional for the runner
+        measure_run = particles.measure_run
     except (ImportError, AttributeError):
         return {}, ""
     try:

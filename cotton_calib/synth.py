@@ -3,8 +3,8 @@
 :func:`synthesize` runs LIGGGHTS (through :mod:`cotton_calib.runner`, so resumable and on the same executor
 as ``run``) with an effect switched on that the calibration model lacks, renders every settled heap into a
 side photo like a camera's (:func:`cotton_calib.photos.render_photo`: scale, noise, blur, uneven lighting),
-measures the photos through the photo path (:func:`cotton_calib.photos.measure_photo` plus the zone angles
-of the photo's boundary profile) and writes
+measures the photos through the photo path (:func:`cotton_calib.photos.measure_photo`, which gives the zone
+angles of the photo's boundary profile too) and writes
 
 - ``physical.csv`` — the documented long format (condition, observable, mean, sd, n, moisture);
 - ``photos/<condition>/*.png`` and ``photo_rows.csv`` — the photos and their per-photo measurements;
@@ -52,16 +52,15 @@ def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths:
 
     Returns the photo observables averaged over the ``azimuths`` that could be measured (angles in degrees,
     lengths in m) and, when the run's deck.json gives its stems' masses, the heap's bulk density: the mass
-    of the stems on the plate (:func:`~cotton_calib.heap.heap_mass`, what a balance reads) over the volume
+    of the stems on the plate (:func:`~cotton_calib.particles.heap_mass`, what a balance reads) over the volume
     the photo's profile implies (``heap_volume_m3`` of :func:`~cotton_calib.photos.measure_photo`). Like a
     person framing a heap, stray stems far out on the plate are left out of the frame
     when the whole view has several blobs (the outermost 3 / 8 / 15 % of spheres by distance from the
     axis, tried in turn). Photos are kept as ``run_dir/photo_<az>.png`` when ``keep``.
     """
-    from .observations import profile_features
     from .dumps import read_dump
-    from .heap import profile_table, run_heap_mass
-    from .photos import measure_photo, photo_profile, read_image, render_photo, segment, zone_fit
+    from .particles import run_heap_mass
+    from .photos import measure_photo, render_photo
 
     cam = {**CLEAN_CAMERA, **(camera or {})}
     run_dir = Path(run_dir)
@@ -80,9 +79,6 @@ def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths:
                          blur=cam["blur"], lighting=cam["lighting"], seed=seed + 7919 * i)
             try:
                 m = measure_photo(out, mm_per_px=cam["mm_per_px"])
-                img = read_image(out)
-                mask, _ = segment(img, m.method)
-                prof, _ = photo_profile(img, mask, m.mm_per_px / 1000.0, str(out))
                 break
             except MeasureError as exc:
                 m = None
@@ -92,11 +88,7 @@ def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths:
             if not keep:
                 out.unlink(missing_ok=True)
             continue
-        row = {k: getattr(m, k) for k in ("angle_deg", "angle_left_deg", "angle_right_deg", "height_m",
-                                          "base_diameter_m")}
-        # zone angles from the photo's own boundary profile (same segmentation as measure_photo)
-        fit = zone_fit(prof)
-        row.update(profile_features(profile_table([fit])))
+        row = {k: getattr(m, k) for k in PHOTO_OBSERVABLES}  # zone angles from the photo's own profile
         volume = m.heap_volume_m3  # the same volume measure-photo reports for a physical photo
         if mass is not None and volume > 0:
             row["bulk_density_kg_m3"] = mass / volume

@@ -6,12 +6,12 @@ import cv2
 import numpy as np
 import pytest
 
-from cotton_calib import heap, photos
+from cotton_calib import particles, photos
 from cotton_calib.case import Measurement
 from cotton_calib.dumps import read_dump
 from cotton_calib.errors import InputError, MeasureError
 
-from test_heap import cone_heap
+from test_particles import cone_heap
 
 DATA = __import__("pathlib").Path(__file__).parent / "data"
 
@@ -225,7 +225,7 @@ def test_folder_per_condition_summary(tmp_path):
 
 def test_dump_and_rendered_photo_agree_on_a_cone(tmp_path):
     pos, rad, H, R = cone_heap(38.0, n=5000, rough=0.3, seed=7)
-    m, _, sils = heap.measure_particles(pos, rad, Measurement(azimuths=4))
+    m, _, sils = particles.measure_particles(pos, rad, Measurement(azimuths=4))
     out = photos.render_photo(pos, rad, tmp_path / "cone.png", mm_per_px=0.4, noise=0.03, blur=1.0,
                               lighting=0.4, seed=1)
     r = photos.measure_photo(out, mm_per_px=0.4)
@@ -237,7 +237,7 @@ def test_dump_and_rendered_photo_agree_on_a_cone(tmp_path):
 def test_liggghts_heap_dump_and_photos_agree(tmp_path):
     """A real settled LIGGGHTS heap (tests/data/in.pour_spheres): dump vs rendered photos, within 1°."""
     snap = read_dump(DATA / "pour_spheres.dump.gz")
-    m, slabs, sils = heap.measure_particles(snap.positions, snap.radii, Measurement(azimuths=4))
+    m, slabs, sils = particles.measure_particles(snap.positions, snap.radii, Measurement(azimuths=4))
     assert 10 < m.angle_deg < 45 and m.fit_r2 > 0.9
     assert abs(m.angle_silhouette_deg - m.angle_deg) < 1.0
     got = []
@@ -255,7 +255,7 @@ def test_liggghts_stem_heap_silhouettes_match_rendered_photos(tmp_path):
     and from a rendered photo of it, agrees within 1° (small rough heaps vary far more between azimuths)."""
     snap = read_dump(DATA / "stems_quick.dump.gz")
     assert snap.n_bodies == 400
-    m, slabs, sils = heap.measure_particles(snap.positions, snap.radii, Measurement(azimuths=2),
+    m, slabs, sils = particles.measure_particles(snap.positions, snap.radii, Measurement(azimuths=2),
                                             bodies=snap.bodies)
     assert m.n_bodies == 400 and m.resting_fraction > 0.95 and 5 < m.angle_deg < 45
     for az, sil in zip((0.0, 90.0), sils):
@@ -293,3 +293,41 @@ def test_cli_measure_photo_bulk_density_from_weighed_heaps(tmp_path):
     bad = CliRunner().invoke(main, ["measure-photo", str(folder), "--mm-per-px", "1", "--out", str(out),
                                     "--masses", str(tmp_path / "bad.csv")])
     assert bad.exit_code != 0 and "bad.csv: row 2.mass_g = -3" in bad.output and "Traceback" not in bad.output
+
+
+def test_measure_photo_zone_angles_of_a_two_slope_heap(tmp_path):
+    """A heap whose upper half is a 24° cone and lower half 38° (a steep toe, as wet stems build): the photo
+    row gives the apex and toe zone angles of those slopes, whether the photo shows a short or a long stretch
+    of the plate beside the heap, and diagnose reads them from photos.csv like the angle, so a user's photos
+    carry the same observables as the benchmark's."""
+    from click.testing import CliRunner
+
+    from cotton_calib.cli import main
+    from cotton_calib.observations import read_physical
+
+    H, top, toe = 240.0, math.tan(math.radians(24.0)), math.tan(math.radians(38.0))
+    r_mid = 0.5 * H / top  # the slope changes at half the height
+    r_end = r_mid + 0.5 * H / toe
+    folder = tmp_path / "wet"
+    folder.mkdir()
+    for name, plate in (("a.png", 1.2), ("b.png", 2.5)):  # the plate shown to 1.2 and 2.5 × the heap's radius
+        w, h, base = int(2 * plate * r_end + 100), int(H + 120), int(H + 60)
+        xc = w / 2
+        img = np.full((h, w, 3), (225, 228, 230), np.uint8)
+        img[base:base + 14, int(xc - plate * r_end):int(xc + plate * r_end)] = (70, 70, 70)
+        r = np.linspace(0, r_end, 400)
+        z = np.where(r < r_mid, H - top * r, 0.5 * H - toe * (r - r_mid))
+        pts = np.r_[np.c_[xc - r[::-1], base - z[::-1]], np.c_[xc + r, base - z]].round().astype(np.int32)
+        cv2.fillPoly(img, [pts], (60, 95, 140), cv2.LINE_AA)
+        cv2.imwrite(str(folder / name), img)
+    out = tmp_path / "p.csv"
+    res = CliRunner().invoke(main, ["measure-photo", str(folder), "--mm-per-px", "1", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    rows = __import__("pandas").read_csv(out)
+    for _, row in rows.iterrows():
+        assert row["apex_angle_deg"] == pytest.approx(24.0, abs=1.5)
+        assert row["toe_angle_deg"] == pytest.approx(38.0, abs=1.5)
+        assert 24.0 < row["flank_angle_deg"] < 38.0
+    phys = read_physical(out).set_index("observable")
+    assert phys.loc["toe_angle_deg", "mean"] == pytest.approx(rows["toe_angle_deg"].mean())
+    assert phys.loc["toe_angle_deg", "n"] == 2

@@ -83,7 +83,7 @@ def test_tiny_case_runs_end_to_end_and_the_heap_settles(twin_runs, tiny):
     assert np.hypot(d[:, 3], d[:, 4]).mean() < 0.1  # around the funnel axis x = y = 0
     # every stem came to rest on the plate: the heap weighs all of them, and it is looser than a stem
     from cotton_calib.dumps import read_dump
-    from cotton_calib.heap import run_heap_mass
+    from cotton_calib.particles import run_heap_mass
     deck = json.loads((run / "deck.json").read_text())
     weighed = run_heap_mass(run, read_dump(run / "final.dump"))
     _, per_body = np.unique(d[:, 1], return_counts=True)  # spheres per body tell the size class
