@@ -183,11 +183,13 @@ def test_resume_after_kill_keeps_completed_runs(tiny, tmp_path):
         assert (tmp_path / "runs" / s / "final.dump").stat().st_mtime_ns == mtime
 
 
+@pytest.mark.timeout(1800)  # 16 runs; each is capped by the case's own 300 s solver timeout
 def test_higher_rolling_friction_gives_a_steeper_heap(tiny, tmp_path):
     """One-sided over 8 paired replicates (same seeds): a steeper heap with rolling friction 0.06 than 0.
 
     The tiny case's 40 stems lie in one layer and cannot show it (8 paired replicates gave equal heights),
-    so this runs the tiny funnel with 150 stems (≈ 25 s per run): a heap a few stems deep. Probing it with
+    so this runs the tiny funnel with 150 stems (≈ 25 s per run, ≈ 95 s on a slow shared machine, where
+    the 16 runs outlast the suite's 600 s per-test limit): a heap a few stems deep. Probing it with
     8 other seeds gave 14.3° vs 17.8°, higher in all 8 pairs (paired diff 3.5 ± 2.5°); these 8 seeds give
     14.2° vs 15.8° (+1.6 ± 4.1°, 5 of 8 pairs higher): a real but small effect on a heap this size, so the
     check is the one-sided mean, not a significance test."""
