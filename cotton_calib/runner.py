@@ -11,7 +11,7 @@ optional overrides of whole case sections (e.g. ``{"plate": {"friction": 0.8}}``
 * runs the rest on an :class:`~cotton_calib.executors.Executor`; a failure (solver error, timeout, lost
   stems, heap never settled, unmeasurable heap) is recorded with its reason and retried once with a new
   seed; the campaign goes on;
-* measures each heap right after its run (``cotton_calib.particles.measure_run`` when it is installed);
+* measures each heap right after its run (``cotton_calib.particles.measure_run``);
 * rewrites ``results.csv`` atomically (temporary file + ``os.replace``) after every finished simulation,
   so a killed campaign loses no completed run.
 """
@@ -34,6 +34,7 @@ from .errors import CaseError, InputError
 from .executors import Executor, LocalExecutor
 from .files import write_text_atomic
 from .liggghts import discharge_time, parse_markers, parse_thermo, run_solver
+from .particles import measure_run
 from .progress import CampaignProgress
 from .render import next_prime, render_run
 
@@ -136,15 +137,9 @@ def _read_dump_summary(path: Path, above: float = math.inf) -> tuple[int, int, i
 
 
 def _measure(run_dir: Path, case: Case) -> tuple[dict, str]:
-    """Measure the heap through cotton_calib.particles if it exists; ({}, '') when it does not."""
+    """Measure the run's heap (:func:`cotton_calib.particles.measure_run`); ({}, reason) if it cannot be."""
     try:
-        from . import particles  # lazy: the measurement module is optional for the runner
-        measure_run = particles.measure_run
-    except (ImportError, AttributeError):
-        return {}, ""
-    try:
-        m = measure_run(run_dir, case.measurement)
-        return dict(m.to_row()), ""
+        return dict(measure_run(run_dir, case.measurement).to_row()), ""
     except Exception as exc:  # a heap that cannot be measured is a failed result, not a crash
         return {}, f"measurement failed: {exc}".splitlines()[0]
 
