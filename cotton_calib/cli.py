@@ -229,7 +229,11 @@ def measure_cmd(runs, case_path, out):
                    "(the mass over the volume the photo's profile implies)")
 @friendly
 def measure_photo_cmd(photos, mm_per_px, reference_mm, method, case_path, out, annotate_dir, targets, masses):
-    """Measure the repose angle in side PHOTOS of physical heaps (files, or folders = one condition each)."""
+    """Measure the repose angle in side PHOTOS of physical heaps (files, or folders = one condition each).
+
+    In a condition folder, each subfolder of photos is one test: one heap photographed from several sides,
+    averaged into one test (its name goes to the ``test`` column, and n counts tests, not photos).
+    """
     from . import photos as ph
     from .errors import InputError
 

@@ -57,7 +57,7 @@ import pandas as pd
 from .errors import InputError, MeasureError
 from .heap import (HeapImage, aggregate, draw_annotated, extract_profile, fit_flanks, heap_volume, profile_table,
                    view_kernel, view_smooth)
-from .observations import ZONES, profile_features
+from .observations import ZONES, per_test, profile_features
 from .particles import cull_hidden, heap_axis
 
 METHODS = ("otsu", "adaptive", "color")
@@ -105,19 +105,30 @@ def read_image(path: str | Path) -> np.ndarray:
     return img
 
 
-def expand_photos(items: Iterable[str | Path]) -> list[tuple[Path, str]]:
-    """Files and folders → (photo, condition) pairs; a folder's photos get the folder name as condition."""
+def expand_photos(items: Iterable[str | Path]) -> list[tuple[Path, str, str]]:
+    """Files and folders → (photo, condition, test) triples.
+
+    A folder is one condition (its name): the photos in it are one test each, and each subfolder holding
+    photos is one test (its name) — one heap photographed from several sides, so those views are averaged
+    into one test and n counts heaps, not photos. A file's condition is its folder's name, its test ''."""
     out = []
     for item in items:
         p = Path(item)
         if p.is_dir():
-            files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
-            if not files:
-                raise InputError(f"{p}: folder holds no photos (allowed: {', '.join(IMAGE_SUFFIXES)})")
-            out += [(f, p.name) for f in files]
+            found = [(f, p.name, "") for f in _photos_in(p)]
+            for sub in sorted(d for d in p.iterdir() if d.is_dir()):
+                found += [(f, p.name, sub.name) for f in _photos_in(sub)]
+            out += found
+            if not found:
+                raise InputError(f"{p}: folder holds no photos, directly or in test subfolders "
+                                 f"(allowed: {', '.join(IMAGE_SUFFIXES)})")
         else:
-            out.append((p, p.parent.name or "photo"))
+            out.append((p, p.parent.name or "photo", ""))
     return out
+
+
+def _photos_in(folder: Path) -> list[Path]:
+    return sorted(f for f in folder.iterdir() if f.is_file() and f.suffix.lower() in IMAGE_SUFFIXES)
 
 
 # ---------------------------------------------------------------------------------------- segmentation
@@ -562,27 +573,31 @@ def measure_photos(items: Sequence[str | Path], *, annotate_dir: str | Path | No
     if annotate_dir is not None:
         Path(annotate_dir).mkdir(parents=True, exist_ok=True)
     first = None
-    for photo, cond in pairs:
-        ann = Path(annotate_dir) / f"{cond}_{photo.stem}_annotated.png" if annotate_dir is not None else None
+    for photo, cond, test in pairs:
+        stem = "_".join(x for x in (cond, test, photo.stem) if x)
+        ann = Path(annotate_dir) / f"{stem}_annotated.png" if annotate_dir is not None else None
         try:
-            rows.append({**measure_photo(photo, condition=cond, annotate=ann, **kw).to_row(), "status": "ok",
-                         "reason": ""})
+            rows.append({**measure_photo(photo, condition=cond, annotate=ann, **kw).to_row(), "test": test,
+                         "status": "ok", "reason": ""})
         except (InputError, MeasureError) as exc:
             if not keep_going:
                 raise
             first = first or exc
-            rows.append({"photo": str(photo), "condition": cond, "status": "failed",
+            rows.append({"photo": str(photo), "condition": cond, "test": test, "status": "failed",
                          "reason": str(exc).splitlines()[0]})
     if first is not None and not any(r["status"] == "ok" for r in rows):
         raise first
-    return pd.DataFrame(rows)
+    out = pd.DataFrame(rows)
+    return out if out["test"].astype(bool).any() else out.drop(columns="test")  # no test subfolders: as before
 
 
 def summarize(rows: pd.DataFrame) -> pd.DataFrame:
-    """Per condition: angle_mean, angle_sd (ddof=1), n — the format of a case's physical targets CSV."""
+    """Per condition: angle_mean, angle_sd (ddof=1), n — the format of a case's physical targets CSV; the
+    photos of one test (``test`` id) are averaged first, so n counts tests."""
     rows = pd.DataFrame(rows)
     if "status" in rows.columns:
         rows = rows[rows.status == "ok"]
+    rows = per_test(rows, ["angle_deg"])
     agg = aggregate(rows, by="condition", value="angle_deg")
     return agg.rename(columns={"angle_deg_mean": "angle_mean", "angle_deg_sd": "angle_sd"})[
         ["condition", "angle_mean", "angle_sd", "n"]]

@@ -1,6 +1,7 @@
 """Photos of heaps: exact angles on synthetic images, dump-vs-photo agreement, scale, errors."""
 
 import math
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -13,7 +14,7 @@ from cotton_calib.errors import InputError, MeasureError
 
 from test_particles import cone_heap
 
-DATA = __import__("pathlib").Path(__file__).parent / "data"
+DATA = Path(__file__).parent / "data"
 
 # ------------------------------------------------------------------ synthetic photos with exact angles
 def heap_photo(path, left_deg, right_deg=None, *, height_px=260, noise=0.0, blur=0.0, lighting=0.0,
@@ -331,3 +332,39 @@ def test_measure_photo_zone_angles_of_a_two_slope_heap(tmp_path):
     phys = read_physical(out).set_index("observable")
     assert phys.loc["toe_angle_deg", "mean"] == pytest.approx(rows["toe_angle_deg"].mean())
     assert phys.loc["toe_angle_deg", "n"] == 2
+
+
+def test_measure_photo_test_subfolders_average_the_views_of_one_heap(tmp_path):
+    """A condition folder's subfolders are one heap each, photographed from two sides: photos.csv names the
+    test, and --targets and diagnose's physical read average each heap's views first (n = heaps, not
+    photos); a loose photo beside them is a test of its own, and a folder without photos is a one-line error."""
+    import pandas as pd
+    from click.testing import CliRunner
+
+    from cotton_calib.cli import main
+    from cotton_calib.observations import read_physical
+
+    dry = tmp_path / "dry"
+    for test, views in (("heap1", ((30.0, 34.0), (34.0, 30.0))), ("heap2", ((38.0, 38.0), (38.0, 38.0)))):
+        (dry / test).mkdir(parents=True)
+        for i, (left, right) in enumerate(views):
+            heap_photo(dry / test / f"side{i}.png", left, right, noise=0.01, seed=7 + i)
+    heap_photo(dry / "loose.png", 26.0, noise=0.01, seed=3)
+    out, targets = tmp_path / "p.csv", tmp_path / "t.csv"
+    res = CliRunner().invoke(main, ["measure-photo", str(dry), "--mm-per-px", "1", "--out", str(out),
+                                    "--targets", str(targets)])
+    assert res.exit_code == 0, res.output
+    rows = pd.read_csv(out, keep_default_na=False)
+    assert sorted(rows["test"]) == ["", "heap1", "heap1", "heap2", "heap2"]
+    assert len({Path(a).name for a in rows["annotated"]}) == 5  # one annotated image per photo, none overwritten
+    per_heap = rows.groupby("test")["angle_deg"].mean()
+    assert per_heap["heap1"] == pytest.approx(32.0, abs=1.0) and per_heap["heap2"] == pytest.approx(38.0, abs=1.0)
+    t = pd.read_csv(targets).iloc[0]
+    assert t["n"] == 3 and t["angle_mean"] == pytest.approx(per_heap.mean())
+    assert t["angle_sd"] == pytest.approx(per_heap.std())
+    phys = read_physical(out).set_index("observable")
+    assert phys.loc["angle_deg", "n"] == 3 and phys.loc["angle_deg", "mean"] == pytest.approx(t["angle_mean"])
+    (tmp_path / "empty" / "heap1").mkdir(parents=True)
+    bad = CliRunner().invoke(main, ["measure-photo", str(tmp_path / "empty"), "--mm-per-px", "1"])
+    assert bad.exit_code != 0 and "Traceback" not in bad.output
+    assert "empty: folder holds no photos" in bad.output and len(bad.output.strip().splitlines()) == 1
