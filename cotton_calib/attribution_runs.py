@@ -21,6 +21,7 @@ from .attribution import (LocalSurrogate, attribute, bootstrap_attribution, gaps
 from .observations import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_csv, conditions_moisture,
                            summarize_replicates)
 from .errors import InputError
+from .files import write_csv_atomic
 from .design import actual_to_coded, coded_columns, point_actual, point_coded, search_box
 from .detectability import detectable_magnitudes, sided_signatures, step_rounds, verification_size
 from .reverify import Reverification, reverify, verified_points
@@ -249,7 +250,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
                 verification = Verification(vpoints, summarize_replicates(vrows, ("condition",), observables))
                 reps_verify = size["sims"]
             out_size = size
-        vrows.to_csv(out_dir / "verify.csv", index=False)
+        write_csv_atomic(vrows, out_dir / "verify.csv")
     inp = prediction_inputs(case, physical, verification, runs, effects, observables)
     pool, gaps, scales, bounds, points = inp["pool"], inp["gaps"], inp["scales"], inp["bounds"], inp["points"]
     measured = sorted(set(gaps["observable"]))
@@ -304,7 +305,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
         if not more.empty:
             runs = pd.concat([runs, more], ignore_index=True)
             sur, res = analyse(runs)
-    runs.to_csv(out_dir / "signature_runs.csv", index=False)
+    write_csv_atomic(runs, out_dir / "signature_runs.csv")
     boot = bootstrap_attribution(gaps, runs, factor_cols, observables, n_boot=n_boot, seed=seed, scales=scales,
                                  bounds=bounds, **prior_kw)
     v = verdict(res, boot, sur, measured, significant_gap=significant_gap)

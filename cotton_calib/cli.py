@@ -75,11 +75,12 @@ def design_cmd(case_path, out, alpha, center_points, randomize, seed):
     """Build the central composite design of CASE; writes design.csv (standard order unless randomized)."""
     from .case import load_case
     from .design import design_for_case
+    from .files import write_csv_atomic
 
     df = design_for_case(load_case(case_path), alpha=alpha, center_points=center_points, randomize=randomize,
                          seed=seed)
     out.parent.mkdir(parents=True, exist_ok=True)
-    df.to_csv(out, index=False)
+    write_csv_atomic(df, out)
     click.echo(df.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     click.echo(f"wrote {out} ({len(df)} runs)")
 
@@ -114,6 +115,7 @@ def optimize_cmd(model_path, target_list, sd_list, targets_csv, out):
     """Solve MODEL for target angles inside the coded bounds [-1, 1]; writes solutions.csv."""
     from .case import Target, load_targets
     from .errors import InputError
+    from .files import write_csv_atomic
     from .optimize import print_solutions, solutions_table, solve_targets
     from .surface import SurfaceModel
 
@@ -129,7 +131,7 @@ def optimize_cmd(model_path, target_list, sd_list, targets_csv, out):
     sols = solve_targets(SurfaceModel.from_json(model_path), targets)
     print_solutions(sols)
     out.parent.mkdir(parents=True, exist_ok=True)
-    solutions_table(sols).to_csv(out, index=False)
+    write_csv_atomic(solutions_table(sols), out)
     click.echo(f"wrote {out}")
 
 
@@ -198,9 +200,10 @@ def measure_cmd(runs, case_path, out):
     Writes heap.json, profile.csv and heap.png into every run folder and one row per run to --out.
     """
     from . import heap, particles
+    from .files import write_csv_atomic
 
     table = particles.measure_runs(runs, _measurement_settings(case_path))
-    table.to_csv(out, index=False)
+    write_csv_atomic(table, out)
     ok = table[table.status == "ok"]
     click.echo(f"measured {len(ok)} of {len(table)} runs -> {out}")
     for _, r in table[table.status != "ok"].iterrows():
@@ -236,6 +239,7 @@ def measure_photo_cmd(photos, mm_per_px, reference_mm, method, case_path, out, a
     """
     from . import photos as ph
     from .errors import InputError
+    from .files import read_csv, write_csv_atomic
 
     if (mm_per_px is None) == (reference_mm is None):
         raise InputError("give exactly one of --mm-per-px or --reference-mm")
@@ -244,17 +248,15 @@ def measure_photo_cmd(photos, mm_per_px, reference_mm, method, case_path, out, a
     table = ph.measure_photos(photos, mm_per_px=mm_per_px, reference_mm=reference_mm, method=method,
                               apex_fraction=st.apex_fraction, toe_fraction=st.toe_fraction, annotate_dir=ann)
     if masses:
-        from .files import read_csv
-
         table = ph.add_bulk_density(table, read_csv(masses), str(masses))
-    table.to_csv(out, index=False)
+    write_csv_atomic(table, out)
     ok = table.status == "ok"
     click.echo(f"measured {int(ok.sum())} of {len(table)} photos -> {out} (annotated: {ann})")
     for _, r in table[~ok].iterrows():
         click.echo(f"  {r['photo']}: failed: {r['reason']}", err=True)
     summary = ph.summarize(table)
     if targets:
-        summary.to_csv(targets, index=False)
+        write_csv_atomic(summary, targets)
     _echo_groups(summary.rename(columns={"angle_mean": "a_mean", "angle_sd": "a_sd"}), "a")
 
 

@@ -1,7 +1,8 @@
 """Plain files between stages: CSV reading with one-line errors, and atomic writes.
 
 Every table or JSON a stage writes goes through a temporary file in the same folder and ``os.replace``,
-so a killed process leaves either the old file or the new one, never half of one.
+so a killed process leaves either the old file or the new one, never half of one. (A run's solver inputs —
+deck, STL, sphere files — are rendered anew whenever the run is started, so they are written plainly.)
 """
 
 from __future__ import annotations

@@ -28,6 +28,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import InputError, MeasureError
+from .files import write_text_atomic
 from .heap import (FlankFit, HeapImage, HeapMeasurement, draw_annotated, extract_profile, fit_flanks, heap_volume,
                    odd_window, profile_table, view_kernel, view_smooth)
 
@@ -324,9 +325,9 @@ def measure_run(run_dir: str | Path, settings, *, dump_name: str = "final.dump",
     if mass is not None and m.heap_volume_m3 > 0:
         m = replace(m, bulk_density_kg_m3=mass / m.heap_volume_m3)
     if write:
-        (run_dir / "heap.json").write_text(json.dumps(m.to_json(), indent=1, allow_nan=True))
+        write_text_atomic(run_dir / "heap.json", json.dumps(m.to_json(), indent=1, allow_nan=True))
         tab = profile_table([f for f in slabs + sils if f is not None])
-        tab.to_csv(run_dir / "profile.csv", index=False, float_format="%.6g")
+        write_text_atomic(run_dir / "profile.csv", tab.to_csv(index=False, float_format="%.6g"))
         if image:
             first = next(f for f in (sils if m.view == "silhouette" else slabs) if f is not None)
             draw_annotated(first, run_dir / "heap.png", title=f"{run_dir.name}: {m.view} at azimuth 0",

@@ -24,6 +24,7 @@ import numpy as np
 from . import TEMPLATES, __version__
 from .case import Case
 from .errors import CaseError
+from .files import write_json_atomic
 from .geometry import LIFT_GAP, funnel_start_height, write_apparatus
 from .stems import StemTemplate, size_classes, write_sphere_file
 
@@ -332,5 +333,5 @@ def render_run(case: Case, factors: dict[str, float], seed: int, run_dir: Path, 
     text = environment().get_template(template).render(**ctx)
     deck = run_dir / "in.deck"
     deck.write_text(text)
-    (run_dir / "deck.json").write_text(json.dumps({"schema_version": 1, **info.to_dict()}, indent=1))
+    write_json_atomic({"schema_version": 1, **info.to_dict()}, run_dir / "deck.json")
     return DeckInfo(**{**info.__dict__, "deck": deck})

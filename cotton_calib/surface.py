@@ -33,7 +33,7 @@ from scipy import stats
 from .case import Factor
 from .design import LETTERS, coded_columns, coded_names
 from .errors import FitError, InputError
-from .files import read_csv
+from .files import read_csv, write_csv_atomic, write_text_atomic
 
 SCHEMA_VERSION = 1
 SIGNIFICANCE = 0.05
@@ -352,7 +352,7 @@ class SurfaceModel:
             "data": self.data.to_dict("list"),
         }
         if path is not None:
-            Path(path).write_text(json.dumps(doc, indent=1))
+            write_text_atomic(path, json.dumps(doc, indent=1))
         return doc
 
     @classmethod
@@ -610,6 +610,6 @@ def write_fit(model: SurfaceModel, out_dir: str | Path) -> tuple[Path, Path]:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     anova_path, model_path = out_dir / "anova.csv", out_dir / "model.json"
-    model.anova.to_csv(anova_path, index=False)
+    write_csv_atomic(model.anova, anova_path)
     model.to_json(model_path)
     return anova_path, model_path

@@ -17,7 +17,6 @@ heaps are measured alike.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any, Callable
 
@@ -27,6 +26,7 @@ import pandas as pd
 from . import __version__
 from .effects import get_effect, section_overrides
 from .errors import InputError, MeasureError
+from .files import write_csv_atomic, write_json_atomic
 
 SCHEMA_VERSION = 1
 #: camera of the synthetic "physical" photos (per-photo values drawn around these)
@@ -212,9 +212,9 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
     if not rows:
         raise InputError(f"synth: no simulation of {out} gave a measurable heap")
     photo_rows = pd.DataFrame(rows)
-    photo_rows.to_csv(out / "photo_rows.csv", index=False)
+    write_csv_atomic(photo_rows, out / "photo_rows.csv")
     phys = physical_from_rows(photo_rows, moist)
-    phys.to_csv(out / "physical.csv", index=False)
+    write_csv_atomic(phys, out / "physical.csv")
     truth = {"schema_version": SCHEMA_VERSION, "tool_version": __version__, "case": case.name,
              "effect": effect if eff is not None else "none", "magnitude": float(magnitude),
              "in_catalogue": bool(eff is not None and effect in __import__("cotton_calib.effects",
@@ -222,7 +222,7 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
              "scaling": None if eff is None else eff.scaling, "replicates": replicates, "seed": seed,
              "camera": base_cam, "photos_per_heap": n_photos, "points": pts.to_dict(orient="records"),
              "simulations": int(len(res)), "ok": int((res["status"] == "ok").sum())}
-    (out / "truth.json").write_text(json.dumps(truth, indent=2))
+    write_json_atomic(truth, out / "truth.json")
     return {"physical": out / "physical.csv", "truth": out / "truth.json", "photos": out / "photos",
             "rows": out / "photo_rows.csv"}
 
