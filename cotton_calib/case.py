@@ -192,7 +192,8 @@ class Case:
     def simulation_hash(self) -> str:
         """Hash of what a simulation depends on: factors and the material, contact, stem, apparatus and
         simulation sections. Editing targets, measurement or design settings (or comments) leaves it as it
-        is, so resume keeps the simulations those edits cannot have changed."""
+        is, so resume keeps the simulations those edits cannot have changed (after a measurement edit it
+        measures their heaps again, ``runner.measurement_key``)."""
         import json as _json
         from dataclasses import asdict
 

@@ -120,6 +120,7 @@ class _Job:
     case: Case
     spec: SimSpec
     out_dir: Path
+    remeasure: bool = False  # the run's simulation is complete; only its heap is measured again
 
 
 def _read_dump_summary(path: Path, above: float = math.inf) -> tuple[int, int, int, int]:
@@ -134,6 +135,14 @@ def _read_dump_summary(path: Path, above: float = math.inf) -> tuple[int, int, i
     bodies = len({d[mol] for d in data})
     high = len({d[mol] for d in data if float(d[z]) > above})
     return step, len(data), bodies, high
+
+
+def measurement_key(case: Case) -> str:
+    """Hash of the ``[measurement]`` settings a heap was measured with (status.json ``measured_with``)."""
+    import hashlib
+    from dataclasses import asdict
+
+    return hashlib.sha256(json.dumps(asdict(case.measurement), sort_keys=True).encode()).hexdigest()[:12]
 
 
 def _measure(run_dir: Path, case: Case) -> tuple[dict, str]:
@@ -206,18 +215,22 @@ def run_one(job: _Job) -> dict:
     case, spec = job.case, job.spec
     run_dir = Path(job.out_dir) / "runs" / spec.sim_id
     case_x = apply_overrides(case, spec.overrides)
+    if job.remeasure:
+        return _remeasure(case, case_x, spec, run_dir)
     seeds = _seeds(spec)
     reasons = []
     repeatable = True
     measured: dict = {}
     st: dict = {}
+    simulated = False
     for attempt, seed in enumerate(seeds, start=1):
         try:
             st = _attempt(case_x, spec, run_dir, seed)
         except Exception as exc:  # rendering problems etc.: a recorded failure
             st = {"status": "failed", "reason": f"{type(exc).__name__}: {exc}".splitlines()[0],
                   "repeatable": False}
-        if st["status"] == "ok":
+        simulated = st["status"] == "ok"
+        if simulated:
             measured, why = _measure(run_dir, case_x)
             if why:
                 st.update(status="failed", reason=why)
@@ -234,9 +247,21 @@ def run_one(job: _Job) -> dict:
         "case_hash": case.hash, "simulation_hash": case.simulation_hash, "tool_version": __version__,
         "factors": spec.factors, "coded": spec.coded,
         "overrides": spec.overrides, "measurement": measured,
+        "simulated": simulated, "measured_with": measurement_key(case_x),
     }
     if run_dir.is_dir():
         write_text_atomic(run_dir / "status.json", json.dumps(status, indent=1, default=_json_default))
+    return _row(case, spec, status)
+
+
+def _remeasure(case: Case, case_x: Case, spec: SimSpec, run_dir: Path) -> dict:
+    """Measure a complete simulation's heap again (its measurement settings changed); the solver is not run."""
+    status = json.loads((run_dir / "status.json").read_text())
+    measured, why = _measure(run_dir, case_x)
+    status.update(status="failed" if why else "ok", reason=f"attempt {status.get('attempts')} (seed "
+                  f"{status.get('seed')}): {why}" if why else "", final_failure=bool(why), measurement=measured,
+                  measured_with=measurement_key(case_x), tool_version=__version__)
+    write_text_atomic(run_dir / "status.json", json.dumps(status, indent=1, default=_json_default))
     return _row(case, spec, status)
 
 
@@ -261,8 +286,10 @@ def _row(case: Case, spec: SimSpec, status: dict) -> dict:
     return row
 
 
-def _valid_previous(case: Case, spec: SimSpec, out_dir: Path) -> dict | None:
-    """The earlier results row of ``spec`` if its run is complete, valid and made from the same inputs.
+def _valid_previous(case: Case, spec: SimSpec, out_dir: Path) -> dict | str | None:
+    """The earlier results row of ``spec`` if its run is complete, valid and made from the same inputs;
+    ``"remeasure"`` if its simulation is, but its heap was measured with other ``[measurement]`` settings
+    (or could not be measured with them); None if it must run.
 
     A failure is complete too when both attempts failed in a way the same deck and seeds would repeat
     (``final_failure``: jammed, lost stems, never settled, a solver ERROR, an unmeasurable heap): re-running
@@ -285,6 +312,9 @@ def _valid_previous(case: Case, spec: SimSpec, out_dir: Path) -> dict | None:
     dump = run_dir / "final.dump"
     if not failed and (not dump.is_file() or dump.stat().st_size == 0):
         return None
+    key = status.get("measured_with")  # absent in runs from before it was recorded: kept as they are
+    if status.get("simulated") and key is not None and key != measurement_key(apply_overrides(case, spec.overrides)):
+        return "remeasure" if dump.is_file() and dump.stat().st_size > 0 else None
     return _row(case, spec, status)
 
 
@@ -326,19 +356,21 @@ def run_specs(case: Case, specs: list[SimSpec], out_dir: Path, executor: Executo
     if len(set(seeds)) != len(seeds):
         raise InputError("seeds must be distinct within a campaign")
     rows: dict[str, dict] = {}
-    todo = []
+    todo, remeasure = [], set()
     for s in specs:
         prev = None if force else _valid_previous(case, s, out_dir)
-        if prev is not None:
+        if isinstance(prev, dict):
             rows[s.sim_id] = prev
         else:
             todo.append(s)
+            if prev == "remeasure":
+                remeasure.add(s.sim_id)
     results_path = out_dir / results_name
     cols = result_columns(case)
     write_results(rows.values(), results_path, ids, cols)
     own = executor is None
     executor = executor or LocalExecutor()
-    jobs = [_Job(case, s, out_dir) for s in todo]
+    jobs = [_Job(case, s, out_dir, s.sim_id in remeasure) for s in todo]
     bar = progress if isinstance(progress, CampaignProgress) else CampaignProgress(enabled=bool(progress))
     bar.begin(len(specs), kept=len(rows), workers=f"{executor.workers} {executor.name} worker(s)")
     try:

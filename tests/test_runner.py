@@ -253,3 +253,28 @@ def test_campaign_progress_total_grows_by_stage_and_eta_ignores_kept_runs():
         quiet.begin(1)
         quiet.done({"sim_id": "R01-1", "status": "ok"})
     assert silent.getvalue() == "" and quiet.completed == 1
+
+
+def test_a_measurement_edit_measures_kept_simulations_again_without_the_solver(tiny, tmp_path):
+    """A heap that cannot be measured with the case's [measurement] settings is a failed run with its reason;
+    once the settings are fixed, a resume measures the kept dump again (no solver run) and the row is ok —
+    and an unchanged setting keeps the row as it is."""
+    import dataclasses as dc
+
+    spec = SimSpec("M-1", CENTER, seed=100043)
+    bad = tiny.with_changes(measurement=dc.replace(tiny.measurement, apex_fraction=0.6, toe_fraction=0.6))
+    df = run_specs(bad, [spec], tmp_path, executor=LocalExecutor(1), progress=False)
+    row = df.iloc[0]
+    assert row["status"] == "failed" and "measurement failed" in row["reason"] and row["attempts"] == 2
+    log = tmp_path / "runs/M-1/log.liggghts"
+    stamp = log.stat().st_mtime_ns
+    bar = CampaignProgress(enabled=False)
+    fixed = run_specs(tiny, [spec], tmp_path, executor=LocalExecutor(1), progress=bar).iloc[0]
+    assert fixed["status"] == "ok" and fixed["reason"] == "" and 0 < fixed["angle_deg"] < 60, fixed.to_dict()
+    assert log.stat().st_mtime_ns == stamp and bar.executed == 1  # measured again, not simulated again
+    st = json.loads((tmp_path / "runs/M-1/status.json").read_text())
+    assert st["status"] == "ok" and st["measurement"]["angle_deg"] == pytest.approx(fixed["angle_deg"])
+    assert pd.read_csv(tmp_path / "results.csv").loc[0, "status"] == "ok"
+    again = CampaignProgress(enabled=False)
+    run_specs(tiny, [spec], tmp_path, executor=LocalExecutor(1), progress=again)
+    assert (again.executed, again.kept) == (0, 1)
