@@ -193,7 +193,7 @@ class Case:
         """Hash of what a simulation depends on: factors and the material, contact, stem, apparatus and
         simulation sections. Editing targets, measurement or design settings (or comments) leaves it as it
         is, so resume keeps the simulations those edits cannot have changed (after a measurement edit it
-        measures their heaps again, ``runner.measurement_key``)."""
+        measures their heaps again, :attr:`measurement_hash`)."""
         import json as _json
         from dataclasses import asdict
 
@@ -204,6 +204,14 @@ class Case:
             if unused(self):
                 doc[section].pop(name, None)
         return hashlib.sha256(_json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:12]
+
+    @property
+    def measurement_hash(self) -> str:
+        """Hash of the ``[measurement]`` settings a heap is measured with (status.json ``measured_with``)."""
+        import json as _json
+        from dataclasses import asdict
+
+        return hashlib.sha256(_json.dumps(asdict(self.measurement), sort_keys=True).encode()).hexdigest()[:12]
 
     def with_changes(self, **sections: Any) -> "Case":
         """Return a copy with whole sections replaced, e.g. ``case.with_changes(stems=new_stems)``."""

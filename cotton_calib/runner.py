@@ -137,14 +137,6 @@ def _read_dump_summary(path: Path, above: float = math.inf) -> tuple[int, int, i
     return step, len(data), bodies, high
 
 
-def measurement_key(case: Case) -> str:
-    """Hash of the ``[measurement]`` settings a heap was measured with (status.json ``measured_with``)."""
-    import hashlib
-    from dataclasses import asdict
-
-    return hashlib.sha256(json.dumps(asdict(case.measurement), sort_keys=True).encode()).hexdigest()[:12]
-
-
 def _measure(run_dir: Path, case: Case) -> tuple[dict, str]:
     """Measure the run's heap (:func:`cotton_calib.particles.measure_run`); ({}, reason) if it cannot be."""
     try:
@@ -237,7 +229,7 @@ def run_one(job: _Job) -> dict:
         if st["status"] == "ok":
             break
         repeatable = repeatable and bool(st.get("repeatable"))
-        reasons.append(f"attempt {attempt} (seed {seed}): {st['reason']}")
+        reasons.append(_attempt_reason(attempt, seed, st["reason"]))
     status = {
         "schema_version": STATUS_SCHEMA, "sim_id": spec.sim_id, "run_id": spec.run_id, "replicate": spec.replicate,
         "seed": seed, "status": st["status"], "reason": "; ".join(reasons), "attempts": attempt,
@@ -247,7 +239,7 @@ def run_one(job: _Job) -> dict:
         "case_hash": case.hash, "simulation_hash": case.simulation_hash, "tool_version": __version__,
         "factors": spec.factors, "coded": spec.coded,
         "overrides": spec.overrides, "measurement": measured,
-        "simulated": simulated, "measured_with": measurement_key(case_x),
+        "simulated": simulated, "measured_with": case_x.measurement_hash,
     }
     if run_dir.is_dir():
         write_text_atomic(run_dir / "status.json", json.dumps(status, indent=1, default=_json_default))
@@ -258,11 +250,17 @@ def _remeasure(case: Case, case_x: Case, spec: SimSpec, run_dir: Path) -> dict:
     """Measure a complete simulation's heap again (its measurement settings changed); the solver is not run."""
     status = json.loads((run_dir / "status.json").read_text())
     measured, why = _measure(run_dir, case_x)
-    status.update(status="failed" if why else "ok", reason=f"attempt {status.get('attempts')} (seed "
-                  f"{status.get('seed')}): {why}" if why else "", final_failure=bool(why), measurement=measured,
-                  measured_with=measurement_key(case_x), tool_version=__version__)
+    status.update(status="failed" if why else "ok",
+                  reason=_attempt_reason(status.get("attempts"), status.get("seed"), why) if why else "",
+                  final_failure=bool(why), measurement=measured, measured_with=case_x.measurement_hash,
+                  tool_version=__version__)
     write_text_atomic(run_dir / "status.json", json.dumps(status, indent=1, default=_json_default))
     return _row(case, spec, status)
+
+
+def _attempt_reason(attempt, seed, reason: str) -> str:
+    """One attempt's part of status.json ``reason``."""
+    return f"attempt {attempt} (seed {seed}): {reason}"
 
 
 def _json_default(o):
@@ -310,11 +308,12 @@ def _valid_previous(case: Case, spec: SimSpec, out_dir: Path) -> dict | str | No
     if status.get("seed") not in _seeds(spec):
         return None
     dump = run_dir / "final.dump"
-    if not failed and (not dump.is_file() or dump.stat().st_size == 0):
+    has_dump = dump.is_file() and dump.stat().st_size > 0
+    if not failed and not has_dump:
         return None
     key = status.get("measured_with")  # absent in runs from before it was recorded: kept as they are
-    if status.get("simulated") and key is not None and key != measurement_key(apply_overrides(case, spec.overrides)):
-        return "remeasure" if dump.is_file() and dump.stat().st_size > 0 else None
+    if status.get("simulated") and key is not None and key != apply_overrides(case, spec.overrides).measurement_hash:
+        return "remeasure" if has_dump else None
     return _row(case, spec, status)
 
 
