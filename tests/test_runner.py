@@ -183,28 +183,50 @@ def test_resume_after_kill_keeps_completed_runs(tiny, tmp_path):
         assert (tmp_path / "runs" / s / "final.dump").stat().st_mtime_ns == mtime
 
 
-@pytest.mark.timeout(1800)  # 16 runs; each is capped by the case's own 300 s solver timeout
-def test_higher_rolling_friction_gives_a_steeper_heap(tiny, tmp_path):
-    """One-sided over 8 paired replicates (same seeds): a steeper heap with rolling friction 0.06 than 0.
+def _rotation_share(run_dir: Path) -> float:
+    """The stems' rotational share of kinetic energy, er / (ke + er) summed over the thermo rows of the
+    fill and the discharge (up to the end of the lift), from the run's log."""
+    from cotton_calib.liggghts import parse_thermo
+    from cotton_calib.render import release_step
 
-    The tiny case's 40 stems lie in one layer and cannot show it (8 paired replicates gave equal heights),
-    so this runs the tiny funnel with 150 stems (≈ 25 s per run, ≈ 95 s on a slow shared machine, where
-    the 16 runs outlast the suite's 600 s per-test limit): a heap a few stems deep. Probing it with
-    8 other seeds gave 14.3° vs 17.8°, higher in all 8 pairs (paired diff 3.5 ± 2.5°); these 8 seeds give
-    14.2° vs 15.8° (+1.6 ± 4.1°, 5 of 8 pairs higher): a real but small effect on a heap this size, so the
-    check is the one-sided mean, not a significance test."""
-    case = tiny.with_changes(stems=dataclasses.replace(tiny.stems, count=150))
-    angles = {}
+    deck = json.loads((run_dir / "deck.json").read_text())
+    end = release_step(deck["fill_steps"]) + deck["release_steps"]
+    ke = dict(parse_thermo(run_dir / "log.liggghts", "ke"))
+    er = dict(parse_thermo(run_dir / "log.liggghts", "er"))
+    steps = [s for s in er if s <= end and s in ke]
+    return sum(er[s] for s in steps) / sum(ke[s] + er[s] for s in steps)
+
+
+@pytest.mark.timeout(1200)  # 16 runs; each is capped by the case's own 300 s solver timeout
+def test_higher_rolling_friction_gives_a_steeper_heap(tiny, tmp_path):
+    """Rolling friction 0 vs 0.06 over 8 paired replicates (same seeds): one-sided, a steeper heap on average;
+    and in every pair the stems spin less while they fill the funnel and discharge.
+
+    The tiny case's 40 stems lie in one layer and cannot show the angle (8 paired replicates gave equal
+    heights), so this runs the tiny funnel with 150 stems of coarse spheres (skin 4 / core 5 mm: 3 and
+    17 spheres per class, a third of the tiny case's 51 for its thick class, so ≈ 40 s per run on a slow
+    shared machine instead of ≈ 100 s). On a heap this size the angle effect is real but small: these
+    seeds give 15.7° → 17.0° (+1.35 ± 3.3°, 6 of 8 pairs higher; the finer stems gave +1.6 ± 4.1°, 5 of 8),
+    so the angle check is the one-sided mean, not a significance test. The rotation check is what
+    would catch rolling friction that stopped acting: the rotational share of kinetic energy
+    (LIGGGHTS' erotate/multisphere over ke + erotate in the thermo) over fill and discharge falls to
+    0.81–0.88 of its γ = 0 value in all 8 pairs; with rolling friction gone the same seeds give exactly 1."""
+    stems = dataclasses.replace(tiny.stems, count=150, skin_radius=0.004, core_radius=0.005)
+    case = tiny.with_changes(stems=stems)
+    angles, spin = {}, {}
     with LocalExecutor(int(os.environ.get("COTTON_TEST_WORKERS", 2))) as ex:
         for name, g in (("none", 0.0), ("high", 0.06)):
             specs = [SimSpec(f"{name}{i}", {**CENTER, "rolling_friction": g}, seed=400009 + 2018 * i)
                      for i in range(8)]
-            df = run_specs(case, specs, tmp_path / name, executor=ex, progress=False)
+            df = run_specs(case, specs, tmp_path / name, executor=ex, progress=False).sort_values("sim_id")
             assert (df["status"] == "ok").all(), df["reason"].tolist()
-            angles[name] = df.sort_values("sim_id")["angle_deg"].to_numpy(float)
+            angles[name] = df["angle_deg"].to_numpy(float)
+            spin[name] = np.array([_rotation_share(tmp_path / name / "runs" / s) for s in df["sim_id"]])
     diff = angles["high"] - angles["none"]
+    ratio = spin["high"] / spin["none"]
     print(f"rolling friction 0 → 0.06: {angles['none'].mean():.2f}° → {angles['high'].mean():.2f}°, paired "
-          f"differences {np.round(diff, 2).tolist()}")
+          f"differences {np.round(diff, 2).tolist()}; rotational share ratios {np.round(ratio, 3).tolist()}")
+    assert (ratio < 1).all(), ratio
     assert diff.mean() > 0, (angles, diff)
 
 
