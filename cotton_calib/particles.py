@@ -131,7 +131,12 @@ def _settings(settings):
             float(settings.apex_fraction), float(settings.toe_fraction))
 
 
-def resting_on_plate(positions: np.ndarray, radii: np.ndarray, tol_fraction: float = 0.25) -> np.ndarray:
+#: Contact tolerance, as a fraction of the smallest sphere radius: closer than this counts as touching
+#: (sphere–sphere, sphere–plate), and a sphere this far wholly below the plate has fallen past its edge.
+CONTACT_TOL = 0.25
+
+
+def resting_on_plate(positions: np.ndarray, radii: np.ndarray, tol_fraction: float = CONTACT_TOL) -> np.ndarray:
     """Mask of the spheres that rest on the plate z = 0 through a chain of contacts.
 
     Two spheres touch when their centres are closer than r_i + r_j + tol, a sphere touches the plate when
@@ -170,7 +175,7 @@ def heap_mass(positions: np.ndarray, radii: np.ndarray, bodies: np.ndarray | Non
                            f"{len(counts)} classes")
     w = np.ones(len(masses)) if fractions is None else np.asarray(fractions, float)
     rest = resting_on_plate(positions, radii)
-    below = positions[:, 2] + radii < -0.25 * float(radii.min())
+    below = positions[:, 2] + radii < -CONTACT_TOL * float(radii.min())
     if bodies is None:  # single spheres: each is a body of the only (or mean) class
         bodies = np.arange(len(radii))
     ids, inv, n_sph = np.unique(bodies, return_inverse=True, return_counts=True)
