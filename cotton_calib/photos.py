@@ -533,30 +533,48 @@ def photo_shape(prof, apex_fraction: float = 0.15, toe_fraction: float = 0.15) -
 
 
 def add_bulk_density(rows: pd.DataFrame, masses: pd.DataFrame, source: str = "masses") -> pd.DataFrame:
-    """``bulk_density_kg_m3`` = the weighed heap (``mass_g`` of ``masses``, matched to the rows by the photo's
-    file name, or by ``test`` when both tables have one) over the photo's ``heap_volume_m3``.
+    """``bulk_density_kg_m3`` = the weighed heap (``mass_g`` of ``masses``) over the photo's
+    ``heap_volume_m3``. A mass names its heap by ``test`` when both tables have one, else by ``photo``: the
+    file name, or as much of its path as tells it apart (``10pct/heap1/side.png``); a ``condition`` column
+    in ``masses`` picks among conditions whose folders share test or file names.
 
-    Photos with no mass keep no bulk density; a mass that is not a positive number, or names no photo, is an
-    ``InputError`` naming ``source``, the row and the field."""
+    Photos with no mass keep no bulk density. A mass that is not a positive number, names no photo, or
+    could be more than one heap is an ``InputError`` naming ``source``, the row and the field."""
     key = "test" if "test" in masses.columns and "test" in rows.columns else "photo"
     for col in (key, "mass_g"):
         if col not in masses.columns:
             raise InputError(f"{source}: columns = {list(masses.columns)}; allowed: must include '{col}' "
                              f"(and mass_g, grams)")
-    names = rows[key].astype(str).map(lambda v: Path(v).name if key == "photo" else v)
-    known = set(names)
+    conds = (rows["condition"] if "condition" in rows.columns else pd.Series("", index=rows.index)).astype(str)
+    by_cond = "condition" in masses.columns and "condition" in rows.columns
+    heap = conds + "|" + rows[key].astype(str)  # what one mass weighs: a test, or a photo, of a condition
+    what = "tests" if key == "test" else "file names"
     mass = {}
     for i, r in masses.iterrows():
-        name = Path(str(r[key])).name if key == "photo" else str(r[key])
         v = pd.to_numeric(pd.Series([r["mass_g"]]), errors="coerce").iloc[0]
         if not (math.isfinite(v) and v > 0):
             raise InputError(f"{source}: row {i + 2}.mass_g = {r['mass_g']!r}; allowed: number > 0 (grams)")
-        if name not in known:
+        if key == "test":
+            hit = rows[key].astype(str) == str(r[key])
+        else:  # the photo's path ends with the given one
+            tail = Path(str(r[key])).parts
+            hit = rows[key].astype(str).map(lambda p: Path(p).parts[-len(tail):] == tail)
+        if not hit.any():
             raise InputError(f"{source}: row {i + 2}.{key} = {r[key]!r}; allowed: one of the measured photos' "
-                             f"{'tests' if key == 'test' else 'file names'}")
-        mass[name] = float(v) / 1000.0
+                             f"{what}")
+        if by_cond:
+            hit &= conds == str(r["condition"])
+            if not hit.any():
+                raise InputError(f"{source}: row {i + 2}.condition = {r['condition']!r}; allowed: a condition "
+                                 f"with {key} {r[key]!r}")
+        heaps = sorted(set(heap[hit]))
+        if len(heaps) > 1:
+            raise InputError(f"{source}: row {i + 2}.{key} = {r[key]!r} could be any of {len(heaps)} heaps "
+                             f"({', '.join(h.replace('|', ': ') for h in heaps[:3])}); allowed: one heap — "
+                             f"{'add a condition column' if key == 'test' else 'give more of its path'}")
+        mass[heaps[0]] = float(v) / 1000.0
     out = rows.copy()
-    out["bulk_density_kg_m3"] = names.map(mass) / out["heap_volume_m3"]
+    out["bulk_density_kg_m3"] = heap.map(mass) / out["heap_volume_m3"]
     return out
 
 

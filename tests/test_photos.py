@@ -368,3 +368,43 @@ def test_measure_photo_test_subfolders_average_the_views_of_one_heap(tmp_path):
     bad = CliRunner().invoke(main, ["measure-photo", str(tmp_path / "empty"), "--mm-per-px", "1"])
     assert bad.exit_code != 0 and "Traceback" not in bad.output
     assert "empty: folder holds no photos" in bad.output and len(bad.output.strip().splitlines()) == 1
+
+
+def test_masses_name_heaps_across_conditions_that_share_test_and_file_names(tmp_path):
+    """Two moisture folders, each with a heap1 subfolder of views named side0.png: a mass keyed by test alone
+    could be either heap (one line asking for a condition column), with a condition column each heap gets its
+    own mass; keyed by photo, ``wet/heap1/side0.png`` names one photo and ``side0.png`` is one line asking for
+    more of the path."""
+    import pandas as pd
+    from click.testing import CliRunner
+
+    from cotton_calib.cli import main
+
+    for cond in ("dry", "wet"):
+        (tmp_path / cond / "heap1").mkdir(parents=True)
+        for i in range(2):
+            heap_photo(tmp_path / cond / "heap1" / f"side{i}.png", 32.0, noise=0.01, seed=i)
+    out = tmp_path / "p.csv"
+
+    def measure(masses: str):
+        (tmp_path / "m.csv").write_text(masses)
+        return CliRunner().invoke(main, ["measure-photo", str(tmp_path / "dry"), str(tmp_path / "wet"),
+                                         "--mm-per-px", "1", "--out", str(out), "--masses", str(tmp_path / "m.csv")])
+
+    res = measure("condition,test,mass_g\ndry,heap1,100\nwet,heap1,300\n")
+    assert res.exit_code == 0, res.output
+    rows = pd.read_csv(out)
+    rho = rows.groupby("condition")["bulk_density_kg_m3"].mean()
+    assert rho["wet"] / rho["dry"] == pytest.approx(3.0, rel=0.05)
+    assert rows["bulk_density_kg_m3"].notna().all()
+    res = measure("photo,mass_g\nwet/heap1/side0.png,300\n")
+    assert res.exit_code == 0, res.output
+    rows = pd.read_csv(out).set_index("photo")
+    assert rows["bulk_density_kg_m3"].notna().sum() == 1
+    assert rows["bulk_density_kg_m3"].notna()[str(tmp_path / "wet" / "heap1" / "side0.png")]
+    for masses, said in (("test,mass_g\nheap1,100\n", "row 2.test = 'heap1' could be any of 2 heaps"),
+                         ("photo,mass_g\nside0.png,100\n", "row 2.photo = 'side0.png' could be any of 2 heaps"),
+                         ("condition,test,mass_g\nmoist,heap1,100\n", "row 2.condition = 'moist'")):
+        bad = measure(masses)
+        assert bad.exit_code != 0 and said in bad.output and "Traceback" not in bad.output, bad.output
+        assert len(bad.output.strip().splitlines()) == 1
