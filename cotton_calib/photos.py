@@ -549,7 +549,7 @@ def add_bulk_density(rows: pd.DataFrame, masses: pd.DataFrame, source: str = "ma
     by_cond = "condition" in masses.columns and "condition" in rows.columns
     heap = conds + "|" + rows[key].astype(str)  # what one mass weighs: a test, or a photo, of a condition
     what = "tests" if key == "test" else "file names"
-    mass = {}
+    mass, row_of = {}, {}
     for i, r in masses.iterrows():
         v = pd.to_numeric(pd.Series([r["mass_g"]]), errors="coerce").iloc[0]
         if not (math.isfinite(v) and v > 0):
@@ -572,7 +572,10 @@ def add_bulk_density(rows: pd.DataFrame, masses: pd.DataFrame, source: str = "ma
             raise InputError(f"{source}: row {i + 2}.{key} = {r[key]!r} could be any of {len(heaps)} heaps "
                              f"({', '.join(h.replace('|', ': ') for h in heaps[:3])}); allowed: one heap — "
                              f"{'add a condition column' if key == 'test' else 'give more of its path'}")
-        mass[heaps[0]] = float(v) / 1000.0
+        if heaps[0] in row_of:
+            raise InputError(f"{source}: row {i + 2}.{key} = {r[key]!r} weighs the heap of row "
+                             f"{row_of[heaps[0]]} again; allowed: one mass per heap")
+        mass[heaps[0]], row_of[heaps[0]] = float(v) / 1000.0, i + 2
     out = rows.copy()
     out["bulk_density_kg_m3"] = heap.map(mass) / out["heap_volume_m3"]
     return out

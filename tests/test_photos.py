@@ -404,7 +404,9 @@ def test_masses_name_heaps_across_conditions_that_share_test_and_file_names(tmp_
     assert rows["bulk_density_kg_m3"].notna()[str(tmp_path / "wet" / "heap1" / "side0.png")]
     for masses, said in (("test,mass_g\nheap1,100\n", "row 2.test = 'heap1' could be any of 2 heaps"),
                          ("photo,mass_g\nside0.png,100\n", "row 2.photo = 'side0.png' could be any of 2 heaps"),
-                         ("condition,test,mass_g\nmoist,heap1,100\n", "row 2.condition = 'moist'")):
+                         ("condition,test,mass_g\nmoist,heap1,100\n", "row 2.condition = 'moist'"),
+                         ("condition,test,mass_g\ndry,heap1,100\ndry,heap1,120\n",
+                          "row 3.test = 'heap1' weighs the heap of row 2 again")):
         bad = measure(masses)
         assert bad.exit_code != 0 and said in bad.output and "Traceback" not in bad.output, bad.output
         assert len(bad.output.strip().splitlines()) == 1
