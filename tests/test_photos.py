@@ -374,7 +374,7 @@ def test_masses_name_heaps_across_conditions_that_share_test_and_file_names(tmp_
     """Two moisture folders, each with a heap1 subfolder of views named side0.png: a mass keyed by test alone
     could be either heap (one line asking for a condition column), with a condition column each heap gets its
     own mass; keyed by photo, ``wet/heap1/side0.png`` names one photo and ``side0.png`` is one line asking for
-    more of the path."""
+    more of the path; a heap weighed in two rows is one line too."""
     import pandas as pd
     from click.testing import CliRunner
 
