@@ -355,10 +355,11 @@ def structural_frame(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict
              for c in conds}
     effects = list(S.columns)
     designs = {}
+    cond, cells = g["condition"].to_numpy(), g["observable"].to_numpy()
     for c in conds:
-        obs = g.loc[g["condition"] == c, "observable"]
-        designs[c] = np.column_stack([scales.get(e, {}).get(c, 1.0) * S.loc[obs, e].to_numpy(float)
-                                      for e in effects]) if effects else np.zeros((len(obs), 0))
+        obs = cells[cond == c]
+        scale = np.array([scales.get(e, {}).get(c, 1.0) for e in effects], float)
+        designs[c] = S.loc[obs, effects].to_numpy(float) * scale if effects else np.zeros((len(obs), 0))
     return StructuralFrame(g, J, conds, prior, effects, designs, surrogate.J_se)
 
 
@@ -390,7 +391,9 @@ def null_draws(fr: StructuralFrame, n_draw: int = 4000, seed: int = 0) -> tuple[
     kidx = keys.map({k: i for i, k in enumerate(uniq)}).to_numpy()
 
     def factors(df_col):
-        df = g.groupby(keys)[df_col].first().reindex(uniq).to_numpy(float)
+        col = g[df_col].to_numpy(float)
+        # each key's first finite value (what groupby().first() gives), without pandas' per-call cost
+        df = np.array([next((v for v in col[kidx == i] if np.isfinite(v)), np.nan) for i in range(len(uniq))])
         f = np.ones((n_draw, len(uniq)))
         ok = np.isfinite(df) & (df > 0)
         # by the inverse CDF, so that each draw takes the same random numbers whatever the degrees of
@@ -403,10 +406,12 @@ def null_draws(fr: StructuralFrame, n_draw: int = 4000, seed: int = 0) -> tuple[
     vp, vs = g["var_p"].to_numpy(float), g["var_s"].to_numpy(float)
     z = np.zeros((n_draw, len(g)))
     W = np.zeros((n_draw, len(g), len(fr.effects)))
+    cond, cells = g["condition"].to_numpy(), g["observable"]
+    J_all = fr.J.loc[cells].to_numpy(float)  # one row per cell, in the frame's order
+    se_all = None if fr.J_se is None else fr.J_se.reindex(index=cells, columns=fr.J.columns).to_numpy(float)
     for c in fr.conditions:
-        idx = np.flatnonzero((g["condition"] == c).to_numpy())
-        obs = g["observable"].iloc[idx]
-        Jc = fr.J.loc[obs].to_numpy(float)
+        idx = np.flatnonzero(cond == c)
+        Jc = J_all[idx]
         mean, var = fr.prior[c]
         jj = Jc @ np.diag(var) @ Jc.T
         L = np.linalg.cholesky(np.diag(vp[idx] + vs[idx]) + jj + 1e-18 * np.eye(len(idx)))
@@ -414,7 +419,7 @@ def null_draws(fr: StructuralFrame, n_draw: int = 4000, seed: int = 0) -> tuple[
         if fr.J_se is None:
             jjd = jj
         else:  # the draw's estimate of J is the estimate's give or take its SEs (the bootstrap's world)
-            se = fr.J_se.reindex(index=obs, columns=fr.J.columns).to_numpy(float)
+            se = se_all[idx]
             se = np.where(np.isfinite(se), se, 0.0)  # an SE the fit could not give: that slope taken as known
             Jd = Jc + rng.standard_normal((n_draw, *Jc.shape)) * se
             r = r - (Jd - Jc) @ mean
