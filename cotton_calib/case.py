@@ -10,9 +10,10 @@ The schema is documented field by field in ``cases/README.md``; ``cases/quick/ca
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import tomllib
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -194,28 +195,27 @@ class Case:
         simulation sections. Editing targets, measurement or design settings (or comments) leaves it as it
         is, so resume keeps the simulations those edits cannot have changed (after a measurement edit it
         measures their heaps again, :attr:`measurement_hash`)."""
-        import json as _json
-        from dataclasses import asdict
-
         doc = {"factors": [f.name for f in self.factors],
                **{s: asdict(getattr(self, s)) for s in ("material", "walls", "plate", "stems", "apparatus",
                                                          "simulation")}}
         for (section, name), unused in _NOT_SIMULATED.items():  # fields this case's runs do not depend on
             if unused(self):
                 doc[section].pop(name, None)
-        return hashlib.sha256(_json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:12]
+        return _digest(doc)
 
     @property
     def measurement_hash(self) -> str:
         """Hash of the ``[measurement]`` settings a heap is measured with (status.json ``measured_with``)."""
-        import json as _json
-        from dataclasses import asdict
-
-        return hashlib.sha256(_json.dumps(asdict(self.measurement), sort_keys=True).encode()).hexdigest()[:12]
+        return _digest(asdict(self.measurement))
 
     def with_changes(self, **sections: Any) -> "Case":
         """Return a copy with whole sections replaced, e.g. ``case.with_changes(stems=new_stems)``."""
         return replace(self, **sections)
+
+
+def _digest(doc: dict) -> str:
+    """Short hash of a settings document (its JSON with sorted keys), as the run metadata records it."""
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:12]
 
 
 #: Fields a simulation does not depend on in some cases (left out of ``Case.simulation_hash`` there), so
