@@ -547,7 +547,9 @@ def add_bulk_density(rows: pd.DataFrame, masses: pd.DataFrame, source: str = "ma
                              f"(and mass_g, grams)")
     conds = (rows["condition"] if "condition" in rows.columns else pd.Series("", index=rows.index)).astype(str)
     by_cond = "condition" in masses.columns and "condition" in rows.columns
-    heap = conds + "|" + rows[key].astype(str)  # what one mass weighs: a test, or a photo, of a condition
+    ids = rows[key].astype(str)
+    heap = pd.Series(list(zip(conds, ids)), index=rows.index)  # what one mass weighs: (condition, test or photo)
+    parts = ids.map(lambda p: Path(p).parts) if key == "photo" else None
     what = "tests" if key == "test" else "file names"
     mass, row_of = {}, {}
     for i, r in masses.iterrows():
@@ -555,10 +557,10 @@ def add_bulk_density(rows: pd.DataFrame, masses: pd.DataFrame, source: str = "ma
         if not (math.isfinite(v) and v > 0):
             raise InputError(f"{source}: row {i + 2}.mass_g = {r['mass_g']!r}; allowed: number > 0 (grams)")
         if key == "test":
-            hit = rows[key].astype(str) == str(r[key])
+            hit = ids == str(r[key])
         else:  # the photo's path ends with the given one
             tail = Path(str(r[key])).parts
-            hit = rows[key].astype(str).map(lambda p: Path(p).parts[-len(tail):] == tail)
+            hit = parts.map(lambda p: p[-len(tail):] == tail)
         if not hit.any():
             raise InputError(f"{source}: row {i + 2}.{key} = {r[key]!r}; allowed: one of the measured photos' "
                              f"{what}")
@@ -570,7 +572,7 @@ def add_bulk_density(rows: pd.DataFrame, masses: pd.DataFrame, source: str = "ma
         heaps = sorted(set(heap[hit]))
         if len(heaps) > 1:
             raise InputError(f"{source}: row {i + 2}.{key} = {r[key]!r} could be any of {len(heaps)} heaps "
-                             f"({', '.join(h.replace('|', ': ') for h in heaps[:3])}); allowed: one heap — "
+                             f"({', '.join(f'{c}: {h}' for c, h in heaps[:3])}); allowed: one heap — "
                              f"{'add a condition column' if key == 'test' else 'give more of its path'}")
         if heaps[0] in row_of:
             raise InputError(f"{source}: row {i + 2}.{key} = {r[key]!r} weighs the heap of row "
