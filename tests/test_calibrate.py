@@ -14,7 +14,8 @@ from cotton_calib.case import load_case
 from cotton_calib.errors import InputError
 from cotton_calib.progress import CampaignProgress
 
-pytestmark = pytest.mark.liggghts
+# every test on tiny_chain runs in one xdist worker, so the chain is calibrated once
+pytestmark = [pytest.mark.liggghts, pytest.mark.xdist_group("tiny_chain")]
 
 
 @pytest.fixture(scope="module")

@@ -62,6 +62,7 @@ def _dump(path):
     return np.loadtxt(lines[start + 1:])
 
 
+@pytest.mark.xdist_group("twin_runs")
 def test_tiny_case_runs_end_to_end_and_the_heap_settles(twin_runs, tiny):
     a, _, rows = twin_runs
     run = a / "runs" / "C-1"
@@ -93,6 +94,7 @@ def test_tiny_case_runs_end_to_end_and_the_heap_settles(twin_runs, tiny):
     assert 0.05 * tiny.material.density < rows[str(a)]["bulk_density_kg_m3"] < tiny.material.density
 
 
+@pytest.mark.xdist_group("twin_runs")
 def test_same_seed_gives_the_same_heap(twin_runs):
     a, b, _ = twin_runs
     da, db = _dump(a / "runs/C-1/final.dump"), _dump(b / "runs/C-1/final.dump")
