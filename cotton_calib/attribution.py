@@ -25,6 +25,15 @@ from .observations import ALPHA, TARGET_OBSERVABLE
 from .errors import InputError
 
 
+def _rows(frame: pd.DataFrame, labels) -> np.ndarray:
+    """``frame.loc[labels].to_numpy(float)`` by position: the same array without pandas' per-call cost (the
+    power and null computations build these once per condition, thousands of times per diagnosis)."""
+    at = frame.index.get_indexer(labels)
+    if (at < 0).any():
+        raise KeyError(f"not in the index: {sorted(set(np.asarray(labels)[at < 0]))}")
+    return frame.to_numpy(float)[at]
+
+
 @dataclass(frozen=True)
 class LocalSurrogate:
     """Local linear model of the observables in (calibration factors, effect magnitudes).
@@ -356,10 +365,11 @@ def structural_frame(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict
     effects = list(S.columns)
     designs = {}
     cond, cells = g["condition"].to_numpy(), g["observable"].to_numpy()
+    S_cells = _rows(S, cells)  # one row per cell, in the frame's order
     for c in conds:
-        obs = cells[cond == c]
+        at = cond == c
         scale = np.array([scales.get(e, {}).get(c, 1.0) for e in effects], float)
-        designs[c] = S.loc[obs, effects].to_numpy(float) * scale if effects else np.zeros((len(obs), 0))
+        designs[c] = S_cells[at] * scale if effects else np.zeros((int(at.sum()), 0))
     return StructuralFrame(g, J, conds, prior, effects, designs, surrogate.J_se)
 
 
@@ -407,7 +417,7 @@ def null_draws(fr: StructuralFrame, n_draw: int = 4000, seed: int = 0) -> tuple[
     z = np.zeros((n_draw, len(g)))
     W = np.zeros((n_draw, len(g), len(fr.effects)))
     cond, cells = g["condition"].to_numpy(), g["observable"]
-    J_all = fr.J.loc[cells].to_numpy(float)  # one row per cell, in the frame's order
+    J_all = _rows(fr.J, cells)  # one row per cell, in the frame's order
     se_all = None if fr.J_se is None else fr.J_se.reindex(index=cells, columns=fr.J.columns).to_numpy(float)
     for c in fr.conditions:
         idx = np.flatnonzero(cond == c)
