@@ -159,14 +159,23 @@ def resting_on_plate(positions: np.ndarray, radii: np.ndarray, tol_fraction: flo
     return np.isin(label, np.unique(label[on]))
 
 
+#: relative difference of two fingerprints below which their classes cannot be told apart in a dump (the dump
+#: writes 6 significant digits; classes of one sphere count differ by far more when their sizes differ)
+FINGERPRINT_TOL = 1e-3
+
+
 def heap_mass(positions: np.ndarray, radii: np.ndarray, bodies: np.ndarray | None,
               mass_per_class: Sequence[float], spheres_per_class: Sequence[int],
-              fractions: Sequence[float] | None = None) -> float:
+              fractions: Sequence[float] | None = None,
+              fingerprints: Sequence[Sequence[float]] | None = None) -> float:
     """Mass (kg) of the stems resting on the plate — what a balance under the plate would read.
 
     A body rests on the plate when one of its spheres does (:func:`resting_on_plate`) and none lies wholly
-    below the plate's plane (a stem falling past the edge). A body's class is known by its sphere count;
-    classes sharing a count get their mean mass (weighted by ``fractions``).
+    below the plate's plane (a stem falling past the edge). A body's class is known by its sphere count and,
+    among classes sharing a count, by the nearest ``fingerprints`` (per class: Σ sphere radii, RMS centre
+    distance from the centroid; :attr:`~cotton_calib.stems.StemTemplate.fingerprint`). Classes that share a
+    count and whose fingerprints differ by less than ``FINGERPRINT_TOL`` (or without fingerprints) get their
+    mean mass, weighted by ``fractions``.
     """
     masses = np.asarray(mass_per_class, float)
     counts = np.asarray(spheres_per_class, int)
@@ -174,6 +183,12 @@ def heap_mass(positions: np.ndarray, radii: np.ndarray, bodies: np.ndarray | Non
         raise MeasureError(f"heap mass needs one mass per size class; got {len(masses)} masses for "
                            f"{len(counts)} classes")
     w = np.ones(len(masses)) if fractions is None else np.asarray(fractions, float)
+    prints = None
+    if fingerprints is not None and len(fingerprints):
+        prints = np.asarray(fingerprints, float)
+        if prints.shape != (len(masses), 2):
+            raise MeasureError(f"heap mass needs one (radius sum, RMS size) fingerprint per size class; got "
+                               f"shape {prints.shape} for {len(masses)} classes")
     rest = resting_on_plate(positions, radii)
     below = positions[:, 2] + radii < -CONTACT_TOL * float(radii.min())
     if bodies is None:  # single spheres: each is a body of the only (or mean) class
@@ -183,12 +198,32 @@ def heap_mass(positions: np.ndarray, radii: np.ndarray, bodies: np.ndarray | Non
     np.logical_or.at(on, inv, rest)
     off = np.zeros(len(ids), bool)
     np.logical_or.at(off, inv, below)
+    weighed = on & ~off
     total = 0.0
-    for n in np.unique(n_sph[on & ~off]):
-        same = counts == n
-        m = float(np.average(masses[same], weights=w[same])) if same.any() else float(np.average(masses, weights=w))
-        total += m * int(np.sum(on & ~off & (n_sph == n)))
+    for n in np.unique(n_sph[weighed]):
+        sel = weighed & (n_sph == n)
+        same = np.flatnonzero(counts == n)
+        if not len(same):  # no class has this count: the mean body
+            same = np.arange(len(masses))
+        if prints is None or len(same) == 1 or n not in counts:
+            total += float(np.average(masses[same], weights=w[same])) * int(sel.sum())
+            continue
+        bp = _body_fingerprints(positions, radii, inv, n_sph)[sel]
+        d = (np.abs(prints[same][None] - bp[:, None]) / np.maximum(np.abs(bp[:, None]), 1e-12)).max(axis=2)
+        near = d <= d.min(axis=1, keepdims=True) + FINGERPRINT_TOL  # bodies × candidate classes
+        total += float(np.sum(near @ (masses[same] * w[same]) / (near @ w[same])))
     return total
+
+
+def _body_fingerprints(positions: np.ndarray, radii: np.ndarray, inv: np.ndarray, n_sph: np.ndarray) -> np.ndarray:
+    """Per body (``inv``: each sphere's body index) the fingerprint of :func:`heap_mass`: (Σ radii, RMS
+    distance of its sphere centres from their centroid)."""
+    nb = len(n_sph)
+    rsum = np.bincount(inv, weights=radii, minlength=nb)
+    centre = np.stack([np.bincount(inv, weights=positions[:, i], minlength=nb) for i in range(3)], axis=1)
+    centre /= n_sph[:, None]
+    d2 = np.sum((positions - centre[inv]) ** 2, axis=1)
+    return np.stack([rsum, np.sqrt(np.bincount(inv, weights=d2, minlength=nb) / n_sph)], axis=1)
 
 
 def run_heap_mass(run_dir: str | Path, snap) -> float | None:
@@ -202,7 +237,8 @@ def run_heap_mass(run_dir: str | Path, snap) -> float | None:
     if not masses:
         return None
     return heap_mass(np.asarray(snap.positions, float), np.asarray(snap.radii, float), snap.bodies, masses,
-                     info.get("spheres_per_class", ()), info.get("fraction_per_class") or None)
+                     info.get("spheres_per_class", ()), info.get("fraction_per_class") or None,
+                     info.get("fingerprint_per_class") or None)
 
 
 def _summary(fits: list[FlankFit]) -> dict:

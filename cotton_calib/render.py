@@ -104,6 +104,9 @@ class DeckInfo:
     #: for its bulk density (:func:`cotton_calib.particles.heap_mass`)
     mass_per_class: tuple[float, ...] = ()
     fraction_per_class: tuple[float, ...] = ()  # number fractions (weigh classes that share a sphere count)
+    #: per class (Σ sphere radii, RMS centre distance from the centroid), m: tells classes with one sphere
+    #: count apart in a dump (:attr:`cotton_calib.stems.StemTemplate.fingerprint`)
+    fingerprint_per_class: tuple[tuple[float, float], ...] = ()
 
     @property
     def release_step(self) -> int:
@@ -298,7 +301,8 @@ def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str 
                     spheres_per_class=tuple(c.n_spheres for c in classes), fill_steps=fill_steps,
                     release_steps=release_steps, check_steps=check_steps, max_checks=max_checks,
                     mass_per_class=tuple(float(d * c.union_volume) for d, c in zip(densities, classes)),
-                    fraction_per_class=tuple(float(c.fraction) for c in classes))
+                    fraction_per_class=tuple(float(c.fraction) for c in classes),
+                    fingerprint_per_class=tuple(c.fingerprint for c in classes))
     return ctx, info
 
 

@@ -49,6 +49,14 @@ class StemTemplate:
         return density * self.cylinder_volume / self.union_volume
 
     @property
+    def fingerprint(self) -> tuple[float, float]:
+        """(sum of the sphere radii, RMS distance of the sphere centres from their centroid), m: what tells a
+        body of this class from one of another class with the same sphere count (thicker, or longer), and can
+        be read off a dump whatever the body's orientation (:func:`cotton_calib.particles.heap_mass`)."""
+        c = self.spheres[:, :3]
+        return (float(self.spheres[:, 3].sum()), float(np.sqrt(np.mean(np.sum((c - c.mean(axis=0)) ** 2, axis=1)))))
+
+    @property
     def min_radius(self) -> float:
         return float(self.spheres[:, 3].min())
 

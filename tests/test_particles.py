@@ -136,3 +136,37 @@ def test_heap_mass_weighs_the_bodies_resting_on_the_plate():
     assert particles.heap_mass(pos, rad, bodies, [1.0, 3.0], [3, 3], [0.5, 0.5]) == pytest.approx(2.0 + 2.0)
     with pytest.raises(MeasureError, match="one mass per size class"):
         particles.heap_mass(pos, rad, bodies, [1.0], [2, 3])
+
+
+def test_heap_mass_tells_classes_of_one_sphere_count_apart_by_their_fingerprints():
+    """Three classes of 3 spheres each: thin, thick (larger spheres) and long (wider spacing), lying on the
+    plate in random orientations about z. By sphere count alone each body weighs the classes' mean; with the
+    deck's fingerprints (Σ radii, RMS centre spread) each is weighed as its own class."""
+    from cotton_calib.stems import StemTemplate
+
+    rng = np.random.default_rng(5)
+    shapes = {"thin": (0.002, 0.004), "thick": (0.003, 0.006), "long": (0.002, 0.006)}  # radius, spacing
+    masses = {"thin": 1.0, "thick": 2.25, "long": 1.5}
+    prints = [StemTemplate(0.0, 0.0, np.array([[s * k, 0.0, 0.0, r] for k in (-1, 0, 1)]), 1.0,
+                           np.eye(3)).fingerprint for r, s in shapes.values()]
+    pos, rad, bodies, want = [], [], [], 0.0
+    for i, name in enumerate(rng.choice(list(shapes), 12)):
+        r, sp = shapes[name]
+        a = rng.uniform(0, 2 * np.pi)
+        x0, y0 = rng.uniform(-0.1, 0.1, 2)
+        for k in (-1, 0, 1):
+            pos.append((x0 + k * sp * np.cos(a), y0 + k * sp * np.sin(a), r))
+            rad.append(r)
+            bodies.append(i + 1)
+        want += masses[name]
+    pos, rad, bodies = np.array(pos), np.array(rad), np.array(bodies)
+    m = list(masses.values())
+    assert particles.heap_mass(pos, rad, bodies, m, [3, 3, 3], fingerprints=prints) == pytest.approx(want)
+    assert particles.heap_mass(pos, rad, bodies, m, [3, 3, 3]) == pytest.approx(12 * np.mean(m))
+    # two classes whose templates are the same shape cannot be told apart: their mean, by number fraction
+    same = [prints[0], prints[0], prints[1]]
+    n_thick = sum(1 for b in range(1, 13) if rad[bodies == b][0] == 0.003)
+    assert particles.heap_mass(pos, rad, bodies, [1.0, 3.0, 2.25], [3, 3, 3], [0.25, 0.75, 1.0], same) == \
+        pytest.approx((12 - n_thick) * 2.5 + n_thick * 2.25)
+    with pytest.raises(MeasureError, match="fingerprint per size class"):
+        particles.heap_mass(pos, rad, bodies, m, [3, 3, 3], fingerprints=prints[:2])
