@@ -199,19 +199,20 @@ def heap_mass(positions: np.ndarray, radii: np.ndarray, bodies: np.ndarray | Non
     off = np.zeros(len(ids), bool)
     np.logical_or.at(off, inv, below)
     weighed = on & ~off
+    body_prints = None if prints is None else _body_fingerprints(positions, radii, inv, n_sph)
     total = 0.0
     for n in np.unique(n_sph[weighed]):
         sel = weighed & (n_sph == n)
         same = np.flatnonzero(counts == n)
         if not len(same):  # no class has this count: the mean body
-            same = np.arange(len(masses))
-        if prints is None or len(same) == 1 or n not in counts:
+            total += float(np.average(masses, weights=w)) * int(sel.sum())
+        elif body_prints is None or len(same) == 1:
             total += float(np.average(masses[same], weights=w[same])) * int(sel.sum())
-            continue
-        bp = _body_fingerprints(positions, radii, inv, n_sph)[sel]
-        d = (np.abs(prints[same][None] - bp[:, None]) / np.maximum(np.abs(bp[:, None]), 1e-12)).max(axis=2)
-        near = d <= d.min(axis=1, keepdims=True) + FINGERPRINT_TOL  # bodies × candidate classes
-        total += float(np.sum(near @ (masses[same] * w[same]) / (near @ w[same])))
+        else:  # the classes of this count nearest each body's fingerprint (several if they look the same)
+            bp = body_prints[sel]
+            d = (np.abs(prints[same][None] - bp[:, None]) / np.maximum(np.abs(bp[:, None]), 1e-12)).max(axis=2)
+            near = d <= d.min(axis=1, keepdims=True) + FINGERPRINT_TOL  # bodies × candidate classes
+            total += float(np.sum(near @ (masses[same] * w[same]) / (near @ w[same])))
     return total
 
 
