@@ -31,6 +31,7 @@ from .errors import InputError, MeasureError
 from .files import write_text_atomic
 from .heap import (FlankFit, HeapImage, HeapMeasurement, draw_annotated, extract_profile, fit_flanks, heap_volume,
                    odd_window, profile_table, view_kernel, view_smooth)
+from .stems import body_fingerprints
 
 MIN_HEAP_PX = 200  # rendered views are at least this many pixels tall (pixel_size is refined if needed)
 
@@ -199,7 +200,7 @@ def heap_mass(positions: np.ndarray, radii: np.ndarray, bodies: np.ndarray | Non
     off = np.zeros(len(ids), bool)
     np.logical_or.at(off, inv, below)
     weighed = on & ~off
-    body_prints = None if prints is None else _body_fingerprints(positions, radii, inv, n_sph)
+    body_prints = None if prints is None else body_fingerprints(positions, radii, inv)
     total = 0.0
     for n in np.unique(n_sph[weighed]):
         sel = weighed & (n_sph == n)
@@ -214,17 +215,6 @@ def heap_mass(positions: np.ndarray, radii: np.ndarray, bodies: np.ndarray | Non
             near = d <= d.min(axis=1, keepdims=True) + FINGERPRINT_TOL  # bodies × candidate classes
             total += float(np.sum(near @ (masses[same] * w[same]) / (near @ w[same])))
     return total
-
-
-def _body_fingerprints(positions: np.ndarray, radii: np.ndarray, inv: np.ndarray, n_sph: np.ndarray) -> np.ndarray:
-    """Per body (``inv``: each sphere's body index) the fingerprint of :func:`heap_mass`: (Σ radii, RMS
-    distance of its sphere centres from their centroid)."""
-    nb = len(n_sph)
-    rsum = np.bincount(inv, weights=radii, minlength=nb)
-    centre = np.stack([np.bincount(inv, weights=positions[:, i], minlength=nb) for i in range(3)], axis=1)
-    centre /= n_sph[:, None]
-    d2 = np.sum((positions - centre[inv]) ** 2, axis=1)
-    return np.stack([rsum, np.sqrt(np.bincount(inv, weights=d2, minlength=nb) / n_sph)], axis=1)
 
 
 def run_heap_mass(run_dir: str | Path, snap) -> float | None:

@@ -53,8 +53,8 @@ class StemTemplate:
         """(sum of the sphere radii, RMS distance of the sphere centres from their centroid), m: what tells a
         body of this class from one of another class with the same sphere count (thicker, or longer), and can
         be read off a dump whatever the body's orientation (:func:`cotton_calib.particles.heap_mass`)."""
-        c = self.spheres[:, :3]
-        return (float(self.spheres[:, 3].sum()), float(np.sqrt(np.mean(np.sum((c - c.mean(axis=0)) ** 2, axis=1)))))
+        rsum, spread = body_fingerprints(self.spheres[:, :3], self.spheres[:, 3], np.zeros(self.n_spheres, int))[0]
+        return float(rsum), float(spread)
 
     @property
     def min_radius(self) -> float:
@@ -88,6 +88,17 @@ def _axial_positions(half_length: float, inset: float, spacing: float) -> np.nda
     n = int(math.ceil(span / spacing)) + 1
     return np.linspace(-span / 2, span / 2, n)
 
+
+def body_fingerprints(centres: np.ndarray, radii: np.ndarray, body: np.ndarray) -> np.ndarray:
+    """Per body ``(Σ sphere radii, RMS distance of its sphere centres from their centroid)``, m, shape
+    (bodies, 2); ``body``: each sphere's body index 0…n−1. One definition for a class's template
+    (:attr:`StemTemplate.fingerprint`) and the bodies of a dump (:func:`cotton_calib.particles.heap_mass`)."""
+    n = np.bincount(body)
+    rsum = np.bincount(body, weights=radii, minlength=len(n))
+    centre = np.stack([np.bincount(body, weights=centres[:, i], minlength=len(n)) for i in range(3)], axis=1)
+    centre /= n[:, None]
+    d2 = np.sum((centres - centre[body]) ** 2, axis=1)
+    return np.stack([rsum, np.sqrt(np.bincount(body, weights=d2, minlength=len(n)) / n)], axis=1)
 
 def stem_spheres(diameter: float, length: float, skin_radius: float, core_radius: float,
                  curvature: float = 0.0, overlap: float = 0.5) -> np.ndarray:
