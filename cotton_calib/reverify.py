@@ -92,8 +92,10 @@ class Reverification:
         """First re-verification of ``effect``: per condition its magnitude fitted without the condition
         (leave-one-condition-out) and the base point stepped back so the target is still met (``misses``:
         also stepped by the verification's measured angle miss, physical − simulated, so a target the
-        verification missed is aimed at). ``{condition: {"coded", "value" (in force), "k", "anchor"}}``;
-        ``anchor``: the point without the miss step, where a failed condition backtracks to."""
+        verification missed is aimed at). ``{condition: {"coded", "value" (in force), "k", "anchor",
+        "anchor_value"}}``: where a failed condition backtracks to — the point without the miss step, with the
+        value inside the magnitudes the signatures ran at (:meth:`measured_value`), the base stepped back for
+        that value."""
         k = self.res["effects"][effect]["k"]
         box = search_box(self.case)
         cells = self.res["cells"]
@@ -104,13 +106,28 @@ class Reverification:
             if c not in self.points:
                 continue
             val = kf.get(c, k) * self.scales[effect].get(c, 1.0)
+            val_a = self.measured_value(effect, val, c)
             # the effect moves the angle by S[angle]·val: step the base back so the target is still met
             # (and, with a measured miss, on by it)
             x, x_anchor = (np.clip(recalibrated_point(self.sur, self.points[c], dt, self.factor_cols), -box, box)
-                           for dt in ((misses or {}).get(c, 0.0) - s_angle * val, -s_angle * val))
+                           for dt in ((misses or {}).get(c, 0.0) - s_angle * val, -s_angle * val_a))
             plan[c] = {"coded": x.tolist(), "value": float(val), "k": float(kf.get(c, k)),
-                       "anchor": x_anchor.tolist()}
+                       "anchor": x_anchor.tolist(), "anchor_value": float(val_a)}
         return plan
+
+    def measured_value(self, effect: str, value: float, condition) -> float:
+        """``value`` (in force at ``condition``) with its magnitude brought inside the span of the effect's
+        signature magnitudes (and 0): a fit beyond them extrapolates the linear signature, and can reach where
+        the test cannot run at all — stem–plate friction fitted at its bound, a frictionless plate, lets the
+        stems slide off it. Unchanged for an effect not among ``effects`` or a value already inside."""
+        e = next((x for x in self.effects if x.name == effect), None)
+        if e is None or not e.magnitudes:
+            return float(value)
+        unit = e.value(1.0, conditions_moisture(self.case, self.physical).get(condition))
+        if not unit:
+            return float(value)
+        lo, hi = min(0.0, *e.magnitudes), max(0.0, *e.magnitudes)
+        return float(np.clip(value / unit, lo, hi) * unit)
 
     @cached_property
     def _base_cost(self) -> float:
@@ -145,7 +162,8 @@ class Reverification:
         rolling friction and cohesion, then leave with it). A condition none of whose runs succeeded is
         re-run once halfway back towards ``anchor`` — per condition a plan entry (``coded``, optionally
         ``value``) nearer the verified point: by default the plan's own ``anchor``, the point without the miss
-        step; for a second pass the first pass's plan, so the magnitude is halved back too — a
+        step at a value the signatures measured (a fitted magnitude beyond them is halved back towards them);
+        for a second pass the first pass's plan, so the magnitude is halved back too — a
         backtracking step, marked ``backtracked`` in the plan."""
         from .effects import section_overrides
 
@@ -154,7 +172,8 @@ class Reverification:
         if plan is None:
             plan = self.loco_plan(effect, misses)
         if anchor is None:
-            anchor = {c: {"coded": p["anchor"]} for c, p in plan.items() if "anchor" in p}
+            anchor = {c: {"coded": p["anchor"], "value": p.get("anchor_value", p["value"])}
+                      for c, p in plan.items() if "anchor" in p}
         cost = self.cost_ratio(e, plan)
         if cost > self.max_cost:
             return {"effect": effect, "cost_ratio": cost,

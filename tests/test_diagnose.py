@@ -725,6 +725,44 @@ def test_first_pass_aims_at_the_target_the_verification_missed(tiny_case_dir):
         assert aimed[c]["anchor"] == pytest.approx(plain[c]["coded"])
 
 
+def test_a_first_pass_fitted_beyond_the_signatures_backtracks_towards_them_in_magnitude(tiny_case_dir):
+    """A magnitude fitted beyond the signature magnitudes (stem–plate friction at its bound −0.5, a
+    frictionless plate that the stems slide off; the signatures ran −0.3 and +0.4) is the likelier cause of
+    a failed condition than the miss step: its anchor holds the nearest signature magnitude, with the base
+    stepped back for that value, so the backtrack halves the magnitude back too. A magnitude inside the
+    signatures keeps its value, and its anchor is the point without the miss step, as before."""
+    import dataclasses
+
+    from cotton_calib.effects import CATALOGUE
+
+    case = load_case(tiny_case_dir)
+    conds = ["low", "high"]
+    J = J_TRUE.copy()
+    J.columns = [f"{f.name}_coded" for f in case.factors]
+    sur = att.LocalSurrogate(J=J, S=S_TRUE, S_se=S_TRUE * 0, noise=NOISE, base=pd.Series(0.0, index=OBS))
+    res = {"effects": {"plate_friction": {"k": -0.4}},
+           "cells": pd.DataFrame({"effect": "plate_friction", "condition": conds, "k_fold": [-0.5, -0.2]})}
+    phys = pd.DataFrame([{"condition": c, "observable": "angle_deg", "mean": 20.0, "sd": 1.0, "n": 2,
+                          "moisture": m} for c, m in zip(conds, (10.0, 50.0))])
+    pf = CATALOGUE["plate_friction"]
+    assert min(pf.magnitudes) == pytest.approx(-0.3) and pf.bounds[0] == pytest.approx(-0.5)
+    rv = rev.Reverification(case, None, sur, res, ov.Verification(_centre_points(case, conds), pd.DataFrame()),
+                            phys, conds, {"plate_friction": {c: 1.0 for c in conds}}, list(J.columns), [pf], 1)
+    plan = rv.loco_plan("plate_friction", misses={"low": 1.0, "high": 1.0})
+    jt, s_ang = J.loc["angle_deg"].to_numpy(), S_TRUE.loc["angle_deg", "plate_friction"]
+    low, high = plan["low"], plan["high"]
+    assert low["value"] == pytest.approx(-0.5) and low["anchor_value"] == pytest.approx(-0.3)
+    assert jt @ np.asarray(low["anchor"]) + s_ang * -0.3 == pytest.approx(0.0, abs=1e-9)
+    assert high["value"] == pytest.approx(-0.2) and high["anchor_value"] == pytest.approx(-0.2)
+    assert jt @ np.asarray(high["anchor"]) + s_ang * -0.2 == pytest.approx(0.0, abs=1e-9)
+    # the magnitude is in force per condition: a moisture-scaled effect is brought inside in magnitude units
+    coh = dataclasses.replace(CATALOGUE["cohesion"], magnitudes=(1.0,))
+    rv.effects = [pf, coh]
+    assert rv.measured_value("cohesion", 0.5, "low") == pytest.approx(0.2)  # 1.0 at 10 % moisture is 0.2
+    assert rv.measured_value("cohesion", 0.1, "low") == pytest.approx(0.1)
+    assert rv.measured_value("not_a_candidate", 9.0, "low") == 9.0
+
+
 def test_simulated_heaps_are_photographed_from_every_case_azimuth(tiny_case_dir, tmp_path):
     """The simulation side of the diagnosis measures each heap from the case's azimuths over 180° (a view
     costs a second, a run a minute), unless told otherwise."""
