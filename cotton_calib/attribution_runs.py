@@ -24,7 +24,7 @@ from .errors import InputError
 from .files import write_csv_atomic
 from .design import actual_to_coded, coded_columns, point_actual, point_coded, search_box
 from .detectability import detectable_magnitudes, sided_signatures, step_rounds, verification_size
-from .reverify import Reverification, reverify, verified_points
+from .reverify import Reverification, reverify, signature_spans, verified_points
 
 
 def _coded(case, factors: dict) -> dict:
@@ -321,7 +321,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     # the measurement settle the verdict (cotton_calib.reverify)
     if v.get("kind") in ("identified", "not_identifiable", "unexplained"):
         rv = Reverification(case, sim, sur, res, verification, physical, conds, scales, factor_cols, effects,
-                            reps_verify, pool, points, max_cost)
+                            reps_verify, pool, points, max_cost, signature_spans(runs))
         out.update(reverify(rv, v, bounds, measured, max_contenders, second_pass, miss_step))
     out["simulations"] = sim.used
     return out

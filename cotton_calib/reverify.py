@@ -46,6 +46,16 @@ def _magnitude(effect, value: float, moisture: float | None) -> float:
     return float(np.clip(value / unit if unit else 0.0, *effect.bounds))
 
 
+def signature_spans(runs: pd.DataFrame) -> dict[str, tuple[float, float]]:
+    """Per effect the smallest and largest magnitude of its signature runs (the completed ones: a jammed
+    run is not in the table) — where its linear signature interpolates."""
+    if runs is None or runs.empty or not {"effect", "magnitude"} <= set(runs.columns):
+        return {}
+    r = runs.assign(effect=runs["effect"].astype(str), m=pd.to_numeric(runs["magnitude"], errors="coerce"))
+    r = r[(r["effect"] != "base") & r["m"].notna()]
+    return {e: (float(m.min()), float(m.max())) for e, m in r.groupby("effect")["m"]}
+
+
 def next_candidate(ranking: list[str], tried: list[str]) -> str | None:
     """The best-ranked effect not yet tried (or queued), or None."""
     return next((e for e in ranking if e not in tried), None)
@@ -83,6 +93,7 @@ class Reverification:
     pool: dict | None = None
     points: dict = field(default_factory=dict)
     max_cost: float = 4.0
+    spans: dict | None = None  # per effect (lo, hi): the magnitudes its signature runs ran at
 
     def __post_init__(self):
         if not self.points and self.verification is not None and len(self.verification.points):
@@ -117,17 +128,20 @@ class Reverification:
 
     def measured_value(self, effect: str, value: float, condition) -> float:
         """``value`` (in force at ``condition``) with its magnitude brought inside the span of the effect's
-        signature magnitudes (and 0): a fit beyond them extrapolates the linear signature, and can reach where
-        the test cannot run at all — stem–plate friction fitted at its bound, a frictionless plate, lets the
-        stems slide off it. Unchanged for an effect not among ``effects`` or a value already inside."""
+        signature magnitudes and 0 (``spans``, :func:`signature_spans`; without it the catalogue's signature
+        magnitudes): a fit beyond them extrapolates the linear signature, and can reach where the test cannot
+        run at all — stem–plate friction fitted at its bound, a frictionless plate, lets the stems slide off
+        it. Unchanged for an effect not among ``effects`` or a value already inside."""
         e = next((x for x in self.effects if x.name == effect), None)
-        if e is None or not e.magnitudes:
+        if e is None:
+            return float(value)
+        span = (self.spans or {}).get(effect) or (e.magnitudes and (min(e.magnitudes), max(e.magnitudes)))
+        if not span:
             return float(value)
         unit = e.value(1.0, conditions_moisture(self.case, self.physical).get(condition))
         if not unit:
             return float(value)
-        lo, hi = min(0.0, *e.magnitudes), max(0.0, *e.magnitudes)
-        return float(np.clip(value / unit, lo, hi) * unit)
+        return float(np.clip(value / unit, min(0.0, span[0]), max(0.0, span[1])) * unit)
 
     @cached_property
     def _base_cost(self) -> float:

@@ -761,6 +761,14 @@ def test_a_first_pass_fitted_beyond_the_signatures_backtracks_towards_them_in_ma
     assert rv.measured_value("cohesion", 0.5, "low") == pytest.approx(0.2)  # 1.0 at 10 % moisture is 0.2
     assert rv.measured_value("cohesion", 0.1, "low") == pytest.approx(0.1)
     assert rv.measured_value("not_a_candidate", 9.0, "low") == 9.0
+    # the span is that of the signature runs that completed (cohesion's jammed 6·10⁴ run is not among them)
+    runs = pd.DataFrame({"effect": ["base", "cohesion", "plate_friction", "plate_friction"],
+                         "magnitude": [0.0, 2e4, -0.3, 0.4]})
+    assert rev.signature_spans(runs) == {"cohesion": (2e4, 2e4), "plate_friction": (-0.3, 0.4)}
+    rv.effects, rv.spans = [CATALOGUE["cohesion"]], rev.signature_spans(runs)
+    assert rv.measured_value("cohesion", 1e4, "high") == pytest.approx(1e4)  # 50 % moisture: scale 1
+    assert rv.measured_value("cohesion", 5e4, "high") == pytest.approx(2e4)
+    assert rv.measured_value("cohesion", -1e3, "high") == pytest.approx(0.0)
 
 
 def test_simulated_heaps_are_photographed_from_every_case_azimuth(tiny_case_dir, tmp_path):
