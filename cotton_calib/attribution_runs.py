@@ -23,8 +23,9 @@ from .observations import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_c
 from .errors import InputError
 from .files import write_csv_atomic
 from .design import actual_to_coded, coded_columns, point_actual, point_coded, search_box
-from .detectability import detectable_magnitudes, sided_signatures, step_rounds, verification_size
-from .reverify import Reverification, reverify, signature_spans, verified_points
+from .detectability import (detectable_magnitudes, sided_signatures, signature_spans, step_rounds,
+                            verification_size)
+from .reverify import Reverification, reverify, verified_points
 
 
 def _coded(case, factors: dict) -> dict:

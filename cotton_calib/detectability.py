@@ -243,13 +243,20 @@ def _step(step_range: dict | None, effect: str, sign: float) -> float | None:
     return sr.get(_side(effect, sign), sr.get(effect))
 
 
+def signature_spans(runs: pd.DataFrame) -> dict[str, tuple[float, float]]:
+    """Per effect the smallest and largest magnitude of its signature runs (the completed ones: a jammed
+    run is not in the table) — where its linear signature interpolates."""
+    if runs is None or runs.empty or not {"effect", "magnitude"} <= set(runs.columns):
+        return {}
+    r = runs.assign(effect=runs["effect"].astype(str), m=pd.to_numeric(runs["magnitude"], errors="coerce"))
+    r = r[(r["effect"] != "base") & r["m"].notna()]
+    return {e: (float(m.min()), float(m.max())) for e, m in r.groupby("effect")["m"]}
+
+
 def step_ranges(runs: pd.DataFrame) -> dict[str, float]:
     """Per effect the largest |magnitude| its signature runs were made at (the linear signatures' range)."""
-    if runs is None or runs.empty or "effect" not in runs.columns:
-        return {}
-    r = runs[runs["effect"].astype(str) != "base"]
-    return {str(e): float(v) for e, v in r.groupby(r["effect"].astype(str))["magnitude"]
-            .apply(lambda s: pd.to_numeric(s, errors="coerce").abs().max()).items() if np.isfinite(v)}
+    out = {e: max(abs(lo), abs(hi)) for e, (lo, hi) in signature_spans(runs).items()}
+    return {e: v for e, v in out.items() if np.isfinite(v)}
 
 
 def _plan_name(plan: dict) -> str:

@@ -46,16 +46,6 @@ def _magnitude(effect, value: float, moisture: float | None) -> float:
     return float(np.clip(value / unit if unit else 0.0, *effect.bounds))
 
 
-def signature_spans(runs: pd.DataFrame) -> dict[str, tuple[float, float]]:
-    """Per effect the smallest and largest magnitude of its signature runs (the completed ones: a jammed
-    run is not in the table) — where its linear signature interpolates."""
-    if runs is None or runs.empty or not {"effect", "magnitude"} <= set(runs.columns):
-        return {}
-    r = runs.assign(effect=runs["effect"].astype(str), m=pd.to_numeric(runs["magnitude"], errors="coerce"))
-    r = r[(r["effect"] != "base") & r["m"].notna()]
-    return {e: (float(m.min()), float(m.max())) for e, m in r.groupby("effect")["m"]}
-
-
 def next_candidate(ranking: list[str], tried: list[str]) -> str | None:
     """The best-ranked effect not yet tried (or queued), or None."""
     return next((e for e in ranking if e not in tried), None)
@@ -128,8 +118,8 @@ class Reverification:
 
     def measured_value(self, effect: str, value: float, condition) -> float:
         """``value`` (in force at ``condition``) with its magnitude brought inside the span of the effect's
-        signature magnitudes and 0 (``spans``, :func:`signature_spans`; without it the catalogue's signature
-        magnitudes): a fit beyond them extrapolates the linear signature, and can reach where the test cannot
+        signature magnitudes and 0 (``spans``, :func:`~cotton_calib.detectability.signature_spans`; without
+        it the catalogue's signature magnitudes): a fit beyond them extrapolates the linear signature, and can reach where the test cannot
         run at all — stem–plate friction fitted at its bound, a frictionless plate, lets the stems slide off
         it. Unchanged for an effect not among ``effects`` or a value already inside."""
         e = next((x for x in self.effects if x.name == effect), None)

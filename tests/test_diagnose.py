@@ -733,6 +733,7 @@ def test_a_first_pass_fitted_beyond_the_signatures_backtracks_towards_them_in_ma
     signatures keeps its value, and its anchor is the point without the miss step, as before."""
     import dataclasses
 
+    from cotton_calib.detectability import signature_spans
     from cotton_calib.effects import CATALOGUE
 
     case = load_case(tiny_case_dir)
@@ -764,8 +765,8 @@ def test_a_first_pass_fitted_beyond_the_signatures_backtracks_towards_them_in_ma
     # the span is that of the signature runs that completed (cohesion's jammed 6·10⁴ run is not among them)
     runs = pd.DataFrame({"effect": ["base", "cohesion", "plate_friction", "plate_friction"],
                          "magnitude": [0.0, 2e4, -0.3, 0.4]})
-    assert rev.signature_spans(runs) == {"cohesion": (2e4, 2e4), "plate_friction": (-0.3, 0.4)}
-    rv.effects, rv.spans = [CATALOGUE["cohesion"]], rev.signature_spans(runs)
+    assert signature_spans(runs) == {"cohesion": (2e4, 2e4), "plate_friction": (-0.3, 0.4)}
+    rv.effects, rv.spans = [CATALOGUE["cohesion"]], signature_spans(runs)
     assert rv.measured_value("cohesion", 1e4, "high") == pytest.approx(1e4)  # 50 % moisture: scale 1
     assert rv.measured_value("cohesion", 5e4, "high") == pytest.approx(2e4)
     assert rv.measured_value("cohesion", -1e3, "high") == pytest.approx(0.0)
