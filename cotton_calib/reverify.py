@@ -18,7 +18,7 @@ import pandas as pd
 from .attribution import LocalSurrogate, gaps_table, recalibrated_point, separating_observable
 from .design import point_actual, point_coded, search_box
 from .observations import TARGET_OBSERVABLE, Verification, conditions_moisture, summarize_replicates
-from .shrinkage import (_confirmed, angle_miss, contenders, second_pass_plan, settle_by_reverification,
+from .shrinkage import (_confirmed, _shrinkage_ci, angle_miss, contenders, second_pass_plan, settle_by_reverification,
                         shrinkage_stats)
 
 
@@ -264,7 +264,7 @@ def reverify(rv: Reverification, v: dict, bounds: dict, measured: list, max_cont
             misses = angle_miss(rv.physical, rv.verification.sims)
             out["base_pass"] = {"simulations": b1[1], "angle_miss": misses,
                                 "points_coded": {c: x.tolist() for c, x in base_points.items()}}
-    done, queue = [], list(cands)
+    done, queue, early = [], list(cands), None
     while queue and sim.left >= n:
         r = rv.run_effect(queue.pop(0), misses=misses, before=before)
         done.append(r)
@@ -272,43 +272,74 @@ def reverify(rv: Reverification, v: dict, bounds: dict, measured: list, max_cont
             nxt = next_candidate(v.get("ranking", []), [x["effect"] for x in done] + queue)
             if nxt:
                 queue.append(nxt)
+        elif (second_pass and early is None and "structural_shrinkage" in r and overshot(r)
+              and sim.left >= 2 * n * rv.reps):
+            # the best candidate made the held-out gap measurably worse. Where its measured response still
+            # runs along the gaps (second_pass_plan not empty) it overshot: right effect, too much of it. Its
+            # second pass, re-fitted on that response, goes before the contenders, which could otherwise use
+            # up its budget; a response against the gaps everywhere gives no second pass, and the contenders go
+            r2 = _second_pass(rv, r, bounds, base_points, before)
+            if r2 is not None or "second_pass" in r:
+                early = r["effect"]
+            if r2 is not None:
+                done[-1] = r2
     ok = [r for r in done if r.get("effect") and "structural_shrinkage" in r]
     skipped = [{"effect": r["effect"], "status": r["status"]} for r in done if "cost_ratio" in r]
     if skipped:
         out["not_reverified"] = skipped
-    if second_pass and ok and not any(_confirmed(r, 0.5) for r in ok) and sim.left >= 2 * n * rv.reps:
+    if (second_pass and early is None and ok and not any(_confirmed(r, 0.5) for r in ok)
+            and sim.left >= 2 * n * rv.reps):
         # none confirmed: one more re-verification of the best, re-calibrated on what the first one measured
-        # (magnitude: leave-one-condition-out), judged against the base model re-calibrated on its own
-        # measured angle; it replaces the first pass
         i = int(np.argmax([np.nan_to_num(r["structural_shrinkage"], nan=-np.inf) for r in ok]))
-        first = ok[i]
-        plan2 = second_pass_plan(rv.sur, first, rv.physical, rv.scales, rv.factor_cols, bounds[first["effect"]],
-                                 search_box(rv.case))
-        if plan2:
-            r2 = rv.run_effect(first["effect"], plan=plan2, tag="-pass2", anchor=first["plan"])
-            # a second pass that lost a condition of the first (no room to step there, or no run succeeded, even
-            # backtracked) would be judged on fewer cells — where the effect is strongest it is also likeliest
-            # to fail — so it does not replace the first pass
-            lost = lost_conditions(first, r2)
-            against = [c for c, p in plan2.items() if p.get("against")]
-            if against:  # where the other conditions' gaps ran against the measured response (smallest step)
-                r2["against"] = against
-            if "cost_ratio" in r2:
-                first["second_pass"] = {"used": False, "status": r2["status"]}
-            elif lost:
-                first["second_pass"] = {"used": False, "lost_conditions": lost, "plan": r2.get("plan"),
-                                        "simulations": r2.get("simulations", 0), "against": against}
-            base2 = (rv.base_pass(base_points, rv.verification.sims if before is None else before, "pass2")
-                     if "structural_shrinkage" in r2 and not lost else None)
-            if base2 is not None:
-                r2.update(_compare(rv.physical, base2[0], r2["after"], rv.pool), before="base re-calibrated",
-                          simulations=r2["simulations"] + base2[1])
-                r2["first_pass"] = {k: first.get(k) for k in ("magnitude", "shrinkage", "structural_shrinkage",
-                                                              "structural_shrinkage_ci")}
-                ok[i] = r2
+        r2 = _second_pass(rv, ok[i], bounds, base_points, before)
+        if r2 is not None:
+            ok[i] = r2
     out.update(settle_by_reverification(
         {**v, **out}, ok, min_explained=0.5,
         measure=lambda a, b: separating_observable(rv.sur, rv.res, a, b, measured)))
     if done and "shrinkage" not in out:
         out["shrinkage"] = done[0]
     return out
+
+
+def overshot(r: dict) -> bool:
+    """A re-verification that made the held-out gap measurably worse: its structural shrinkage's CI lies
+    wholly below 0."""
+    _, hi = _shrinkage_ci(r)
+    return bool(np.isfinite(hi) and hi < 0)
+
+
+def _second_pass(rv: Reverification, first: dict, bounds: dict, base_points: dict,
+                 before: pd.DataFrame | None) -> dict | None:
+    """One more re-verification of ``first["effect"]``, re-calibrated on what ``first`` measured (magnitude:
+    leave-one-condition-out, :func:`~cotton_calib.shrinkage.second_pass_plan`), judged against the base
+    model re-calibrated on its own measured angle (``base_points``: the first pass's base points, ``before``
+    their simulations). Returns the second pass, which replaces ``first``, or None — with why in
+    ``first["second_pass"]`` where it ran but cannot replace it."""
+    plan2 = second_pass_plan(rv.sur, first, rv.physical, rv.scales, rv.factor_cols, bounds[first["effect"]],
+                             search_box(rv.case))
+    if not plan2:
+        return None
+    r2 = rv.run_effect(first["effect"], plan=plan2, tag="-pass2", anchor=first["plan"])
+    # a second pass that lost a condition of the first (no room to step there, or no run succeeded, even
+    # backtracked) would be judged on fewer cells — where the effect is strongest it is also likeliest
+    # to fail — so it does not replace the first pass
+    lost = lost_conditions(first, r2)
+    against = [c for c, p in plan2.items() if p.get("against")]
+    if against:  # where the other conditions' gaps ran against the measured response (smallest step)
+        r2["against"] = against
+    if "cost_ratio" in r2:
+        first["second_pass"] = {"used": False, "status": r2["status"]}
+    elif lost:
+        first["second_pass"] = {"used": False, "lost_conditions": lost, "plan": r2.get("plan"),
+                                "simulations": r2.get("simulations", 0), "against": against}
+    base2 = (rv.base_pass(base_points, rv.verification.sims if before is None else before, "pass2")
+             if "structural_shrinkage" in r2 and not lost else None)
+    if base2 is None:
+        first.setdefault("second_pass", {"used": False, "status": "no run of the re-calibrated base succeeded"})
+        return None
+    r2.update(_compare(rv.physical, base2[0], r2["after"], rv.pool), before="base re-calibrated",
+              simulations=r2["simulations"] + base2[1])
+    r2["first_pass"] = {k: first.get(k) for k in ("magnitude", "shrinkage", "structural_shrinkage",
+                                                  "structural_shrinkage_ci")}
+    return r2

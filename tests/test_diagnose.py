@@ -1,6 +1,7 @@
 """Diagnosis: the gap budget on the paper's numbers, its pattern tests, and the attribution math."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -869,6 +870,83 @@ def test_a_reverification_the_solver_cannot_run_backtracks_halfway_to_the_unstep
     assert bt_row["magnitude"] == pytest.approx(0.15)  # it ran with the halved-back stem–plate friction
     assert "backtracked" not in out["plan"]["high"] and sim.used == 3
     assert set(out["after"]["condition"]) == set(conds) and "structural_shrinkage" in out
+
+
+class _ScriptedReverification(rev.Reverification):
+    """A Reverification whose runs are scripted (which outcome a real run gives cannot be chosen): each
+    first pass returns its held-out cells, a second pass (``plan`` given) meets the physical heights. It
+    records the order of the passes and spends the budget as the real runs would; the planning and the
+    judging of the second pass (second_pass_plan, _compare) are the real code."""
+
+    def __init__(self, *a, outcomes: dict, **kw):
+        super().__init__(*a, **kw)
+        self.outcomes, self.calls = outcomes, []
+
+    def _after(self, height):
+        return pd.DataFrame([{"condition": c, "observable": o, "mean": m, "sd": s, "n": self.reps}
+                             for c in self.conds for o, m, s in (("angle_deg", 30.0, 1.0), ("height_m", height(c), 0.002))])
+
+    def run_effect(self, effect, plan=None, tag="", misses=None, before=None, anchor=None):
+        self.calls.append(effect + tag)
+        self.sim.used += len(self.conds) * self.reps
+        if plan is not None:  # the second pass: the physical heights
+            after = self._after(lambda c: self.phys_h[c])
+            return {"effect": effect, "plan": plan, "simulations": len(self.conds) * self.reps, "after": after,
+                    "magnitude": 0.0, **rev._compare(self.physical, self.verification.sims, after, self.pool)}
+        shrink, ci, response = self.outcomes[effect]
+        b = {c: self.phys_h[c] - self.base_h for c in self.conds}  # the held-out gap before
+        cells = pd.DataFrame([{"condition": c, "observable": "height_m", "gap_before": b[c], "se_before": 0.001,
+                               "gap_after": b[c] - response * b[c], "se_after": 0.001} for c in self.conds])
+        plan = {c: {"coded": [0.0, 0.0, 0.0], "value": 0.6 * self.scales[effect][c], "k": 0.6} for c in self.conds}
+        return {"effect": effect, "magnitude": 0.6, "simulations": len(self.conds) * self.reps, "plan": plan,
+                "cells": cells, "structural_shrinkage": shrink, "structural_shrinkage_ci": ci,
+                "after": self._after(lambda c: self.phys_h[c] - (1 - response) * b[c])}
+
+    def base_pass(self, points, sims, tag="pass2"):
+        self.calls.append("base-" + tag)
+        self.sim.used += len(self.conds) * self.reps
+        return self._after(lambda c: self.base_h), len(self.conds) * self.reps, points
+
+
+@pytest.mark.parametrize("response, shrink, ci, order", [
+    (2.5, -1.5, [-2.5, -0.6], ["cohesion", "cohesion-pass2", "base-pass2"]),  # overshot: its second pass first
+    (-1.0, -1.0, [-1.5, -0.5], ["cohesion", "density"]),  # the wrong way everywhere: the contender goes
+    (0.3, 0.3, [-0.2, 0.7], ["cohesion", "density"]),  # inconclusive: the contender goes, as before
+])
+def test_a_best_candidate_that_overshot_has_its_second_pass_before_the_contenders(tiny_case_dir, response,
+                                                                                  shrink, ci, order):
+    """Session 17's plate friction −0.3: the best candidate, re-verified at a fitted magnitude beyond what
+    the heaps can take, made the held-out gap measurably worse (CI wholly below 0) while its measured
+    response ran along the gaps — right effect, too much of it. Its second pass (re-fitted on that response)
+    now runs before the contender, which had used up its budget. A first pass that moved the heaps the wrong
+    way, or that is merely unconfirmed, leaves the order as it was: contenders first."""
+    case = load_case(tiny_case_dir)
+    conds = ["w10", "w30", "w66"]
+    scales = {e: {c: MOIST[c] / 50.0 for c in conds} for e in ("cohesion", "density")}
+    sur = att.LocalSurrogate(J=J_TRUE, S=S_TRUE, S_se=S_TRUE * 0, noise=NOISE, base=pd.Series(0.0, index=OBS))
+    base_h = 0.030
+    phys_h = {c: base_h + 0.005 * scales["cohesion"][c] for c in conds}  # the gap grows with moisture
+    sims = pd.DataFrame([{"condition": c, "observable": o, "mean": m, "sd": sd, "n": 2} for c in conds
+                         for o, m, sd in (("angle_deg", 30.0, 1.0), ("height_m", base_h, 0.002))])
+    phys = pd.DataFrame([{"condition": c, "observable": o, "mean": m, "sd": sd, "n": 4} for c in conds
+                         for o, m, sd in (("angle_deg", 30.0, 1.0), ("height_m", phys_h[c], 0.002))])
+    v = {"kind": "identified", "effect": "cohesion", "verdict": "cohesion explains 60 %",
+         "ranking": ["cohesion", "density"],
+         "effects": {"cohesion": {"explained": 0.6, "p_first": 0.5}, "density": {"explained": 0.55, "p_first": 0.4}}}
+    budget = runs_mod.SimulationBudget(case, Path("."), 3 + 6 + 1)  # room for one pass and a second, or two passes
+    rv = _ScriptedReverification(case, budget, sur, {}, ov.Verification(_centre_points(case, conds), sims), phys,
+                                 conds, scales, FAC, [], 1, points={c: np.zeros(3) for c in conds},
+                                 outcomes={"cohesion": (shrink, ci, response), "density": (0.2, [-0.3, 0.6], 0.2)})
+    rv.base_h, rv.phys_h = base_h, phys_h
+    out = rev.reverify(rv, v, {"cohesion": (0.0, 100.0), "density": (-1.0, 1.0)}, ["height_m"], miss_step=False)
+    assert rv.calls == order
+    assert rev.overshot({"structural_shrinkage_ci": ci}) is (ci[1] < 0)
+    if "cohesion-pass2" in order:  # the second pass replaced the first and is judged on its own base
+        sec = out["shrinkage"]
+        assert sec["first_pass"]["structural_shrinkage"] == shrink and sec["before"] == "base re-calibrated"
+        assert sec["structural_shrinkage"] > 0.5
+        assert all(p["k"] == pytest.approx(0.6 / 2.5, abs=0.01) for p in sec["plan"].values())  # 1/2.5 of it
+        assert sec["effect"] == "cohesion" and sec["confirmed"] and "reverified" not in out  # density never ran
 
 
 def test_a_second_pass_that_lost_a_condition_is_not_judged_on_the_rest():
