@@ -10,6 +10,7 @@ attributes the gap (:mod:`cotton_calib.attribution`), reports what its test coul
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -21,7 +22,7 @@ from .attribution import (LocalSurrogate, attribute, bootstrap_attribution, gaps
 from .observations import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_csv, conditions_moisture,
                            summarize_replicates)
 from .errors import InputError
-from .files import write_csv_atomic
+from .files import write_csv_atomic, write_json_atomic
 from .design import actual_to_coded, coded_columns, point_actual, point_coded, search_box
 from .detectability import (detectable_magnitudes, sided_signatures, signature_spans, step_rounds,
                             verification_size)
@@ -46,7 +47,13 @@ class SimulationBudget:
     """Counts simulations against ``--budget``; every spend goes through :meth:`run` (runner.run_specs,
     so finished runs are re-used on a re-run: resumable), measured through the photo path from
     ``azimuths`` (default :func:`sim_azimuths`). With a ``progress`` callback each stage also shows the
-    runner's progress bar with ETA."""
+    runner's progress bar with ETA.
+
+    Each job keeps the seeds it was first given in this folder (``seeds.json``, :meth:`seed_index`): a
+    re-run keeps its finished runs whatever now runs before them — a larger ``--budget`` (a larger
+    verification), or a pass moved in front."""
+
+    SEEDS = "seeds.json"
 
     def __init__(self, case, out_dir: Path, budget: int, executor=None, seed: int = 1, progress=None,
                  camera: dict | None = None, azimuths: tuple[float, ...] | None = None):
@@ -54,8 +61,23 @@ class SimulationBudget:
         self.used = 0
         self.executor, self.seed, self.progress = executor, seed, progress
         self.camera, self.azimuths = camera, sim_azimuths(case) if azimuths is None else tuple(azimuths)
-        self._index = 0
+        self._seeds: dict | None = None
         self.rows: list[dict] = []
+
+    def seed_index(self, name: str) -> int:
+        """The seed index (:func:`~cotton_calib.runner.campaign_seed`) of job ``name``: the one it was given
+        when first run in this folder, else the next one unused there, so no two jobs share a seed. The
+        first run of a folder numbers its jobs in order, as the seeds were before they were recorded
+        (folders from then keep their runs while the order is the same)."""
+        if self._seeds is None:
+            try:
+                self._seeds = json.loads((self.out_dir / self.SEEDS).read_text())
+            except (OSError, ValueError):
+                self._seeds = {}
+        mine = self._seeds.setdefault(str(self.seed), {})
+        if name not in mine:
+            mine[name] = max(mine.values(), default=-1) + 1
+        return int(mine[name])
 
     @property
     def left(self) -> int:
@@ -72,14 +94,15 @@ class SimulationBudget:
             return pd.DataFrame()
         specs = []
         for j in jobs:
-            k = self._index
-            self._index += 1
+            k = self.seed_index(j["name"])
             specs.append(SimSpec(sim_id=j["name"], run_id=j["name"].rsplit("-", 1)[0], factors=j["factors"],
                                  coded={n[: -len("_coded")]: v for n, v in _coded(self.case, j["factors"]).items()},
                                  seed=campaign_seed(self.seed, k), retry_seed=campaign_seed(self.seed, k, 1),
                                  overrides=j.get("overrides", {})))
         if self.progress:
             self.progress(f"diagnose: {stage}: {len(specs)} simulations ({self.used + len(specs)}/{self.budget})")
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        write_json_atomic(self._seeds, self.out_dir / self.SEEDS)  # before the runs: a crash keeps them
         # a bar with ETA per stage where the caller follows progress (the CLI): a stage can take an hour
         res = run_specs(self.case, specs, self.out_dir, executor=self.executor, progress=self.progress is not None,
                         results_name=f"results_{stage}.csv")

@@ -684,6 +684,7 @@ def test_base_pass_recalibrates_the_base_on_its_measured_angle_miss(tiny_case_di
         rv = rev.Reverification(case, sim, sur, {}, None, phys, conds, {}, list(J.columns), [], 1)
         before, n, stepped = rv.base_pass(coded, sims)
     assert n == 2 and sim.used == 2 and set(before["condition"]) == set(conds)
+    assert json.loads((tmp_path / sim.SEEDS).read_text()) == {"5": {"B01-base-pass2-1": 0, "B02-base-pass2-1": 1}}
     done = pd.read_csv(tmp_path / "results_recalibrated_base_pass2.csv").set_index("sim_id")
     jt = J.loc["angle_deg"].to_numpy()
     box = search_box(case)
@@ -783,6 +784,21 @@ def test_simulated_heaps_are_photographed_from_every_case_azimuth(tiny_case_dir,
     assert runs_mod.SimulationBudget(case, tmp_path, 1, azimuths=(0.0,)).azimuths == (0.0,)
 
 
+
+def test_a_job_keeps_its_seeds_in_its_folder_whatever_runs_before_it(tiny_case_dir, tmp_path):
+    """Seeds were numbered in the order the jobs ran, so a larger verification (a larger --budget) or a pass
+    moved in front shifted every later job's seed and re-ran runs that had finished (session 18: the
+    contender's, once the second pass went before it). Now a job keeps the seed index it first had in the
+    folder, a new job takes the next unused one (no two share a seed), and the first run of a folder
+    numbers in order as before, so folders from then keep their runs."""
+    case = load_case(tiny_case_dir)
+    first = runs_mod.SimulationBudget(case, tmp_path, 10, seed=3)
+    assert [first.seed_index(n) for n in ("V-1", "V-2", "X01-a-1")] == [0, 1, 2]  # in order, as before
+    (tmp_path / first.SEEDS).write_text(json.dumps(first._seeds))  # what run() writes before its runs
+    later = runs_mod.SimulationBudget(case, tmp_path, 10, seed=3)
+    assert [later.seed_index(n) for n in ("V-3", "X01-pass2-1", "X01-a-1", "V-1")] == [3, 4, 2, 0]
+    other = runs_mod.SimulationBudget(case, tmp_path, 10, seed=4)  # another campaign seed numbers on its own
+    assert other.seed_index("X01-a-1") == 0
 
 def test_reverification_with_the_real_solver_is_judged_against_the_base_stepped_by_the_same_miss(
         tiny_case_dir, tmp_path):
