@@ -50,8 +50,8 @@ class SimulationBudget:
     runner's progress bar with ETA.
 
     Each job keeps the seeds it was first given in this folder (``seeds.json``, :meth:`seed_index`): a
-    re-run keeps its finished runs whatever now runs before them — a larger ``--budget`` (a larger
-    verification), or a pass moved in front."""
+    re-run keeps the finished runs whose inputs did not change, whatever now runs before them — a larger
+    ``--budget`` (a larger verification), or a pass moved in front."""
 
     SEEDS = "seeds.json"
 

@@ -18,8 +18,8 @@ import pandas as pd
 from .attribution import LocalSurrogate, gaps_table, recalibrated_point, separating_observable
 from .design import point_actual, point_coded, search_box
 from .observations import TARGET_OBSERVABLE, Verification, conditions_moisture, summarize_replicates
-from .shrinkage import (_confirmed, _shrinkage_ci, angle_miss, contenders, second_pass_plan, settle_by_reverification,
-                        shrinkage_stats)
+from .shrinkage import (_confirmed, _shrinkage_ci, angle_miss, contenders, second_pass_plan,
+                        settle_by_reverification, shrinkage_stats)
 
 
 def _compare(physical, before_sims: pd.DataFrame, after_sims: pd.DataFrame, pool: dict | None) -> dict:
@@ -248,8 +248,10 @@ def reverify(rv: Reverification, v: dict, bounds: dict, measured: list, max_cont
              second_pass: bool = True, miss_step: bool = True) -> dict:
     """Step 3 for verdict ``v``: re-calibrate with the top effect (also the best candidate of an
     "unexplained" verdict) and re-run the verification, as far as the budget goes; when the prediction does
-    not settle the ranking, the close contenders too, and the measurement decides between them.
-    ``bounds``: per effect its allowed values. Returns
+    not settle the ranking, the close contenders too, and the measurement decides between them. None
+    confirmed: a second pass for the best (:func:`_second_pass`) — at once, before the contenders, where the
+    first candidate's own first pass :func:`overshot` along the gaps. ``bounds``: per effect its allowed
+    values. Returns
     the verdict's update (``reverified``, ``shrinkage``, ``base_pass``, …)."""
     sim, n = rv.sim, len(rv.conds)
     out: dict = {}

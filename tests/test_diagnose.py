@@ -899,8 +899,8 @@ class _ScriptedReverification(rev.Reverification):
         self.outcomes, self.calls = outcomes, []
 
     def _after(self, height):
-        return pd.DataFrame([{"condition": c, "observable": o, "mean": m, "sd": s, "n": self.reps}
-                             for c in self.conds for o, m, s in (("angle_deg", 30.0, 1.0), ("height_m", height(c), 0.002))])
+        return pd.DataFrame([{"condition": c, "observable": o, "mean": m, "sd": s, "n": self.reps} for c in self.conds
+                             for o, m, s in (("angle_deg", 30.0, 1.0), ("height_m", height(c), 0.002))])
 
     def run_effect(self, effect, plan=None, tag="", misses=None, before=None, anchor=None):
         self.calls.append(effect + tag)
