@@ -119,9 +119,9 @@ class Reverification:
     def measured_value(self, effect: str, value: float, condition) -> float:
         """``value`` (in force at ``condition``) with its magnitude brought inside the span of the effect's
         signature magnitudes and 0 (``spans``, :func:`~cotton_calib.detectability.signature_spans`; without
-        it the catalogue's signature magnitudes): a fit beyond them extrapolates the linear signature, and can reach where the test cannot
-        run at all — stem–plate friction fitted at its bound, a frictionless plate, lets the stems slide off
-        it. Unchanged for an effect not among ``effects`` or a value already inside."""
+        it the catalogue's signature magnitudes): a fit beyond them extrapolates the linear signature, and can
+        reach where the test cannot run at all — stem–plate friction fitted at its bound, a frictionless plate,
+        lets the stems slide off it. Unchanged for an effect not among ``effects`` or a value already inside."""
         e = next((x for x in self.effects if x.name == effect), None)
         if e is None:
             return float(value)
@@ -266,7 +266,7 @@ def reverify(rv: Reverification, v: dict, bounds: dict, measured: list, max_cont
             misses = angle_miss(rv.physical, rv.verification.sims)
             out["base_pass"] = {"simulations": b1[1], "angle_miss": misses,
                                 "points_coded": {c: x.tolist() for c, x in base_points.items()}}
-    done, queue, early = [], list(cands), None
+    done, queue, passed_twice = [], list(cands), False
     while queue and sim.left >= n:
         r = rv.run_effect(queue.pop(0), misses=misses, before=before)
         done.append(r)
@@ -274,22 +274,23 @@ def reverify(rv: Reverification, v: dict, bounds: dict, measured: list, max_cont
             nxt = next_candidate(v.get("ranking", []), [x["effect"] for x in done] + queue)
             if nxt:
                 queue.append(nxt)
-        elif (second_pass and early is None and "structural_shrinkage" in r and overshot(r)
+        elif (second_pass and not passed_twice and "structural_shrinkage" in r and overshot(r)
               and sim.left >= 2 * n * rv.reps):
             # the best candidate made the held-out gap measurably worse. Where its measured response still
             # runs along the gaps (second_pass_plan not empty) it overshot: right effect, too much of it. Its
             # second pass, re-fitted on that response, goes before the contenders, which could otherwise use
             # up its budget; a response against the gaps everywhere gives no second pass, and the contenders go
+            # first. After this second pass there is no later one: a candidate never gets a third
             r2 = _second_pass(rv, r, bounds, base_points, before)
             if r2 is not None or "second_pass" in r:
-                early = r["effect"]
+                passed_twice = True
             if r2 is not None:
                 done[-1] = r2
     ok = [r for r in done if r.get("effect") and "structural_shrinkage" in r]
     skipped = [{"effect": r["effect"], "status": r["status"]} for r in done if "cost_ratio" in r]
     if skipped:
         out["not_reverified"] = skipped
-    if (second_pass and early is None and ok and not any(_confirmed(r, 0.5) for r in ok)
+    if (second_pass and not passed_twice and ok and not any(_confirmed(r, 0.5) for r in ok)
             and sim.left >= 2 * n * rv.reps):
         # none confirmed: one more re-verification of the best, re-calibrated on what the first one measured
         i = int(np.argmax([np.nan_to_num(r["structural_shrinkage"], nan=-np.inf) for r in ok]))
