@@ -11,8 +11,11 @@ and structural (the 1-SE noise floor removed; the target is ≥ 50 % of the stru
 Everything is resumable (runner re-uses finished runs). Cost: shared signatures (≈ 17 + 10 per extra
 effect replicate + 3 × (2·step-replicates − 1) for the ± steps) + per case conditions × (replicates +
 verify-replicates × (1 + 1 for the re-calibrated base + contenders re-verified + 2 for a second pass))
-simulations, and verify-replicates per pass for a condition re-run backtracked. The tiny case (5 s per run) is
-too noisy to show any effect; the run in docs/diagnose.md (≈ 45 min on 2 cores, ≈ 85 s per run) is
+simulations, and verify-replicates per pass for a condition re-run backtracked. The signature table is
+written with its provenance (``signature_runs.json``: case hashes, plan, commit); ``--signatures-from`` takes
+one kept from an earlier run instead of running it again, and refuses one made for another case or plan
+(``bench/data/`` keeps the quick case's, 200 stems). The tiny case (5 s per run) is too noisy to show any
+effect; the run in docs/diagnose.md (≈ 45 min on 2 cores, ≈ 85 s per run) is
 
     python3 bench/bench_diagnose.py --case cases/quick --stems 200 --conditions 3 --replicates 2 \
         --workers 2 --shrink-runs --effect-replicates 2 --base-replicates 4 --out /tmp/bench_diag
@@ -23,6 +26,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import subprocess
 import time
 from pathlib import Path
 
@@ -40,6 +44,7 @@ from cotton_calib.observations import _read_csv, read_physical, read_verificatio
 from cotton_calib.effects import CATALOGUE
 from cotton_calib.errors import CottonCalibError
 from cotton_calib.executors import LocalExecutor
+from cotton_calib.files import write_json_atomic
 from cotton_calib.synth import PHOTOS_PER_HEAP, synthesize
 
 DEFAULT_CASES = "cohesion:40000,none:0,wall_friction:0.3,plate_friction:0.4,outlet_height:0.06"
@@ -97,6 +102,42 @@ def _oracle(case, syn: dict, cdir: Path, out: Path, truth: dict, att: dict) -> d
                                            box=search_box(case), sided=sided_signatures(runs, factor_cols, obs)[0])}
 
 
+def _commit() -> str:
+    """The code's git commit (``-dirty`` with uncommitted changes), or ``unknown`` outside a checkout."""
+    try:
+        here = Path(__file__).parent
+        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True,
+                             check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
+                               capture_output=True, text=True).stdout.strip()
+        return sha + ("-dirty" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _signature_provenance(case, args) -> dict:
+    """What a shared signature table depends on: the case's simulation and measurement, and the plan."""
+    return {"simulation_hash": case.simulation_hash, "measurement_hash": case.measurement_hash,
+            "seed": args.seed, "base_replicates": args.base_replicates,
+            "effect_replicates": args.effect_replicates, "step_replicates": args.step_replicates}
+
+
+def _kept_signatures(path: Path, made: dict) -> pd.DataFrame:
+    """A signature table this bench wrote in an earlier run (``signature_runs.csv`` and its ``.json``), so
+    that a new machine need not re-run its ≈ 36 simulations; refused when the case or the plan differ."""
+    side = path.with_suffix(".json")
+    if not path.is_file() or not side.is_file():
+        raise SystemExit(f"--signatures-from: {path} and {side.name} beside it are both needed")
+    kept = json.loads(side.read_text())
+    diff = [k for k in made if kept.get(k) != made[k]]
+    if diff:
+        raise SystemExit(f"--signatures-from: {side}: {', '.join(diff)} differ from this run's "
+                         f"({', '.join(f'{k} {kept.get(k)!r} ≠ {made[k]!r}' for k in diff)})")
+    runs = _read_csv(path)
+    runs.attrs["commit"] = kept.get("commit", "unknown")
+    return runs
+
+
 def _reverified(r: dict) -> str:
     """``effect [first pass →] structural % [✓]`` of one re-verified candidate."""
     fp = (r.get("first_pass") or {}).get("structural_shrinkage")
@@ -136,6 +177,8 @@ def main() -> None:
     ap.add_argument("--no-miss-step", action="store_true",
                     help="with --shrink-runs: first re-verification aimed at the target as if the verification met it "
                          "(session 6)")
+    ap.add_argument("--signatures-from", default=None,
+                    help="a signature_runs.csv this bench wrote before (with its .json): its runs are not re-run")
     ap.add_argument("--max-cost", type=float, default=4.0,
                     help="with --shrink-runs: re-verify no candidate whose runs cost more than this many base runs")
     args = ap.parse_args()
@@ -153,12 +196,18 @@ def main() -> None:
     log = lambda m: print(f"[{time.time() - t0:7.0f} s] {m}", flush=True)  # noqa: E731
 
     # shared signature runs of the base model (independent of any physical data)
-    sig = SimulationBudget(case, out / "signatures", 10_000, ex, args.seed, log)
-    runs = sig.run(_plan_signatures(case, np.zeros(len(case.factors)), list(CATALOGUE.values()), 0.8,
-                                    args.base_replicates, "S", args.effect_replicates, args.step_replicates),
-                   "signatures")
+    made = _signature_provenance(case, args)
+    if args.signatures_from:
+        runs = _kept_signatures(Path(args.signatures_from), made)
+        log(f"signatures: {len(runs)} ok runs kept in {args.signatures_from} (made at {runs.attrs['commit']})")
+    else:
+        sig = SimulationBudget(case, out / "signatures", 10_000, ex, args.seed, log)
+        runs = sig.run(_plan_signatures(case, np.zeros(len(case.factors)), list(CATALOGUE.values()), 0.8,
+                                        args.base_replicates, "S", args.effect_replicates, args.step_replicates),
+                       "signatures")
+        log(f"signatures: {len(runs)} ok runs")
     runs.to_csv(out / "signature_runs.csv", index=False)
-    log(f"signatures: {len(runs)} ok runs")
+    write_json_atomic({**made, "commit": runs.attrs.get("commit", _commit())}, out / "signature_runs.json")
 
     results = []
     for k, item in enumerate(args.cases.split(",")):
@@ -212,6 +261,10 @@ def main() -> None:
                         **_oracle(case, syn, cdir, out, truth, att),
                         "verdict": att.get("verdict")})
         log(f"{name}: {att.get('verdict')} → hit = {hit}")
+    if not results:
+        log(f"no case of --cases is among --only {args.only}")
+        ex.close()
+        return
     table = pd.DataFrame(results)
     table.to_csv(out / "bench_results.csv", index=False)
     pd.set_option("display.width", 200)
