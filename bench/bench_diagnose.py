@@ -47,6 +47,8 @@ from cotton_calib.executors import LocalExecutor
 from cotton_calib.files import write_json_atomic
 from cotton_calib.synth import PHOTOS_PER_HEAP, synthesize
 
+#: the signature runs' factor step (coded units)
+SIGNATURE_STEP = 0.8
 DEFAULT_CASES = "cohesion:40000,none:0,wall_friction:0.3,plate_friction:0.4,outlet_height:0.06"
 
 
@@ -116,10 +118,12 @@ def _commit() -> str:
 
 
 def _signature_provenance(case, args) -> dict:
-    """What a shared signature table depends on: the case's simulation and measurement, and the plan."""
+    """What a shared signature table depends on: the case's simulation and measurement, and the plan (its
+    replicates, seed, factor step and the catalogue's signature magnitudes)."""
     return {"simulation_hash": case.simulation_hash, "measurement_hash": case.measurement_hash,
             "seed": args.seed, "base_replicates": args.base_replicates,
-            "effect_replicates": args.effect_replicates, "step_replicates": args.step_replicates}
+            "effect_replicates": args.effect_replicates, "step_replicates": args.step_replicates,
+            "factor_step": SIGNATURE_STEP, "magnitudes": {e.name: list(e.magnitudes) for e in CATALOGUE.values()}}
 
 
 def _kept_signatures(path: Path, made: dict) -> pd.DataFrame:
@@ -202,9 +206,9 @@ def main() -> None:
         log(f"signatures: {len(runs)} ok runs kept in {args.signatures_from} (made at {runs.attrs['commit']})")
     else:
         sig = SimulationBudget(case, out / "signatures", 10_000, ex, args.seed, log)
-        runs = sig.run(_plan_signatures(case, np.zeros(len(case.factors)), list(CATALOGUE.values()), 0.8,
-                                        args.base_replicates, "S", args.effect_replicates, args.step_replicates),
-                       "signatures")
+        plan = _plan_signatures(case, np.zeros(len(case.factors)), list(CATALOGUE.values()), SIGNATURE_STEP,
+                                args.base_replicates, "S", args.effect_replicates, args.step_replicates)
+        runs = sig.run(plan, "signatures")
         log(f"signatures: {len(runs)} ok runs")
     runs.to_csv(out / "signature_runs.csv", index=False)
     write_json_atomic({**made, "commit": runs.attrs.get("commit", _commit())}, out / "signature_runs.json")
