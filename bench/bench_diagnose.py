@@ -126,9 +126,10 @@ def _signature_provenance(case, args) -> dict:
             "factor_step": SIGNATURE_STEP, "magnitudes": {e.name: list(e.magnitudes) for e in CATALOGUE.values()}}
 
 
-def _kept_signatures(path: Path, made: dict) -> pd.DataFrame:
-    """A signature table this bench wrote in an earlier run (``signature_runs.csv`` and its ``.json``), so
-    that a new machine need not re-run its ≈ 36 simulations; refused when the case or the plan differ."""
+def _kept_signatures(path: Path, made: dict) -> tuple[pd.DataFrame, str]:
+    """A signature table this bench wrote in an earlier run (``signature_runs.csv`` and its ``.json``) and the
+    commit that made it, so that a new machine need not re-run its ≈ 36 simulations; refused when the case or
+    the plan differ."""
     side = path.with_suffix(".json")
     if not path.is_file() or not side.is_file():
         raise SystemExit(f"--signatures-from: {path} and {side.name} beside it are both needed")
@@ -137,9 +138,7 @@ def _kept_signatures(path: Path, made: dict) -> pd.DataFrame:
     if diff:
         raise SystemExit(f"--signatures-from: {side}: {', '.join(diff)} differ from this run's "
                          f"({', '.join(f'{k} {kept.get(k)!r} ≠ {made[k]!r}' for k in diff)})")
-    runs = _read_csv(path)
-    runs.attrs["commit"] = kept.get("commit", "unknown")
-    return runs
+    return _read_csv(path), kept.get("commit", "unknown")
 
 
 def _reverified(r: dict) -> str:
@@ -202,16 +201,16 @@ def main() -> None:
     # shared signature runs of the base model (independent of any physical data)
     made = _signature_provenance(case, args)
     if args.signatures_from:
-        runs = _kept_signatures(Path(args.signatures_from), made)
-        log(f"signatures: {len(runs)} ok runs kept in {args.signatures_from} (made at {runs.attrs['commit']})")
+        runs, commit = _kept_signatures(Path(args.signatures_from), made)
+        log(f"signatures: {len(runs)} ok runs kept in {args.signatures_from} (made at {commit})")
     else:
         sig = SimulationBudget(case, out / "signatures", 10_000, ex, args.seed, log)
         plan = _plan_signatures(case, np.zeros(len(case.factors)), list(CATALOGUE.values()), SIGNATURE_STEP,
                                 args.base_replicates, "S", args.effect_replicates, args.step_replicates)
-        runs = sig.run(plan, "signatures")
+        runs, commit = sig.run(plan, "signatures"), _commit()
         log(f"signatures: {len(runs)} ok runs")
     runs.to_csv(out / "signature_runs.csv", index=False)
-    write_json_atomic({**made, "commit": runs.attrs.get("commit", _commit())}, out / "signature_runs.json")
+    write_json_atomic({**made, "commit": commit}, out / "signature_runs.json")
 
     results = []
     for k, item in enumerate(args.cases.split(",")):
@@ -265,9 +264,9 @@ def main() -> None:
                         **_oracle(case, syn, cdir, out, truth, att),
                         "verdict": att.get("verdict")})
         log(f"{name}: {att.get('verdict')} → hit = {hit}")
+    ex.close()
     if not results:
         log(f"no case of --cases is among --only {args.only}")
-        ex.close()
         return
     table = pd.DataFrame(results)
     table.to_csv(out / "bench_results.csv", index=False)
@@ -284,8 +283,6 @@ def main() -> None:
     for r in results:
         print(f"  {r['case']}: {r['verdict']}")
     print(f"wall time {time.time() - t0:.0f} s")
-    if ex is not None:
-        ex.close()
 
 
 if __name__ == "__main__":

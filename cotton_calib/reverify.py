@@ -280,7 +280,7 @@ def reverify(rv: Reverification, v: dict, bounds: dict, measured: list, max_cont
             # runs along the gaps (second_pass_plan not empty) it overshot: right effect, too much of it. Its
             # second pass, re-fitted on that response, goes before the contenders, which could otherwise use
             # up its budget; a response against the gaps everywhere gives no second pass, and the contenders go
-            # first. After this second pass there is no later one: a candidate never gets a third
+            # first. After this second pass there is no later one: a candidate never gets a third pass
             r2 = _second_pass(rv, r, bounds, base_points, before)
             if r2 is not None or "second_pass" in r:
                 passed_twice = True
