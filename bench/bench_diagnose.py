@@ -95,13 +95,17 @@ def _oracle(case, syn: dict, cdir: Path, out: Path, truth: dict, att: dict) -> d
     res = attribute(inp["gaps"], sur, inp["scales"],
                     {**inp["bounds"], e: (val, val)}, points=inp["points"], box=search_box(case))
     rank = att.get("ranking") or []
+    # could this campaign's test see the truth at all? (its power at the true magnitude, from the gaps' SEs
+    # and the truth's own signature — debiased for the signature runs' noise, and as the estimates stand
+    # ("_plugin"): below ½ a "no gap" verdict is the likely outcome)
+    sided = sided_signatures(runs, factor_cols, obs)[0]
+    power = {f"truth_power{tag}": detection_power(inp["gaps"], sur, e, val, scales=inp["scales"],
+                                                 points=inp["points"], box=search_box(case), sided=sided,
+                                                 debiased=debiased)
+             for tag, debiased in (("", True), ("_plugin", False))}
     return {"truth_rank": rank.index(e) + 1 if e in rank else None, "truth_explained": eff[e].get("explained"),
             "oracle_explained": res["effects"][e]["explained_structural"],  # nan: no gap above the noise floor
-            "oracle_explained_raw": res["effects"][e]["explained"],
-            # could this campaign's test see the truth at all? (its power at the true magnitude, from the
-            # gaps' SEs and the truth's own signature: below ½ a "no gap" verdict is the likely outcome)
-            "truth_power": detection_power(inp["gaps"], sur, e, val, scales=inp["scales"], points=inp["points"],
-                                           box=search_box(case), sided=sided_signatures(runs, factor_cols, obs)[0])}
+            "oracle_explained_raw": res["effects"][e]["explained"], **power}
 
 
 def _commit() -> str:

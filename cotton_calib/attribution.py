@@ -40,7 +40,8 @@ class LocalSurrogate:
 
     ``J`` (observable × factor, per coded unit) and ``S`` (observable × effect, per unit magnitude) come from
     one OLS per observable over the signature runs; ``noise`` is the residual SD per observable; ``S_se`` and
-    ``J_se`` the standard errors of the slopes (``J_se`` None: J taken as known).
+    ``J_se`` the standard errors of the slopes (``J_se`` None: J taken as known); ``resid_corr`` the
+    residuals' correlation between observables (one heap's angle and height err together; None: taken as 0).
     """
 
     J: pd.DataFrame
@@ -49,6 +50,7 @@ class LocalSurrogate:
     noise: pd.Series
     base: pd.Series  # intercept: observables at the base point
     J_se: pd.DataFrame | None = None
+    resid_corr: pd.DataFrame | None = None
 
     def recalibrated(self, target: str = TARGET_OBSERVABLE) -> tuple[pd.DataFrame, pd.Series]:
         """Signatures at constant target: ``R[o, e] = S[o, e] − P[o]·S[target, e]`` and the projection
@@ -62,6 +64,23 @@ class LocalSurrogate:
         R = pd.DataFrame(self.S.to_numpy() - np.outer(P.to_numpy(), self.S.loc[target].to_numpy()),
                          index=self.S.index, columns=self.S.columns)
         return R, P
+
+    def signature_var(self, recalibrated: bool = True, target: str = TARGET_OBSERVABLE) -> pd.DataFrame:
+        """The sampling variance of each signature entry (observable × effect): ``S_se²``, or for the
+        re-calibrated ``R[o] = S[o] − P[o]·S[target]`` ``se_o² + P_o²·se_t² − 2·P_o·ρ_ot·se_o·se_t`` (the two
+        slopes come from the same runs, their errors correlated as the residuals are; P taken as known). It
+        is what ``|R̂|²`` carries beyond ``|R|²``: the power computed with the estimates is optimistic by it.
+        An SE the fit could not give counts as 0."""
+        se = self.S_se.reindex(index=self.S.index, columns=self.S.columns).astype(float).fillna(0.0)
+        if not recalibrated:
+            return se ** 2
+        _, P = self.recalibrated(target)
+        p = P.reindex(se.index).fillna(0.0).to_numpy()[:, None]
+        st = se.loc[target].to_numpy()[None, :]
+        rho = (self.resid_corr[target].reindex(se.index).fillna(0.0).to_numpy()[:, None]
+               if self.resid_corr is not None and target in self.resid_corr.columns else 0.0)
+        var = se.to_numpy() ** 2 + p ** 2 * st ** 2 - 2 * p * rho * se.to_numpy() * st
+        return pd.DataFrame(np.maximum(var, 0.0), index=se.index, columns=se.columns)
 
 
 def local_linear_surrogate(runs: pd.DataFrame, factor_cols: Sequence[str], observables: Sequence[str]
@@ -81,7 +100,7 @@ def local_linear_surrogate(runs: pd.DataFrame, factor_cols: Sequence[str], obser
     for e in effects:
         X[e] = np.where(runs["effect"].astype(str) == e, runs["magnitude"].astype(float), 0.0)
     X = sm.add_constant(X, has_constant="add")
-    J, S, S_se, J_se, noise, base = {}, {}, {}, {}, {}, {}
+    J, S, S_se, J_se, noise, base, resid = {}, {}, {}, {}, {}, {}, {}
     for o in observables:
         if o not in runs.columns:
             continue
@@ -105,11 +124,12 @@ def local_linear_surrogate(runs: pd.DataFrame, factor_cols: Sequence[str], obser
             J_se[o] = bse[list(factor_cols)]
         noise[o] = math.sqrt(fit.scale)
         base[o] = params["const"]
+        resid[o] = pd.Series(fit.resid, index=runs.index[ok.to_numpy()])
     if not J:
         raise InputError(f"signatures: runs = {len(runs)}; allowed: more runs than "
                          f"{X.shape[1]} terms for at least one observable")
     return LocalSurrogate(pd.DataFrame(J).T, pd.DataFrame(S).T, pd.DataFrame(S_se).T, pd.Series(noise),
-                          pd.Series(base), pd.DataFrame(J_se).T)
+                          pd.Series(base), pd.DataFrame(J_se).T, pd.DataFrame(resid).corr(min_periods=3))
 
 
 def recalibration_prior(point: Sequence[float] | None, box: float | None, tau: float, n: int

@@ -59,14 +59,28 @@ class PowerCurve:
     the rejection thresholds (each part of the combined test at α/2); independent draws give the datasets
     the power is counted on. A structural gap ``k·a_e`` adds ``k·W̃_e`` to a draw's whitened gaps, so its
     χ² is quadratic and each candidate's Δχ² numerator linear in k: one set of draws serves every k.
+
+    ``present_var``: the same cells holding each present entry's sampling variance (the signatures are
+    estimates from a few noisy runs). A signature's whitened length ``|W̃_e|²`` then carries, beside the true
+    effect's, ``tr(W·Var(â_e)·Wᵀ)`` of noise, and the plug-in power is optimistic by it — most where the
+    effect is small beside its runs' scatter. With ``present_var`` each present column is shrunk to its
+    expected true length, ``√(1 − noise / |W̃_e|²)`` (positive part, means over the draws; ``shrink``), its
+    direction kept: the debiased power. A column shrunk to 0 is not resolved from its runs' noise
+    (:meth:`resolved`): the power against it cannot be told.
     """
 
     def __init__(self, test: StructuralFrame, present: StructuralFrame | None = None, alpha: float = ALPHA,
-                 n_draw: int = 2000, seed: int = 0):
+                 n_draw: int = 2000, seed: int = 0, present_var: StructuralFrame | None = None):
         n = len(test.effects)
         present = present or test
-        both = dataclasses.replace(test, effects=[*test.effects, *(f"~{e}" for e in present.effects)],
-                                   designs={c: np.hstack([test.designs[c], present.designs[c]])
+        cond = test.gaps["condition"].to_numpy()
+        cells = len(cond)
+        # unit columns per cell: their whitened squares sum to diag(Cov⁻¹), what the noise trace needs
+        units = {c: np.eye(cells)[cond == c] for c in test.conditions} if present_var is not None else None
+        both = dataclasses.replace(test, effects=[*test.effects, *(f"~{e}" for e in present.effects),
+                                                  *([f"#{i}" for i in range(cells)] if units else [])],
+                                   designs={c: np.hstack([test.designs[c], present.designs[c],
+                                                          *([units[c]] if units else [])])
                                             for c in test.conditions})
         null, alt = null_draws(both, n_draw, seed), null_draws(both, n_draw, seed + 1)
         if null is None or alt is None:
@@ -76,11 +90,27 @@ class PowerCurve:
         self.q_targeted = float(np.quantile(max_drop(z0, W0[..., :n]), 1 - alpha / 2)) if n else math.inf
         self.candidates = list(test.effects)
         self.effects = list(present.effects)
-        self.z, self.W, self.V = alt[0], alt[1][..., :n], alt[1][..., n:]
+        m = len(self.effects)
+        self.z, self.W, self.V = alt[0], alt[1][..., :n], alt[1][..., n:n + m].copy()
+        self.shrink = {e: 1.0 for e in self.effects}
+        if units:
+            inv_diag = (alt[1][..., n + m:] ** 2).sum(axis=1)  # draws × cells
+            var = np.zeros((cells, m))
+            for c in test.conditions:
+                var[np.flatnonzero(cond == c)] = present_var.designs[c]
+            noise = (inv_diag @ var).mean(axis=0)
+            signal = (self.V ** 2).sum(axis=1).mean(axis=0)
+            rho = np.sqrt(np.clip(1.0 - noise / np.where(signal > 0, signal, np.inf), 0.0, 1.0))
+            self.V *= rho
+            self.shrink = dict(zip(self.effects, rho.tolist()))
         self._num0 = np.einsum("dke,dk->de", self.W, self.z)
         self._den = np.einsum("dke,dke->de", self.W, self.W)
         self._A = (self.z ** 2).sum(axis=1)
         self._terms: dict[int, tuple] = {}
+
+    def resolved(self, effect: str, sign: float = 1.0) -> bool:
+        """Whether ``effect``'s present column (of ``sign``) stands above its runs' noise."""
+        return self.shrink[self.effects[self.column(effect, sign)]] > 0
 
     def column(self, effect: str, sign: float = 1.0) -> int:
         """The present column of ``effect`` at magnitudes of ``sign``: its own side (``effect+``/``effect-``,
@@ -167,14 +197,16 @@ def power_curve(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict | No
                 points: dict | None = None, box: float | None = None, recal_scale: float = 1.0,
                 alpha: float = ALPHA, heaps: int | None = None, sims: int | None = None,
                 recalibrated: bool = True, sided: LocalSurrogate | None = None, step_runs: float = 1.0,
-                n_draw: int = 2000, seed: int = 0) -> PowerCurve:
+                debiased: bool = True, n_draw: int = 2000, seed: int = 0) -> PowerCurve:
     """The :class:`PowerCurve` of :func:`~cotton_calib.attribution.attribute`'s structural test on these
     gaps' SEs (``heaps``, ``sims``: as that many heaps and verification simulations per condition would give
     them, :func:`with_replicates`). With ``recalibrated`` the effect is present as a calibration meeting the
     target angle leaves it (the signatures at constant target); otherwise as its raw signature. ``sided``: a
     surrogate fitted on :func:`two_sided` runs, whose per-side signatures give the gap present (the test
     itself keeps ``surrogate``'s, as the attribution does). ``step_runs``: as that many times the signature's
-    factor-step runs would give the Jacobian (its SEs / √step_runs)."""
+    factor-step runs would give the Jacobian (its SEs / √step_runs). ``debiased``: each present signature
+    shrunk by its sampling variance (:meth:`LocalSurrogate.signature_var`; :class:`PowerCurve`'s
+    ``present_var``); otherwise the plug-in power of the estimates as they stand."""
     g = gaps if heaps is None and sims is None else with_replicates(gaps, heaps, sims)
     if step_runs != 1.0 and surrogate.J_se is not None:
         surrogate = dataclasses.replace(surrogate, J_se=surrogate.J_se / math.sqrt(step_runs))
@@ -183,7 +215,11 @@ def power_curve(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict | No
     sc = {e: (scales or {}).get(_side_base(e), {}) for e in src.S.columns}
     present = structural_frame(g, src, sc, points, box, recal_scale,
                                signatures=src.recalibrated()[0] if recalibrated else None)
-    return PowerCurve(test, present, alpha, n_draw, seed)
+    var = None
+    if debiased:  # an entry scaled by s has variance s²·var
+        sc2 = {e: {c: v * v for c, v in d.items()} for e, d in sc.items()}
+        var = structural_frame(g, src, sc2, points, box, recal_scale, signatures=src.signature_var(recalibrated))
+    return PowerCurve(test, present, alpha, n_draw, seed, present_var=var)
 
 
 def detection_power(gaps: pd.DataFrame, surrogate: LocalSurrogate, effect: str, k: float, **kw) -> float:
