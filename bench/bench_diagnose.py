@@ -38,7 +38,7 @@ from cotton_calib.case import load_case
 from cotton_calib.attribution import attribute, local_linear_surrogate
 from cotton_calib.attribution_runs import SimulationBudget, _plan_signatures, prediction_inputs
 from cotton_calib.design import coded_columns, search_box
-from cotton_calib.detectability import detection_power, sided_signatures
+from cotton_calib.detectability import power_curve, sided_signatures
 from cotton_calib.diagnose import diagnose
 from cotton_calib.observations import _read_csv, read_physical, read_verification
 from cotton_calib.effects import CATALOGUE
@@ -96,16 +96,16 @@ def _oracle(case, syn: dict, cdir: Path, out: Path, truth: dict, att: dict) -> d
                     {**inp["bounds"], e: (val, val)}, points=inp["points"], box=search_box(case))
     rank = att.get("ranking") or []
     # could this campaign's test see the truth at all? (its power at the true magnitude, from the gaps' SEs
-    # and the truth's own signature — debiased for the signature runs' noise, and as the estimates stand
-    # ("_plugin"): below ½ a "no gap" verdict is the likely outcome)
+    # and the truth's own signature: below ½ a "no gap" verdict is the likely outcome), also debiased for
+    # the signature runs' noise, and the share of that noise in the signature (high: the power optimistic)
     sided = sided_signatures(runs, factor_cols, obs)[0]
-    power = {f"truth_power{tag}": detection_power(inp["gaps"], sur, e, val, scales=inp["scales"],
-                                                 points=inp["points"], box=search_box(case), sided=sided,
-                                                 debiased=debiased)
-             for tag, debiased in (("", True), ("_plugin", False))}
+    curves = {tag: power_curve(inp["gaps"], sur, inp["scales"], inp["points"], search_box(case), sided=sided,
+                               noise=True, debiased=tag == "_debiased") for tag in ("", "_debiased")}
+    power = {f"truth_power{tag}": float(c.power(e, val)[0]) for tag, c in curves.items()}
     return {"truth_rank": rank.index(e) + 1 if e in rank else None, "truth_explained": eff[e].get("explained"),
             "oracle_explained": res["effects"][e]["explained_structural"],  # nan: no gap above the noise floor
-            "oracle_explained_raw": res["effects"][e]["explained"], **power}
+            "oracle_explained_raw": res["effects"][e]["explained"], **power,
+            "truth_noise_share": curves[""].share_of_noise(e, np.sign(val) or 1.0)}
 
 
 def _commit() -> str:

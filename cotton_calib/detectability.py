@@ -25,6 +25,9 @@ from .attribution import (LocalSurrogate, StructuralFrame, largest_drop, local_l
                           null_draws, sds_pooled, structural_frame)
 from .observations import ALPHA
 
+#: a signature whose whitened length is this share or more its runs' noise makes an optimistic power
+NOISY_SIGNATURE = 0.5
+
 
 def with_replicates(gaps: pd.DataFrame, heaps: int | None = None, sims: int | None = None) -> pd.DataFrame:
     """The gaps table as ``heaps`` physical heaps and ``sims`` verification simulations per condition would
@@ -62,15 +65,17 @@ class PowerCurve:
 
     ``present_var``: the same cells holding each present entry's sampling variance (the signatures are
     estimates from a few noisy runs). A signature's whitened length ``|W̃_e|²`` then carries, beside the true
-    effect's, ``tr(W·Var(â_e)·Wᵀ)`` of noise, and the plug-in power is optimistic by it — most where the
-    effect is small beside its runs' scatter. With ``present_var`` each present column is shrunk to its
-    expected true length, ``√(1 − noise / |W̃_e|²)`` (positive part, means over the draws; ``shrink``), its
-    direction kept: the debiased power. A column shrunk to 0 is not resolved from its runs' noise
-    (:meth:`resolved`): the power against it cannot be told.
+    effect's, ``tr(W·Var(â_e)·Wᵀ)`` of noise: ``noise_share`` is that trace over the length (means over the
+    draws, at most 1). Where it is large the plug-in power is optimistic at small magnitudes. ``debias``
+    shrinks each present column to its expected true length, ``√(1 − noise_share)``, direction kept — nearer
+    the truth at small magnitudes, but a column shrunk to 0 keeps the power at α at any magnitude, and over a
+    range of magnitudes it errs more than the plug-in (docs/diagnose.md, "Correcting the power"): the
+    diagnosis reports the plug-in power and flags the noisy signatures with their share.
     """
 
     def __init__(self, test: StructuralFrame, present: StructuralFrame | None = None, alpha: float = ALPHA,
-                 n_draw: int = 2000, seed: int = 0, present_var: StructuralFrame | None = None):
+                 n_draw: int = 2000, seed: int = 0, present_var: StructuralFrame | None = None,
+                 debias: bool = False):
         n = len(test.effects)
         present = present or test
         cond = test.gaps["condition"].to_numpy()
@@ -92,7 +97,7 @@ class PowerCurve:
         self.effects = list(present.effects)
         m = len(self.effects)
         self.z, self.W, self.V = alt[0], alt[1][..., :n], alt[1][..., n:n + m].copy()
-        self.shrink = {e: 1.0 for e in self.effects}
+        self.noise_share: dict[str, float] = {}
         if units:
             inv_diag = (alt[1][..., n + m:] ** 2).sum(axis=1)  # draws × cells
             var = np.zeros((cells, m))
@@ -100,17 +105,18 @@ class PowerCurve:
                 var[np.flatnonzero(cond == c)] = present_var.designs[c]
             noise = (inv_diag @ var).mean(axis=0)
             signal = (self.V ** 2).sum(axis=1).mean(axis=0)
-            rho = np.sqrt(np.clip(1.0 - noise / np.where(signal > 0, signal, np.inf), 0.0, 1.0))
-            self.V *= rho
-            self.shrink = dict(zip(self.effects, rho.tolist()))
+            share = np.where(signal > 0, np.clip(noise / np.where(signal > 0, signal, 1.0), 0.0, 1.0), 1.0)
+            self.noise_share = dict(zip(self.effects, share.tolist()))
+            if debias:
+                self.V *= np.sqrt(1.0 - share)
         self._num0 = np.einsum("dke,dk->de", self.W, self.z)
         self._den = np.einsum("dke,dke->de", self.W, self.W)
         self._A = (self.z ** 2).sum(axis=1)
         self._terms: dict[int, tuple] = {}
 
-    def resolved(self, effect: str, sign: float = 1.0) -> bool:
-        """Whether ``effect``'s present column (of ``sign``) stands above its runs' noise."""
-        return self.shrink[self.effects[self.column(effect, sign)]] > 0
+    def share_of_noise(self, effect: str, sign: float = 1.0) -> float | None:
+        """``noise_share`` of ``effect``'s present column (of ``sign``); None without ``present_var``."""
+        return self.noise_share.get(self.effects[self.column(effect, sign)])
 
     def column(self, effect: str, sign: float = 1.0) -> int:
         """The present column of ``effect`` at magnitudes of ``sign``: its own side (``effect+``/``effect-``,
@@ -197,16 +203,16 @@ def power_curve(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict | No
                 points: dict | None = None, box: float | None = None, recal_scale: float = 1.0,
                 alpha: float = ALPHA, heaps: int | None = None, sims: int | None = None,
                 recalibrated: bool = True, sided: LocalSurrogate | None = None, step_runs: float = 1.0,
-                debiased: bool = True, n_draw: int = 2000, seed: int = 0) -> PowerCurve:
+                noise: bool = False, debiased: bool = False, n_draw: int = 2000, seed: int = 0) -> PowerCurve:
     """The :class:`PowerCurve` of :func:`~cotton_calib.attribution.attribute`'s structural test on these
     gaps' SEs (``heaps``, ``sims``: as that many heaps and verification simulations per condition would give
     them, :func:`with_replicates`). With ``recalibrated`` the effect is present as a calibration meeting the
     target angle leaves it (the signatures at constant target); otherwise as its raw signature. ``sided``: a
     surrogate fitted on :func:`two_sided` runs, whose per-side signatures give the gap present (the test
     itself keeps ``surrogate``'s, as the attribution does). ``step_runs``: as that many times the signature's
-    factor-step runs would give the Jacobian (its SEs / √step_runs). ``debiased``: each present signature
-    shrunk by its sampling variance (:meth:`LocalSurrogate.signature_var`; :class:`PowerCurve`'s
-    ``present_var``); otherwise the plug-in power of the estimates as they stand."""
+    factor-step runs would give the Jacobian (its SEs / √step_runs). ``noise``: the curve also gives each
+    signature's ``noise_share`` (from :meth:`LocalSurrogate.signature_var`); ``debiased``: and each present
+    signature is shrunk by it (:class:`PowerCurve`); otherwise the plug-in power of the estimates."""
     g = gaps if heaps is None and sims is None else with_replicates(gaps, heaps, sims)
     if step_runs != 1.0 and surrogate.J_se is not None:
         surrogate = dataclasses.replace(surrogate, J_se=surrogate.J_se / math.sqrt(step_runs))
@@ -216,10 +222,10 @@ def power_curve(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict | No
     present = structural_frame(g, src, sc, points, box, recal_scale,
                                signatures=src.recalibrated()[0] if recalibrated else None)
     var = None
-    if debiased:  # an entry scaled by s has variance s²·var
+    if noise or debiased:  # an entry scaled by s has variance s²·var
         sc2 = {e: {c: v * v for c, v in d.items()} for e, d in sc.items()}
         var = structural_frame(g, src, sc2, points, box, recal_scale, signatures=src.signature_var(recalibrated))
-    return PowerCurve(test, present, alpha, n_draw, seed, present_var=var)
+    return PowerCurve(test, present, alpha, n_draw, seed, present_var=var, debias=debiased)
 
 
 def detection_power(gaps: pd.DataFrame, surrogate: LocalSurrogate, effect: str, k: float, **kw) -> float:
@@ -246,7 +252,8 @@ def detectable_magnitudes(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales:
     detectable magnitude beyond 1.5× that is flagged ``extrapolated``. ``sided``: see :func:`power_curve`.
 
     Returns ``{"power", "alpha", "step_range", "plans": [{"heaps", "sims", "steps", "current", "effects":
-    {e: {"positive", "negative", "extrapolated"}}}, …]}`` (the campaign's own plan first)."""
+    {e: {"positive", "negative", "extrapolated"[, "noise_share"]}}}, …]}`` (the campaign's own plan first, its
+    entries with the signature's ``noise_share``, :class:`PowerCurve`)."""
     bounds = bounds or {}
     n, m = _count(gaps, "n_p"), _count(gaps, "n_s")
     if plans is None:
@@ -259,7 +266,7 @@ def detectable_magnitudes(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales:
         current = (heaps, sims, steps) == (n, m, 1)
         curve = power_curve(gaps, surrogate, scales, points, box, recal_scale, alpha,
                             None if current else heaps, None if current else sims, sided=sided,
-                            step_runs=steps, n_draw=n_draw, seed=seed)
+                            step_runs=steps, noise=current, n_draw=n_draw, seed=seed)
         effects = {}
         for e in curve.candidates:
             lo, hi = bounds.get(e, (-math.inf, math.inf))
@@ -269,6 +276,8 @@ def detectable_magnitudes(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales:
                       for v, sg in ((pos, 1.0), (neg, -1.0)))
             effects[e] = {"positive": pos if math.isfinite(pos) else None,
                           "negative": -neg if math.isfinite(neg) else None, "extrapolated": bool(ext)}
+            if current:  # the noisier side's share: the flag is for the optimism
+                effects[e]["noise_share"] = max(curve.share_of_noise(e, sg) or 0.0 for sg in (1.0, -1.0))
         out["plans"].append({"heaps": heaps, "sims": sims, "steps": steps, "current": current, "effects": effects})
     return out
 
@@ -302,14 +311,16 @@ def _plan_name(plan: dict) -> str:
 
 
 def describe(det: dict, units: dict[str, str] | None = None, plan: int = 0) -> str:
-    """One sentence: what magnitude of each candidate the test detects under ``det["plans"][plan]``."""
+    """One sentence: what magnitude of each candidate the test detects under ``det["plans"][plan]``; a
+    candidate whose signature is ``NOISY_SIGNATURE`` or more its runs' noise is flagged (its magnitude is
+    optimistic: the signature's length is partly noise)."""
     units = units or {}
     pl = det["plans"][plan]
     parts = []
     for e, d in pl["effects"].items():
         p, m = d["positive"], d["negative"]
         u = f" {units[e]}" if units.get(e) not in (None, "-") else ""
-        star = "*" if d["extrapolated"] else ""
+        star = ("*" if d["extrapolated"] else "") + ("†" if _noisy(d) else "")
         if p is not None and m is not None:
             parts.append(f"{e} ≥ {p:.3g} or ≤ {m:.3g}{u}{star}")
         elif p is not None:
@@ -319,9 +330,17 @@ def describe(det: dict, units: dict[str, str] | None = None, plan: int = 0) -> s
         else:
             parts.append(f"{e} not within its bounds")
     ext = any(d["extrapolated"] for d in pl["effects"].values())
+    noisy = any(_noisy(d) for d in pl["effects"].values())
     return (f"with {_plan_name(pl)}, the structural test detects with {100 * det['power']:.0f} % power: "
             + "; ".join(parts) + (" (* beyond 1.5× the signature's largest step: linear extrapolation)"
-                                  if ext else ""))
+                                  if ext else "")
+            + (f" († its signature is {100 * NOISY_SIGNATURE:.0f} % or more its runs' noise: the magnitude is "
+               "optimistic)" if noisy else ""))
+
+
+def _noisy(d: dict) -> bool:
+    return (d.get("noise_share") or 0.0) >= NOISY_SIGNATURE and (d["positive"] is not None
+                                                                 or d["negative"] is not None)
 
 
 def plot_detectability(det: dict, path) -> object:

@@ -1125,6 +1125,67 @@ def test_detection_power_predicts_how_often_the_structural_test_finds_the_gap():
         assert abs(found - pred) < 0.2, (k, pred, found)
 
 
+def _small_step_runs(rng, step):
+    """Base runs (three replicates of the centre and the ± factor steps) and cohesion's signature from one
+    run at each of ``step/2`` and ``step``: the smaller the step, the more of its fitted slope is noise."""
+    runs = _runs(rng, S=S_TRUE[[]])
+    rows = [{**dict(zip(FAC, np.zeros(3))), "effect": "cohesion", "magnitude": m,
+             **dict(zip(OBS, S_TRUE["cohesion"].to_numpy() * m + rng.normal(0, NOISE.to_numpy())))}
+            for m in (step / 2, step)]
+    return pd.concat([runs, pd.DataFrame(rows)], ignore_index=True)
+
+
+def test_a_noisy_signature_makes_the_power_optimistic_at_small_magnitudes_and_debiasing_errs_where_it_saturates():
+    """A signature from two small-step runs is partly noise, and its estimated length |Ŝ|² is the true one
+    plus that noise. Over ten such signatures (each its own runs; the true effect in the simulated campaigns'
+    gaps): at a small magnitude the plug-in power overstates how often the test finds the effect and the
+    power debiased for the signature's variance is nearer; where the test finds the effect every time the
+    plug-in power is right and the debiased one errs low (a signature shrunk to nothing keeps its power at α)
+    — why the diagnosis reports the plug-in power and flags noisy signatures by their share of noise."""
+    from cotton_calib.detectability import power_curve
+
+    sc = {"cohesion": ROUGH_SCALES["cohesion"]}
+    table = _rough_gaps(0, exact=True, heaps=4, phys_scale=1.0)
+    rows = {0.15: [], 0.6: []}
+    shares = []
+    for m in range(10):
+        sur = att.local_linear_surrogate(_small_step_runs(np.random.default_rng(100 + m), 0.3), FAC, OBS)
+        plug, deb = power_curve(table, sur, sc, noise=True), power_curve(table, sur, sc, debiased=True)
+        shares.append(plug.share_of_noise("cohesion"))
+        for k, n_camp in ((0.15, 32), (0.6, 12)):
+            found = np.mean([att.attribute(_rough_gaps(5000 + 100 * m + s, k, heaps=4, phys_scale=1.0), sur,
+                                           sc)["structural"]["p"] < 0.05 for s in range(n_camp)])
+            rows[k].append((plug.power("cohesion", k)[0], deb.power("cohesion", k)[0], found))
+    (p1, d1, f1), (p2, d2, f2) = (np.array(rows[k]).T for k in (0.15, 0.6))
+    print(f"noise shares {np.round(shares, 2)}")
+    print(f"k 0.15: power plug-in {p1.mean():.2f}, debiased {d1.mean():.2f}, found {f1.mean():.2f}; "
+          f"k 0.6: {p2.mean():.2f}, {d2.mean():.2f}, {f2.mean():.2f}")
+    assert 0.2 < np.mean(shares) < 0.8 and all(0 < x <= 1 for x in shares)
+    assert p1.mean() - f1.mean() > 0.08  # optimistic at a small magnitude
+    assert np.abs(d1 - f1).mean() < np.abs(p1 - f1).mean()
+    assert np.abs(p2 - f2).mean() < 0.05 and d2.mean() < f2.mean() - 0.05
+
+
+def test_a_signature_far_above_its_noise_is_not_flagged_and_one_within_it_is():
+    import dataclasses
+
+    from cotton_calib.detectability import describe, detectable_magnitudes, power_curve
+
+    sur = _rough_surrogate()
+    var = sur.signature_var()
+    assert np.allclose(var.loc["angle_deg"], 0.0)  # the target's re-calibrated entry is 0 exactly
+    assert (var.drop(index="angle_deg") > 0).all().all()
+    g = _rough_gaps(0, exact=True)
+    assert power_curve(g, sur, ROUGH_SCALES, noise=True).share_of_noise("cohesion") < 0.1
+    assert "†" not in describe(detectable_magnitudes(g, sur, ROUGH_SCALES, {"cohesion": (0.0, 50.0)},
+                                                     plans=[(2, 2)]))
+    noisy = dataclasses.replace(sur, S_se=sur.S_se * 30)
+    det = detectable_magnitudes(g, noisy, ROUGH_SCALES, {"cohesion": (0.0, 50.0)}, plans=[(2, 2)])
+    d = det["plans"][0]["effects"]["cohesion"]
+    assert d["noise_share"] == 1.0 and d["positive"] is not None  # the plug-in magnitude, flagged
+    assert f"cohesion ≥ {d['positive']:.3g}†" in describe(det) and "its runs' noise" in describe(det)
+
+
 def test_more_replicates_give_the_table_a_campaign_of_that_size_would():
     from cotton_calib.detectability import with_replicates
 
