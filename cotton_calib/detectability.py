@@ -252,8 +252,8 @@ def detectable_magnitudes(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales:
     detectable magnitude beyond 1.5× that is flagged ``extrapolated``. ``sided``: see :func:`power_curve`.
 
     Returns ``{"power", "alpha", "step_range", "plans": [{"heaps", "sims", "steps", "current", "effects":
-    {e: {"positive", "negative", "extrapolated"[, "noise_share"]}}}, …]}`` (the campaign's own plan first, its
-    entries with the signature's ``noise_share``, :class:`PowerCurve`)."""
+    {e: {"positive", "negative", "extrapolated"[, "noise_share"]}}}, …]}`` (the campaign's own plan first;
+    ``noise_share``: the signature's share of noise in the campaign's own plan, :class:`PowerCurve`)."""
     bounds = bounds or {}
     n, m = _count(gaps, "n_p"), _count(gaps, "n_s")
     if plans is None:
@@ -276,9 +276,16 @@ def detectable_magnitudes(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales:
                       for v, sg in ((pos, 1.0), (neg, -1.0)))
             effects[e] = {"positive": pos if math.isfinite(pos) else None,
                           "negative": -neg if math.isfinite(neg) else None, "extrapolated": bool(ext)}
-            if current:  # the noisier side's share: the flag is for the optimism
-                effects[e]["noise_share"] = max(curve.share_of_noise(e, sg) or 0.0 for sg in (1.0, -1.0))
+            if current:  # the noisier of the sides reported (of both where neither is): the flag is for the optimism
+                sides = [sg for sg, v in ((1.0, pos), (-1.0, neg)) if math.isfinite(v)] or [1.0, -1.0]
+                effects[e]["noise_share"] = max(curve.share_of_noise(e, sg) or 0.0 for sg in sides)
         out["plans"].append({"heaps": heaps, "sims": sims, "steps": steps, "current": current, "effects": effects})
+    # more heaps, simulations or factor steps leave the effects' own runs as they are: their share of noise
+    own = next((pl["effects"] for pl in out["plans"] if pl["current"]), None)
+    for pl in out["plans"]:
+        for e, d in pl["effects"].items():
+            if own and "noise_share" in own.get(e, {}):
+                d.setdefault("noise_share", own[e]["noise_share"])
     return out
 
 
