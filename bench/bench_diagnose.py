@@ -14,7 +14,9 @@ verify-replicates × (1 + 1 for the re-calibrated base + contenders re-verified 
 simulations, and verify-replicates per pass for a condition re-run backtracked. The signature table is
 written with its provenance (``signature_runs.json``: case hashes, plan, commit); ``--signatures-from`` takes
 one kept from an earlier run instead of running it again, and refuses one made for another case or plan
-(``bench/data/`` keeps the quick case's, 200 stems). The tiny case (5 s per run) is too noisy to show any
+(``bench/data/`` keeps the quick case's, 200 stems). ``--rescore`` runs nothing: it scores the cases
+already diagnosed in ``--out`` again with this code, the truth's power and oracle share optionally with
+another signature table (``--oracle-signatures``: one with more runs per effect). The tiny case (5 s per run) is too noisy to show any
 effect; the run in docs/diagnose.md (≈ 45 min on 2 cores, ≈ 85 s per run) is
 
     python3 bench/bench_diagnose.py --case cases/quick --stems 200 --conditions 3 --replicates 2 \
@@ -74,17 +76,27 @@ def _one_case(case, effect, mag, cdir, args, k, ex, out, log):
     return syn, res
 
 
-def _oracle(case, syn: dict, cdir: Path, out: Path, truth: dict, att: dict) -> dict:
+def _diagnosed(cdir: Path) -> tuple[dict, dict]:
+    """A case's synth and diagnosis as ``_one_case`` returns them, read from its folder (``--rescore``)."""
+    syn = {"physical": cdir / "synth" / "physical.csv", "truth": cdir / "synth" / "truth.json"}
+    report = cdir / "diagnosis" / "gap_report.json"
+    if not (report.is_file() and Path(syn["truth"]).is_file()):
+        raise CottonCalibError(f"{cdir}: not diagnosed yet (no diagnosis/gap_report.json or synth/truth.json)")
+    return syn, {"report": json.loads(report.read_text())}
+
+
+def _oracle(case, syn: dict, cdir: Path, sig_path: Path, truth: dict, att: dict) -> dict:
     """Scored only after the verdict, with the truth: where the prediction ranked the withheld effect, its
     predicted share, and the share of the held-out structural gap its own signature explains at the *true*
     magnitude (oracle). Beside the fitted share it tells a signature of the wrong size (fitted high, oracle
     low) from one of the wrong shape (both low: no ranking could name the effect from it; only a
-    re-verification at the conditions can)."""
+    re-verification at the conditions can). ``sig_path``: the signature table the oracle uses (the
+    diagnosis' own, or one with more runs: ``--oracle-signatures``)."""
     e = truth["effect"]
     eff = att.get("effects") or {}
     if e not in eff or not (cdir / "diagnosis" / "verify.csv").exists():
         return {}
-    runs = _read_csv(out / "signature_runs.csv")
+    runs = _read_csv(sig_path)
     obs = att["observables"]
     ver = read_verification(cdir / "diagnosis" / "verify.csv", case.factor_names)
     factor_cols = coded_columns(case.factors)
@@ -186,6 +198,11 @@ def main() -> None:
                          "(session 6)")
     ap.add_argument("--signatures-from", default=None,
                     help="a signature_runs.csv this bench wrote before (with its .json): its runs are not re-run")
+    ap.add_argument("--rescore", action="store_true",
+                    help="no simulation: score the cases already diagnosed in --out again with this code")
+    ap.add_argument("--oracle-signatures", default=None,
+                    help="score the truth's power and oracle share with this signature_runs.csv (e.g. one with "
+                         "more runs per effect) instead of the diagnosis' own")
     ap.add_argument("--max-cost", type=float, default=4.0,
                     help="with --shrink-runs: re-verify no candidate whose runs cost more than this many base runs")
     args = ap.parse_args()
@@ -204,7 +221,10 @@ def main() -> None:
 
     # shared signature runs of the base model (independent of any physical data)
     made = _signature_provenance(case, args)
-    if args.signatures_from:
+    if args.rescore and not args.signatures_from:
+        runs, commit = _read_csv(out / "signature_runs.csv"), "as diagnosed"
+        log(f"rescore: {len(runs)} signature runs of {out / 'signature_runs.csv'}")
+    elif args.signatures_from:
         runs, commit = _kept_signatures(Path(args.signatures_from), made)
         log(f"signatures: {len(runs)} ok runs kept in {args.signatures_from} (made at {commit})")
     else:
@@ -213,8 +233,10 @@ def main() -> None:
                                 args.base_replicates, "S", args.effect_replicates, args.step_replicates)
         runs, commit = sig.run(plan, "signatures"), _commit()
         log(f"signatures: {len(runs)} ok runs")
-    runs.to_csv(out / "signature_runs.csv", index=False)
-    write_json_atomic({**made, "commit": commit}, out / "signature_runs.json")
+    if not args.rescore:
+        runs.to_csv(out / "signature_runs.csv", index=False)
+        write_json_atomic({**made, "commit": commit}, out / "signature_runs.json")
+    oracle_sigs = Path(args.oracle_signatures) if args.oracle_signatures else out / "signature_runs.csv"
 
     results = []
     for k, item in enumerate(args.cases.split(",")):
@@ -224,7 +246,8 @@ def main() -> None:
         name = f"{effect}_{mag}"
         cdir = out / name
         try:
-            syn, res = _one_case(case, effect, float(mag), cdir, args, k, ex, out, log)
+            syn, res = (_diagnosed(cdir) if args.rescore else
+                        _one_case(case, effect, float(mag), cdir, args, k, ex, out, log))
         except CottonCalibError as exc:
             log(f"{name}: failed: {exc}")
             results.append({"case": name, "truth": effect, "true_mag": float(mag), "verdict_kind": "error",
@@ -265,7 +288,7 @@ def main() -> None:
                         # effect with the right sign
                         "goal": hit and (truth["effect"] == "none" or not truth["in_catalogue"]
                                          or ((shr.get("structural_shrinkage") or 0.0) >= 0.5 and bool(sign_ok))),
-                        **_oracle(case, syn, cdir, out, truth, att),
+                        **_oracle(case, syn, cdir, oracle_sigs, truth, att),
                         "verdict": att.get("verdict")})
         log(f"{name}: {att.get('verdict')} → hit = {hit}")
     ex.close()
@@ -282,8 +305,10 @@ def main() -> None:
           f"{int(table['goal'].sum())}/{len(table)}")
     if "truth_power" in table.columns:
         miss = table[~table["goal"].astype(bool) & table["truth_power"].notna()]
+        noisy = int((miss.get("truth_noise_share", pd.Series(dtype=float)) >= 0.5).sum())
         print(f"misses the test could hardly see (power at the true magnitude < 0.5): "
-              f"{int((miss['truth_power'] < 0.5).sum())}/{len(miss)}")
+              f"{int((miss['truth_power'] < 0.5).sum())}/{len(miss)}; whose truth's signature is half or more "
+              f"its runs' noise (its power optimistic): {noisy}/{len(miss)}")
     for r in results:
         print(f"  {r['case']}: {r['verdict']}")
     print(f"wall time {time.time() - t0:.0f} s")
