@@ -9,7 +9,9 @@ detects with 80 % power (``detectable_magnitudes``), and how that falls with mor
 computed on the draws the calibrated test refers its p-values to (:func:`cotton_calib.attribution.null_draws`:
 the SEs and the Jacobian re-estimated in every draw), with the structural gap ``k × scale × signature`` added; a structural
 gap along the re-calibration directions is partly absorbed by the prior, as in the test itself. It rests on
-the linear signatures: a magnitude far beyond the signature steps is an extrapolation (flagged).
+the linear signatures: a magnitude far beyond the signature steps is an extrapolation (flagged), and on
+their estimates: a signature that is half or more its runs' noise makes the power optimistic (flagged,
+``noise_share``; more runs of that effect, not more heaps, lift that limit).
 """
 
 from __future__ import annotations
