@@ -11,7 +11,7 @@ the SEs and the Jacobian re-estimated in every draw), with the structural gap ``
 gap along the re-calibration directions is partly absorbed by the prior, as in the test itself. It rests on
 the linear signatures: a magnitude far beyond the signature steps is an extrapolation (flagged), and on
 their estimates: a signature that is half or more its runs' noise makes the power optimistic (flagged,
-``noise_share``; more runs of that effect, not more heaps, lift that limit).
+``noise_share``; more heaps do not lift that limit, more runs of that effect can).
 """
 
 from __future__ import annotations
