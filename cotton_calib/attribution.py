@@ -68,9 +68,12 @@ class LocalSurrogate:
     def signature_var(self, recalibrated: bool = True, target: str = TARGET_OBSERVABLE) -> pd.DataFrame:
         """The sampling variance of each signature entry (observable × effect): ``S_se²``, or for the
         re-calibrated ``R[o] = S[o] − P[o]·S[target]`` ``se_o² + P_o²·se_t² − 2·P_o·ρ_ot·se_o·se_t`` (the two
-        slopes come from the same runs, their errors correlated as the residuals are; P taken as known). It
-        is what ``|R̂|²`` carries beyond ``|R|²``: the power computed with the estimates is optimistic by it.
-        An SE the fit could not give counts as 0."""
+        slopes come from the same runs, their errors correlated as the residuals are: ρ, ``resid_corr``). It
+        is what ``|R̂|²`` carries beyond ``|R|²`` from the effect runs' noise: the power computed with the
+        estimates is optimistic by it. P is taken as known: the Jacobian's noise, which a large
+        ``S[target]`` carries into R too, is what the structural test's null draws already re-draw, and
+        counted here (delta method on ``J_se``) it called every benchmark signature but density's and
+        aspect ratio's noise (session 20, docs/diagnose.md). An SE the fit could not give counts as 0."""
         se = self.S_se.reindex(index=self.S.index, columns=self.S.columns).astype(float).fillna(0.0)
         if not recalibrated:
             return se ** 2

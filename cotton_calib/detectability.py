@@ -230,12 +230,6 @@ def power_curve(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict | No
     return PowerCurve(test, present, alpha, n_draw, seed, present_var=var, debias=debiased)
 
 
-def detection_power(gaps: pd.DataFrame, surrogate: LocalSurrogate, effect: str, k: float, **kw) -> float:
-    """Power of the structural test against ``effect`` at magnitude ``k`` (force units at scale 1, as
-    :func:`~cotton_calib.attribution.attribute`'s ``k``); keywords as :func:`power_curve`."""
-    return float(power_curve(gaps, surrogate, **kw).power(effect, k)[0])
-
-
 def _count(gaps: pd.DataFrame, col: str) -> int | None:
     return int(round(float(gaps[col].median()))) if col in gaps.columns and len(gaps) else None
 

@@ -1,5 +1,6 @@
 """Diagnosis: the gap budget on the paper's numbers, its pattern tests, and the attribution math."""
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -1164,6 +1165,42 @@ def test_a_noisy_signature_makes_the_power_optimistic_at_small_magnitudes_and_de
     assert p1.mean() - f1.mean() > 0.08  # optimistic at a small magnitude
     assert np.abs(d1 - f1).mean() < np.abs(p1 - f1).mean()
     assert np.abs(p2 - f2).mean() < 0.05 and d2.mean() < f2.mean() - 0.05
+
+
+def test_signature_variance_matches_the_spread_of_refitted_signatures_with_correlated_noise():
+    """One heap's angle and apex angle err together (correlation 0.8 here): the re-calibrated signature
+    ``S[o] − P[o]·S[angle]`` then varies less than its two slopes' variances add to. Over 300 refits on
+    fresh runs, signature_var's variance (residual correlation included) is the signature's spread within
+    30 % (the spread itself is known to ±8 %) where the effect hardly moves the angle (density); without
+    the correlation it is 1.5× or more too large on the apex. P's own noise is left out (the Jacobian's
+    noise is the test's null draws' part): the more an effect moves the angle, the more of its spread that
+    misses — plate friction's (1 per unit) by a fifth to a third, cohesion's (2 per unit) by half."""
+    rng = np.random.default_rng(5)
+    L = np.linalg.cholesky(np.array([[1, 0, 0, 0, 0.8], [0, 1, 0, 0, 0], [0, 0, 1, 0, 0], [0, 0, 0, 1, 0],
+                                     [0.8, 0, 0, 0, 1]], float))
+
+    def runs():
+        r = _runs(rng)
+        e = rng.standard_normal((len(r), len(OBS))) @ L.T * NOISE.to_numpy()
+        x = r[FAC].to_numpy(float)
+        eff = np.stack([np.where(r["effect"] == c, r["magnitude"], 0.0) for c in S_TRUE.columns], axis=1)
+        r[OBS] = x @ J_TRUE.to_numpy().T + eff @ S_TRUE.to_numpy().T + e
+        return r
+
+    fits = [att.local_linear_surrogate(runs(), FAC, OBS) for _ in range(300)]
+    R = np.stack([f.recalibrated()[0].loc[OBS, S_TRUE.columns].to_numpy() for f in fits])
+    predicted = np.mean([f.signature_var().loc[OBS, S_TRUE.columns].to_numpy() for f in fits], axis=0)
+    assert fits[0].resid_corr.loc["apex_angle_deg", "angle_deg"] > 0.5
+    found = R.var(axis=0, ddof=1)
+    ratio = pd.DataFrame(predicted[1:] / found[1:], index=OBS[1:], columns=S_TRUE.columns)  # angle's row: 0
+    print(ratio.round(2))
+    assert (abs(ratio["density"] - 1) < 0.3).all(), ratio
+    assert (ratio["cohesion"] < ratio["plate_friction"]).all() and (ratio["plate_friction"] < 0.9).all()
+    assert (ratio["cohesion"] < 0.6).all()
+    no_corr = np.mean([dataclasses.replace(f, resid_corr=None).signature_var().loc[OBS, S_TRUE.columns].to_numpy()
+                       for f in fits[:50]], axis=0)
+    apex = OBS.index("apex_angle_deg")
+    assert np.all(no_corr[apex] / found[apex] > 1.5)
 
 
 def test_a_signature_far_above_its_noise_is_not_flagged_and_one_within_it_is():
