@@ -72,8 +72,8 @@ class LocalSurrogate:
         is what ``|R̂|²`` carries beyond ``|R|²`` from the effect runs' noise: the power computed with the
         estimates is optimistic by it. P is taken as known: the Jacobian's noise, which a large
         ``S[target]`` carries into R too, is what the structural test's null draws already re-draw, and
-        counted here (delta method on ``J_se``) it called every benchmark signature but density's and
-        aspect ratio's noise (session 20, docs/diagnose.md). An SE the fit could not give counts as 0."""
+        counted here (delta method on ``J_se``) it called nearly every benchmark signature noise, cohesion's
+        too (session 20, docs/diagnose.md). An SE the fit could not give counts as 0."""
         se = self.S_se.reindex(index=self.S.index, columns=self.S.columns).astype(float).fillna(0.0)
         if not recalibrated:
             return se ** 2
