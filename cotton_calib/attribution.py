@@ -40,7 +40,8 @@ class LocalSurrogate:
 
     ``J`` (observable × factor, per coded unit) and ``S`` (observable × effect, per unit magnitude) come from
     one OLS per observable over the signature runs; ``noise`` is the residual SD per observable; ``S_se`` and
-    ``J_se`` the standard errors of the slopes (``J_se`` None: J taken as known); ``resid_corr`` the
+    ``J_se`` the standard errors of the slopes (``J_se`` None: J taken as known; ``S_se`` with each effect's
+    runs scattering as they do, :func:`group_scatter_se`); ``resid_corr`` the
     residuals' correlation between observables (one heap's angle and height err together; None: taken as 0).
     """
 
@@ -86,6 +87,43 @@ class LocalSurrogate:
         return pd.DataFrame(np.maximum(var, 0.0), index=se.index, columns=se.columns)
 
 
+#: the pooled residual variance counts as this many runs' worth of evidence about one effect's own scatter
+#: (:func:`group_scatter_se`): an effect run twice keeps about two thirds of its weight, one run 8 times a fifth
+OWN_SCATTER_PRIOR_DF = 2.0
+
+
+def group_scatter_se(X: np.ndarray, resid: np.ndarray, groups: np.ndarray, reference: str = "base",
+                     prior_df: float = OWN_SCATTER_PRIOR_DF) -> np.ndarray:
+    """OLS coefficient SEs with a residual variance per group of runs (base, each effect), not one pooled.
+
+    An effect can change the heaps' scatter as well as their mean: with stem–plate rolling friction 0.15
+    the angle's SD is 1.53° over 5 runs against the base's 0.57° (session 20), and the pooled residual,
+    mostly the base runs', then understates its slope's SE ~2.7×. Each group's variance is its residuals'
+    ``SS_g / df_g`` (``df_g = Σ_g (1 − h_ii)``, its share of the residual degrees of freedom: unbiased when
+    the scatter is the same everywhere); an effect's is shrunk towards the ``reference`` group's (the base
+    runs': the scatter an effect that leaves it alone has) with ``prior_df`` degrees of freedom,
+    ``(prior_df·s²_ref + SS_g) / (prior_df + df_g)``, so an effect run once, with no scatter of its own to
+    show, keeps the base's. Without reference runs the prior is the pooled variance. The SEs are the sandwich
+    ``(XᵀX)⁻¹ Xᵀ diag(σ²_g) X (XᵀX)⁻¹`` (White's, the variance estimated per group instead of per run)."""
+    XtXi = np.linalg.pinv(X.T @ X)
+    h = np.clip(1.0 - np.einsum("ij,jk,ik->i", X, XtXi, X), 0.0, None)  # 1 − leverage: each run's residual df
+
+    def own(m):
+        return float(resid[m] @ resid[m]), float(h[m].sum())
+
+    ss_r, df_r = own(groups == reference)
+    ss_all, df_all = own(np.ones(len(resid), bool))
+    s2 = ss_r / df_r if df_r > 0.5 else ss_all / max(df_all, 1e-12)
+    var = np.full(len(resid), s2)
+    for g in np.unique(groups):
+        if g != reference:
+            m = groups == g
+            ss_g, df_g = own(m)
+            var[m] = (prior_df * s2 + ss_g) / (prior_df + df_g)
+    cov = XtXi @ (X.T * var) @ X @ XtXi
+    return np.sqrt(np.clip(np.diag(cov), 0.0, None))
+
+
 def local_linear_surrogate(runs: pd.DataFrame, factor_cols: Sequence[str], observables: Sequence[str]
                            ) -> LocalSurrogate:
     """Fit :class:`LocalSurrogate` on signature runs.
@@ -116,7 +154,9 @@ def local_linear_surrogate(runs: pd.DataFrame, factor_cols: Sequence[str], obser
         bse = pd.Series(fit.bse, index=X.columns)
         J[o] = params[list(factor_cols)]
         S[o] = params[effects]
-        S_se[o] = bse[effects]
+        groups = runs["effect"].astype(str).to_numpy()[ok.to_numpy()]
+        S_se[o] = pd.Series(group_scatter_se(X[ok].to_numpy(float), np.asarray(fit.resid), groups),
+                            index=X.columns)[effects]
         # J rests on the base runs (replicates and factor steps): its SEs come from their own fit, not from
         # the pooled residual, which also holds the effects' non-linearity (two magnitudes off one line)
         base_rows = ok & (runs["effect"].astype(str) == "base")

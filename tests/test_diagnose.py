@@ -1423,3 +1423,39 @@ def test_the_budget_left_goes_to_factor_steps_before_effect_replicates(tiny_case
     assert len(more) == budget - (2 * n + 2) - 10 - 2 * n - 6 * sr["more"]
     said = [t for t in attribution_sentences(out) if t.startswith("Signature factor steps:")]
     assert len(said) == 1 and (("more round" in said[0]) == bool(sr["more"])), said
+
+
+def test_an_effect_that_scatters_the_heaps_gets_the_se_of_its_own_scatter():
+    """Plate rolling friction triples the angle's SD (session 20): the pooled OLS residual then makes that
+    effect's slope look surer than it is, and the other effects' less sure. With each group's own residual
+    variance (an effect's shrunk towards the base runs' with 2 degrees of freedom) the SE² is the refitted
+    slopes' spread within 40 % everywhere — the effect run 6 times at 3× the SD keeps ≈ 25 % of the prior's
+    pull, (2·1 + 5·9)/(7·9) ≈ 0.75 — where the pooled SE² is under half of it for the scattering effect and
+    over 1.5× for the others."""
+    import statsmodels.api as sm
+
+    rng = np.random.default_rng(8)
+    loud = "density"
+
+    def runs():
+        r = _runs(rng)
+        louder = (r["effect"] == loud).to_numpy()[:, None]
+        r[OBS] += rng.normal(0, NOISE.to_numpy() * np.sqrt(8), (len(r), len(OBS))) * louder  # variance 9×
+        return r
+
+    slopes, se2, pooled2 = [], [], []
+    for _ in range(300):
+        r = runs()
+        f = att.local_linear_surrogate(r, FAC, OBS)
+        slopes.append(f.S.loc[OBS, S_TRUE.columns].to_numpy())
+        se2.append(f.S_se.loc[OBS, S_TRUE.columns].to_numpy() ** 2)
+        X = sm.add_constant(pd.DataFrame({**{c: r[c] for c in FAC},
+                                          **{e: np.where(r["effect"] == e, r["magnitude"], 0.0) for e in S_TRUE.columns}}))
+        pooled2.append(np.stack([sm.OLS(r[o].to_numpy(float), X.to_numpy(float)).fit().bse[-3:] for o in OBS]) ** 2)
+    found = np.var(slopes, axis=0, ddof=1)
+    ratio = pd.DataFrame(np.mean(se2, axis=0) / found, index=OBS, columns=S_TRUE.columns)
+    pooled = pd.DataFrame(np.mean(pooled2, axis=0) / found, index=OBS, columns=S_TRUE.columns)
+    print(ratio.round(2), pooled.round(2), sep="\n")
+    assert (abs(ratio - 1) < 0.4).all().all(), ratio
+    assert (pooled[loud] < 0.5).all(), pooled
+    assert (pooled.drop(columns=loud) > 1.5).all().all(), pooled
