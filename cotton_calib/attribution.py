@@ -96,15 +96,15 @@ def group_scatter_se(X: np.ndarray, resid: np.ndarray, groups: np.ndarray, refer
                      prior_df: float = OWN_SCATTER_PRIOR_DF) -> np.ndarray:
     """OLS coefficient SEs with a residual variance per group of runs (base, each effect), not one pooled.
 
-    An effect can change the heaps' scatter as well as their mean: with stem–plate rolling friction 0.15
-    the angle's SD is 1.53° over 5 runs against the base's 0.57° (session 20), and the pooled residual,
-    mostly the base runs', then understates its slope's SE ~2.7×. Each group's variance is its residuals'
-    ``SS_g / df_g`` (``df_g = Σ_g (1 − h_ii)``, its share of the residual degrees of freedom: unbiased when
-    the scatter is the same everywhere); an effect's is shrunk towards the ``reference`` group's (the base
-    runs': the scatter an effect that leaves it alone has) with ``prior_df`` degrees of freedom,
-    ``(prior_df·s²_ref + SS_g) / (prior_df + df_g)``, so an effect run once, with no scatter of its own to
-    show, keeps the base's. Without reference runs the prior is the pooled variance. The SEs are the sandwich
-    ``(XᵀX)⁻¹ Xᵀ diag(σ²_g) X (XᵀX)⁻¹`` (White's, the variance estimated per group instead of per run)."""
+    The pooled residual holds every effect's lack of fit (two magnitudes off one line: size width, curvature)
+    beside the heaps' scatter — on the benchmark's 4-run table its angle SD is 2.38° against the base runs'
+    1.83° — and it gives an effect whose runs scatter more than the base's (a response that jams now and then)
+    the SE of the others. Each group's variance is its residuals' ``SS_g / df_g`` (``df_g = Σ_g (1 − h_ii)``,
+    its share of the residual degrees of freedom: unbiased when the scatter is the same everywhere); an
+    effect's is shrunk towards the ``reference`` group's (the base runs') with ``prior_df`` degrees of
+    freedom, ``(prior_df·s²_ref + SS_g) / (prior_df + df_g)``, so an effect run once, with no scatter of its
+    own to show, keeps the base's. Without reference runs the prior is the pooled variance. The SEs are the
+    sandwich ``(XᵀX)⁻¹ Xᵀ diag(σ²_g) X (XᵀX)⁻¹`` (White's, the variance estimated per group, not per run)."""
     XtXi = np.linalg.pinv(X.T @ X)
     h = np.clip(1.0 - np.einsum("ij,jk,ik->i", X, XtXi, X), 0.0, None)  # 1 − leverage: each run's residual df
 

@@ -1426,8 +1426,8 @@ def test_the_budget_left_goes_to_factor_steps_before_effect_replicates(tiny_case
 
 
 def test_an_effect_that_scatters_the_heaps_gets_the_se_of_its_own_scatter():
-    """Plate rolling friction triples the angle's SD (session 20): the pooled OLS residual then makes that
-    effect's slope look surer than it is, and the other effects' less sure. With each group's own residual
+    """An effect whose runs scatter 3× the base's SD: the pooled OLS residual then makes that effect's slope
+    look surer than it is, and the other effects' less sure. With each group's own residual
     variance (an effect's shrunk towards the base runs' with 2 degrees of freedom) the SE² is the refitted
     slopes' spread within 40 % everywhere — the effect run 6 times at 3× the SD keeps ≈ 25 % of the prior's
     pull, (2·1 + 5·9)/(7·9) ≈ 0.75 — where the pooled SE² is under half of it for the scattering effect and
