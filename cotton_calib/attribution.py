@@ -92,21 +92,21 @@ class LocalSurrogate:
 OWN_SCATTER_PRIOR_DF = 2.0
 
 
-def group_scatter_se(X: np.ndarray, resid: np.ndarray, groups: np.ndarray, reference: str = "base",
-                     prior_df: float = OWN_SCATTER_PRIOR_DF) -> np.ndarray:
-    """OLS coefficient SEs with a residual variance per group of runs (base, each effect), not one pooled.
+def group_variance(X: np.ndarray, resid: np.ndarray, groups: np.ndarray, reference: str = "base",
+                   prior_df: float = OWN_SCATTER_PRIOR_DF) -> tuple[np.ndarray, np.ndarray]:
+    """Per run its group's residual variance (base, each effect) and its residual's degrees of freedom
+    ``1 − h_ii`` (the OLS fit of ``X``).
 
     The pooled residual holds every effect's lack of fit (two magnitudes off one line: size width, curvature)
     beside the heaps' scatter — on the benchmark's 4-run table its angle SD is 2.38° against the base runs'
     1.83° — and it gives an effect whose runs scatter more than the base's (a response that jams now and then)
-    the SE of the others. Each group's variance is its residuals' ``SS_g / df_g`` (``df_g = Σ_g (1 − h_ii)``,
+    the variance of the others. Each group's variance is its residuals' ``SS_g / df_g`` (``df_g = Σ_g (1 − h_ii)``,
     its share of the residual degrees of freedom: unbiased when the scatter is the same everywhere); an
     effect's is shrunk towards the ``reference`` group's (the base runs') with ``prior_df`` degrees of
     freedom, ``(prior_df·s²_ref + SS_g) / (prior_df + df_g)``, so an effect run once, with no scatter of its
-    own to show, keeps the base's. Without reference runs the prior is the pooled variance. The SEs are the
-    sandwich ``(XᵀX)⁻¹ Xᵀ diag(σ²_g) X (XᵀX)⁻¹`` (White's, the variance estimated per group, not per run)."""
+    own to show, keeps the base's. Without reference runs the prior is the pooled variance."""
     XtXi = np.linalg.pinv(X.T @ X)
-    h = np.clip(1.0 - np.einsum("ij,jk,ik->i", X, XtXi, X), 0.0, None)  # 1 − leverage: each run's residual df
+    h = np.clip(1.0 - np.einsum("ij,jk,ik->i", X, XtXi, X), 0.0, None)
 
     def own(m):
         return float(resid[m] @ resid[m]), float(h[m].sum())
@@ -120,6 +120,16 @@ def group_scatter_se(X: np.ndarray, resid: np.ndarray, groups: np.ndarray, refer
             m = groups == g
             ss_g, df_g = own(m)
             var[m] = (prior_df * s2 + ss_g) / (prior_df + df_g)
+    return var, h
+
+
+def group_scatter_se(X: np.ndarray, resid: np.ndarray, groups: np.ndarray, reference: str = "base",
+                     prior_df: float = OWN_SCATTER_PRIOR_DF) -> np.ndarray:
+    """OLS coefficient SEs with a residual variance per group of runs (:func:`group_variance`), not one
+    pooled: the sandwich ``(XᵀX)⁻¹ Xᵀ diag(σ²_g) X (XᵀX)⁻¹`` (White's, the variance estimated per group, not
+    per run)."""
+    XtXi = np.linalg.pinv(X.T @ X)
+    var, _ = group_variance(X, resid, groups, reference, prior_df)
     cov = XtXi @ (X.T * var) @ X @ XtXi
     return np.sqrt(np.clip(np.diag(cov), 0.0, None))
 
@@ -556,21 +566,23 @@ def separating_observable(surrogate: LocalSurrogate, result: dict, a: str, b: st
     return str(pick.idxmax())
 
 
-def bootstrap_attribution(gaps: pd.DataFrame, runs: pd.DataFrame, factor_cols: Sequence[str],
-                          observables: Sequence[str], n_boot: int = 200, seed: int = 0, **kwargs) -> pd.DataFrame:
-    """Bootstrap over replicates: the signature runs are rebuilt as fitted value + a residual drawn from
-    the same observable's replicate residuals (a residual bootstrap, so effects run once still carry the
-    replicate noise), and the physical/base gaps are drawn from N(gap, se); then refitted and re-scored.
-    One row per draw and effect."""
-    rng = np.random.default_rng(seed)
+def resampled_runs(runs: pd.DataFrame, factor_cols: Sequence[str], observables: Sequence[str], n: int,
+                   rng: np.random.Generator, own_scatter: bool = True):
+    """``n`` bootstrap copies of the signature runs: each run's fitted value + a residual drawn from the
+    observable's studentised residuals ``e_i / (σ_g √(1 − h_ii))`` and scaled by the run's group scatter
+    ``σ_g`` (:func:`group_variance`; a wild-type residual bootstrap). Effects run once still carry the base
+    runs' noise, and an effect whose runs scatter more than the base's keeps its own scatter, as its
+    ``S_se`` does — one pooled residual made such an effect's signature look surer than it is. Runs that
+    fit exactly (an effect run once at one magnitude: leverage 1) give no residual to the pool. Without
+    ``own_scatter`` every run has the pooled scatter, as before session 22 (for comparison)."""
     if "status" in runs.columns:
         runs = runs[runs["status"].astype(str) == "ok"]
     runs = runs.reset_index(drop=True)
-    effects = [e for e in dict.fromkeys(runs["effect"].astype(str)) if e != "base"]
+    eff = runs["effect"].astype(str).to_numpy()
+    effects = [e for e in dict.fromkeys(eff) if e != "base"]
     X = np.column_stack([np.ones(len(runs))] + [runs[f].astype(float).to_numpy() for f in factor_cols] +
-                        [np.where(runs["effect"].astype(str) == e, runs["magnitude"].astype(float), 0.0)
-                         for e in effects])
-    fitted, resid = {}, {}
+                        [np.where(eff == e, runs["magnitude"].astype(float), 0.0) for e in effects])
+    fitted, pool, scale = {}, {}, {}
     for o in observables:
         if o not in runs.columns:
             continue
@@ -580,17 +592,34 @@ def bootstrap_attribution(gaps: pd.DataFrame, runs: pd.DataFrame, factor_cols: S
             continue
         beta = np.linalg.lstsq(X[ok], y[ok], rcond=None)[0]
         f = X @ beta
-        e = (y - f)[ok] * math.sqrt(ok.sum() / (ok.sum() - X.shape[1]))
-        fitted[o], resid[o] = np.where(ok, f, np.nan), e
-    rows = []
-    for bi in range(n_boot):
+        e = (y - f)[ok]
+        var, h = group_variance(X[ok], e, eff[ok] if own_scatter else np.full(ok.sum(), "base"))
+        keep = (h > 1e-6) & (var > 0)
+        if not keep.any():
+            continue
+        fitted[o], pool[o] = np.where(ok, f, np.nan), e[keep] / np.sqrt(var[keep] * h[keep])
+        scale[o] = np.full(len(runs), np.nan)
+        scale[o][ok] = np.sqrt(var)
+    for _ in range(n):
         r = runs.copy()
         for o in fitted:
-            r[o] = fitted[o] + rng.choice(resid[o], size=len(r), replace=True)
+            r[o] = fitted[o] + rng.choice(pool[o], size=len(r), replace=True) * scale[o]
+        yield r, list(fitted)
+
+
+def bootstrap_attribution(gaps: pd.DataFrame, runs: pd.DataFrame, factor_cols: Sequence[str],
+                          observables: Sequence[str], n_boot: int = 200, seed: int = 0, own_scatter: bool = True,
+                          **kwargs) -> pd.DataFrame:
+    """Bootstrap over replicates: the signature runs are rebuilt by :func:`resampled_runs` (fitted value +
+    a residual of the run's own group scatter), and the physical/base gaps are drawn from N(gap, se); then
+    refitted and re-scored. One row per draw and effect."""
+    rng = np.random.default_rng(seed)
+    rows = []
+    for bi, (r, fitted) in enumerate(resampled_runs(runs, factor_cols, observables, n_boot, rng, own_scatter)):
         gg = gaps.copy()
         gg["gap"] = gg["gap"] + rng.normal(0.0, gg["se"].to_numpy(float))
         try:
-            res = attribute(gg, local_linear_surrogate(r, factor_cols, list(fitted)), noise_floor=2.0,
+            res = attribute(gg, local_linear_surrogate(r, factor_cols, fitted), noise_floor=2.0,
                             calibrate=False, **kwargs)
         except (InputError, np.linalg.LinAlgError):
             continue

@@ -1459,3 +1459,35 @@ def test_an_effect_that_scatters_the_heaps_gets_the_se_of_its_own_scatter():
     assert (abs(ratio - 1) < 0.4).all().all(), ratio
     assert (pooled[loud] < 0.5).all(), pooled
     assert (pooled.drop(columns=loud) > 1.5).all().all(), pooled
+
+
+def test_the_bootstrap_redraws_each_effect_with_its_own_scatter():
+    """The bootstrap's refitted signatures spread as much as fresh runs' would, per effect (within 45 %).
+    With one pooled residual scatter (``own_scatter=False``, the draw before session 22) an effect whose
+    runs scatter 3× the base's SD spreads about a third as much in the bootstrap as in fresh draws, and the
+    quiet ones twice as much."""
+    rng = np.random.default_rng(9)
+    loud = "density"
+
+    def runs():
+        r = _runs(rng)
+        louder = (r["effect"] == loud).to_numpy()[:, None]
+        r[OBS] += rng.normal(0, NOISE.to_numpy() * np.sqrt(8), (len(r), len(OBS))) * louder
+        return r
+
+    def slopes(r):
+        return att.local_linear_surrogate(r, FAC, OBS).S.loc[OBS, S_TRUE.columns].to_numpy()
+
+    found = np.var([slopes(runs()) for _ in range(200)], axis=0, ddof=1)
+    own, pooled = [], []
+    for _ in range(12):
+        r0 = runs()
+        own.append(np.var([slopes(r) for r, _ in att.resampled_runs(r0, FAC, OBS, 60, rng)], axis=0, ddof=1))
+        draws = [slopes(r) for r, _ in att.resampled_runs(r0, FAC, OBS, 60, rng, own_scatter=False)]
+        pooled.append(np.var(draws, axis=0, ddof=1))
+    ratio = pd.DataFrame(np.mean(own, axis=0) / found, index=OBS, columns=S_TRUE.columns)
+    old = pd.DataFrame(np.mean(pooled, axis=0) / found, index=OBS, columns=S_TRUE.columns)
+    print(ratio.round(2), old.round(2), sep="\n")
+    assert (abs(ratio - 1) < 0.45).all().all(), ratio
+    assert (old[loud] < 0.55).all(), old
+    assert (old.drop(columns=loud) > 1.4).all().all(), old

@@ -1,0 +1,75 @@
+"""What drawing each run's bootstrap residual with its own group's scatter (``attribution.resampled_runs``,
+session 22) changes in the verdicts, against the pooled draw before it (``own_scatter=False``).
+
+No LIGGGHTS. The signature runs are a kept table of ``bench/data/`` as it is; the gaps are drawn from the
+synthetic world of ``bench_phase2.py`` (that table's fit, 3 conditions, 4 heaps at 1.3× and 2 verification
+runs at 1× the runs' scatter) with each catalogue effect in turn at its largest magnitude as the truth.
+Per draw both bootstraps use the same seed (common random numbers); the attribution and the test are the
+same, only the bootstrap differs. Printed per true effect and draw kind: how often the verdict names the
+truth, names another effect, says "unexplained", "not identifiable" or "no gap", and the truth's mean
+bootstrap P(first) and explained-share CI width.
+
+    python3 bench/bench_bootstrap_scatter.py [--draws 10] [--boot 100] [--table FILE]
+
+Session 22: docs/diagnose.md, section "Session 22".
+"""
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+sys.path.insert(0, str(Path(__file__).parent))
+from bench_phase2 import TABLE, World  # noqa: E402
+
+from cotton_calib import attribution as att  # noqa: E402
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--draws", type=int, default=10)
+    ap.add_argument("--boot", type=int, default=100)
+    ap.add_argument("--table", type=Path, default=TABLE)
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args()
+    runs = pd.read_csv(a.table)
+    runs = runs[runs["status"].astype(str) == "ok"] if "status" in runs.columns else runs
+    world = World(runs)
+    sur = att.local_linear_surrogate(runs, world.fac, world.obs)
+    out = []
+    for t, truth in enumerate(world.effects):
+        tally = {k: {"named truth": 0, "named other": 0, "unexplained": 0, "not identifiable": 0, "no gap": 0,
+                     "p_first": [], "ci width": []} for k in ("own", "pooled")}
+        for d in range(a.draws):
+            rng = np.random.default_rng([a.seed, t, d])
+            gaps = world.gaps(rng, truth)
+            res = att.attribute(gaps, sur, world.scales, world.bounds)
+            for kind, own in (("own", True), ("pooled", False)):
+                boot = att.bootstrap_attribution(gaps, runs, world.fac, world.obs, n_boot=a.boot, seed=d,
+                                                 own_scatter=own, scales=world.scales, bounds=world.bounds)
+                v = att.verdict(res, boot, sur, world.obs)
+                k = v["kind"]
+                tt = tally[kind]
+                if k == "identified":
+                    tt["named truth" if v["effect"] == truth.name else "named other"] += 1
+                else:
+                    tt[{"unexplained": "unexplained", "not_identifiable": "not identifiable"}.get(k, "no gap")] += 1
+                s = v["effects"].get(truth.name, {})
+                if "p_first" in s:
+                    tt["p_first"].append(s["p_first"])
+                    tt["ci width"].append(s["explained_ci"][1] - s["explained_ci"][0])
+        for kind, tt in tally.items():
+            out.append({"truth": truth.name, "bootstrap": kind,
+                        **{k: v / a.draws for k, v in tt.items() if not isinstance(v, list)},
+                        "truth p_first": float(np.mean(tt["p_first"])) if tt["p_first"] else np.nan,
+                        "truth CI width": float(np.mean(tt["ci width"])) if tt["ci width"] else np.nan})
+            print(out[-1], flush=True)
+    table = pd.DataFrame(out).set_index(["truth", "bootstrap"])
+    print(table.round(2).to_string())
+    print(table.groupby(level="bootstrap").mean().round(3).to_string())
+
+
+if __name__ == "__main__":
+    main()
