@@ -1425,6 +1425,22 @@ def test_the_budget_left_goes_to_factor_steps_before_effect_replicates(tiny_case
     assert len(said) == 1 and (("more round" in said[0]) == bool(sr["more"])), said
 
 
+def _loud_runs(rng, loud):
+    """:func:`_runs` with the effect ``loud``'s runs scattering 3× the SD (variance 9×)."""
+    r = _runs(rng)
+    louder = (r["effect"] == loud).to_numpy()[:, None]
+    r[OBS] += rng.normal(0, NOISE.to_numpy() * np.sqrt(8), (len(r), len(OBS))) * louder
+    return r
+
+
+def _over_spread(found, *estimates):
+    """Each estimate of the slopes' variance (its mean over the fits) over the slopes' spread in fresh fits
+    ``found``, per observable × effect; printed."""
+    out = [pd.DataFrame(np.mean(e, axis=0) / found, index=OBS, columns=S_TRUE.columns) for e in estimates]
+    print(*(o.round(2) for o in out), sep="\n")
+    return out
+
+
 def test_an_effect_that_scatters_the_heaps_gets_the_se_of_its_own_scatter():
     """An effect whose runs scatter 3× the base's SD: the pooled OLS residual then makes that effect's slope
     look surer than it is, and the other effects' less sure. With each group's own residual
@@ -1437,15 +1453,9 @@ def test_an_effect_that_scatters_the_heaps_gets_the_se_of_its_own_scatter():
     rng = np.random.default_rng(8)
     loud = "density"
 
-    def runs():
-        r = _runs(rng)
-        louder = (r["effect"] == loud).to_numpy()[:, None]
-        r[OBS] += rng.normal(0, NOISE.to_numpy() * np.sqrt(8), (len(r), len(OBS))) * louder  # variance 9×
-        return r
-
     slopes, se2, pooled2 = [], [], []
     for _ in range(300):
-        r = runs()
+        r = _loud_runs(rng, loud)
         f = att.local_linear_surrogate(r, FAC, OBS)
         slopes.append(f.S.loc[OBS, S_TRUE.columns].to_numpy())
         se2.append(f.S_se.loc[OBS, S_TRUE.columns].to_numpy() ** 2)
@@ -1453,9 +1463,7 @@ def test_an_effect_that_scatters_the_heaps_gets_the_se_of_its_own_scatter():
                                           **{e: np.where(r["effect"] == e, r["magnitude"], 0.0) for e in S_TRUE.columns}}))
         pooled2.append(np.stack([sm.OLS(r[o].to_numpy(float), X.to_numpy(float)).fit().bse[-3:] for o in OBS]) ** 2)
     found = np.var(slopes, axis=0, ddof=1)
-    ratio = pd.DataFrame(np.mean(se2, axis=0) / found, index=OBS, columns=S_TRUE.columns)
-    pooled = pd.DataFrame(np.mean(pooled2, axis=0) / found, index=OBS, columns=S_TRUE.columns)
-    print(ratio.round(2), pooled.round(2), sep="\n")
+    ratio, pooled = _over_spread(found, se2, pooled2)
     assert (abs(ratio - 1) < 0.4).all().all(), ratio
     assert (pooled[loud] < 0.5).all(), pooled
     assert (pooled.drop(columns=loud) > 1.5).all().all(), pooled
@@ -1469,25 +1477,17 @@ def test_the_bootstrap_redraws_each_effect_with_its_own_scatter():
     rng = np.random.default_rng(9)
     loud = "density"
 
-    def runs():
-        r = _runs(rng)
-        louder = (r["effect"] == loud).to_numpy()[:, None]
-        r[OBS] += rng.normal(0, NOISE.to_numpy() * np.sqrt(8), (len(r), len(OBS))) * louder
-        return r
-
     def slopes(r):
         return att.local_linear_surrogate(r, FAC, OBS).S.loc[OBS, S_TRUE.columns].to_numpy()
 
-    found = np.var([slopes(runs()) for _ in range(200)], axis=0, ddof=1)
+    found = np.var([slopes(_loud_runs(rng, loud)) for _ in range(200)], axis=0, ddof=1)
     own, pooled = [], []
     for _ in range(12):
-        r0 = runs()
+        r0 = _loud_runs(rng, loud)
         own.append(np.var([slopes(r) for r, _ in att.resampled_runs(r0, FAC, OBS, 60, rng)], axis=0, ddof=1))
         draws = [slopes(r) for r, _ in att.resampled_runs(r0, FAC, OBS, 60, rng, own_scatter=False)]
         pooled.append(np.var(draws, axis=0, ddof=1))
-    ratio = pd.DataFrame(np.mean(own, axis=0) / found, index=OBS, columns=S_TRUE.columns)
-    old = pd.DataFrame(np.mean(pooled, axis=0) / found, index=OBS, columns=S_TRUE.columns)
-    print(ratio.round(2), old.round(2), sep="\n")
+    ratio, old = _over_spread(found, own, pooled)
     assert (abs(ratio - 1) < 0.45).all().all(), ratio
     assert (old[loud] < 0.55).all(), old
     assert (old.drop(columns=loud) > 1.4).all().all(), old
