@@ -1,17 +1,20 @@
 """What drawing each run's bootstrap residual with its own group's scatter (``attribution.resampled_runs``,
 session 22) changes in the verdicts, against the pooled draw before it (``own_scatter=False``).
 
-No LIGGGHTS. The signature runs are a kept table of ``bench/data/`` as it is; the gaps are drawn from the
-synthetic world of ``bench_phase2.py`` (that table's fit, 3 conditions, 4 heaps at 1.3× and 2 verification
-runs at 1× the runs' scatter) with each catalogue effect in turn at its largest magnitude as the truth.
+No LIGGGHTS. The signature runs are a kept table of ``bench/data/`` as it is (``--table``); the gaps are
+drawn from the synthetic world of ``bench_phase2.py`` (``--world``: a table's fit, by default the same
+table's, so the signatures are then the world's own; the 2-run table in the 4-run table's world has them
+noisy; 3 conditions, 4 heaps at 1.3× and 2 verification runs at 1× the runs' scatter) with each catalogue effect in turn at its largest magnitude as the truth.
 Per draw both bootstraps use the same seed (common random numbers); the attribution and the test are the
 same, only the bootstrap differs. Printed per true effect and draw kind: how often the verdict names the
 truth, names another effect, says "unexplained", "not identifiable" or "no gap", and the truth's mean
 bootstrap P(first) and explained-share CI width.
 
-    python3 bench/bench_bootstrap_scatter.py [--draws 10] [--boot 100] [--table FILE]
+    python3 bench/bench_bootstrap_scatter.py [--draws 10] [--boot 100] [--table FILE] [--world FILE]
 
-Session 22: docs/diagnose.md, section "Session 22".
+Session 22: docs/diagnose.md, section "Session 22"; the printed tables are kept as
+``bench/data/bootstrap_scatter_session22_e4.txt`` (defaults) and ``…_e2_in_e4.txt`` (``--draws 6 --boot 60
+--table bench/data/quick200_signature_runs.csv --world bench/data/quick200_e4_signature_runs.csv``).
 """
 
 import argparse
@@ -32,11 +35,12 @@ def main():
     ap.add_argument("--draws", type=int, default=10)
     ap.add_argument("--boot", type=int, default=100)
     ap.add_argument("--table", type=Path, default=TABLE)
+    ap.add_argument("--world", type=Path, default=None, help="the table the world is fitted on (default: --table)")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
     runs = pd.read_csv(a.table)
     runs = runs[runs["status"].astype(str) == "ok"] if "status" in runs.columns else runs
-    world = World(runs)
+    world = World(pd.read_csv(a.world) if a.world else runs)
     sur = att.local_linear_surrogate(runs, world.fac, world.obs)
     out = []
     for t, truth in enumerate(world.effects):
