@@ -93,7 +93,8 @@ OWN_SCATTER_PRIOR_DF = 2.0
 
 
 def group_variance(X: np.ndarray, resid: np.ndarray, groups: np.ndarray, reference: str = "base",
-                   prior_df: float = OWN_SCATTER_PRIOR_DF) -> tuple[np.ndarray, np.ndarray]:
+                   prior_df: float = OWN_SCATTER_PRIOR_DF, XtXi: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
     """Per run its group's residual variance (base, each effect) and its residual's degrees of freedom
     ``1 − h_ii`` (the OLS fit of ``X``).
 
@@ -104,8 +105,9 @@ def group_variance(X: np.ndarray, resid: np.ndarray, groups: np.ndarray, referen
     its share of the residual degrees of freedom: unbiased when the scatter is the same everywhere); an
     effect's is shrunk towards the ``reference`` group's (the base runs') with ``prior_df`` degrees of
     freedom, ``(prior_df·s²_ref + SS_g) / (prior_df + df_g)``, so an effect run once, with no scatter of its
-    own to show, keeps the base's. Without reference runs the prior is the pooled variance."""
-    XtXi = np.linalg.pinv(X.T @ X)
+    own to show, keeps the base's. Without reference runs the prior is the pooled variance. ``XtXi``:
+    ``(XᵀX)⁻¹`` when the caller has it."""
+    XtXi = np.linalg.pinv(X.T @ X) if XtXi is None else XtXi
     h = np.clip(1.0 - np.einsum("ij,jk,ik->i", X, XtXi, X), 0.0, None)
 
     def own(m):
@@ -129,9 +131,23 @@ def group_scatter_se(X: np.ndarray, resid: np.ndarray, groups: np.ndarray, refer
     pooled: the sandwich ``(XᵀX)⁻¹ Xᵀ diag(σ²_g) X (XᵀX)⁻¹`` (White's, the variance estimated per group, not
     per run)."""
     XtXi = np.linalg.pinv(X.T @ X)
-    var, _ = group_variance(X, resid, groups, reference, prior_df)
+    var, _ = group_variance(X, resid, groups, reference, prior_df, XtXi)
     cov = XtXi @ (X.T * var) @ X @ XtXi
     return np.sqrt(np.clip(np.diag(cov), 0.0, None))
+
+
+def signature_design(runs: pd.DataFrame, factor_cols: Sequence[str]
+                     ) -> tuple[pd.DataFrame, pd.DataFrame, list[str]]:
+    """The successful signature runs, their OLS design — ``const``, the coded factors, per effect its
+    magnitude on that effect's runs (0 elsewhere) — and the effects in the order first run."""
+    if "status" in runs.columns:
+        runs = runs[runs["status"].astype(str) == "ok"]
+    eff = runs["effect"].astype(str)
+    effects = [e for e in dict.fromkeys(eff) if e != "base"]
+    X = pd.DataFrame({"const": 1.0, **{f: runs[f].astype(float) for f in factor_cols},
+                      **{e: np.where(eff == e, runs["magnitude"].astype(float), 0.0) for e in effects}},
+                     index=runs.index)
+    return runs, X, effects
 
 
 def local_linear_surrogate(runs: pd.DataFrame, factor_cols: Sequence[str], observables: Sequence[str]
@@ -144,13 +160,7 @@ def local_linear_surrogate(runs: pd.DataFrame, factor_cols: Sequence[str], obser
     """
     import statsmodels.api as sm
 
-    if "status" in runs.columns:
-        runs = runs[runs["status"].astype(str) == "ok"]
-    effects = [e for e in dict.fromkeys(runs["effect"].astype(str)) if e != "base"]
-    X = pd.DataFrame({f: runs[f].astype(float) for f in factor_cols}, index=runs.index)
-    for e in effects:
-        X[e] = np.where(runs["effect"].astype(str) == e, runs["magnitude"].astype(float), 0.0)
-    X = sm.add_constant(X, has_constant="add")
+    runs, X, effects = signature_design(runs, factor_cols)
     J, S, S_se, J_se, noise, base, resid = {}, {}, {}, {}, {}, {}, {}
     for o in observables:
         if o not in runs.columns:
@@ -575,13 +585,9 @@ def resampled_runs(runs: pd.DataFrame, factor_cols: Sequence[str], observables: 
     ``S_se`` does — one pooled residual made such an effect's signature look surer than it is. Runs that
     fit exactly (an effect run once at one magnitude: leverage 1) give no residual to the pool. Without
     ``own_scatter`` every run has the pooled scatter, as before session 22 (for comparison)."""
-    if "status" in runs.columns:
-        runs = runs[runs["status"].astype(str) == "ok"]
-    runs = runs.reset_index(drop=True)
+    runs, X, _ = signature_design(runs, factor_cols)
+    runs, X = runs.reset_index(drop=True), X.to_numpy(float)
     eff = runs["effect"].astype(str).to_numpy()
-    effects = [e for e in dict.fromkeys(eff) if e != "base"]
-    X = np.column_stack([np.ones(len(runs))] + [runs[f].astype(float).to_numpy() for f in factor_cols] +
-                        [np.where(eff == e, runs["magnitude"].astype(float), 0.0) for e in effects])
     fitted, pool, scale = {}, {}, {}
     for o in observables:
         if o not in runs.columns:
