@@ -72,7 +72,8 @@ def _one_case(case, effect, mag, cdir, args, k, ex, out, log):
     res = diagnose(case, syn["physical"], None, None, cdir / "diagnosis", budget=budget,
                    signatures_path=out / "signature_runs.csv", executor=ex, seed=args.seed + 100 * (k + 1) + 7,
                    progress=log, verify_replicates=args.verify_replicates, second_pass=not args.no_second_pass,
-                   miss_step=not args.no_miss_step, max_cost=args.max_cost, verify_max=args.verify_max)
+                   miss_step=not args.no_miss_step, max_cost=args.max_cost, verify_max=args.verify_max,
+                   design_runs_path=args.design_runs)
     return syn, res
 
 
@@ -198,6 +199,9 @@ def main() -> None:
                          "(session 6)")
     ap.add_argument("--signatures-from", default=None,
                     help="a signature_runs.csv this bench wrote before (with its .json): its runs are not re-run")
+    ap.add_argument("--design-runs", default=None,
+                    help="the calibration campaign's runs measured through the photo path (a design_runs.csv, "
+                         "bench_design_runs.py): pooled into every signature fit (diagnose --design-runs)")
     ap.add_argument("--rescore", action="store_true",
                     help="no simulation: score the cases already diagnosed in --out again with this code")
     ap.add_argument("--oracle-signatures", default=None,

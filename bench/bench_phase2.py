@@ -34,6 +34,7 @@ from bench_noise_share import MOISTURE, proxy_gaps  # noqa: E402
 
 from cotton_calib import attribution as att  # noqa: E402
 from cotton_calib.attribution_runs import effect_bounds  # noqa: E402
+from cotton_calib.design import ccd_coded, coded_names  # noqa: E402
 from cotton_calib.detectability import sided_signatures, step_rounds  # noqa: E402
 from cotton_calib.effects import CATALOGUE  # noqa: E402
 from cotton_calib.synth import TEST_OBSERVABLES  # noqa: E402
@@ -83,6 +84,13 @@ class World:
                     rows.append(self.run(rng, x))
         return rows
 
+    def ccd(self, rng) -> list[dict]:
+        """The calibration's rotatable CCD (20 runs, α 1.682, 6 centre points) in the world, as
+        ``diagnose --design-runs`` pools them: base-model runs marked :data:`~cotton_calib.attribution.DESIGN_RUN`
+        (the world is linear: their quadratic terms are fitted and come out near 0)."""
+        pts = ccd_coded(len(self.fac))[coded_names(len(self.fac))].to_numpy(float)
+        return [{**self.run(rng, x), "effect": att.DESIGN_RUN} for x in pts]
+
     def phase1(self, rng) -> list[dict]:
         rows = [self.run(rng, np.zeros(len(self.fac))) for _ in range(2)] + self.steps(rng)
         return rows + [self.effect_run(rng, e, 0) for e in self.effects]
@@ -131,8 +139,8 @@ def main():
     out = []
     for t, truth in enumerate(world.effects):
         hits = {"phase 1": 0, "top 3": 0, "all": 0, "steps, top 3": 0, "as diagnose": 0,
-                "J known": 0, "S known": 0, "known": 0}
-        chosen = []
+                "J known": 0, "S known": 0, "known": 0, "phase 1 + CCD": 0, "as diagnose + CCD": 0}
+        chosen, chosen_ccd = [], []
         for d in range(a.draws):
             rng = np.random.default_rng([a.seed, t, d])
             rows, gaps = world.phase1(rng), world.gaps(rng, truth)
@@ -161,8 +169,22 @@ def main():
             chosen.append(n)
             rows3 = more(world, r2, rows + world.steps(r2, n), ranking[:3], a.extra - n * 2 * len(world.fac))
             hits["as diagnose"] += world.rank(rows3, gaps)[0] == truth.name
+            # the calibration's CCD pooled into the fit (free: the calibration ran it), then as attribute_case
+            ccd = world.ccd(np.random.default_rng([a.seed, t, d, 2]))
+            ranking_ccd = world.rank(rows + ccd, gaps)
+            hits["phase 1 + CCD"] += ranking_ccd[0] == truth.name
+            r2 = np.random.default_rng([a.seed, t, d, 1])
+            df = pd.DataFrame(rows + ccd)
+            sur = att.local_linear_surrogate(df, world.fac, world.obs)
+            sided, spans = sided_signatures(df, world.fac, world.obs)
+            n = step_rounds(gaps, sur, 1, min(rounds, 3), world.scales, world.bounds, None, None, spans,
+                            sided=sided)["more"]
+            chosen_ccd.append(n)
+            rows4 = more(world, r2, rows + ccd + world.steps(r2, n), ranking_ccd[:3],
+                         a.extra - n * 2 * len(world.fac))
+            hits["as diagnose + CCD"] += world.rank(rows4, gaps)[0] == truth.name
         out.append({"truth": truth.name, **{k: v / a.draws for k, v in hits.items()},
-                    "rounds chosen": float(np.mean(chosen))})
+                    "rounds chosen": float(np.mean(chosen)), "rounds chosen + CCD": float(np.mean(chosen_ccd))})
         print(out[-1], flush=True)
     table = pd.DataFrame(out).set_index("truth")
     print(table.round(2).to_string())

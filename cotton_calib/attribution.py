@@ -136,18 +136,40 @@ def group_scatter_se(X: np.ndarray, resid: np.ndarray, groups: np.ndarray, refer
     return np.sqrt(np.clip(np.diag(cov), 0.0, None))
 
 
+#: ``effect`` of a base-model run from the calibration design (``run``'s CCD, measured through the photo path
+#: like the signature runs): no effect on, factors far beyond the signature's steps
+DESIGN_RUN = "design"
+#: the ``effect`` labels of runs without an effect
+NO_EFFECT = ("base", DESIGN_RUN)
+
+
+def quadratic_terms(factor_cols: Sequence[str]) -> list[tuple[str, str]]:
+    """The factor pairs of a full quadratic's second-order terms (squares, then interactions)."""
+    f = list(factor_cols)
+    return [(a, a) for a in f] + [(a, b) for i, a in enumerate(f) for b in f[i + 1:]]
+
+
 def signature_design(runs: pd.DataFrame, factor_cols: Sequence[str]
                      ) -> tuple[pd.DataFrame, pd.DataFrame, list[str]]:
     """The successful signature runs, their OLS design — ``const``, the coded factors, per effect its
-    magnitude on that effect's runs (0 elsewhere) — and the effects in the order first run."""
+    magnitude on that effect's runs (0 elsewhere) — and the effects in the order first run.
+
+    With calibration-design runs among them (``effect`` :data:`DESIGN_RUN`, e.g. the 20 CCD runs at up to
+    ±1.682 coded) the design adds the full quadratic's second-order terms, centred at the signature centre
+    (the base runs' median point): the wide runs then pin the factor slopes there — the Jacobian, whose
+    noise limits the ranking most (session 22) — without their curvature leaking into the slopes, and the
+    effect columns keep meaning the change at the centre."""
     if "status" in runs.columns:
         runs = runs[runs["status"].astype(str) == "ok"]
     eff = runs["effect"].astype(str)
-    effects = [e for e in dict.fromkeys(eff) if e != "base"]
-    X = pd.DataFrame({"const": 1.0, **{f: runs[f].astype(float) for f in factor_cols},
-                      **{e: np.where(eff == e, runs["magnitude"].astype(float), 0.0) for e in effects}},
-                     index=runs.index)
-    return runs, X, effects
+    effects = [e for e in dict.fromkeys(eff) if e not in NO_EFFECT]
+    cols = {"const": 1.0, **{f: runs[f].astype(float) for f in factor_cols}}
+    if (eff == DESIGN_RUN).any():
+        centre = runs.loc[eff == "base", list(factor_cols)].astype(float).median()
+        d = runs[list(factor_cols)].astype(float) - centre.fillna(0.0)
+        cols.update({f"{a}*{b}": d[a] * d[b] for a, b in quadratic_terms(factor_cols)})
+    cols.update({e: np.where(eff == e, runs["magnitude"].astype(float), 0.0) for e in effects})
+    return runs, pd.DataFrame(cols, index=runs.index), effects
 
 
 def local_linear_surrogate(runs: pd.DataFrame, factor_cols: Sequence[str], observables: Sequence[str]
@@ -179,10 +201,11 @@ def local_linear_surrogate(runs: pd.DataFrame, factor_cols: Sequence[str], obser
                             index=X.columns)[effects]
         # J rests on the base runs (replicates and factor steps): its SEs come from their own fit, not from
         # the pooled residual, which also holds the effects' non-linearity (two magnitudes off one line)
-        base_rows = ok & (runs["effect"].astype(str) == "base")
-        Xb = X.loc[base_rows, ["const", *factor_cols]].to_numpy(float)
+        base_rows = ok & runs["effect"].astype(str).isin(NO_EFFECT)
+        Xb = X.loc[base_rows, [c for c in X.columns if c not in effects]].to_numpy(float)
         if base_rows.sum() > Xb.shape[1]:
-            J_se[o] = pd.Series(sm.OLS(y[base_rows].to_numpy(float), Xb).fit().bse[1:], index=list(factor_cols))
+            J_se[o] = pd.Series(sm.OLS(y[base_rows].to_numpy(float), Xb).fit().bse[1:1 + len(factor_cols)],
+                                index=list(factor_cols))
         else:
             J_se[o] = bse[list(factor_cols)]
         noise[o] = math.sqrt(fit.scale)

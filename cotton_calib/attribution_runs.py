@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from .attribution import (LocalSurrogate, attribute, bootstrap_attribution, gaps_table, local_linear_surrogate,
-                          recalibrated_point, replicate_noise, scales_for, verdict)
+from .attribution import (DESIGN_RUN, LocalSurrogate, attribute, bootstrap_attribution, gaps_table,
+                          local_linear_surrogate, recalibrated_point, replicate_noise, scales_for, verdict)
 from .observations import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_csv, conditions_moisture,
                            summarize_replicates)
 from .errors import InputError
@@ -126,6 +126,88 @@ class SimulationBudget:
         return pd.DataFrame(rows)
 
 
+def design_measurement(case, azimuths: tuple[float, ...] | None = None, camera: dict | None = None) -> str:
+    """What a design run's photo observables depend on besides its simulation (``measured_with`` of
+    :func:`design_rows`' table): the case's ``[measurement]``, the views and the camera."""
+    az = sim_azimuths(case) if azimuths is None else tuple(azimuths)
+    return f"{case.measurement_hash}|{','.join(f'{a:g}' for a in az)}|{json.dumps(camera, sort_keys=True)}"
+
+
+def design_rows(case, campaign: str | Path, cache: Path | None = None, camera: dict | None = None,
+                azimuths: tuple[float, ...] | None = None, progress=None) -> pd.DataFrame:
+    """The calibration campaign's runs (``cotton-calib run``'s output folder: ``results.csv`` and ``runs/``)
+    as signature rows of the base model (``effect`` :data:`~cotton_calib.attribution.DESIGN_RUN`): each
+    completed run's heap measured again through the photo path the signature runs use, so that
+    :func:`~cotton_calib.attribution.local_linear_surrogate` can pool them (its Jacobian then rests on the
+    CCD's 20 runs as well as on the few factor steps). Refused when a run was made with another model
+    than ``case`` (another simulation hash). Measured rows are kept in ``cache`` (a CSV) and re-used while
+    the measurement is the same: a view costs about a second, 8 views × 20 runs a few minutes. ``campaign``
+    may also be such a kept table (it carries the model and measurement it was made with, and is refused
+    for another)."""
+    from .synth import measure_run_photo, timed_row
+
+    campaign = Path(campaign)
+    results = campaign / "results.csv" if campaign.is_dir() else campaign
+    campaign = results.parent
+    if not results.is_file():
+        raise InputError(f"{results}: missing; allowed: the output folder of `cotton-calib run` "
+                         "(results.csv, runs/) or a design_runs.csv of an earlier diagnosis")
+    table = _read_csv(results)
+    az = sim_azimuths(case) if azimuths is None else tuple(azimuths)
+    made_with = design_measurement(case, az, camera)
+    if "measured_with" in table.columns:  # a table this function wrote: re-used as it is when still valid
+        for col, want in (("simulation_hash", case.simulation_hash), ("measured_with", made_with)):
+            bad = sorted(set(table.get(col, pd.Series(["missing"])).astype(str)) - {want})
+            if bad:
+                raise InputError(f"{results}: {col} = {bad[0]}; allowed: {want} (measured for this case's "
+                                 "model and [measurement]: give the campaign folder to measure it again)")
+        return table.drop(columns=["measured_with", "simulation_hash"]).assign(condition="")
+    for col in ("sim_id", "status", *case.factor_names):
+        if col not in table.columns:
+            raise InputError(f"{results}: column {col} missing; allowed: a results.csv of `cotton-calib run`")
+    kept = {}
+    if cache is not None and Path(cache).is_file():
+        old = _read_csv(Path(cache))
+        if "measured_with" in old.columns:
+            kept = {r["sim_id"]: r for r in old.to_dict("records") if r["measured_with"] == made_with}
+    rows = []
+    ok = table[table["status"].astype(str) == "ok"]
+    for i, r in enumerate(ok.to_dict("records")):
+        sid = str(r["sim_id"])
+        run_dir = campaign / "runs" / sid
+        status_path = run_dir / "status.json"
+        try:
+            made = json.loads(status_path.read_text()).get("simulation_hash")
+        except (OSError, ValueError):
+            raise InputError(f"{status_path}: missing or unreadable; allowed: the run folders of {results}")
+        if made != case.simulation_hash:
+            raise InputError(f"{status_path}: simulation_hash = {made}; allowed: {case.simulation_hash} (the "
+                             f"runs of {case.path}'s model: another model's runs cannot give its Jacobian)")
+        if sid in kept:
+            rows.append(kept[sid])
+            continue
+        if progress:
+            progress(f"diagnose: design run {sid}: measured through the photo path ({i + 1}/{len(ok)})")
+        try:
+            obs = measure_run_photo(run_dir, camera, az)
+        except Exception as exc:  # an unmeasurable heap is left out, as in SimulationBudget.run
+            if progress:
+                progress(f"diagnose: design run {sid}: photo not measurable ({exc})".splitlines()[0])
+            continue
+        factors = {n: float(r[n]) for n in case.factor_names}
+        rows.append({"sim_id": sid, "stage": "design", "effect": DESIGN_RUN, "magnitude": 0.0, "condition": "",
+                     **factors, **_coded(case, factors), **obs, **timed_row(r), "measured_with": made_with,
+                     "simulation_hash": case.simulation_hash})
+        if cache is not None:  # after every run: an interrupted measurement keeps what it measured
+            write_csv_atomic(pd.DataFrame(rows), Path(cache))
+    if not rows:
+        raise InputError(f"{results}: status = no completed run measurable; allowed: at least one ok run")
+    out = pd.DataFrame(rows).assign(condition="")  # a design run belongs to no condition ("" read back: NaN)
+    if cache is not None:
+        write_csv_atomic(out, Path(cache))
+    return out.drop(columns=["measured_with", "simulation_hash"])
+
+
 def _plan_signatures(case, x0: np.ndarray, effects, step: float, reps_base: int, tag: str,
                      reps_effect: int = 1, reps_step: int = 1) -> list[dict]:
     """Phase-1 jobs: base replicates, one + step per factor, each effect at its largest magnitude (and,
@@ -195,7 +277,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
                    significant_gap: bool | None = None, effects=None, step: float = 0.8, reps_base: int = 2,
                    reps_verify: int = 2, n_boot: int = 100, reps_step: int = 1, max_contenders: int = 2,
                    second_pass: bool = True, miss_step: bool = True, max_cost: float = 4.0,
-                   verify_max: int = 0) -> dict:
+                   verify_max: int = 0, design_runs: pd.DataFrame | None = None) -> dict:
     """Steps 2–3 with simulations: signatures → attribution → verdict → (budget left) shrinkage runs.
 
     Without verification simulations (e.g. synthetic data on the tiny case) the base model is calibrated
@@ -213,7 +295,8 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     then run as many per condition. Budget left after step 3's reserve goes first to more rounds of the
     factor steps, as many as :func:`~cotton_calib.detectability.step_rounds` finds worth running (at most
     3 × ``reps_step`` more; the Jacobian's SEs, not the gaps, decide), then to replicates of the top-ranked
-    effects.
+    effects. ``design_runs`` (:func:`design_rows`: the calibration campaign's runs through the photo path)
+    are pooled into every signature fit, in place of any design rows a ``signatures_path`` table holds.
     """
     from .effects import CATALOGUE
 
@@ -235,6 +318,8 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
         check_budget(budget, len(plan), len(conds) * reps_verify if make_verification else 0,
                      _reserve(len(conds), reps_verify, second_pass, miss_step))
         runs = sim.run(plan, "signatures")
+    if design_runs is not None and not design_runs.empty and not runs.empty:
+        runs = pd.concat([runs[runs["effect"].astype(str) != DESIGN_RUN], design_runs], ignore_index=True)
     if runs.empty or (runs["effect"] == "base").sum() < 2:
         return {"verdict": "not enough signature simulations (raise --budget)", "kind": "insufficient",
                 "simulations": sim.used}

@@ -339,6 +339,9 @@ def report_cmd(folder, out_path):
               help="simulations to spend on effect signatures (0: gap budget only)")
 @click.option("--signatures", "signatures", type=click.Path(path_type=Path), default=None,
               help="signature_runs.csv of an earlier diagnosis (re-used instead of simulating)")
+@click.option("--design-runs", "design_runs", type=click.Path(path_type=Path), default=None,
+              help="the calibration campaign (`run`'s output folder, or a diagnosis' design_runs.csv): its heaps, "
+                   "measured through the photo path, pin the Jacobian of the signature fits")
 @click.option("--verify-replicates", type=click.IntRange(1, 100), default=2, show_default=True,
               help="simulations per condition of each (re-)verification the budget pays for")
 @click.option("--verify-max", type=click.IntRange(0, 100), default=8, show_default=True,
@@ -350,8 +353,8 @@ def report_cmd(folder, out_path):
 @click.option("--seed", type=int, default=1, show_default=True)
 @where_options
 @friendly
-def diagnose_cmd(case_dir, physical, model, verification, out_dir, budget, signatures, verify_replicates,
-                 verify_max, max_cost, seed, workers, executor_kind, scheduler):
+def diagnose_cmd(case_dir, physical, model, verification, out_dir, budget, signatures, design_runs,
+                 verify_replicates, verify_max, max_cost, seed, workers, executor_kind, scheduler):
     """Diagnose the sim-to-real gap of CASE_DIR: gap budget, effect attribution, gap_report.json + plots.
     Its simulations (--budget) run through the executor `run` uses, resumably (finished runs are kept)."""
     from .case import load_case
@@ -363,7 +366,7 @@ def diagnose_cmd(case_dir, physical, model, verification, out_dir, budget, signa
         res = diagnose(case, physical, model, verification, out_dir, budget=budget,
                        signatures_path=signatures, executor=ex, seed=seed,
                        progress=lambda m: click.echo(m, err=True), verify_replicates=verify_replicates,
-                       verify_max=verify_max, max_cost=max_cost)
+                       verify_max=verify_max, max_cost=max_cost, design_runs_path=design_runs)
     for line in res["report"]["conclusion"]["text"]:
         click.echo(line)
     att = res["report"].get("attribution")

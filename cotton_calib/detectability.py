@@ -23,8 +23,8 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
-from .attribution import (LocalSurrogate, StructuralFrame, largest_drop, local_linear_surrogate, max_drop,
-                          null_draws, sds_pooled, structural_frame)
+from .attribution import (NO_EFFECT, LocalSurrogate, StructuralFrame, largest_drop, local_linear_surrogate,
+                          max_drop, null_draws, sds_pooled, structural_frame)
 from .observations import ALPHA
 
 #: a signature whose whitened length is this share or more its runs' noise makes an optimistic power
@@ -179,7 +179,8 @@ def two_sided(runs: pd.DataFrame) -> pd.DataFrame:
     case's value lets stems slide, above it changes nothing) is not averaged into one line."""
     r = runs.copy()
     eff, mag = r["effect"].astype(str), pd.to_numeric(r["magnitude"], errors="coerce")
-    both = {e for e, m in mag[eff != "base"].groupby(eff[eff != "base"]) if (m > 0).any() and (m < 0).any()}
+    on = ~eff.isin(NO_EFFECT)
+    both = {e for e, m in mag[on].groupby(eff[on]) if (m > 0).any() and (m < 0).any()}
     split = eff.isin(both)
     r.loc[split, "effect"] = eff[split] + np.where(mag[split] >= 0, "+", "-")
     return r
@@ -297,7 +298,7 @@ def signature_spans(runs: pd.DataFrame) -> dict[str, tuple[float, float]]:
     if runs is None or runs.empty or not {"effect", "magnitude"} <= set(runs.columns):
         return {}
     r = runs.assign(effect=runs["effect"].astype(str), m=pd.to_numeric(runs["magnitude"], errors="coerce"))
-    r = r[(r["effect"] != "base") & r["m"].notna()]
+    r = r[~r["effect"].isin(NO_EFFECT) & r["m"].notna()]
     return {e: (float(m.min()), float(m.max())) for e, m in r.groupby("effect")["m"]}
 
 

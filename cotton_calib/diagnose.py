@@ -539,7 +539,8 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
              verification_path: str | Path | None = None, out_dir: str | Path = "diagnosis",
              budget: int = 0, signatures_path: str | Path | None = None, executor: Any = None,
              seed: int = 1, progress=None, verify_replicates: int = 2, second_pass: bool = True,
-             miss_step: bool = True, max_cost: float = 4.0, verify_max: int = 0) -> dict:
+             miss_step: bool = True, max_cost: float = 4.0, verify_max: int = 0,
+             design_runs_path: str | Path | None = None) -> dict:
     """Run the diagnosis of ``case`` and write the gap report; return ``{"report": …, "paths": …}``.
 
     Step 1 (the gap budget) needs only summary numbers: physical data (default: the case's targets file),
@@ -552,7 +553,9 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
     ``miss_step``: step every re-verification's base point by the verification's measured angle miss too, and
     judge it against the base model stepped the same way; ``verify_max``: top a verification made here up to
     as many simulations per condition as buy the structural test power (decided on the SEs alone,
-    :func:`~cotton_calib.detectability.verification_size`).
+    :func:`~cotton_calib.detectability.verification_size`); ``design_runs_path``: the calibration campaign
+    (`run`'s output folder, or the ``design_runs.csv`` a diagnosis wrote from it), pooled into the signature
+    fits so that its 20 runs pin the Jacobian (:func:`~cotton_calib.attribution_runs.design_rows`).
     """
     physical_path = Path(physical_path) if physical_path else _case_targets_path(case)
     physical = read_physical(physical_path)
@@ -577,12 +580,15 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
         surface = None  # no surrogate: the budget has no calibration/surrogate split
     attribution = None
     if budget > 0 or signatures_path is not None:
-        from .attribution_runs import attribute_case
+        from .attribution_runs import attribute_case, design_rows
 
+        design = None if design_runs_path is None else design_rows(
+            case, design_runs_path, cache=out_dir / "design_runs.csv", progress=progress)
         attribution = attribute_case(case, physical, verification, surface, out_dir=out_dir, budget=budget,
                                      signatures_path=signatures_path, executor=executor, seed=seed,
                                      progress=progress, reps_verify=verify_replicates, second_pass=second_pass,
-                                     miss_step=miss_step, max_cost=max_cost, verify_max=verify_max)
+                                     miss_step=miss_step, max_cost=max_cost, verify_max=verify_max,
+                                     design_runs=design)
         if verification is None:
             verification = attribution.pop("verification", None)
             if verification is None:
@@ -593,7 +599,7 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
     report["inputs"] = {"physical": str(physical_path), "verification": str(verification_path),
                         "model": None if model_path is None else str(model_path),
                         "surface": "model.json" if model_path else ("case ccd_results" if surface else None),
-                        "budget": budget}
+                        "budget": budget, "design_runs": None if design_runs_path is None else str(design_runs_path)}
     if attribution is not None:
         if report["conclusion"]["facts"]["significant_gap"] is False and attribution.get("kind") not in (
                 "none_significant", "insufficient"):

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -1491,3 +1492,120 @@ def test_the_bootstrap_redraws_each_effect_with_its_own_scatter():
     assert (abs(ratio - 1) < 0.45).all().all(), ratio
     assert (old[loud] < 0.55).all(), old
     assert (old.drop(columns=loud) > 1.4).all().all(), old
+
+
+def test_the_calibration_design_runs_pin_the_jacobian_without_their_curvature_biasing_it():
+    """The CCD's 20 runs (up to ±1.682 coded) pooled into the signature fit as design runs: the factor
+    slopes at the signature centre come out surer (J_se) and still right, though the response curves over
+    the CCD's range — the quadratic terms, centred at the signature centre, take the curvature. The same runs
+    counted as base runs of the linear fit tilt the slopes by the curvature × the centres' offset."""
+    from cotton_calib.design import ccd_coded, coded_names
+
+    rng = np.random.default_rng(5)
+    centre = np.array([0.4, -0.3, 0.5])  # the signature centre: the chosen points', off the CCD's
+    curv = np.array([[1.5, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, -1.2]])  # angle curvature per coded unit²
+    runs = _runs(rng, reps=1)  # made around 0: moved to the centre, and the responses with it
+    runs[FAC] = runs[FAC] + centre
+    runs[OBS] = runs[OBS] + J_TRUE.to_numpy() @ centre
+
+    def angle_curve(X):
+        d = X - centre
+        return np.einsum("ij,jk,ik->i", d, curv, d)
+
+    runs["angle_deg"] += angle_curve(runs[FAC].to_numpy(float))
+    pts = ccd_coded(3)[coded_names(3)].to_numpy(float)
+    y = pts @ J_TRUE.to_numpy().T + rng.normal(0, NOISE.to_numpy(), (len(pts), len(OBS)))
+    y[:, 0] += angle_curve(pts)
+    design = pd.DataFrame({**dict(zip(FAC, pts.T)), "effect": att.DESIGN_RUN, "magnitude": 0.0,
+                           **dict(zip(OBS, y.T))})
+    alone = att.local_linear_surrogate(runs, FAC, OBS)
+    pooled = att.local_linear_surrogate(pd.concat([runs, design], ignore_index=True), FAC, OBS)
+    # the factor steps alone: σ / √(Σ step²) = σ / √(2 · 0.5²) per slope, known σ; the CCD adds Σ x² ≈ 13.7
+    steps_se = NOISE[OBS].to_numpy()[:, None] / math.sqrt(2 * 0.5 ** 2)
+    assert (pooled.J_se.loc[OBS, FAC].to_numpy() < 0.6 * steps_se).all()
+    err = (pooled.J.loc["angle_deg", FAC] - J_TRUE.loc["angle_deg"].to_numpy()).abs()
+    assert (err < 3 * pooled.J_se.loc["angle_deg", FAC]).all(), err
+    assert list(pooled.S.columns) == list(alone.S.columns)  # the design runs are no effect
+    naive = att.local_linear_surrogate(pd.concat([runs, design.assign(effect="base")], ignore_index=True),
+                                       FAC, OBS)
+    tilt = (naive.J.loc["angle_deg", FAC] - J_TRUE.loc["angle_deg"].to_numpy()).abs()
+    assert tilt["restitution_coded"] > max(0.8, 2 * err["restitution_coded"])  # 2·1.5·0.4 ≈ 1.2 expected
+    from cotton_calib.detectability import signature_spans, two_sided
+
+    both = pd.concat([runs, design], ignore_index=True)
+    assert att.DESIGN_RUN not in signature_spans(both)
+    assert (two_sided(both)["effect"] == att.DESIGN_RUN).sum() == len(design)  # not split by sign
+
+
+@pytest.mark.liggghts
+def test_the_calibration_campaign_is_measured_through_the_photo_path_once_and_refused_for_another_model(
+        tiny_case_dir, tmp_path):
+    """``diagnose --design-runs``: the `run` campaign's heaps measured as the signature runs are (photo path,
+    every azimuth), kept in design_runs.csv and re-used from it; a campaign of another model is refused
+    with the file and the field named."""
+    from cotton_calib.runner import SimSpec, run_specs
+
+    case = load_case(tiny_case_dir)
+    centre = {f.name: f.center for f in case.factors}
+    step = {**centre, "rolling_friction": case.factor("rolling_friction").center
+            + case.factor("rolling_friction").half_range}
+    specs = [SimSpec("D01-1", centre, seed=100003, run_id="D01", replicate=1),
+             SimSpec("D02-1", step, seed=100019, run_id="D02", replicate=1)]
+    campaign = tmp_path / "ccd"
+    res = run_specs(case, specs, campaign, progress=False)
+    assert (res["status"] == "ok").all(), res[["sim_id", "reason"]]
+    cache = tmp_path / "diag" / "design_runs.csv"
+    cache.parent.mkdir()
+    said = []
+    rows = runs_mod.design_rows(case, campaign, cache=cache, azimuths=(0.0, 90.0), progress=said.append)
+    assert list(rows["effect"]) == [att.DESIGN_RUN] * 2 and len(said) == 2
+    assert rows.loc[1, "rolling_friction_coded"] == pytest.approx(1.0)
+    assert rows["angle_deg"].between(5, 60).all() and rows["height_m"].gt(0).all()
+    again = runs_mod.design_rows(case, campaign, cache=cache, azimuths=(0.0, 90.0), progress=said.append)
+    assert len(said) == 2  # nothing measured again
+    pd.testing.assert_frame_equal(again.reset_index(drop=True), rows.reset_index(drop=True), check_dtype=False)
+    kept = runs_mod.design_rows(case, cache, azimuths=(0.0, 90.0))  # the kept table, given itself
+    assert list(kept["sim_id"]) == ["D01-1", "D02-1"]
+    with pytest.raises(InputError, match=r"measured_with = .*allowed"):
+        runs_mod.design_rows(case, cache, azimuths=(0.0,))
+    other = dataclasses.replace(case, simulation=dataclasses.replace(case.simulation, cohesion_energy_density=5e4))
+    with pytest.raises(InputError, match=r"D01-1/status.json: simulation_hash = \w+; allowed"):
+        runs_mod.design_rows(other, campaign, azimuths=(0.0,))
+    res = CliRunner().invoke(main, ["diagnose", str(tiny_case_dir), "--budget", "50",
+                                    "--design-runs", str(tmp_path / "nowhere"), "--out-dir", str(tmp_path / "d2")])
+    assert res.exit_code != 0 and "nowhere: missing; allowed: the output folder" in res.output
+    assert "Traceback" not in res.output
+
+
+def test_diagnose_pools_a_kept_design_table_into_the_signature_fit(tiny_case_dir, tmp_path):
+    """diagnose --signatures --design-runs design_runs.csv: the design runs join every signature fit (they
+    are in the signature table the diagnosis writes, as design runs) and the verdict stands."""
+    _table_inputs(tiny_case_dir, tmp_path)
+    case = load_case(tiny_case_dir)
+    from cotton_calib.design import ccd_coded, coded_names
+
+    rng = np.random.default_rng(3)
+    pts = ccd_coded(3)[coded_names(3)].to_numpy(float)
+    y = pts @ J_TRUE.to_numpy().T + rng.normal(0, NOISE.to_numpy(), (len(pts), len(OBS)))
+    design = pd.DataFrame({"sim_id": [f"C{i:02d}-1" for i in range(len(pts))], "stage": "design",
+                           "effect": att.DESIGN_RUN, "magnitude": 0.0, "condition": "",
+                           **dict(zip(FAC, pts.T)), **dict(zip(OBS, y.T)),
+                           "measured_with": runs_mod.design_measurement(case),
+                           "simulation_hash": case.simulation_hash})
+    for f in case.factors:
+        design[f.name] = f.center + design[f"{f.name}_coded"] * f.half_range
+    design.to_csv(tmp_path / "design_runs.csv", index=False)
+    out = tmp_path / "diag"
+    args = ["diagnose", str(tiny_case_dir), "--physical", str(tmp_path / "physical.csv"),
+            "--verification", str(tmp_path / "verify.csv"), "--signatures", str(tmp_path / "signature_runs.csv"),
+            "--design-runs", str(tmp_path / "design_runs.csv"), "--out-dir", str(out)]
+    res = CliRunner().invoke(main, args)
+    assert res.exit_code == 0, res.output
+    rep = json.loads((out / "gap_report.json").read_text())
+    assert rep["attribution"]["effect"] == "cohesion" and rep["inputs"]["design_runs"].endswith("design_runs.csv")
+    used = pd.read_csv(out / "signature_runs.csv")
+    assert (used["effect"] == att.DESIGN_RUN).sum() == len(pts)
+    assert (used["effect"] == "base").sum() == (pd.read_csv(tmp_path / "signature_runs.csv")["effect"] == "base").sum()
+    design.assign(simulation_hash="0123abcd").to_csv(tmp_path / "other.csv", index=False)
+    res = CliRunner().invoke(main, args[:-4] + ["--design-runs", str(tmp_path / "other.csv"), "--out-dir", str(out)])
+    assert res.exit_code != 0 and "other.csv: simulation_hash = 0123abcd; allowed" in res.output
