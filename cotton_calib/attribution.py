@@ -158,7 +158,7 @@ def signature_design(runs: pd.DataFrame, factor_cols: Sequence[str]
     ±1.682 coded) the design adds the full quadratic's second-order terms, centred at the signature centre
     (the base runs' median point): the wide runs then pin the factor slopes there — the Jacobian, whose
     noise limits the ranking most (session 22) — without their curvature leaking into the slopes, and the
-    effect columns keep meaning the change at the centre."""
+    effect columns keep meaning the change at the centre. A term the runs cannot identify is left out."""
     if "status" in runs.columns:
         runs = runs[runs["status"].astype(str) == "ok"]
     eff = runs["effect"].astype(str)
@@ -167,7 +167,12 @@ def signature_design(runs: pd.DataFrame, factor_cols: Sequence[str]
     if (eff == DESIGN_RUN).any():
         centre = runs.loc[eff == "base", list(factor_cols)].astype(float).median()
         d = runs[list(factor_cols)].astype(float) - centre.fillna(0.0)
-        cols.update({f"{a}*{b}": d[a] * d[b] for a, b in quadratic_terms(factor_cols)})
+        base = np.column_stack([np.ones(len(runs)), d.to_numpy(float)])
+        for a, b in quadratic_terms(factor_cols):  # only the terms the runs identify (a 2-run campaign: none)
+            col = (d[a] * d[b]).to_numpy(float)
+            grown = np.column_stack([base, col])
+            if np.linalg.matrix_rank(grown) > np.linalg.matrix_rank(base):
+                base, cols[f"{a}*{b}"] = grown, col
     cols.update({e: np.where(eff == e, runs["magnitude"].astype(float), 0.0) for e in effects})
     return runs, pd.DataFrame(cols, index=runs.index), effects
 
