@@ -18,6 +18,8 @@ heaps limit it).
 
     python3 bench/bench_phase2.py [--draws 20] [--extra 9]
 
+Session 23 adds the calibration's CCD pooled (``diagnose --design-runs``): ``bench/data/phase2_ccd_session23.txt``.
+
 Session 21: docs/diagnose.md, section "Session 21".
 """
 
