@@ -1,6 +1,7 @@
 """Shared pieces of the simulation benchmarks: the case/runs arguments and a timed campaign at the centre."""
 
 import argparse
+import dataclasses
 import tempfile
 import time
 from pathlib import Path
@@ -18,6 +19,11 @@ def case_and_runs(default_runs: int):
     ap.add_argument("--runs", type=int, default=default_runs)
     a = ap.parse_args()
     return load_case(a.case), a.runs
+
+
+def with_stems(case, count: int | None):
+    """``case`` with its stem count overridden (``--stems``: bigger heaps than the test cases'), or as is."""
+    return case.with_changes(stems=dataclasses.replace(case.stems, count=count)) if count else case
 
 
 def centre_specs(case, prefix: str, seed: int, n: int) -> list[SimSpec]:

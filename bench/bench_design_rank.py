@@ -16,7 +16,6 @@ Session 23: docs/diagnose.md, section "Session 23".
 """
 
 import argparse
-import dataclasses
 import json
 from pathlib import Path
 
@@ -28,6 +27,8 @@ from cotton_calib.case import load_case
 from cotton_calib.design import coded_columns, search_box
 from cotton_calib.effects import CATALOGUE
 from cotton_calib.observations import OBSERVABLES, _read_csv, read_physical, read_verification
+
+from _common import with_stems
 
 
 def rank_case(case, cdir: Path, design: pd.DataFrame, n_boot: int, seed: int) -> list[dict]:
@@ -67,8 +68,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
     case = load_case(a.case)
-    if a.stems:
-        case = case.with_changes(stems=dataclasses.replace(case.stems, count=a.stems))
+    case = with_stems(case, a.stems)
     design = design_rows(case, a.design)
     rows = [r for cdir in a.folders for r in rank_case(case, cdir, design, a.boot, a.seed)]
     pd.set_option("display.width", 200)

@@ -13,7 +13,6 @@ Session 23: docs/diagnose.md, section "Session 23".
 """
 
 import argparse
-import dataclasses
 import time
 from pathlib import Path
 
@@ -22,6 +21,8 @@ from cotton_calib.case import load_case
 from cotton_calib.design import design_for_case
 from cotton_calib.executors import LocalExecutor
 from cotton_calib.runner import run_specs, specs_from_design
+
+from _common import with_stems
 
 
 def main() -> None:
@@ -33,8 +34,7 @@ def main() -> None:
     ap.add_argument("--table", default="/tmp/bench_ccd/design_runs.csv")
     a = ap.parse_args()
     case = load_case(a.case)
-    if a.stems:
-        case = case.with_changes(stems=dataclasses.replace(case.stems, count=a.stems))
+    case = with_stems(case, a.stems)
     specs = specs_from_design(case, design_for_case(case))
     t0 = time.perf_counter()
     with LocalExecutor(a.workers) as ex:

@@ -26,7 +26,6 @@ run) is too noisy to show any effect; the run in docs/diagnose.md (≈ 45 min on
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import subprocess
 import time
@@ -48,6 +47,8 @@ from cotton_calib.errors import CottonCalibError
 from cotton_calib.executors import LocalExecutor
 from cotton_calib.files import write_json_atomic
 from cotton_calib.synth import PHOTOS_PER_HEAP, synthesize
+
+from _common import with_stems
 
 #: the signature runs' factor step (coded units)
 SIGNATURE_STEP = 0.8
@@ -217,8 +218,7 @@ def main() -> None:
     tg = sorted(case.targets, key=lambda t: t.moisture or 0)
     keep = [tg[0], tg[-1], *tg[1:-1]][: args.conditions]
     case = case.with_changes(targets=tuple(keep))
-    if args.stems:
-        case = case.with_changes(stems=dataclasses.replace(case.stems, count=args.stems))
+    case = with_stems(case, args.stems)
     ex = LocalExecutor(args.workers)
     t0 = time.time()
     log = lambda m: print(f"[{time.time() - t0:7.0f} s] {m}", flush=True)  # noqa: E731

@@ -19,7 +19,6 @@ section "Session 21".
 """
 
 import argparse
-import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +31,8 @@ from cotton_calib.case import load_case
 from cotton_calib.design import point_actual
 from cotton_calib.effects import get_effect, section_overrides
 from cotton_calib.executors import LocalExecutor
+
+from _common import with_stems
 
 OBSERVABLES = (("angle_deg", 1.0, "°"), ("base_diameter_m", 1000.0, "mm"), ("height_m", 1000.0, "mm"),
                ("discharge_time_s", 1.0, "s"))
@@ -99,8 +100,7 @@ def main():
         if not a.out:
             ap.error("--out is needed to run simulations")
         case = load_case(a.case)
-        if a.stems:
-            case = case.with_changes(stems=dataclasses.replace(case.stems, count=a.stems))
+        case = with_stems(case, a.stems)
         points = [float(p) for p in a.points.split(",")]
         with LocalExecutor(a.workers) as ex:
             sim = SimulationBudget(case, Path(a.out), 10_000, ex, a.seed, print)

@@ -168,11 +168,12 @@ def signature_design(runs: pd.DataFrame, factor_cols: Sequence[str]
         centre = runs.loc[eff == "base", list(factor_cols)].astype(float).median()
         d = runs[list(factor_cols)].astype(float) - centre.fillna(0.0)
         base = np.column_stack([np.ones(len(runs)), d.to_numpy(float)])
+        rank = np.linalg.matrix_rank(base)
         for a, b in quadratic_terms(factor_cols):  # only the terms the runs identify (a 2-run campaign: none)
             col = (d[a] * d[b]).to_numpy(float)
             grown = np.column_stack([base, col])
-            if np.linalg.matrix_rank(grown) > np.linalg.matrix_rank(base):
-                base, cols[f"{a}*{b}"] = grown, col
+            if np.linalg.matrix_rank(grown) > rank:
+                base, cols[f"{a}*{b}"], rank = grown, col, rank + 1
     cols.update({e: np.where(eff == e, runs["magnitude"].astype(float), 0.0) for e in effects})
     return runs, pd.DataFrame(cols, index=runs.index), effects
 

@@ -165,12 +165,12 @@ def design_rows(case, campaign: str | Path, cache: Path | None = None, camera: d
     for col in ("sim_id", "status", *case.factor_names):
         if col not in table.columns:
             raise InputError(f"{results}: column {col} missing; allowed: a results.csv of `cotton-calib run`")
-    kept = {}
+    kept, old = {}, None
     if cache is not None and Path(cache).is_file():
         old = _read_csv(Path(cache))
         if "measured_with" in old.columns:
             kept = {r["sim_id"]: r for r in old.to_dict("records") if r["measured_with"] == made_with}
-    rows = []
+    rows, written = [], None  # written: how many rows the cache holds from this call
     ok = table[table["status"].astype(str) == "ok"]
     for i, r in enumerate(ok.to_dict("records")):
         sid = str(r["sim_id"])
@@ -200,10 +200,12 @@ def design_rows(case, campaign: str | Path, cache: Path | None = None, camera: d
                      "simulation_hash": case.simulation_hash})
         if cache is not None:  # after every run: an interrupted measurement keeps what it measured
             write_csv_atomic(pd.DataFrame(rows), Path(cache))
+            written = len(rows)
     if not rows:
         raise InputError(f"{results}: status = no completed run measurable; allowed: at least one ok run")
     out = pd.DataFrame(rows).assign(condition="")  # a design run belongs to no condition ("" read back: NaN)
-    if cache is not None:
+    unchanged = written == len(rows) or (written is None and old is not None and len(old) == len(rows))
+    if cache is not None and not unchanged:  # kept rows after the last write, or stale rows to drop
         write_csv_atomic(out, Path(cache))
     return out.drop(columns=["measured_with", "simulation_hash"])
 

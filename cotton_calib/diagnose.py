@@ -566,6 +566,9 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
     if verification_path is None and budget <= 0 and signatures_path is None:
         raise InputError(f"{case.path}: data.verification = missing; allowed: a verification table "
                          "(--verification), or --budget > 0 to calibrate and verify here")
+    if design_runs_path is not None and budget <= 0 and signatures_path is None:
+        raise InputError(f"{design_runs_path}: --design-runs = given without step 2; allowed: with --budget > 0 "
+                         "or --signatures (the design runs join the signature fit, which only they run)")
     conds = [t.condition for t in case.targets] or list(dict.fromkeys(physical["condition"]))
     moist_map = conditions_moisture(case, physical)
     verification = None

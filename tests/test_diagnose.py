@@ -1609,3 +1609,7 @@ def test_diagnose_pools_a_kept_design_table_into_the_signature_fit(tiny_case_dir
     design.assign(simulation_hash="0123abcd").to_csv(tmp_path / "other.csv", index=False)
     res = CliRunner().invoke(main, args[:-4] + ["--design-runs", str(tmp_path / "other.csv"), "--out-dir", str(out)])
     assert res.exit_code != 0 and "other.csv: simulation_hash = 0123abcd; allowed" in res.output
+    # without step 2 the design runs would have nothing to join: refused, not silently ignored
+    res = CliRunner().invoke(main, [a for a in args if a not in ("--signatures", str(tmp_path / "signature_runs.csv"))])
+    assert res.exit_code != 0 and "--design-runs = given without step 2; allowed: with --budget > 0" in res.output
+    assert "Traceback" not in res.output
