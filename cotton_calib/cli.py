@@ -341,7 +341,7 @@ def report_cmd(folder, out_path):
               help="signature_runs.csv of an earlier diagnosis (re-used instead of simulating)")
 @click.option("--design-runs", "design_runs", type=click.Path(path_type=Path), default=None,
               help="the calibration campaign (`run`'s output folder, or a diagnosis' design_runs.csv): its heaps, "
-                   "measured through the photo path, pin the Jacobian of the signature fits")
+                   "measured through the photo path, pin the Jacobian of the signature fits (with --budget or --signatures)")
 @click.option("--verify-replicates", type=click.IntRange(1, 100), default=2, show_default=True,
               help="simulations per condition of each (re-)verification the budget pays for")
 @click.option("--verify-max", type=click.IntRange(0, 100), default=8, show_default=True,
