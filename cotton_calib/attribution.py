@@ -744,10 +744,35 @@ def verdict(result: dict, boot: pd.DataFrame | None, surrogate: LocalSurrogate, 
 
 
 def recalibrated_point(sur: LocalSurrogate, x: np.ndarray, delta_target: float, factor_cols,
-                       target: str = TARGET_OBSERVABLE) -> np.ndarray:
-    """Minimum-norm coded step that moves the target observable by ``delta_target`` (local linear)."""
+                       target: str = TARGET_OBSERVABLE, box: float | None = None,
+                       reach_tol: float = 0.005) -> np.ndarray:
+    """Coded point nearest ``x`` that moves the target observable by ``delta_target`` (local linear).
+
+    Without ``box``: the minimum-norm step. With ``box`` (the coded half-width searched): the nearest
+    point inside it — where the minimum-norm step leaves the box, the other factors take over what the
+    clipped one cannot give (clipping that step would miss a reachable target). A target beyond the box's
+    reach is met as nearly as the box allows, short by ``reach_tol`` of the reachable range, so that a
+    factor the target barely depends on is not pushed to its bound for the last hundredth of a degree."""
     jt = sur.J.loc[target, list(factor_cols)].to_numpy(float)
-    return x + jt * delta_target / float(jt @ jt)
+    x = np.asarray(x, float)
+    if box is None or not np.isfinite(box):
+        return x + jt * delta_target / float(jt @ jt)
+    from scipy.optimize import brentq
+
+    def at(lam):
+        return np.clip(x + lam * jt, -box, box)
+
+    # the target's change along the path x + λ·J, clipped to the box: non-decreasing in λ, and constant once
+    # every factor it depends on sits at a bound (beyond λ_max)
+    moving = np.abs(jt) > 0
+    if not moving.any():
+        return np.clip(x, -box, box)
+    lam_max = float(np.max((box + np.abs(x[moving])) / np.abs(jt[moving]))) + 1.0
+    lo, hi = (float(jt @ (at(s * lam_max) - x)) for s in (-1.0, 1.0))
+    tol = reach_tol * (hi - lo)
+    want = float(np.clip(delta_target, lo + tol, hi - tol)) if hi - lo > 2 * tol else 0.5 * (lo + hi)
+    lam = brentq(lambda v: float(jt @ (at(v) - x)) - want, -lam_max, lam_max, xtol=1e-10)
+    return at(lam)
 
 
 def scales_for(effects, conditions: Sequence[str], moisture: dict[str, float]) -> dict:

@@ -274,6 +274,22 @@ def _more_replicates(case, x0, effects, names: list[str], count: int, tag: str, 
     return jobs
 
 
+def unreached_target(sur: LocalSurrogate, x0: np.ndarray, x: np.ndarray, target: float, factor_cols,
+                     box: float, tol: float = 0.25) -> dict | None:
+    """Where the blind calibration's point ``x`` (coded, inside ``box``) leaves the target angle more than
+    ``tol`` (or a tenth of the step asked) from the local-linear prediction: ``{"target_deg",
+    "predicted_deg", "coded", "at_bound"}`` (the factors at — within 5 % of — a bound of the searched
+    region), else None."""
+    jt = sur.J.loc[TARGET_OBSERVABLE, list(factor_cols)].to_numpy(float)
+    base = float(sur.base[TARGET_OBSERVABLE])
+    pred = base + float(jt @ (np.asarray(x, float) - x0))
+    if abs(pred - target) <= max(tol, 0.1 * abs(target - base)):
+        return None
+    names = [c[:-len("_coded")] if c.endswith("_coded") else c for c in factor_cols]
+    return {"target_deg": target, "predicted_deg": pred, "coded": [float(v) for v in x],
+            "at_bound": [n for n, v in zip(names, x) if abs(v) >= 0.95 * box]}  # at, or within 5 % of, a bound
+
+
 def attribute_case(case, physical: pd.DataFrame, verification: Verification | None, surface, out_dir: Path,
                    budget: int = 0, signatures_path=None, executor=None, seed: int = 1, progress=None,
                    significant_gap: bool | None = None, effects=None, step: float = 0.8, reps_base: int = 2,
@@ -333,12 +349,14 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     if make_verification:
         sur0 = local_linear_surrogate(runs, factor_cols, observables)
         ang = physical[physical["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
-        jobs, points = [], {}
+        jobs, points, short = [], {}, {}
         for ci, c in enumerate(conds):
-            x = recalibrated_point(sur0, x0, float(ang.get(c, sur0.base[TARGET_OBSERVABLE]) -
-                                                   sur0.base[TARGET_OBSERVABLE]), factor_cols)
-            x = np.clip(x, -box, box)
+            target = float(ang.get(c, sur0.base[TARGET_OBSERVABLE]))
+            x = recalibrated_point(sur0, x0, target - float(sur0.base[TARGET_OBSERVABLE]), factor_cols, box=box)
             points[c] = x
+            miss = unreached_target(sur0, x0, x, target, factor_cols, box)
+            if miss:
+                short[c] = miss
             jobs += [{"name": f"V{ci + 1:02d}-{r + 1}", "factors": point_actual(case.factors, x), "condition": c}
                      for r in range(reps_verify)]
         vrows = sim.run(jobs, "verification")
@@ -368,6 +386,8 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     vref = verification
     out: dict[str, Any] = {"observables": observables, "measured": measured, "gaps": gaps,
                            "signature_centre_coded": x0.tolist(), "verification": vref}
+    if make_verification:  # where the blind calibration could not reach the target inside the searched box
+        out["unreached_targets"] = short
     if out_size is not None:
         out["verification_size"] = out_size
     prior_kw = {"points": points, "box": box}

@@ -7,7 +7,8 @@ from __future__ import annotations
 
 def attribution_sentences(attribution: dict) -> list[str]:
     """Every sentence the conclusion says about the attribution, in reading order."""
-    out = _verification_size(attribution.get("verification_size")) + _step_rounds(attribution.get("step_rounds"))
+    out = (_unreached(attribution.get("unreached_targets")) + _verification_size(attribution.get("verification_size"))
+           + _step_rounds(attribution.get("step_rounds")))
     out.append(f"Attribution: {attribution['verdict']}.")
     if attribution.get("kind") == "none_significant":
         out += _within_recalibration(attribution.get("within_recalibration"))
@@ -25,6 +26,18 @@ def attribution_sentences(attribution: dict) -> list[str]:
     for r in [shr, *others] if isinstance(shr, dict) else others:
         out += second_pass_sentences(r)
     return out
+
+
+def _unreached(short: dict | None) -> list[str]:
+    """The conditions whose target the blind calibration could not reach inside the searched region."""
+    if not short:
+        return []
+    per = "; ".join(f"{c} {v['predicted_deg']:.1f}° against {v['target_deg']:.1f}°"
+                    + (f", {' and '.join(v['at_bound'])} at the bound" if v.get("at_bound") else "")
+                    for c, v in short.items())
+    return [f"Blind calibration: the base model cannot reach the target angle inside the searched region at "
+            f"{len(short)} condition(s), by the local-linear prediction: {per}. The angle gap there is the "
+            "model's reach, which an added effect may supply (or widen the factor ranges)."]
 
 
 def _verification_size(vs: dict | None) -> list[str]:

@@ -110,7 +110,7 @@ class Reverification:
             val_a = self.measured_value(effect, val, c)
             # the effect moves the angle by S[angle]·val: step the base back so the target is still met
             # (and, with a measured miss, on by it)
-            x, x_anchor = (np.clip(recalibrated_point(self.sur, self.points[c], dt, self.factor_cols), -box, box)
+            x, x_anchor = (recalibrated_point(self.sur, self.points[c], dt, self.factor_cols, box=box)
                            for dt in ((misses or {}).get(c, 0.0) - s_angle * val, -s_angle * val_a))
             plan[c] = {"coded": x.tolist(), "value": float(val), "k": float(kf.get(c, k)),
                        "anchor": x_anchor.tolist(), "anchor_value": float(val_a)}
@@ -235,8 +235,7 @@ class Reverification:
         for ci, c in enumerate(self.conds):
             if c not in points:
                 continue
-            stepped[c] = np.clip(recalibrated_point(self.sur, points[c], misses.get(c, 0.0), self.factor_cols),
-                                 -box, box)
+            stepped[c] = recalibrated_point(self.sur, points[c], misses.get(c, 0.0), self.factor_cols, box=box)
             jobs += [{"name": f"B{ci + 1:02d}-base-{tag}-{r + 1}",
                       "factors": point_actual(self.case.factors, stepped[c]), "condition": c}
                      for r in range(self.reps)]

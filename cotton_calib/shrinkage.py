@@ -237,7 +237,7 @@ def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, s
                  else float(minimize_scalar(sse, bounds=(lo, hi), method="bounded").x))
         val = k_new * s_c[i]
         dt = misses.get(c, 0.0) - float(sur.S.loc[TARGET_OBSERVABLE, e]) * (val - plan0[c]["value"])
-        x = np.clip(recalibrated_point(sur, np.asarray(plan0[c]["coded"], float), dt, factor_cols), -box, box)
+        x = recalibrated_point(sur, np.asarray(plan0[c]["coded"], float), dt, factor_cols, box=box)
         plan[c] = {"coded": x.tolist(), "value": float(val), "k": float(k_new), "curvature": beta,
                    **({"against": True} if against else {})}
     if plan and all(p.get("against") for p in plan.values()):

@@ -597,6 +597,38 @@ def test_targeted_test_finds_a_gap_along_one_candidate_that_the_omnibus_test_mis
         assert w["p"] == pytest.approx(min(1.0, 2 * min(w["p_omnibus"], w["targeted_p"])))
 
 
+def test_a_recalibration_in_the_box_lets_the_other_factors_take_over_and_says_what_it_cannot_reach():
+    """The base point re-calibrated inside the searched box: where the minimum-norm step would leave it,
+    the other factors give what the clipped one cannot (clipping misses a reachable target); a target
+    beyond reach is met as nearly as the box allows, without pushing a factor it barely depends on."""
+    J = pd.DataFrame([[-0.5, 0.01, 1.2]], index=["angle_deg"], columns=FAC)
+    sur = att.LocalSurrogate(J=J, S=pd.DataFrame(index=["angle_deg"]), S_se=pd.DataFrame(index=["angle_deg"]),
+                             noise=pd.Series([0.5], index=["angle_deg"]), base=pd.Series([20.0], index=["angle_deg"]))
+    jt, box, x0 = J.to_numpy()[0], 1.682, np.zeros(3)
+    free = att.recalibrated_point(sur, x0, 1.0, FAC)
+    assert jt @ free == pytest.approx(1.0)
+    assert np.allclose(att.recalibrated_point(sur, x0, 1.0, FAC, box=box), free)  # inside: the same step
+    # +2.7°: the minimum-norm step puts rolling friction at 1.92 coded; clipped it gives 2.42°
+    assert jt @ np.clip(att.recalibrated_point(sur, x0, 2.7, FAC), -box, box) < 2.45
+    x = att.recalibrated_point(sur, x0, 2.7, FAC, box=box)
+    assert jt @ x == pytest.approx(2.7, abs=1e-6) and np.all(np.abs(x) <= box + 1e-12)
+    assert x[2] == pytest.approx(box) and x[0] < -1.2  # restitution took over
+    # +10°: out of reach (max 2.86°): as near as the box allows, friction (0.01°/unit) left near 0
+    x = att.recalibrated_point(sur, x0, 10.0, FAC, box=box)
+    reach = float(np.abs(jt).sum() * box)
+    assert reach - 0.05 < jt @ x <= reach and x[0] == pytest.approx(-box, abs=0.1) and abs(x[1]) < 0.5
+    far = runs_mod.unreached_target(sur, x0, x, 30.0, FAC, box)  # the blind calibration says so
+    assert far["target_deg"] == 30.0 and far["predicted_deg"] == pytest.approx(20 + jt @ x)
+    assert far["at_bound"] == ["restitution", "rolling_friction"]
+    near = att.recalibrated_point(sur, x0, 2.7, FAC, box=box)
+    assert runs_mod.unreached_target(sur, x0, near, 22.7, FAC, box) is None
+    said = attribution_sentences({"verdict": "no significant structural gap", "unreached_targets": {"wet": far}})
+    assert said[0].startswith("Blind calibration: the base model cannot reach the target angle") and (
+        f"wet {far['predicted_deg']:.1f}° against 30.0°, restitution and rolling_friction at the bound." in said[0])
+    x = att.recalibrated_point(sur, x0, -10.0, FAC, box=box)
+    assert jt @ x == pytest.approx(-reach, abs=0.1) and x[2] == pytest.approx(-box, abs=0.1)
+
+
 def test_second_pass_refits_the_magnitude_on_the_measured_response_leaving_the_condition_out():
     """Truth: k = 1 and a convex response d = R·v(1 + 0.8 v); the linear signature made the first pass run
     k = 0.6 everywhere, leaving most of the wet condition's gap. Refitted on the response the first pass
@@ -666,7 +698,7 @@ def _reverify_tables(case, conds):
 
 def test_base_pass_recalibrates_the_base_on_its_measured_angle_miss(tiny_case_dir, tmp_path):
     """The fair "before" of a second pass, with the real solver on the tiny case: each condition's base point
-    is stepped along J by the verification's measured angle miss (clipped to the searched region), run, and
+    is stepped along J by the verification's measured angle miss (inside the searched region), run, and
     compared with the physical data on the held-out observables only."""
     from cotton_calib.executors import LocalExecutor
 
@@ -692,8 +724,12 @@ def test_base_pass_recalibrates_the_base_on_its_measured_angle_miss(tiny_case_di
     box = search_box(case)
     for i, c in enumerate(conds):
         x = done.loc[f"B{i + 1:02d}-base-pass2-1", list(J.columns)].to_numpy(float)
-        np.testing.assert_allclose(x, np.clip(jt * miss[c] / (jt @ jt), -box, box), atol=1e-9)
+        np.testing.assert_allclose(x, att.recalibrated_point(sur, np.zeros(3), miss[c], list(J.columns), box=box),
+                                   atol=1e-9)
         np.testing.assert_allclose(stepped[c], x, atol=1e-9)
+        assert np.all(np.abs(x) <= box + 1e-12)
+    reach = float(np.abs(jt).sum() * box)  # "low" met; "high" as near as the box allows (within 0.5 % of reach)
+    assert jt @ stepped["low"] == pytest.approx(2.0) and jt @ stepped["high"] == pytest.approx(-reach, abs=0.01 * reach)
     after = before.assign(mean=lambda t: t["mean"] + 0.01)
     pool = {"sim_noise": pd.Series({"angle_deg": 1.0, "height_m": 0.005}), "sim_noise_df": 4.0}  # one run each
     cmp = rev._compare(phys, before, after, pool)
@@ -1424,6 +1460,8 @@ def test_the_budget_left_goes_to_factor_steps_before_effect_replicates(tiny_case
     assert len(more) == budget - (2 * n + 2) - 10 - 2 * n - 6 * sr["more"]
     said = [t for t in attribution_sentences(out) if t.startswith("Signature factor steps:")]
     assert len(said) == 1 and (("more round" in said[0]) == bool(sr["more"])), said
+    for c, miss in out["unreached_targets"].items():  # named only where the box could not reach the target
+        assert abs(miss["predicted_deg"] - miss["target_deg"]) > 0.25 and miss["at_bound"], (c, miss)
 
 
 def _loud_runs(rng, loud):
