@@ -286,8 +286,39 @@ def unreached_target(sur: LocalSurrogate, x0: np.ndarray, x: np.ndarray, target:
     if abs(pred - target) <= max(tol, 0.1 * abs(target - base)):
         return None
     names = [c[:-len("_coded")] if c.endswith("_coded") else c for c in factor_cols]
-    return {"target_deg": target, "predicted_deg": pred, "coded": [float(v) for v in x],
+    return {"target_deg": target, "predicted_deg": pred, "coded": [float(v) for v in x], "by": "the local-linear",
             "at_bound": [n for n, v in zip(names, x) if abs(v) >= 0.95 * box]}  # at, or within 5 % of, a bound
+
+
+def surface_points(case, surface, physical: pd.DataFrame, conds) -> tuple[dict, dict]:
+    """Each condition's verification point, coded as the case codes its factors, where ``calibrate`` would
+    choose it on ``surface`` (a :class:`~cotton_calib.surface.SurfaceModel`, or the diagnosis' wrapper of
+    one): :func:`~cotton_calib.optimize.solve_reachable` for the physical angle — on the level set nearest
+    the design centre, inside the design's low/high, the closest reachable angle where the target is beyond
+    the surface's range. Second item: those unreached (as :func:`unreached_target`, by the surface)."""
+    from .optimize import solve_reachable
+
+    model = getattr(surface, "model", surface)
+    names = [f.name for f in model.factors]
+    if sorted(names) != sorted(case.factor_names):
+        raise InputError(f"surface: factors = {', '.join(names)}; allowed: the case's factors "
+                         f"({', '.join(case.factor_names)})")
+    ang = physical[physical["observable"] == TARGET_OBSERVABLE].set_index("condition")
+    points, short = {}, {}
+    for c in conds:
+        if c not in ang.index:
+            continue
+        sd = float(ang.loc[c, "sd"]) if "sd" in ang.columns and np.isfinite(ang.loc[c, "sd"]) else 0.0
+        sol, why = solve_reachable(model, float(ang.loc[c, "mean"]), sd, condition=str(c))
+        actual = dict(zip(names, (float(v) for v in sol.actual)))
+        points[c] = point_coded(case.factors, actual)
+        if why:
+            lo, hi = sol.bounds[:, 0], sol.bounds[:, 1]
+            short[c] = {"target_deg": float(sol.target), "predicted_deg": float(sol.predicted),
+                        "coded": points[c].tolist(), "by": "the response surface's",
+                        "at_bound": [n for n, v, a, b in zip(names, sol.coded, lo, hi)
+                                     if min(v - a, b - v) <= 0.05 * (b - a) / 2]}
+    return points, short
 
 
 def attribute_case(case, physical: pd.DataFrame, verification: Verification | None, surface, out_dir: Path,
@@ -299,8 +330,10 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     """Steps 2–3 with simulations: signatures → attribution → verdict → (budget left) shrinkage runs.
 
     Without verification simulations (e.g. synthetic data on the tiny case) the base model is calibrated
-    here with the local linear surrogate (minimum-norm step from the signature centre to each physical
-    angle) and verified with ``reps_verify`` runs per condition. With ``miss_step`` every re-verification's
+    here and verified with ``reps_verify`` runs per condition: on ``surface`` (the angle's response surface,
+    e.g. ``model.json``) where one is given, as ``calibrate`` chooses its points
+    (:func:`surface_points`), else with the local linear surrogate (the nearest point inside the search box
+    that the signature centre's J takes to each physical angle). With ``miss_step`` every re-verification's
     base point is also stepped by the verification's measured angle miss, and judged against the base model
     stepped the same way (:meth:`~cotton_calib.reverify.Reverification.base_pass`, one verification more):
     a target the verification did not meet is then aimed at, not left unmet. With ``second_pass`` and budget left, a best candidate that its
@@ -349,16 +382,20 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     if make_verification:
         sur0 = local_linear_surrogate(runs, factor_cols, observables)
         ang = physical[physical["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
-        jobs, points, short = [], {}, {}
-        for ci, c in enumerate(conds):
-            target = float(ang.get(c, sur0.base[TARGET_OBSERVABLE]))
-            x = recalibrated_point(sur0, x0, target - float(sur0.base[TARGET_OBSERVABLE]), factor_cols, box=box)
-            points[c] = x
-            miss = unreached_target(sur0, x0, x, target, factor_cols, box)
-            if miss:
-                short[c] = miss
-            jobs += [{"name": f"V{ci + 1:02d}-{r + 1}", "factors": point_actual(case.factors, x), "condition": c}
-                     for r in range(reps_verify)]
+        if surface is not None:  # the points calibrate would verify
+            points, short = surface_points(case, surface, physical, conds)
+            points = {c: points.get(c, x0) for c in conds}  # a condition without an angle: not stepped
+        else:
+            points, short = {}, {}
+            for c in conds:
+                target = float(ang.get(c, sur0.base[TARGET_OBSERVABLE]))
+                points[c] = recalibrated_point(sur0, x0, target - float(sur0.base[TARGET_OBSERVABLE]),
+                                               factor_cols, box=box)
+                miss = unreached_target(sur0, x0, points[c], target, factor_cols, box)
+                if miss:
+                    short[c] = miss
+        jobs = [{"name": f"V{ci + 1:02d}-{r + 1}", "factors": point_actual(case.factors, points[c]),
+                 "condition": c} for ci, c in enumerate(conds) for r in range(reps_verify)]
         vrows = sim.run(jobs, "verification")
         if vrows.empty:
             return {"verdict": "no verification simulation succeeded (raise --budget)", "kind": "insufficient",
@@ -386,7 +423,8 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     vref = verification
     out: dict[str, Any] = {"observables": observables, "measured": measured, "gaps": gaps,
                            "signature_centre_coded": x0.tolist(), "verification": vref}
-    if make_verification:  # where the blind calibration could not reach the target inside the searched box
+    if make_verification:  # how the blind calibration chose its points, and where it could not reach the target
+        out["blind_calibration"] = "surface" if surface is not None else "local_linear"
         out["unreached_targets"] = short
     if out_size is not None:
         out["verification_size"] = out_size

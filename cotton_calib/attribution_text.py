@@ -36,7 +36,8 @@ def _unreached(short: dict | None) -> list[str]:
                     + (f", {' and '.join(v['at_bound'])} at the bound" if v.get("at_bound") else "")
                     for c, v in short.items())
     return [f"Blind calibration: the base model cannot reach the target angle inside the searched region at "
-            f"{len(short)} condition(s), by the local-linear prediction: {per}. The angle gap there is the "
+            f"{len(short)} condition(s), by {next(iter(short.values())).get('by', 'the local-linear')} "
+            f"prediction: {per}. The angle gap there is the "
             "model's reach, which an added effect may supply (or widen the factor ranges)."]
 
 

@@ -34,7 +34,7 @@ from .design import design_for_case
 from .errors import InputError, OptimizeError
 from .executors import Executor
 from .files import write_csv_atomic, write_json_atomic
-from .optimize import Solution, coded_bounds, reachable_range, solutions_table, solve_target
+from .optimize import Solution, solutions_table, solve_reachable, solve_target
 from .progress import CampaignProgress
 from .runner import SimSpec, campaign_seed, run_design, run_specs
 from .surface import SurfaceModel, anova_table, fit_surface, load_fit_data
@@ -155,17 +155,6 @@ def _ok(df: pd.DataFrame) -> pd.DataFrame:
     return out[np.isfinite(pd.to_numeric(out.get("angle_deg"), errors="coerce"))]
 
 
-def _closest_reachable(model: SurfaceModel, target) -> Solution:
-    """The solution for the reachable angle nearest an unreachable target (a bound of the surface's range)."""
-    (ymin, _), (ymax, _) = reachable_range(model, coded_bounds(model))
-    closest = ymin if target.angle_mean < ymin else ymax
-    inward = 1e-6 * (1 if target.angle_mean < ymin else -1)
-    sol = solve_target(model, closest + inward, target.angle_sd, condition=target.condition)
-    sol.target = float(target.angle_mean)  # solutions.csv shows the real target next to the reachable prediction
-    sol.rule = f"target unreachable inside the bounds: the closest reachable angle ({closest:.2f}°), then {sol.rule}"
-    return sol
-
-
 def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None, verify_replicates: int | None = None,
               max_iterations: int = 3, tolerance_deg: float = 0.0, goal_percent: float | None = None,
               executor: Executor | None = None, force: bool = False, progress: bool | CampaignProgress = True,
@@ -221,12 +210,9 @@ def _campaign(case: Case, out: Path, replicates, verify_replicates, max_iteratio
     solutions: dict[int, Solution] = {}
     unreachable: set[int] = set()
     for i, t in enumerate(targets):
-        try:
-            solutions[i] = solve_target(model, t.angle_mean, t.angle_sd, condition=t.condition)
-        except OptimizeError as exc:
-            # honest fallback: verify the closest reachable point, and say so everywhere
-            warnings.append(f"{exc}; verifying the closest reachable point instead")
-            solutions[i] = _closest_reachable(model, t)
+        solutions[i], why = solve_reachable(model, t.angle_mean, t.angle_sd, condition=t.condition)
+        if why:  # honest fallback: verify the closest reachable point, and say so everywhere
+            warnings.append(f"{why}; verifying the closest reachable point instead")
             unreachable.add(i)
     write_csv_atomic(solutions_table(list(solutions.values())), out / "solutions.csv")
 

@@ -331,7 +331,8 @@ def report_cmd(folder, out_path):
 @click.option("--physical", "physical", type=click.Path(path_type=Path), default=None,
               help="physical.csv: long (condition, observable, mean, sd, n) or wide angle file [case targets]")
 @click.option("--model", "model", type=click.Path(path_type=Path), default=None,
-              help="model.json of the angle surface [fitted from the case's ccd_results]")
+              help="model.json of the angle surface [fitted from the case's ccd_results]; with --budget and no "
+                   "--verification, the verification runs where calibrate would put them on it")
 @click.option("--verification", "verification", type=click.Path(path_type=Path), default=None,
               help="verification simulations (verify.csv or the paper's Table 5) [case data.verification]")
 @click.option("--out-dir", type=click.Path(path_type=Path), default=Path("diagnosis"), show_default=True)

@@ -241,6 +241,23 @@ def solve_target(model: SurfaceModel, target: float, sd: float = 0.0, bounds=Non
     )
 
 
+def solve_reachable(model: SurfaceModel, target: float, sd: float = 0.0, condition: str = ""
+                    ) -> tuple[Solution, str | None]:
+    """:func:`solve_target`, or — for a target beyond the surface's range inside the bounds — the solution
+    for the closest reachable angle (its ``target`` the real one, its ``rule`` saying so). The second item:
+    why the target was not reached (None when it was)."""
+    try:
+        return solve_target(model, target, sd, condition=condition), None
+    except OptimizeError as exc:
+        (ymin, _), (ymax, _) = reachable_range(model, coded_bounds(model))
+        closest = ymin if target < ymin else ymax
+        inward = 1e-6 * (1 if target < ymin else -1)
+        sol = solve_target(model, closest + inward, sd, condition=condition)
+        sol.target = float(target)  # solutions.csv shows the real target next to the reachable prediction
+        sol.rule = f"target unreachable inside the bounds: the closest reachable angle ({closest:.2f}°), then {sol.rule}"
+        return sol, str(exc)
+
+
 def solve_targets(model: SurfaceModel, targets: Sequence, bounds=None) -> list[Solution]:
     """Solve every ``Target`` (condition, angle_mean, angle_sd) of a case or physical.csv."""
     return [solve_target(model, t.angle_mean, t.angle_sd, bounds, condition=t.condition) for t in targets]

@@ -1615,6 +1615,56 @@ def test_the_calibration_campaign_is_measured_through_the_photo_path_once_and_re
     assert "Traceback" not in res.output
 
 
+def test_diagnose_verifies_a_given_surface_where_calibrate_would(tiny_case_dir, tmp_path):
+    """diagnose --model M --budget without a verification: the base model is verified (real solver) where
+    calibrate would verify it — the surface's solution for each physical angle, the closest reachable
+    point where a target lies beyond the surface's range, which the report names — not where the
+    signature runs' local J would put it; step 1 then splits the gap at those points."""
+    from cotton_calib.design import ccd_coded, coded_names
+    from cotton_calib.optimize import solve_reachable
+    from cotton_calib.surface import fit_file
+
+    _table_inputs(tiny_case_dir, tmp_path)
+    case = load_case(tiny_case_dir)
+    pts = ccd_coded(3)[coded_names(3)].to_numpy(float)
+    rng = np.random.default_rng(5)
+    table = pd.DataFrame({f.name: f.center + pts[:, i] * f.half_range for i, f in enumerate(case.factors)})
+    table["angle_deg"] = (30 + 1.5 * pts[:, 0] + 1.0 * pts[:, 1] + 3.0 * pts[:, 2] - 0.8 * pts[:, 2] ** 2
+                          + rng.normal(0, 0.3, len(pts)))
+    table.assign(status="ok").to_csv(tmp_path / "results.csv", index=False)
+    model = fit_file(tmp_path / "results.csv", case)
+    model.to_json(tmp_path / "model.json")
+    phys = pd.read_csv(tmp_path / "physical.csv")
+    conds = list(dict.fromkeys(phys["condition"]))[::3]  # two conditions (two runs each: a gap needs an SE)
+    phys = phys[phys["condition"].isin(conds)]
+    wet = conds[-1]
+    phys.loc[(phys["condition"] == wet) & (phys["observable"] == "angle_deg"), "mean"] = 60.0  # out of reach
+    phys.to_csv(tmp_path / "physical.csv", index=False)
+    out = tmp_path / "diag"
+    res = CliRunner().invoke(main, [
+        "diagnose", str(tiny_case_dir), "--physical", str(tmp_path / "physical.csv"), "--model",
+        str(tmp_path / "model.json"), "--signatures", str(tmp_path / "signature_runs.csv"),
+        "--budget", str(2 * len(conds)), "--verify-replicates", "2", "--verify-max", "0", "--workers", "2",
+        "--out-dir", str(out)])
+    assert res.exit_code == 0, res.output
+    rep = json.loads((out / "gap_report.json").read_text())
+    att_ = rep["attribution"]
+    assert att_["blind_calibration"] == "surface" and list(att_["unreached_targets"]) == [wet]
+    ran = pd.read_csv(out / "verify.csv").groupby("condition")[case.factor_names].first()
+    angle = phys[phys["observable"] == "angle_deg"].set_index("condition")
+    for c in conds:
+        sol, why = solve_reachable(model, float(angle.loc[c, "mean"]), float(angle.loc[c, "sd"]), condition=c)
+        assert (why is not None) == (c == wet)
+        np.testing.assert_allclose(ran.loc[c].to_numpy(float), sol.actual, rtol=1e-6)
+        if c != wet:  # on the level set of its target
+            assert float(model.predict(sol.coded[None, :])[0]) == pytest.approx(angle.loc[c, "mean"], abs=0.01)
+    miss = att_["unreached_targets"][wet]
+    assert miss["target_deg"] == 60.0 and miss["predicted_deg"] < 36 and "rolling_friction" in miss["at_bound"]
+    text = " ".join(rep["conclusion"]["text"])
+    assert f"by the response surface's prediction: {wet} {miss['predicted_deg']:.1f}° against 60.0°" in text
+    assert rep["conclusion"]["facts"]["surface_predicts_targets"] is False  # step 1 sees the unreached target
+
+
 def test_diagnose_pools_a_kept_design_table_into_the_signature_fit(tiny_case_dir, tmp_path):
     """diagnose --signatures --design-runs design_runs.csv: the design runs join every signature fit (they
     are in the signature table the diagnosis writes, as design runs) and the verdict stands."""
