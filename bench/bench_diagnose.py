@@ -70,7 +70,7 @@ def _one_case(case, effect, mag, cdir, args, k, ex, out, log):
     # with --verify-max the verification may grow to that many runs per condition, and the re-verifications
     # with it
     budget = (1 + reverify) * args.conditions * vr + backtrack
-    res = diagnose(case, syn["physical"], None, None, cdir / "diagnosis", budget=budget,
+    res = diagnose(case, syn["physical"], args.model, None, cdir / "diagnosis", budget=budget,
                    signatures_path=out / "signature_runs.csv", executor=ex, seed=args.seed + 100 * (k + 1) + 7,
                    progress=log, verify_replicates=args.verify_replicates, second_pass=not args.no_second_pass,
                    miss_step=not args.no_miss_step, max_cost=args.max_cost, verify_max=args.verify_max,
@@ -203,6 +203,9 @@ def main() -> None:
     ap.add_argument("--design-runs", default=None,
                     help="the calibration campaign's runs measured through the photo path (a design_runs.csv, "
                          "bench_design_runs.py): pooled into every signature fit (diagnose --design-runs)")
+    ap.add_argument("--model", default=None,
+                    help="model.json of the calibration's surface (cotton-calib fit): the blind verification "
+                         "runs where calibrate would put it (diagnose --model), not where the local J would")
     ap.add_argument("--rescore", action="store_true",
                     help="no simulation: score the cases already diagnosed in --out again with this code")
     ap.add_argument("--oracle-signatures", default=None,
