@@ -770,7 +770,8 @@ def recalibrated_point(sur: LocalSurrogate, x: np.ndarray, delta_target: float, 
     lam_max = float(np.max((box + np.abs(x[moving])) / np.abs(jt[moving]))) + 1.0
     lo, hi = (float(jt @ (at(s * lam_max) - x)) for s in (-1.0, 1.0))
     tol = reach_tol * (hi - lo)
-    want = float(np.clip(delta_target, lo + tol, hi - tol)) if hi - lo > 2 * tol else 0.5 * (lo + hi)
+    # (never against the step asked: a point already at the reachable end stays there)
+    want = float(np.clip(delta_target, min(lo + tol, 0.0), max(hi - tol, 0.0))) if hi - lo > 2 * tol else 0.0
     lam = brentq(lambda v: float(jt @ (at(v) - x)) - want, -lam_max, lam_max, xtol=1e-10)
     return at(lam)
 

@@ -627,6 +627,8 @@ def test_a_recalibration_in_the_box_lets_the_other_factors_take_over_and_says_wh
         f"wet {far['predicted_deg']:.1f}° against 30.0°, restitution and rolling_friction at the bound." in said[0])
     x = att.recalibrated_point(sur, x0, -10.0, FAC, box=box)
     assert jt @ x == pytest.approx(-reach, abs=0.1) and x[2] == pytest.approx(-box, abs=0.1)
+    corner = np.array([-box, box, box])  # already at the reachable end: stays, never steps back
+    np.testing.assert_allclose(att.recalibrated_point(sur, corner, 3.0, FAC, box=box), corner)
 
 
 def test_second_pass_refits_the_magnitude_on_the_measured_response_leaving_the_condition_out():
