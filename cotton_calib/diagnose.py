@@ -83,7 +83,12 @@ def load_surface(case, model_path: str | Path | None = None) -> Surrogate:
     if model_path is not None:
         if not Path(model_path).is_file():
             raise InputError(f"{model_path}: file not found")
-        return Surrogate(SurfaceModel.from_json(Path(model_path)))
+        model = SurfaceModel.from_json(Path(model_path))
+        names = [f.name for f in model.factors]
+        if sorted(names) != sorted(case.factor_names):
+            raise InputError(f"{model_path}: factors = {', '.join(names)}; allowed: the case's factors "
+                             f"({', '.join(case.factor_names)})")
+        return Surrogate(model)
     if "ccd_results" not in case.data:
         raise InputError(f"{case.path}: data.ccd_results = missing; allowed: a CCD results table, or pass --model")
     return fit_surface_from_table(case.data["ccd_results"], case)
@@ -304,8 +309,14 @@ def along_heap(budget: pd.DataFrame, alpha: float = ALPHA) -> dict:
 
 # ============================================================================== step 1: where the gap lies
 def chosen_point_predictions(surface, points: pd.DataFrame, case) -> pd.DataFrame:
-    """Surface prediction (and its SE) of the target observable at each condition's chosen point."""
-    coded = actual_to_coded(points, case.factors).to_numpy(float)
+    """Surface prediction (and its SE) of the target observable at each condition's chosen point, coded as
+    the surface codes its factors (a model.json fitted on other levels than the case's codes them its way)."""
+    model = getattr(surface, "model", None)
+    names = [f.name for f in getattr(model, "factors", ())]
+    if names and all(n in points.columns for n in names):
+        coded = model.to_coded(points[names].astype(float))
+    else:
+        coded = actual_to_coded(points, case.factors).to_numpy(float)
     mean, se = surface.predict(coded)
     return pd.DataFrame({"condition": points["condition"].to_numpy(), "observable": TARGET_OBSERVABLE,
                          "pred": mean, "pred_se": se})

@@ -1665,6 +1665,14 @@ def test_diagnose_verifies_a_given_surface_where_calibrate_would(tiny_case_dir, 
     text = " ".join(rep["conclusion"]["text"])
     assert f"by the response surface's prediction: {wet} {miss['predicted_deg']:.1f}° against 60.0°" in text
     assert rep["conclusion"]["facts"]["surface_predicts_targets"] is False  # step 1 sees the unreached target
+    doc = json.loads((tmp_path / "model.json").read_text())
+    doc["factors"][0]["name"] = "stiffness"  # another model's surface: refused before any run, in one line
+    (tmp_path / "other.json").write_text(json.dumps(doc))
+    res = CliRunner().invoke(main, ["diagnose", str(tiny_case_dir), "--physical", str(tmp_path / "physical.csv"),
+                                    "--model", str(tmp_path / "other.json"), "--budget", "4",
+                                    "--out-dir", str(tmp_path / "d2")])
+    assert res.exit_code != 0 and "other.json: factors = stiffness, friction, rolling_friction; allowed" in res.output
+    assert "Traceback" not in res.output and not (tmp_path / "d2" / "signature_runs").exists()
 
 
 def test_diagnose_pools_a_kept_design_table_into_the_signature_fit(tiny_case_dir, tmp_path):
