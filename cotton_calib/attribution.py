@@ -20,6 +20,7 @@ from typing import Iterable, Sequence
 import numpy as np
 import pandas as pd
 from scipy import stats
+from scipy.optimize import brentq
 
 from .observations import ALPHA, TARGET_OBSERVABLE
 from .errors import InputError
@@ -757,7 +758,6 @@ def recalibrated_point(sur: LocalSurrogate, x: np.ndarray, delta_target: float, 
     x = np.asarray(x, float)
     if box is None or not np.isfinite(box):
         return x + jt * delta_target / float(jt @ jt)
-    from scipy.optimize import brentq
 
     def at(lam):
         return np.clip(x + lam * jt, -box, box)

@@ -299,10 +299,8 @@ def surface_points(case, surface, physical: pd.DataFrame, conds) -> tuple[dict, 
     from .optimize import solve_reachable
 
     model = getattr(surface, "model", surface)
+    model.require_factors(case.factor_names, "surface")
     names = [f.name for f in model.factors]
-    if sorted(names) != sorted(case.factor_names):
-        raise InputError(f"surface: factors = {', '.join(names)}; allowed: the case's factors "
-                         f"({', '.join(case.factor_names)})")
     ang = physical[physical["observable"] == TARGET_OBSERVABLE].set_index("condition")
     points, short = {}, {}
     for c in conds:

@@ -84,10 +84,7 @@ def load_surface(case, model_path: str | Path | None = None) -> Surrogate:
         if not Path(model_path).is_file():
             raise InputError(f"{model_path}: file not found")
         model = SurfaceModel.from_json(Path(model_path))
-        names = [f.name for f in model.factors]
-        if sorted(names) != sorted(case.factor_names):
-            raise InputError(f"{model_path}: factors = {', '.join(names)}; allowed: the case's factors "
-                             f"({', '.join(case.factor_names)})")
+        model.require_factors(case.factor_names, model_path)
         return Surrogate(model)
     if "ccd_results" not in case.data:
         raise InputError(f"{case.path}: data.ccd_results = missing; allowed: a CCD results table, or pass --model")

@@ -191,6 +191,14 @@ class SurfaceModel:
     source: str = ""
 
     # --------------------------------------------------------------------------- coding
+    def require_factors(self, factor_names: Sequence[str], source) -> None:
+        """Refuse (one line naming ``source``) a surface whose factors are not ``factor_names``: another
+        model's surface cannot place or predict this case's runs."""
+        names = [f.name for f in self.factors]
+        if sorted(names) != sorted(factor_names):
+            raise InputError(f"{source}: factors = {', '.join(names)}; allowed: the case's factors "
+                             f"({', '.join(factor_names)})")
+
     @property
     def k(self) -> int:
         return len(self.factors)
