@@ -287,7 +287,13 @@ def unreached_target(sur: LocalSurrogate, x0: np.ndarray, x: np.ndarray, target:
         return None
     names = [c[:-len("_coded")] if c.endswith("_coded") else c for c in factor_cols]
     return {"target_deg": target, "predicted_deg": pred, "coded": [float(v) for v in x], "by": "the local-linear",
-            "at_bound": [n for n, v in zip(names, x) if abs(v) >= 0.95 * box]}  # at, or within 5 % of, a bound
+            "at_bound": _at_bound(names, x, -box, box)}
+
+
+def _at_bound(names, x, lo, hi) -> list[str]:
+    """The factors of coded point ``x`` at, or within 5 % of the half-range of, a bound ``lo``/``hi``."""
+    return [n for n, v, a, b in zip(names, x, np.broadcast_to(lo, len(names)), np.broadcast_to(hi, len(names)))
+            if min(v - a, b - v) <= 0.05 * (b - a) / 2]
 
 
 def surface_points(case, surface, physical: pd.DataFrame, conds) -> tuple[dict, dict]:
@@ -314,8 +320,7 @@ def surface_points(case, surface, physical: pd.DataFrame, conds) -> tuple[dict, 
             lo, hi = sol.bounds[:, 0], sol.bounds[:, 1]
             short[c] = {"target_deg": float(sol.target), "predicted_deg": float(sol.predicted),
                         "coded": points[c].tolist(), "by": "the response surface's",
-                        "at_bound": [n for n, v, a, b in zip(names, sol.coded, lo, hi)
-                                     if min(v - a, b - v) <= 0.05 * (b - a) / 2]}
+                        "at_bound": _at_bound(names, sol.coded, lo, hi)}
     return points, short
 
 
