@@ -12,7 +12,7 @@ bootstrap P(first) and explained-share CI width.
 
     python3 bench/bench_bootstrap_scatter.py [--draws 10] [--boot 100] [--table FILE] [--world FILE]
 
-Session 22: docs/diagnose.md, section "Session 22"; the printed tables are kept as
+Session 22: docs/benchmark-log.md, section "Session 22"; the printed tables are kept as
 ``bench/data/bootstrap_scatter_session22_e4.txt`` (defaults) and ``…_e2_in_e4.txt`` (``--draws 6 --boot 60
 --table bench/data/quick200_signature_runs.csv --world bench/data/quick200_e4_signature_runs.csv``).
 """

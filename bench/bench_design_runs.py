@@ -9,7 +9,7 @@ keeps finished runs in ``--out``). Prints the runs' wall time and the table's an
     python3 bench/bench_design_runs.py --case cases/quick --stems 200 --workers 2 \\
         --out /tmp/bench_ccd --table bench/data/quick200_design_runs.csv
 
-Session 23: docs/diagnose.md, section "Session 23".
+Session 23: docs/benchmark-log.md, section "Session 23".
 """
 
 import argparse

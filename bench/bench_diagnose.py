@@ -17,7 +17,7 @@ one kept from an earlier run instead of running it again, and refuses one made f
 (``bench/data/`` keeps the quick case's, 200 stems). ``--rescore`` runs nothing: it scores the cases
 already diagnosed in ``--out`` again with this code, the truth's power and oracle share optionally with
 another signature table (``--oracle-signatures``: one with more runs per effect). The tiny case (5 s per
-run) is too noisy to show any effect; the run in docs/diagnose.md (≈ 45 min on 2 cores, ≈ 85 s per run) is
+run) is too noisy to show any effect; the runs in docs/benchmark-log.md (≈ 45 min on 2 cores, ≈ 85 s per run) is
 
     python3 bench/bench_diagnose.py --case cases/quick --stems 200 --conditions 3 --replicates 2 \
         --workers 2 --shrink-runs --effect-replicates 2 --base-replicates 4 --out /tmp/bench_diag

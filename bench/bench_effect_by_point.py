@@ -14,7 +14,7 @@ kept table instead (``bench/data/effect_by_point_session21.csv``; its centre-poi
 
 Session 21 (plate rolling friction +0.15, stem rolling friction at −0.5/+0.5 coded, 200 stems, seed 21:
 3 + 3 runs per point, then 2 more base runs at each and 4 at the centre, ≈ 25 min on 2 cores; the kept
-table adds the 4-run signature table's centre runs, seed 11: 4 base and 2 at 0.15): docs/diagnose.md,
+table adds the 4-run signature table's centre runs, seed 11: 4 base and 2 at 0.15): docs/benchmark-log.md,
 section "Session 21".
 """
 

@@ -8,7 +8,7 @@ effect: the share of the noisier reported side, as the diagnosis' ``detectable``
 
     python3 bench/bench_noise_share.py [TABLE.csv ...]
 
-Session 21 (seconds): see docs/diagnose.md, section "Session 21".
+Session 21 (seconds): see docs/benchmark-log.md, section "Session 21".
 """
 
 import argparse

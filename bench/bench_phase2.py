@@ -20,7 +20,7 @@ heaps limit it).
 
 Session 23 adds the calibration's CCD pooled (``diagnose --design-runs``): ``bench/data/phase2_ccd_session23.txt``.
 
-Session 21: docs/diagnose.md, section "Session 21".
+Session 21: docs/benchmark-log.md, section "Session 21".
 """
 
 import argparse

@@ -75,7 +75,7 @@ class LocalSurrogate:
         estimates is optimistic by it. P is taken as known: the Jacobian's noise, which a large
         ``S[target]`` carries into R too, is what the structural test's null draws already re-draw, and
         counted here (delta method on ``J_se``) it called nearly every benchmark signature noise, cohesion's
-        too (session 20, docs/diagnose.md). An SE the fit could not give counts as 0."""
+        too (session 20, docs/benchmark-log.md). An SE the fit could not give counts as 0."""
         se = self.S_se.reindex(index=self.S.index, columns=self.S.columns).astype(float).fillna(0.0)
         if not recalibrated:
             return se ** 2

@@ -71,7 +71,7 @@ class PowerCurve:
     draws, at most 1). Where it is large the plug-in power is optimistic at small magnitudes. ``debias``
     shrinks each present column to its expected true length, ``√(1 − noise_share)``, direction kept — nearer
     the truth at small magnitudes, but a column shrunk to 0 keeps the power at α at any magnitude, and over a
-    range of magnitudes it errs more than the plug-in (docs/diagnose.md, "Correcting the power"): the
+    range of magnitudes it errs more than the plug-in (docs/benchmark-log.md, "Correcting the power"): the
     diagnosis reports the plug-in power and flags the noisy signatures with their share.
     """
 
@@ -462,7 +462,7 @@ def step_rounds(gaps: pd.DataFrame, surrogate: LocalSurrogate, rounds: int, most
     ``most`` would (none below ``min_gain``).
 
     The structural test's null re-estimates J, so an uncertain J widens it: with precise heaps the factor
-    steps, not the heaps, are what limits the power (docs/diagnose.md, session 10). Like
+    steps, not the heaps, are what limits the power (docs/benchmark-log.md, session 10). Like
     :func:`verification_size` the choice rests on the SEs alone (J's and the gaps'), not on the gaps.
 
     Returns ``{"more", "rounds", "most", "power": {more: mean power}}``."""
