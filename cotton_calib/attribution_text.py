@@ -16,6 +16,7 @@ def attribution_sentences(attribution: dict) -> list[str]:
     shr = attribution.get("shrinkage")
     if isinstance(shr, dict) and "shrinkage" in shr:
         out.append(_shrinkage(shr))
+        out += _inconclusive(shr)
     for r in attribution.get("not_reverified") or ([shr] if isinstance(shr, dict) and shr.get("status") else []):
         out.append(f"Re-verification of {r['effect']}: {r['status']}.")
     others = [r for r in attribution.get("reverified", []) if r["effect"] != (shr or {}).get("effect")]
@@ -107,6 +108,28 @@ def _shrinkage(shr: dict) -> str:
             f"{shr.get('structural_rms_after', float('nan')):.2f} SE "
             f"({100 * shr.get('structural_shrinkage', float('nan')):+.0f} %, CI {100 * ci[0]:.0f}…"
             f"{100 * ci[1]:.0f} %; {shr['simulations']} simulations{how}).")
+
+
+def _inconclusive(shr: dict, min_explained: float = 0.5) -> list[str]:
+    """Beside a re-verification neither confirmed nor refuted (its CI holds both less and more than
+    ``min_explained``): which more measurements would narrow it — the re-run simulations or the physical
+    heaps, whichever carries more of its gaps' noise (``noise_split``)."""
+    ci = [float(x) for x in (shr.get("structural_shrinkage_ci") or [])]
+    ns = shr.get("noise_split") or {}
+    if shr.get("confirmed", True) or len(ci) != 2 or not ci[1] >= min_explained or not ns:
+        return []
+    sims, heaps = ns["se_cut_double_sims"], ns["se_cut_double_heaps"]
+    more = (f"more re-verification runs per condition narrow it most (diagnose --verify-replicates; "
+            f"{2 * ns['sims_per_condition']} would cut the gaps' SE by {100 * sims:.0f} %, "
+            f"{2 * ns['heaps_per_condition']} physical heaps by {100 * heaps:.0f} %)" if sims >= heaps else
+            f"more physical heaps per condition narrow it most ({2 * ns['heaps_per_condition']} would cut the "
+            f"gaps' SE by {100 * heaps:.0f} %, {2 * ns['sims_per_condition']} re-verification runs by "
+            f"{100 * sims:.0f} %)")
+    return [f"That re-verification is inconclusive: its CI ({100 * ci[0]:.0f}…{100 * ci[1]:.0f} %) holds both "
+            f"less and more than {100 * min_explained:.0f} % of the structural gap. "
+            f"{100 * ns['sim_share']:.0f} % of the noise in its held-out gaps comes from its simulations "
+            f"({ns['sims_per_condition']} per condition), the rest from the physical heaps "
+            f"({ns['heaps_per_condition']} per condition); {more}."]
 
 
 def second_pass_sentences(r: dict) -> list[str]:

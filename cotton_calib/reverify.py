@@ -30,7 +30,30 @@ def _compare(physical, before_sims: pd.DataFrame, after_sims: pd.DataFrame, pool
     m = before.merge(a, on=["condition", "observable"], suffixes=("_before", "_after"))
     m = m[m["observable"] != TARGET_OBSERVABLE]
     return {"cells": m, **shrinkage_stats(m["gap_before"].to_numpy(float), m["gap_after"].to_numpy(float),
-                                          m["se_before"].to_numpy(float), seed=len(m))}
+                                          m["se_before"].to_numpy(float), seed=len(m)),
+            "noise_split": noise_split(m)}
+
+
+def noise_split(cells: pd.DataFrame) -> dict:
+    """Where the noise of a re-verification's held-out gaps comes from (``cells``: :func:`_compare`'s, with
+    the after side's ``var_p_after``/``var_s_after``): ``sim_share``, the mean share of each cell's gap
+    variance that is the re-run simulations' (the rest is the physical heaps'); the runs and heaps per
+    condition (medians); and by how much the gaps' SE would fall with twice the runs
+    (``se_cut_double_sims``) or twice the heaps (``se_cut_double_heaps``) — which of the two would narrow
+    an inconclusive result, and by how much. Empty without cells."""
+    if cells.empty or not {"var_p_after", "var_s_after"} <= set(cells.columns):
+        return {}
+    vp, vs = cells["var_p_after"].to_numpy(float), cells["var_s_after"].to_numpy(float)
+    tot = vp + vs
+    ok = tot > 0
+    if not ok.any():
+        return {}
+    vp, vs, tot = vp[ok], vs[ok], tot[ok]
+    return {"sim_share": float(np.mean(vs / tot)),
+            "sims_per_condition": int(cells["n_s_after"].median()),
+            "heaps_per_condition": int(cells["n_p_after"].median()),
+            "se_cut_double_sims": float(1 - np.mean(np.sqrt((vp + vs / 2) / tot))),
+            "se_cut_double_heaps": float(1 - np.mean(np.sqrt((vp / 2 + vs) / tot)))}
 
 
 def verified_points(case, verification: Verification, conds) -> dict:

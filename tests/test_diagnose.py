@@ -396,6 +396,37 @@ def test_a_no_gap_verdict_names_the_held_out_gaps_a_recalibration_can_make():
     assert len(attribution_sentences({"kind": "none_significant", "verdict": "x", "within_recalibration": []})) == 1
 
 
+def test_an_inconclusive_reverification_says_whether_more_runs_or_more_heaps_would_narrow_it():
+    """The noise of a re-verification's held-out gaps is split into the re-run simulations' and the physical
+    heaps' part; beside a result neither confirmed nor refuted the conclusion names the bigger lever, with
+    the SE cut that doubling each would buy."""
+    phys = pd.DataFrame([{"condition": c, "observable": o, "mean": 1.0, "sd": sd, "n": 4}
+                         for c in ("a", "b") for o, sd in (("angle_deg", 1.0), ("height_m", 1.0))])
+    sims = pd.DataFrame([{"condition": c, "observable": o, "mean": 0.0, "sd": 2.0, "n": 2}
+                         for c in ("a", "b") for o in ("angle_deg", "height_m")])
+    cmp = rev._compare(phys, sims, sims.assign(mean=0.5), {"pool": False})
+    ns = cmp["noise_split"]
+    # per cell var_p = 1/4, var_s = 4/2 = 2: the simulations carry 2/2.25 of it
+    assert ns["sim_share"] == pytest.approx(2 / 2.25)
+    assert (ns["sims_per_condition"], ns["heaps_per_condition"]) == (2, 4)
+    assert ns["se_cut_double_sims"] == pytest.approx(1 - math.sqrt(1.25 / 2.25))
+    assert ns["se_cut_double_heaps"] == pytest.approx(1 - math.sqrt(2.125 / 2.25))
+    shr = {"effect": "cohesion", "shrinkage": 0.2, "rms_before_se_units": 2.0, "rms_after_se_units": 1.6,
+           "structural_rms_before": 1.7, "structural_rms_after": 1.2, "structural_shrinkage": 0.3,
+           "structural_shrinkage_ci": [-0.2, 0.8], "simulations": 4, "confirmed": False, "noise_split": ns}
+    said = attribution_sentences({"verdict": "none of the candidates explains it", "shrinkage": shr})
+    inc = [t for t in said if t.startswith("That re-verification is inconclusive")]
+    assert len(inc) == 1 and "CI (-20…80 %)" in inc[0] and "89 % of the noise in its held-out gaps comes from its simulations (2 per" in inc[0]
+    assert "more re-verification runs per condition narrow it most" in inc[0] and "4 would cut" in inc[0]
+    heaps = {**ns, "se_cut_double_sims": 0.05, "se_cut_double_heaps": 0.2}
+    said = attribution_sentences({"verdict": "x", "shrinkage": {**shr, "noise_split": heaps}})
+    assert any("more physical heaps per condition narrow it most (8 would cut the gaps' SE by 20 %" in t
+               for t in said)
+    for done in ({"confirmed": True}, {"structural_shrinkage_ci": [-0.9, 0.3]}):  # confirmed / refuted: silent
+        said = attribution_sentences({"verdict": "x", "shrinkage": {**shr, **done}})
+        assert not any(t.startswith("That re-verification is inconclusive") for t in said)
+
+
 def test_diagnose_angle_only_is_not_identifiable(tiny_case_dir, tmp_path):
     """With only the angle measured, the honest answer names what else to measure."""
     rng = np.random.default_rng(12)
