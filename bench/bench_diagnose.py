@@ -10,7 +10,8 @@ and structural (the 1-SE noise floor removed; the target is ≥ 50 % of the stru
 
 Everything is resumable (runner re-uses finished runs). Cost: shared signatures (≈ 17 + 10 per extra
 effect replicate + 3 × (2·step-replicates − 1) for the ± steps) + per case conditions × (replicates +
-verify-replicates × (1 + 1 for the re-calibrated base + contenders re-verified + 2 for a second pass))
+verify-replicates × (1 + 1 for the re-calibrated base + contenders re-verified + 2 for a second pass
++ 2 for an inconclusive best run once more))
 simulations, and verify-replicates per pass for a condition re-run backtracked. The signature table is
 written with its provenance (``signature_runs.json``: case hashes, plan, commit); ``--signatures-from`` takes
 one kept from an earlier run instead of running it again, and refuses one made for another case or plan
@@ -61,9 +62,10 @@ def _one_case(case, effect, mag, cdir, args, k, ex, out, log):
                      seed=args.seed + 100 * (k + 1), executor=ex, progress=log,
                      photos_per_heap=args.photos_per_heap)
     # the first pass's re-calibrated base model, then the contenders; the second pass re-runs the effect
-    # and the re-calibrated base model: two verifications' worth; each pass may re-run one condition
-    # backtracked where the solver failed
-    reverify = ((0 if args.no_miss_step else 1) + args.contenders + (0 if args.no_second_pass else 2)
+    # and the re-calibrated base model: two verifications' worth, and an inconclusive best is run once more
+    # at its points (effect and base model): two more; each pass may re-run one condition backtracked where
+    # the solver failed
+    reverify = ((0 if args.no_miss_step else 1) + args.contenders + (0 if args.no_second_pass else 2) + 2
                 if args.shrink_runs else 0)
     vr = max(args.verify_replicates, args.verify_max)
     backtrack = (1 + (0 if args.no_second_pass else 1)) * vr if args.shrink_runs else 0

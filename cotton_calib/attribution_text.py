@@ -101,6 +101,11 @@ def _shrinkage(shr: dict) -> str:
            if (shr.get("first_pass") or {}).get("structural_shrinkage") is not None else
            "; effect and base model both stepped by the verification's measured angle miss"
            if shr.get("before") == "base re-calibrated" else "")
+    tu = shr.get("topped_up")
+    if tu:
+        was = tu["before"]
+        how += (f"; inconclusive at first ({100 * was['structural_shrinkage']:+.0f} %), so run once more at the "
+                f"same points: {tu['runs_per_condition']} runs per condition")
     return (f"Re-verified with {shr['effect']} added{'' if shr.get('confirmed', True) else ' (not confirmed)'}: "
             f"held-out RMS gap {shr['rms_before_se_units']:.2f} → {shr['rms_after_se_units']:.2f} SE "
             f"({100 * shr['shrinkage']:+.0f} %); structural part above the 1-SE noise floor "
@@ -114,10 +119,12 @@ def _inconclusive(shr: dict, min_explained: float = 0.5) -> list[str]:
     """Beside a re-verification neither confirmed nor refuted (its CI holds both less and more than
     ``min_explained``): which more measurements would narrow it — the re-run simulations or the physical
     heaps, whichever carries more of its gaps' noise (``noise_split``)."""
-    ci = [float(x) for x in (shr.get("structural_shrinkage_ci") or [])]
+    from .shrinkage import inconclusive
+
     ns = shr.get("noise_split") or {}
-    if shr.get("confirmed", True) or len(ci) != 2 or not ci[1] >= min_explained or not ns:
+    if shr.get("confirmed", True) or not inconclusive(shr, min_explained) or not ns:
         return []
+    ci = [float(x) for x in shr["structural_shrinkage_ci"]]
     sims, heaps = ns["se_cut_double_sims"], ns["se_cut_double_heaps"]
     more = (f"more re-verification runs per condition narrow it most (diagnose --verify-replicates; "
             f"{2 * ns['sims_per_condition']} would cut the gaps' SE by {100 * sims:.0f} %, "

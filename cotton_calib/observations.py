@@ -141,6 +141,29 @@ def summarize_replicates(rows: pd.DataFrame, by: Sequence[str] = ("condition",),
     return pd.DataFrame(out, columns=[*by, "observable", "mean", "sd", "n"])
 
 
+def pool_summaries(a: pd.DataFrame, b: pd.DataFrame, by: Sequence[str] = ("condition",)) -> pd.DataFrame:
+    """Two :func:`summarize_replicates` tables of the same points as one: per key and observable the mean,
+    SD (ddof 1) and n of all the runs together, exactly as if summarised at once. A key in one table only
+    is kept as it is."""
+    keys = [*by, "observable"]
+    m = a.merge(b, on=keys, how="outer", suffixes=("_a", "_b"))
+    out = []
+    for r in m.itertuples(index=False):
+        d = r._asdict()
+        na, nb = (0 if pd.isna(d["n_a"]) else int(d["n_a"])), (0 if pd.isna(d["n_b"]) else int(d["n_b"]))
+        if not nb or not na:
+            side = "a" if na else "b"
+            out.append({**{k: d[k] for k in keys}, "mean": d[f"mean_{side}"], "sd": d[f"sd_{side}"],
+                        "n": na or nb})
+            continue
+        n = na + nb
+        mean = (na * d["mean_a"] + nb * d["mean_b"]) / n
+        ss = ((na - 1) * d["sd_a"] ** 2 + (nb - 1) * d["sd_b"] ** 2
+              + na * (d["mean_a"] - mean) ** 2 + nb * (d["mean_b"] - mean) ** 2)
+        out.append({**{k: d[k] for k in keys}, "mean": float(mean), "sd": float((ss / (n - 1)) ** 0.5), "n": n})
+    return pd.DataFrame(out, columns=[*keys, "mean", "sd", "n"])
+
+
 @dataclass(frozen=True)
 class Verification:
     """Verification simulations: per condition the chosen factor point and the simulated observables."""

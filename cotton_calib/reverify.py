@@ -17,8 +17,9 @@ import pandas as pd
 
 from .attribution import LocalSurrogate, gaps_table, recalibrated_point, separating_observable
 from .design import point_actual, point_coded, search_box
-from .observations import TARGET_OBSERVABLE, Verification, conditions_moisture, summarize_replicates
-from .shrinkage import (_confirmed, _shrinkage_ci, angle_miss, contenders, second_pass_plan,
+from .observations import (TARGET_OBSERVABLE, Verification, conditions_moisture, pool_summaries,
+                           summarize_replicates)
+from .shrinkage import (_confirmed, _shrinkage_ci, angle_miss, contenders, inconclusive, second_pass_plan,
                         settle_by_reverification, shrinkage_stats)
 
 
@@ -192,10 +193,7 @@ class Reverification:
         step at a value the signatures measured (a fitted magnitude beyond them is halved back towards them);
         for a second pass the first pass's plan, so the magnitude is halved back too — a
         backtracking step, marked ``backtracked`` in the plan."""
-        from .effects import section_overrides
-
         e = {x.name: x for x in self.effects}[effect]
-        moist = conditions_moisture(self.case, self.physical)
         if plan is None:
             plan = self.loco_plan(effect, misses)
         if anchor is None:
@@ -208,12 +206,7 @@ class Reverification:
                               f"diagnose --max-cost)"}
 
         def jobs_at(ci, c, x, suffix):
-            val = plan[c]["value"]
-            mag = _magnitude(e, val, moist.get(c))
-            ov = section_overrides(self.case, e.apply(self.case, mag, moisture=moist.get(c)))
-            return [{"name": f"X{ci + 1:02d}-{effect}{suffix}-{r + 1}", "factors": point_actual(self.case.factors, x),
-                     "condition": c, "effect": effect, "magnitude": val, "overrides": ov}
-                    for r in range(self.reps)]
+            return self._effect_jobs(e, ci, c, x, plan[c]["value"], suffix)
 
         jobs = [j for ci, c in enumerate(self.conds) if c in plan for j in jobs_at(ci, c, plan[c]["coded"], tag)]
         rows = self.sim.run(jobs, f"shrinkage_{effect}{tag}")
@@ -238,11 +231,56 @@ class Reverification:
         after = summarize_replicates(rows, ("condition",))
         ks = [p["k"] for p in plan.values()]
         out = {"effect": effect, "magnitude": float(np.mean(ks)) if ks else self.res["effects"][effect]["k"],
-               "simulations": int(len(rows)), "plan": plan, "after": after}
+               "simulations": int(len(rows)), "plan": plan, "after": after, "tag": tag}
         out.update(_compare(self.physical, self.verification.sims if before is None else before, after,
                             self.pool))
         if before is not None:
             out["before"] = "base re-calibrated"
+        return out
+
+    def _effect_jobs(self, e, ci: int, c, x, val: float, suffix: str, first: int = 0) -> list[dict]:
+        """``self.reps`` runs of effect ``e`` at value ``val`` (in force at condition ``c``, the ``ci``-th)
+        and coded point ``x``, numbered from ``first``."""
+        from .effects import section_overrides
+
+        moist = conditions_moisture(self.case, self.physical).get(c)
+        ov = section_overrides(self.case, e.apply(self.case, _magnitude(e, val, moist), moisture=moist))
+        return [{"name": f"X{ci + 1:02d}-{e.name}{suffix}-{r + 1}", "factors": point_actual(self.case.factors, x),
+                 "condition": c, "effect": e.name, "magnitude": val, "overrides": ov}
+                for r in range(first, first + self.reps)]
+
+    def top_up(self, r: dict, before_points: dict, before_sims: pd.DataFrame) -> dict | None:
+        """An inconclusive re-verification ``r`` run once more at the same size: ``self.reps`` more runs per
+        condition of the effect at its plan and of the base model at ``before_points`` (coded, per
+        condition: the points its "before" ``before_sims`` ran at), pooled with the first runs
+        (:func:`~cotton_calib.observations.pool_summaries`) and judged again. The plan does not change, only
+        how precisely it is measured: where the runs' scatter has tails (near jamming) 2 runs per condition
+        can leave a true effect unconfirmed that 4 confirm (docs/benchmark-log.md, session 25). Returns the
+        re-judged re-verification (``topped_up``: the runs per condition now and the judgement before), or
+        None when no run succeeded."""
+        e = {x.name: x for x in self.effects}[r["effect"]]
+        tag = f"{r.get('tag', '')}-more"
+        jobs, base = [], []
+        for ci, c in enumerate(self.conds):
+            if c not in r["plan"] or c not in before_points:
+                continue
+            p = r["plan"][c]
+            jobs += self._effect_jobs(e, ci, c, p["coded"], p["value"], tag, first=self.reps)
+            base += [{"name": f"B{ci + 1:02d}-base{tag}-{k + 1}", "factors": point_actual(self.case.factors,
+                                                                                       before_points[c]),
+                      "condition": c} for k in range(self.reps, 2 * self.reps)]
+        if not jobs:
+            return None
+        rows = self.sim.run(jobs, f"shrinkage_{e.name}{tag}")
+        brows = self.sim.run(base, f"recalibrated_base{tag}")
+        if rows.empty or brows.empty:
+            return None
+        after = pool_summaries(r["after"], summarize_replicates(rows, ("condition",)))
+        before = pool_summaries(before_sims, summarize_replicates(brows, ("condition",)))
+        was = {k: r.get(k) for k in ("structural_shrinkage", "structural_shrinkage_ci", "simulations")}
+        out = {**r, "after": after, "simulations": int(r.get("simulations", 0) + len(rows) + len(brows)),
+               **_compare(self.physical, before, after, self.pool)}
+        out["topped_up"] = {"runs_per_condition": 2 * self.reps, "before": was}
         return out
 
     def base_pass(self, points: dict, sims: pd.DataFrame, tag: str = "pass2"
@@ -267,14 +305,16 @@ class Reverification:
 
 
 def reverify(rv: Reverification, v: dict, bounds: dict, measured: list, max_contenders: int = 2,
-             second_pass: bool = True, miss_step: bool = True) -> dict:
+             second_pass: bool = True, miss_step: bool = True, top_up: bool = True) -> dict:
     """Step 3 for verdict ``v``: re-calibrate with the top effect (also the best candidate of an
     "unexplained" verdict) and re-run the verification, as far as the budget goes; when the prediction does
     not settle the ranking, the close contenders too, and the measurement decides between them. None
     confirmed: a second pass for the best (:func:`_second_pass`) — at once, before the contenders, where the
     first candidate's own first pass :func:`overshot` along the gaps. ``bounds``: per effect its allowed
     values. Returns
-    the verdict's update (``reverified``, ``shrinkage``, ``base_pass``, …)."""
+    the verdict's update (``reverified``, ``shrinkage``, ``base_pass``, …). With ``top_up`` and budget left,
+    a best re-verification still inconclusive at the end is run once more at the same size, effect and its
+    "before" alike (:meth:`Reverification.top_up`), and judged on all its runs."""
     sim, n = rv.sim, len(rv.conds)
     out: dict = {}
     cands = contenders(v, max_n=max_contenders)
@@ -291,6 +331,8 @@ def reverify(rv: Reverification, v: dict, bounds: dict, measured: list, max_cont
     done, queue, passed_twice = [], list(cands), False
     while queue and sim.left >= n:
         r = rv.run_effect(queue.pop(0), misses=misses, before=before)
+        r["before_points_coded"] = {c: np.asarray(x, float).tolist() for c, x in base_points.items()}
+        r["before_sims"] = rv.verification.sims if before is None else before
         done.append(r)
         if "cost_ratio" in r:  # too costly to run: its place goes to the best-ranked effect not yet tried
             nxt = next_candidate(v.get("ranking", []), [x["effect"] for x in done] + queue)
@@ -319,6 +361,14 @@ def reverify(rv: Reverification, v: dict, bounds: dict, measured: list, max_cont
         r2 = _second_pass(rv, ok[i], bounds, base_points, before)
         if r2 is not None:
             ok[i] = r2
+    if top_up and ok and not any(_confirmed(r, 0.5) for r in ok) and sim.left >= 2 * n * rv.reps:
+        # the best is still inconclusive: its size, not its plan, is what is left to change
+        i = int(np.argmax([np.nan_to_num(r["structural_shrinkage"], nan=-np.inf) for r in ok]))
+        if inconclusive(ok[i]) and ok[i].get("before_points_coded"):
+            r3 = rv.top_up(ok[i], {c: np.asarray(x, float) for c, x in ok[i]["before_points_coded"].items()},
+                           ok[i]["before_sims"])
+            if r3 is not None:
+                ok[i] = r3
     out.update(settle_by_reverification(
         {**v, **out}, ok, min_explained=0.5,
         measure=lambda a, b: separating_observable(rv.sur, rv.res, a, b, measured)))
@@ -364,7 +414,8 @@ def _second_pass(rv: Reverification, first: dict, bounds: dict, base_points: dic
         first.setdefault("second_pass", {"used": False, "status": "no run of the re-calibrated base succeeded"})
         return None
     r2.update(_compare(rv.physical, base2[0], r2["after"], rv.pool), before="base re-calibrated",
-              simulations=r2["simulations"] + base2[1])
+              simulations=r2["simulations"] + base2[1], before_sims=base2[0],
+              before_points_coded={c: np.asarray(x, float).tolist() for c, x in base2[2].items()})
     r2["first_pass"] = {k: first.get(k) for k in ("magnitude", "shrinkage", "structural_shrinkage",
                                                   "structural_shrinkage_ci")}
     return r2

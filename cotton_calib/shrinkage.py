@@ -54,6 +54,12 @@ def _confirmed(shr: dict, min_explained: float) -> bool:
     return bool(np.isfinite(s) and s >= min_explained and np.isfinite(lo) and lo > 0)
 
 
+def inconclusive(shr: dict, min_explained: float = 0.5) -> bool:
+    """A re-verification neither confirmed nor refuted: its CI's upper bound reaches ``min_explained``."""
+    _, hi = _shrinkage_ci(shr)
+    return bool(not _confirmed(shr, min_explained) and np.isfinite(hi) and hi >= min_explained)
+
+
 def settle_by_reverification(v: dict, reverified: list[dict], min_explained: float = 0.5,
                              measure: Callable[[str, str], str | None] | None = None) -> dict:
     """The re-verification is the direct test of a candidate: added at its held-out magnitude, re-calibrated
@@ -77,7 +83,7 @@ def settle_by_reverification(v: dict, reverified: list[dict], min_explained: flo
     if len(reverified) > 1:
         upd["reverified"] = [{k: r.get(k) for k in ("effect", "magnitude", "structural_shrinkage",
                                                      "structural_shrinkage_ci", "shrinkage", "confirmed",
-                                                     "first_pass", "second_pass", "against")}
+                                                     "first_pass", "second_pass", "against", "topped_up")}
                              for r in reverified]
     if not ok:
         return {**upd, **_refuted(v, reverified, min_explained)}

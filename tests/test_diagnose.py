@@ -769,6 +769,59 @@ def test_base_pass_recalibrates_the_base_on_its_measured_angle_miss(tiny_case_di
     assert set(cmp["cells"]["observable"]) == {"height_m"} and "structural_shrinkage" in cmp
 
 
+def test_pooled_summaries_are_those_of_all_the_runs_at_once():
+    rng = np.random.default_rng(3)
+    rows = pd.DataFrame({"condition": ["a"] * 5 + ["b"] * 3 + ["c"], "angle_deg": rng.normal(20, 2, 9),
+                         "height_m": rng.normal(0.05, 0.01, 9)})
+    first, more = [0, 1, 5, 8], [2, 3, 4, 6, 7]  # c only in the first
+    pooled = ov.pool_summaries(ov.summarize_replicates(rows.iloc[first]), ov.summarize_replicates(rows.iloc[more]))
+    key = ["condition", "observable"]
+    pd.testing.assert_frame_equal(pooled.sort_values(key).reset_index(drop=True),
+                                  ov.summarize_replicates(rows).sort_values(key).reset_index(drop=True),
+                                  check_dtype=False)
+
+
+def test_an_inconclusive_reverification_is_topped_up_at_its_own_points(tiny_case_dir, tmp_path):
+    """With the real solver on the tiny case: an inconclusive re-verification runs as many runs again of
+    the effect at its plan and of the base model at the points its "before" ran at, pools them with the
+    first runs and is judged again on all of them."""
+    from cotton_calib.effects import CATALOGUE
+    from cotton_calib.executors import LocalExecutor
+
+    case = load_case(tiny_case_dir)
+    conds = ["low", "high"]
+    phys = pd.DataFrame([{"condition": c, "observable": o, "mean": m, "sd": sd, "n": 4} for c in conds
+                         for o, m, sd in (("angle_deg", 20.0, 1.0), ("height_m", 0.03, 0.005))])
+    first = pd.DataFrame([{"condition": c, "observable": o, "mean": m, "sd": 0.0, "n": 1} for c in conds
+                          for o, m in (("angle_deg", 19.0), ("height_m", 0.025))])
+    plan = {c: {"coded": [0.0, 0.0, 0.0], "value": 0.2, "k": 0.2} for c in conds}
+    r = {"effect": "density", "plan": plan, "after": first, "simulations": 2, "tag": "",
+         "structural_shrinkage": 0.3, "structural_shrinkage_ci": [-0.2, 0.8]}
+    assert shr.inconclusive(r) and not shr.inconclusive({**r, "structural_shrinkage_ci": [-0.9, 0.4]})
+    pool = {"sim_noise": pd.Series({"angle_deg": 1.0, "height_m": 0.005}), "sim_noise_df": 4.0}
+    with LocalExecutor(2) as ex:
+        sim = runs_mod.SimulationBudget(case, tmp_path, 4, ex, seed=5)
+        rv = rev.Reverification(case, sim, None, {}, None, phys, conds, {}, FAC, [CATALOGUE["density"]], 1,
+                                pool=pool)
+        out = rv.top_up(r, {c: np.zeros(3) for c in conds}, first)
+    assert sim.used == 4
+    seeds = json.loads((tmp_path / sim.SEEDS).read_text())["5"]
+    assert set(seeds) == {"X01-density-more-2", "X02-density-more-2", "B01-base-more-2", "B02-base-more-2"}
+    ran = {r["sim_id"]: r for r in sim.rows}
+    assert ran["X01-density-more-2"]["magnitude"] == pytest.approx(0.2)  # the effect at its plan's value
+    assert ran["B01-base-more-2"].get("effect", "base") == "base"
+    both = out["after"][out["after"]["observable"].isin(["angle_deg", "height_m"])]
+    assert len(both) == 4 and set(both["n"]) == {2}  # the first run and the new one, per condition and observable
+    assert out["topped_up"] == {"runs_per_condition": 2, "before": {"structural_shrinkage": 0.3,
+                                                                    "structural_shrinkage_ci": [-0.2, 0.8],
+                                                                    "simulations": 2}}
+    assert out["simulations"] == 6 and "structural_shrinkage" in out and out["plan"] == plan
+    assert set(out["cells"]["observable"]) == {"height_m"} and set(out["cells"]["n_s_before"]) == {2}
+    said = attribution_sentences({"verdict": "x", "shrinkage": out})
+    assert any("inconclusive at first (+30 %), so run once more at the same points: 2 runs per condition" in t
+               for t in said)
+
+
 def test_first_pass_aims_at_the_target_the_verification_missed(tiny_case_dir):
     """With the verification's measured angle misses the first re-verification's base point is stepped so
     that (locally) base + effect lands on the physical angle: J·(x − x_v) + S·v = miss; without them, only
@@ -989,10 +1042,48 @@ class _ScriptedReverification(rev.Reverification):
                 "cells": cells, "structural_shrinkage": shrink, "structural_shrinkage_ci": ci,
                 "after": self._after(lambda c: self.phys_h[c] - (1 - response) * b[c])}
 
+    def top_up(self, r, before_points, before_sims):
+        self.calls.append(r["effect"] + "-more")
+        self.sim.used += 2 * len(self.conds) * self.reps
+        assert set(before_points) == set(self.conds) and before_sims is self.verification.sims
+        return {**r, "structural_shrinkage": 0.7, "structural_shrinkage_ci": [0.2, 1.0],
+                "topped_up": {"runs_per_condition": 2 * self.reps, "before": {}}}
+
     def base_pass(self, points, sims, tag="pass2"):
         self.calls.append("base-" + tag)
         self.sim.used += len(self.conds) * self.reps
         return self._after(lambda c: self.base_h), len(self.conds) * self.reps, points
+
+
+@pytest.mark.parametrize("budget, top_up, order", [
+    (3 + 6, True, ["cohesion", "cohesion-more"]),  # inconclusive, budget left: run again at its points
+    (3 + 5, True, ["cohesion"]),  # not enough left for the effect and its "before" again
+    (3 + 6, False, ["cohesion"]),
+])
+def test_an_inconclusive_best_is_topped_up_when_the_budget_allows(tiny_case_dir, budget, top_up, order):
+    """The last use of the budget: a best re-verification still neither confirmed nor refuted is run once
+    more at its own points (effect and base model), and the verdict rests on all its runs."""
+    case = load_case(tiny_case_dir)
+    conds = ["w10", "w30", "w66"]
+    scales = {"cohesion": {c: MOIST[c] / 50.0 for c in conds}}
+    sur = att.LocalSurrogate(J=J_TRUE, S=S_TRUE, S_se=S_TRUE * 0, noise=NOISE, base=pd.Series(0.0, index=OBS))
+    base_h = 0.030
+    phys_h = {c: base_h + 0.005 * scales["cohesion"][c] for c in conds}
+    sims = pd.DataFrame([{"condition": c, "observable": o, "mean": m, "sd": sd, "n": 2} for c in conds
+                         for o, m, sd in (("angle_deg", 30.0, 1.0), ("height_m", base_h, 0.002))])
+    phys = pd.DataFrame([{"condition": c, "observable": o, "mean": m, "sd": sd, "n": 4} for c in conds
+                         for o, m, sd in (("angle_deg", 30.0, 1.0), ("height_m", phys_h[c], 0.002))])
+    v = {"kind": "identified", "effect": "cohesion", "verdict": "cohesion explains 60 %", "ranking": ["cohesion"],
+         "effects": {"cohesion": {"explained": 0.6, "p_first": 0.9}}}
+    rv = _ScriptedReverification(case, runs_mod.SimulationBudget(case, Path("."), budget), sur, {},
+                                 ov.Verification(_centre_points(case, conds), sims), phys, conds, scales, FAC, [], 1,
+                                 points={c: np.zeros(3) for c in conds},
+                                 outcomes={"cohesion": (0.3, [-0.2, 0.7], 0.3)})
+    rv.base_h, rv.phys_h = base_h, phys_h
+    out = rev.reverify(rv, v, {"cohesion": (0.0, 100.0)}, ["height_m"], second_pass=False, miss_step=False,
+                       top_up=top_up)
+    assert rv.calls == order
+    assert out["shrinkage"]["confirmed"] is (len(order) == 2)  # the scripted top-up confirms it
 
 
 @pytest.mark.parametrize("response, shrink, ci, order", [
