@@ -103,8 +103,8 @@ def _shrinkage(shr: dict) -> str:
            if shr.get("before") == "base re-calibrated" else "")
     tu = shr.get("topped_up")
     if tu:
-        was = tu["before"]
-        how += (f"; inconclusive at first ({100 * was['structural_shrinkage']:+.0f} %), so run once more at the "
+        was = (tu.get("before") or {}).get("structural_shrinkage", float("nan"))
+        how += (f"; inconclusive at first ({100 * was:+.0f} %), so run once more at the "
                 f"same points: {tu['runs_per_condition']} runs per condition")
     return (f"Re-verified with {shr['effect']} added{'' if shr.get('confirmed', True) else ' (not confirmed)'}: "
             f"held-out RMS gap {shr['rms_before_se_units']:.2f} → {shr['rms_after_se_units']:.2f} SE "
