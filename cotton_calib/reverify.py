@@ -249,6 +249,12 @@ class Reverification:
                  "condition": c, "effect": e.name, "magnitude": val, "overrides": ov}
                 for r in range(first, first + self.reps)]
 
+    def _base_jobs(self, ci: int, c, x, suffix: str, first: int = 0) -> list[dict]:
+        """``self.reps`` runs of the base model at condition ``c`` (the ``ci``-th) and coded point ``x``,
+        numbered from ``first``."""
+        return [{"name": f"B{ci + 1:02d}-base{suffix}-{r + 1}", "factors": point_actual(self.case.factors, x),
+                 "condition": c} for r in range(first, first + self.reps)]
+
     def top_up(self, r: dict, before_points: dict, before_sims: pd.DataFrame) -> dict | None:
         """An inconclusive re-verification ``r`` run once more at the same size: ``self.reps`` more runs per
         condition of the effect at its plan and of the base model at ``before_points`` (coded, per
@@ -266,9 +272,7 @@ class Reverification:
                 continue
             p = r["plan"][c]
             jobs += self._effect_jobs(e, ci, c, p["coded"], p["value"], tag, first=self.reps)
-            base += [{"name": f"B{ci + 1:02d}-base{tag}-{k + 1}", "factors": point_actual(self.case.factors,
-                                                                                       before_points[c]),
-                      "condition": c} for k in range(self.reps, 2 * self.reps)]
+            base += self._base_jobs(ci, c, before_points[c], tag, first=self.reps)
         if not jobs:
             return None
         rows = self.sim.run(jobs, f"shrinkage_{e.name}{tag}")
@@ -297,9 +301,7 @@ class Reverification:
             if c not in points:
                 continue
             stepped[c] = recalibrated_point(self.sur, points[c], misses.get(c, 0.0), self.factor_cols, box=box)
-            jobs += [{"name": f"B{ci + 1:02d}-base-{tag}-{r + 1}",
-                      "factors": point_actual(self.case.factors, stepped[c]), "condition": c}
-                     for r in range(self.reps)]
+            jobs += self._base_jobs(ci, c, stepped[c], f"-{tag}")
         rows = self.sim.run(jobs, f"recalibrated_base_{tag}")
         return None if rows.empty else (summarize_replicates(rows, ("condition",)), len(rows), stepped)
 
@@ -331,8 +333,6 @@ def reverify(rv: Reverification, v: dict, bounds: dict, measured: list, max_cont
     done, queue, passed_twice = [], list(cands), False
     while queue and sim.left >= n:
         r = rv.run_effect(queue.pop(0), misses=misses, before=before)
-        r["before_points_coded"] = {c: np.asarray(x, float).tolist() for c, x in base_points.items()}
-        r["before_sims"] = rv.verification.sims if before is None else before
         done.append(r)
         if "cost_ratio" in r:  # too costly to run: its place goes to the best-ranked effect not yet tried
             nxt = next_candidate(v.get("ranking", []), [x["effect"] for x in done] + queue)
@@ -363,10 +363,12 @@ def reverify(rv: Reverification, v: dict, bounds: dict, measured: list, max_cont
             ok[i] = r2
     if top_up and ok and not any(_confirmed(r, 0.5) for r in ok) and sim.left >= 2 * n * rv.reps:
         # the best is still inconclusive: its size, not its plan, is what is left to change
+        # against the "before" it was judged on: a second pass's own re-calibrated base, else the first pass's
         i = int(np.argmax([np.nan_to_num(r["structural_shrinkage"], nan=-np.inf) for r in ok]))
-        if inconclusive(ok[i]) and ok[i].get("before_points_coded"):
-            r3 = rv.top_up(ok[i], {c: np.asarray(x, float) for c, x in ok[i]["before_points_coded"].items()},
-                           ok[i]["before_sims"])
+        if inconclusive(ok[i]):
+            pts, sims0 = ((ok[i]["before_points_coded"], ok[i]["before_sims"]) if "before_sims" in ok[i] else
+                          (base_points, rv.verification.sims if before is None else before))
+            r3 = rv.top_up(ok[i], {c: np.asarray(x, float) for c, x in pts.items()}, sims0)
             if r3 is not None:
                 ok[i] = r3
     out.update(settle_by_reverification(
