@@ -141,13 +141,18 @@ def _inconclusive(shr: dict, min_explained: float = 0.5) -> list[str]:
 
 def second_pass_sentences(r: dict) -> list[str]:
     """The conclusion's sentences on a re-verified candidate's second pass: where its magnitude took the
-    smallest step (the other conditions' gaps ran against the first pass's response), or why it was not used."""
+    smallest step (the other conditions' gaps ran against the first pass's response) or kept the first pass's
+    (they did not pin it), or why it was not used."""
     out = []
     sp = r.get("second_pass") or {}
     against = r.get("against") or sp.get("against")  # r's own: a second pass that replaced the first
     if against:
         out.append(f"Second pass of {r['effect']}: at {', '.join(against)} the other conditions' gaps ran against "
                    f"the response the first pass measured, so the magnitude there took the smallest step allowed.")
+    if r.get("unpinned"):
+        out.append(f"Second pass of {r['effect']}: at {', '.join(r['unpinned'])} the other conditions' gaps do not pin "
+                   f"the magnitude (they change by less than one χ² unit between the first pass's and their best "
+                   f"fit), so it kept the first pass's magnitude there.")
     if sp.get("lost_conditions"):
         out.append(f"A second pass of {r['effect']} was run but not used: it has no runs at "
                    f"{', '.join(sp['lost_conditions'])} (no room to step there within the effect's bounds, or "

@@ -405,6 +405,9 @@ def _second_pass(rv: Reverification, first: dict, bounds: dict, base_points: dic
     against = [c for c, p in plan2.items() if p.get("against")]
     if against:  # where the other conditions' gaps ran against the measured response (smallest step)
         r2["against"] = against
+    unpinned = [c for c, p in plan2.items() if p.get("unpinned")]
+    if unpinned:  # where the other conditions' gaps left the magnitude open: the first pass's kept
+        r2["unpinned"] = unpinned
     if "cost_ratio" in r2:
         first["second_pass"] = {"used": False, "status": r2["status"]}
     elif lost:

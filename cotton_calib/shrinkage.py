@@ -177,7 +177,7 @@ def _response_shape(v: np.ndarray, d: np.ndarray, w: np.ndarray, beta_range=(-0.
 
 def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, scales: dict, factor_cols,
                      bounds: tuple[float, float] = (-np.inf, np.inf), box: float = np.inf,
-                     max_factor: float = 3.0) -> dict:
+                     max_factor: float = 3.0, min_evidence: float = 1.0) -> dict:
     """A second re-verification of ``first["effect"]``, re-calibrated on what the first one measured: the
     magnitudes re-fitted on its measured response, the base point on its measured angle.
 
@@ -190,7 +190,12 @@ def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, s
     the physical gaps of the *other* conditions with this response (leave-one-condition-out: c's held-out
     physical cells stay unused), limited to a factor ``max_factor`` per step and to ``bounds``; its base
     point is stepped by the measured angle miss at c (the angle is calibration data, not held out) and by
-    the signature's angle change for the new value. Returns ``{condition: {"coded", "value", "k",
+    the signature's angle change for the new value. The other conditions must pin that k: where their
+    weighted squared gaps (χ² units) fall by less than ``min_evidence`` from the first pass's k to the best
+    k, c keeps the first pass's k (``"unpinned": True``). An effect that acts at one condition only (cohesion
+    at the wettest) leaves its magnitude there flat in the others' gaps, and the best k on a flat profile is
+    their noise: session 26's 2-run benchmark moved cohesion at 66 % from 1.2·10⁴ to 5.5·10³ on a fall
+    of 0.05, and so refuted the true effect. Returns ``{condition: {"coded", "value", "k",
     "curvature"}}``, with ``"against": True`` where the response runs against the other conditions' gaps
     (that condition then takes the smallest step allowed, ``k0 / max_factor``); empty when fewer than two
     conditions ran the effect or the response runs against the gaps at every condition.
@@ -241,11 +246,15 @@ def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, s
         # would then be judged on fewer conditions than the first and could not replace it)
         k_new = (min((lo, hi), key=abs) if against
                  else float(minimize_scalar(sse, bounds=(lo, hi), method="bounded").x))
+        k_first = float(np.clip(k0, lo, hi))
+        unpinned = not against and sse(k_first) - sse(k_new) < min_evidence
+        if unpinned:
+            k_new = k_first
         val = k_new * s_c[i]
         dt = misses.get(c, 0.0) - float(sur.S.loc[TARGET_OBSERVABLE, e]) * (val - plan0[c]["value"])
         x = recalibrated_point(sur, np.asarray(plan0[c]["coded"], float), dt, factor_cols, box=box)
         plan[c] = {"coded": x.tolist(), "value": float(val), "k": float(k_new), "curvature": beta,
-                   **({"against": True} if against else {})}
+                   **({"against": True} if against else {}), **({"unpinned": True} if unpinned else {})}
     if plan and all(p.get("against") for p in plan.values()):
         return {}  # the measured response runs against the gaps everywhere: no second pass
     return plan

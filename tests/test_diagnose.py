@@ -714,6 +714,19 @@ def test_second_pass_refits_the_magnitude_on_the_measured_response_leaving_the_c
     part = shr.second_pass_plan(sur, flip, phys, scales, FAC, bounds=(0.0, 100.0))
     assert set(part) == set(conds) and not part["w66"].get("against"), part
     assert part["w10"]["against"] and part["w10"]["k"] == pytest.approx(0.2) and part["w30"]["k"] == pytest.approx(0.2)
+    # w10 and w30 measured 100× less precisely (their SE ×10): their gaps no longer pin w66's k (the fall from
+    # 0.6 to the best k is below one χ² unit), so w66 keeps the first pass's 0.6 — while w10's and w30's
+    # own k, pinned by w66's precise gaps, still move to 1
+    m = first["cells"]
+    vague = {**first, "cells": m.assign(se_before=np.where(m["condition"] == "w66", 1.0, 10.0) * m["se_before"])}
+    held = shr.second_pass_plan(sur, vague, phys, scales, FAC, bounds=(0.0, 100.0))
+    assert held["w66"]["unpinned"] and held["w66"]["k"] == pytest.approx(0.6)
+    assert held["w66"]["value"] == pytest.approx(0.6 * 1.32)
+    for c in ("w10", "w30"):
+        assert "unpinned" not in held[c] and held[c]["k"] == pytest.approx(1.0, abs=2e-2), held[c]
+    # the same gaps with the rule switched off: w66 moves to the others' best k, pinned or not
+    free = shr.second_pass_plan(sur, vague, phys, scales, FAC, bounds=(0.0, 100.0), min_evidence=0.0)
+    assert "unpinned" not in free["w66"] and free["w66"]["k"] != pytest.approx(0.6, abs=1e-3)
 
 
 def _centre_points(case, conds) -> pd.DataFrame:
@@ -1178,6 +1191,8 @@ def test_the_conclusion_names_every_candidates_unused_or_stepped_down_second_pas
     assert second_pass_sentences({"effect": "cohesion", "against": ["w66"], "first_pass": {}})[0].startswith(
         "Second pass of cohesion: at w66")
     assert "limit 4" in second_pass_sentences({"effect": "x", "second_pass": {"status": "not re-verified: limit 4×"}})[0]
+    kept = second_pass_sentences({"effect": "cohesion", "unpinned": ["moisture 66%"], "first_pass": {}})
+    assert len(kept) == 1 and "at moisture 66%" in kept[0] and "kept the first pass's magnitude" in kept[0]
     assert second_pass_sentences({"effect": "aspect_ratio", "structural_shrinkage": 0.6}) == []
 
 
