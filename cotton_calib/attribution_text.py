@@ -149,10 +149,14 @@ def second_pass_sentences(r: dict) -> list[str]:
     if against:
         out.append(f"Second pass of {r['effect']}: at {', '.join(against)} the other conditions' gaps ran against "
                    f"the response the first pass measured, so the magnitude there took the smallest step allowed.")
+    for c, obs in (r.get("fitted_cells") or {}).items():
+        out.append(f"Second pass of {r['effect']}: at {c} the other conditions' gaps do not pin the magnitude, "
+                   f"so it was fitted on half of that condition's own held-out observables "
+                   f"({', '.join(obs)}), which are left out of its judgement there.")
     if r.get("unpinned"):
         out.append(f"Second pass of {r['effect']}: at {', '.join(r['unpinned'])} the other conditions' gaps do not pin "
-                   f"the magnitude (they change by less than one χ² unit between the first pass's and their best "
-                   f"fit), so it kept the first pass's magnitude there.")
+                   f"the magnitude, nor does half of its own held-out observables (less than one χ² unit between the "
+                   f"first pass's and the best fit), so it kept the first pass's magnitude there.")
     if sp.get("lost_conditions"):
         out.append(f"A second pass of {r['effect']} was run but not used: it has no runs at "
                    f"{', '.join(sp['lost_conditions'])} (no room to step there within the effect's bounds, or "

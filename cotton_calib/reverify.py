@@ -23,13 +23,18 @@ from .shrinkage import (_confirmed, _shrinkage_ci, angle_miss, contenders, incon
                         settle_by_reverification, shrinkage_stats)
 
 
-def _compare(physical, before_sims: pd.DataFrame, after_sims: pd.DataFrame, pool: dict | None) -> dict:
+def _compare(physical, before_sims: pd.DataFrame, after_sims: pd.DataFrame, pool: dict | None,
+             fitted: dict | None = None) -> dict:
     """Held-out gap (the target angle left out) of two sets of simulations against the physical data:
-    ``cells`` per condition and observable and :func:`shrinkage_stats` of before → after."""
+    ``cells`` per condition and observable and :func:`shrinkage_stats` of before → after. ``fitted``: per
+    condition the observables its magnitude was fitted on (a cross-fitted second pass), not judged there."""
     before = gaps_table(physical, before_sims, **(pool or {}))
     a = gaps_table(physical, after_sims, **(pool or {}))
     m = before.merge(a, on=["condition", "observable"], suffixes=("_before", "_after"))
     m = m[m["observable"] != TARGET_OBSERVABLE]
+    if fitted:
+        used = {(c, o) for c, obs in fitted.items() for o in obs}
+        m = m[[k not in used for k in zip(m["condition"], m["observable"])]]
     return {"cells": m, **shrinkage_stats(m["gap_before"].to_numpy(float), m["gap_after"].to_numpy(float),
                                           m["se_before"].to_numpy(float), seed=len(m)),
             "noise_split": noise_split(m)}
@@ -283,7 +288,7 @@ class Reverification:
         before = pool_summaries(before_sims, summarize_replicates(brows, ("condition",)))
         was = {k: r.get(k) for k in ("structural_shrinkage", "structural_shrinkage_ci", "simulations")}
         out = {**r, "after": after, "simulations": int(r.get("simulations", 0) + len(rows) + len(brows)),
-               **_compare(self.physical, before, after, self.pool)}
+               **_compare(self.physical, before, after, self.pool, r.get("fitted_cells"))}
         out["topped_up"] = {"runs_per_condition": 2 * self.reps, "before": was}
         return out
 
@@ -406,8 +411,11 @@ def _second_pass(rv: Reverification, first: dict, bounds: dict, base_points: dic
     if against:  # where the other conditions' gaps ran against the measured response (smallest step)
         r2["against"] = against
     unpinned = [c for c, p in plan2.items() if p.get("unpinned")]
-    if unpinned:  # where the other conditions' gaps left the magnitude open: the first pass's kept
+    if unpinned:  # where no gaps pinned the magnitude, not even the condition's own half: the first pass's kept
         r2["unpinned"] = unpinned
+    fitted = {c: p["fitted_on"] for c, p in plan2.items() if p.get("fitted_on")}
+    if fitted:  # cross-fitted on these of its own cells, which are not judged there
+        r2["fitted_cells"] = fitted
     if "cost_ratio" in r2:
         first["second_pass"] = {"used": False, "status": r2["status"]}
     elif lost:
@@ -418,7 +426,7 @@ def _second_pass(rv: Reverification, first: dict, bounds: dict, base_points: dic
     if base2 is None:
         first.setdefault("second_pass", {"used": False, "status": "no run of the re-calibrated base succeeded"})
         return None
-    r2.update(_compare(rv.physical, base2[0], r2["after"], rv.pool), before="base re-calibrated",
+    r2.update(_compare(rv.physical, base2[0], r2["after"], rv.pool, fitted), before="base re-calibrated",
               simulations=r2["simulations"] + base2[1], before_sims=base2[0],
               before_points_coded={c: np.asarray(x, float).tolist() for c, x in base2[2].items()})
     r2["first_pass"] = {k: first.get(k) for k in ("magnitude", "shrinkage", "structural_shrinkage",

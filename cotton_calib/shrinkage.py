@@ -175,6 +175,19 @@ def _response_shape(v: np.ndarray, d: np.ndarray, w: np.ndarray, beta_range=(-0.
     return fit(best.x)[0], float(best.x) / vmax
 
 
+def _cross_fit_cells(a: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Half of one condition's held-out cells to fit its magnitude on (a boolean mask over the observables):
+    ranked by the measured response's strength in SE units, |a_o|·√w_o (simulation only, so the choice
+    does not look at the physical gaps), the 1st, 3rd, 5th … — both halves carry signal. Empty with
+    fewer than two usable cells."""
+    strength = np.abs(a) * np.sqrt(w)
+    usable = np.flatnonzero((w > 0) & (strength > 0))
+    mask = np.zeros(len(a), bool)
+    if len(usable) >= 2:
+        mask[usable[np.argsort(-strength[usable], kind="stable")][::2]] = True
+    return mask
+
+
 def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, scales: dict, factor_cols,
                      bounds: tuple[float, float] = (-np.inf, np.inf), box: float = np.inf,
                      max_factor: float = 3.0, min_evidence: float = 1.0) -> dict:
@@ -195,7 +208,10 @@ def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, s
     k, c keeps the first pass's k (``"unpinned": True``). An effect that acts at one condition only (cohesion
     at the wettest) leaves its magnitude there flat in the others' gaps, and the best k on a flat profile is
     their noise: session 26's 2-run benchmark moved cohesion at 66 % from 1.2·10⁴ to 5.5·10³ on a fall
-    of 0.05, and so refuted the true effect. Returns ``{condition: {"coded", "value", "k",
+    of 0.05, and so refuted the true effect. Such a condition is then cross-fitted on its own held-out
+    cells: k fitted on the others' cells and half of c's own (:func:`_cross_fit_cells`), and those
+    (``"fitted_on"``) are left out of c's judgement, so every judged cell is still held out. Where even
+    they do not pin it (the same rule), c keeps the first pass's k. Returns ``{condition: {"coded", "value", "k",
     "curvature"}}``, with ``"against": True`` where the response runs against the other conditions' gaps
     (that condition then takes the smallest step allowed, ``k0 / max_factor``); empty when fewer than two
     conditions ran the effect or the response runs against the gaps at every condition.
@@ -248,13 +264,24 @@ def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, s
                  else float(minimize_scalar(sse, bounds=(lo, hi), method="bounded").x))
         k_first = float(np.clip(k0, lo, hi))
         unpinned = not against and sse(k_first) - sse(k_new) < min_evidence
+        fitted_on: list[str] = []
         if unpinned:
             k_new = k_first
+            own = _cross_fit_cells(a, w[i])
+            if own.any():
+                def sse_x(k, own=own):  # the others' cells and half of c's own, ranked by the response
+                    vv = k * s_c[i]
+                    return sse(k) + float((w[i, own] * (b[i, own] - vv * (1 + beta * vv) * a[own]) ** 2).sum())
+
+                k_x = float(minimize_scalar(sse_x, bounds=(lo, hi), method="bounded").x)
+                if sse_x(k_first) - sse_x(k_x) >= min_evidence:
+                    k_new, unpinned, fitted_on = k_x, False, [obs[j] for j in np.flatnonzero(own)]
         val = k_new * s_c[i]
         dt = misses.get(c, 0.0) - float(sur.S.loc[TARGET_OBSERVABLE, e]) * (val - plan0[c]["value"])
         x = recalibrated_point(sur, np.asarray(plan0[c]["coded"], float), dt, factor_cols, box=box)
         plan[c] = {"coded": x.tolist(), "value": float(val), "k": float(k_new), "curvature": beta,
-                   **({"against": True} if against else {}), **({"unpinned": True} if unpinned else {})}
+                   **({"against": True} if against else {}), **({"unpinned": True} if unpinned else {}),
+                   **({"fitted_on": fitted_on} if fitted_on else {})}
     if plan and all(p.get("against") for p in plan.values()):
         return {}  # the measured response runs against the gaps everywhere: no second pass
     return plan

@@ -405,6 +405,10 @@ def test_an_inconclusive_reverification_says_whether_more_runs_or_more_heaps_wou
     sims = pd.DataFrame([{"condition": c, "observable": o, "mean": 0.0, "sd": 2.0, "n": 2}
                          for c in ("a", "b") for o in ("angle_deg", "height_m")])
     cmp = rev._compare(phys, sims, sims.assign(mean=0.5), {"pool": False})
+    assert set(zip(cmp["cells"]["condition"], cmp["cells"]["observable"])) == {("a", "height_m"), ("b", "height_m")}
+    # a cross-fitted condition's fitting cells are not judged there (the other condition's still are)
+    part = rev._compare(phys, sims, sims.assign(mean=0.5), {"pool": False}, fitted={"a": ["height_m"]})
+    assert list(zip(part["cells"]["condition"], part["cells"]["observable"])) == [("b", "height_m")]
     ns = cmp["noise_split"]
     # per cell var_p = 1/4, var_s = 4/2 = 2: the simulations carry 2/2.25 of it
     assert ns["sim_share"] == pytest.approx(2 / 2.25)
@@ -715,18 +719,26 @@ def test_second_pass_refits_the_magnitude_on_the_measured_response_leaving_the_c
     assert set(part) == set(conds) and not part["w66"].get("against"), part
     assert part["w10"]["against"] and part["w10"]["k"] == pytest.approx(0.2) and part["w30"]["k"] == pytest.approx(0.2)
     # w10 and w30 measured 100× less precisely (their SE ×10): their gaps no longer pin w66's k (the fall from
-    # 0.6 to the best k is below one χ² unit), so w66 keeps the first pass's 0.6 — while w10's and w30's
-    # own k, pinned by w66's precise gaps, still move to 1
+    # 0.6 to their best k is below one χ² unit). w66 is cross-fitted instead: on the others' cells and half
+    # of its own (the 1st, 3rd, … by the response's strength), which are left out of its judgement — and
+    # those, exact here, give the truth's k = 1. w10's and w30's own k, pinned by w66's gaps, move to 1
     m = first["cells"]
     vague = {**first, "cells": m.assign(se_before=np.where(m["condition"] == "w66", 1.0, 10.0) * m["se_before"])}
     held = shr.second_pass_plan(sur, vague, phys, scales, FAC, bounds=(0.0, 100.0))
-    assert held["w66"]["unpinned"] and held["w66"]["k"] == pytest.approx(0.6)
-    assert held["w66"]["value"] == pytest.approx(0.6 * 1.32)
+    own = sorted(set(m.loc[m["condition"] == "w66", "observable"]))
+    assert "unpinned" not in held["w66"] and held["w66"]["k"] == pytest.approx(1.0, abs=2e-2)
+    assert set(held["w66"]["fitted_on"]) < set(own) and len(held["w66"]["fitted_on"]) == (len(own) + 1) // 2
     for c in ("w10", "w30"):
-        assert "unpinned" not in held[c] and held[c]["k"] == pytest.approx(1.0, abs=2e-2), held[c]
-    # the same gaps with the rule switched off: w66 moves to the others' best k, pinned or not
-    free = shr.second_pass_plan(sur, vague, phys, scales, FAC, bounds=(0.0, 100.0), min_evidence=0.0)
-    assert "unpinned" not in free["w66"] and free["w66"]["k"] != pytest.approx(0.6, abs=1e-3)
+        assert "fitted_on" not in held[c] and held[c]["k"] == pytest.approx(1.0, abs=2e-2), held[c]
+    # its own half as vague too: nothing pins w66's k, and it keeps the first pass's 0.6
+    vaguer = {**first, "cells": m.assign(se_before=1e3 * m["se_before"])}
+    kept = shr.second_pass_plan(sur, vaguer, phys, scales, FAC, bounds=(0.0, 100.0))
+    assert kept["w66"]["unpinned"] and kept["w66"]["k"] == pytest.approx(0.6) and "fitted_on" not in kept["w66"]
+    assert kept["w66"]["value"] == pytest.approx(0.6 * 1.32)
+    # the rule switched off: w66 takes the others' best k (exact here, so 1 too), pinned or not, on no own cell
+    free = shr.second_pass_plan(sur, vaguer, phys, scales, FAC, bounds=(0.0, 100.0), min_evidence=0.0)
+    assert "unpinned" not in free["w66"] and "fitted_on" not in free["w66"]
+    assert free["w66"]["k"] == pytest.approx(1.0, abs=2e-2)
 
 
 def _centre_points(case, conds) -> pd.DataFrame:
@@ -1193,6 +1205,9 @@ def test_the_conclusion_names_every_candidates_unused_or_stepped_down_second_pas
     assert "limit 4" in second_pass_sentences({"effect": "x", "second_pass": {"status": "not re-verified: limit 4×"}})[0]
     kept = second_pass_sentences({"effect": "cohesion", "unpinned": ["moisture 66%"], "first_pass": {}})
     assert len(kept) == 1 and "at moisture 66%" in kept[0] and "kept the first pass's magnitude" in kept[0]
+    cross = second_pass_sentences({"effect": "cohesion", "fitted_cells": {"moisture 66%": ["height_m", "toe_angle_deg"]}})
+    assert len(cross) == 1 and "at moisture 66%" in cross[0] and "(height_m, toe_angle_deg)" in cross[0]
+    assert "left out of its judgement" in cross[0]
     assert second_pass_sentences({"effect": "aspect_ratio", "structural_shrinkage": 0.6}) == []
 
 
