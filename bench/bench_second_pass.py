@@ -40,8 +40,10 @@ OBS = ["angle_deg", "h1", "h2", "h3", "h4", "h5", "h6"]
 FAC = ["f1", "f2", "f3"]
 
 
-def one_draw(rng, moist, curv, amp, wrong: bool):
+def one_draw(rng, moist, curv, amp, wrong: bool, min_evidence: float = 1.0, wet_only: bool = False):
     s = np.array(moist) / 50.0
+    if wet_only:  # the effect acts at the wettest condition only (a tenth as strongly elsewhere)
+        s = np.where(s == s.max(), s, 0.1 * s)
     conds = [f"w{m:g}" for m in moist]
     a_true = rng.normal(size=6)
     a_true *= amp / (np.sqrt((a_true ** 2).mean()) * s.max() * (1 + curv * s.max()))
@@ -67,36 +69,47 @@ def one_draw(rng, moist, curv, amp, wrong: bool):
     first = {"effect": "x", "cells": pd.DataFrame(rows), "after": pd.DataFrame(after),
              "plan": {c: {"coded": [0.0] * 3, "value": k1[c] * s[i], "k": k1[c]} for i, c in enumerate(conds)}}
     phys = pd.DataFrame([{"condition": c, "observable": "angle_deg", "mean": 0.0} for c in conds])
-    plan = shr.second_pass_plan(sur, first, phys, {"x": dict(zip(conds, s))}, FAC, bounds=(0.0, 20.0))
+    plan = shr.second_pass_plan(sur, first, phys, {"x": dict(zip(conds, s))}, FAC, bounds=(0.0, 20.0),
+                                min_evidence=min_evidence)
     k2 = {c: plan.get(c, {}).get("k", k1[c]) for c in conds}
+    # a cross-fitted condition's fitting cells are not judged there (reverify._compare's ``fitted``)
+    judged = np.array([[o not in plan.get(c, {}).get("fitted_on", []) for o in OBS[1:]] for c in conds])
 
-    def share(ks):
+    def share(ks, keep):
         """Measured as diagnose does (shrinkage_stats): structural share and whether it is confirmed."""
         r = np.array([b[i] - resp(ks[c] * s[i]) + rng.normal(scale=1.0, size=6) for i, c in enumerate(conds)])
-        st = shr.shrinkage_stats(b.ravel(), r.ravel(), np.ones(b.size), n_boot=200, seed=1)
+        st = shr.shrinkage_stats(b[keep], r[keep], np.ones(int(keep.sum())), n_boot=200, seed=1)
         return st["structural_shrinkage"], float(shr._confirmed(st, 0.5))
 
     wet = conds[int(np.argmax(s))]
-    return (k1[wet], k2[wet], *share(k1), *share(k2))
+    return (k1[wet], k2[wet], *share(k1, np.ones_like(judged)), *share(k2, judged),
+            float(bool(plan.get(wet, {}).get("fitted_on"))))
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--draws", type=int, default=300)
     ap.add_argument("--conditions", type=int, default=3)
+    ap.add_argument("--wet-only", action="store_true",
+                    help="the effect acts at the wettest condition only (a tenth as strongly at the others)")
+    ap.add_argument("--min-evidence", type=float, default=1.0,
+                    help="second_pass_plan's pinning rule (0: off, the k the other conditions fit, pinned or not)")
     a = ap.parse_args()
     moist = [10, 66, 30, 50][: a.conditions]
     rng = np.random.default_rng(6)
-    print(f"conditions {moist}; median over {a.draws} draws; truth k = 1; share = structural share removed")
+    print(f"conditions {moist}; median over {a.draws} draws; truth k = 1; share = structural share removed; "
+          f"min evidence {a.min_evidence:g} χ²{'; the effect at the wettest only' if a.wet_only else ''}; x-fit: share of draws whose wettest condition is cross-fitted")
     print(f"{'response':>8} {'wet gap':>8} | {'k pass 1':>8} {'k pass 2':>8} | {'true: share 1':>13} "
-          f"{'share 2':>8} {'confirmed 1/2':>13} | {'wrong: share 1':>14} {'share 2':>8} {'confirmed 1/2':>13}")
+          f"{'share 2':>8} {'confirmed 1/2':>13} {'x-fit':>5} | {'wrong: share 1':>14} {'share 2':>8} "
+          f"{'confirmed 1/2':>13}")
     for curv in (0.0, 0.8):
         for amp in (2.0, 4.0):
-            t = np.array([one_draw(rng, moist, curv, amp, False) for _ in range(a.draws)])
-            w = np.array([one_draw(rng, moist, curv, amp, True) for _ in range(a.draws)])
+            t = np.array([one_draw(rng, moist, curv, amp, False, a.min_evidence, a.wet_only) for _ in range(a.draws)])
+            w = np.array([one_draw(rng, moist, curv, amp, True, a.min_evidence, a.wet_only) for _ in range(a.draws)])
             med = lambda x: float(np.nanmedian(x))  # noqa: E731
             print(f"{'convex' if curv else 'linear':>8} {amp:>6.0f}SE | {med(t[:, 0]):8.2f} {med(t[:, 1]):8.2f} | "
-                  f"{med(t[:, 2]):13.2f} {med(t[:, 4]):8.2f} {t[:, 3].mean():6.2f}/{t[:, 5].mean():4.2f}   | "
+                  f"{med(t[:, 2]):13.2f} {med(t[:, 4]):8.2f} {t[:, 3].mean():6.2f}/{t[:, 5].mean():4.2f} "
+                  f"{t[:, 6].mean():7.2f} | "
                   f"{med(w[:, 2]):14.2f} {med(w[:, 4]):8.2f} {w[:, 3].mean():6.2f}/{w[:, 5].mean():4.2f}")
     print("confirmed: structural share ≥ 50 % with a bootstrap CI lower bound > 0 (settle_by_reverification)")
 

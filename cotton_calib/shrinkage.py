@@ -178,13 +178,15 @@ def _response_shape(v: np.ndarray, d: np.ndarray, w: np.ndarray, beta_range=(-0.
 def _cross_fit_cells(a: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Half of one condition's held-out cells to fit its magnitude on (a boolean mask over the observables):
     ranked by the measured response's strength in SE units, |a_o|·√w_o (simulation only, so the choice
-    does not look at the physical gaps), the 1st, 3rd, 5th … — both halves carry signal. Empty with
-    fewer than two usable cells."""
+    does not look at the physical gaps), the 2nd, 4th, 6th …: both halves carry signal, and the strongest
+    cell is judged. (Fitting on the 1st, 3rd … instead confirmed a true effect in 4–7 % fewer of
+    ``bench/bench_second_pass.py``'s draws than without cross-fitting; this way 2–3 %, within its noise.)
+    Empty with fewer than two usable cells."""
     strength = np.abs(a) * np.sqrt(w)
     usable = np.flatnonzero((w > 0) & (strength > 0))
     mask = np.zeros(len(a), bool)
     if len(usable) >= 2:
-        mask[usable[np.argsort(-strength[usable], kind="stable")][::2]] = True
+        mask[usable[np.argsort(-strength[usable], kind="stable")][1::2]] = True
     return mask
 
 
@@ -203,17 +205,17 @@ def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, s
     the physical gaps of the *other* conditions with this response (leave-one-condition-out: c's held-out
     physical cells stay unused), limited to a factor ``max_factor`` per step and to ``bounds``; its base
     point is stepped by the measured angle miss at c (the angle is calibration data, not held out) and by
-    the signature's angle change for the new value. The other conditions must pin that k: where their
-    weighted squared gaps (χ² units) fall by less than ``min_evidence`` from the first pass's k to the best
-    k, c keeps the first pass's k (``"unpinned": True``). An effect that acts at one condition only (cohesion
-    at the wettest) leaves its magnitude there flat in the others' gaps, and the best k on a flat profile is
-    their noise: session 26's 2-run benchmark moved cohesion at 66 % from 1.2·10⁴ to 5.5·10³ on a fall
-    of 0.05, and so refuted the true effect. Such a condition is then cross-fitted on its own held-out
-    cells: k fitted on the others' cells and half of c's own (:func:`_cross_fit_cells`), and those
-    (``"fitted_on"``) are left out of c's judgement, so every judged cell is still held out. Where even
-    they do not pin it (the same rule), c keeps the first pass's k. Returns ``{condition: {"coded", "value", "k",
-    "curvature"}}``, with ``"against": True`` where the response runs against the other conditions' gaps
-    (that condition then takes the smallest step allowed, ``k0 / max_factor``); empty when fewer than two
+    the signature's angle change for the new value. The other conditions must pin that k: their weighted
+    squared gaps (χ² units) must fall by ``min_evidence`` or more from the first pass's k to the best k. An
+    effect that acts at one condition only (cohesion at the wettest) leaves its magnitude there flat in the
+    others' gaps, and the best k on a flat profile is their noise: session 26's 2-run benchmark moved
+    cohesion at 66 % from 1.2·10⁴ to 5.5·10³ on a fall of 0.05, and so refuted the true effect. Such a
+    condition is cross-fitted: k fitted on the others' cells and half of c's own (:func:`_cross_fit_cells`),
+    which (``"fitted_on"``) are then left out of c's judgement, so every judged cell is still held out.
+    Where even they do not pin it (the same rule), c keeps the first pass's k (``"unpinned": True``).
+    Returns ``{condition: {"coded", "value", "k", "curvature"}}``, with ``"against": True`` where the
+    response runs against the other conditions' gaps (that condition then takes the smallest step allowed,
+    ``k0 / max_factor``); empty when fewer than two
     conditions ran the effect or the response runs against the gaps at every condition.
     """
     from scipy.optimize import minimize_scalar

@@ -720,14 +720,16 @@ def test_second_pass_refits_the_magnitude_on_the_measured_response_leaving_the_c
     assert part["w10"]["against"] and part["w10"]["k"] == pytest.approx(0.2) and part["w30"]["k"] == pytest.approx(0.2)
     # w10 and w30 measured 100× less precisely (their SE ×10): their gaps no longer pin w66's k (the fall from
     # 0.6 to their best k is below one χ² unit). w66 is cross-fitted instead: on the others' cells and half
-    # of its own (the 1st, 3rd, … by the response's strength), which are left out of its judgement — and
+    # of its own (the 2nd, 4th, … by the response's strength), which are left out of its judgement — and
     # those, exact here, give the truth's k = 1. w10's and w30's own k, pinned by w66's gaps, move to 1
     m = first["cells"]
     vague = {**first, "cells": m.assign(se_before=np.where(m["condition"] == "w66", 1.0, 10.0) * m["se_before"])}
     held = shr.second_pass_plan(sur, vague, phys, scales, FAC, bounds=(0.0, 100.0))
     own = sorted(set(m.loc[m["condition"] == "w66", "observable"]))
     assert "unpinned" not in held["w66"] and held["w66"]["k"] == pytest.approx(1.0, abs=2e-2)
-    assert set(held["w66"]["fitted_on"]) < set(own) and len(held["w66"]["fitted_on"]) == (len(own) + 1) // 2
+    assert set(held["w66"]["fitted_on"]) < set(own) and len(held["w66"]["fitted_on"]) == len(own) // 2
+    strongest = max(own, key=lambda o: abs(R.loc[o, "cohesion"]) / NOISE[o])  # the response in SE units
+    assert strongest not in held["w66"]["fitted_on"]  # judged, not fitted on
     for c in ("w10", "w30"):
         assert "fitted_on" not in held[c] and held[c]["k"] == pytest.approx(1.0, abs=2e-2), held[c]
     # its own half as vague too: nothing pins w66's k, and it keeps the first pass's 0.6
