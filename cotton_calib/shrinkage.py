@@ -208,7 +208,7 @@ def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, s
     the signature's angle change for the new value. The other conditions must pin that k: their weighted
     squared gaps (χ² units) must fall by ``min_evidence`` or more from the first pass's k to the best k. An
     effect that acts at one condition only (cohesion at the wettest) leaves its magnitude there flat in the
-    others' gaps, and the best k on a flat profile is their noise: session 26's 2-run benchmark moved
+    others' gaps, and the best k on a flat profile is their noise: session 24's 2-run benchmark moved
     cohesion at 66 % from 1.2·10⁴ to 5.5·10³ on a fall of 0.05, and so refuted the true effect. Such a
     condition is cross-fitted: k fitted on the others' cells and half of c's own (:func:`_cross_fit_cells`),
     which (``"fitted_on"``) are then left out of c's judgement, so every judged cell is still held out.
