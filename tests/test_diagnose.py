@@ -1154,6 +1154,54 @@ def test_a_best_candidate_that_overshot_has_its_second_pass_before_the_contender
         assert sec["effect"] == "cohesion" and sec["confirmed"] and "reverified" not in out  # density never ran
 
 
+class _ExactReverification(rev.Reverification):
+    """Runs that return the model's exact response: the effect at its plan's value on top of the base."""
+
+    def _sims(self, value):
+        return pd.DataFrame([{"condition": c, "observable": o, "n": 2, "sd": float(NOISE[o]),
+                              "mean": self.base_means[o] + self.resp[o] * value(c)} for c in self.conds for o in OBS])
+
+    def run_effect(self, effect, plan=None, tag="", misses=None, before=None, anchor=None):
+        after = self._sims(lambda c: plan[c]["value"] if c in plan else 0.0)
+        return {"effect": effect, "plan": plan, "simulations": 2 * len(plan), "after": after, "magnitude": 1.0,
+                **rev._compare(self.physical, self.verification.sims, after, self.pool)}
+
+    def base_pass(self, points, sims, tag="pass2"):
+        return self._sims(lambda c: 0.0), 2 * len(self.conds), points
+
+
+def test_a_cross_fitted_second_pass_is_judged_without_the_cells_it_was_fitted_on(tiny_case_dir):
+    """Cohesion acting at w66 only: w10's and w30's gaps cannot pin its magnitude there, so the second pass
+    fits w66's k on half of w66's own held-out cells, and is judged at w66 on the other half alone — its
+    re-calibrated base too — so no judged cell was fitted on."""
+    case = load_case(tiny_case_dir)
+    conds = ["w10", "w30", "w66"]
+    scales = {"cohesion": {"w10": 0.002, "w30": 0.006, "w66": 1.32}}
+    sur = att.LocalSurrogate(J=J_TRUE, S=S_TRUE, S_se=S_TRUE * 0, noise=NOISE, base=pd.Series(0.0, index=OBS))
+    R, _ = sur.recalibrated()
+    resp = R["cohesion"].reindex(OBS).fillna(0.0)
+    base_means = pd.Series([30.0, 0.03, 0.25, 20.0, 25.0], index=OBS)
+    phys = pd.DataFrame([{"condition": c, "observable": o, "n": 4, "sd": float(NOISE[o]),
+                          "mean": base_means[o] + (resp[o] * scales["cohesion"][c] if o != "angle_deg" else 0.0)}
+                         for c in conds for o in OBS])
+    rv = _ExactReverification(case, runs_mod.SimulationBudget(case, Path("."), 100), sur, {},
+                              ov.Verification(_centre_points(case, conds), pd.DataFrame()), phys, conds, scales, FAC,
+                              [], 2, points={c: np.zeros(3) for c in conds})
+    rv.base_means, rv.resp = base_means, resp.where(resp.index != "angle_deg", 0.0)
+    rv.verification = ov.Verification(_centre_points(case, conds), rv._sims(lambda c: 0.0))
+    first_plan = {c: {"coded": [0.0, 0.0, 0.0], "value": 0.4 * s_, "k": 0.4} for c, s_ in scales["cohesion"].items()}
+    first = rv.run_effect("cohesion", plan=first_plan)  # the first pass: 0.4 of the truth everywhere
+    r2 = rev._second_pass(rv, first, {"cohesion": (0.0, 100.0)}, rv.points, None)
+    fitted = r2["fitted_cells"]["w66"]
+    assert set(r2["fitted_cells"]) == {"w66"} and 0 < len(fitted) < len(OBS) - 1
+    assert r2["plan"]["w66"]["k"] == pytest.approx(1.0, abs=0.05)  # fitted on w66's own half: the truth
+    judged = set(zip(r2["cells"]["condition"], r2["cells"]["observable"]))
+    w66 = {o for c, o in judged if c == "w66"}
+    assert w66 and not w66 & set(fitted) and w66 | set(fitted) == set(OBS[1:])
+    assert {o for c, o in judged if c == "w10"} == set(OBS[1:])  # the other conditions keep every cell
+    assert r2["structural_shrinkage"] > 0.9  # judged on the unfitted half, the truth removes the gap
+
+
 def test_a_second_pass_that_lost_a_condition_is_not_judged_on_the_rest():
     """The second pass replaces the first only where it covers every condition the first had: a condition
     lost (its runs all failed, even backtracked) is named, and a pass without any run loses them all."""
