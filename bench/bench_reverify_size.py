@@ -28,11 +28,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from cotton_calib.observations import OBSERVABLES, TARGET_OBSERVABLE
 from cotton_calib.shrinkage import _confirmed, shrinkage_stats
 
 
-HELD_OUT = ["angle_left_deg", "angle_right_deg", "height_m", "base_diameter_m", "apex_angle_deg",
-            "flank_angle_deg", "toe_angle_deg", "bulk_density_kg_m3", "discharge_time_s"]
+HELD_OUT = [o for o in OBSERVABLES if o != TARGET_OBSERVABLE]
 SIGNATURES = Path(__file__).parent / "data" / "quick200_e4_signature_runs.csv"
 
 

@@ -241,6 +241,12 @@ def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, s
     s_c = np.array([scales[e].get(c, 1.0) for c in conds])
     a, beta = _response_shape(v, d, w)
     misses = angle_miss(physical, first["after"])
+
+    def response(vals):
+        """The fitted response ``a·h(v)`` at the value(s) ``vals``: per observable (per condition, per observable)."""
+        vals = np.asarray(vals, float)
+        return np.multiply.outer(vals * (1 + beta * vals), a)
+
     plan = {}
     for i, c in enumerate(conds):
         k0 = plan0[c]["k"]
@@ -249,11 +255,9 @@ def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, s
             continue
 
         def sse(k):
-            vv = k * s_c[others]
-            pred = (vv * (1 + beta * vv))[:, None] * a
-            return float((w[others] * (b[others] - pred) ** 2).sum())
+            return float((w[others] * (b[others] - response(k * s_c[others])) ** 2).sum())
 
-        pred0 = (v[others] * (1 + beta * v[others]))[:, None] * a
+        pred0 = response(v[others])
         lo, hi = sorted((k0 / max_factor, k0 * max_factor))
         lo, hi = max(lo, bounds[0]), min(hi, bounds[1])
         if not lo < hi:
@@ -272,8 +276,7 @@ def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, s
             own = _cross_fit_cells(a, w[i])
             if own.any():
                 def sse_x(k, own=own):  # the others' cells and half of c's own, ranked by the response
-                    vv = k * s_c[i]
-                    return sse(k) + float((w[i, own] * (b[i, own] - vv * (1 + beta * vv) * a[own]) ** 2).sum())
+                    return sse(k) + float((w[i, own] * (b[i, own] - response(k * s_c[i])[own]) ** 2).sum())
 
                 k_x = float(minimize_scalar(sse_x, bounds=(lo, hi), method="bounded").x)
                 if sse_x(k_first) - sse_x(k_x) >= min_evidence:
