@@ -97,14 +97,20 @@ class World:
         rows = [self.run(rng, np.zeros(len(self.fac))) for _ in range(2)] + self.steps(rng)
         return rows + [self.effect_run(rng, e, 0) for e in self.effects]
 
-    def gaps(self, rng, truth) -> pd.DataFrame:
+    def gaps(self, rng, truth, convex: float = 0.0) -> pd.DataFrame:
+        """The campaign's gaps with ``truth`` at its largest magnitude (``convex`` > 0: a moisture-scaled
+        truth acts as scale·(scale / its largest)^convex, weaker at the drier conditions than the
+        attribution's linear scaling says, as LIGGGHTS' cohesion does)."""
         jt = self.J.loc["angle_deg"].to_numpy()
         P = self.J.to_numpy() @ jt / (jt @ jt)
         s = self.S[truth.name].to_numpy()
         R = s - P * s[self.obs.index("angle_deg")]
         g = self.template.copy()
         k = truth.value(max(truth.magnitudes, key=abs))
-        true = [k * self.scales[truth.name][c] * R[self.obs.index(o)] for c, o in zip(g["condition"], g["observable"])]
+        sc = self.scales[truth.name]
+        top = max(sc.values(), key=abs)
+        true = [k * sc[c] * (sc[c] / top) ** convex * R[self.obs.index(o)]
+                for c, o in zip(g["condition"], g["observable"])]
         g["gap"] = np.asarray(true) + rng.normal(0.0, g["se"].to_numpy(float))
         return g
 

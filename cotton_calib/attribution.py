@@ -144,6 +144,21 @@ DESIGN_RUN = "design"
 NO_EFFECT = ("base", DESIGN_RUN)
 
 
+def cross_fit_cells(a: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """Half of one condition's held-out cells to fit its magnitude on (a boolean mask over the cells), where
+    the other conditions cannot pin it: ranked by the effect's response in SE units, |a_o|·√w_o (simulation
+    only, so the choice does not look at the physical gaps), the 2nd, 4th, 6th …: both halves carry signal,
+    and the strongest cell is judged. (Fitting on the 1st, 3rd … instead confirmed a true effect in 4–7 %
+    fewer of ``bench/bench_second_pass.py``'s draws than without cross-fitting; this way 2–3 %, within its
+    noise.) Empty with fewer than two usable cells."""
+    strength = np.abs(a) * np.sqrt(w)
+    usable = np.flatnonzero((w > 0) & (strength > 0))
+    mask = np.zeros(len(a), bool)
+    if len(usable) >= 2:
+        mask[usable[np.argsort(-strength[usable], kind="stable")][1::2]] = True
+    return mask
+
+
 def quadratic_terms(factor_cols: Sequence[str]) -> list[tuple[str, str]]:
     """The factor pairs of a full quadratic's second-order terms (squares, then interactions)."""
     f = list(factor_cols)
@@ -285,7 +300,8 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
               bounds: dict[str, tuple[float, float]] | None = None, target: str = TARGET_OBSERVABLE,
               fit_observables: Sequence[str] | None = None, heldout_observables: Sequence[str] | None = None,
               recal_scale: float = 1.0, points: dict[str, Sequence[float]] | None = None,
-              box: float | None = None, noise_floor: float = 1.0, calibrate: bool = True) -> dict:
+              box: float | None = None, noise_floor: float = 1.0, calibrate: bool = True,
+              min_evidence: float = 0.0) -> dict:
     """Fit every effect to the observed gaps with a re-calibrated base; score it on held-out data.
 
     Parameters
@@ -320,7 +336,10 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
     bounds — must come from the effect. k is fitted by generalised least squares inside the bounds on all
     conditions but one and scored on the held-out condition (leave-one-condition-out, ≥ 3 conditions; with
     two conditions, leave-one-observable-out across both; with one, fit and held-out observables must be
-    given) by the Mahalanobis SSE.
+    given) by the Mahalanobis SSE. ``min_evidence`` > 0: a held-out condition whose others cannot pin k —
+    their χ² tells the all-conditions k from 0 by less than ``min_evidence`` (a moisture-scaled effect at
+    the wettest condition, fitted on the dry ones where it hardly acts) — is cross-fitted: k fitted on the
+    others and half of its own cells (:func:`cross_fit_cells`), which (``fitted_on``) are then not scored.
 
     Returns
     -------
@@ -377,23 +396,41 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
 
     out_effects, cells = {}, []
     fold_blocks = [([block(c, fo) for c in train], [block(c, ho) + (c,) for c in test]) for train, fo, test, ho in folds]
+
+    def gls(e, blocks, conds_):
+        """Σ wa·wg and Σ wa·wa of effect e's whitened design against the whitened gaps over ``blocks``."""
+        num = den = 0.0
+        for (cell, Li, gv), c in zip(blocks, conds_):
+            if Li is not None:
+                wa = Li @ design(e, c, cell)
+                num += float(wa @ (Li @ gv))
+                den += float(wa @ wa)
+        return num, den
+
     for e in S.columns:
         bnd = bounds.get(e, (-np.inf, np.inf))
+        num_all, den_all = gls(e, list(blocks_all.values()), list(blocks_all))
+        k_all = float(np.clip(num_all / den_all, *bnd)) if den_all > 0 else 0.0
         sse, sse0, n_held = 0.0, 0.0, 0
+        fitted_on = {}
         for (train, test), (tr_c, _, _, _) in zip(fold_blocks, folds):
-            num = den = 0.0
-            for (cell, Li, gv), c in zip(train, tr_c):
-                if Li is None:
-                    continue
-                wa, wg = Li @ design(e, c, cell), Li @ gv
-                num += float(wa @ wg)
-                den += float(wa @ wa)
+            num, den = gls(e, train, tr_c)
             k = float(np.clip(num / den, *bnd)) if den > 0 else 0.0
             for cell, Li, gv, c in test:
                 if Li is None:
                     continue
                 a = design(e, c, cell)
-                r = gv - k * a
+                k_c = k
+                if min_evidence > 0 and c not in tr_c and den * k_all ** 2 < min_evidence:
+                    own = cross_fit_cells(a, 1 / cell["se"].to_numpy(float) ** 2)
+                    if own.any():  # the others cannot pin k: fit it on them and half of c's own cells
+                        obs_f = list(cell["observable"].to_numpy()[own])
+                        n_f, d_f = gls(e, [block(c, set(obs_f))], [c])
+                        k_c = float(np.clip((num + n_f) / (den + d_f), *bnd))
+                        fitted_on[c] = obs_f
+                        cell, Li, gv = block(c, set(cell["observable"]) - set(obs_f))
+                        a = design(e, c, cell)
+                r = gv - k_c * a
                 sse += float(np.sum((Li @ r) ** 2))
                 sse0 += float(np.sum((Li @ gv) ** 2))
                 n_held += len(gv)
@@ -404,31 +441,25 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
                 for (_, row), b0, a0 in zip(cell.iterrows(), before, after):
                     cells.append({"effect": e, "condition": c, "observable": row["observable"],
                                   "gap": float(row["gap"]), "before": float(b0), "after": float(a0),
-                                  "se": float(row["se"]), "k_fold": k})
-        num = den = 0.0
+                                  "se": float(row["se"]), "k_fold": k_c})
         chi_after = 0.0
         whitened = {}
         for c, (cell, Li, gv) in blocks_all.items():
             if Li is None:
                 continue
             wa = Li @ design(e, c, cell)
-            num += float(wa @ (Li @ gv))
-            den += float(wa @ wa)
+            chi_after += float(np.sum((Li @ gv - k_all * wa) ** 2))
             for i, v in enumerate(wa):
                 whitened[(c, i)] = float(v)
-        k_all = float(np.clip(num / den, *bnd)) if den > 0 else 0.0
-        for c, (cell, Li, gv) in blocks_all.items():
-            if Li is not None:
-                chi_after += float(np.sum((Li @ (gv - k_all * design(e, c, cell))) ** 2))
         out_effects[e] = {
-            "k": k_all, "k_se": 1.0 / math.sqrt(den) if den > 0 else math.inf,
+            "k": k_all, "k_se": 1.0 / math.sqrt(den_all) if den_all > 0 else math.inf,
             "explained": 1.0 - sse / sse0 if sse0 > 0 else 0.0,
             "explained_structural": structural_fraction(sse, sse0, n_held * noise_floor),
             "sse_heldout": sse, "sse0_heldout": sse0, "n_heldout": n_held,
             "rms_before_se_units": math.sqrt(sse0 / max(n_held, 1)),
             "rms_after_se_units": math.sqrt(sse / max(n_held, 1)),
             "chi2_after": chi_after, "chi2_after_p": float(stats.chi2.sf(chi_after, max(len(g) - 1, 1))),
-            "design": whitened,
+            "design": whitened, **({"fitted_on": fitted_on} if fitted_on else {}),
         }
     ranking = sorted(out_effects, key=lambda e: -out_effects[e]["explained"])
     chi2_after = {e: v["chi2_after"] for e, v in out_effects.items()}

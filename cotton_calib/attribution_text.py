@@ -142,15 +142,16 @@ def _inconclusive(shr: dict, min_explained: float = 0.5) -> list[str]:
 def second_pass_sentences(r: dict) -> list[str]:
     """The conclusion's sentences on a re-verified candidate's second pass: where its magnitude took the
     smallest step (the other conditions' gaps ran against the first pass's response) or kept the first pass's
-    (they did not pin it), or why it was not used."""
+    (they did not pin it), or why it was not used; and, for either pass, where its magnitude was cross-fitted."""
     out = []
     sp = r.get("second_pass") or {}
     against = r.get("against") or sp.get("against")  # r's own: a second pass that replaced the first
     if against:
         out.append(f"Second pass of {r['effect']}: at {', '.join(against)} the other conditions' gaps ran against "
                    f"the response the first pass measured, so the magnitude there took the smallest step allowed.")
+    which = "Second pass" if "first_pass" in r else "Re-verification"
     for c, obs in (r.get("fitted_cells") or {}).items():
-        out.append(f"Second pass of {r['effect']}: at {c} the other conditions' gaps do not pin the magnitude, "
+        out.append(f"{which} of {r['effect']}: at {c} the other conditions' gaps do not pin the magnitude, "
                    f"so it was fitted on half of that condition's own held-out observables "
                    f"({', '.join(obs)}), which are left out of its judgement there.")
     if r.get("unpinned"):

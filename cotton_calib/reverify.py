@@ -27,7 +27,7 @@ def _compare(physical, before_sims: pd.DataFrame, after_sims: pd.DataFrame, pool
              fitted: dict | None = None) -> dict:
     """Held-out gap (the target angle left out) of two sets of simulations against the physical data:
     ``cells`` per condition and observable and :func:`shrinkage_stats` of before → after. ``fitted``: per
-    condition the observables its magnitude was fitted on (a cross-fitted second pass), not judged there."""
+    condition the observables its magnitude was fitted on (a cross-fitted condition), not judged there."""
     before = gaps_table(physical, before_sims, **(pool or {}))
     a = gaps_table(physical, after_sims, **(pool or {}))
     m = before.merge(a, on=["condition", "observable"], suffixes=("_before", "_after"))
@@ -125,8 +125,10 @@ class Reverification:
         verification missed is aimed at). ``{condition: {"coded", "value" (in force), "k", "anchor",
         "anchor_value"}}``: where a failed condition backtracks to — the point without the miss step, with the
         value inside the magnitudes the signatures ran at (:meth:`measured_value`), the base stepped back for
-        that value."""
+        that value. A condition whose magnitude was cross-fitted (the others could not pin it) carries the
+        observables it was fitted on (``fitted_on``), which are not judged there."""
         k = self.res["effects"][effect]["k"]
+        fitted_on = self.res["effects"][effect].get("fitted_on", {})
         box = search_box(self.case)
         cells = self.res["cells"]
         kf = cells[cells["effect"] == effect].groupby("condition")["k_fold"].first().to_dict()
@@ -142,7 +144,8 @@ class Reverification:
             x, x_anchor = (recalibrated_point(self.sur, self.points[c], dt, self.factor_cols, box=box)
                            for dt in ((misses or {}).get(c, 0.0) - s_angle * val, -s_angle * val_a))
             plan[c] = {"coded": x.tolist(), "value": float(val), "k": float(kf.get(c, k)),
-                       "anchor": x_anchor.tolist(), "anchor_value": float(val_a)}
+                       "anchor": x_anchor.tolist(), "anchor_value": float(val_a),
+                       **({"fitted_on": list(fitted_on[c])} if c in fitted_on else {})}
         return plan
 
     def measured_value(self, effect: str, value: float, condition) -> float:
@@ -237,11 +240,17 @@ class Reverification:
         ks = [p["k"] for p in plan.values()]
         out = {"effect": effect, "magnitude": float(np.mean(ks)) if ks else self.res["effects"][effect]["k"],
                "simulations": int(len(rows)), "plan": plan, "after": after, "tag": tag}
-        out.update(_compare(self.physical, self.verification.sims if before is None else before, after,
-                            self.pool))
+        out.update(self.judge(plan, self.verification.sims if before is None else before, after))
         if before is not None:
             out["before"] = "base re-calibrated"
         return out
+
+    def judge(self, plan: dict, before: pd.DataFrame, after: pd.DataFrame) -> dict:
+        """:func:`_compare` of ``before`` → ``after`` without the cells ``plan`` fitted its magnitudes on
+        (``fitted_on`` of a cross-fitted condition), which it names in ``fitted_cells``."""
+        fitted = {c: p["fitted_on"] for c, p in plan.items() if p.get("fitted_on")}
+        return {**({"fitted_cells": fitted} if fitted else {}),
+                **_compare(self.physical, before, after, self.pool, fitted)}
 
     def _effect_jobs(self, e, ci: int, c, x, val: float, suffix: str, first: int = 0) -> list[dict]:
         """``self.reps`` runs of effect ``e`` at value ``val`` (in force at condition ``c``, the ``ci``-th)
@@ -413,9 +422,6 @@ def _second_pass(rv: Reverification, first: dict, bounds: dict, base_points: dic
     unpinned = [c for c, p in plan2.items() if p.get("unpinned")]
     if unpinned:  # where no gaps pinned the magnitude, not even the condition's own half: the first pass's kept
         r2["unpinned"] = unpinned
-    fitted = {c: p["fitted_on"] for c, p in plan2.items() if p.get("fitted_on")}
-    if fitted:  # cross-fitted on these of its own cells, which are not judged there
-        r2["fitted_cells"] = fitted
     if "cost_ratio" in r2:
         first["second_pass"] = {"used": False, "status": r2["status"]}
     elif lost:
@@ -426,7 +432,8 @@ def _second_pass(rv: Reverification, first: dict, bounds: dict, base_points: dic
     if base2 is None:
         first.setdefault("second_pass", {"used": False, "status": "no run of the re-calibrated base succeeded"})
         return None
-    r2.update(_compare(rv.physical, base2[0], r2["after"], rv.pool, fitted), before="base re-calibrated",
+    r2.update(_compare(rv.physical, base2[0], r2["after"], rv.pool, r2.get("fitted_cells")),
+              before="base re-calibrated",
               simulations=r2["simulations"] + base2[1], before_sims=base2[0],
               before_points_coded={c: np.asarray(x, float).tolist() for c, x in base2[2].items()})
     r2["first_pass"] = {k: first.get(k) for k in ("magnitude", "shrinkage", "structural_shrinkage",

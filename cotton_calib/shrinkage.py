@@ -15,7 +15,8 @@ from typing import Any, Callable
 import numpy as np
 import pandas as pd
 
-from .attribution import LocalSurrogate, recalibrated_point, structural_rms, structural_shrinkage
+from .attribution import (LocalSurrogate, cross_fit_cells, recalibrated_point, structural_rms,
+                          structural_shrinkage)
 from .observations import ALPHA, TARGET_OBSERVABLE
 
 
@@ -175,21 +176,6 @@ def _response_shape(v: np.ndarray, d: np.ndarray, w: np.ndarray, beta_range=(-0.
     return fit(best.x)[0], float(best.x) / vmax
 
 
-def _cross_fit_cells(a: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Half of one condition's held-out cells to fit its magnitude on (a boolean mask over the observables):
-    ranked by the measured response's strength in SE units, |a_o|·√w_o (simulation only, so the choice
-    does not look at the physical gaps), the 2nd, 4th, 6th …: both halves carry signal, and the strongest
-    cell is judged. (Fitting on the 1st, 3rd … instead confirmed a true effect in 4–7 % fewer of
-    ``bench/bench_second_pass.py``'s draws than without cross-fitting; this way 2–3 %, within its noise.)
-    Empty with fewer than two usable cells."""
-    strength = np.abs(a) * np.sqrt(w)
-    usable = np.flatnonzero((w > 0) & (strength > 0))
-    mask = np.zeros(len(a), bool)
-    if len(usable) >= 2:
-        mask[usable[np.argsort(-strength[usable], kind="stable")][1::2]] = True
-    return mask
-
-
 def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, scales: dict, factor_cols,
                      bounds: tuple[float, float] = (-np.inf, np.inf), box: float = np.inf,
                      max_factor: float = 3.0, min_evidence: float = 1.0) -> dict:
@@ -210,8 +196,8 @@ def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, s
     effect that acts at one condition only (cohesion at the wettest) leaves its magnitude there flat in the
     others' gaps, and the best k on a flat profile is their noise: session 24's 2-run benchmark moved
     cohesion at 66 % from 1.2·10⁴ to 5.5·10³ on a fall of 0.05, and so refuted the true effect. Such a
-    condition is cross-fitted: k fitted on the others' cells and half of c's own (:func:`_cross_fit_cells`),
-    which (``"fitted_on"``) are then left out of c's judgement, so every judged cell is still held out.
+    condition is cross-fitted: k fitted on the others' cells and half of c's own
+    (:func:`~cotton_calib.attribution.cross_fit_cells`), which (``"fitted_on"``) are then left out of c's judgement, so every judged cell is still held out.
     Where even they do not pin it (the same rule), c keeps the first pass's k (``"unpinned": True``).
     Returns ``{condition: {"coded", "value", "k", "curvature"}}``, with ``"against": True`` where the
     response runs against the other conditions' gaps (that condition then takes the smallest step allowed,
@@ -273,7 +259,7 @@ def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, s
         fitted_on: list[str] = []
         if unpinned:
             k_new = k_first
-            own = _cross_fit_cells(a, w[i])
+            own = cross_fit_cells(a, w[i])
             if own.any():
                 def sse_x(k, own=own):  # the others' cells and half of c's own, ranked by the response
                     return sse(k) + float((w[i, own] * (b[i, own] - response(k * s_c[i])[own]) ** 2).sum())

@@ -267,6 +267,40 @@ def test_attribution_names_the_true_effect(effect):
     assert v["effects"][effect]["shrinkage"] > 0.5
 
 
+def test_a_condition_the_others_cannot_pin_is_cross_fitted_in_the_first_pass():
+    """Cohesion acting at w66 only: w10's and w30's gaps (noise) cannot pin its magnitude there, so plain
+    leave-one-condition-out fits it on noise; with ``min_evidence`` w66 is fitted on the others plus half of
+    its own cells, scored on the other half alone, and the fold's k comes out near the truth. Where the
+    others do pin it (the effect at every condition) nothing is cross-fitted and the scores are unchanged.
+    (Plain LOCO gets both right in none of these 8 draws.)"""
+    sur = att.LocalSurrogate(J=J_TRUE, S=S_TRUE, S_se=S_TRUE * 0, noise=NOISE, base=pd.Series(0.0, index=OBS))
+    wet = {e: {"w10": 0.002, "w30": 0.004, "w66": 1.32} for e in S_TRUE.columns}
+    jt = J_TRUE.loc["angle_deg"].to_numpy()
+    resp = S_TRUE["cohesion"] - J_TRUE.to_numpy() @ jt / (jt @ jt) * S_TRUE.loc["angle_deg", "cohesion"]
+    hits = {0.0: 0, 1.0: 0}
+    for seed in range(8):
+        gaps = _gaps(np.random.default_rng(seed), None, se_scale=0.5)
+        gaps = gaps[gaps["condition"] != "w50"].copy()
+        gaps["gap"] += [1.5 * wet["cohesion"][c] * resp[o] for c, o in zip(gaps["condition"], gaps["observable"])]
+        for m in hits:
+            res = att.attribute(gaps, sur, wet, calibrate=False, min_evidence=m)
+            coh = res["effects"]["cohesion"]
+            c66 = res["cells"][(res["cells"]["effect"] == "cohesion") & (res["cells"]["condition"] == "w66")]
+            hits[m] += abs(c66["k_fold"].iloc[0] - 1.5) < 0.25 and res["ranking"][0] == "cohesion"
+            if m:
+                fitted = coh["fitted_on"]["w66"]
+                assert set(coh["fitted_on"]) == {"w66"} and 0 < len(fitted) < len(OBS) - 1
+                assert not set(fitted) & set(c66["observable"])  # the fitted cells are not scored
+                assert len(c66) + len(fitted) == len(OBS) and coh["n_heldout"] == len(gaps) - len(fitted)
+            else:
+                assert "fitted_on" not in coh and len(c66) == len(OBS)
+    assert hits[1.0] == 8 and hits[0.0] <= 3
+    gaps = _gaps(np.random.default_rng(3), "cohesion", k=2.0)
+    plain, pinned = (att.attribute(gaps, sur, SCALES, calibrate=False, min_evidence=m) for m in (0.0, 1.0))
+    assert "fitted_on" not in pinned["effects"]["cohesion"]
+    assert pinned["effects"]["cohesion"]["explained"] == plain["effects"]["cohesion"]["explained"]
+
+
 def test_attribution_null_case():
     rng = np.random.default_rng(4)
     runs = _runs(rng)
@@ -1164,7 +1198,7 @@ class _ExactReverification(rev.Reverification):
     def run_effect(self, effect, plan=None, tag="", misses=None, before=None, anchor=None):
         after = self._sims(lambda c: plan[c]["value"] if c in plan else 0.0)
         return {"effect": effect, "plan": plan, "simulations": 2 * len(plan), "after": after, "magnitude": 1.0,
-                **rev._compare(self.physical, self.verification.sims, after, self.pool)}
+                **self.judge(plan, self.verification.sims, after)}
 
     def base_pass(self, points, sims, tag="pass2"):
         return self._sims(lambda c: 0.0), 2 * len(self.conds), points
@@ -1257,7 +1291,9 @@ def test_the_conclusion_names_every_candidates_unused_or_stepped_down_second_pas
     assert len(kept) == 1 and "at moisture 66%" in kept[0] and "kept the first pass's magnitude" in kept[0]
     cross = second_pass_sentences({"effect": "cohesion", "fitted_cells": {"moisture 66%": ["height_m", "toe_angle_deg"]}})
     assert len(cross) == 1 and "at moisture 66%" in cross[0] and "(height_m, toe_angle_deg)" in cross[0]
-    assert "left out of its judgement" in cross[0]
+    assert "left out of its judgement" in cross[0] and cross[0].startswith("Re-verification of cohesion")
+    assert second_pass_sentences({"effect": "cohesion", "fitted_cells": {"w66": ["height_m", "toe_angle_deg"]},
+                                  "first_pass": {}})[0].startswith("Second pass of cohesion: at w66")
     assert second_pass_sentences({"effect": "aspect_ratio", "structural_shrinkage": 0.6}) == []
 
 
