@@ -76,7 +76,7 @@ def _one_case(case, effect, mag, cdir, args, k, ex, out, log):
                    signatures_path=out / "signature_runs.csv", executor=ex, seed=args.seed + 100 * (k + 1) + 7,
                    progress=log, verify_replicates=args.verify_replicates, second_pass=not args.no_second_pass,
                    miss_step=not args.no_miss_step, max_cost=args.max_cost, verify_max=args.verify_max,
-                   design_runs_path=args.design_runs)
+                   design_runs_path=args.design_runs, cross_fit=args.cross_fit)
     return syn, res
 
 
@@ -213,6 +213,7 @@ def main() -> None:
     ap.add_argument("--oracle-signatures", default=None,
                     help="score the truth's power and oracle share with this signature_runs.csv (e.g. one with "
                          "more runs per effect) instead of the diagnosis' own")
+    ap.add_argument("--cross-fit", action="store_true", help="diagnose --cross-fit")
     ap.add_argument("--max-cost", type=float, default=4.0,
                     help="with --shrink-runs: re-verify no candidate whose runs cost more than this many base runs")
     args = ap.parse_args()

@@ -301,7 +301,7 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
               fit_observables: Sequence[str] | None = None, heldout_observables: Sequence[str] | None = None,
               recal_scale: float = 1.0, points: dict[str, Sequence[float]] | None = None,
               box: float | None = None, noise_floor: float = 1.0, calibrate: bool = True,
-              min_evidence: float = 0.0) -> dict:
+              cross_fit: bool = False) -> dict:
     """Fit every effect to the observed gaps with a re-calibrated base; score it on held-out data.
 
     Parameters
@@ -336,10 +336,14 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
     bounds — must come from the effect. k is fitted by generalised least squares inside the bounds on all
     conditions but one and scored on the held-out condition (leave-one-condition-out, ≥ 3 conditions; with
     two conditions, leave-one-observable-out across both; with one, fit and held-out observables must be
-    given) by the Mahalanobis SSE. ``min_evidence`` > 0: a held-out condition whose others cannot pin k —
-    their χ² tells the all-conditions k from 0 by less than ``min_evidence`` (a moisture-scaled effect at
-    the wettest condition, fitted on the dry ones where it hardly acts) — is cross-fitted: k fitted on the
-    others and half of its own cells (:func:`cross_fit_cells`), which (``fitted_on``) are then not scored.
+    given) by the Mahalanobis SSE. ``cross_fit``: each held-out condition's k is fitted on the others and
+    half of its own cells (:func:`cross_fit_cells`, per effect), the other half scored given that half (its
+    cells share the condition's re-calibration offset); the fitted cells are named in ``fitted_on``. Plain
+    LOCO fits a moisture-scaled effect at the wettest condition on the dry ones, where it may hardly act
+    (the 66 % fold of ``bench_diagnose``'s fresh cohesion draw of session 26: k 2.6·10³ for the truth's
+    4·10⁴, cohesion ranked 8th; cross-fitted, 1st with 81 %). Opt-in: on ``bench/bench_first_pass.py``'s
+    synthetic world it ranks a convex cohesion first far more often and leaves the other effects' ranking
+    about as it was, but a top effect that is not the truth passes the 50 % bar more often.
 
     Returns
     -------
@@ -421,15 +425,22 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
                     continue
                 a = design(e, c, cell)
                 k_c = k
-                if min_evidence > 0 and c not in tr_c and den * k_all ** 2 < min_evidence:
+                if cross_fit and c not in tr_c:
                     own = cross_fit_cells(a, 1 / cell["se"].to_numpy(float) ** 2)
-                    if own.any():  # the others cannot pin k: fit it on them and half of c's own cells
+                    if own.any():  # fit k on the others and half of c's own cells
                         obs_f = list(cell["observable"].to_numpy()[own])
                         n_f, d_f = gls(e, [block(c, set(obs_f))], [c])
                         k_c = float(np.clip((num + n_f) / (den + d_f), *bnd))
                         fitted_on[c] = obs_f
-                        cell, Li, gv = block(c, set(cell["observable"]) - set(obs_f))
-                        a = design(e, c, cell)
+                        # the other half is scored given the fitted one: the cells of a condition share its
+                        # re-calibration offset, so the fitted half predicts part of the judged half's gap
+                        L = np.linalg.inv(Li)
+                        cov = L @ L.T
+                        A = cov[np.ix_(~own, own)] @ np.linalg.inv(cov[np.ix_(own, own)])
+                        cov_c = cov[np.ix_(~own, ~own)] - A @ cov[np.ix_(own, ~own)]
+                        Li = np.linalg.inv(np.linalg.cholesky(cov_c + 1e-18 * np.eye(len(cov_c))))
+                        gv, a = gv[~own] - A @ gv[own], a[~own] - A @ a[own]
+                        cell = cell[~own]
                 r = gv - k_c * a
                 sse += float(np.sum((Li @ r) ** 2))
                 sse0 += float(np.sum((Li @ gv) ** 2))

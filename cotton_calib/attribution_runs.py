@@ -329,7 +329,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
                    significant_gap: bool | None = None, effects=None, step: float = 0.8, reps_base: int = 2,
                    reps_verify: int = 2, n_boot: int = 100, reps_step: int = 1, max_contenders: int = 2,
                    second_pass: bool = True, miss_step: bool = True, max_cost: float = 4.0,
-                   verify_max: int = 0, design_runs: pd.DataFrame | None = None) -> dict:
+                   verify_max: int = 0, design_runs: pd.DataFrame | None = None, cross_fit: bool = False) -> dict:
     """Steps 2–3 with simulations: signatures → attribution → verdict → (budget left) shrinkage runs.
 
     Without verification simulations (e.g. synthetic data on the tiny case) the base model is calibrated
@@ -351,6 +351,9 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     3 × ``reps_step`` more; the Jacobian's SEs, not the gaps, decide), then to replicates of the top-ranked
     effects. ``design_runs`` (:func:`design_rows`: the calibration campaign's runs through the photo path)
     are pooled into every signature fit, in place of any design rows a ``signatures_path`` table holds.
+    ``cross_fit``: the attribution (and its bootstrap) cross-fits every held-out condition
+    (:func:`~cotton_calib.attribution.attribute`), and the re-verification judges each condition without the
+    cells its magnitude was fitted on.
     """
     from .effects import CATALOGUE
 
@@ -425,13 +428,13 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     measured = sorted(set(gaps["observable"]))
     vref = verification
     out: dict[str, Any] = {"observables": observables, "measured": measured, "gaps": gaps,
-                           "signature_centre_coded": x0.tolist(), "verification": vref}
+                           "signature_centre_coded": x0.tolist(), "verification": vref, "cross_fit": cross_fit}
     if make_verification:  # how the blind calibration chose its points, and where it could not reach the target
         out["blind_calibration"] = "surface" if surface is not None else "local_linear"
         out["unreached_targets"] = short
     if out_size is not None:
         out["verification_size"] = out_size
-    prior_kw = {"points": points, "box": box}
+    prior_kw = {"points": points, "box": box, "cross_fit": cross_fit}
 
     def analyse(runs_now):
         sur = local_linear_surrogate(runs_now, factor_cols, observables)

@@ -351,11 +351,14 @@ def report_cmd(folder, out_path):
 @click.option("--max-cost", type=click.FloatRange(1.0, 1000.0), default=4.0, show_default=True,
               help="re-verify no candidate whose runs would each cost more than this many base runs "
                    "(finer spheres, wider size distributions, slower discharge)")
+@click.option("--cross-fit", is_flag=True,
+              help="fit each held-out condition's magnitude on the others and half of its own observables, "
+                   "scored on the other half (for an effect the drier conditions barely show; docs/diagnose.md)")
 @click.option("--seed", type=int, default=1, show_default=True)
 @where_options
 @friendly
 def diagnose_cmd(case_dir, physical, model, verification, out_dir, budget, signatures, design_runs,
-                 verify_replicates, verify_max, max_cost, seed, workers, executor_kind, scheduler):
+                 verify_replicates, verify_max, max_cost, cross_fit, seed, workers, executor_kind, scheduler):
     """Diagnose the sim-to-real gap of CASE_DIR: gap budget, effect attribution, gap_report.json + plots.
     Its simulations (--budget) run through the executor `run` uses, resumably (finished runs are kept)."""
     from .case import load_case
@@ -367,7 +370,8 @@ def diagnose_cmd(case_dir, physical, model, verification, out_dir, budget, signa
         res = diagnose(case, physical, model, verification, out_dir, budget=budget,
                        signatures_path=signatures, executor=ex, seed=seed,
                        progress=lambda m: click.echo(m, err=True), verify_replicates=verify_replicates,
-                       verify_max=verify_max, max_cost=max_cost, design_runs_path=design_runs)
+                       verify_max=verify_max, max_cost=max_cost, design_runs_path=design_runs,
+                       cross_fit=cross_fit)
     for line in res["report"]["conclusion"]["text"]:
         click.echo(line)
     att = res["report"].get("attribution")

@@ -548,7 +548,7 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
              budget: int = 0, signatures_path: str | Path | None = None, executor: Any = None,
              seed: int = 1, progress=None, verify_replicates: int = 2, second_pass: bool = True,
              miss_step: bool = True, max_cost: float = 4.0, verify_max: int = 0,
-             design_runs_path: str | Path | None = None) -> dict:
+             design_runs_path: str | Path | None = None, cross_fit: bool = False) -> dict:
     """Run the diagnosis of ``case`` and write the gap report; return ``{"report": …, "paths": …}``.
 
     Step 1 (the gap budget) needs only summary numbers: physical data (default: the case's targets file),
@@ -563,7 +563,8 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
     as many simulations per condition as buy the structural test power (decided on the SEs alone,
     :func:`~cotton_calib.detectability.verification_size`); ``design_runs_path``: the calibration campaign
     (`run`'s output folder, or the ``design_runs.csv`` a diagnosis wrote from it), pooled into the signature
-    fits so that its 20 runs pin the Jacobian (:func:`~cotton_calib.attribution_runs.design_rows`).
+    fits so that its 20 runs pin the Jacobian (:func:`~cotton_calib.attribution_runs.design_rows`);
+    ``cross_fit``: the attribution's magnitudes cross-fitted (:func:`~cotton_calib.attribution.attribute`).
     """
     physical_path = Path(physical_path) if physical_path else _case_targets_path(case)
     physical = read_physical(physical_path)
@@ -599,7 +600,7 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
                                      signatures_path=signatures_path, executor=executor, seed=seed,
                                      progress=progress, reps_verify=verify_replicates, second_pass=second_pass,
                                      miss_step=miss_step, max_cost=max_cost, verify_max=verify_max,
-                                     design_runs=design)
+                                     design_runs=design, cross_fit=cross_fit)
         if verification is None:
             verification = attribution.pop("verification", None)
             if verification is None:

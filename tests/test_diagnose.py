@@ -267,38 +267,34 @@ def test_attribution_names_the_true_effect(effect):
     assert v["effects"][effect]["shrinkage"] > 0.5
 
 
-def test_a_condition_the_others_cannot_pin_is_cross_fitted_in_the_first_pass():
+def test_a_cross_fitted_first_pass_fits_the_wettest_condition_on_its_own_half():
     """Cohesion acting at w66 only: w10's and w30's gaps (noise) cannot pin its magnitude there, so plain
-    leave-one-condition-out fits it on noise; with ``min_evidence`` w66 is fitted on the others plus half of
-    its own cells, scored on the other half alone, and the fold's k comes out near the truth. Where the
-    others do pin it (the effect at every condition) nothing is cross-fitted and the scores are unchanged.
-    (Plain LOCO gets both right in none of these 8 draws.)"""
+    leave-one-condition-out fits it on noise; cross-fitted, w66 is fitted on the others plus half of its own
+    cells and scored on the other half alone, and its k comes out near the truth with cohesion ranked
+    first. (Plain LOCO gets both right in none of these 8 draws.)"""
     sur = att.LocalSurrogate(J=J_TRUE, S=S_TRUE, S_se=S_TRUE * 0, noise=NOISE, base=pd.Series(0.0, index=OBS))
     wet = {e: {"w10": 0.002, "w30": 0.004, "w66": 1.32} for e in S_TRUE.columns}
     jt = J_TRUE.loc["angle_deg"].to_numpy()
     resp = S_TRUE["cohesion"] - J_TRUE.to_numpy() @ jt / (jt @ jt) * S_TRUE.loc["angle_deg", "cohesion"]
-    hits = {0.0: 0, 1.0: 0}
+    hits = {False: 0, True: 0}
     for seed in range(8):
         gaps = _gaps(np.random.default_rng(seed), None, se_scale=0.5)
         gaps = gaps[gaps["condition"] != "w50"].copy()
         gaps["gap"] += [1.5 * wet["cohesion"][c] * resp[o] for c, o in zip(gaps["condition"], gaps["observable"])]
-        for m in hits:
-            res = att.attribute(gaps, sur, wet, calibrate=False, min_evidence=m)
+        for cross in hits:
+            res = att.attribute(gaps, sur, wet, calibrate=False, cross_fit=cross)
             coh = res["effects"]["cohesion"]
             c66 = res["cells"][(res["cells"]["effect"] == "cohesion") & (res["cells"]["condition"] == "w66")]
-            hits[m] += abs(c66["k_fold"].iloc[0] - 1.5) < 0.25 and res["ranking"][0] == "cohesion"
-            if m:
+            hits[cross] += abs(c66["k_fold"].iloc[0] - 1.5) < 0.25 and res["ranking"][0] == "cohesion"
+            if cross:
                 fitted = coh["fitted_on"]["w66"]
-                assert set(coh["fitted_on"]) == {"w66"} and 0 < len(fitted) < len(OBS) - 1
+                assert set(coh["fitted_on"]) == {"w10", "w30", "w66"} and 0 < len(fitted) < len(OBS) - 1
                 assert not set(fitted) & set(c66["observable"])  # the fitted cells are not scored
-                assert len(c66) + len(fitted) == len(OBS) and coh["n_heldout"] == len(gaps) - len(fitted)
+                assert len(c66) + len(fitted) == len(OBS)
+                assert coh["n_heldout"] == len(gaps) - sum(map(len, coh["fitted_on"].values()))
             else:
                 assert "fitted_on" not in coh and len(c66) == len(OBS)
-    assert hits[1.0] == 8 and hits[0.0] <= 3
-    gaps = _gaps(np.random.default_rng(3), "cohesion", k=2.0)
-    plain, pinned = (att.attribute(gaps, sur, SCALES, calibrate=False, min_evidence=m) for m in (0.0, 1.0))
-    assert "fitted_on" not in pinned["effects"]["cohesion"]
-    assert pinned["effects"]["cohesion"]["explained"] == plain["effects"]["cohesion"]["explained"]
+    assert hits[True] == 8 and hits[False] <= 3
 
 
 def test_attribution_null_case():
@@ -398,6 +394,15 @@ def test_diagnose_with_signature_table(tiny_case_dir, tmp_path):
     assert (plans[0]["heaps"], plans[0]["sims"]) == (8, 8) and plans[0]["current"]
     assert plans[0]["effects"]["cohesion"]["positive"] > 0
     assert rep["plots"]["detectability_plot"] == "detectability.png" and (out / "detectability.png").is_file()
+    assert att["cross_fit"] is False
+    # cross-fitted: still cohesion, scored on about half of each condition's cells
+    res = CliRunner().invoke(main, ["diagnose", str(tiny_case_dir), "--physical", str(tmp_path / "physical.csv"),
+                                    "--verification", str(tmp_path / "verify.csv"), "--cross-fit",
+                                    "--signatures", str(tmp_path / "signature_runs.csv"), "--out-dir", str(out / "x")])
+    assert res.exit_code == 0, res.output
+    att_x = json.loads((out / "x" / "gap_report.json").read_text())["attribution"]
+    assert att_x["cross_fit"] is True and att_x["kind"] == "identified" and att_x["effect"] == "cohesion"
+    assert len(att_x["predicted_shrinkage"]) < 0.75 * len(shrink)
 
 
 def test_diagnose_without_a_gap_says_what_it_could_have_detected(tiny_case_dir, tmp_path):
