@@ -145,8 +145,8 @@ NO_EFFECT = ("base", DESIGN_RUN)
 
 
 def cross_fit_cells(a: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Half of one condition's held-out cells to fit its magnitude on (a boolean mask over the cells), where
-    the other conditions cannot pin it: ranked by the effect's response in SE units, |a_o|·√w_o (simulation
+    """Half of one condition's held-out cells to fit its magnitude on beside the other conditions (a boolean
+    mask over the cells; a cross-fitted fold): ranked by the effect's response in SE units, |a_o|·√w_o (simulation
     only, so the choice does not look at the physical gaps), the 2nd, 4th, 6th …: both halves carry signal,
     and the strongest cell is judged. (Fitting on the 1st, 3rd … instead confirmed a true effect in 4–7 %
     fewer of ``bench/bench_second_pass.py``'s draws than without cross-fitting; this way 2–3 %, within its
@@ -157,6 +157,21 @@ def cross_fit_cells(a: np.ndarray, w: np.ndarray) -> np.ndarray:
     if len(usable) >= 2:
         mask[usable[np.argsort(-strength[usable], kind="stable")][1::2]] = True
     return mask
+
+
+def _given_half(Li: np.ndarray, gv: np.ndarray, a: np.ndarray, fitted: np.ndarray):
+    """One condition's unfitted cells scored given its ``fitted`` ones: the whitening, gaps and design of
+    their conditional distribution (mean Σ_HF Σ_FF⁻¹ r_F, covariance Σ_HH − Σ_HF Σ_FF⁻¹ Σ_FH; ``Li`` the
+    whitening of all its cells). The cells share the condition's re-calibration offset, so the fitted half
+    predicts part of the judged half's gap; scored on their own marginal instead, any effect fitted on one
+    half soaks up that offset and seems to explain the other."""
+    L = np.linalg.inv(Li)
+    cov = L @ L.T
+    h = ~fitted
+    A = cov[np.ix_(h, fitted)] @ np.linalg.inv(cov[np.ix_(fitted, fitted)])
+    cov_h = cov[np.ix_(h, h)] - A @ cov[np.ix_(fitted, h)]
+    Li_h = np.linalg.inv(np.linalg.cholesky(cov_h + 1e-18 * np.eye(len(cov_h))))
+    return Li_h, gv[h] - A @ gv[fitted], a[h] - A @ a[fitted]
 
 
 def quadratic_terms(factor_cols: Sequence[str]) -> list[tuple[str, str]]:
@@ -338,12 +353,9 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
     two conditions, leave-one-observable-out across both; with one, fit and held-out observables must be
     given) by the Mahalanobis SSE. ``cross_fit``: each held-out condition's k is fitted on the others and
     half of its own cells (:func:`cross_fit_cells`, per effect), the other half scored given that half (its
-    cells share the condition's re-calibration offset); the fitted cells are named in ``fitted_on``. Plain
-    LOCO fits a moisture-scaled effect at the wettest condition on the dry ones, where it may hardly act
-    (the 66 % fold of ``bench_diagnose``'s fresh cohesion draw of session 26: k 2.6·10³ for the truth's
-    4·10⁴, cohesion ranked 8th; cross-fitted, 1st with 81 %). Opt-in: on ``bench/bench_first_pass.py``'s
-    synthetic world it ranks a convex cohesion first far more often and leaves the other effects' ranking
-    about as it was, but a top effect that is not the truth passes the 50 % bar more often.
+    cells share the condition's re-calibration offset, :func:`_given_half`); the fitted cells are named in
+    ``fitted_on``. Plain LOCO fits a moisture-scaled effect at the wettest condition on the dry ones, where
+    it may hardly act (docs/diagnose.md, section 2, "Cross-fitted folds": why it is opt-in).
 
     Returns
     -------
@@ -432,15 +444,7 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
                         n_f, d_f = gls(e, [block(c, set(obs_f))], [c])
                         k_c = float(np.clip((num + n_f) / (den + d_f), *bnd))
                         fitted_on[c] = obs_f
-                        # the other half is scored given the fitted one: the cells of a condition share its
-                        # re-calibration offset, so the fitted half predicts part of the judged half's gap
-                        L = np.linalg.inv(Li)
-                        cov = L @ L.T
-                        A = cov[np.ix_(~own, own)] @ np.linalg.inv(cov[np.ix_(own, own)])
-                        cov_c = cov[np.ix_(~own, ~own)] - A @ cov[np.ix_(own, ~own)]
-                        Li = np.linalg.inv(np.linalg.cholesky(cov_c + 1e-18 * np.eye(len(cov_c))))
-                        gv, a = gv[~own] - A @ gv[own], a[~own] - A @ a[own]
-                        cell = cell[~own]
+                        cell, (Li, gv, a) = cell[~own], _given_half(Li, gv, a, own)
                 r = gv - k_c * a
                 sse += float(np.sum((Li @ r) ** 2))
                 sse0 += float(np.sum((Li @ gv) ** 2))
