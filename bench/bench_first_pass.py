@@ -1,17 +1,18 @@
-"""The first pass's magnitude where the other conditions cannot pin it: plain leave-one-condition-out
-against cross-fitting (``attribution.attribute(cross_fit=True)``), on a synthetic world whose truth is known.
+"""Step 2's folds plain (leave-one-condition-out) against cross-fitted (``attribution.attribute(cross_fit=True)``:
+each held-out condition's magnitude fitted on the others and half its own cells), on a synthetic world
+whose truth is known.
 
 No LIGGGHTS. The world is ``bench_phase2.py``'s (the kept 4-run signature table's fit: J, S, the runs'
 scatter and its correlation; 3 conditions at 10/66/30 % moisture, 4 heaps at 1.3× and 2 verification runs
 at 1× the runs' scatter), the truth at ``--fraction`` of the catalogue's largest magnitude (``--convex``:
-a moisture-scaled truth weaker at the drier conditions than the linear scaling fitted). Per draw the
-same gaps are attributed both ways, with the world's signatures
-(known) and with phase-1 signature runs drawn from it (fitted; ``--effect-runs 4``: 4 per effect and the
-CCD pooled, as the LIGGGHTS benchmark's table). Printed per true effect and setting: how
-often the truth is ranked first, its median held-out structural share, how often a *wrong* effect would
-be named (ranked first with a significant gap and ≥ 50 % explained) and how often the truth was
-cross-fitted somewhere; then the same with the truth left out of the catalogue (an effect outside it:
-every named effect is wrong) and without any effect (null).
+a moisture-scaled truth weaker at the drier conditions than the linear scaling fitted). Per draw the same
+gaps are attributed both ways, with the world's signatures (known) and with phase-1 signature runs drawn
+from it (fitted; ``--effect-runs 4``: 4 per effect and the CCD pooled, as the LIGGGHTS benchmark's
+table). Printed per true effect and setting: how often the truth is ranked first, its median held-out
+structural share, how often a *wrong* effect would be named (ranked first with a significant gap and ≥ 50 %
+explained; a proxy: no bootstrap CI, no step 3) and how often the truth was cross-fitted somewhere; then the
+same with the truth left out of the catalogue (an effect outside it: every named effect is wrong) and
+without any effect (null).
 
     python3 bench/bench_first_pass.py [--draws 40] [--fraction 1.0] [--convex 2] [--effect-runs 4]
 
