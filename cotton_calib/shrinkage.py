@@ -197,11 +197,15 @@ def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, s
     others' gaps, and the best k on a flat profile is their noise: session 24's 2-run benchmark moved
     cohesion at 66 % from 1.2·10⁴ to 5.5·10³ on a fall of 0.05, and so refuted the true effect. Such a
     condition is cross-fitted: k fitted on the others' cells and half of c's own
-    (:func:`~cotton_calib.attribution.cross_fit_cells`), which (``"fitted_on"``) are then left out of c's judgement, so every judged cell is still held out.
-    Where even they do not pin it (the same rule), c keeps the first pass's k (``"unpinned": True``).
-    Returns ``{condition: {"coded", "value", "k", "curvature"}}``, with ``"against": True`` where the
-    response runs against the other conditions' gaps (that condition then takes the smallest step allowed,
-    ``k0 / max_factor``); empty when fewer than two
+    (:func:`~cotton_calib.attribution.cross_fit_cells`), which (``"fitted_on"``) are then left out of c's
+    judgement, so every judged cell is still held out. Where even they do not pin it (the same rule), c
+    keeps the first pass's k (``"unpinned": True``), and with it the cells a cross-fitted first pass fitted
+    that k on (``"fitted_on"``). Returns ``{condition: {"coded", "value", "k", "curvature"}}``, with
+    ``"against": True`` where the response runs against the other conditions' gaps (that condition then
+    takes the smallest step allowed, ``k0 / max_factor``) — if their χ² at that step is lower by
+    ``min_evidence`` or more; by less, their running against it is noise, and c is cross-fitted as above
+    (session 27's fresh cohesion draw: 66 % stepped down to a third on a flat profile, and the true effect
+    was refuted); empty when fewer than two
     conditions ran the effect or the response runs against the gaps at every condition.
     """
     from scipy.optimize import minimize_scalar
@@ -255,10 +259,14 @@ def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, s
         k_new = (min((lo, hi), key=abs) if against
                  else float(minimize_scalar(sse, bounds=(lo, hi), method="bounded").x))
         k_first = float(np.clip(k0, lo, hi))
-        unpinned = not against and sse(k_first) - sse(k_new) < min_evidence
+        # "against" or not, the others' gaps must pin the step: flat in k (the effect hardly acts there),
+        # their best k — or their running against the response — is noise
+        unpinned = sse(k_first) - sse(k_new) < min_evidence
+        against = against and not unpinned
         fitted_on: list[str] = []
         if unpinned:
             k_new = k_first
+            fitted_on = list(plan0[c].get("fitted_on", []))  # a kept first-pass k fitted on these of c's cells
             own = cross_fit_cells(a, w[i])
             if own.any():
                 def sse_x(k, own=own):  # the others' cells and half of c's own, ranked by the response

@@ -776,6 +776,18 @@ def test_second_pass_refits_the_magnitude_on_the_measured_response_leaving_the_c
     kept = shr.second_pass_plan(sur, vaguer, phys, scales, FAC, bounds=(0.0, 100.0))
     assert kept["w66"]["unpinned"] and kept["w66"]["k"] == pytest.approx(0.6) and "fitted_on" not in kept["w66"]
     assert kept["w66"]["value"] == pytest.approx(0.6 * 1.32)
+    # a kept k that a cross-fitted first pass fitted on some of w66's cells keeps those out of the judgement
+    cross1 = {**vaguer, "plan": {**first["plan"], "w66": {**first["plan"]["w66"], "fitted_on": ["height_m"]}}}
+    assert shr.second_pass_plan(sur, cross1, phys, scales, FAC, bounds=(0.0, 100.0))["w66"]["fitted_on"] == ["height_m"]
+    # w10's and w30's gaps run against the response but vaguely (SE ×100): that is noise, not evidence for
+    # the smallest step — w66 is cross-fitted on its own half instead, and gets the truth's k
+    weak = {**first, "cells": m.assign(
+        gap_before=np.where(m["condition"] == "w66", 1.0, -1.0) * m["gap_before"],
+        se_before=np.where(m["condition"] == "w66", 1.0, 100.0) * m["se_before"])}
+    weak["cells"]["gap_after"] = weak["cells"]["gap_before"] - (m["gap_before"] - m["gap_after"])
+    noisy = shr.second_pass_plan(sur, weak, phys, scales, FAC, bounds=(0.0, 100.0))
+    assert not noisy["w66"].get("against") and noisy["w66"]["fitted_on"], noisy["w66"]
+    assert noisy["w66"]["k"] == pytest.approx(1.0, abs=2e-2)
     # the rule switched off: w66 takes the others' best k (exact here, so 1 too), pinned or not, on no own cell
     free = shr.second_pass_plan(sur, vaguer, phys, scales, FAC, bounds=(0.0, 100.0), min_evidence=0.0)
     assert "unpinned" not in free["w66"] and "fitted_on" not in free["w66"]
