@@ -150,14 +150,20 @@ def second_pass_sentences(r: dict) -> list[str]:
         out.append(f"Second pass of {r['effect']}: at {', '.join(against)} the other conditions' gaps ran against "
                    f"the response the first pass measured, so the magnitude there took the smallest step allowed.")
     which = "Second pass" if "first_pass" in r else "Re-verification"
-    for c, obs in (r.get("fitted_cells") or {}).items():
-        out.append(f"{which} of {r['effect']}: at {c} the other conditions' gaps do not pin the magnitude, "
-                   f"so it was fitted on half of that condition's own held-out observables "
-                   f"({', '.join(obs)}), which are left out of its judgement there.")
-    if r.get("unpinned"):
-        out.append(f"Second pass of {r['effect']}: at {', '.join(r['unpinned'])} the other conditions' gaps do not pin "
+    unpinned = r.get("unpinned") or []
+    fitted = r.get("fitted_cells") or {}
+    for c, obs in fitted.items():
+        if c not in unpinned:
+            out.append(f"{which} of {r['effect']}: at {c} the other conditions' gaps do not pin the magnitude, "
+                       f"so it was fitted on half of that condition's own held-out observables "
+                       f"({', '.join(obs)}), which are left out of its judgement there.")
+    if unpinned:
+        kept = [c for c in unpinned if c in fitted]
+        out.append(f"Second pass of {r['effect']}: at {', '.join(unpinned)} the other conditions' gaps do not pin "
                    f"the magnitude, nor does half of its own held-out observables (less than one χ² unit between the "
-                   f"first pass's and the best fit), so it kept the first pass's magnitude there.")
+                   f"first pass's and the best fit), so it kept the first pass's magnitude there"
+                   + (f"; at {', '.join(kept)} that magnitude was fitted on half of the condition's own observables "
+                      f"(the first pass was cross-fitted), which are left out of its judgement there." if kept else "."))
     if sp.get("lost_conditions"):
         out.append(f"A second pass of {r['effect']} was run but not used: it has no runs at "
                    f"{', '.join(sp['lost_conditions'])} (no room to step there within the effect's bounds, or "

@@ -1306,6 +1306,10 @@ def test_the_conclusion_names_every_candidates_unused_or_stepped_down_second_pas
     assert "limit 4" in second_pass_sentences({"effect": "x", "second_pass": {"status": "not re-verified: limit 4×"}})[0]
     kept = second_pass_sentences({"effect": "cohesion", "unpinned": ["moisture 66%"], "first_pass": {}})
     assert len(kept) == 1 and "at moisture 66%" in kept[0] and "kept the first pass's magnitude" in kept[0]
+    carried = second_pass_sentences({"effect": "cohesion", "unpinned": ["w66"], "first_pass": {},
+                                     "fitted_cells": {"w66": ["height_m"], "w30": ["apex_angle_deg"]}})
+    assert len(carried) == 2 and carried[0].startswith("Second pass of cohesion: at w30") and "w66" not in carried[0]
+    assert "kept the first pass's magnitude" in carried[1] and "the first pass was cross-fitted" in carried[1]
     cross = second_pass_sentences({"effect": "cohesion", "fitted_cells": {"moisture 66%": ["height_m", "toe_angle_deg"]}})
     assert len(cross) == 1 and "at moisture 66%" in cross[0] and "(height_m, toe_angle_deg)" in cross[0]
     assert "left out of its judgement" in cross[0] and cross[0].startswith("Re-verification of cohesion")
