@@ -125,7 +125,7 @@ class Reverification:
         verification missed is aimed at). ``{condition: {"coded", "value" (in force), "k", "anchor",
         "anchor_value"}}``: where a failed condition backtracks to — the point without the miss step, with the
         value inside the magnitudes the signatures ran at (:meth:`measured_value`), the base stepped back for
-        that value. A condition whose magnitude was cross-fitted (the others could not pin it) carries the
+        that value. A condition whose magnitude step 2 cross-fitted (``attribute(cross_fit=True)``) carries the
         observables it was fitted on (``fitted_on``), which are not judged there."""
         k = self.res["effects"][effect]["k"]
         fitted_on = self.res["effects"][effect].get("fitted_on", {})
@@ -432,8 +432,7 @@ def _second_pass(rv: Reverification, first: dict, bounds: dict, base_points: dic
     if base2 is None:
         first.setdefault("second_pass", {"used": False, "status": "no run of the re-calibrated base succeeded"})
         return None
-    r2.update(_compare(rv.physical, base2[0], r2["after"], rv.pool, r2.get("fitted_cells")),
-              before="base re-calibrated",
+    r2.update(rv.judge(r2["plan"], base2[0], r2["after"]), before="base re-calibrated",
               simulations=r2["simulations"] + base2[1], before_sims=base2[0],
               before_points_coded={c: np.asarray(x, float).tolist() for c, x in base2[2].items()})
     r2["first_pass"] = {k: first.get(k) for k in ("magnitude", "shrinkage", "structural_shrinkage",
