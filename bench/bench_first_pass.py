@@ -71,11 +71,11 @@ def main():
         acc = {}
         for d in range(a.draws):
             rng = np.random.default_rng([a.seed, i, d])
-            sig = world.phase1(rng)
+            sig_runs = world.phase1(rng)
             if a.effect_runs > 1:  # as the benchmark's signature table: more runs per effect, the CCD pooled
                 names = [e.name for e in world.effects]
-                sig = more(world, rng, sig, names, (a.effect_runs - 1) * len(names)) + world.ccd(rng)
-            runs = pd.DataFrame(sig)
+                sig_runs = more(world, rng, sig_runs, names, (a.effect_runs - 1) * len(names)) + world.ccd(rng)
+            runs = pd.DataFrame(sig_runs)
             if truth is None:
                 gaps = world.template.copy()
                 gaps["gap"] = rng.normal(0.0, gaps["se"].to_numpy(float))

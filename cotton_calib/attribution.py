@@ -425,8 +425,6 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
 
     for e in S.columns:
         bnd = bounds.get(e, (-np.inf, np.inf))
-        num_all, den_all = gls(e, list(blocks_all.values()), list(blocks_all))
-        k_all = float(np.clip(num_all / den_all, *bnd)) if den_all > 0 else 0.0
         sse, sse0, n_held = 0.0, 0.0, 0
         fitted_on = {}
         for (train, test), (tr_c, _, _, _) in zip(fold_blocks, folds):
@@ -457,15 +455,15 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
                     cells.append({"effect": e, "condition": c, "observable": row["observable"],
                                   "gap": float(row["gap"]), "before": float(b0), "after": float(a0),
                                   "se": float(row["se"]), "k_fold": k_c})
-        chi_after = 0.0
-        whitened = {}
-        for c, (cell, Li, gv) in blocks_all.items():
-            if Li is None:
-                continue
-            wa = Li @ design(e, c, cell)
-            chi_after += float(np.sum((Li @ gv - k_all * wa) ** 2))
-            for i, v in enumerate(wa):
-                whitened[(c, i)] = float(v)
+        # all conditions: the magnitude reported, its SE and the χ² left with it
+        wd = [(c, Li @ design(e, c, cell), Li @ gv) for c, (cell, Li, gv) in blocks_all.items() if Li is not None]
+        num_all = den_all = 0.0
+        for _, wa, wg in wd:
+            num_all += float(wa @ wg)
+            den_all += float(wa @ wa)
+        k_all = float(np.clip(num_all / den_all, *bnd)) if den_all > 0 else 0.0
+        chi_after = sum(float(np.sum((wg - k_all * wa) ** 2)) for _, wa, wg in wd)
+        whitened = {(c, i): float(v) for c, wa, _ in wd for i, v in enumerate(wa)}
         out_effects[e] = {
             "k": k_all, "k_se": 1.0 / math.sqrt(den_all) if den_all > 0 else math.inf,
             "explained": 1.0 - sse / sse0 if sse0 > 0 else 0.0,
