@@ -1,6 +1,6 @@
-"""Step 2's folds plain (leave-one-condition-out) against cross-fitted (``attribution.attribute(cross_fit=True)``:
-each held-out condition's magnitude fitted on the others and half its own cells), on a synthetic world
-whose truth is known.
+"""Step 2's scoring, plain leave-one-condition-out against held-out cells (``attribution.attribute``'s default,
+``cells_out``: each cell of the held-out condition scored given the condition's other cells, with k fitted on
+the other conditions and those cells), on a synthetic world whose truth is known.
 
 No LIGGGHTS. The world is ``bench_phase2.py``'s (the kept 4-run signature table's fit: J, S, the runs'
 scatter and its correlation; 3 conditions at 10/66/30 % moisture, 4 heaps at 1.3× and 2 verification runs
@@ -10,13 +10,15 @@ gaps are attributed both ways, with the world's signatures (known) and with phas
 from it (fitted; ``--effect-runs 4``: 4 per effect and the CCD pooled, as the LIGGGHTS benchmark's
 table). Printed per true effect and setting: how often the truth is ranked first, its median held-out
 structural share, how often a *wrong* effect would be named (ranked first with a significant gap and ≥ 50 %
-explained; a proxy: no bootstrap CI, no step 3) and how often the truth was cross-fitted somewhere; then the
+explained; a proxy: no bootstrap CI, no step 3) and how often the truth's re-verification magnitude at the
+wettest condition (plain: fitted on the other conditions; held-out cells: cross-fitted, on the others and
+half its cells) lies within 25 % of the truth; then the
 same with the truth left out of the catalogue (an effect outside it: every named effect is wrong) and
 without any effect (null).
 
     python3 bench/bench_first_pass.py [--draws 40] [--fraction 1.0] [--convex 2] [--effect-runs 4]
 
-Session 27: docs/benchmark-log.md, section "Session 27".
+Sessions 27–28: docs/benchmark-log.md.
 """
 
 import argparse
@@ -33,22 +35,25 @@ from bench_phase2 import TABLE, World, more  # noqa: E402
 from cotton_calib import attribution as att  # noqa: E402
 
 
-def attribute(world, sur, gaps, cross_fit, drop=None):
-    """The attribution of ``gaps`` (``drop``: an effect left out of the catalogue)."""
+def attribute(world, sur, gaps, cells_out, drop=None):
+    """The attribution of ``gaps`` (``drop``: an effect left out of the catalogue): plain
+    leave-one-condition-out throughout (``cells_out`` False), or held-out cells with cross-fitted magnitudes."""
     if drop:
         keep = [e for e in sur.S.columns if e != drop]
         sur = dataclasses.replace(sur, S=sur.S[keep], S_se=sur.S_se[keep])
-    return att.attribute(gaps, sur, world.scales, world.bounds, calibrate=False, cross_fit=cross_fit)
+    return att.attribute(gaps, sur, world.scales, world.bounds, calibrate=False, cross_fit=cells_out,
+                         cells_out=cells_out)
 
 
-def score(res, truth):
-    """(truth first, truth's structural share, a wrong effect named, truth cross-fitted somewhere)."""
+def score(res, truth, k_true, wet):
+    """(truth first, truth's structural share, a wrong effect named, truth's k at ``wet`` within 25 %)."""
     top = res["ranking"][0]
     eff = res["effects"]
     share = lambda e: eff[e]["explained_structural"] if np.isfinite(eff[e]["explained_structural"]) else eff[e]["explained"]  # noqa: E731
     named = res["structural"]["p"] < 0.05 and share(top) >= 0.5
+    k_wet = eff.get(truth, {}).get("fold_k", {}).get(wet, np.nan)
     return (top == truth, share(truth) if truth in eff else np.nan, named and top != truth,
-            bool(eff.get(truth, {}).get("fitted_on")))
+            abs(k_wet / k_true - 1) < 0.25 if truth in eff else np.nan)
 
 
 def main():
@@ -62,7 +67,7 @@ def main():
                          "--effect-replicates 4 --design-runs)")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
-    settings = [False, True]
+    settings = [False, True]  # held-out cells (and cross-fitted magnitudes)
     world = World(pd.read_csv(TABLE))
     cases = [(t.name, t, None) for t in world.effects]
     cases += [(f"outside: {t.name}", t, t.name) for t in world.effects] + [("null", None, None)]
@@ -86,23 +91,27 @@ def main():
             for sig, sur in (("known", world.true_surrogate), ("fitted", fitted)):
                 for m in settings:
                     res = attribute(world, sur, gaps, m, drop)
-                    acc.setdefault((sig, m), []).append(score(res, truth.name if truth and not drop else ""))
+                    name = truth.name if truth and not drop else ""
+                    k_true = truth.value(max(truth.magnitudes, key=abs)) * a.fraction if name else np.nan
+                    wet = max(world.scales[name], key=lambda c: abs(world.scales[name][c])) if name else None
+                    acc.setdefault((sig, m), []).append(score(res, name, k_true, wet))
         for (sig, m), v in acc.items():
             v = np.array(v, dtype=float)
-            rows.append({"case": label, "signatures": sig, "cross_fit": m, "truth_first": v[:, 0].mean(),
+            rows.append({"case": label, "signatures": sig, "cells": m, "truth_first": v[:, 0].mean(),
                          "truth_share": np.nanmedian(v[:, 1]) if np.isfinite(v[:, 1]).any() else np.nan,
-                         "wrong_named": v[:, 2].mean(), "cross_fitted": v[:, 3].mean()})
+                         "wrong_named": v[:, 2].mean(),
+                         "k_wet_near": np.nanmean(v[:, 3]) if np.isfinite(v[:, 3]).any() else np.nan})
         print(pd.DataFrame(rows[-len(acc):]).round(3).to_string(index=False), flush=True)
     table = pd.DataFrame(rows)
     print()
     for sig in ("known", "fitted"):
         t = table[table["signatures"] == sig]
-        print(f"{sig} signatures: truth first / wrong named, plain / cross-fitted")
-        print(t.pivot(index="case", columns="cross_fit", values=["truth_first", "wrong_named"]).round(2).to_string())
+        print(f"{sig} signatures: truth first / wrong named / k at the wettest near, plain / held-out cells")
+        print(t.pivot(index="case", columns="cells", values=["truth_first", "wrong_named", "k_wet_near"]).round(2).to_string())
         inside = t[~t["case"].str.startswith(("outside", "null"))]
-        print("mean over true effects:", inside.groupby("cross_fit")[["truth_first", "truth_share", "wrong_named"]].mean().round(3).to_dict())
+        print("mean over true effects:", inside.groupby("cells")[["truth_first", "truth_share", "wrong_named", "k_wet_near"]].mean().round(3).to_dict())
         out = t[t["case"].str.startswith(("outside", "null"))]
-        print("mean wrong named (outside, null):", out.groupby("cross_fit")["wrong_named"].mean().round(3).to_dict())
+        print("mean wrong named (outside, null):", out.groupby("cells")["wrong_named"].mean().round(3).to_dict())
 
 
 if __name__ == "__main__":

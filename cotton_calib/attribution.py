@@ -159,21 +159,6 @@ def cross_fit_cells(a: np.ndarray, w: np.ndarray) -> np.ndarray:
     return mask
 
 
-def _given_half(Li: np.ndarray, gv: np.ndarray, a: np.ndarray, fitted: np.ndarray):
-    """One condition's unfitted cells scored given its ``fitted`` ones: the whitening, gaps and design of
-    their conditional distribution (mean Σ_HF Σ_FF⁻¹ r_F, covariance Σ_HH − Σ_HF Σ_FF⁻¹ Σ_FH; ``Li`` the
-    whitening of all its cells). The cells share the condition's re-calibration offset, so the fitted half
-    predicts part of the judged half's gap; scored on their own marginal instead, any effect fitted on one
-    half soaks up that offset and seems to explain the other."""
-    L = np.linalg.inv(Li)
-    cov = L @ L.T
-    h = ~fitted
-    A = cov[np.ix_(h, fitted)] @ np.linalg.inv(cov[np.ix_(fitted, fitted)])
-    cov_h = cov[np.ix_(h, h)] - A @ cov[np.ix_(fitted, h)]
-    Li_h = np.linalg.inv(np.linalg.cholesky(cov_h + 1e-18 * np.eye(len(cov_h))))
-    return Li_h, gv[h] - A @ gv[fitted], a[h] - A @ a[fitted]
-
-
 def quadratic_terms(factor_cols: Sequence[str]) -> list[tuple[str, str]]:
     """The factor pairs of a full quadratic's second-order terms (squares, then interactions)."""
     f = list(factor_cols)
@@ -316,7 +301,7 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
               fit_observables: Sequence[str] | None = None, heldout_observables: Sequence[str] | None = None,
               recal_scale: float = 1.0, points: dict[str, Sequence[float]] | None = None,
               box: float | None = None, noise_floor: float = 1.0, calibrate: bool = True,
-              cross_fit: bool = False) -> dict:
+              cross_fit: bool = False, cells_out: bool = True) -> dict:
     """Fit every effect to the observed gaps with a re-calibrated base; score it on held-out data.
 
     Parameters
@@ -351,11 +336,15 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
     bounds — must come from the effect. k is fitted by generalised least squares inside the bounds on all
     conditions but one and scored on the held-out condition (leave-one-condition-out, ≥ 3 conditions; with
     two conditions, leave-one-observable-out across both; with one, fit and held-out observables must be
-    given) by the Mahalanobis SSE. ``cross_fit``: each held-out condition's k is fitted on the others and
-    half of its own cells (:func:`cross_fit_cells`, per effect), the other half scored given that half (its
-    cells share the condition's re-calibration offset, :func:`_given_half`); the fitted cells are named in
-    ``fitted_on``. Plain LOCO fits a moisture-scaled effect at the wettest condition on the dry ones, where
-    it may hardly act (docs/diagnose.md, section 2, "Cross-fitted folds": why it is opt-in).
+    given) by the Mahalanobis SSE. With a whole condition held out and ``cells_out`` (the default), each of
+    its cells is scored on its own, *given* the condition's other cells (its conditional distribution: the
+    cells share the condition's re-calibration offset δ_c), with k fitted on the other conditions and those
+    cells. Plain leave-one-condition-out (``cells_out=False``) fits a moisture-scaled effect at the wettest
+    condition on the drier ones, where it may hardly act, and scores it on that noise
+    (docs/diagnose.md, section 2, "Held-out cells"). ``fold_k`` per effect: each held-out condition's
+    magnitude for the re-verification — fitted without the condition, or with ``cross_fit`` on the others
+    and half of its own cells (:func:`cross_fit_cells`), which are named in ``fitted_on`` and so left out
+    of the re-verification's judgement there.
 
     Returns
     -------
@@ -367,7 +356,7 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
     gap the re-calibration and the noise cannot make? — ``p_omnibus``; plus :func:`targeted_test`; ``p`` is
     the combined decision; with ``calibrate`` and a gaps table that carries its variance parts, both
     p-values come from :func:`_calibrated_null` and the χ²-referred ones are kept as ``*_plugin``),
-    ``cells`` (held-out before/after per effect).
+    ``cells`` (held-out before/after per effect and cell, ``k_fold`` the k each cell was predicted at).
     """
     scales = scales or {}
     bounds = bounds or {}
@@ -423,10 +412,34 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
                 den += float(wa @ wa)
         return num, den
 
+    def fit_with(e, num, den, c, obs_f, bnd):
+        """k fitted on the other conditions' sums (``num``, ``den``) and condition c's cells ``obs_f``."""
+        n_f, d_f = gls(e, [block(c, set(obs_f))], [c])
+        return float(np.clip((num + n_f) / (den + d_f), *bnd)) if den + d_f > 0 else 0.0
+
+    left_out = {}
+
+    def one_out(c, Li):
+        """Per cell j of held-out condition c (whitening ``Li``): the other cells, their whitening (to fit k
+        on), and j's conditional regression on them and SD (to score j given them). Effect-free, so cached."""
+        if c not in left_out:
+            L = np.linalg.inv(Li)
+            cov = L @ L.T
+            n = len(cov)
+            rows = []
+            for j in range(n):
+                rest = np.arange(n) != j
+                c_rr = cov[np.ix_(rest, rest)]
+                A = np.linalg.solve(c_rr, cov[rest, j])
+                Li_r = np.linalg.inv(np.linalg.cholesky(c_rr + 1e-18 * np.eye(n - 1)))
+                rows.append((rest, Li_r, A, math.sqrt(max(cov[j, j] - A @ cov[rest, j], 1e-300))))
+            left_out[c] = rows
+        return left_out[c]
+
     for e in S.columns:
         bnd = bounds.get(e, (-np.inf, np.inf))
         sse, sse0, n_held = 0.0, 0.0, 0
-        fitted_on = {}
+        fitted_on, fold_k = {}, {}
         for (train, test), (tr_c, _, _, _) in zip(fold_blocks, folds):
             num, den = gls(e, train, tr_c)
             k = float(np.clip(num / den, *bnd)) if den > 0 else 0.0
@@ -434,27 +447,36 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
                 if Li is None:
                     continue
                 a = design(e, c, cell)
-                k_c = k
-                if cross_fit and c not in tr_c:
+                obs_c = cell["observable"].to_numpy()
+                held_c = c not in tr_c  # a whole condition held out (not an observable across conditions)
+                fold_k[c] = k
+                if cross_fit and held_c:
                     own = cross_fit_cells(a, 1 / cell["se"].to_numpy(float) ** 2)
-                    if own.any():  # fit k on the others and half of c's own cells
-                        obs_f = list(cell["observable"].to_numpy()[own])
-                        n_f, d_f = gls(e, [block(c, set(obs_f))], [c])
-                        k_c = float(np.clip((num + n_f) / (den + d_f), *bnd))
-                        fitted_on[c] = obs_f
-                        cell, (Li, gv, a) = cell[~own], _given_half(Li, gv, a, own)
-                r = gv - k_c * a
-                sse += float(np.sum((Li @ r) ** 2))
-                sse0 += float(np.sum((Li @ gv) ** 2))
+                    if own.any():  # the re-verification's k: the others and half of c's own cells
+                        fold_k[c], fitted_on[c] = fit_with(e, num, den, c, obs_c[own], bnd), list(obs_c[own])
+                if held_c and cells_out and len(cell) >= 2:
+                    # each cell scored given the rest of its condition, k fitted on those and the others
+                    k_j = np.empty(len(cell))
+                    for j, (rest, Li_r, A, sd) in enumerate(one_out(c, Li)):
+                        wa, wg = Li_r @ a[rest], Li_r @ gv[rest]
+                        d_f = den + float(wa @ wa)
+                        k_j[j] = float(np.clip((num + float(wa @ wg)) / d_f, *bnd)) if d_f > 0 else 0.0
+                        gh, ah = gv[j] - A @ gv[rest], a[j] - A @ a[rest]
+                        sse += float((gh - k_j[j] * ah) / sd) ** 2
+                        sse0 += float(gh / sd) ** 2
+                else:
+                    k_j = np.full(len(cell), k)
+                    sse += float(np.sum((Li @ (gv - k * a)) ** 2))
+                    sse0 += float(np.sum((Li @ gv) ** 2))
                 n_held += len(gv)
                 # report what a re-calibration cannot remove: v − E[Jδ | v] = (Σ − τ²JJᵀ) Σ⁻¹ v
-                noise_cov = np.diag(cell["se"].to_numpy(float) ** 2)
-                keep = noise_cov @ (Li.T @ Li)
-                before, after = keep @ gv, keep @ r
-                for (_, row), b0, a0 in zip(cell.iterrows(), before, after):
+                keep = np.diag(cell["se"].to_numpy(float) ** 2) @ (Li.T @ Li)
+                before = keep @ gv
+                after = np.array([(keep @ (gv - kj * a))[j] for j, kj in enumerate(k_j)])
+                for (_, row), b0, a0, kj in zip(cell.iterrows(), before, after, k_j):
                     cells.append({"effect": e, "condition": c, "observable": row["observable"],
                                   "gap": float(row["gap"]), "before": float(b0), "after": float(a0),
-                                  "se": float(row["se"]), "k_fold": k_c})
+                                  "se": float(row["se"]), "k_fold": float(kj)})
         # all conditions: the magnitude reported, its SE and the χ² left with it
         wd = [(c, Li @ design(e, c, cell), Li @ gv) for c, (cell, Li, gv) in blocks_all.items() if Li is not None]
         num_all = den_all = 0.0
@@ -472,7 +494,7 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
             "rms_before_se_units": math.sqrt(sse0 / max(n_held, 1)),
             "rms_after_se_units": math.sqrt(sse / max(n_held, 1)),
             "chi2_after": chi_after, "chi2_after_p": float(stats.chi2.sf(chi_after, max(len(g) - 1, 1))),
-            "design": whitened, **({"fitted_on": fitted_on} if fitted_on else {}),
+            "design": whitened, "fold_k": fold_k, **({"fitted_on": fitted_on} if fitted_on else {}),
         }
     ranking = sorted(out_effects, key=lambda e: -out_effects[e]["explained"])
     chi2_after = {e: v["chi2_after"] for e, v in out_effects.items()}

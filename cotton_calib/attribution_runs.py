@@ -351,9 +351,9 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     3 × ``reps_step`` more; the Jacobian's SEs, not the gaps, decide), then to replicates of the top-ranked
     effects. ``design_runs`` (:func:`design_rows`: the calibration campaign's runs through the photo path)
     are pooled into every signature fit, in place of any design rows a ``signatures_path`` table holds.
-    ``cross_fit``: the attribution (and its bootstrap) cross-fits every held-out condition
-    (:func:`~cotton_calib.attribution.attribute`), and the re-verification judges each condition without the
-    cells its magnitude was fitted on.
+    ``cross_fit``: the first re-verification's magnitude at each condition is fitted on the other conditions
+    and half of its own cells (:func:`~cotton_calib.attribution.attribute`), and each condition is judged
+    without those cells; the ranking is the same either way.
     """
     from .effects import CATALOGUE
 
@@ -428,7 +428,8 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     measured = sorted(set(gaps["observable"]))
     vref = verification
     out: dict[str, Any] = {"observables": observables, "measured": measured, "gaps": gaps,
-                           "signature_centre_coded": x0.tolist(), "verification": vref, "cross_fit": cross_fit}
+                           "signature_centre_coded": x0.tolist(), "verification": vref, "cross_fit": cross_fit,
+                           "held_out": "cells"}  # each held-out condition's cells scored one at a time
     if make_verification:  # how the blind calibration chose its points, and where it could not reach the target
         out["blind_calibration"] = "surface" if surface is not None else "local_linear"
         out["unreached_targets"] = short

@@ -352,8 +352,9 @@ def report_cmd(folder, out_path):
               help="re-verify no candidate whose runs would each cost more than this many base runs "
                    "(finer spheres, wider size distributions, slower discharge)")
 @click.option("--cross-fit", is_flag=True,
-              help="fit each held-out condition's magnitude on the others and half of its own observables, "
-                   "scored on the other half (for an effect the drier conditions barely show; docs/diagnose.md)")
+              help="re-verify each condition at a magnitude fitted on the others and half of its own "
+                   "observables, judged on the other half (for an effect the drier conditions barely show; "
+                   "docs/diagnose.md)")
 @click.option("--seed", type=int, default=1, show_default=True)
 @where_options
 @friendly

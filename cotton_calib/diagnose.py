@@ -564,7 +564,7 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
     :func:`~cotton_calib.detectability.verification_size`); ``design_runs_path``: the calibration campaign
     (`run`'s output folder, or the ``design_runs.csv`` a diagnosis wrote from it), pooled into the signature
     fits so that its 20 runs pin the Jacobian (:func:`~cotton_calib.attribution_runs.design_rows`);
-    ``cross_fit``: the attribution's magnitudes cross-fitted (:func:`~cotton_calib.attribution.attribute`).
+    ``cross_fit``: the first re-verification's magnitudes cross-fitted (:func:`~cotton_calib.attribution.attribute`).
     """
     physical_path = Path(physical_path) if physical_path else _case_targets_path(case)
     physical = read_physical(physical_path)

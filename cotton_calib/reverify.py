@@ -130,8 +130,7 @@ class Reverification:
         k = self.res["effects"][effect]["k"]
         fitted_on = self.res["effects"][effect].get("fitted_on", {})
         box = search_box(self.case)
-        cells = self.res["cells"]
-        kf = cells[cells["effect"] == effect].groupby("condition")["k_fold"].first().to_dict()
+        kf = self.res["effects"][effect].get("fold_k", {})
         s_angle = float(self.sur.S.loc[TARGET_OBSERVABLE, effect])
         plan = {}
         for c in self.conds:

@@ -267,34 +267,40 @@ def test_attribution_names_the_true_effect(effect):
     assert v["effects"][effect]["shrinkage"] > 0.5
 
 
-def test_a_cross_fitted_first_pass_fits_the_wettest_condition_on_its_own_half():
+def test_cells_held_out_one_at_a_time_rank_an_effect_acting_at_one_condition_and_cross_fitting_fits_its_k():
     """Cohesion acting at w66 only: w10's and w30's gaps (noise) cannot pin its magnitude there, so plain
-    leave-one-condition-out fits it on noise; cross-fitted, w66 is fitted on the others plus half of its own
-    cells and scored on the other half alone, and its k comes out near the truth with cohesion ranked
-    first. (Plain LOCO gets both right in none of these 8 draws.)"""
+    leave-one-condition-out fits and scores it on noise. Scoring each held-out cell given the rest of its
+    condition, with k fitted on those and the other conditions, ranks cohesion first; the cross-fitted
+    re-verification magnitude (the others and half of w66's cells) comes out near the truth, and those cells
+    are named in ``fitted_on``. (Plain LOCO ranks it first in 5 of these 8 draws, with its k near the truth in
+    none.)"""
     sur = att.LocalSurrogate(J=J_TRUE, S=S_TRUE, S_se=S_TRUE * 0, noise=NOISE, base=pd.Series(0.0, index=OBS))
     wet = {e: {"w10": 0.002, "w30": 0.004, "w66": 1.32} for e in S_TRUE.columns}
     jt = J_TRUE.loc["angle_deg"].to_numpy()
     resp = S_TRUE["cohesion"] - J_TRUE.to_numpy() @ jt / (jt @ jt) * S_TRUE.loc["angle_deg", "cohesion"]
-    hits = {False: 0, True: 0}
+    first = {"plain": 0, "cells": 0}
+    near = {"plain": 0, "cross": 0}
     for seed in range(8):
         gaps = _gaps(np.random.default_rng(seed), None, se_scale=0.5)
         gaps = gaps[gaps["condition"] != "w50"].copy()
         gaps["gap"] += [1.5 * wet["cohesion"][c] * resp[o] for c, o in zip(gaps["condition"], gaps["observable"])]
-        for cross in hits:
-            res = att.attribute(gaps, sur, wet, calibrate=False, cross_fit=cross)
-            coh = res["effects"]["cohesion"]
-            c66 = res["cells"][(res["cells"]["effect"] == "cohesion") & (res["cells"]["condition"] == "w66")]
-            hits[cross] += abs(c66["k_fold"].iloc[0] - 1.5) < 0.25 and res["ranking"][0] == "cohesion"
-            if cross:
-                fitted = coh["fitted_on"]["w66"]
-                assert set(coh["fitted_on"]) == {"w10", "w30", "w66"} and 0 < len(fitted) < len(OBS) - 1
-                assert not set(fitted) & set(c66["observable"])  # the fitted cells are not scored
-                assert len(c66) + len(fitted) == len(OBS)
-                assert coh["n_heldout"] == len(gaps) - sum(map(len, coh["fitted_on"].values()))
-            else:
-                assert "fitted_on" not in coh and len(c66) == len(OBS)
-    assert hits[True] == 8 and hits[False] <= 3
+        plain = att.attribute(gaps, sur, wet, calibrate=False, cells_out=False)
+        cells = att.attribute(gaps, sur, wet, calibrate=False)
+        cross = att.attribute(gaps, sur, wet, calibrate=False, cross_fit=True)
+        first["plain"] += plain["ranking"][0] == "cohesion"
+        first["cells"] += cells["ranking"][0] == "cohesion"
+        assert cross["ranking"] == cells["ranking"]  # cross-fitting moves the magnitude only
+        near["plain"] += abs(plain["effects"]["cohesion"]["fold_k"]["w66"] - 1.5) < 0.25
+        coh = cross["effects"]["cohesion"]
+        near["cross"] += abs(coh["fold_k"]["w66"] - 1.5) < 0.25
+        fitted = coh["fitted_on"]["w66"]
+        assert set(coh["fitted_on"]) == {"w10", "w30", "w66"} and 0 < len(fitted) < len(OBS) - 1
+        assert "fitted_on" not in cells["effects"]["cohesion"]
+        assert coh["n_heldout"] == len(gaps)  # every cell scored, each once
+        c66 = cells["cells"][(cells["cells"]["effect"] == "cohesion") & (cells["cells"]["condition"] == "w66")]
+        assert len(c66) == len(OBS) and c66["k_fold"].nunique() > 1  # a k per held-out cell
+    assert first["cells"] == 8 and first["plain"] < 8
+    assert near["cross"] == 8 and near["plain"] <= 1
 
 
 def test_attribution_null_case():
@@ -335,7 +341,10 @@ def test_attribution_not_identifiable():
     gaps = _gaps(rng, "cohesion", k=2.0, observables=measured)
     scales = {**SCALES, "twin": SCALES["cohesion"]}
     res = att.attribute(gaps, sur, scales)
-    v = att.verdict(res, None, sur, measured)
+    # the signatures' own noise tells them apart by chance (fitted toe 0.8 against 0.08): the bootstrap,
+    # as diagnose runs it, redraws them
+    boot = att.bootstrap_attribution(gaps, runs, FAC, OBS, n_boot=30, seed=3, scales=scales)
+    v = att.verdict(res, boot, sur, measured)
     assert v["kind"] == "not_identifiable", v["verdict"]
     assert set(v["candidates"]) == {"cohesion", "twin"}
     assert v["measure"] == "apex_angle_deg"
@@ -394,15 +403,16 @@ def test_diagnose_with_signature_table(tiny_case_dir, tmp_path):
     assert (plans[0]["heaps"], plans[0]["sims"]) == (8, 8) and plans[0]["current"]
     assert plans[0]["effects"]["cohesion"]["positive"] > 0
     assert rep["plots"]["detectability_plot"] == "detectability.png" and (out / "detectability.png").is_file()
-    assert att["cross_fit"] is False
-    # cross-fitted: still cohesion, scored on about half of each condition's cells
+    assert att["cross_fit"] is False and att["held_out"] == "cells"
+    # cross-fitted: still cohesion, every cell scored (only the re-verification's magnitudes move)
     res = CliRunner().invoke(main, ["diagnose", str(tiny_case_dir), "--physical", str(tmp_path / "physical.csv"),
                                     "--verification", str(tmp_path / "verify.csv"), "--cross-fit",
                                     "--signatures", str(tmp_path / "signature_runs.csv"), "--out-dir", str(out / "x")])
     assert res.exit_code == 0, res.output
     att_x = json.loads((out / "x" / "gap_report.json").read_text())["attribution"]
     assert att_x["cross_fit"] is True and att_x["kind"] == "identified" and att_x["effect"] == "cohesion"
-    assert len(att_x["predicted_shrinkage"]) < 0.75 * len(shrink)
+    assert len(att_x["predicted_shrinkage"]) == len(shrink)
+    assert att_x["effects"]["cohesion"]["explained"] == pytest.approx(att["effects"]["cohesion"]["explained"])
 
 
 def test_diagnose_without_a_gap_says_what_it_could_have_detected(tiny_case_dir, tmp_path):
@@ -910,8 +920,7 @@ def test_first_pass_aims_at_the_target_the_verification_missed(tiny_case_dir):
     J.columns = [f"{f.name}_coded" for f in case.factors]
     sur = att.LocalSurrogate(J=J, S=S_TRUE, S_se=S_TRUE * 0, noise=NOISE, base=pd.Series(0.0, index=OBS))
     pts = _centre_points(case, conds)
-    res = {"effects": {"cohesion": {"k": 0.5}},
-           "cells": pd.DataFrame({"effect": "cohesion", "condition": conds, "k_fold": [0.1, 0.2]})}
+    res = {"effects": {"cohesion": {"k": 0.5, "fold_k": dict(zip(conds, [0.1, 0.2]))}}}
     scales = {"cohesion": {"low": 1.0, "high": 2.0}}
     ver = ov.Verification(pts, pd.DataFrame())
     rv = rev.Reverification(case, None, sur, res, ver, pd.DataFrame(), conds, scales, list(J.columns), [], 1)
@@ -945,8 +954,7 @@ def test_a_first_pass_fitted_beyond_the_signatures_backtracks_towards_them_in_ma
     J = J_TRUE.copy()
     J.columns = [f"{f.name}_coded" for f in case.factors]
     sur = att.LocalSurrogate(J=J, S=S_TRUE, S_se=S_TRUE * 0, noise=NOISE, base=pd.Series(0.0, index=OBS))
-    res = {"effects": {"plate_friction": {"k": -0.4}},
-           "cells": pd.DataFrame({"effect": "plate_friction", "condition": conds, "k_fold": [-0.5, -0.2]})}
+    res = {"effects": {"plate_friction": {"k": -0.4, "fold_k": dict(zip(conds, [-0.5, -0.2]))}}}
     phys = pd.DataFrame([{"condition": c, "observable": "angle_deg", "mean": 20.0, "sd": 1.0, "n": 2,
                           "moisture": m} for c, m in zip(conds, (10.0, 50.0))])
     pf = CATALOGUE["plate_friction"]
@@ -1333,8 +1341,7 @@ def test_a_candidate_too_costly_to_reverify_gives_its_place_to_the_next_ranked(t
                              S=pd.DataFrame([[-2.0, 0.5, 1e-4], [0.01, 0.001, 1e-7]], index=obs, columns=effs),
                              S_se=pd.DataFrame(0.0, index=obs, columns=effs), noise=pd.Series([1.0, 0.005], index=obs),
                              base=pd.Series([20.0, 0.03], index=obs))
-    res = {"effects": {"sphere_resolution": {"k": -0.6}, "density": {"k": 0.5}, "cohesion": {"k": 2e4}},
-           "cells": pd.DataFrame(columns=["effect", "condition", "k_fold"])}
+    res = {"effects": {"sphere_resolution": {"k": -0.6}, "density": {"k": 0.5}, "cohesion": {"k": 2e4}}}
     v = {"kind": "unexplained", "ranking": ["sphere_resolution", "density", "cohesion"],
          "effects": {"sphere_resolution": {"explained": 0.4, "p_first": 0.9},
                      "density": {"explained": 0.1, "p_first": 0.05}, "cohesion": {"explained": 0.0, "p_first": 0.05}}}
