@@ -342,9 +342,10 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
     cells. Plain leave-one-condition-out (``cells_out=False``) fits a moisture-scaled effect at the wettest
     condition on the drier ones, where it may hardly act, and scores it on that noise
     (docs/diagnose.md, section 2, "Held-out cells"). ``fold_k`` per effect: each held-out condition's
-    magnitude for the re-verification — fitted without the condition, or with ``cross_fit`` on the others
-    and half of its own cells (:func:`cross_fit_cells`), which are named in ``fitted_on`` and so left out
-    of the re-verification's judgement there.
+    magnitude for the re-verification (none with observables held out instead: the re-verification then
+    runs ``k``) — fitted without the condition, or with ``cross_fit`` on the others and half of its own
+    cells (:func:`cross_fit_cells`), which are named in ``fitted_on`` and so left out of the
+    re-verification's judgement there.
 
     Returns
     -------
@@ -422,7 +423,7 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
     def one_out(c, Li):
         """Per cell j of held-out condition c (whitening ``Li``): the other cells, their whitening (to fit k
         on), and j's conditional regression on them and SD (to score j given them). Effect-free, so cached."""
-        if c not in left_out:
+        if (c, len(Li)) not in left_out:
             L = np.linalg.inv(Li)
             cov = L @ L.T
             n = len(cov)
@@ -433,8 +434,8 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
                 A = np.linalg.solve(c_rr, cov[rest, j])
                 Li_r = np.linalg.inv(np.linalg.cholesky(c_rr + 1e-18 * np.eye(n - 1)))
                 rows.append((rest, Li_r, A, math.sqrt(max(cov[j, j] - A @ cov[rest, j], 1e-300))))
-            left_out[c] = rows
-        return left_out[c]
+            left_out[c, len(Li)] = rows
+        return left_out[c, len(Li)]
 
     for e in S.columns:
         bnd = bounds.get(e, (-np.inf, np.inf))
@@ -449,7 +450,8 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
                 a = design(e, c, cell)
                 obs_c = cell["observable"].to_numpy()
                 held_c = c not in tr_c  # a whole condition held out (not an observable across conditions)
-                fold_k[c] = k
+                if held_c:
+                    fold_k[c] = k
                 if cross_fit and held_c:
                     own = cross_fit_cells(a, 1 / cell["se"].to_numpy(float) ** 2)
                     if own.any():  # the re-verification's k: the others and half of c's own cells
