@@ -303,6 +303,27 @@ def test_cells_held_out_one_at_a_time_rank_an_effect_acting_at_one_condition_and
     assert near["cross"] == 8 and near["plain"] <= 1
 
 
+def test_each_held_out_cell_is_scored_on_its_conditional_distribution():
+    """Gaps drawn from the attribution's own no-effect model (a re-calibration offset per condition plus the
+    noise): every held-out cell, scored given the rest of its condition, is a unit normal, so the held-out
+    SSE without an effect averages one per cell, as plain leave-one-condition-out's does. (Scored with its
+    marginal variance instead, the conditioned residuals would average well below one.)"""
+    sur = att.LocalSurrogate(J=J_TRUE, S=S_TRUE, S_se=S_TRUE * 0, noise=NOISE, base=pd.Series(0.0, index=OBS))
+    rng = np.random.default_rng(21)
+    per_cell = {True: [], False: []}
+    for _ in range(100):
+        rows = []
+        for c in MOIST:
+            g = J_TRUE.to_numpy() @ rng.normal(0.0, 1.0, J_TRUE.shape[1]) + rng.normal(0.0, NOISE.to_numpy())
+            rows += [{"condition": c, "observable": o, "gap": v, "se": s_} for o, v, s_ in zip(OBS, g, NOISE)]
+        gaps = pd.DataFrame(rows)
+        for cells_out in per_cell:
+            eff = att.attribute(gaps, sur, SCALES, calibrate=False, cells_out=cells_out)["effects"]["cohesion"]
+            per_cell[cells_out].append(eff["sse0_heldout"] / eff["n_heldout"])
+    for cells_out, v in per_cell.items():
+        assert np.mean(v) == pytest.approx(1.0, abs=0.1), cells_out
+
+
 def test_attribution_null_case():
     rng = np.random.default_rng(4)
     runs = _runs(rng)
