@@ -74,6 +74,9 @@ def main():
     rows = []
     for i, (label, truth, drop) in enumerate(cases):
         acc = {}
+        name = truth.name if truth and not drop else ""  # the truth inside the catalogue, else none
+        k_true = truth.value(max(truth.magnitudes, key=abs)) * a.fraction if name else np.nan
+        wet = max(world.scales[name], key=lambda c: abs(world.scales[name][c])) if name else None
         for d in range(a.draws):
             rng = np.random.default_rng([a.seed, i, d])
             sig_runs = world.phase1(rng)
@@ -91,9 +94,6 @@ def main():
             for sig, sur in (("known", world.true_surrogate), ("fitted", fitted)):
                 for m in settings:
                     res = attribute(world, sur, gaps, m, drop)
-                    name = truth.name if truth and not drop else ""
-                    k_true = truth.value(max(truth.magnitudes, key=abs)) * a.fraction if name else np.nan
-                    wet = max(world.scales[name], key=lambda c: abs(world.scales[name][c])) if name else None
                     acc.setdefault((sig, m), []).append(score(res, name, k_true, wet))
         for (sig, m), v in acc.items():
             v = np.array(v, dtype=float)

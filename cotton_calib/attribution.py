@@ -413,10 +413,14 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
                 den += float(wa @ wa)
         return num, den
 
+    def k_of(num, den, bnd):
+        """The GLS magnitude Σ wa·wg / Σ wa·wa inside the effect's bounds (0 without any design)."""
+        return float(np.clip(num / den, *bnd)) if den > 0 else 0.0
+
     def fit_with(e, num, den, c, obs_f, bnd):
         """k fitted on the other conditions' sums (``num``, ``den``) and condition c's cells ``obs_f``."""
         n_f, d_f = gls(e, [block(c, set(obs_f))], [c])
-        return float(np.clip((num + n_f) / (den + d_f), *bnd)) if den + d_f > 0 else 0.0
+        return k_of(num + n_f, den + d_f, bnd)
 
     left_out = {}
 
@@ -443,7 +447,7 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
         fitted_on, fold_k = {}, {}
         for (train, test), (tr_c, _, _, _) in zip(fold_blocks, folds):
             num, den = gls(e, train, tr_c)
-            k = float(np.clip(num / den, *bnd)) if den > 0 else 0.0
+            k = k_of(num, den, bnd)
             for cell, Li, gv, c in test:
                 if Li is None:
                     continue
@@ -452,17 +456,16 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
                 held_c = c not in tr_c  # a whole condition held out (not an observable across conditions)
                 if held_c:
                     fold_k[c] = k
-                if cross_fit and held_c:
-                    own = cross_fit_cells(a, 1 / cell["se"].to_numpy(float) ** 2)
-                    if own.any():  # the re-verification's k: the others and half of c's own cells
-                        fold_k[c], fitted_on[c] = fit_with(e, num, den, c, obs_c[own], bnd), list(obs_c[own])
+                    if cross_fit:
+                        own = cross_fit_cells(a, 1 / cell["se"].to_numpy(float) ** 2)
+                        if own.any():  # the re-verification's k: the others and half of c's own cells
+                            fold_k[c], fitted_on[c] = fit_with(e, num, den, c, obs_c[own], bnd), list(obs_c[own])
                 if held_c and cells_out and len(cell) >= 2:
                     # each cell scored given the rest of its condition, k fitted on those and the others
                     k_j = np.empty(len(cell))
                     for j, (rest, Li_r, A, sd) in enumerate(one_out(c, Li)):
                         wa, wg = Li_r @ a[rest], Li_r @ gv[rest]
-                        d_f = den + float(wa @ wa)
-                        k_j[j] = float(np.clip((num + float(wa @ wg)) / d_f, *bnd)) if d_f > 0 else 0.0
+                        k_j[j] = k_of(num + float(wa @ wg), den + float(wa @ wa), bnd)
                         gh, ah = gv[j] - A @ gv[rest], a[j] - A @ a[rest]
                         sse += float((gh - k_j[j] * ah) / sd) ** 2
                         sse0 += float(gh / sd) ** 2
@@ -474,7 +477,7 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
                 # report what a re-calibration cannot remove: v − E[Jδ | v] = (Σ − τ²JJᵀ) Σ⁻¹ v
                 keep = np.diag(cell["se"].to_numpy(float) ** 2) @ (Li.T @ Li)
                 before = keep @ gv
-                after = np.array([(keep @ (gv - kj * a))[j] for j, kj in enumerate(k_j)])
+                after = before - k_j * (keep @ a)  # each cell at the k it was predicted with
                 for (_, row), b0, a0, kj in zip(cell.iterrows(), before, after, k_j):
                     cells.append({"effect": e, "condition": c, "observable": row["observable"],
                                   "gap": float(row["gap"]), "before": float(b0), "after": float(a0),
@@ -485,7 +488,7 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
         for _, wa, wg in wd:
             num_all += float(wa @ wg)
             den_all += float(wa @ wa)
-        k_all = float(np.clip(num_all / den_all, *bnd)) if den_all > 0 else 0.0
+        k_all = k_of(num_all, den_all, bnd)
         chi_after = sum(float(np.sum((wg - k_all * wa) ** 2)) for _, wa, wg in wd)
         whitened = {(c, i): float(v) for c, wa, _ in wd for i, v in enumerate(wa)}
         out_effects[e] = {
