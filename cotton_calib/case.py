@@ -83,8 +83,15 @@ class ContactSet:
 
 @dataclass(frozen=True)
 class Stems:
-    """Chopped-stem model: a cylinder of skin spheres around core spheres, in several size classes."""
+    """Chopped-stem model in several size classes.
 
+    ``model = "superquadric"``: each stem is one superquadric body with semi-axes d/2, d/2, L/2 and
+    ``blockiness`` (n1, n2): n2 = 2 gives a round cross-section, n1 large flat ends (a cylinder with slightly
+    rounded edges). ``model = "multisphere"``: a cylinder of skin spheres around core spheres.
+    """
+
+    model: str = "multisphere"  # multisphere | superquadric
+    blockiness: tuple[float, float] = (8.0, 2.0)  # superquadric n1 (ends), n2 (cross-section)
     diameter: float = 0.010  # m, basic stem
     length: float = 0.020  # m, basic stem
     skin_radius: float = 0.0025  # m, radius of epidermis spheres
@@ -226,6 +233,11 @@ _NOT_SIMULATED = {
     ("simulation", "fill_time"): lambda c: c.apparatus.release == "pour",  # the pour is the fill
     ("simulation", "rolling_stiffness"): lambda c: c.simulation.rolling_model != "epsd3",
     ("simulation", "timeout"): lambda c: True,  # a wall-clock limit; a run that finished is the same run
+    ("stems", "model"): lambda c: c.stems.model == "multisphere",  # the model of cases written before it
+    ("stems", "blockiness"): lambda c: c.stems.model != "superquadric",
+    ("stems", "skin_radius"): lambda c: c.stems.model == "superquadric",
+    ("stems", "core_radius"): lambda c: c.stems.model == "superquadric",
+    ("stems", "curvature"): lambda c: c.stems.model == "superquadric",
 }
 
 
@@ -353,6 +365,7 @@ _RANGES["plate"] = _RANGES["walls"]
 _CHOICES = {
     ("apparatus", "release"): ("lift", "gate", "pour"),
     ("simulation", "rolling_model"): ("cdt", "epsd2", "epsd3", "off"),
+    ("stems", "model"): ("multisphere", "superquadric"),
     ("measurement", "view"): ("silhouette", "slab"),
     ("design", "kind"): ("ccd",),
 }
@@ -387,6 +400,10 @@ def _section(chk: _Checker, raw: dict, name: str):
             values[key] = chk.choice(fld, value, _CHOICES[(name, key)])
         elif (name, key) in _BOOLS:
             values[key] = chk.boolean(fld, value)
+        elif (name, key) == ("stems", "blockiness"):
+            if not isinstance(value, (list, tuple)) or len(value) != 2:
+                chk.fail(fld, value, "a list [n1, n2]")
+            values[key] = tuple(chk.number(f"{fld}[{i}]", v, 2.0, 50.0) for i, v in enumerate(value))  # convex
         elif (name, key) in _PAIRS:
             values[key] = chk.pair(fld, value, _PAIRS[(name, key)], lo_open=True)
         elif name == "design" and key == "alpha":
@@ -492,6 +509,8 @@ def load_case(path: str | Path) -> Case:
     sections = {s: _section(chk, raw, s) for s in _SECTION_TYPES}
 
     st: Stems = sections["stems"]
+    if st.model == "superquadric" and st.curvature > 0:
+        chk.fail("stems.curvature", st.curvature, "0 for superquadric stems (a superquadric body is straight)")
     if st.core_radius < st.skin_radius * 0.2:
         chk.fail("stems.core_radius", st.core_radius, f"number >= 0.2 × skin_radius ({0.2 * st.skin_radius:g})")
     if 2 * st.skin_radius * st.diameter_scale[0] > st.diameter * st.diameter_scale[0] + 1e-12:

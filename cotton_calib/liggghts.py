@@ -20,12 +20,37 @@ from pathlib import Path
 from .errors import SolverError
 
 INSTALL_HINT = "install it with: apt-get update && apt-get install -y liggghts"
+SQ_HINT = ("build it once with: bash scripts/build-superquadric.sh (scripts/install.sh runs it), or point "
+           "$COTTON_CALIB_LIGGGHTS_SQ at a LIGGGHTS built with superquadrics")
 _ERROR = re.compile(r"^(ERROR[^\n]*)", re.M)
 _COTTON = re.compile(r"^COTTON (.*)$", re.M)
 
 
-def liggghts_binary() -> str:
-    """Path of the solver (``$COTTON_CALIB_LIGGGHTS`` or ``liggghts`` on PATH); SolverError if missing."""
+def _cache_root() -> Path:
+    return Path(os.environ.get("COTTON_CALIB_CACHE", Path.home() / ".cache" / "cotton-calib"))
+
+
+def superquadric_binary() -> str | None:
+    """Path of the superquadric build (``$COTTON_CALIB_LIGGGHTS_SQ``, else the newest build in the cache that
+    ``scripts/build-superquadric.sh`` fills); None when there is none."""
+    env = os.environ.get("COTTON_CALIB_LIGGGHTS_SQ")
+    if env:
+        return shutil.which(env) or (env if os.access(env, os.X_OK) else None)
+    builds = sorted((_cache_root() / "liggghts-superquadric").glob("*/liggghts"), key=lambda p: p.stat().st_mtime)
+    builds = [b for b in builds if os.access(b, os.X_OK)]
+    return str(builds[-1]) if builds else None
+
+
+def liggghts_binary(model: str = "multisphere") -> str:
+    """Path of the solver for a stem model: Debian's ``liggghts`` (or ``$COTTON_CALIB_LIGGGHTS``) for
+    multisphere stems, the superquadric build for superquadric stems; SolverError naming the install step
+    that gives it when it is missing."""
+    if model == "superquadric":
+        path = superquadric_binary()
+        if path is None:
+            raise SolverError(f"superquadric stems need a LIGGGHTS built with superquadrics, and none was found; "
+                              f"{SQ_HINT}")
+        return path
     name = os.environ.get("COTTON_CALIB_LIGGGHTS", "liggghts")
     path = shutil.which(name)
     if path is None:
@@ -49,8 +74,8 @@ class SolverResult:
         return self.returncode == 0 and not self.timed_out and not self.error
 
 
-def command(deck: str = "in.deck", procs: int = 1, log: str = "log.liggghts") -> list[str]:
-    """The argv that runs ``deck`` (relative to the run directory)."""
+def command(deck: str = "in.deck", procs: int = 1, log: str = "log.liggghts", model: str = "multisphere") -> list[str]:
+    """The argv that runs ``deck`` (relative to the run directory) with the solver for the stem ``model``."""
     argv = []
     if shutil.which("stdbuf"):
         argv += ["stdbuf", "-o0", "-e0"]
@@ -59,15 +84,15 @@ def command(deck: str = "in.deck", procs: int = 1, log: str = "log.liggghts") ->
         if mpirun is None:
             raise SolverError(f"procs = {procs} needs mpirun on PATH; install it with: apt-get install -y openmpi-bin")
         argv += [mpirun, "--allow-run-as-root", "-np", str(procs)]
-    argv += [liggghts_binary(), "-in", deck, "-log", log]
+    argv += [liggghts_binary(model), "-in", deck, "-log", log]
     return argv
 
 
 def run_solver(run_dir: Path, deck: str = "in.deck", procs: int = 1, timeout: float = 1800.0,
-               output: str = "solver.out", log: str = "log.liggghts") -> SolverResult:
+               output: str = "solver.out", log: str = "log.liggghts", model: str = "multisphere") -> SolverResult:
     """Run LIGGGHTS on ``run_dir/deck`` and wait; never raises for a failing run (see ``SolverResult``)."""
     run_dir = Path(run_dir)
-    argv = command(deck, procs, log)
+    argv = command(deck, procs, log, model)
     out_path = run_dir / output
     t0 = time.perf_counter()
     timed_out = False

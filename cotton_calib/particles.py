@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Iterable, Sequence
 
@@ -244,15 +244,67 @@ def _summary(fits: list[FlankFit]) -> dict:
                 fit_r2=float(np.mean([[f.left.r2, f.right.r2] for f in fits])))
 
 
+@dataclass(frozen=True)
+class SphereHeap:
+    """Spheres (positions (n, 3), radii (n,) m, optional multisphere body ids) as the measurement sees them;
+    :class:`cotton_calib.bodies.BodyHeap` is the same for superquadric bodies."""
+
+    positions: np.ndarray
+    radii: np.ndarray
+    bodies: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.positions)
+
+    def subset(self, mask: np.ndarray) -> "SphereHeap":
+        return SphereHeap(self.positions[mask], self.radii[mask],
+                          None if self.bodies is None else self.bodies[mask])
+
+    @property
+    def scale(self) -> float:
+        """Median sphere radius (m)."""
+        return float(np.median(self.radii))
+
+    @property
+    def top(self) -> float:
+        return float(np.max(self.positions[:, 2] + self.radii))
+
+    @property
+    def n_bodies(self) -> int:
+        return int(len(np.unique(self.bodies))) if self.bodies is not None else len(self)
+
+    def axis(self) -> tuple[float, float]:
+        return heap_axis(self.positions, self.radii)
+
+    def resting(self) -> np.ndarray:
+        return resting_on_plate(self.positions, self.radii)
+
+    def render(self, axis_xy, azimuth_deg, pixel_size, slab_thickness=None, cull=True) -> HeapImage:
+        return render_view(self.positions, self.radii, axis_xy, azimuth_deg, pixel_size, slab_thickness, cull)
+
+
 def measure_particles(positions: np.ndarray, radii: np.ndarray, settings, *, bodies: np.ndarray | None = None,
                       min_resting: float = 0.5) -> tuple[HeapMeasurement, list[FlankFit], list[FlankFit]]:
-    """Measure a particle heap on the plate z = 0 (positions (n, 3) m, radii (n,) m).
+    """Measure a heap of spheres on the plate z = 0 (positions (n, 3) m, radii (n,) m): :func:`measure_heap`."""
+    pos = np.asarray(positions, float).reshape(-1, 3)
+    rad = np.broadcast_to(np.asarray(radii, float), (len(pos),)).copy()
+    if len(pos) < 10:
+        raise MeasureError(f"heap has {len(pos)} spheres; need >= 10")
+    ids = None if bodies is None or len(bodies) != len(pos) else np.asarray(bodies)
+    return measure_heap(SphereHeap(pos, rad, ids), settings, min_resting=min_resting)
+
+
+def measure_heap(heap, settings, *, min_resting: float = 0.5
+                 ) -> tuple[HeapMeasurement, list[FlankFit], list[FlankFit]]:
+    """Measure a heap on the plate z = 0: a :class:`SphereHeap` or a :class:`~cotton_calib.bodies.BodyHeap`.
 
     Views are rendered at ``settings.pixel_size``, refined to make the heap at least ``MIN_HEAP_PX`` pixels
-    tall. Only spheres resting on the plate through contacts are the heap (``resting_on_plate``); fewer than
-    ``min_resting`` of them is a ``MeasureError`` (stems still in the funnel). Both views are rendered at
+    tall. Only what rests on the plate through contacts is the heap (``heap.resting``); fewer than
+    ``min_resting`` of it is a ``MeasureError`` (stems still in the funnel). Both views are rendered at
     every azimuth; ``settings.view`` (default silhouette, what a camera sees) gives angle_deg and the other
-    headline columns, the other view is reported as angle_slab_deg / angle_silhouette_deg.
+    headline columns, the other view is reported as angle_slab_deg / angle_silhouette_deg. The heap's
+    length scale (median sphere radius; a superquadric's smallest semi-axis) sets the toe floor (3 of it
+    above the plate: a carpet of one layer of stems is no flank) and the smoothing of the profiles.
     A view that cannot be measured (e.g. no flank) is skipped (None in the returned lists); fewer than
     half of the headline views measured is a ``MeasureError``.
     Returns the measurement and the slab and silhouette fits per azimuth (for profiles and the annotated
@@ -260,28 +312,22 @@ def measure_particles(positions: np.ndarray, radii: np.ndarray, settings, *, bod
     """
     n_az, slab, px, apex_f, toe_f = _settings(settings)
     view = getattr(settings, "view", "silhouette")
-    pos = np.asarray(positions, float).reshape(-1, 3)
-    rad = np.broadcast_to(np.asarray(radii, float), (len(pos),)).copy()
-    if len(pos) < 10:
-        raise MeasureError(f"heap has {len(pos)} spheres; need >= 10")
-    rest = resting_on_plate(pos, rad)
+    rest = heap.resting()
     frac = float(rest.mean())
     if frac < min_resting:
-        zmed = float(np.median(pos[:, 2]))
-        raise MeasureError(f"no heap on the plate: only {100 * frac:.0f} % of the spheres rest on it through "
-                           f"contacts (median height {zmed:.3g} m; stems still in the funnel?); allowed: "
-                           f">= {100 * min_resting:.0f} %")
-    pos, rad = pos[rest], rad[rest]
+        raise MeasureError(f"no heap on the plate: only {100 * frac:.0f} % of the stems rest on it through "
+                           f"contacts (stems still in the funnel?); allowed: >= {100 * min_resting:.0f} %")
+    heap = heap.subset(rest)
     # resolution: pixel_size, refined so the heap is at least MIN_HEAP_PX tall (a coarse image of a small
     # heap flips which boundary points fall in the fit band)
-    rmed = float(np.median(rad))
-    top = float(np.max(pos[:, 2] + rad))
+    rmed = heap.scale
+    top = heap.top
     if top < 8 * rmed:
-        raise MeasureError(f"no heap on the plate: its top is {top:.3g} m high, less than 4 sphere diameters "
-                           f"({8 * rmed:.3g} m)")
-    px = min(px, max(top / MIN_HEAP_PX, rmed / 8))  # but never finer than 1/8 of a sphere radius
-    axis = heap_axis(pos, rad)
-    close = odd_window(2 * rmed / px)  # slabs: fill the gaps between neighbouring particles' discs
+        raise MeasureError(f"no heap on the plate: its top is {top:.3g} m high, less than 8 times the stems' "
+                           f"length scale ({8 * rmed:.3g} m)")
+    px = min(px, max(top / MIN_HEAP_PX, rmed / 8))  # but never finer than 1/8 of the length scale
+    axis = heap.axis()
+    close = odd_window(2 * rmed / px)  # slabs: fill the gaps between neighbouring particles' outlines
     smooth = 2 * rmed
     azimuths = [180.0 * k / n_az for k in range(n_az)]
     slabs, sils = [], []
@@ -297,12 +343,12 @@ def measure_particles(positions: np.ndarray, radii: np.ndarray, settings, *, bod
     def slab_fit(az):
         # a slab is a section: its voids are real, so it is neither culled nor filled under its boundary
         # (a stem crossing the slab above a void would otherwise become a wall)
-        img = render_view(pos, rad, axis, az, px, slab_thickness=slab, cull=False)
+        img = heap.render(axis, az, px, slab_thickness=slab, cull=False)
         return fit_flanks(extract_profile(img, close_px=close), apex_f, toe_f, smooth, 3 * rmed)
 
     def silhouette_fit(az):
         # a projection, solid under its top boundary, cleaned and smoothed by the photo rules
-        img = render_view(pos, rad, axis, az, px)
+        img = heap.render(axis, az, px)
         k = view_kernel(img.mask)
         prof = extract_profile(img, close_px=k, open_px=k, fill_below=True)
         return fit_flanks(prof, apex_f, toe_f, view_smooth(prof), 3 * rmed)
@@ -315,14 +361,13 @@ def measure_particles(positions: np.ndarray, radii: np.ndarray, settings, *, bod
         raise MeasureError(f"{len(errors[view])} of {n_az} {view} views could not be measured: {errors[view][0]}")
     good_sils = [f for f in sils if f is not None]
     good_slabs = [f for f in slabs if f is not None]
-    nb = int(len(np.unique(bodies[rest]))) if bodies is not None and len(bodies) == len(rest) else int(len(pos))
     per = tuple({"view": f.profile.source, "azimuth_deg": az, "left_deg": f.left.angle_deg,
                  "right_deg": f.right.angle_deg, "r2": 0.5 * (f.left.r2 + f.right.r2), "height_m": f.height_m}
                 for fits in (sils, slabs) for az, f in zip(azimuths, fits) if f is not None)
     m = HeapMeasurement(
         **_summary(chosen),
-        n_particles=int(len(pos)),
-        n_bodies=nb,
+        n_particles=int(len(heap)),
+        n_bodies=int(getattr(heap, "n_bodies", len(heap))),
         angle_silhouette_deg=float(np.mean([f.angle_deg for f in good_sils])) if good_sils else math.nan,
         angle_slab_deg=float(np.mean([f.angle_deg for f in good_slabs])) if good_slabs else math.nan,
         resting_fraction=frac,
@@ -338,6 +383,11 @@ def measure_particles(positions: np.ndarray, radii: np.ndarray, settings, *, bod
     return m, slabs, sils
 
 
+def is_superquadric(snap) -> bool:
+    """Whether a dump snapshot holds superquadric bodies (their shape columns)."""
+    return "shapex" in snap.columns and "blockiness1" in snap.columns
+
+
 def measure_run(run_dir: str | Path, settings, *, dump_name: str = "final.dump", write: bool = True,
                 image: bool = True) -> HeapMeasurement:
     """Measure ``run_dir/final.dump`` and write ``heap.json``, ``profile.csv`` and ``heap.png`` beside it.
@@ -350,10 +400,18 @@ def measure_run(run_dir: str | Path, settings, *, dump_name: str = "final.dump",
     run_dir = Path(run_dir)
     snap = read_dump(run_dir / dump_name)
     try:
-        m, slabs, sils = measure_particles(snap.positions, snap.radii, settings, bodies=snap.bodies)
+        if is_superquadric(snap):
+            from .bodies import BodyHeap
+
+            heap = BodyHeap.from_snapshot(snap)
+            m, slabs, sils = measure_heap(heap, settings)
+            mass = heap.mass()
+            mass = None if not math.isfinite(mass) else mass
+        else:
+            m, slabs, sils = measure_particles(snap.positions, snap.radii, settings, bodies=snap.bodies)
+            mass = run_heap_mass(run_dir, snap)
     except MeasureError as exc:
         raise MeasureError(f"{run_dir / dump_name}: {exc}") from None
-    mass = run_heap_mass(run_dir, snap)
     if mass is not None and m.heap_volume_m3 > 0:
         m = replace(m, bulk_density_kg_m3=mass / m.heap_volume_m3)
     if write:

@@ -26,7 +26,7 @@ from .case import Case
 from .errors import CaseError
 from .files import write_json_atomic
 from .geometry import LIFT_GAP, funnel_start_height, write_apparatus
-from .stems import StemTemplate, size_classes, write_sphere_file
+from .stems import StemTemplate, SuperquadricClass, size_classes, superquadric_classes, write_sphere_file
 
 #: LIGGGHTS refuses coefficientRestitution <= 0.05 (the paper's axial low value 0.048 cannot be run)
 MIN_RESTITUTION = 0.05
@@ -133,8 +133,10 @@ def _cache_dir() -> Path:
     return Path(os.environ.get("COTTON_CALIB_CACHE", Path.home() / ".cache" / "cotton-calib"))
 
 
-def _classes(case: Case) -> list[StemTemplate]:
+def _classes(case: Case) -> list[StemTemplate] | list[SuperquadricClass]:
     """Size classes of the case's stems; Monte Carlo volumes (~1 s per class) are cached in memory and on disk."""
+    if case.stems.model == "superquadric":
+        return superquadric_classes(case.stems)
     key = (case.stems,)
     if key in _TEMPLATE_CACHE:
         return _TEMPLATE_CACHE[key]
@@ -181,20 +183,31 @@ def stem_factors(case: Case, factors: dict[str, float]) -> dict[str, float]:
     return out
 
 
-def contact_model(rolling_model: str, cohesion: bool) -> str:
-    """The ``model ...`` words shared by pair_style gran and wall/gran (cohesion must precede rolling)."""
+def contact_model(rolling_model: str, cohesion: bool, superquadric: bool = False) -> str:
+    """The ``model ...`` words shared by pair_style gran and wall/gran (cohesion must precede rolling; the
+    superquadric surface model comes last)."""
     words = ["model hertz tangential history"]
     if cohesion:
         words.append("cohesion sjkr")
     if rolling_model != "off":
         words.append(f"rolling_friction {rolling_model}")
+    if superquadric:
+        words.append("surface superquadric")
     return " ".join(words)
+
+
+#: dump columns of the final heap, per stem model (mol = multisphere body; a superquadric is one body)
+DUMP_COLUMNS = {
+    "multisphere": "id mol type x y z radius",
+    "superquadric": "id type x y z radius shapex shapey shapez quat1 quat2 quat3 quat4 blockiness1 blockiness2 mass",
+}
 
 
 def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str = "sim") -> tuple[dict, DeckInfo]:
     """All numbers of one deck (the template context) and the summary the runner records."""
     mat, st, app, sim = case.material, case.stems, case.apparatus, case.simulation
     classes = _classes(case)
+    sq = st.model == "superquadric"
     seeds = deck_seeds(seed, len(classes) + 2)
     g = 9.81
 
@@ -271,7 +284,7 @@ def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str 
     ctx = {
         "run": {"sim_id": sim_id, "seed": int(seed), "case_name": case.name, "case_hash": case.hash,
                 "tool_version": __version__, "factors": {k: _num(v) for k, v in factors.items()}},
-        "setup": {"processors": procs, "soft_particles": mat.youngs_modulus < 5e6,
+        "setup": {"processors": procs, "atom_style": "superquadric" if sq else "sphere", "soft_particles": mat.youngs_modulus < 5e6,
                   "box": [_num(x) for x in box], "neighbor_skin": _num(sim.neighbor_skin), "dt": _num(dt),
                   "check_every": thermo_steps,
                   "warn_fraction": _num(min(1.0, sim.timestep_fraction * 1.25)), "thermo_every": thermo_steps},
@@ -279,15 +292,17 @@ def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str 
                 "youngs_modulus_scale": _num(mat.youngs_modulus_scale)},
         "pairs": {"stem": {k: _num(v) for k, v in stem.items()}, "wall": {k: _num(v) for k, v in wall.items()},
                   "plate": {k: _num(v) for k, v in plate.items()}},
-        "contact": {"model": contact_model(sim.rolling_model, sim.cohesion_energy_density > 0),
+        "contact": {"model": contact_model(sim.rolling_model, sim.cohesion_energy_density > 0, sq),
                     "rolling_model": sim.rolling_model, "rolling_stiffness": _num(sim.rolling_stiffness),
                     "cohesion": sim.cohesion_energy_density > 0,
                     "cohesion_energy_density": _num(sim.cohesion_energy_density)},
         "geometry": {"meshes": ["funnel", "gate"] if app.release == "gate" else ["funnel"]},
-        "stems": {"ntry": 100000, "dist_seed": seeds[-2],
+        "stems": {"ntry": 100000, "dist_seed": seeds[-2], "model": st.model,
+                  "blockiness": [_num(float(n)) for n in st.blockiness],
                   "classes": [{"diameter": _num(c.diameter), "length": _num(c.length), "n_spheres": c.n_spheres,
                                "volume_ratio": _num(c.union_volume / c.cylinder_volume), "seed": seeds[i],
                                "density": _num(densities[i]), "file": f"stem_{i + 1}.multisphere",
+                               "shape": [_num(x) for x in getattr(c, "shape", ())],
                                "fraction": _num(c.fraction)} for i, c in enumerate(classes)]},
         "insert": {"seed": seeds[-1], "radius": _num(ins_r), "z_low": _num(z_low), "z_high": _num(z_high),
                    "count": st.count, "velocity": _num(-sim.insert_velocity), "fill_steps": fill_steps,
@@ -295,7 +310,9 @@ def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str 
         "release": {"mode": app.release, "lift_speed": _num(app.lift_speed), "lift_steps": release_steps},
         "settle": {"ke_threshold": _num(sim.ke_threshold), "hold_checks": hold_checks, "check_steps": check_steps,
                    "max_checks": max_checks},
-        "output": {"vtk": sim.dump_vtk},
+        # LIGGGHTS' VTK dump of a superquadric build without VTK is absent: those files are written by
+        # cotton-calib from the final dump (vtk.py)
+        "output": {"vtk": sim.dump_vtk and not sq, "columns": DUMP_COLUMNS[st.model]},
     }
     info = DeckInfo(deck=Path("in.deck"), dt=dt, rayleigh_time=t_r, bodies=st.count,
                     spheres_per_class=tuple(c.n_spheres for c in classes), fill_steps=fill_steps,
@@ -331,8 +348,9 @@ def render_run(case: Case, factors: dict[str, float], seed: int, run_dir: Path, 
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     ctx, info = build_context(case, factors, seed, sim_id)
-    for i, c in enumerate(_classes(case)):
-        write_sphere_file(c, run_dir / f"stem_{i + 1}.multisphere")
+    if case.stems.model == "multisphere":
+        for i, c in enumerate(_classes(case)):
+            write_sphere_file(c, run_dir / f"stem_{i + 1}.multisphere")
     write_apparatus(case.apparatus, run_dir)
     text = environment().get_template(template).render(**ctx)
     deck = run_dir / "in.deck"

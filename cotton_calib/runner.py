@@ -124,14 +124,15 @@ class _Job:
 
 
 def _read_dump_summary(path: Path, above: float = math.inf) -> tuple[int, int, int, int]:
-    """(timestep, spheres, bodies, bodies with a sphere above ``above``) of a custom dump with ``mol``."""
+    """(timestep, particles, bodies, bodies with a particle above ``above``) of a custom dump (bodies by ``mol``,
+    or one per particle)."""
     with open(path) as fh:
         lines = fh.read().splitlines()
     step = int(lines[1])
     start = next(i for i, ln in enumerate(lines) if ln.startswith("ITEM: ATOMS"))
     cols = lines[start].split()[2:]
     data = [ln.split() for ln in lines[start + 1:] if ln.strip()]
-    mol, z = cols.index("mol"), cols.index("z")
+    mol, z = cols.index("mol") if "mol" in cols else cols.index("id"), cols.index("z")  # a superquadric: one body
     bodies = len({d[mol] for d in data})
     high = len({d[mol] for d in data if float(d[z]) > above})
     return step, len(data), bodies, high
@@ -161,7 +162,7 @@ def _attempt(case: Case, spec: SimSpec, run_dir: Path, seed: int) -> dict:
         shutil.rmtree(run_dir)
     run_dir.mkdir(parents=True)
     info = render_run(case, spec.factors, seed, run_dir, spec.sim_id)
-    res = run_solver(run_dir, procs=case.simulation.procs, timeout=case.simulation.timeout)
+    res = run_solver(run_dir, procs=case.simulation.procs, timeout=case.simulation.timeout, model=case.stems.model)
     mk = parse_markers(res.markers)
     st = {"status": "failed", "reason": "", "solver_wall_s": round(res.wall_s, 3), "sim_time_s": None,
           "steps": None, "particles": mk["final_atoms"], "bodies": None, "settled": mk["settled"],
@@ -194,7 +195,18 @@ def _attempt(case: Case, spec: SimSpec, run_dir: Path, seed: int) -> dict:
                             f"after max_time {case.simulation.max_time:g} s")
         else:
             st["status"] = "ok"
+            if case.stems.model == "superquadric" and case.simulation.dump_vtk:
+                _write_superquadric_vtk(dump, run_dir / "final_particles.vtk")
     return st
+
+
+def _write_superquadric_vtk(dump: Path, out: Path) -> None:
+    """ParaView file of a superquadric heap (the solver's own VTK dump is not built; see ``vtk.py``)."""
+    from .bodies import BodyHeap
+    from .dumps import read_dump
+    from .vtk import write_superquadric_vtk
+
+    write_superquadric_vtk(BodyHeap.from_snapshot(read_dump(dump)), out)
 
 
 def _seeds(spec: SimSpec) -> list[int]:

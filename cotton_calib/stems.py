@@ -1,4 +1,4 @@
-"""Multisphere geometry of a chopped cotton stem.
+"""Geometry of a chopped cotton stem: a multisphere clump, or one superquadric body.
 
 A stem is a cylinder (diameter ``d``, length ``L``) built from unequal spheres, like the paper's basic stem
 (10 mm × 20 mm, 494 skin spheres of 1 mm and 108 core spheres of 2 mm): rings of small *skin* spheres
@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import superquadric
 from .case import Stems
 
 
@@ -64,6 +65,62 @@ class StemTemplate:
     def bounding_radius(self) -> float:
         """Radius of the sphere around the origin enclosing every sphere (for insertion spacing)."""
         return float(np.max(np.linalg.norm(self.spheres[:, :3], axis=1) + self.spheres[:, 3]))
+
+
+@dataclass(frozen=True)
+class SuperquadricClass:
+    """One size class of superquadric stems: semi-axes d/2, d/2, L/2 (axis along the body's z) and
+    blockiness (n1 ends, n2 cross-section). Attribute names follow :class:`StemTemplate` where they mean
+    the same (the body's volume is ``union_volume``; one body is one particle)."""
+
+    diameter: float
+    length: float
+    blockiness: tuple[float, float]
+    fraction: float = 1.0
+    n_spheres: int = 1
+
+    @property
+    def shape(self) -> tuple[float, float, float]:
+        return (self.diameter / 2.0, self.diameter / 2.0, self.length / 2.0)
+
+    @property
+    def union_volume(self) -> float:
+        return superquadric.volume(*self.shape, *self.blockiness)
+
+    @property
+    def cylinder_volume(self) -> float:
+        return math.pi * self.diameter**2 / 4.0 * self.length
+
+    def density_for(self, density: float) -> float:
+        """Template density giving the body the cylinder's mass (``density × cylinder volume``)."""
+        return density * self.cylinder_volume / self.union_volume
+
+    def inertia(self, density: float) -> np.ndarray:
+        """Principal moments (kg m²) of the body at ``density``, body frame (z = stem axis)."""
+        return superquadric.inertia(*self.shape, *self.blockiness, density)
+
+    @property
+    def min_radius(self) -> float:
+        """Smallest semi-axis: the length scale of the Rayleigh timestep."""
+        return float(min(self.shape))
+
+    @property
+    def bounding_radius(self) -> float:
+        a, _, c = self.shape
+        return float(math.hypot(a, c))
+
+    @property
+    def fingerprint(self) -> tuple[float, float]:
+        return self.shape[0], self.shape[2]
+
+
+def superquadric_classes(stems: Stems) -> list[SuperquadricClass]:
+    """The case's superquadric size classes: the same diameters, lengths and fractions as
+    :func:`size_classes` gives multisphere stems, each one superquadric body."""
+    ds, ls = _class_scales(stems)
+    n = len(ds)
+    return [SuperquadricClass(stems.diameter * a, stems.length * b, tuple(map(float, stems.blockiness)), 1.0 / n)
+            for a, b in zip(ds, ls)]
 
 
 def cylinder_inertia(diameter: float, length: float, mass: float) -> np.ndarray:
@@ -204,6 +261,16 @@ def stem_template(diameter: float, length: float, skin_radius: float, core_radiu
     return StemTemplate(diameter, length, s, vol, inertia, fraction)
 
 
+def _class_scales(stems: Stems) -> tuple[np.ndarray, np.ndarray]:
+    """Diameter and length scales of the size classes (see :func:`size_classes`)."""
+    n = stems.size_classes
+    if n == 1:
+        return np.array([np.mean(stems.diameter_scale)]), np.array([np.mean(stems.length_scale)])
+    ds = np.linspace(*stems.diameter_scale, n)
+    ls = np.linspace(*stems.length_scale, n)
+    return ds, ls[np.random.default_rng(7).permutation(n)]
+
+
 def size_classes(stems: Stems, n_samples: int = 200_000) -> list[StemTemplate]:
     """The case's size classes: diameters and lengths spread over the scale ranges, equal number fractions.
 
@@ -211,15 +278,8 @@ def size_classes(stems: Stems, n_samples: int = 200_000) -> list[StemTemplate]:
     ``diameter_scale`` and the length scale at a reversed-and-shuffled (fixed) point of ``length_scale``,
     so both ranges are covered from end to end and thin stems are not always short.
     """
-    n = stems.size_classes
-    if n == 1:
-        ds = np.array([np.mean(stems.diameter_scale)])
-        ls = np.array([np.mean(stems.length_scale)])
-    else:
-        ds = np.linspace(*stems.diameter_scale, n)
-        ls = np.linspace(*stems.length_scale, n)
-        order = np.random.default_rng(7).permutation(n)
-        ls = ls[order]
+    ds, ls = _class_scales(stems)
+    n = len(ds)
     return [
         stem_template(stems.diameter * a, stems.length * b, stems.skin_radius, stems.core_radius,
                       stems.curvature, fraction=1.0 / n, n_samples=n_samples)
