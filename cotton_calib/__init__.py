@@ -8,3 +8,4 @@ __version__ = "0.1.0"
 ROOT = Path(__file__).resolve().parent.parent
 TEMPLATES = ROOT / "templates"
 CASES = ROOT / "cases"
+SOLVER = ROOT / "solver"  # contact models compiled into the superquadric LIGGGHTS build

@@ -119,7 +119,7 @@ class Apparatus:
 
 @dataclass(frozen=True)
 class Simulation:
-    rolling_model: str = "cdt"  # cdt | epsd2 | epsd3 | off
+    rolling_model: str = "cdt"  # cdt | epsd2 | epsd3 | body_cdt (superquadric stems: EDEM's, on each body) | off
     timestep_fraction: float = 0.2  # of the Rayleigh time of the smallest sphere
     fill_time: float = 0.6  # s, settle in the closed funnel
     ke_threshold: float = 1e-5  # J, total kinetic energy under which the heap counts as settled
@@ -364,7 +364,7 @@ _RANGES["plate"] = _RANGES["walls"]
 
 _CHOICES = {
     ("apparatus", "release"): ("lift", "gate", "pour"),
-    ("simulation", "rolling_model"): ("cdt", "epsd2", "epsd3", "off"),
+    ("simulation", "rolling_model"): ("cdt", "epsd2", "epsd3", "body_cdt", "off"),
     ("stems", "model"): ("multisphere", "superquadric"),
     ("measurement", "view"): ("silhouette", "slab"),
     ("design", "kind"): ("ccd",),
@@ -523,6 +523,10 @@ def load_case(path: str | Path) -> Case:
         chk.fail("apparatus.plate_diameter", ap.plate_diameter,
                  f"number > funnel_top_diameter ({ap.funnel_top_diameter:g})")
     sim: Simulation = sections["simulation"]
+    if sim.rolling_model == "body_cdt" and st.model != "superquadric":
+        chk.fail("simulation.rolling_model", sim.rolling_model,
+                 "cdt, epsd2, epsd3 or off for multisphere stems (body_cdt needs stems.model = \"superquadric\": "
+                 "its lever is the distance from a body's centre to the contact)")
     if sim.check_interval > sim.max_time:
         chk.fail("simulation.check_interval", sim.check_interval, f"number <= max_time ({sim.max_time:g})")
 

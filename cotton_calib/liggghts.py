@@ -30,15 +30,33 @@ def _cache_root() -> Path:
     return Path(os.environ.get("COTTON_CALIB_CACHE", Path.home() / ".cache" / "cotton-calib"))
 
 
+def models_hash() -> str:
+    """SHA-1 of the files in ``solver/`` (contact models, model whitelist) that the superquadric build compiles
+    in, as the build script records it in BUILD_INFO: a build of other models is not this tool's solver."""
+    import hashlib
+
+    from . import SOLVER
+
+    data = b"".join(p.read_bytes() for p in sorted(SOLVER.iterdir()) if p.is_file())
+    return hashlib.sha1(data).hexdigest()
+
+
 def superquadric_binary() -> str | None:
     """Path of the superquadric build (``$COTTON_CALIB_LIGGGHTS_SQ``, else the newest build in the cache that
-    ``scripts/build-superquadric.sh`` fills); None when there is none."""
+    ``scripts/build-superquadric.sh`` fills with this tool's contact models); None when there is none."""
     env = os.environ.get("COTTON_CALIB_LIGGGHTS_SQ")
     if env:
         return shutil.which(env) or (env if os.access(env, os.X_OK) else None)
-    builds = sorted((_cache_root() / "liggghts-superquadric").glob("*/liggghts"), key=lambda p: p.stat().st_mtime)
-    builds = [b for b in builds if os.access(b, os.X_OK)]
-    return str(builds[-1]) if builds else None
+    want = f"models={models_hash()}"
+    builds = []
+    for b in (_cache_root() / "liggghts-superquadric").glob("*/liggghts"):
+        try:
+            info = (b.parent / "BUILD_INFO").read_text().split()
+        except OSError:
+            continue
+        if want in info and os.access(b, os.X_OK):
+            builds.append(b)
+    return str(max(builds, key=lambda p: p.stat().st_mtime)) if builds else None
 
 
 def liggghts_binary(model: str = "multisphere") -> str:
@@ -48,8 +66,8 @@ def liggghts_binary(model: str = "multisphere") -> str:
     if model == "superquadric":
         path = superquadric_binary()
         if path is None:
-            raise SolverError(f"superquadric stems need a LIGGGHTS built with superquadrics, and none was found; "
-                              f"{SQ_HINT}")
+            raise SolverError(f"superquadric stems need a LIGGGHTS built with superquadrics and this tool's contact "
+                              f"models, and none was found; {SQ_HINT}")
         return path
     name = os.environ.get("COTTON_CALIB_LIGGGHTS", "liggghts")
     path = shutil.which(name)

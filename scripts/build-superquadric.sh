@@ -3,8 +3,9 @@
 #
 # Debian's liggghts binary has no superquadrics; the source package of the same version does. This script
 # fetches that source through apt (adding a deb-src entry beside the machine's deb822 sources), applies two
-# small fixes for g++ 12, builds it with MPI and installs the binary into a cache keyed by the source version
-# and the flags:
+# small fixes for g++ 12, adds cotton-calib's contact models from solver/ (the body-level rolling friction
+# body_cdt), builds it with MPI and installs the binary into a cache keyed by the source version, the flags
+# and those models:
 #     ${COTTON_CALIB_CACHE:-~/.cache/cotton-calib}/liggghts-superquadric/<version>-<flags hash>/liggghts
 # A second call finds the cached binary and does nothing. cotton-calib finds it there (or at
 # $COTTON_CALIB_LIGGGHTS_SQ). Prints the binary's path on its last line.
@@ -39,7 +40,10 @@ fi
 version=$(dpkg-query -W -f='${Version}' liggghts 2>/dev/null || true)
 [ -n "$version" ] || version=$(apt-cache policy liggghts | awk '/Candidate:/ {print $2}')
 [ -n "$version" ] && [ "$version" != "(none)" ] || { echo "build-superquadric: no liggghts package known to apt" >&2; exit 1; }
-key=$(printf '%s %s' "$version" "$FLAGS" | sha1sum | cut -c1-10)
+here=$(cd "$(dirname "$0")/.." && pwd)
+models=$(cat "$here"/solver/* 2>/dev/null | sha1sum | cut -d" " -f1)
+extra=${models:0:10}
+key=$(printf '%s %s %s' "$version" "$FLAGS" "$extra" | sha1sum | cut -c1-10)
 dest="$CACHE_ROOT/${version//[^A-Za-z0-9.+-]/_}-$key"
 if [ -x "$dest/liggghts" ]; then
   echo "superquadric LIGGGHTS already built: $dest/liggghts"
@@ -83,6 +87,10 @@ f = src / "finish.cpp"
 t = f.read_text()
 f.write_text(re.sub(r"numneigh\s*>\s*0", "numneigh != NULL", t))
 PY
+# cotton-calib's own contact models (solver/*.h, e.g. rolling_friction body_cdt): LIGGGHTS' Make.sh picks up
+# every rolling_model_*.h in src/ when it generates its style headers
+# and the whitelist of the model combinations the decks use (compiled optimised; others run ~20 % slower)
+cp "$here"/solver/* "$srcdir"/ 2>/dev/null || true
 # VTK dumps need libvtk dev files; cotton-calib writes ParaView files itself.
 mkdir -p "$work/novtk"
 for f in "$srcdir"/dump_*vtk* "$srcdir"/dump_mesh* "$srcdir"/dump_particle* "$srcdir"/dump_local_gran*; do
@@ -98,6 +106,6 @@ bin=./liggghts
 [ -x "$bin" ] || { echo "build-superquadric: no binary produced" >&2; exit 1; }
 mkdir -p "$dest"
 cp "$bin" "$dest/liggghts.tmp" && mv "$dest/liggghts.tmp" "$dest/liggghts"
-printf 'version=%s\nflags=%s\n' "$version" "$FLAGS" > "$dest/BUILD_INFO"
+printf 'version=%s\nflags=%s\nmodels=%s\n' "$version" "$FLAGS" "$models" > "$dest/BUILD_INFO"
 echo "superquadric LIGGGHTS built: $dest/liggghts"
 echo "$dest/liggghts"
