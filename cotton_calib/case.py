@@ -19,7 +19,7 @@ from typing import Any
 
 import pandas as pd
 
-from .errors import CaseError
+from .errors import CaseError, plain
 from .files import read_csv
 
 SCHEMA_VERSION = 1
@@ -237,7 +237,7 @@ class _Checker:
         self.path = path
 
     def fail(self, fld: str, value: Any, allowed: str) -> None:
-        raise CaseError(f"{self.path}: {fld} = {value!r}; allowed: {allowed}")
+        raise CaseError(f"{self.path}: {fld} = {plain(value)}; allowed: {allowed}")
 
     def number(self, fld, value, lo=-math.inf, hi=math.inf, lo_open=False, hi_open=False, integer=False):
         allowed = _range_text(lo, hi, lo_open, hi_open, integer)

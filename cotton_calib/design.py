@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 from scipy.optimize import brentq
 
-from .errors import DesignError
+from .errors import DesignError, plain
 
 LETTERS = string.ascii_lowercase
 
@@ -64,10 +64,10 @@ def resolve_alpha(alpha: str | float, k: int, center_points: int) -> float:
         try:
             alpha = float(key)
         except ValueError:
-            raise DesignError(f"alpha = {alpha!r}; allowed: rotatable, face, orthogonal or a number > 0") from None
+            raise DesignError(f"alpha = {plain(alpha)}; allowed: rotatable, face, orthogonal or a number > 0") from None
     value = float(alpha)
     if not math.isfinite(value) or value <= 0:
-        raise DesignError(f"alpha = {alpha!r}; allowed: rotatable, face, orthogonal or a number > 0")
+        raise DesignError(f"alpha = {plain(alpha)}; allowed: rotatable, face, orthogonal or a number > 0")
     return value
 
 
@@ -79,10 +79,10 @@ def ccd_coded(k: int, alpha: str | float = "rotatable", center_points: int = 6) 
     """
     names = coded_names(k)
     if isinstance(center_points, bool) or int(center_points) != center_points or center_points < 0:
-        raise DesignError(f"center_points = {center_points!r}; allowed: integer >= 0")
+        raise DesignError(f"center_points = {plain(center_points)}; allowed: integer >= 0")
     a = resolve_alpha(alpha, k, int(center_points)) if isinstance(alpha, str) else float(alpha)
     if not a > 0:
-        raise DesignError(f"alpha = {alpha!r}; allowed: a number > 0")
+        raise DesignError(f"alpha = {plain(alpha)}; allowed: a number > 0")
     rows, kinds = [], []
     for i in range(2**k):  # Yates order: bit j of i gives factor j, a fastest
         rows.append([1.0 if (i >> j) & 1 else -1.0 for j in range(k)])
@@ -119,7 +119,7 @@ def actual_to_coded(actual: pd.DataFrame, factors: Sequence) -> pd.DataFrame:
     out = {}
     for letter, f in zip(coded_names(len(factors)), factors):
         if f.name not in actual.columns:
-            raise DesignError(f"column {f.name!r} missing; columns: {', '.join(map(str, actual.columns))}")
+            raise DesignError(f"column {plain(f.name)} missing; columns: {', '.join(map(str, actual.columns))}")
         out[letter] = (actual[f.name].astype(float) - f.center) / f.half_range
     return pd.DataFrame(out, index=actual.index)
 
@@ -155,7 +155,7 @@ def _coded_column(df: pd.DataFrame, letter: str, name: str) -> str:
     for col in (letter, f"{name}_coded"):
         if col in df.columns:
             return col
-    raise DesignError(f"coded column {letter!r} or {name + '_coded'!r} missing")
+    raise DesignError(f"coded column {plain(letter)} or {plain(name + '_coded')} missing")
 
 
 def max_alpha(factors: Sequence) -> float:

@@ -36,7 +36,7 @@ from scipy import stats
 from . import __version__
 from .attribution_text import attribution_sentences
 from .design import actual_to_coded
-from .errors import InputError
+from .errors import InputError, plain
 from .observations import (ALPHA, OBSERVABLES, TARGET_OBSERVABLE, ZONES, Verification, conditions_moisture,
                            read_physical, read_verification)
 from .plots import pyplot
@@ -631,4 +631,4 @@ def _case_targets_path(case) -> Path:
     t = case.raw.get("targets")
     if isinstance(t, str):
         return case.directory / t
-    raise InputError(f"{case.path}: targets = {t!r}; allowed: a CSV file name, or pass --physical")
+    raise InputError(f"{case.path}: targets = {plain(t)}; allowed: a CSV file name, or pass --physical")

@@ -20,7 +20,7 @@ import dataclasses
 from dataclasses import dataclass, replace
 from typing import Callable
 
-from .errors import InputError
+from .errors import InputError, plain
 
 REF_MOISTURE = 50.0  # %: a moisture-scaled effect has its nominal magnitude at this moisture
 
@@ -64,7 +64,7 @@ class Effect:
         """Return ``case`` with this effect switched on at ``magnitude`` (scaled to ``moisture``)."""
         lo, hi = self.bounds
         if not lo <= magnitude <= hi:
-            raise InputError(f"effect {self.name}: magnitude = {magnitude!r}; allowed: number in [{lo:g}, {hi:g}]")
+            raise InputError(f"effect {self.name}: magnitude = {plain(magnitude)}; allowed: number in [{lo:g}, {hi:g}]")
         v = self.value(magnitude, moisture)
         if v == 0:
             return case
@@ -73,7 +73,7 @@ class Effect:
 
 def _check(section: str, fld: str, value: float, lo: float, hi: float, lo_open: bool = False) -> float:
     if value < lo or value > hi or (lo_open and value == lo):
-        raise InputError(f"effect: {section}.{fld} = {value!r}; allowed: number in "
+        raise InputError(f"effect: {section}.{fld} = {plain(value)}; allowed: number in "
                          f"{'(' if lo_open else '['}{lo:g}, {hi:g}]")
     return value
 
@@ -208,7 +208,7 @@ def get_effect(name: str, include_withheld: bool = False) -> Effect:
     """Look an effect up by name (``include_withheld`` also finds ``WITHHELD_ONLY`` ones)."""
     pool = {**CATALOGUE, **(WITHHELD_ONLY if include_withheld else {})}
     if name not in pool:
-        raise InputError(f"effect = {name!r}; allowed: one of {', '.join(pool)}")
+        raise InputError(f"effect = {plain(name)}; allowed: one of {', '.join(pool)}")
     return pool[name]
 
 

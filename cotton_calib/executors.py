@@ -31,7 +31,7 @@ from abc import ABC, abstractmethod
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any, Callable, Iterable, Iterator
 
-from .errors import SolverError
+from .errors import SolverError, plain
 
 
 class Executor(ABC):
@@ -107,7 +107,7 @@ class DaskExecutor(Executor):
                                              dashboard_address=None)
                 self._client = Client(self._cluster)
         except OSError as exc:
-            raise SolverError(f"cannot reach Dask scheduler {scheduler!r}: {exc}") from None
+            raise SolverError(f"cannot reach Dask scheduler {plain(scheduler)}: {exc}") from None
         info = self._client.scheduler_info()
         self.workers = max(1, sum(w.get("nthreads", 1) for w in info.get("workers", {}).values()))
 
@@ -145,4 +145,4 @@ def make_executor(kind: str = "local", workers: int | None = None, scheduler: st
         return LocalExecutor(workers)
     if kind == "dask":
         return DaskExecutor(scheduler, workers)
-    raise SolverError(f"executor = {kind!r}; allowed: local, dask")
+    raise SolverError(f"executor = {plain(kind)}; allowed: local, dask")

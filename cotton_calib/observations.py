@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from .errors import InputError
+from .errors import InputError, plain
 from .files import read_csv
 
 ALPHA = 0.05
@@ -83,18 +83,18 @@ def _check_long(df: pd.DataFrame, path: Path | str) -> pd.DataFrame:
     for i, row in df.iterrows():
         obs = row["observable"]
         if obs not in OBSERVABLES:
-            raise InputError(f"{path}: row {i + 2}.observable = {obs!r}; allowed: one of {', '.join(OBSERVABLES)}")
+            raise InputError(f"{path}: row {i + 2}.observable = {plain(obs)}; allowed: one of {', '.join(OBSERVABLES)}")
         for col, lo in (("mean", -np.inf), ("sd", 0.0), ("n", 1.0)):
             v = pd.to_numeric(row[col], errors="coerce")
             if not np.isfinite(v) or v < lo:
-                raise InputError(f"{path}: row {i + 2}.{col} = {row[col]!r}; allowed: number >= {lo:g}")
+                raise InputError(f"{path}: row {i + 2}.{col} = {plain(row[col])}; allowed: number >= {lo:g}")
     for col in ("mean", "sd", "n"):
         df[col] = pd.to_numeric(df[col])
     if "moisture" in df.columns:
         df["moisture"] = pd.to_numeric(df["moisture"], errors="coerce")
     if df.duplicated(["condition", "observable"]).any():
         dup = df[df.duplicated(["condition", "observable"])].iloc[0]
-        raise InputError(f"{path}: (condition, observable) = ({dup['condition']!r}, {dup['observable']!r}); "
+        raise InputError(f"{path}: (condition, observable) = ({plain(dup['condition'])}, {plain(dup['observable'])}); "
                          "allowed: one row per pair")
     return df.reset_index(drop=True)
 
@@ -223,7 +223,7 @@ def _verification_from_table5(df, path, factor_names, conditions, moisture) -> V
     for i, r in df.iterrows():
         key = round(float(r["moisture_percent"]), 2)
         if key not in cond_of:
-            raise InputError(f"{path}: row {i + 2}.moisture_percent = {r['moisture_percent']!r}; "
+            raise InputError(f"{path}: row {i + 2}.moisture_percent = {plain(r['moisture_percent'])}; "
                              f"allowed: one of the case's moistures {sorted(cond_of)}")
         c = cond_of[key]
         pt = {"condition": c, "target_angle_deg": float(r["target_angle"])}

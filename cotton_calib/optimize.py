@@ -31,7 +31,7 @@ import numpy as np
 import pandas as pd
 from scipy.optimize import minimize
 
-from .errors import OptimizeError
+from .errors import OptimizeError, plain
 from .surface import SurfaceModel
 
 RULE = ("desirability 1 (prediction = target) inside the bounds; ties broken by the smallest coded distance "
@@ -181,7 +181,7 @@ def coded_bounds(model: SurfaceModel, bounds=None) -> np.ndarray:
         return np.tile([-1.0, 1.0], (model.k, 1))
     b = np.asarray(bounds, dtype=float)
     if b.shape != (model.k, 2) or np.any(b[:, 1] < b[:, 0]):
-        raise OptimizeError(f"bounds = {bounds!r}; allowed: {model.k} pairs [min, max] in coded units, min <= max")
+        raise OptimizeError(f"bounds = {plain(bounds)}; allowed: {model.k} pairs [min, max] in coded units, min <= max")
     return b
 
 
@@ -189,9 +189,9 @@ def solve_target(model: SurfaceModel, target: float, sd: float = 0.0, bounds=Non
                  level: float = 0.95) -> Solution:
     """Solve ``ŷ(x) = target`` inside ``bounds`` (coded (k, 2); default coded [−1, 1]); see the module doc."""
     if not math.isfinite(target):
-        raise OptimizeError(f"target = {target!r}; allowed: a finite angle in degrees")
+        raise OptimizeError(f"target = {plain(target)}; allowed: a finite angle in degrees")
     if not (math.isfinite(sd) and sd >= 0):
-        raise OptimizeError(f"target sd = {sd!r}; allowed: a number >= 0")
+        raise OptimizeError(f"target sd = {plain(sd)}; allowed: a number >= 0")
     b = coded_bounds(model, bounds)
     (ymin, xmin), (ymax, xmax) = reachable_range(model, b)
     names = [f.name for f in model.factors]

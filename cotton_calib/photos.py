@@ -54,7 +54,7 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from .errors import InputError, MeasureError
+from .errors import InputError, MeasureError, plain
 from .heap import (HeapImage, aggregate, draw_annotated, extract_profile, fit_flanks, heap_volume, profile_table,
                    view_kernel, view_smooth)
 from .observations import ZONES, per_test, profile_features
@@ -225,7 +225,7 @@ def _feature(img: np.ndarray, method: str, border: np.ndarray):
         a0, b0 = np.median(a[border]), np.median(b[border])
         dist = np.hypot(a - a0, b - b0)
         return _to_u8(dist), "high", dist
-    raise InputError(f"method = {method!r}; allowed: auto, {', '.join(METHODS)}")
+    raise InputError(f"method = {plain(method)}; allowed: auto, {', '.join(METHODS)}")
 
 
 def _strips(mask: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -453,9 +453,9 @@ def measure_photo(path: str | Path, *, mm_per_px: float | None = None, reference
         raise InputError(f"{path}: give exactly one of mm_per_px or reference_mm")
     for fld, v in (("mm_per_px", mm_per_px), ("reference_mm", reference_mm)):
         if v is not None and not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            raise InputError(f"{path}: {fld} = {v!r}; allowed: number > 0")
+            raise InputError(f"{path}: {fld} = {plain(v)}; allowed: number > 0")
     if method != "auto" and method not in METHODS:
-        raise InputError(f"{path}: method = {method!r}; allowed: auto, {', '.join(METHODS)}")
+        raise InputError(f"{path}: method = {plain(method)}; allowed: auto, {', '.join(METHODS)}")
     img = read_image(path)
     gray = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     if float(gray.std()) < 1.0 and float(np.ptp(img.reshape(-1, 3), axis=0).max()) < 8:
@@ -555,27 +555,27 @@ def add_bulk_density(rows: pd.DataFrame, masses: pd.DataFrame, source: str = "ma
     for i, r in masses.iterrows():
         v = pd.to_numeric(pd.Series([r["mass_g"]]), errors="coerce").iloc[0]
         if not (math.isfinite(v) and v > 0):
-            raise InputError(f"{source}: row {i + 2}.mass_g = {r['mass_g']!r}; allowed: number > 0 (grams)")
+            raise InputError(f"{source}: row {i + 2}.mass_g = {plain(r['mass_g'])}; allowed: number > 0 (grams)")
         if key == "test":
             hit = ids == str(r[key])
         else:  # the photo's path ends with the given one
             tail = Path(str(r[key])).parts
             hit = parts.map(lambda p: p[-len(tail):] == tail)
         if not hit.any():
-            raise InputError(f"{source}: row {i + 2}.{key} = {r[key]!r}; allowed: one of the measured photos' "
+            raise InputError(f"{source}: row {i + 2}.{key} = {plain(r[key])}; allowed: one of the measured photos' "
                              f"{what}")
         if by_cond:
             hit &= conds == str(r["condition"])
             if not hit.any():
-                raise InputError(f"{source}: row {i + 2}.condition = {r['condition']!r}; allowed: a condition "
-                                 f"with {key} {r[key]!r}")
+                raise InputError(f"{source}: row {i + 2}.condition = {plain(r['condition'])}; allowed: a condition "
+                                 f"with {key} {plain(r[key])}")
         heaps = sorted(set(heap[hit]))
         if len(heaps) > 1:
-            raise InputError(f"{source}: row {i + 2}.{key} = {r[key]!r} could be any of {len(heaps)} heaps "
+            raise InputError(f"{source}: row {i + 2}.{key} = {plain(r[key])} could be any of {len(heaps)} heaps "
                              f"({', '.join(f'{c}: {h}' for c, h in heaps[:3])}); allowed: one heap — "
                              f"{'add a condition column' if key == 'test' else 'give more of its path'}")
         if heaps[0] in row_of:
-            raise InputError(f"{source}: row {i + 2}.{key} = {r[key]!r} weighs the heap of row "
+            raise InputError(f"{source}: row {i + 2}.{key} = {plain(r[key])} weighs the heap of row "
                              f"{row_of[heaps[0]]} again; allowed: one mass per heap")
         mass[heaps[0]], row_of[heaps[0]] = float(v) / 1000.0, i + 2
     out = rows.copy()
@@ -673,7 +673,7 @@ def render_photo(positions: np.ndarray, radii: np.ndarray, out_path: str | Path,
     if len(pos) == 0:
         raise InputError("render_photo: no particles")
     if not mm_per_px > 0:
-        raise InputError(f"render_photo: mm_per_px = {mm_per_px!r}; allowed: number > 0")
+        raise InputError(f"render_photo: mm_per_px = {plain(mm_per_px)}; allowed: number > 0")
     cx, cy = heap_axis(pos, np.asarray(rad, float))
     th = math.radians(azimuth)
     dx, dy = pos[:, 0] - cx, pos[:, 1] - cy

@@ -30,7 +30,7 @@ import pandas as pd
 
 from . import __version__
 from .case import _RANGES, Case, _Checker
-from .errors import CaseError, InputError
+from .errors import CaseError, InputError, plain
 from .executors import Executor, LocalExecutor
 from .files import write_text_atomic
 from .liggghts import discharge_time, parse_markers, parse_thermo, run_solver
@@ -61,7 +61,7 @@ class SimSpec:
 
     def __post_init__(self):
         if not self.sim_id or "/" in self.sim_id or self.sim_id.startswith("."):
-            raise InputError(f"sim_id = {self.sim_id!r}; allowed: a non-empty name without '/'")
+            raise InputError(f"sim_id = {plain(self.sim_id)}; allowed: a non-empty name without '/'")
 
 
 def campaign_seed(design_seed: int, index: int, attempt: int = 0) -> int:
@@ -100,7 +100,7 @@ def apply_overrides(case: Case, overrides: dict) -> Case:
     changes = {}
     for section, values in overrides.items():
         if not hasattr(case, section) or section in ("factors", "targets", "path", "name"):
-            raise CaseError(f"{case.path}: override section {section!r}; allowed: a case section")
+            raise CaseError(f"{case.path}: override section {plain(section)}; allowed: a case section")
         obj = getattr(case, section)
         known = {f.name for f in fields(obj)}
         for key, value in values.items():

@@ -32,7 +32,7 @@ from scipy import stats
 
 from .case import Factor
 from .design import LETTERS, coded_columns, coded_names
-from .errors import FitError, InputError
+from .errors import FitError, InputError, plain
 from .files import read_csv, write_csv_atomic, write_text_atomic
 
 SCHEMA_VERSION = 1
@@ -102,7 +102,7 @@ def _numeric(df: pd.DataFrame, col: str, path) -> np.ndarray:
     bad = vals.isna() | ~np.isfinite(vals.astype(float))
     if bad.any():
         i = int(np.flatnonzero(bad.to_numpy())[0])
-        raise InputError(f"{path}: column {col!r} row {i + 2} = {df[col].iloc[i]!r}; allowed: a finite number")
+        raise InputError(f"{path}: column {plain(col)} row {i + 2} = {plain(df[col].iloc[i])}; allowed: a finite number")
     return vals.to_numpy(float)
 
 
@@ -378,7 +378,7 @@ class SurfaceModel:
             path, doc = "model", src
         try:
             if doc.get("schema_version") != SCHEMA_VERSION:
-                raise InputError(f"{path}: schema_version = {doc.get('schema_version')!r}; allowed: {SCHEMA_VERSION}")
+                raise InputError(f"{path}: schema_version = {plain(doc.get('schema_version'))}; allowed: {SCHEMA_VERSION}")
             factors = tuple(
                 Factor(f["name"], f["symbol"], f["unit"], float(f["low"]), float(f["high"]),
                        tuple(-math.inf if b is None and i == 0 else math.inf if b is None else float(b)
@@ -450,7 +450,7 @@ def _fit(x, y, factors, terms, response, source) -> SurfaceModel:
     if n < p + 1:
         raise FitError(f"{n} runs for a model of {p} terms (with intercept); need at least {p + 1} runs")
     if np.ptp(y) == 0:
-        raise FitError(f"response {response!r} is constant ({y[0]:g}); nothing to fit")
+        raise FitError(f"response {plain(response)} is constant ({y[0]:g}); nothing to fit")
     X = model_matrix(x, terms)
     rank = np.linalg.matrix_rank(X)
     if rank < p:

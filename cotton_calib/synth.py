@@ -25,7 +25,7 @@ import pandas as pd
 
 from . import __version__
 from .effects import get_effect, section_overrides
-from .errors import InputError, MeasureError
+from .errors import InputError, MeasureError, plain
 from .files import write_csv_atomic, write_json_atomic
 
 SCHEMA_VERSION = 1
@@ -135,14 +135,14 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
     """
     n_photos = int(photos_per_heap)
     if n_photos < 1:
-        raise InputError(f"synth: photos_per_heap = {photos_per_heap!r}; allowed: an integer >= 1")
+        raise InputError(f"synth: photos_per_heap = {plain(photos_per_heap)}; allowed: an integer >= 1")
     from .runner import SimSpec, campaign_seed, run_specs
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     eff = None if effect in ("none", "", None) else get_effect(effect, include_withheld=True)
     if eff is None and magnitude != 0:
-        raise InputError(f"synth: magnitude = {magnitude!r} with effect none; allowed: 0")
+        raise InputError(f"synth: magnitude = {plain(magnitude)} with effect none; allowed: 0")
     if points_path is not None:
         pts = pd.read_csv(points_path)
         missing = [c for c in ["condition", *case.factor_names] if c not in pts.columns]
