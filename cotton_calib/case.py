@@ -350,6 +350,74 @@ _RANGES: dict[str, dict[str, tuple]] = {
 }
 _RANGES["plate"] = _RANGES["walls"]
 
+#: Physical range of each calibrated parameter, (lo, hi, lo_open): a factor's ``bounds`` are cut to it, so no
+#: design point leaves it whatever the case's own bounds say (a restitution above 1, a negative friction).
+PHYSICAL_RANGES: dict[str, tuple[float, float, bool]] = {
+    "restitution": (0.0, 1.0, False),
+    "friction": (0.0, math.inf, False),
+    "rolling_friction": (0.0, math.inf, False),
+}
+#: LIGGGHTS refuses a Young's modulus above this in SI units unless the deck says ``hard_particles yes``,
+#: which the templates do not (below 5e6 Pa they say ``soft_particles yes``)
+MAX_YOUNGS_MODULUS = 1e9
+
+
+def factor_names() -> tuple[str, ...]:
+    """The factor names a case may calibrate: those the deck renderer maps to a deck parameter
+    (``render.FACTOR_KEYS``). Any other name would change nothing the solver reads."""
+    from .render import FACTOR_KEYS  # render imports this module: imported when needed
+
+    return tuple(FACTOR_KEYS)
+
+
+def solver_ranges() -> dict[str, tuple[float, float, bool, str]]:
+    """Where LIGGGHTS accepts less than physics: parameter → (lo, hi, lo_open, what the solver says)."""
+    from .render import MIN_RESTITUTION
+
+    return {"restitution": (MIN_RESTITUTION, 1.0, True,
+                            f"LIGGGHTS requires {MIN_RESTITUTION:g} < coefficientRestitution <= 1")}
+
+
+def in_range(v: float, lo: float, hi: float, lo_open: bool) -> bool:
+    return (v > lo if lo_open else v >= lo) and v <= hi
+
+
+def _inert_factor(case: "Case", name: str) -> str:
+    """Why factor ``name`` would reach no contact law the solver evaluates in ``case`` ('' if it does)."""
+    sim = case.simulation
+    if name == "rolling_friction":
+        if sim.rolling_model == "off":
+            return "simulation.rolling_model = 'off' (no rolling friction in the contact model)"
+        if sim.rolling_friction_scale == 0:
+            return "simulation.rolling_friction_scale = 0 (every rolling friction coefficient becomes 0)"
+    return ""
+
+
+def check_solver_limits(case: "Case") -> None:
+    """Refuse (``CaseError``, one line) a case whose every run LIGGGHTS would refuse, before any run starts:
+    its restitutions, Young's modulus, the epsd3 rolling stiffness, and factors whose deck parameter the
+    chosen contact model does not use (their effect would be pure noise)."""
+    chk = _Checker(case.path)
+    lo, hi, lo_open, says = solver_ranges()["restitution"]
+    for section in ("walls", "plate"):
+        e = getattr(case, section).restitution
+        if not in_range(e, lo, hi, lo_open):
+            chk.fail(f"{section}.restitution", e, f"number in ({lo:g}, {hi:g}] ({says})")
+    sim, mat = case.simulation, case.material
+    if sim.rolling_model == "epsd3" and sim.rolling_stiffness < 1:
+        chk.fail("simulation.rolling_stiffness", sim.rolling_stiffness,
+                 "number >= 1 with rolling_model = 'epsd3' (LIGGGHTS: rollingStiffness >= 1 required for SI units)")
+    if mat.youngs_modulus > MAX_YOUNGS_MODULUS:
+        g_max = MAX_YOUNGS_MODULUS / (2 * (1 + mat.poisson) * mat.youngs_modulus_scale)
+        chk.fail("material.shear_modulus", mat.shear_modulus,
+                 f"number <= {g_max:.4g}: Young's modulus 2 G (1 + poisson) x youngs_modulus_scale = "
+                 f"{mat.youngs_modulus:.4g} Pa, LIGGGHTS requires <= {MAX_YOUNGS_MODULUS:g} Pa (SI units)")
+    for i, f in enumerate(case.factors):
+        why = _inert_factor(case, f.name)
+        if why:
+            chk.fail(f"factors[{i}].name", f.name, f"a factor the solver uses; with {why} it changes nothing "
+                     f"(drop the factor or change that setting)")
+
 _CHOICES = {
     ("apparatus", "release"): ("lift", "gate", "pour"),
     ("simulation", "rolling_model"): ("cdt", "epsd2", "epsd3", "off"),
@@ -416,14 +484,24 @@ def _factors(chk: _Checker, raw: dict) -> tuple[Factor, ...]:
             if key not in allowed:
                 chk.fail(f"{p}.{key}", item[key], "a known field: " + ", ".join(sorted(allowed)))
         name = chk.text(f"{p}.name", item.get("name"))
-        if not name.isidentifier():
-            chk.fail(f"{p}.name", name, "an identifier (letters, digits, underscore)")
+        if name not in factor_names():
+            chk.fail(f"{p}.name", name, "one of " + ", ".join(factor_names()) +
+                     " (a parameter the deck sets; any other name would change nothing the solver reads)")
         bounds = chk.pair(f"{p}.bounds", item.get("bounds", [0.0, 1e9]))
         min_excl = chk.boolean(f"{p}.min_exclusive", item.get("min_exclusive", False))
         lo = chk.number(f"{p}.low", item.get("low"), bounds[0], bounds[1], lo_open=min_excl)
         hi = chk.number(f"{p}.high", item.get("high"), bounds[0], bounds[1], lo_open=min_excl)
         if hi <= lo:
             chk.fail(f"{p}.high", hi, f"number > low ({lo:g})")
+        if name in PHYSICAL_RANGES:  # the bounds never reach beyond physics
+            plo, phi, popen = PHYSICAL_RANGES[name]
+            phys = _range_text(plo, phi, popen, False, False) + f" (the physical range of {name})"
+            for key, v in (("low", lo), ("high", hi)):
+                if not in_range(v, plo, phi, popen):
+                    chk.fail(f"{p}.{key}", item.get(key), phys)
+            if bounds[0] <= plo:
+                bounds, min_excl = (plo, bounds[1]), min_excl or popen
+            bounds = (bounds[0], min(bounds[1], phi))
         out.append(
             Factor(
                 name=name,
@@ -444,7 +522,7 @@ def _factors(chk: _Checker, raw: dict) -> tuple[Factor, ...]:
 def load_targets(path: Path) -> tuple[Target, ...]:
     """Read physical targets from a CSV with columns condition, angle_mean, angle_sd, n[, moisture]."""
     chk = _Checker(path)
-    df = read_csv(path, CaseError)
+    df = read_csv(path, CaseError)  # a header without rows is refused: no targets is nothing to calibrate
     for col in ("condition", "angle_mean", "angle_sd", "n"):
         if col not in df.columns:
             chk.fail("columns", list(df.columns), f"must include '{col}'")
@@ -540,7 +618,7 @@ def load_case(path: str | Path) -> Case:
     elif raw_targets is not None:
         chk.fail("targets", raw_targets, "a CSV file name or an array of [[targets]] tables")
 
-    return Case(
+    case = Case(
         path=path.resolve(),
         name=name,
         description=str(raw.get("description", "")),
@@ -551,3 +629,5 @@ def load_case(path: str | Path) -> Case:
         file_hash=hashlib.sha256(data_bytes).hexdigest()[:12],
         **sections,
     )
+    check_solver_limits(case)
+    return case

@@ -1,6 +1,9 @@
 """Click layer: each command parses options, makes one library call and writes its file. Nothing else.
 
-Any ``CottonCalibError`` is printed as one line (``error: …``) with a non-zero exit code, no traceback.
+Any ``CottonCalibError`` is printed as one line (``error: …``) with a non-zero exit code, no traceback; so
+is any other file-system error (``OSError``), naming its file. Outputs are checked before the work that makes
+them (``files.check_output_file`` / ``check_output_dir``), and a command that fails takes back the files it
+wrote (``files.removed_on_error``) — except the simulation commands, whose finished runs are kept for resume.
 """
 
 from __future__ import annotations
@@ -26,6 +29,10 @@ def friendly(fn):
         except CottonCalibError as exc:
             click.echo(f"error: {exc}", err=True)
             sys.exit(exc.exit_code)
+        except OSError as exc:  # a file-system problem no check foresaw: still one line naming the file
+            where = f"{exc.filename}: " if exc.filename else ""
+            click.echo(f"error: {where}{exc.strerror or exc}", err=True)
+            sys.exit(2)
         except KeyboardInterrupt:
             click.echo("interrupted: completed runs are kept; re-run the same command to resume", err=True)
             sys.exit(130)
@@ -45,10 +52,28 @@ def where_options(fn):
         click.option("--workers", type=click.IntRange(1, 4096), default=None, help="parallel runs (default: CPU cores)"),
         click.option("--executor", "executor_kind", type=click.Choice(["local", "dask"]), default="local",
                      show_default=True),
-        click.option("--scheduler", default=None, help="Dask scheduler address (tcp://host:8786); none = LocalCluster"),
+        click.option("--scheduler", default=None,
+                     help="Dask scheduler address (tcp://host:8786; implies --executor dask); none = LocalCluster"),
     ]):
         fn = opt(fn)
     return fn
+
+
+def open_executor(kind: str, workers, scheduler):
+    """The executor the --workers/--executor/--scheduler options ask for. ``--scheduler`` implies
+    ``--executor dask``; with ``--executor local`` given explicitly it is refused (it would be ignored)."""
+    from click.core import ParameterSource
+
+    from .errors import InputError
+    from .executors import make_executor
+
+    if scheduler and kind == "local":
+        source = click.get_current_context().get_parameter_source("executor_kind")
+        if source not in (None, ParameterSource.DEFAULT):
+            raise InputError(f"--scheduler {scheduler} with --executor local; allowed: --executor dask "
+                             f"(or no --executor: --scheduler implies dask), or no --scheduler")
+        kind = "dask"
+    return make_executor(kind, workers, scheduler)
 
 
 def executor_options(fn):
@@ -74,15 +99,19 @@ def case_option(**kw):
 def design_cmd(case_path, out, alpha, center_points, randomize, seed):
     """Build the central composite design of CASE; writes design.csv (standard order unless randomized)."""
     from .case import load_case
-    from .design import design_for_case
-    from .files import write_csv_atomic
+    from .design import design_for_case, solver_limit_violation
+    from .files import check_output_file, removed_on_error, write_csv_atomic
 
-    df = design_for_case(load_case(case_path), alpha=alpha, center_points=center_points, randomize=randomize,
-                         seed=seed)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    write_csv_atomic(df, out)
+    case = load_case(case_path)
+    check_output_file(out)
+    df = design_for_case(case, alpha=alpha, center_points=center_points, randomize=randomize, seed=seed)
+    with removed_on_error(out):
+        write_csv_atomic(df, out)
     click.echo(df.to_string(index=False, float_format=lambda v: f"{v:.4g}"))
     click.echo(f"wrote {out} ({len(df)} runs)")
+    limit = solver_limit_violation(df, case)
+    if limit:
+        click.echo(f"warning: {limit}; 'run' refuses this design (it can be fitted, not simulated)", err=True)
 
 
 @main.command("fit")
@@ -91,16 +120,23 @@ def design_cmd(case_path, out, alpha, center_points, randomize, seed):
               help="case folder or case.toml (default: case.toml beside RESULTS, if any)")
 @click.option("--reduce", is_flag=True, help="drop terms with p > 0.05 (hierarchy kept) and refit")
 @click.option("--response", default=None, help="response column (default: angle_deg, else angle_mean)")
-@click.option("--out-dir", type=click.Path(path_type=Path), default=Path("."), show_default=True)
+@click.option("--out-dir", type=click.Path(path_type=Path), default=None,
+              help="where anova.csv and model.json go (default: the folder of RESULTS)")
 @friendly
 def fit_cmd(results, case_path, reduce, response, out_dir):
     """Fit the quadratic response surface to RESULTS; prints the ANOVA, writes anova.csv and model.json."""
+    from .files import check_output_dir, check_output_file, removed_on_error
     from .surface import fit_file, print_report, write_fit
 
+    out_dir = Path(results).parent if out_dir is None else out_dir
+    check_output_dir(out_dir)
+    for name in ("anova.csv", "model.json"):
+        check_output_file(out_dir / name)
     model = fit_file(results, case_path, response, reduce)
     print_report(model)
-    for p in write_fit(model, out_dir):
-        click.echo(f"wrote {p}")
+    with removed_on_error(out_dir, out_dir / "anova.csv", out_dir / "model.json"):
+        for p in write_fit(model, out_dir):
+            click.echo(f"wrote {p}")
 
 
 @main.command("optimize")
@@ -115,10 +151,11 @@ def optimize_cmd(model_path, target_list, sd_list, targets_csv, out):
     """Solve MODEL for target angles inside the coded bounds [-1, 1]; writes solutions.csv."""
     from .case import Target, load_targets
     from .errors import InputError
-    from .files import write_csv_atomic
+    from .files import check_output_file, removed_on_error, write_csv_atomic
     from .optimize import print_solutions, solutions_table, solve_targets
     from .surface import SurfaceModel
 
+    check_output_file(out)
     if bool(target_list) == bool(targets_csv):
         raise InputError("give either --target ANGLE (repeatable) or --targets physical.csv")
     if sd_list and len(sd_list) != len(target_list):
@@ -130,8 +167,8 @@ def optimize_cmd(model_path, target_list, sd_list, targets_csv, out):
         targets = [Target(f"target {i + 1}", t, s, 1) for i, (t, s) in enumerate(zip(target_list, sds))]
     sols = solve_targets(SurfaceModel.from_json(model_path), targets)
     print_solutions(sols)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    write_csv_atomic(solutions_table(sols), out)
+    with removed_on_error(out):
+        write_csv_atomic(solutions_table(sols), out)
     click.echo(f"wrote {out}")
 
 
@@ -147,23 +184,21 @@ def optimize_cmd(model_path, target_list, sd_list, targets_csv, out):
 @click.option("--no-progress", is_flag=True, help="no progress bar")
 @friendly
 def run_cmd(design, case_path, out_dir, replicates, workers, executor_kind, scheduler, force, no_progress):
-    """Simulate every run of DESIGN (design.csv) in LIGGGHTS; writes OUT/results.csv and OUT/runs/."""
-    import pandas as pd
+    """Simulate every run of DESIGN (design.csv) in LIGGGHTS; writes OUT/results.csv and OUT/runs/.
 
+    The design is checked whole before any solver starts (docs/data-formats.md, design.csv)."""
     from .case import load_case
-    from .errors import InputError
-    from .executors import make_executor
+    from .design import read_design
+    from .files import check_output_dir, check_output_file
     from .runner import run_design, summarize
 
     case = load_case(case_path)
-    try:
-        design_df = pd.read_csv(design)
-    except FileNotFoundError:
-        raise InputError(f"{design}: design file not found") from None
-    except Exception as exc:
-        raise InputError(f"{design}: not a readable CSV ({exc.__class__.__name__})") from None
+    design_df = read_design(design, case)
     out_dir = out_dir or Path(design).resolve().parent
-    with make_executor(executor_kind, workers, scheduler) as ex:
+    check_output_dir(out_dir)
+    check_output_dir(out_dir / "runs")
+    check_output_file(out_dir / "results.csv")
+    with open_executor(executor_kind, workers, scheduler) as ex:
         results = run_design(case, design_df, out_dir, replicates=replicates, executor=ex, force=force,
                              progress=not no_progress)
     s = summarize(results)
@@ -200,11 +235,18 @@ def measure_cmd(runs, case_path, out):
     Writes heap.json, profile.csv and heap.png into every run folder and one row per run to --out.
     """
     from . import heap, particles
-    from .files import write_csv_atomic
+    from .errors import MeasureError
+    from .files import check_output_file, removed_on_error, write_csv_atomic
 
-    table = particles.measure_runs(runs, _measurement_settings(case_path))
-    write_csv_atomic(table, out)
+    settings = _measurement_settings(case_path)
+    check_output_file(out)
+    table = particles.measure_runs(runs, settings)
     ok = table[table.status == "ok"]
+    if ok.empty:  # nothing measured is a failure, not a table of failures
+        first = table.iloc[0]
+        raise MeasureError(f"measured 0 of {len(table)} runs; {first['sim_id']}: {first['reason']}")
+    with removed_on_error(out):
+        write_csv_atomic(table, out)
     click.echo(f"measured {len(ok)} of {len(table)} runs -> {out}")
     for _, r in table[table.status != "ok"].iterrows():
         click.echo(f"  {r['sim_id']}: failed: {r['reason']}", err=True)
@@ -239,24 +281,31 @@ def measure_photo_cmd(photos, mm_per_px, reference_mm, method, case_path, out, a
     """
     from . import photos as ph
     from .errors import InputError
-    from .files import read_csv, write_csv_atomic
+    from .files import check_output_dir, check_output_file, read_csv, removed_on_error, write_csv_atomic
 
     if (mm_per_px is None) == (reference_mm is None):
         raise InputError("give exactly one of --mm-per-px or --reference-mm")
     st = _measurement_settings(case_path)
     ann = annotate_dir or out.with_name(out.stem + "_annotated")
-    table = ph.measure_photos(photos, mm_per_px=mm_per_px, reference_mm=reference_mm, method=method,
-                              apex_fraction=st.apex_fraction, toe_fraction=st.toe_fraction, annotate_dir=ann)
-    if masses:
-        table = ph.add_bulk_density(table, read_csv(masses), str(masses))
-    write_csv_atomic(table, out)
+    check_output_file(out)
+    check_output_dir(ann)
+    if targets:
+        check_output_file(targets)
+    mass_table = read_csv(masses) if masses else None
+    with removed_on_error(out, ann, targets):
+        table = ph.measure_photos(photos, mm_per_px=mm_per_px, reference_mm=reference_mm, method=method,
+                                  apex_fraction=st.apex_fraction, toe_fraction=st.toe_fraction,
+                                  annotate_dir=ann)
+        if mass_table is not None:
+            table = ph.add_bulk_density(table, mass_table, str(masses))
+        summary = ph.summarize(table)
+        write_csv_atomic(table, out)
+        if targets:
+            write_csv_atomic(summary, targets)
     ok = table.status == "ok"
     click.echo(f"measured {int(ok.sum())} of {len(table)} photos -> {out} (annotated: {ann})")
     for _, r in table[~ok].iterrows():
         click.echo(f"  {r['photo']}: failed: {r['reason']}", err=True)
-    summary = ph.summarize(table)
-    if targets:
-        write_csv_atomic(summary, targets)
     _echo_groups(summary.rename(columns={"angle_mean": "a_mean", "angle_sd": "a_sd"}), "a")
 
 
@@ -286,12 +335,13 @@ def calibrate_cmd(case_path, out_dir, replicates, verify_replicates, max_iterati
 
     from .calibrate import calibrate
     from .case import load_case
-    from .executors import make_executor
+    from .files import check_output_dir
 
     case = load_case(case_path)
     out_dir = out_dir or Path("out") / case.name
+    check_output_dir(out_dir)
     console = Console(stderr=False)
-    with make_executor(executor_kind, workers, scheduler) as ex:
+    with open_executor(executor_kind, workers, scheduler) as ex:
         res = calibrate(case, out_dir, replicates=replicates, verify_replicates=verify_replicates,
                         max_iterations=max_iterations, goal_percent=goal_percent, executor=ex, force=force,
                         progress=not no_progress, console=console)
@@ -320,9 +370,13 @@ def json_summary(folder: Path) -> list[str]:
 @friendly
 def report_cmd(folder, out_path):
     """Write the self-contained HTML report (and PNG figures) of a calibration FOLDER."""
+    from .files import check_output_file, removed_on_error
     from .report import build_report
 
-    click.echo(f"report: {build_report(folder, out_path)}")
+    out_path = out_path or Path(folder) / "report.html"
+    check_output_file(out_path)
+    with removed_on_error(out_path, Path(folder) / "figures"):
+        click.echo(f"report: {build_report(folder, out_path)}")
 
 
 # ==== diagnosis: diagnose / synth (issue: diagnose) ====
@@ -364,10 +418,11 @@ def diagnose_cmd(case_dir, physical, model, verification, out_dir, budget, signa
     Its simulations (--budget) run through the executor `run` uses, resumably (finished runs are kept)."""
     from .case import load_case
     from .diagnose import diagnose
-    from .executors import make_executor
+    from .files import check_output_dir
 
     case = load_case(case_dir)
-    with make_executor(executor_kind, workers, scheduler) if budget > 0 else nullcontext() as ex:
+    check_output_dir(out_dir)
+    with open_executor(executor_kind, workers, scheduler) if budget > 0 else nullcontext() as ex:
         res = diagnose(case, physical, model, verification, out_dir, budget=budget,
                        signatures_path=signatures, executor=ex, seed=seed,
                        progress=lambda m: click.echo(m, err=True), verify_replicates=verify_replicates,
@@ -399,11 +454,12 @@ def synth_cmd(case_dir, effect, magnitude, out, replicates, points, seed, photos
               executor_kind, scheduler):
     """Make a 'physical' dataset of CASE_DIR with an unmodelled effect switched on (truth in truth.json)."""
     from .case import load_case
-    from .executors import make_executor
+    from .files import check_output_dir
     from .synth import synthesize
 
     case = load_case(case_dir)
-    with make_executor(executor_kind, workers, scheduler) as ex:
+    check_output_dir(out)
+    with open_executor(executor_kind, workers, scheduler) as ex:
         res = synthesize(case, effect, magnitude, out, replicates=replicates, points_path=points,
                          seed=seed, executor=ex, progress=lambda m: click.echo(m, err=True),
                          **({} if photos_per_heap is None else {"photos_per_heap": photos_per_heap}))

@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 from scipy.optimize import brentq
 
-from .errors import DesignError, plain
+from .errors import DesignError, InputError, plain
 
 LETTERS = string.ascii_lowercase
 
@@ -231,3 +231,139 @@ def design_for_case(
         out.loc[perm, "run_order"] = np.arange(1, n + 1)
         out = out.sort_values("run_order").reset_index(drop=True)
     return out
+
+
+# ------------------------------------------------------------------------------------ reading a design table
+#: coded and actual columns of one row agree when they differ by at most this, in coded units (0.5 % of the
+#: span between the factorial levels: rounding, never a different design point)
+CODED_TOLERANCE = 0.01
+
+
+def _run_label(df: pd.DataFrame, i: int) -> str:
+    return f" (run {df['run_id'].iloc[i]})" if "run_id" in df.columns else ""
+
+
+def _finite_column(df: pd.DataFrame, col: str, source) -> np.ndarray:
+    """A column as finite floats; ``InputError`` naming the first row (as a line of the file) that is not."""
+    vals = pd.to_numeric(df[col], errors="coerce").to_numpy(float)
+    bad = ~np.isfinite(vals)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{source}: row {i + 2}.{col} = {plain(df[col].iloc[i])}{_run_label(df, i)}; "
+                         f"allowed: a finite number")
+    return vals
+
+
+def check_coded_actual(df: pd.DataFrame, factors: Sequence, source) -> None:
+    """Refuse a table whose ``<factor>_coded`` and ``<factor>`` columns disagree in any row (``InputError``
+    naming the row, the column and the coded value its actual value has), where it holds both."""
+    for f in factors:
+        coded_col = f"{f.name}_coded"
+        if coded_col not in df.columns or f.name not in df.columns or not f.half_range > 0:
+            continue
+        coded = _finite_column(df, coded_col, source)
+        actual = _finite_column(df, f.name, source)
+        implied = (actual - f.center) / f.half_range
+        off = np.abs(coded - implied) > CODED_TOLERANCE
+        if off.any():
+            i = int(np.flatnonzero(off)[0])
+            raise InputError(
+                f"{source}: row {i + 2}.{coded_col} = {plain(float(coded[i]))}{_run_label(df, i)}, but "
+                f"{f.name} = {plain(float(actual[i]))} is coded {implied[i]:.4g}; allowed: coded and actual "
+                f"columns that agree (coded = (actual - {f.center:g}) / {f.half_range:g}, within "
+                f"{CODED_TOLERANCE:g}) — or give only one of them")
+
+
+def _bound_text(lo: float, hi: float, lo_open: bool) -> str:
+    return f"number in {'(' if lo_open else '['}{lo:g}, {hi:g}]"
+
+
+def check_design(design: pd.DataFrame, case, source="design table", solver: bool = True) -> pd.DataFrame:
+    """Check a design table whole (before any solver starts) and return it with both column kinds.
+
+    Refused, in one line naming ``source``, the row (its line in the file) and the column: no rows; no
+    ``run_id`` or an empty, repeated or path-like one; a factor with neither ``<factor>`` (actual) nor
+    ``<factor>_coded``; a cell that is not a finite number; coded and actual columns that disagree
+    (:func:`check_coded_actual`); a coded value beyond the case's α; an actual value outside the factor's
+    bounds (the case's, cut to the physical range); and, with ``solver``, one LIGGGHTS cannot run
+    (``case.solver_ranges``). A factor given by one column kind gets the other computed from it.
+    """
+    from .case import in_range, solver_ranges
+
+    df = design.copy().reset_index(drop=True)
+    if df.empty:
+        raise InputError(f"{source}: no rows; allowed: at least one design run")
+    if "run_id" not in df.columns:
+        raise InputError(f"{source}: columns = {plain(list(df.columns))}; allowed: must include 'run_id'")
+    ids = []
+    for i, v in enumerate(df["run_id"]):
+        text = "" if pd.isna(v) else str(v).strip()
+        if not text or "/" in text or text.startswith("."):
+            raise InputError(f"{source}: row {i + 2}.run_id = {plain(v)}; allowed: a non-empty name without '/'")
+        ids.append(text)
+    df["run_id"] = ids
+    dup = df["run_id"].duplicated()
+    if dup.any():
+        i = int(np.flatnonzero(dup.to_numpy())[0])
+        first = ids.index(ids[i])
+        raise InputError(f"{source}: row {i + 2}.run_id = {plain(ids[i])}; allowed: a run id used once "
+                         f"(row {first + 2} has it too)")
+    for f in case.factors:
+        coded_col = f"{f.name}_coded"
+        if f.name not in df.columns and coded_col not in df.columns:
+            raise InputError(f"{source}: columns = {plain(list(df.columns))}; allowed: must include "
+                             f"'{f.name}' (actual) or '{coded_col}' for every factor of the case")
+        for col in (f.name, coded_col):
+            if col in df.columns:
+                df[col] = _finite_column(df, col, source)
+    check_coded_actual(df, case.factors, source)
+    alpha = search_box(case)
+    limits = solver_ranges() if solver else {}
+    for f in case.factors:
+        coded_col = f"{f.name}_coded"
+        given_coded = coded_col in df.columns
+        if f.name not in df.columns:
+            df[f.name] = f.center + df[coded_col] * f.half_range
+        if not given_coded:
+            df[coded_col] = (df[f.name] - f.center) / f.half_range
+        coded, actual = df[coded_col].to_numpy(float), df[f.name].to_numpy(float)
+        for i in range(len(df)):
+            if abs(coded[i]) > alpha + 1e-9:
+                col, v = (coded_col, coded[i]) if given_coded else (f.name, actual[i])
+                raise InputError(f"{source}: row {i + 2}.{col} = {plain(float(v))}{_run_label(df, i)} is coded "
+                                 f"{coded[i]:.4g}; allowed: coded values within ±{alpha:.4g} (the case's "
+                                 f"design.alpha = {case.design.alpha})")
+            lo, hi = f.bounds
+            if not in_range(actual[i], lo, hi, f.min_exclusive):
+                raise InputError(f"{source}: row {i + 2}.{f.name} = {plain(float(actual[i]))}{_run_label(df, i)}; "
+                                 f"allowed: {_bound_text(lo, hi, f.min_exclusive)} (the bounds of factor "
+                                 f"{f.name}, within its physical range)")
+            if f.name in limits:
+                slo, shi, sopen, says = limits[f.name]
+                if not in_range(actual[i], slo, shi, sopen):
+                    raise InputError(f"{source}: row {i + 2}.{f.name} = {plain(float(actual[i]))}"
+                                     f"{_run_label(df, i)}; allowed: {_bound_text(slo, shi, sopen)} ({says})")
+    return df
+
+
+def read_design(path, case, solver: bool = True) -> pd.DataFrame:
+    """Read ``design.csv`` and check it whole (:func:`check_design`)."""
+    from .files import read_csv
+
+    return check_design(read_csv(path), case, path, solver=solver)
+
+
+def solver_limit_violation(design: pd.DataFrame, case, source="design") -> str:
+    """The first design point LIGGGHTS cannot run, as a one-line message ('' if it can run them all)."""
+    from .case import in_range, solver_ranges
+
+    limits = solver_ranges()
+    for f in case.factors:
+        if f.name not in limits or f.name not in design.columns:
+            continue
+        slo, shi, sopen, says = limits[f.name]
+        for i, v in enumerate(design[f.name].to_numpy(float)):
+            if not in_range(v, slo, shi, sopen):
+                return (f"{source}: row {i + 2}.{f.name} = {plain(float(v))}{_run_label(design, i)}; "
+                        f"{says}")
+    return ""

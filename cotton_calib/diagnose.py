@@ -195,6 +195,20 @@ def gap_budget(physical: pd.DataFrame, sims: pd.DataFrame, predictions: pd.DataF
 
 
 # ============================================================================================ gap pattern
+#: the verdict of a significant gap measured at one condition only: its pattern (constant, trend, random)
+#: cannot be judged
+ONE_CONDITION = "gap at the only condition (pattern not judged: needs 2 or more conditions)"
+
+
+def _pattern_tests(p: dict) -> str:
+    """The pattern's test p-values as a clause, saying which ones these conditions cannot give."""
+    trend = (f"trend p = {p['lr_p']:.2f}" if "lr_p" in p else
+             "trend not testable (needs 3 or more conditions with different moistures)")
+    scatter = (f"heterogeneity p = {p['q_p']:.2f}" if p.get("q_df", 0) > 0 else
+               "heterogeneity not testable (needs 2 or more conditions)")
+    return f"{trend}, {scatter}"
+
+
 def gap_pattern(values: Sequence[float], ses: Sequence[float], moisture: Sequence[float] | None = None,
                 alpha: float = ALPHA) -> dict:
     """Pattern of one observable's per-condition gap across conditions.
@@ -204,7 +218,8 @@ def gap_pattern(values: Sequence[float], ses: Sequence[float], moisture: Sequenc
     extra-sum-of-squares test of linear vs constant), and Cochran's Q (are the conditions more scattered
     around the constant than their SEs allow?). A trend is reported only when the line also fits (its residual
     Q is within the SEs); scatter beyond the SEs otherwise is "random". Verdict: ``no significant gap`` | ``constant offset`` |
-    ``trend with moisture`` | ``random (condition-specific)``.
+    ``trend with moisture`` | ``random (condition-specific)`` — or, from a single condition, whose gap says
+    nothing about a pattern across conditions, :data:`ONE_CONDITION` (or no significant gap).
     """
     y = np.asarray(values, float)
     se = np.asarray(ses, float)
@@ -250,7 +265,9 @@ def gap_pattern(values: Sequence[float], ses: Sequence[float], moisture: Sequenc
     lin_fits = "q_linear" in out and (y.size <= 2 or stats.chi2.sf(out["q_linear"], y.size - 2) >= alpha)
     if "q_linear" in out:
         out["q_linear_p"] = float(stats.chi2.sf(out["q_linear"], y.size - 2)) if y.size > 2 else 1.0
-    if trend_p < alpha and lin_fits:
+    if y.size == 1:  # one condition: its offset can be tested, a pattern across conditions cannot
+        verdict = ONE_CONDITION if out["offset_p"] < alpha else "no significant gap"
+    elif trend_p < alpha and lin_fits:
         verdict = "trend with moisture"
     elif p_q < alpha:
         verdict = "random (condition-specific)"
@@ -381,16 +398,15 @@ def conclude(budget: pd.DataFrame, patterns: dict, heap: dict, alpha: float = AL
             f"The verification simulations sit {-se_['offset']:+.2f}° (95% CI {facts['sim_minus_surface_ci_deg'][0]:+.2f}"
             f" to {facts['sim_minus_surface_ci_deg'][1]:+.2f}°) from the surface; per condition "
             + ", ".join(f"{c}: {v:+.2f}°" for c, v in facts["sim_minus_surface_deg"].items())
-            + f"; pattern: {se_['verdict']} (trend p = {se_.get('lr_p', float('nan')):.2f}, "
-              f"heterogeneity p = {se_['q_p']:.2f}).")
+            + f"; pattern: {se_['verdict']} ({_pattern_tests(se_)}).")
         lines.append(
             f"The offset is {facts['offset_over_replicate_sd']:.1f}× the simulation replicate SD "
             f"(mean {b['sim_sd'].mean():.2f}°) and z = {se_['offset_z']:.1f} against zero with the combined SEs.")
         tot = p["total"]
         facts["total_gap_pattern"] = tot["verdict"]
         facts["total_gap_mean_deg"] = float(tot["offset"])
-        if facts["surface_predicts_targets"] and se_["verdict"] == "constant offset":
-            facts["location"] = "surrogate→simulation (constant offset)"
+        if facts["surface_predicts_targets"] and se_["verdict"] in ("constant offset", ONE_CONDITION):
+            facts["location"] = f"surrogate→simulation ({se_['verdict']})"
         elif not facts["surface_predicts_targets"] and cr["verdict"] != "no significant gap":
             facts["location"] = "calibration (targets not reached)"
         elif se_["verdict"] in ("trend with moisture", "random (condition-specific)"):

@@ -21,12 +21,14 @@ jobs, then pass its address::
 on a shared file system.
 
 Adding a backend: subclass :class:`Executor`, implement ``as_completed(fn, jobs)`` (yield ``(job, result)``
-with exceptions as results) and ``close()``, set ``workers``, and register it in :func:`make_executor`.
+with exceptions as results) and ``close()``, set ``workers``, and register it in :func:`make_executor`; if
+its workers are other machines, override ``check(fn)`` to run the pre-flight check there.
 """
 
 from __future__ import annotations
 
 import os
+import re
 from abc import ABC, abstractmethod
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any, Callable, Iterable, Iterator
@@ -43,6 +45,11 @@ class Executor(ABC):
     @abstractmethod
     def as_completed(self, fn: Callable[[Any], Any], jobs: Iterable[Any]) -> Iterator[tuple[Any, Any]]:
         """Submit ``fn(job)`` for every job; yield ``(job, result_or_exception)`` in completion order."""
+
+    def check(self, fn: Callable[[], Any]) -> None:
+        """Run the pre-flight check ``fn()`` where the jobs will run (e.g. is the solver on PATH there); it
+        raises to refuse the campaign before any job starts. Here: in this process, on this machine."""
+        fn()
 
     def close(self) -> None:
         """Release workers (idempotent)."""
@@ -98,6 +105,9 @@ class DaskExecutor(Executor):
         except ImportError:  # pragma: no cover - dask[distributed] is a dependency
             raise SolverError("the dask executor needs dask[distributed]: pip install 'dask[distributed]'") from None
         self._cluster = None
+        self._remote = bool(scheduler)
+        if scheduler:
+            check_scheduler_address(scheduler)
         try:
             if scheduler:
                 self._client = Client(scheduler, timeout="20s")
@@ -106,10 +116,17 @@ class DaskExecutor(Executor):
                 self._cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                              dashboard_address=None)
                 self._client = Client(self._cluster)
-        except OSError as exc:
-            raise SolverError(f"cannot reach Dask scheduler {plain(scheduler)}: {exc}") from None
+        except (OSError, ValueError, TypeError) as exc:  # refused, timed out, or an address Dask cannot parse
+            raise SolverError(f"cannot reach Dask scheduler {plain(scheduler)}: "
+                              f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
         info = self._client.scheduler_info()
         self.workers = max(1, sum(w.get("nthreads", 1) for w in info.get("workers", {}).values()))
+
+    def check(self, fn):
+        """On every worker of a running scheduler (they may be other machines); here for a LocalCluster."""
+        if not self._remote:
+            return fn()
+        self._client.run(fn)  # the first worker's exception is raised here
 
     def as_completed(self, fn, jobs):
         from distributed import as_completed as dask_as_completed
@@ -137,6 +154,18 @@ class DaskExecutor(Executor):
         if self._cluster is not None:
             self._cluster.close()
             self._cluster = None
+
+
+#: a scheduler address: [protocol://]host:port (host a name, an IPv4 address or a bracketed IPv6 address)
+_ADDRESS = re.compile(r"^(?:(?:tcp|tls|ucx|ws|wss)://)?(?:[A-Za-z0-9_.-]+|\[[0-9A-Fa-f:.]+\]):\d{1,5}/?$")
+
+
+def check_scheduler_address(address: str) -> str:
+    """Refuse (one ``SolverError``) a Dask scheduler address that is not ``[protocol://]host:port``."""
+    if not isinstance(address, str) or not _ADDRESS.match(address.strip()):
+        raise SolverError(f"--scheduler = {plain(address)}; allowed: a Dask scheduler address "
+                          f"[tcp://]HOST:PORT, e.g. tcp://10.0.0.5:8786")
+    return address
 
 
 def make_executor(kind: str = "local", workers: int | None = None, scheduler: str | None = None) -> Executor:

@@ -55,13 +55,14 @@ import numpy as np
 import pandas as pd
 
 from .errors import InputError, MeasureError, plain
+from .files import ensure_dir
 from .heap import (HeapImage, aggregate, draw_annotated, extract_profile, fit_flanks, heap_volume, profile_table,
                    view_kernel, view_smooth)
 from .observations import ZONES, per_test, profile_features
 from .particles import cull_hidden, heap_axis
 
 METHODS = ("otsu", "adaptive", "color")
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp")
 
 
 # -------------------------------------------------------------------------------------------- results
@@ -92,11 +93,76 @@ class PhotoMeasurement:
 
 
 # ------------------------------------------------------------------------------------------- reading
-def read_image(path: str | Path) -> np.ndarray:
-    """Read a photo as BGR uint8; ``InputError`` if it is missing, unreadable or empty."""
+#: the largest photo measured, in pixels: the measuring path needs about 80 bytes and 0.6 µs per pixel
+#: (a 28-megapixel photo: 17 s and 2.5 GB), so a bigger one is refused with how to downscale it
+MAX_PIXELS = 40_000_000
+#: formats whose complete decoding Pillow checks (JPEG/MPO and WebP data to the end, PNG chunk CRCs, TIFF
+#: strips, BMP rows): a photo in any other format is refused, as its truncation could not be told
+VERIFIED_FORMATS = {"JPEG": ".jpg", "MPO": ".jpg", "PNG": ".png", "TIFF": ".tif", "BMP": ".bmp", "WEBP": ".webp"}
+
+
+def check_image_file(path: str | Path) -> tuple[int, int]:
+    """Refuse a photo that would not be measured whole: missing, empty, not an image, in a format whose
+    completeness cannot be checked, larger than ``MAX_PIXELS``, or that does not decode completely
+    (truncated, bad checksum: a partial decode fills the rest with grey that would be taken for the plate).
+
+    The header is read first (the size is checked before any pixel is decoded), then Pillow's ``verify``
+    and a full ``load``. Returns (width, height); ``InputError`` naming the file otherwise."""
+    import warnings
+
+    from PIL import Image, UnidentifiedImageError
+
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: photo not found")
+    if path.stat().st_size == 0:
+        raise InputError(f"{path}: empty file (0 bytes); allowed: a photo ({', '.join(IMAGE_SUFFIXES)})")
+    allowed = ", ".join(sorted(set(VERIFIED_FORMATS)))
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # Pillow's warnings (size, EXIF): the checks below decide
+            with Image.open(path) as im:
+                fmt, (w, h) = im.format, im.size
+                if fmt not in VERIFIED_FORMATS:
+                    raise InputError(f"{path}: image format {fmt}; allowed: {allowed} (formats whose complete "
+                                     f"decoding can be checked)")
+                if w * h > MAX_PIXELS:
+                    raise InputError(_too_large(path, w * h, f"{w}x{h} px, "))
+                im.verify()
+            with Image.open(path) as im:
+                im.load()
+    except InputError:
+        raise
+    except Image.DecompressionBombError as exc:  # Pillow refuses to open it at all: its size is in the words
+        import re
+
+        m = re.search(r"\((\d+) pixels\)", str(exc))
+        raise InputError(_too_large(path, int(m.group(1)) if m else 0)) from None
+    except UnidentifiedImageError:
+        raise InputError(f"{path}: not a readable image (not an image, or cut off before its header ends; "
+                         f"allowed: {', '.join(IMAGE_SUFFIXES)})") from None
+    except (OSError, SyntaxError, ValueError, EOFError) as exc:  # Pillow's words for a broken file
+        why = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise InputError(f"{path}: image does not decode completely ({why}): truncated or corrupt; "
+                         f"allowed: a complete photo (copy it again from the camera)") from None
+    return w, h
+
+
+def _too_large(path: Path, pixels: int, dims: str = "") -> str:
+    """The message for a photo above ``MAX_PIXELS``: its size, the limit and how to downscale it."""
+    pct = max(1, math.floor(100 * math.sqrt(MAX_PIXELS / pixels))) if pixels > 0 else 50
+    size = f" ({dims}{pixels / 1e6:.1f} megapixels)" if pixels > 0 else ""
+    return (f"{path}: image too large{size}; allowed: at most {MAX_PIXELS / 1e6:g} megapixels — downscale it "
+            f"to {pct}% or less (e.g. ImageMagick: convert {path.name} -resize {pct}% small{path.suffix}) "
+            f"and divide --mm-per-px by {pct / 100:g} (--reference-mm needs no change)")
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """Read a photo as BGR uint8 (OpenCV's decoding, EXIF orientation applied) once
+    :func:`check_image_file` has found it complete; ``InputError`` if it is missing, unreadable, partial,
+    too large or smaller than 16 px."""
+    path = Path(path)
+    check_image_file(path)
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
         raise InputError(f"{path}: not a readable image (allowed: {', '.join(IMAGE_SUFFIXES)})")
@@ -505,6 +571,7 @@ def measure_photo(path: str | Path, *, mm_per_px: float | None = None, reference
         raise first_err  # every method failed: report the best-ranked method's reason
     out = ""
     if annotate:
+        ensure_dir(Path(annotate).parent)  # made with the first annotation: a failed photo leaves no folder
         out = str(draw_annotated(fit, annotate, background=img, title=f"{path.name} ({m}, eta {eta_m:.2f})"))
     volume, zones = photo_shape(prof, apex_fraction, toe_fraction)
     return PhotoMeasurement(
@@ -593,8 +660,6 @@ def measure_photos(items: Sequence[str | Path], *, annotate_dir: str | Path | No
     """
     rows = []
     pairs = expand_photos(items)
-    if annotate_dir is not None:
-        Path(annotate_dir).mkdir(parents=True, exist_ok=True)
     first = None
     for photo, cond, test in pairs:
         stem = "_".join(x for x in (cond, test, photo.stem) if x)

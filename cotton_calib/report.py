@@ -20,7 +20,11 @@ import pandas as pd
 
 from . import TEMPLATES, __version__
 from .errors import InputError, OptimizeError
-from .files import write_text_atomic
+from .files import ensure_dir, read_csv, write_text_atomic
+
+#: the files a report is made of (at least one must be in the folder)
+STAGE_FILES = ("design.csv", "results.csv", "anova.csv", "model.json", "solutions.csv", "verify.csv",
+               "diagnosis/gap_report.json")
 
 
 @dataclass
@@ -43,7 +47,7 @@ class Section:
 
 
 def _read_csv(path: Path) -> pd.DataFrame | None:
-    return pd.read_csv(path) if path.is_file() else None
+    return read_csv(path, allow_empty=True) if path.is_file() else None
 
 
 def _stats_figures(model_path: Path, fig_dir: Path, section: Section, solutions: pd.DataFrame | None) -> None:
@@ -113,8 +117,10 @@ def build_report(folder: str | Path, out: str | Path | None = None, title: str |
     folder = Path(folder)
     if not folder.is_dir():
         raise InputError(f"{folder}: not a calibration folder (run 'cotton-calib calibrate' first)")
-    fig_dir = folder / "figures"
-    fig_dir.mkdir(exist_ok=True)
+    if not any((folder / name).is_file() for name in STAGE_FILES):
+        raise InputError(f"{folder}: nothing to report (none of {', '.join(STAGE_FILES)}); allowed: a folder "
+                         f"that 'calibrate', 'run', 'fit' or 'optimize' wrote to")
+    fig_dir = ensure_dir(folder / "figures")
     meta = {}
     if (folder / "calibration.json").is_file():
         meta = json.loads((folder / "calibration.json").read_text())

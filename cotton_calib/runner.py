@@ -8,9 +8,13 @@ optional overrides of whole case sections (e.g. ``{"plate": {"friction": 0.8}}``
 * skips a simulation whose ``status.json`` says ``ok`` for the same factors, seed and case, and whose
   ``final.dump`` is there, or whose both attempts failed in a way they would repeat (resume; ``force=True``
   re-runs);
+* checks first what would fail every run alike: a design table whole (``design.check_design``), each
+  spec's overrides against the case schema and the solver's limits, and that ``liggghts`` is there (once,
+  where the runs execute) — any of these is one error before any solver starts;
 * runs the rest on an :class:`~cotton_calib.executors.Executor`; a failure (solver error, timeout, lost
   stems, heap never settled, unmeasurable heap) is recorded with its reason and retried once with a new
-  seed; the campaign goes on;
+  seed — except a solver ``ERROR`` about its input (printed before the first time step, or naming an
+  illegal, unknown, invalid or required input), which every seed repeats; the campaign goes on;
 * measures each heap right after its run (``cotton_calib.particles.measure_run``);
 * rewrites ``results.csv`` atomically (temporary file + ``os.replace``) after every finished simulation,
   so a killed campaign loses no completed run.
@@ -20,6 +24,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import shutil
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -29,11 +34,12 @@ import numpy as np
 import pandas as pd
 
 from . import __version__
-from .case import _RANGES, Case, _Checker
+from .case import _RANGES, Case, _Checker, check_solver_limits
+from .design import check_design
 from .errors import CaseError, InputError, plain
 from .executors import Executor, LocalExecutor
-from .files import write_text_atomic
-from .liggghts import discharge_time, parse_markers, parse_thermo, run_solver
+from .files import ensure_dir, write_text_atomic
+from .liggghts import discharge_time, liggghts_binary, parse_markers, parse_thermo, run_solver
 from .particles import measure_run
 from .progress import CampaignProgress
 from .render import next_prime, render_run
@@ -70,15 +76,14 @@ def campaign_seed(design_seed: int, index: int, attempt: int = 0) -> int:
     return next_prime(base)
 
 
-def specs_from_design(case: Case, design: pd.DataFrame, replicates: int | None = None) -> list[SimSpec]:
-    """One :class:`SimSpec` per design row × replicate (``sim_id = <run_id>-<replicate>``)."""
+def specs_from_design(case: Case, design: pd.DataFrame, replicates: int | None = None,
+                      source="design table") -> list[SimSpec]:
+    """One :class:`SimSpec` per design row × replicate (``sim_id = <run_id>-<replicate>``); the table is
+    checked whole first (:func:`cotton_calib.design.check_design`, naming ``source``)."""
     reps = int(replicates if replicates is not None else case.design.replicates)
     if reps < 1:
         raise InputError(f"replicates = {reps}; allowed: integer >= 1")
-    missing = [c for c in ["run_id", *case.factor_names] if c not in design.columns]
-    if missing:
-        raise InputError(f"design table: missing column(s) {', '.join(missing)}; "
-                         f"expected run_id and {', '.join(case.factor_names)}")
+    design = check_design(design, case, source)
     specs = []
     for i, row in enumerate(design.itertuples(index=False)):
         r = row._asdict()
@@ -111,7 +116,9 @@ def apply_overrides(case: Case, overrides: dict) -> Case:
                 chk.number(f"{section}.{key}", value, lo, hi, lo_open, hi_open, integer)
         values = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}  # hashable
         changes[section] = replace(obj, **values)
-    return case.with_changes(**changes)
+    out = case.with_changes(**changes)
+    check_solver_limits(out)
+    return out
 
 
 # ----------------------------------------------------------------------------------------------- one run
@@ -170,6 +177,7 @@ def _attempt(case: Case, spec: SimSpec, run_dir: Path, seed: int) -> dict:
     # a failure the same deck and seed would repeat (the solver is deterministic) — unlike a timeout or a
     # killed solver, which depend on the machine: only the former is kept on resume (see _valid_previous)
     st["repeatable"] = not (res.timed_out or (res.returncode != 0 and not res.error))
+    st["input_error"] = bool(res.error) and input_error(res.output, res.error)
     if res.timed_out:
         st["reason"] = f"timeout after {case.simulation.timeout:g} s wall clock"
     elif res.error:
@@ -195,6 +203,25 @@ def _attempt(case: Case, spec: SimSpec, run_dir: Path, seed: int) -> dict:
         else:
             st["status"] = "ok"
     return st
+
+
+#: words of a LIGGGHTS ERROR about its input (a command, a file, a property value), not about the dynamics
+_INPUT_WORDS = re.compile(r"\b(illegal|unknown|invalid|cannot open|required|expected)\b", re.I)
+
+
+def input_error(output: Path, error: str) -> bool:
+    """Whether a solver ``ERROR`` line is about the deck's input, which any seed repeats: it names an
+    illegal, unknown, invalid or required input, or it came before the first time step (no thermo
+    ``Step`` header yet: LIGGGHTS was still reading and setting up the deck)."""
+    if _INPUT_WORDS.search(error):
+        return True
+    try:
+        text = Path(output).read_text(errors="replace")
+    except OSError:
+        return False
+    at = text.find(error)
+    step = re.search(r"^\s*Step\s", text, re.M)
+    return at >= 0 and (step is None or step.start() > at)
 
 
 def _seeds(spec: SimSpec) -> list[int]:
@@ -230,10 +257,12 @@ def run_one(job: _Job) -> dict:
             break
         repeatable = repeatable and bool(st.get("repeatable"))
         reasons.append(_attempt_reason(attempt, seed, st["reason"]))
+        if st.get("input_error"):  # the deck's input is wrong: every seed fails the same way
+            break
     status = {
         "schema_version": STATUS_SCHEMA, "sim_id": spec.sim_id, "run_id": spec.run_id, "replicate": spec.replicate,
         "seed": seed, "status": st["status"], "reason": "; ".join(reasons), "attempts": attempt,
-        "final_failure": st["status"] != "ok" and attempt == len(seeds) and repeatable,
+        "final_failure": st["status"] != "ok" and repeatable and (attempt == len(seeds) or bool(st.get("input_error"))),
         **{k: st.get(k) for k in ("solver_wall_s", "sim_time_s", "steps", "particles", "bodies", "settled",
                                   "solver_error", "dt_s", "rayleigh_time_s", "discharge_time_s")},
         "case_hash": case.hash, "simulation_hash": case.simulation_hash, "tool_version": __version__,
@@ -347,13 +376,14 @@ def run_specs(case: Case, specs: list[SimSpec], out_dir: Path, executor: Executo
     display can span several calls).
     """
     out_dir = Path(out_dir)
-    (out_dir / "runs").mkdir(parents=True, exist_ok=True)
     ids = [s.sim_id for s in specs]
     if len(set(ids)) != len(ids):
         raise InputError("sim_id values must be unique within a campaign")
     seeds = [s.seed for s in specs]
     if len(set(seeds)) != len(seeds):
         raise InputError("seeds must be distinct within a campaign")
+    for s in {json.dumps(s.overrides, sort_keys=True, default=str): s for s in specs}.values():
+        apply_overrides(case, s.overrides)  # a bad override fails every run it is in: refused before any runs
     rows: dict[str, dict] = {}
     todo, remeasure = [], set()
     for s in specs:
@@ -364,12 +394,15 @@ def run_specs(case: Case, specs: list[SimSpec], out_dir: Path, executor: Executo
             todo.append(s)
             if prev == "remeasure":
                 remeasure.add(s.sim_id)
-    results_path = out_dir / results_name
-    cols = result_columns(case)
-    write_results(rows.values(), results_path, ids, cols)
     own = executor is None
     executor = executor or LocalExecutor()
     jobs = [_Job(case, s, out_dir, s.sim_id in remeasure) for s in todo]
+    if any(not j.remeasure for j in jobs):
+        executor.check(liggghts_binary)  # a missing solver is one error, not a failed row per run
+    ensure_dir(out_dir / "runs")
+    results_path = out_dir / results_name
+    cols = result_columns(case)
+    write_results(rows.values(), results_path, ids, cols)
     bar = progress if isinstance(progress, CampaignProgress) else CampaignProgress(enabled=bool(progress))
     bar.begin(len(specs), kept=len(rows), workers=f"{executor.workers} {executor.name} worker(s)")
     try:

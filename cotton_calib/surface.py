@@ -31,9 +31,9 @@ import statsmodels.api as sm
 from scipy import stats
 
 from .case import Factor
-from .design import LETTERS, coded_columns, coded_names
+from .design import LETTERS, check_coded_actual, coded_columns, coded_names
 from .errors import FitError, InputError, plain
-from .files import read_csv, write_csv_atomic, write_text_atomic
+from .files import ensure_dir, read_csv, write_csv_atomic, write_text_atomic
 
 SCHEMA_VERSION = 1
 SIGNIFICANCE = 0.05
@@ -160,6 +160,7 @@ def load_fit_data(path: str | Path, case=None, response: str | None = None):
         factors = tuple(Factor(n, n, "-", -1.0, 1.0, (-math.inf, math.inf)) for n in coded_names(k))
         src = {n: n for n in coded_names(k)}
 
+    check_coded_actual(df, factors, path)  # where a table holds both, they must describe the same points
     data = pd.DataFrame({letter: _numeric(df, col, path) for letter, col in src.items()})
     if case is not None and all(src[letter] == f.name for letter, f in zip(coded_names(k), factors)):
         for letter, f in zip(coded_names(k), factors):  # actual columns → coded
@@ -376,6 +377,9 @@ class SurfaceModel:
                 raise InputError(f"{path}: not valid JSON ({exc})") from None
         else:
             path, doc = "model", src
+        if not isinstance(doc, dict):
+            raise InputError(f"{path}: not a cotton-calib model.json (a JSON {type(doc).__name__}, not an object); "
+                             f"allowed: the model.json 'fit' writes")
         try:
             if doc.get("schema_version") != SCHEMA_VERSION:
                 raise InputError(f"{path}: schema_version = {plain(doc.get('schema_version'))}; allowed: {SCHEMA_VERSION}")
@@ -395,7 +399,7 @@ class SurfaceModel:
                        df_resid=int(doc["df_resid"]), xtx_inv=np.array(doc["xtx_inv"], dtype=float),
                        anova=anova, stats=stats_, data=pd.DataFrame(doc["data"]), response=doc["response"],
                        removed_terms=list(doc.get("removed_terms", [])), source=doc.get("source", ""))
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
             raise InputError(f"{path}: not a cotton-calib model.json ({exc.__class__.__name__}: {exc})") from None
 
 
@@ -615,8 +619,7 @@ def fit_file(path: str | Path, case=None, response: str | None = None, reduce: b
 
 def write_fit(model: SurfaceModel, out_dir: str | Path) -> tuple[Path, Path]:
     """Write ``anova.csv`` (ANOVA rows, then fit statistics rows) and ``model.json`` into ``out_dir``."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = ensure_dir(out_dir)
     anova_path, model_path = out_dir / "anova.csv", out_dir / "model.json"
     write_csv_atomic(model.anova, anova_path)
     model.to_json(model_path)
