@@ -167,8 +167,9 @@ def max_alpha(factors: Sequence) -> float:
     return limit
 
 
-def check_bounds(design: pd.DataFrame, factors: Sequence) -> None:
-    """Raise ``DesignError`` naming the first design point outside a factor's hard physical bounds."""
+def check_bounds(design: pd.DataFrame, factors: Sequence, source="") -> None:
+    """Raise ``DesignError`` naming the first design point outside a factor's hard physical bounds (and
+    ``source``, the case file, when given)."""
     actual = coded_to_actual(design, factors)
     fit = max_alpha(factors)
     for f in factors:
@@ -183,7 +184,7 @@ def check_bounds(design: pd.DataFrame, factors: Sequence) -> None:
                 excl = " (exclusive)" if (side == "below" and f.min_exclusive) else ""
                 rel = "<" if (side == "below" and f.min_exclusive) else "<="
                 raise DesignError(
-                    f"{row['point_type']} point std_order {int(row['std_order'])}: {f.name} = {v[i]:.4g} is "
+                    f"{source + ': ' if source else ''}{row['point_type']} point std_order {int(row['std_order'])}: {f.name} = {v[i]:.4g} is "
                     f"{side} its physical bound {bound:g}{excl}; bounds {list(f.bounds)}; "
                     f"largest alpha that fits: {rel} {fit:.4f}"
                 )
@@ -211,7 +212,7 @@ def design_for_case(
     k = len(factors)
     a = resolve_alpha(alpha, k, center_points)
     coded = ccd_coded(k, a, center_points)
-    check_bounds(coded, factors)
+    check_bounds(coded, factors, str(case.path))
     actual = coded_to_actual(coded, factors)
     n = len(coded)
     width = max(2, len(str(n)))

@@ -197,16 +197,16 @@ def gap_budget(physical: pd.DataFrame, sims: pd.DataFrame, predictions: pd.DataF
 # ============================================================================================ gap pattern
 #: the verdict of a significant gap measured at one condition only: its pattern (constant, trend, random)
 #: cannot be judged
-ONE_CONDITION = "gap at the only condition (pattern not judged: needs 2 or more conditions)"
+ONE_CONDITION = "gap at the only condition, pattern not judged"
 
 
 def _pattern_tests(p: dict) -> str:
     """The pattern's test p-values as a clause, saying which ones these conditions cannot give."""
-    trend = (f"trend p = {p['lr_p']:.2f}" if "lr_p" in p else
-             "trend not testable (needs 3 or more conditions with different moistures)")
-    scatter = (f"heterogeneity p = {p['q_p']:.2f}" if p.get("q_df", 0) > 0 else
-               "heterogeneity not testable (needs 2 or more conditions)")
-    return f"{trend}, {scatter}"
+    if p.get("n_conditions", 0) < 2:
+        return "a pattern needs 2 or more conditions, a trend 3 with different moistures"
+    trend = f"trend p = {p['lr_p']:.2f}" if "lr_p" in p else \
+        "trend not testable: needs 3 or more conditions with different moistures"
+    return f"{trend}, heterogeneity p = {p['q_p']:.2f}"
 
 
 def gap_pattern(values: Sequence[float], ses: Sequence[float], moisture: Sequence[float] | None = None,

@@ -47,7 +47,7 @@ def read_csv(path: str | Path, error: type[CottonCalibError] = InputError, allow
     except Exception as exc:  # pandas raises many types for malformed CSV
         raise error(f"{path}: not a readable CSV ({exc.__class__.__name__})") from None
     if df.empty and not allow_empty:
-        raise error(f"{path}: no rows (header only: {', '.join(map(str, df.columns))}); allowed: at least one row")
+        raise error(f"{path}: no rows (a header only); allowed: at least one row")
     return df
 
 
@@ -64,7 +64,7 @@ def _writable_folder(folder: Path, target: Path) -> None:
     """Refuse ``target`` unless ``folder`` is, or can be created as, a folder this process can write in."""
     base = _first_existing(folder)
     if not base.is_dir():
-        raise OutputError(f"{target}: {base} is a file, not a folder; allowed: a path whose folders are folders")
+        raise OutputError(f"{target}: {base} is a file, not a folder; allowed: a path inside folders")
     try:
         fd, probe = tempfile.mkstemp(prefix=".cotton-calib-probe-", dir=base)
         os.close(fd)

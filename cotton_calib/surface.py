@@ -91,7 +91,10 @@ def _infer_factors(df: pd.DataFrame, names: list[str]) -> tuple[Factor, ...]:
             v = pd.to_numeric(df[n], errors="coerce").to_numpy(float)
             ok = np.isfinite(c) & np.isfinite(v)
             if ok.sum() >= 2 and np.ptp(c[ok]) > 0:
-                slope, icpt = np.polyfit(c[ok], v[ok], 1)
+                # a robust line (median pairwise slope): a row whose columns disagree cannot tilt the coding
+                # of the others, so check_coded_actual names that row
+                slope = float(stats.theilslopes(v[ok], c[ok])[0])
+                icpt = float(np.median(v[ok] - slope * c[ok]))
                 low, high = float(icpt - slope), float(icpt + slope)
         out.append(Factor(n, n, "-", low, high, (-math.inf, math.inf)))
     return tuple(out)

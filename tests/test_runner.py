@@ -110,14 +110,24 @@ def test_same_seed_gives_the_same_heap(twin_runs):
 
 
 def test_broken_parameter_is_a_recorded_failure_with_the_solver_error(tiny, tmp_path):
-    spec = SimSpec("BAD-1", CENTER, seed=100019,
-                   overrides={"simulation": {"rolling_model": "epsd3", "rolling_stiffness": 0.5}})
+    """A deck LIGGGHTS refuses (a case built in code, past the validation that refuses it in a case file or
+    an override) is a failed row with the solver's ERROR line; an error about the input is not retried with
+    a new seed (every seed fails alike)."""
+    from cotton_calib.errors import CaseError
+
+    broken = {"simulation": {"rolling_model": "epsd3", "rolling_stiffness": 0.5}}
+    with pytest.raises(CaseError, match="rolling_stiffness = 0.5"):
+        run_specs(tiny, [SimSpec("BAD-1", CENTER, seed=100019, overrides=broken)], tmp_path / "refused",
+                  executor=LocalExecutor(1), progress=False)
+    assert not (tmp_path / "refused").exists()
+    tiny = tiny.with_changes(simulation=dataclasses.replace(tiny.simulation, **broken["simulation"]))
+    spec = SimSpec("BAD-1", CENTER, seed=100019)
     bar = CampaignProgress(enabled=False)
     df = run_specs(tiny, [spec], tmp_path, executor=LocalExecutor(1), progress=bar)
     assert (bar.total, bar.executed, bar.failed, bar.kept) == (1, 1, 1, 0)
     row = df.iloc[0]
-    assert row["status"] == "failed" and row["attempts"] == 2
-    assert "rollingStiffness" in row["reason"] and "attempt 2" in row["reason"]
+    assert row["status"] == "failed" and row["attempts"] == 1
+    assert "rollingStiffness" in row["reason"] and "attempt 2" not in row["reason"]
     st = json.loads((tmp_path / "runs/BAD-1/status.json").read_text())
     assert st["solver_error"].startswith("ERROR") and "rollingStiffness" in st["solver_error"]
     assert pd.read_csv(tmp_path / "results.csv").loc[0, "status"] == "failed"
