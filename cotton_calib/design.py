@@ -319,7 +319,6 @@ def check_design(design: pd.DataFrame, case, source="design table", solver: bool
                 df[col] = _finite_column(df, col, source)
     check_coded_actual(df, case.factors, source)
     alpha = search_box(case)
-    limits = solver_ranges() if solver else {}
     for f in case.factors:
         coded_col = f"{f.name}_coded"
         given_coded = coded_col in df.columns
@@ -334,17 +333,32 @@ def check_design(design: pd.DataFrame, case, source="design table", solver: bool
                 raise InputError(f"{source}: row {i + 2}.{col} = {plain(float(v))}{_run_label(df, i)} is coded "
                                  f"{coded[i]:.4g}; allowed: coded values within ±{alpha:.4g} (the case's "
                                  f"design.alpha = {case.design.alpha})")
-            lo, hi = f.bounds
-            if not in_range(actual[i], lo, hi, f.min_exclusive):
-                raise InputError(f"{source}: row {i + 2}.{f.name} = {plain(float(actual[i]))}{_run_label(df, i)}; "
+    check_actual_values(df, case, source, solver)
+    return df
+
+
+def check_actual_values(df: pd.DataFrame, case, source, solver: bool = True) -> None:
+    """Refuse a table of parameter points (a column per factor, actual values) with a value that is not a
+    finite number, lies outside the factor's bounds (the case's, cut to the physical range) or, with
+    ``solver``, outside what LIGGGHTS runs — one ``InputError`` naming ``source``, the row and the column."""
+    from .case import in_range, solver_ranges
+
+    limits = solver_ranges() if solver else {}
+    for f in case.factors:
+        if f.name not in df.columns:
+            raise InputError(f"{source}: columns = {plain(list(df.columns))}; allowed: must include '{f.name}'")
+        actual = _finite_column(df, f.name, source)
+        lo, hi = f.bounds
+        for i, v in enumerate(actual):
+            if not in_range(v, lo, hi, f.min_exclusive):
+                raise InputError(f"{source}: row {i + 2}.{f.name} = {plain(float(v))}{_run_label(df, i)}; "
                                  f"allowed: {_bound_text(lo, hi, f.min_exclusive)} (the bounds of factor "
                                  f"{f.name}, within its physical range)")
             if f.name in limits:
                 slo, shi, sopen, says = limits[f.name]
-                if not in_range(actual[i], slo, shi, sopen):
-                    raise InputError(f"{source}: row {i + 2}.{f.name} = {plain(float(actual[i]))}"
-                                     f"{_run_label(df, i)}; allowed: {_bound_text(slo, shi, sopen)} ({says})")
-    return df
+                if not in_range(v, slo, shi, sopen):
+                    raise InputError(f"{source}: row {i + 2}.{f.name} = {plain(float(v))}{_run_label(df, i)}; "
+                                     f"allowed: {_bound_text(slo, shi, sopen)} ({says})")
 
 
 def read_design(path, case, solver: bool = True) -> pd.DataFrame:

@@ -24,9 +24,10 @@ import numpy as np
 import pandas as pd
 
 from . import __version__
+from .design import check_actual_values
 from .effects import get_effect, section_overrides
 from .errors import InputError, MeasureError, plain
-from .files import write_csv_atomic, write_json_atomic
+from .files import ensure_dir, read_csv, write_csv_atomic, write_json_atomic
 
 SCHEMA_VERSION = 1
 #: camera of the synthetic "physical" photos (per-photo values drawn around these)
@@ -139,18 +140,19 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
     from .runner import SimSpec, campaign_seed, run_specs
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     eff = None if effect in ("none", "", None) else get_effect(effect, include_withheld=True)
     if eff is None and magnitude != 0:
         raise InputError(f"synth: magnitude = {plain(magnitude)} with effect none; allowed: 0")
     if points_path is not None:
-        pts = pd.read_csv(points_path)
+        pts = read_csv(points_path)
         missing = [c for c in ["condition", *case.factor_names] if c not in pts.columns]
         if missing:
             raise InputError(f"{points_path}: columns = {list(pts.columns)}; allowed: must include {missing[0]}")
+        check_actual_values(pts, case, points_path)  # finite, in bounds, runnable: before any solver starts
         pts["condition"] = pts["condition"].astype(str)
     else:
         pts = true_points(case, len(case.targets))
+    ensure_dir(out)
     moist = {t.condition: t.moisture for t in case.targets}
     specs = []
     for ci, r in pts.iterrows():
