@@ -418,6 +418,7 @@ def check_solver_limits(case: "Case") -> None:
             chk.fail(f"factors[{i}].name", f.name, f"a factor the solver uses; with {why} it changes nothing "
                      f"(drop the factor or change that setting)")
 
+
 _CHOICES = {
     ("apparatus", "release"): ("lift", "gate", "pour"),
     ("simulation", "rolling_model"): ("cdt", "epsd2", "epsd3", "off"),

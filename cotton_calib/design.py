@@ -183,8 +183,9 @@ def check_bounds(design: pd.DataFrame, factors: Sequence, source="") -> None:
                 row = design.iloc[i]
                 excl = " (exclusive)" if (side == "below" and f.min_exclusive) else ""
                 rel = "<" if (side == "below" and f.min_exclusive) else "<="
+                where = f"{source}: " if source else ""
                 raise DesignError(
-                    f"{source + ': ' if source else ''}{row['point_type']} point std_order {int(row['std_order'])}: {f.name} = {v[i]:.4g} is "
+                    f"{where}{row['point_type']} point std_order {int(row['std_order'])}: {f.name} = {v[i]:.4g} is "
                     f"{side} its physical bound {bound:g}{excl}; bounds {list(f.bounds)}; "
                     f"largest alpha that fits: {rel} {fit:.4f}"
                 )

@@ -50,6 +50,17 @@ def _read_csv(path: Path) -> pd.DataFrame | None:
     return read_csv(path, allow_empty=True) if path.is_file() else None
 
 
+def _read_json(path: Path) -> dict:
+    """A JSON object a stage wrote; ``InputError`` naming the file if it is not one."""
+    try:
+        doc = json.loads(path.read_text())
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not valid JSON ({str(exc).splitlines()[0]})") from None
+    if not isinstance(doc, dict):
+        raise InputError(f"{path}: a JSON {type(doc).__name__}; allowed: the JSON object a stage writes")
+    return doc
+
+
 def _stats_figures(model_path: Path, fig_dir: Path, section: Section, solutions: pd.DataFrame | None) -> None:
     """Response-surface figures (paper Figs. 4–6 and diagnostics) via ``report_stats``."""
     from . import report_stats
@@ -123,7 +134,7 @@ def build_report(folder: str | Path, out: str | Path | None = None, title: str |
     fig_dir = ensure_dir(folder / "figures")
     meta = {}
     if (folder / "calibration.json").is_file():
-        meta = json.loads((folder / "calibration.json").read_text())
+        meta = _read_json(folder / "calibration.json")
     sections: list[Section] = []
     summary: list[str] = list(meta.get("summary", []))
     warnings: list[str] = list(meta.get("warnings", []))
@@ -166,7 +177,7 @@ def build_report(folder: str | Path, out: str | Path | None = None, title: str |
                                     for v in pd.to_numeric(shown["p_value"], errors="coerce")]
             s.table(shown, "ANOVA of the quadratic model (Type III sums of squares)")
         if model_path.is_file():
-            m = json.loads(model_path.read_text())
+            m = _read_json(model_path)
             stats = m.get("fit_statistics") or m.get("statistics") or {}
             if stats:
                 s.table(pd.DataFrame([{"statistic": k, "value": v} for k, v in stats.items()]), "Fit statistics")
@@ -202,7 +213,7 @@ def build_report(folder: str | Path, out: str | Path | None = None, title: str |
     gap = folder / "diagnosis" / "gap_report.json"
     if gap.is_file():
         s = Section("diagnosis", "Sim-to-real gap")
-        rep = json.loads(gap.read_text())
+        rep = _read_json(gap)
         conclusion = rep.get("conclusion", {})
         for line in conclusion.get("text", []) if isinstance(conclusion, dict) else []:
             s.paragraphs.append(str(line))

@@ -105,7 +105,8 @@ def _numeric(df: pd.DataFrame, col: str, path) -> np.ndarray:
     bad = vals.isna() | ~np.isfinite(vals.astype(float))
     if bad.any():
         i = int(np.flatnonzero(bad.to_numpy())[0])
-        raise InputError(f"{path}: column {plain(col)} row {i + 2} = {plain(df[col].iloc[i])}; allowed: a finite number")
+        raise InputError(f"{path}: column {plain(col)} row {i + 2} = {plain(df[col].iloc[i])}; "
+                         f"allowed: a finite number")
     return vals.to_numpy(float)
 
 
@@ -385,7 +386,8 @@ class SurfaceModel:
                              f"allowed: the model.json 'fit' writes")
         try:
             if doc.get("schema_version") != SCHEMA_VERSION:
-                raise InputError(f"{path}: schema_version = {plain(doc.get('schema_version'))}; allowed: {SCHEMA_VERSION}")
+                raise InputError(f"{path}: schema_version = {plain(doc.get('schema_version'))}; "
+                                 f"allowed: {SCHEMA_VERSION}")
             factors = tuple(
                 Factor(f["name"], f["symbol"], f["unit"], float(f["low"]), float(f["high"]),
                        tuple(-math.inf if b is None and i == 0 else math.inf if b is None else float(b)

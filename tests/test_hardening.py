@@ -320,10 +320,12 @@ PHYSICS = [
      .replace('alpha = "rotatable"', 'alpha = "face"'),
      ["factors[0].high = 3.0", "[0, 1] (the physical range of restitution)"]),
     ("axial restitution above 1 under wide bounds",
-     lambda s: s.replace("low = 0.16\nhigh = 0.44\nbounds = [0.05, 1.0]", "low = 0.6\nhigh = 0.95\nbounds = [0.0, 5.0]"),
+     lambda s: s.replace("low = 0.16\nhigh = 0.44\nbounds = [0.05, 1.0]",
+                         "low = 0.6\nhigh = 0.95\nbounds = [0.0, 5.0]"),
      ["case.toml: axial point", "restitution = 1.069", "physical bound 1", "largest alpha that fits"]),
     ("negative friction",
-     lambda s: s.replace("low = 0.30\nhigh = 0.60\nbounds = [0.0, 10.0]", "low = -0.2\nhigh = 0.60\nbounds = [-1.0, 10.0]"),
+     lambda s: s.replace("low = 0.30\nhigh = 0.60\nbounds = [0.0, 10.0]",
+                         "low = -0.2\nhigh = 0.60\nbounds = [-1.0, 10.0]"),
      ["factors[1].low = -0.2", "physical range of friction"]),
     ("wall restitution LIGGGHTS refuses",
      lambda s: s.replace("[walls]\nrestitution = 0.3", "[walls]\nrestitution = 0.03"),
@@ -332,7 +334,8 @@ PHYSICS = [
      lambda s: s.replace('rolling_model = "cdt"', 'rolling_model = "epsd3"\nrolling_stiffness = 0.5'),
      ["simulation.rolling_stiffness = 0.5", "rollingStiffness >= 1"]),
     ("Young's modulus above what LIGGGHTS takes",
-     lambda s: s.replace("shear_modulus = 10e6", "shear_modulus = 1e11").replace("youngs_modulus_scale = 0.1", "youngs_modulus_scale = 1.0"),
+     lambda s: s.replace("shear_modulus = 10e6", "shear_modulus = 1e11")
+     .replace("youngs_modulus_scale = 0.1", "youngs_modulus_scale = 1.0"),
      ["material.shear_modulus = 100000000000.0", "<= 1e+09 Pa"]),
 ]
 
@@ -525,3 +528,17 @@ def test_fit_without_out_dir_writes_beside_its_input_not_into_the_working_folder
     assert res.exit_code == 0, res.output
     assert tree(tmp_path / "cwd") == set()
     assert {"anova.csv", "model.json"} <= tree(tmp_path / "data")
+
+
+@pytest.mark.parametrize("name, text", [("model.json", "{not json"), ("model.json", "[1, 2]"),
+                                        ("calibration.json", '"text"'), ("results.csv", "")])
+def test_report_on_a_corrupt_stage_file_names_it(tmp_path, name, text):
+    (tmp_path / "design.csv").write_text("run_id,restitution\nR01,0.3\n")
+    (tmp_path / name).write_text(text)
+    before = tree(tmp_path)
+    res = invoke(["report", tmp_path])
+    if name == "results.csv":  # an empty stage file is an empty section, not a corrupt one
+        assert res.exit_code == 0, res.output
+        return
+    refused(res, tmp_path / name)
+    assert tree(tmp_path) == before
