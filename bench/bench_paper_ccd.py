@@ -1,7 +1,7 @@
 """The paper's 20 CCD points (Table 3) simulated in our case, compared run by run and term by term.
 
-Builds the design from ``cases/liang2022/table3_ccd.csv`` (coded a, b, c → actual values with the case's
-factor ranges), runs it with replicates, prints our mean angle next to Table 3's, then fits the quadratic
+Builds the points from ``cases/liang2022/table3_ccd.csv`` (coded a, b, c → actual values with the paper's
+factor ranges, Table 2), runs them with replicates, prints our mean angle next to Table 3's, then fits the quadratic
 surface to our replicate rows and prints its coded terms next to Table 4's (coefficient sign, p-value).
 
     python3 bench/bench_paper_ccd.py [--case cases/quick] [--replicates 2] [--workers 2] [--out DIR]
@@ -23,7 +23,7 @@ from cotton_calib import CASES
 from cotton_calib.case import load_case
 from cotton_calib.executors import LocalExecutor
 from cotton_calib.render import MIN_RESTITUTION
-from cotton_calib.runner import run_design
+from cotton_calib.runner import SimSpec, campaign_seed, run_specs
 
 TERMS = {"a": ("a",), "b": ("b",), "c": ("c",), "ab": ("a", "b"), "ac": ("a", "c"), "bc": ("b", "c"),
          "a2": ("a", "a"), "b2": ("b", "b"), "c2": ("c", "c")}
@@ -54,6 +54,22 @@ def paper_design(case):
                 row[f.name] = MIN_RESTITUTION + 0.001
         rows.append(row)
     return t3, pd.DataFrame(rows)
+
+
+def paper_specs(case, design, replicates):
+    """One SimSpec per paper point × replicate, seeded as ``runner.specs_from_design`` seeds a design. The
+    points are not a design of the case (actual values in the paper's ranges, coded values Table 3's, the
+    axial restitution moved above LIGGGHTS' limit), so they are run as a list of points, not checked as one."""
+    specs = []
+    for i, r in enumerate(design.to_dict("records")):
+        for rep in range(1, replicates + 1):
+            k = i * 128 + (rep - 1)
+            specs.append(SimSpec(sim_id=f"{r['run_id']}-{rep}", run_id=r["run_id"], replicate=rep,
+                                 factors={n: float(r[n]) for n in case.factor_names},
+                                 coded={n: float(r[f"{n}_coded"]) for n in case.factor_names},
+                                 seed=campaign_seed(case.design.seed, k, 0),
+                                 retry_seed=campaign_seed(case.design.seed, k, 1)))
+    return specs
 
 
 def fit_terms(df, case):
@@ -105,7 +121,7 @@ def main():
         out.mkdir(parents=True, exist_ok=True)
         design.to_csv(out / "design.csv", index=False)
         with LocalExecutor(a.workers) as ex:
-            res = run_design(case, design, out, replicates=a.replicates, executor=ex, progress=True)
+            res = run_specs(case, paper_specs(case, design, a.replicates), out, executor=ex, progress=True)
     ok = res[(res.status == "ok") & res.angle_deg.notna()]
     print(f"\n{len(ok)} of {len(res)} simulations ok and measured (case {case.name})")
     print(f"{'run':>4} {'a':>6} {'b':>6} {'c':>6} | {'paper':>6} {'sd':>5} | {'ours':>6} {'sd':>5} {'n':>2}")
