@@ -153,7 +153,7 @@ def test_design_specs_have_distinct_prime_seeds(tiny):
     seeds = [s.seed for s in specs] + [s.retry_seed for s in specs]
     assert len(specs) == 60 and len(set(seeds)) == 120
     assert all(is_prime(s) and s > 10000 for s in seeds)
-    with pytest.raises(InputError, match="missing column"):
+    with pytest.raises(InputError, match="must include 'restitution' \\(actual\\) or 'restitution_coded'"):
         specs_from_design(tiny, pd.DataFrame({"run_id": ["R01"]}))
 
 
