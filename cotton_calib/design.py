@@ -288,10 +288,9 @@ def check_design(design: pd.DataFrame, case, source="design table", solver: bool
     ``<factor>_coded``; a cell that is not a finite number; coded and actual columns that disagree
     (:func:`check_coded_actual`); a coded value beyond the case's α; an actual value outside the factor's
     bounds (the case's, cut to the physical range); and, with ``solver``, one LIGGGHTS cannot run
-    (``case.solver_ranges``). A factor given by one column kind gets the other computed from it.
+    (``case.solver_ranges``; :func:`check_actual_values`). A factor given by one column kind gets the other
+    computed from it.
     """
-    from .case import in_range, solver_ranges
-
     df = design.copy().reset_index(drop=True)
     if df.empty:
         raise InputError(f"{source}: no rows; allowed: at least one design run")

@@ -259,7 +259,9 @@ def solve_reachable(model: SurfaceModel, target: float, sd: float = 0.0, conditi
 
 
 def solve_targets(model: SurfaceModel, targets: Sequence, bounds=None) -> list[Solution]:
-    """Solve every ``Target`` (condition, angle_mean, angle_sd) of a case or physical.csv."""
+    """Solve every ``Target`` (condition, angle_mean, angle_sd) of a case or physical.csv (at least one)."""
+    if not targets:
+        raise OptimizeError("no targets; allowed: at least one target angle (--target, or --targets with rows)")
     return [solve_target(model, t.angle_mean, t.angle_sd, bounds, condition=t.condition) for t in targets]
 
 
