@@ -3,7 +3,8 @@
 Any ``CottonCalibError`` is printed as one line (``error: …``) with a non-zero exit code, no traceback; so
 is any other file-system error (``OSError``), naming its file. Outputs are checked before the work that makes
 them (``files.check_output_file`` / ``check_output_dir``), and a command that fails takes back the files it
-wrote (``files.removed_on_error``) — except the simulation commands, whose finished runs are kept for resume.
+wrote (``files.removed_on_error``) — except the simulation commands, whose finished runs are kept for resume
+(they take back only the empty folders they made).
 """
 
 from __future__ import annotations
@@ -189,7 +190,7 @@ def run_cmd(design, case_path, out_dir, replicates, workers, executor_kind, sche
     The design is checked whole before any solver starts (docs/data-formats.md, design.csv)."""
     from .case import load_case
     from .design import read_design
-    from .files import check_output_dir, check_output_file
+    from .files import check_output_dir, check_output_file, removed_on_error
     from .runner import run_design, summarize
 
     case = load_case(case_path)
@@ -198,7 +199,7 @@ def run_cmd(design, case_path, out_dir, replicates, workers, executor_kind, sche
     check_output_dir(out_dir)
     check_output_dir(out_dir / "runs")
     check_output_file(out_dir / "results.csv")
-    with open_executor(executor_kind, workers, scheduler) as ex:
+    with removed_on_error(out_dir, keep_files=True), open_executor(executor_kind, workers, scheduler) as ex:
         results = run_design(case, design_df, out_dir, replicates=replicates, executor=ex, force=force,
                              progress=not no_progress)
     s = summarize(results)
@@ -335,13 +336,13 @@ def calibrate_cmd(case_path, out_dir, replicates, verify_replicates, max_iterati
 
     from .calibrate import calibrate
     from .case import load_case
-    from .files import check_output_dir
+    from .files import check_output_dir, removed_on_error
 
     case = load_case(case_path)
     out_dir = out_dir or Path("out") / case.name
     check_output_dir(out_dir)
     console = Console(stderr=False)
-    with open_executor(executor_kind, workers, scheduler) as ex:
+    with removed_on_error(out_dir, keep_files=True), open_executor(executor_kind, workers, scheduler) as ex:
         res = calibrate(case, out_dir, replicates=replicates, verify_replicates=verify_replicates,
                         max_iterations=max_iterations, goal_percent=goal_percent, executor=ex, force=force,
                         progress=not no_progress, console=console)
@@ -418,11 +419,13 @@ def diagnose_cmd(case_dir, physical, model, verification, out_dir, budget, signa
     Its simulations (--budget) run through the executor `run` uses, resumably (finished runs are kept)."""
     from .case import load_case
     from .diagnose import diagnose
-    from .files import check_output_dir
+    from .files import check_output_dir, removed_on_error
 
     case = load_case(case_dir)
     check_output_dir(out_dir)
-    with open_executor(executor_kind, workers, scheduler) if budget > 0 else nullcontext() as ex:
+    # with no simulations (budget 0) a failed diagnosis takes back all it wrote, else only empty folders
+    with removed_on_error(out_dir, keep_files=budget > 0), \
+            open_executor(executor_kind, workers, scheduler) if budget > 0 else nullcontext() as ex:
         res = diagnose(case, physical, model, verification, out_dir, budget=budget,
                        signatures_path=signatures, executor=ex, seed=seed,
                        progress=lambda m: click.echo(m, err=True), verify_replicates=verify_replicates,
@@ -454,12 +457,12 @@ def synth_cmd(case_dir, effect, magnitude, out, replicates, points, seed, photos
               executor_kind, scheduler):
     """Make a 'physical' dataset of CASE_DIR with an unmodelled effect switched on (truth in truth.json)."""
     from .case import load_case
-    from .files import check_output_dir
+    from .files import check_output_dir, removed_on_error
     from .synth import synthesize
 
     case = load_case(case_dir)
     check_output_dir(out)
-    with open_executor(executor_kind, workers, scheduler) as ex:
+    with removed_on_error(out, keep_files=True), open_executor(executor_kind, workers, scheduler) as ex:
         res = synthesize(case, effect, magnitude, out, replicates=replicates, points_path=points,
                          seed=seed, executor=ex, progress=lambda m: click.echo(m, err=True),
                          **({} if photos_per_heap is None else {"photos_per_heap": photos_per_heap}))

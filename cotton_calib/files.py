@@ -109,10 +109,13 @@ def ensure_dir(path: str | Path) -> Path:
 
 
 @contextlib.contextmanager
-def removed_on_error(*paths: str | Path | None) -> Iterator[None]:
+def removed_on_error(*paths: str | Path | None, keep_files: bool = False) -> Iterator[None]:
     """Take back what a block wrote to ``paths`` (files or folders) if it raises: files and folders that did
     not exist before it (with the folders made on the way to them), and the new entries of folders that did.
-    Files that existed before are left as they are (atomic writes never leave half of one)."""
+    Files that existed before are left as they are (atomic writes never leave half of one).
+
+    ``keep_files``: take back only folders that hold no file (for a campaign, whose finished simulations are
+    kept for the resume: a failure before the first one leaves no empty folder)."""
     before = []
     for p in paths:
         if p is None:
@@ -129,10 +132,9 @@ def removed_on_error(*paths: str | Path | None) -> Iterator[None]:
     except BaseException:
         for p, top, existed, entries in before:
             with contextlib.suppress(OSError):
-                if not existed:
-                    _remove(top)
-                elif entries is not None:
-                    for e in set(p.iterdir()) - entries:
+                new = [top] if not existed else sorted(set(p.iterdir()) - entries) if entries is not None else []
+                for e in new:
+                    if not keep_files or (e.is_dir() and not any(f.is_file() for f in e.rglob("*"))):
                         _remove(e)
         raise
 

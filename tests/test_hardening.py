@@ -542,3 +542,15 @@ def test_report_on_a_corrupt_stage_file_names_it(tmp_path, name, text):
         return
     refused(res, tmp_path / name)
     assert tree(tmp_path) == before
+
+
+@pytest.mark.parametrize("option, text, words", [
+    ("--model", "{not json", ["m.txt", "not valid JSON"]),
+    ("--model", "[]", ["m.txt", "not a cotton-calib model.json"]),
+    ("--verification", "condition,angle_mean\n", ["m.txt", "no rows"]),
+])
+def test_a_failed_diagnosis_leaves_no_folder(tmp_path, option, text, words):
+    (tmp_path / "m.txt").write_text(text)
+    before = tree(tmp_path)
+    refused(invoke(["diagnose", PAPER, option, tmp_path / "m.txt", "--out-dir", tmp_path / "dg"]), *words)
+    assert tree(tmp_path) == before
