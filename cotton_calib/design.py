@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 from scipy.optimize import brentq
 
-from .errors import DesignError
+from .errors import DesignError, InputError, plain
 
 LETTERS = string.ascii_lowercase
 
@@ -64,10 +64,10 @@ def resolve_alpha(alpha: str | float, k: int, center_points: int) -> float:
         try:
             alpha = float(key)
         except ValueError:
-            raise DesignError(f"alpha = {alpha!r}; allowed: rotatable, face, orthogonal or a number > 0") from None
+            raise DesignError(f"alpha = {plain(alpha)}; allowed: rotatable, face, orthogonal or a number > 0") from None
     value = float(alpha)
     if not math.isfinite(value) or value <= 0:
-        raise DesignError(f"alpha = {alpha!r}; allowed: rotatable, face, orthogonal or a number > 0")
+        raise DesignError(f"alpha = {plain(alpha)}; allowed: rotatable, face, orthogonal or a number > 0")
     return value
 
 
@@ -79,10 +79,10 @@ def ccd_coded(k: int, alpha: str | float = "rotatable", center_points: int = 6) 
     """
     names = coded_names(k)
     if isinstance(center_points, bool) or int(center_points) != center_points or center_points < 0:
-        raise DesignError(f"center_points = {center_points!r}; allowed: integer >= 0")
+        raise DesignError(f"center_points = {plain(center_points)}; allowed: integer >= 0")
     a = resolve_alpha(alpha, k, int(center_points)) if isinstance(alpha, str) else float(alpha)
     if not a > 0:
-        raise DesignError(f"alpha = {alpha!r}; allowed: a number > 0")
+        raise DesignError(f"alpha = {plain(alpha)}; allowed: a number > 0")
     rows, kinds = [], []
     for i in range(2**k):  # Yates order: bit j of i gives factor j, a fastest
         rows.append([1.0 if (i >> j) & 1 else -1.0 for j in range(k)])
@@ -119,7 +119,7 @@ def actual_to_coded(actual: pd.DataFrame, factors: Sequence) -> pd.DataFrame:
     out = {}
     for letter, f in zip(coded_names(len(factors)), factors):
         if f.name not in actual.columns:
-            raise DesignError(f"column {f.name!r} missing; columns: {', '.join(map(str, actual.columns))}")
+            raise DesignError(f"column {plain(f.name)} missing; columns: {', '.join(map(str, actual.columns))}")
         out[letter] = (actual[f.name].astype(float) - f.center) / f.half_range
     return pd.DataFrame(out, index=actual.index)
 
@@ -155,7 +155,7 @@ def _coded_column(df: pd.DataFrame, letter: str, name: str) -> str:
     for col in (letter, f"{name}_coded"):
         if col in df.columns:
             return col
-    raise DesignError(f"coded column {letter!r} or {name + '_coded'!r} missing")
+    raise DesignError(f"coded column {plain(letter)} or {plain(name + '_coded')} missing")
 
 
 def max_alpha(factors: Sequence) -> float:
@@ -167,8 +167,9 @@ def max_alpha(factors: Sequence) -> float:
     return limit
 
 
-def check_bounds(design: pd.DataFrame, factors: Sequence) -> None:
-    """Raise ``DesignError`` naming the first design point outside a factor's hard physical bounds."""
+def check_bounds(design: pd.DataFrame, factors: Sequence, source="") -> None:
+    """Raise ``DesignError`` naming the first design point outside a factor's hard physical bounds (and
+    ``source``, the case file, when given)."""
     actual = coded_to_actual(design, factors)
     fit = max_alpha(factors)
     for f in factors:
@@ -182,8 +183,9 @@ def check_bounds(design: pd.DataFrame, factors: Sequence) -> None:
                 row = design.iloc[i]
                 excl = " (exclusive)" if (side == "below" and f.min_exclusive) else ""
                 rel = "<" if (side == "below" and f.min_exclusive) else "<="
+                where = f"{source}: " if source else ""
                 raise DesignError(
-                    f"{row['point_type']} point std_order {int(row['std_order'])}: {f.name} = {v[i]:.4g} is "
+                    f"{where}{row['point_type']} point std_order {int(row['std_order'])}: {f.name} = {v[i]:.4g} is "
                     f"{side} its physical bound {bound:g}{excl}; bounds {list(f.bounds)}; "
                     f"largest alpha that fits: {rel} {fit:.4f}"
                 )
@@ -211,7 +213,7 @@ def design_for_case(
     k = len(factors)
     a = resolve_alpha(alpha, k, center_points)
     coded = ccd_coded(k, a, center_points)
-    check_bounds(coded, factors)
+    check_bounds(coded, factors, str(case.path))
     actual = coded_to_actual(coded, factors)
     n = len(coded)
     width = max(2, len(str(n)))
@@ -231,3 +233,152 @@ def design_for_case(
         out.loc[perm, "run_order"] = np.arange(1, n + 1)
         out = out.sort_values("run_order").reset_index(drop=True)
     return out
+
+
+# ------------------------------------------------------------------------------------ reading a design table
+#: coded and actual columns of one row agree when they differ by at most this, in coded units (0.5 % of the
+#: span between the factorial levels: rounding, never a different design point)
+CODED_TOLERANCE = 0.01
+
+
+def _run_label(df: pd.DataFrame, i: int) -> str:
+    return f" (run {df['run_id'].iloc[i]})" if "run_id" in df.columns else ""
+
+
+def _finite_column(df: pd.DataFrame, col: str, source) -> np.ndarray:
+    """A column as finite floats; ``InputError`` naming the first row (as a line of the file) that is not."""
+    vals = pd.to_numeric(df[col], errors="coerce").to_numpy(float)
+    bad = ~np.isfinite(vals)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        raise InputError(f"{source}: row {i + 2}.{col} = {plain(df[col].iloc[i])}{_run_label(df, i)}; "
+                         f"allowed: a finite number")
+    return vals
+
+
+def check_coded_actual(df: pd.DataFrame, factors: Sequence, source) -> None:
+    """Refuse a table whose ``<factor>_coded`` and ``<factor>`` columns disagree in any row (``InputError``
+    naming the row, the column and the coded value its actual value has), where it holds both."""
+    for f in factors:
+        coded_col = f"{f.name}_coded"
+        if coded_col not in df.columns or f.name not in df.columns or not f.half_range > 0:
+            continue
+        coded = _finite_column(df, coded_col, source)
+        actual = _finite_column(df, f.name, source)
+        implied = (actual - f.center) / f.half_range
+        off = np.abs(coded - implied) > CODED_TOLERANCE
+        if off.any():
+            i = int(np.flatnonzero(off)[0])
+            raise InputError(
+                f"{source}: row {i + 2}.{coded_col} = {plain(float(coded[i]))}{_run_label(df, i)}, but "
+                f"{f.name} = {plain(float(actual[i]))} is coded {implied[i]:.4g}; allowed: coded and actual "
+                f"columns that agree (coded = (actual - {f.center:g}) / {f.half_range:g}, within "
+                f"{CODED_TOLERANCE:g}) — or give only one of them")
+
+
+def _bound_text(lo: float, hi: float, lo_open: bool) -> str:
+    return f"number in {'(' if lo_open else '['}{lo:g}, {hi:g}]"
+
+
+def check_design(design: pd.DataFrame, case, source="design table", solver: bool = True) -> pd.DataFrame:
+    """Check a design table whole (before any solver starts) and return it with both column kinds.
+
+    Refused, in one line naming ``source``, the row (its line in the file) and the column: no rows; no
+    ``run_id`` or an empty, repeated or path-like one; a factor with neither ``<factor>`` (actual) nor
+    ``<factor>_coded``; a cell that is not a finite number; coded and actual columns that disagree
+    (:func:`check_coded_actual`); a coded value beyond the case's α; an actual value outside the factor's
+    bounds (the case's, cut to the physical range); and, with ``solver``, one LIGGGHTS cannot run
+    (``case.solver_ranges``; :func:`check_actual_values`). A factor given by one column kind gets the other
+    computed from it.
+    """
+    df = design.copy().reset_index(drop=True)
+    if df.empty:
+        raise InputError(f"{source}: no rows; allowed: at least one design run")
+    if "run_id" not in df.columns:
+        raise InputError(f"{source}: columns = {plain(list(df.columns))}; allowed: must include 'run_id'")
+    ids = []
+    for i, v in enumerate(df["run_id"]):
+        text = "" if pd.isna(v) else str(v).strip()
+        if not text or "/" in text or text.startswith("."):
+            raise InputError(f"{source}: row {i + 2}.run_id = {plain(v)}; allowed: a non-empty name without '/'")
+        ids.append(text)
+    df["run_id"] = ids
+    dup = df["run_id"].duplicated()
+    if dup.any():
+        i = int(np.flatnonzero(dup.to_numpy())[0])
+        first = ids.index(ids[i])
+        raise InputError(f"{source}: row {i + 2}.run_id = {plain(ids[i])}; allowed: a run id used once "
+                         f"(row {first + 2} has it too)")
+    for f in case.factors:
+        coded_col = f"{f.name}_coded"
+        if f.name not in df.columns and coded_col not in df.columns:
+            raise InputError(f"{source}: columns = {plain(list(df.columns))}; allowed: must include "
+                             f"'{f.name}' (actual) or '{coded_col}' for every factor of the case")
+        for col in (f.name, coded_col):
+            if col in df.columns:
+                df[col] = _finite_column(df, col, source)
+    check_coded_actual(df, case.factors, source)
+    alpha = search_box(case)
+    for f in case.factors:
+        coded_col = f"{f.name}_coded"
+        given_coded = coded_col in df.columns
+        if f.name not in df.columns:
+            df[f.name] = f.center + df[coded_col] * f.half_range
+        if not given_coded:
+            df[coded_col] = (df[f.name] - f.center) / f.half_range
+        coded, actual = df[coded_col].to_numpy(float), df[f.name].to_numpy(float)
+        for i in range(len(df)):
+            if abs(coded[i]) > alpha + 1e-9:
+                col, v = (coded_col, coded[i]) if given_coded else (f.name, actual[i])
+                raise InputError(f"{source}: row {i + 2}.{col} = {plain(float(v))}{_run_label(df, i)} is coded "
+                                 f"{coded[i]:.4g}; allowed: coded values within ±{alpha:.4g} (the case's "
+                                 f"design.alpha = {case.design.alpha})")
+    check_actual_values(df, case, source, solver)
+    return df
+
+
+def check_actual_values(df: pd.DataFrame, case, source, solver: bool = True) -> None:
+    """Refuse a table of parameter points (a column per factor, actual values) with a value that is not a
+    finite number, lies outside the factor's bounds (the case's, cut to the physical range) or, with
+    ``solver``, outside what LIGGGHTS runs — one ``InputError`` naming ``source``, the row and the column."""
+    from .case import in_range, solver_ranges
+
+    limits = solver_ranges() if solver else {}
+    for f in case.factors:
+        if f.name not in df.columns:
+            raise InputError(f"{source}: columns = {plain(list(df.columns))}; allowed: must include '{f.name}'")
+        actual = _finite_column(df, f.name, source)
+        lo, hi = f.bounds
+        for i, v in enumerate(actual):
+            if not in_range(v, lo, hi, f.min_exclusive):
+                raise InputError(f"{source}: row {i + 2}.{f.name} = {plain(float(v))}{_run_label(df, i)}; "
+                                 f"allowed: {_bound_text(lo, hi, f.min_exclusive)} (the bounds of factor "
+                                 f"{f.name}, within its physical range)")
+            if f.name in limits:
+                slo, shi, sopen, says = limits[f.name]
+                if not in_range(v, slo, shi, sopen):
+                    raise InputError(f"{source}: row {i + 2}.{f.name} = {plain(float(v))}{_run_label(df, i)}; "
+                                     f"allowed: {_bound_text(slo, shi, sopen)} ({says})")
+
+
+def read_design(path, case, solver: bool = True) -> pd.DataFrame:
+    """Read ``design.csv`` and check it whole (:func:`check_design`)."""
+    from .files import read_csv
+
+    return check_design(read_csv(path), case, path, solver=solver)
+
+
+def solver_limit_violation(design: pd.DataFrame, case, source="design") -> str:
+    """The first design point LIGGGHTS cannot run, as a one-line message ('' if it can run them all)."""
+    from .case import in_range, solver_ranges
+
+    limits = solver_ranges()
+    for f in case.factors:
+        if f.name not in limits or f.name not in design.columns:
+            continue
+        slo, shi, sopen, says = limits[f.name]
+        for i, v in enumerate(design[f.name].to_numpy(float)):
+            if not in_range(v, slo, shi, sopen):
+                return (f"{source}: row {i + 2}.{f.name} = {plain(float(v))}{_run_label(design, i)}; "
+                        f"{says}")
+    return ""

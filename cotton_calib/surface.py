@@ -31,9 +31,9 @@ import statsmodels.api as sm
 from scipy import stats
 
 from .case import Factor
-from .design import LETTERS, coded_columns, coded_names
-from .errors import FitError, InputError
-from .files import read_csv, write_csv_atomic, write_text_atomic
+from .design import LETTERS, check_coded_actual, coded_columns, coded_names
+from .errors import FitError, InputError, plain
+from .files import ensure_dir, read_csv, write_csv_atomic, write_text_atomic
 
 SCHEMA_VERSION = 1
 SIGNIFICANCE = 0.05
@@ -91,7 +91,10 @@ def _infer_factors(df: pd.DataFrame, names: list[str]) -> tuple[Factor, ...]:
             v = pd.to_numeric(df[n], errors="coerce").to_numpy(float)
             ok = np.isfinite(c) & np.isfinite(v)
             if ok.sum() >= 2 and np.ptp(c[ok]) > 0:
-                slope, icpt = np.polyfit(c[ok], v[ok], 1)
+                # a robust line (median pairwise slope): a row whose columns disagree cannot tilt the coding
+                # of the others, so check_coded_actual names that row
+                slope = float(stats.theilslopes(v[ok], c[ok])[0])
+                icpt = float(np.median(v[ok] - slope * c[ok]))
                 low, high = float(icpt - slope), float(icpt + slope)
         out.append(Factor(n, n, "-", low, high, (-math.inf, math.inf)))
     return tuple(out)
@@ -102,7 +105,8 @@ def _numeric(df: pd.DataFrame, col: str, path) -> np.ndarray:
     bad = vals.isna() | ~np.isfinite(vals.astype(float))
     if bad.any():
         i = int(np.flatnonzero(bad.to_numpy())[0])
-        raise InputError(f"{path}: column {col!r} row {i + 2} = {df[col].iloc[i]!r}; allowed: a finite number")
+        raise InputError(f"{path}: column {plain(col)} row {i + 2} = {plain(df[col].iloc[i])}; "
+                         f"allowed: a finite number")
     return vals.to_numpy(float)
 
 
@@ -160,6 +164,7 @@ def load_fit_data(path: str | Path, case=None, response: str | None = None):
         factors = tuple(Factor(n, n, "-", -1.0, 1.0, (-math.inf, math.inf)) for n in coded_names(k))
         src = {n: n for n in coded_names(k)}
 
+    check_coded_actual(df, factors, path)  # where a table holds both, they must describe the same points
     data = pd.DataFrame({letter: _numeric(df, col, path) for letter, col in src.items()})
     if case is not None and all(src[letter] == f.name for letter, f in zip(coded_names(k), factors)):
         for letter, f in zip(coded_names(k), factors):  # actual columns → coded
@@ -376,9 +381,13 @@ class SurfaceModel:
                 raise InputError(f"{path}: not valid JSON ({exc})") from None
         else:
             path, doc = "model", src
+        if not isinstance(doc, dict):
+            raise InputError(f"{path}: not a cotton-calib model.json (a JSON {type(doc).__name__}, not an object); "
+                             f"allowed: the model.json 'fit' writes")
         try:
             if doc.get("schema_version") != SCHEMA_VERSION:
-                raise InputError(f"{path}: schema_version = {doc.get('schema_version')!r}; allowed: {SCHEMA_VERSION}")
+                raise InputError(f"{path}: schema_version = {plain(doc.get('schema_version'))}; "
+                                 f"allowed: {SCHEMA_VERSION}")
             factors = tuple(
                 Factor(f["name"], f["symbol"], f["unit"], float(f["low"]), float(f["high"]),
                        tuple(-math.inf if b is None and i == 0 else math.inf if b is None else float(b)
@@ -395,7 +404,7 @@ class SurfaceModel:
                        df_resid=int(doc["df_resid"]), xtx_inv=np.array(doc["xtx_inv"], dtype=float),
                        anova=anova, stats=stats_, data=pd.DataFrame(doc["data"]), response=doc["response"],
                        removed_terms=list(doc.get("removed_terms", [])), source=doc.get("source", ""))
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
             raise InputError(f"{path}: not a cotton-calib model.json ({exc.__class__.__name__}: {exc})") from None
 
 
@@ -450,7 +459,7 @@ def _fit(x, y, factors, terms, response, source) -> SurfaceModel:
     if n < p + 1:
         raise FitError(f"{n} runs for a model of {p} terms (with intercept); need at least {p + 1} runs")
     if np.ptp(y) == 0:
-        raise FitError(f"response {response!r} is constant ({y[0]:g}); nothing to fit")
+        raise FitError(f"response {plain(response)} is constant ({y[0]:g}); nothing to fit")
     X = model_matrix(x, terms)
     rank = np.linalg.matrix_rank(X)
     if rank < p:
@@ -615,8 +624,7 @@ def fit_file(path: str | Path, case=None, response: str | None = None, reduce: b
 
 def write_fit(model: SurfaceModel, out_dir: str | Path) -> tuple[Path, Path]:
     """Write ``anova.csv`` (ANOVA rows, then fit statistics rows) and ``model.json`` into ``out_dir``."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = ensure_dir(out_dir)
     anova_path, model_path = out_dir / "anova.csv", out_dir / "model.json"
     write_csv_atomic(model.anova, anova_path)
     model.to_json(model_path)
