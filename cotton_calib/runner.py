@@ -22,6 +22,7 @@ optional overrides of whole case sections (e.g. ``{"plate": {"friction": 0.8}}``
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import re
@@ -410,7 +411,8 @@ def run_specs(case: Case, specs: list[SimSpec], out_dir: Path, executor: Executo
     executor = executor or LocalExecutor()
     jobs = [_Job(case, s, out_dir, s.sim_id in remeasure) for s in todo]
     if any(not j.remeasure for j in jobs):
-        executor.check(liggghts_binary)  # a missing solver is one error, not a failed row per run
+        # a missing solver is one error, not a failed row per run (the stem model picks the binary)
+        executor.check(functools.partial(liggghts_binary, case.stems.model))
     ensure_dir(out_dir / "runs")
     results_path = out_dir / results_name
     cols = result_columns(case)
