@@ -21,12 +21,12 @@ from pathlib import Path
 
 import pandas as pd
 
-from cotton_calib import attribution as att
-from cotton_calib.attribution_runs import design_rows, prediction_inputs
+from cotton_calib.diagnosis import attribution as att
+from cotton_calib.diagnosis.campaign import design_rows, prediction_inputs
 from cotton_calib.case import load_case
-from cotton_calib.design import coded_columns, search_box
-from cotton_calib.effects import CATALOGUE
-from cotton_calib.observations import OBSERVABLES, _read_csv, read_physical, read_verification
+from cotton_calib.doe.design import coded_columns, search_box
+from cotton_calib.diagnosis.effects import CATALOGUE
+from cotton_calib.diagnosis.observations import OBSERVABLES, _read_csv, read_physical, read_verification
 
 from _common import with_stems
 

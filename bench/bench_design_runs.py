@@ -16,11 +16,11 @@ import argparse
 import time
 from pathlib import Path
 
-from cotton_calib.attribution_runs import design_rows
+from cotton_calib.diagnosis.campaign import design_rows
 from cotton_calib.case import load_case
-from cotton_calib.design import design_for_case
-from cotton_calib.executors import LocalExecutor
-from cotton_calib.runner import run_specs, specs_from_design
+from cotton_calib.doe.design import design_for_case
+from cotton_calib.sim.executors import LocalExecutor
+from cotton_calib.sim.runner import run_specs, specs_from_design
 
 from _common import with_stems
 

@@ -37,17 +37,17 @@ import pandas as pd
 
 from cotton_calib import CASES
 from cotton_calib.case import load_case
-from cotton_calib.attribution import attribute, local_linear_surrogate
-from cotton_calib.attribution_runs import SimulationBudget, _plan_signatures, prediction_inputs
-from cotton_calib.design import coded_columns, search_box
-from cotton_calib.detectability import power_curve, sided_signatures
-from cotton_calib.diagnose import diagnose
-from cotton_calib.observations import _read_csv, read_physical, read_verification
-from cotton_calib.effects import CATALOGUE
+from cotton_calib.diagnosis.attribution import attribute, local_linear_surrogate
+from cotton_calib.diagnosis.campaign import SimulationBudget, _plan_signatures, prediction_inputs
+from cotton_calib.doe.design import coded_columns, search_box
+from cotton_calib.diagnosis.power import power_curve, sided_signatures
+from cotton_calib.diagnosis.gap import diagnose
+from cotton_calib.diagnosis.observations import _read_csv, read_physical, read_verification
+from cotton_calib.diagnosis.effects import CATALOGUE
 from cotton_calib.errors import CottonCalibError
-from cotton_calib.executors import LocalExecutor
+from cotton_calib.sim.executors import LocalExecutor
 from cotton_calib.files import write_json_atomic
-from cotton_calib.synth import PHOTOS_PER_HEAP, synthesize
+from cotton_calib.synth.withheld import PHOTOS_PER_HEAP, synthesize
 
 from _common import with_stems
 

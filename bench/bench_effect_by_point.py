@@ -26,11 +26,11 @@ import pandas as pd
 from scipy import stats
 
 from cotton_calib import CASES
-from cotton_calib.attribution_runs import SimulationBudget
+from cotton_calib.diagnosis.campaign import SimulationBudget
 from cotton_calib.case import load_case
-from cotton_calib.design import point_actual
-from cotton_calib.effects import get_effect, section_overrides
-from cotton_calib.executors import LocalExecutor
+from cotton_calib.doe.design import point_actual
+from cotton_calib.diagnosis.effects import get_effect, section_overrides
+from cotton_calib.sim.executors import LocalExecutor
 
 from _common import with_stems
 

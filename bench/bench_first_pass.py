@@ -32,7 +32,7 @@ import pandas as pd
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_phase2 import TABLE, World, more  # noqa: E402
 
-from cotton_calib import attribution as att  # noqa: E402
+from cotton_calib.diagnosis import attribution as att  # noqa: E402
 
 
 def attribute(world, sur, gaps, cells_out, drop=None):

@@ -23,12 +23,12 @@ import pandas as pd
 
 from cotton_calib import CASES
 from cotton_calib.calibrate import calibrate, paper_errors
-from cotton_calib.design import design_for_case
+from cotton_calib.doe.design import design_for_case
 from cotton_calib.case import Target, load_case
-from cotton_calib.executors import LocalExecutor
-from cotton_calib.optimize import coded_bounds, reachable_range
-from cotton_calib.runner import run_design
-from cotton_calib.surface import fit_surface, load_fit_data
+from cotton_calib.sim.executors import LocalExecutor
+from cotton_calib.doe.optimize import coded_bounds, reachable_range
+from cotton_calib.sim.runner import run_design
+from cotton_calib.doe.surface import fit_surface, load_fit_data
 
 
 def reachable_targets(model, fractions, sd: float) -> tuple[Target, ...]:

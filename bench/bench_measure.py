@@ -16,9 +16,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from cotton_calib import particles, photos
+from cotton_calib.measure import particles
+
+from cotton_calib.measure import photos
 from cotton_calib.case import Measurement
-from cotton_calib.dumps import read_dump, write_dump
+from cotton_calib.measure.dumps import read_dump, write_dump
 
 
 def cone(alpha_deg: float, n: int, r: float = 0.0025, seed: int = 0):

@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from cotton_calib import attribution as att
-from cotton_calib.detectability import detectable_magnitudes, sided_signatures
-from cotton_calib.effects import CATALOGUE
-from cotton_calib.synth import TEST_OBSERVABLES
+from cotton_calib.diagnosis import attribution as att
+from cotton_calib.diagnosis.power import detectable_magnitudes, sided_signatures
+from cotton_calib.diagnosis.effects import CATALOGUE
+from cotton_calib.synth.withheld import TEST_OBSERVABLES
 
 DATA = Path(__file__).parent / "data"
 MOISTURE = {"moisture 10%": 10.0, "moisture 66.16%": 66.16, "moisture 30%": 30.0}

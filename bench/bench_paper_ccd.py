@@ -21,9 +21,9 @@ import pandas as pd
 
 from cotton_calib import CASES
 from cotton_calib.case import load_case
-from cotton_calib.executors import LocalExecutor
-from cotton_calib.render import MIN_RESTITUTION
-from cotton_calib.runner import SimSpec, campaign_seed, run_specs
+from cotton_calib.sim.executors import LocalExecutor
+from cotton_calib.sim.render import MIN_RESTITUTION
+from cotton_calib.sim.runner import SimSpec, campaign_seed, run_specs
 
 TERMS = {"a": ("a",), "b": ("b",), "c": ("c",), "ab": ("a", "b"), "ac": ("a", "c"), "bc": ("b", "c"),
          "a2": ("a", "a"), "b2": ("b", "b"), "c2": ("c", "c")}

@@ -34,12 +34,12 @@ import pandas as pd
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_noise_share import MOISTURE, proxy_gaps  # noqa: E402
 
-from cotton_calib import attribution as att  # noqa: E402
-from cotton_calib.attribution_runs import effect_bounds  # noqa: E402
-from cotton_calib.design import ccd_coded, coded_names  # noqa: E402
-from cotton_calib.detectability import sided_signatures, step_rounds  # noqa: E402
-from cotton_calib.effects import CATALOGUE  # noqa: E402
-from cotton_calib.synth import TEST_OBSERVABLES  # noqa: E402
+from cotton_calib.diagnosis import attribution as att  # noqa: E402
+from cotton_calib.diagnosis.campaign import effect_bounds  # noqa: E402
+from cotton_calib.doe.design import ccd_coded, coded_names  # noqa: E402
+from cotton_calib.diagnosis.power import sided_signatures, step_rounds  # noqa: E402
+from cotton_calib.diagnosis.effects import CATALOGUE  # noqa: E402
+from cotton_calib.synth.withheld import TEST_OBSERVABLES  # noqa: E402
 
 TABLE = Path(__file__).parent / "data" / "quick200_e4_signature_runs.csv"
 STEP = 0.8
@@ -88,7 +88,7 @@ class World:
 
     def ccd(self, rng) -> list[dict]:
         """The calibration's rotatable CCD (20 runs, α 1.682, 6 centre points) in the world, as
-        ``diagnose --design-runs`` pools them: base-model runs marked :data:`~cotton_calib.attribution.DESIGN_RUN`
+        ``diagnose --design-runs`` pools them: base-model runs marked :data:`~cotton_calib.diagnosis.attribution.DESIGN_RUN`
         (the world is linear: their quadratic terms are fitted and come out near 0)."""
         pts = ccd_coded(len(self.fac))[coded_names(len(self.fac))].to_numpy(float)
         return [{**self.run(rng, x), "effect": att.DESIGN_RUN} for x in pts]

@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from cotton_calib.observations import OBSERVABLES, TARGET_OBSERVABLE
-from cotton_calib.shrinkage import _confirmed, shrinkage_stats
+from cotton_calib.diagnosis.observations import OBSERVABLES, TARGET_OBSERVABLE
+from cotton_calib.diagnosis.shrinkage import _confirmed, shrinkage_stats
 
 
 HELD_OUT = [o for o in OBSERVABLES if o != TARGET_OBSERVABLE]

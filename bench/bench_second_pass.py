@@ -33,8 +33,8 @@ import argparse
 import numpy as np
 import pandas as pd
 
-from cotton_calib import attribution as att
-from cotton_calib import shrinkage as shr
+from cotton_calib.diagnosis import attribution as att
+from cotton_calib.diagnosis import shrinkage as shr
 
 OBS = ["angle_deg", "h1", "h2", "h3", "h4", "h5", "h6"]
 FAC = ["f1", "f2", "f3"]

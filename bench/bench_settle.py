@@ -14,14 +14,14 @@ from pathlib import Path
 import numpy as np
 
 from _common import case_and_runs
-from cotton_calib.liggghts import parse_markers, run_solver
-from cotton_calib.render import render_run
-from cotton_calib.runner import _read_dump_summary, campaign_seed
+from cotton_calib.sim.liggghts import parse_markers, run_solver
+from cotton_calib.sim.render import render_run
+from cotton_calib.sim.runner import _read_dump_summary, campaign_seed
 
 
 def measure(run_dir, case):
     try:
-        from cotton_calib.particles import measure_run
+        from cotton_calib.measure.particles import measure_run
         return measure_run(run_dir, case.measurement).to_row()["angle_deg"]
     except Exception as exc:  # pragma: no cover - report, do not stop
         print(f"  (measurement failed: {exc})")

@@ -19,8 +19,8 @@ from scipy import stats
 
 from cotton_calib import CASES
 from cotton_calib.case import load_case
-from cotton_calib.executors import LocalExecutor
-from cotton_calib.runner import SimSpec, campaign_seed, run_specs
+from cotton_calib.sim.executors import LocalExecutor
+from cotton_calib.sim.runner import SimSpec, campaign_seed, run_specs
 
 
 def main() -> None:

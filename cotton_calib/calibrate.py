@@ -30,14 +30,14 @@ import pandas as pd
 
 from . import CASES, __version__
 from .case import Case
-from .design import design_for_case
+from .doe.design import design_for_case
 from .errors import InputError, OptimizeError
-from .executors import Executor
+from .sim.executors import Executor
 from .files import write_csv_atomic, write_json_atomic
-from .optimize import Solution, solutions_table, solve_reachable, solve_target
+from .doe.optimize import Solution, solutions_table, solve_reachable, solve_target
 from .progress import CampaignProgress
-from .runner import SimSpec, campaign_seed, run_design, run_specs
-from .surface import SurfaceModel, anova_table, fit_surface, load_fit_data
+from .sim.runner import SimSpec, campaign_seed, run_design, run_specs
+from .doe.surface import SurfaceModel, anova_table, fit_surface, load_fit_data
 
 SCHEMA_VERSION = 1
 #: the paper's verification errors (Table 5), by moisture content, printed beside ours
@@ -298,7 +298,7 @@ def _campaign(case: Case, out: Path, replicates, verify_replicates, max_iteratio
     if diagnose:
         _stage(console, bar, "diagnose the remaining gap")
         try:
-            from .diagnose import diagnose as run_diagnosis
+            from .diagnosis.gap import diagnose as run_diagnosis
 
             run_diagnosis(case, model_path=out / "model.json", verification_path=out / "verify_runs.csv",
                           out_dir=out / "diagnosis", budget=0)
@@ -324,7 +324,7 @@ def _campaign(case: Case, out: Path, replicates, verify_replicates, max_iteratio
     result = CalibrationResult(out, current_model, [solutions[i] for i in sorted(solutions)], verify,
                                pd.DataFrame(iter_rows), warnings)
     if report:
-        from .report import build_report
+        from .report.html import build_report
 
         result.report = build_report(out)
     return result

@@ -377,14 +377,14 @@ MAX_YOUNGS_MODULUS = 1e9
 def factor_names() -> tuple[str, ...]:
     """The factor names a case may calibrate: those the deck renderer maps to a deck parameter
     (``render.FACTOR_KEYS``). Any other name would change nothing the solver reads."""
-    from .render import FACTOR_KEYS  # render imports this module: imported when needed
+    from .sim.render import FACTOR_KEYS  # render imports this module: imported when needed
 
     return tuple(FACTOR_KEYS)
 
 
 def solver_ranges() -> dict[str, tuple[float, float, bool, str]]:
     """Where LIGGGHTS accepts less than physics: parameter → (lo, hi, lo_open, what the solver says)."""
-    from .render import MIN_RESTITUTION
+    from .sim.render import MIN_RESTITUTION
 
     return {"restitution": (MIN_RESTITUTION, 1.0, True,
                             f"LIGGGHTS requires {MIN_RESTITUTION:g} < coefficientRestitution <= 1")}

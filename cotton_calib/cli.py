@@ -66,7 +66,7 @@ def open_executor(kind: str, workers, scheduler):
     from click.core import ParameterSource
 
     from .errors import InputError
-    from .executors import make_executor
+    from .sim.executors import make_executor
 
     if scheduler and kind == "local":
         source = click.get_current_context().get_parameter_source("executor_kind")
@@ -100,7 +100,7 @@ def case_option(**kw):
 def design_cmd(case_path, out, alpha, center_points, randomize, seed):
     """Build the central composite design of CASE; writes design.csv (standard order unless randomized)."""
     from .case import load_case
-    from .design import design_for_case, solver_limit_violation
+    from .doe.design import design_for_case, solver_limit_violation
     from .files import check_output_file, removed_on_error, write_csv_atomic
 
     case = load_case(case_path)
@@ -127,7 +127,7 @@ def design_cmd(case_path, out, alpha, center_points, randomize, seed):
 def fit_cmd(results, case_path, reduce, response, out_dir):
     """Fit the quadratic response surface to RESULTS; prints the ANOVA, writes anova.csv and model.json."""
     from .files import check_output_dir, check_output_file, removed_on_error
-    from .surface import fit_file, print_report, write_fit
+    from .doe.surface import fit_file, print_report, write_fit
 
     out_dir = Path(results).parent if out_dir is None else out_dir
     check_output_dir(out_dir)
@@ -153,8 +153,8 @@ def optimize_cmd(model_path, target_list, sd_list, targets_csv, out):
     from .case import Target, load_targets
     from .errors import InputError
     from .files import check_output_file, removed_on_error, write_csv_atomic
-    from .optimize import print_solutions, solutions_table, solve_targets
-    from .surface import SurfaceModel
+    from .doe.optimize import print_solutions, solutions_table, solve_targets
+    from .doe.surface import SurfaceModel
 
     check_output_file(out)
     if bool(target_list) == bool(targets_csv):
@@ -189,9 +189,9 @@ def run_cmd(design, case_path, out_dir, replicates, workers, executor_kind, sche
 
     The design is checked whole before any solver starts (docs/data-formats.md, design.csv)."""
     from .case import load_case
-    from .design import read_design
+    from .doe.design import read_design
     from .files import check_output_dir, check_output_file, removed_on_error
-    from .runner import run_design, summarize
+    from .sim.runner import run_design, summarize
 
     case = load_case(case_path)
     design_df = read_design(design, case)
@@ -235,7 +235,8 @@ def measure_cmd(runs, case_path, out):
 
     Writes heap.json, profile.csv and heap.png into every run folder and one row per run to --out.
     """
-    from . import heap, particles
+    from .measure import heap
+    from .measure import particles
     from .errors import MeasureError
     from .files import check_output_file, removed_on_error, write_csv_atomic
 
@@ -280,7 +281,7 @@ def measure_photo_cmd(photos, mm_per_px, reference_mm, method, case_path, out, a
     In a condition folder, each subfolder of photos is one test: one heap photographed from several sides,
     averaged into one test (its name goes to the ``test`` column, and n counts tests, not photos).
     """
-    from . import photos as ph
+    from .measure import photos as ph
     from .errors import InputError
     from .files import check_output_dir, check_output_file, read_csv, removed_on_error, write_csv_atomic
 
@@ -346,7 +347,7 @@ def calibrate_cmd(case_path, out_dir, replicates, verify_replicates, max_iterati
         res = calibrate(case, out_dir, replicates=replicates, verify_replicates=verify_replicates,
                         max_iterations=max_iterations, goal_percent=goal_percent, executor=ex, force=force,
                         progress=not no_progress, console=console)
-    from .surface import print_report
+    from .doe.surface import print_report
 
     print_report(res.model, console)
     console.rule("[bold green]verification")
@@ -372,7 +373,7 @@ def json_summary(folder: Path) -> list[str]:
 def report_cmd(folder, out_path):
     """Write the self-contained HTML report (and PNG figures) of a calibration FOLDER."""
     from .files import check_output_file, removed_on_error
-    from .report import build_report
+    from .report.html import build_report
 
     out_path = out_path or Path(folder) / "report.html"
     check_output_file(out_path)
@@ -418,7 +419,7 @@ def diagnose_cmd(case_dir, physical, model, verification, out_dir, budget, signa
     """Diagnose the sim-to-real gap of CASE_DIR: gap budget, effect attribution, gap_report.json + plots.
     Its simulations (--budget) run through the executor `run` uses, resumably (finished runs are kept)."""
     from .case import load_case
-    from .diagnose import diagnose
+    from .diagnosis.gap import diagnose
     from .files import check_output_dir, removed_on_error
 
     case = load_case(case_dir)
@@ -458,7 +459,7 @@ def synth_cmd(case_dir, effect, magnitude, out, replicates, points, seed, photos
     """Make a 'physical' dataset of CASE_DIR with an unmodelled effect switched on (truth in truth.json)."""
     from .case import load_case
     from .files import check_output_dir, removed_on_error
-    from .synth import synthesize
+    from .synth.withheld import synthesize
 
     case = load_case(case_dir)
     check_output_dir(out)

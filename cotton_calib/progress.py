@@ -1,6 +1,6 @@
 """One progress display for a whole campaign of simulations.
 
-:func:`cotton_calib.runner.run_specs` reports every simulation it keeps or finishes to a
+:func:`cotton_calib.sim.runner.run_specs` reports every simulation it keeps or finishes to a
 :class:`CampaignProgress`. ``calibrate`` keeps one alive across all its stages, so the user sees a single
 bar whose total is every simulation planned so far (the design, then each verification round as it is
 added), with the elapsed time, an ETA, the current stage and one line per finished simulation.

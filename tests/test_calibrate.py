@@ -165,7 +165,7 @@ def test_goal_percent_is_a_stop_rule_on_top_of_the_noise(tiny_chain, tmp_path):
 
 def test_verification_seeds_stay_distinct_for_many_targets_and_replicates():
     from cotton_calib.calibrate import verification_seed_index
-    from cotton_calib.runner import campaign_seed
+    from cotton_calib.sim.runner import campaign_seed
 
     # the first scheme is kept where it was unique (resume of earlier campaigns)
     assert verification_seed_index(1, 0, 1) == 10_101 and verification_seed_index(2, 3, 10) == 10_240

@@ -8,7 +8,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from cotton_calib.case import load_case
-from cotton_calib.design import (
+from cotton_calib.doe.design import (
     actual_to_coded, ccd_coded, coded_to_actual, design_for_case, max_alpha, resolve_alpha,
 )
 from cotton_calib.errors import DesignError
@@ -99,7 +99,7 @@ def test_axial_point_outside_bounds_names_point_bound_and_alpha(case):
 
 def test_point_actual_clips_to_the_bounds_and_never_reaches_an_exclusive_one(case):
     """Restitution's lower bound 0.05 is exclusive in LIGGGHTS: a coded point far below maps just above it."""
-    from cotton_calib.design import point_actual
+    from cotton_calib.doe.design import point_actual
 
     e = next(f for f in case.factors if f.name == "restitution")
     assert e.min_exclusive
@@ -112,7 +112,7 @@ def test_point_actual_clips_to_the_bounds_and_never_reaches_an_exclusive_one(cas
 
 
 def test_point_coded_inverts_point_actual_inside_the_bounds(case):
-    from cotton_calib.design import point_actual, point_coded
+    from cotton_calib.doe.design import point_actual, point_coded
 
     x = np.array([0.7, -1.2, 1.5])
     assert point_coded(case.factors, point_actual(case.factors, x)) == pytest.approx(x)

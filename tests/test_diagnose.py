@@ -10,15 +10,15 @@ import pandas as pd
 import pytest
 from click.testing import CliRunner
 
-from cotton_calib import attribution as att
-from cotton_calib import attribution_runs as runs_mod
-from cotton_calib import shrinkage as shr
-from cotton_calib import reverify as rev
-from cotton_calib import diagnose as d
-from cotton_calib import observations as ov
-from cotton_calib.attribution_text import attribution_sentences, second_pass_sentences
+from cotton_calib.diagnosis import attribution as att
+from cotton_calib.diagnosis import campaign as runs_mod
+from cotton_calib.diagnosis import shrinkage as shr
+from cotton_calib.diagnosis import reverify as rev
+from cotton_calib.diagnosis import gap as d
+from cotton_calib.diagnosis import observations as ov
+from cotton_calib.diagnosis.text import attribution_sentences, second_pass_sentences
 from cotton_calib.case import load_case
-from cotton_calib.design import search_box
+from cotton_calib.doe.design import search_box
 from cotton_calib.cli import main
 from cotton_calib.errors import InputError
 
@@ -569,7 +569,7 @@ def test_recalibration_prior_keeps_no_freedom_beyond_the_searched_region():
 def test_signature_plan_takes_central_differences_without_reseeding_the_earlier_runs(tiny_case_dir):
     """The Jacobian comes from ± steps: a one-sided step is biased by the curvature (b·step), central
     differences are not; the ± jobs are appended, so the earlier jobs keep their place (= their seed)."""
-    from cotton_calib.effects import CATALOGUE
+    from cotton_calib.diagnosis.effects import CATALOGUE
 
     case = load_case(tiny_case_dir)
     effects = list(CATALOGUE.values())[:2]
@@ -842,7 +842,7 @@ def test_base_pass_recalibrates_the_base_on_its_measured_angle_miss(tiny_case_di
     """The fair "before" of a second pass, with the real solver on the tiny case: each condition's base point
     is stepped along J by the verification's measured angle miss (inside the searched region), run, and
     compared with the physical data on the held-out observables only."""
-    from cotton_calib.executors import LocalExecutor
+    from cotton_calib.sim.executors import LocalExecutor
 
     case = load_case(tiny_case_dir)
     conds = ["low", "high"]
@@ -894,8 +894,8 @@ def test_an_inconclusive_reverification_is_topped_up_at_its_own_points(tiny_case
     """With the real solver on the tiny case: an inconclusive re-verification runs as many runs again of
     the effect at its plan and of the base model at the points its "before" ran at, pools them with the
     first runs and is judged again on all of them."""
-    from cotton_calib.effects import CATALOGUE
-    from cotton_calib.executors import LocalExecutor
+    from cotton_calib.diagnosis.effects import CATALOGUE
+    from cotton_calib.sim.executors import LocalExecutor
 
     case = load_case(tiny_case_dir)
     conds = ["low", "high"]
@@ -967,8 +967,8 @@ def test_a_first_pass_fitted_beyond_the_signatures_backtracks_towards_them_in_ma
     signatures keeps its value, and its anchor is the point without the miss step, as before."""
     import dataclasses
 
-    from cotton_calib.detectability import signature_spans
-    from cotton_calib.effects import CATALOGUE
+    from cotton_calib.diagnosis.power import signature_spans
+    from cotton_calib.diagnosis.effects import CATALOGUE
 
     case = load_case(tiny_case_dir)
     conds = ["low", "high"]
@@ -1037,7 +1037,7 @@ def test_reverification_with_the_real_solver_is_judged_against_the_base_stepped_
     two conditions, one run per verification): the base model is re-run stepped by the verification's
     measured angle miss, each re-verified candidate is aimed at the same miss, and its held-out gap is
     compared with the stepped base model's runs, not with the verification's."""
-    from cotton_calib.executors import LocalExecutor
+    from cotton_calib.sim.executors import LocalExecutor
 
     rng = np.random.default_rng(11)
     runs = _runs(rng)
@@ -1089,8 +1089,8 @@ def test_a_reverification_the_solver_cannot_run_backtracks_halfway_to_the_unstep
     halfway back towards its un-stepped point; a condition whose runs succeed is not re-run."""
     import dataclasses
 
-    from cotton_calib.effects import CATALOGUE
-    from cotton_calib.executors import LocalExecutor
+    from cotton_calib.diagnosis.effects import CATALOGUE
+    from cotton_calib.sim.executors import LocalExecutor
 
     case = load_case(tiny_case_dir)
     e = dataclasses.replace(case.factors[0], bounds=(0.0, 1.0), min_exclusive=False)
@@ -1295,8 +1295,8 @@ def test_a_candidate_too_costly_to_run_is_not_reverified(tiny_case_dir, tmp_path
     """Finer spheres cost twice over (more spheres, a shorter timestep): a re-verification whose runs would
     each cost more than ``max_cost`` base runs is reported as not re-verified and spends nothing; a contact
     effect costs what a base run costs."""
-    from cotton_calib.effects import CATALOGUE
-    from cotton_calib.render import run_cost
+    from cotton_calib.diagnosis.effects import CATALOGUE
+    from cotton_calib.sim.render import run_cost
 
     case = load_case(tiny_case_dir)
     conds = ["low", "high"]
@@ -1351,8 +1351,8 @@ def test_a_candidate_too_costly_to_reverify_gives_its_place_to_the_next_ranked(t
     """reverify() end to end with the real solver on the tiny case: the prediction's only contender (finer
     spheres at −0.6, ≈ 30× a base run) is skipped for cost without a run and named in ``not_reverified``;
     its place goes to the best-ranked effect not yet tried (density), which is re-run and compared."""
-    from cotton_calib.effects import CATALOGUE
-    from cotton_calib.executors import LocalExecutor
+    from cotton_calib.diagnosis.effects import CATALOGUE
+    from cotton_calib.sim.executors import LocalExecutor
 
     case = load_case(tiny_case_dir)
     conds = ["dry", "wet"]
@@ -1438,7 +1438,7 @@ def test_detection_power_predicts_how_often_the_structural_test_finds_the_gap():
     """The power computed from the campaign's expected gaps table (no data, only its SEs and degrees of
     freedom) is the share of simulated campaigns whose calibrated structural test rejects — at no effect
     (the level), at a magnitude it mostly misses and at one it mostly finds."""
-    from cotton_calib.detectability import power_curve
+    from cotton_calib.diagnosis.power import power_curve
 
     sur = _rough_surrogate()
     curve = power_curve(_rough_gaps(0, exact=True), sur, ROUGH_SCALES)
@@ -1469,7 +1469,7 @@ def test_a_noisy_signature_makes_the_power_optimistic_at_small_magnitudes_and_de
     power debiased for the signature's variance is nearer; where the test finds the effect every time the
     plug-in power is right and the debiased one errs low (a signature shrunk to nothing keeps its power at α)
     — why the diagnosis reports the plug-in power and flags noisy signatures by their share of noise."""
-    from cotton_calib.detectability import power_curve
+    from cotton_calib.diagnosis.power import power_curve
 
     sc = {"cohesion": ROUGH_SCALES["cohesion"]}
     table = _rough_gaps(0, exact=True, heaps=4, phys_scale=1.0)
@@ -1532,7 +1532,7 @@ def test_signature_variance_matches_the_spread_of_refitted_signatures_with_corre
 def test_a_signature_far_above_its_noise_is_not_flagged_and_one_within_it_is():
     import dataclasses
 
-    from cotton_calib.detectability import describe, detectable_magnitudes, power_curve
+    from cotton_calib.diagnosis.power import describe, detectable_magnitudes, power_curve
 
     sur = _rough_surrogate()
     var = sur.signature_var()
@@ -1550,7 +1550,7 @@ def test_a_signature_far_above_its_noise_is_not_flagged_and_one_within_it_is():
 
 
 def test_more_replicates_give_the_table_a_campaign_of_that_size_would():
-    from cotton_calib.detectability import with_replicates
+    from cotton_calib.diagnosis.power import with_replicates
 
     big = _rough_gaps(0, heaps=6, sims=5, exact=True)
     projected = with_replicates(_rough_gaps(0, exact=True), heaps=6, sims=5)
@@ -1559,7 +1559,7 @@ def test_more_replicates_give_the_table_a_campaign_of_that_size_would():
 
 
 def test_detectable_magnitude_is_where_the_power_reaches_the_target_and_falls_with_replicates():
-    from cotton_calib.detectability import describe, detectable_magnitudes, power_curve
+    from cotton_calib.diagnosis.power import describe, detectable_magnitudes, power_curve
 
     sur = _rough_surrogate()
     g = _rough_gaps(0, exact=True)
@@ -1583,7 +1583,7 @@ def test_the_verification_is_topped_up_only_where_its_own_noise_limits_the_test(
     """Two heaps with 3× the simulation's scatter: more verification runs buy the test almost nothing.
     Eight heaps with the same scatter as the simulation: the verification's two runs are what limits, and
     the size found gains most of what 16 would."""
-    from cotton_calib.detectability import verification_size
+    from cotton_calib.diagnosis.power import verification_size
 
     sur = _rough_surrogate()
     steps = {"cohesion": 0.2, "plate_friction": 0.2, "density": 0.4}
@@ -1601,7 +1601,7 @@ def test_a_verification_made_here_is_topped_up_before_the_gaps_are_tested(tiny_c
     verifies with two runs per condition; against eight tightly scattered "physical" heaps those two runs
     are what limits the test, so the verification grows (as far as the budget leaves beside step 3) and
     the gaps are tested on all of its runs."""
-    from cotton_calib.executors import LocalExecutor
+    from cotton_calib.sim.executors import LocalExecutor
 
     runs = _runs(np.random.default_rng(11))
     case = load_case(tiny_case_dir)
@@ -1634,7 +1634,7 @@ def test_a_one_sided_response_gets_the_power_of_its_own_side():
     """An effect that moves the heap only below the case's value (stems slide on a smoother plate, a rougher
     one changes nothing): fitted with one slope, its signature claims power on both sides; split by sign
     (two_sided), the test is as blind above as it really is, and as sharp below."""
-    from cotton_calib.detectability import power_curve, two_sided
+    from cotton_calib.diagnosis.power import power_curve, two_sided
 
     rng = np.random.default_rng(21)
     kink = np.array([7.5, 0.015, -0.075, 10.0, 5.0])
@@ -1662,7 +1662,7 @@ def test_a_verification_topped_up_on_its_ses_keeps_the_tests_level():
     the truth by a draw of the re-calibration prior, so that the test's null holds exactly), the
     verification's size chosen from its first two runs' SEs, then the test run on all its runs — it calls
     no more than its 5 % significant."""
-    from cotton_calib.detectability import verification_size
+    from cotton_calib.diagnosis.power import verification_size
 
     sur = _rough_surrogate()
     sim_noise = pd.Series(NOISE.to_numpy() * np.sqrt(2), index=OBS)
@@ -1695,7 +1695,7 @@ def test_factor_step_rounds_are_added_only_where_the_jacobians_uncertainty_limit
     a tenth of them or J known they are not."""
     import dataclasses
 
-    from cotton_calib.detectability import step_rounds
+    from cotton_calib.diagnosis.power import step_rounds
 
     sur = _rough_surrogate()
     g = _rough_gaps(0, heaps=8, sims=8, exact=True, phys_scale=1.0)
@@ -1714,8 +1714,8 @@ def test_the_budget_left_goes_to_factor_steps_before_effect_replicates(tiny_case
     beside step 3's reserve is offered to more factor-step rounds first (here room for one). Whatever step_rounds decides is what ran: that many
     − and + steps per factor, named as further rounds, in the signature table the attribution used; the
     rest went to effect replicates."""
-    from cotton_calib.effects import CATALOGUE
-    from cotton_calib.executors import LocalExecutor
+    from cotton_calib.diagnosis.effects import CATALOGUE
+    from cotton_calib.sim.executors import LocalExecutor
 
     case = load_case(tiny_case_dir)
     base = {"angle_deg": 22.0, "height_m": 0.03, "base_diameter_m": 0.15, "toe_angle_deg": 20.0,
@@ -1826,7 +1826,7 @@ def test_the_calibration_design_runs_pin_the_jacobian_without_their_curvature_bi
     slopes at the signature centre come out surer (J_se) and still right, though the response curves over
     the CCD's range — the quadratic terms, centred at the signature centre, take the curvature. The same runs
     counted as base runs of the linear fit tilt the slopes by the curvature × the centres' offset."""
-    from cotton_calib.design import ccd_coded, coded_names
+    from cotton_calib.doe.design import ccd_coded, coded_names
 
     rng = np.random.default_rng(5)
     centre = np.array([0.4, -0.3, 0.5])  # the signature centre: the chosen points', off the CCD's
@@ -1857,7 +1857,7 @@ def test_the_calibration_design_runs_pin_the_jacobian_without_their_curvature_bi
                                        FAC, OBS)
     tilt = (naive.J.loc["angle_deg", FAC] - J_TRUE.loc["angle_deg"].to_numpy()).abs()
     assert tilt["restitution_coded"] > max(0.8, 2 * err["restitution_coded"])  # 2·1.5·0.4 ≈ 1.2 expected
-    from cotton_calib.detectability import signature_spans, two_sided
+    from cotton_calib.diagnosis.power import signature_spans, two_sided
 
     both = pd.concat([runs, design], ignore_index=True)
     assert att.DESIGN_RUN not in signature_spans(both)
@@ -1870,7 +1870,7 @@ def test_the_calibration_campaign_is_measured_through_the_photo_path_once_and_re
     """``diagnose --design-runs``: the `run` campaign's heaps measured as the signature runs are (photo path,
     every azimuth), kept in design_runs.csv and re-used from it; a campaign of another model is refused
     with the file and the field named."""
-    from cotton_calib.runner import SimSpec, run_specs
+    from cotton_calib.sim.runner import SimSpec, run_specs
 
     case = load_case(tiny_case_dir)
     centre = {f.name: f.center for f in case.factors}
@@ -1909,9 +1909,9 @@ def test_diagnose_verifies_a_given_surface_where_calibrate_would(tiny_case_dir, 
     calibrate would verify it — the surface's solution for each physical angle, the closest reachable
     point where a target lies beyond the surface's range, which the report names — not where the
     signature runs' local J would put it; step 1 then splits the gap at those points."""
-    from cotton_calib.design import ccd_coded, coded_names
-    from cotton_calib.optimize import solve_reachable
-    from cotton_calib.surface import fit_file
+    from cotton_calib.doe.design import ccd_coded, coded_names
+    from cotton_calib.doe.optimize import solve_reachable
+    from cotton_calib.doe.surface import fit_file
 
     _table_inputs(tiny_case_dir, tmp_path)
     case = load_case(tiny_case_dir)
@@ -1967,7 +1967,7 @@ def test_diagnose_pools_a_kept_design_table_into_the_signature_fit(tiny_case_dir
     are in the signature table the diagnosis writes, as design runs) and the verdict stands."""
     _table_inputs(tiny_case_dir, tmp_path)
     case = load_case(tiny_case_dir)
-    from cotton_calib.design import ccd_coded, coded_names
+    from cotton_calib.doe.design import ccd_coded, coded_names
 
     rng = np.random.default_rng(3)
     pts = ccd_coded(3)[coded_names(3)].to_numpy(float)

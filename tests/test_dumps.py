@@ -5,7 +5,7 @@ import gzip
 import numpy as np
 import pytest
 
-from cotton_calib.dumps import read_dump, write_dump
+from cotton_calib.measure.dumps import read_dump, write_dump
 from cotton_calib.errors import InputError
 
 DATA = __import__("pathlib").Path(__file__).parent / "data"

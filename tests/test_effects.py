@@ -3,7 +3,7 @@
 import pytest
 
 from cotton_calib.case import load_case
-from cotton_calib.effects import CATALOGUE, WITHHELD_ONLY, get_effect, section_overrides
+from cotton_calib.diagnosis.effects import CATALOGUE, WITHHELD_ONLY, get_effect, section_overrides
 from cotton_calib.errors import InputError
 
 

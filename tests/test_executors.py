@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 
 from cotton_calib.case import load_case
-from cotton_calib.executors import DaskExecutor, LocalExecutor, make_executor
+from cotton_calib.sim.executors import DaskExecutor, LocalExecutor, make_executor
 from cotton_calib.errors import SolverError
 
 
@@ -34,7 +34,7 @@ def test_unknown_executor_is_a_one_line_error():
 @pytest.mark.liggghts
 @pytest.mark.skipif(shutil.which("liggghts") is None, reason="liggghts not installed")
 def test_dask_scheduler_and_two_workers_run_a_design(dask_cluster, tiny_case_dir, tmp_path):
-    from cotton_calib.runner import run_design
+    from cotton_calib.sim.runner import run_design
 
     case = load_case(tiny_case_dir)
     design = pd.DataFrame([{"run_id": f"R0{i}", "restitution": 0.3, "friction": 0.45, "rolling_friction": r,

@@ -6,7 +6,7 @@ import numpy as np
 from numpy.testing import assert_allclose
 
 from cotton_calib.case import Apparatus
-from cotton_calib.geometry import LIFT_GAP, apparatus_meshes, disc, frustum, read_stl, write_apparatus
+from cotton_calib.sim.geometry import LIFT_GAP, apparatus_meshes, disc, frustum, read_stl, write_apparatus
 
 
 def test_frustum_area_is_the_polygonal_frustum_area():

@@ -18,9 +18,9 @@ from click.testing import CliRunner
 from cotton_calib import CASES
 from cotton_calib.case import factor_names, load_case
 from cotton_calib.cli import main
-from cotton_calib.design import design_for_case
+from cotton_calib.doe.design import design_for_case
 from cotton_calib.errors import InputError
-from cotton_calib.photos import MAX_PIXELS, read_image
+from cotton_calib.measure.photos import MAX_PIXELS, read_image
 
 from test_photos import heap_photo
 
@@ -256,7 +256,7 @@ def test_design_values_outside_the_bounds_or_what_liggghts_runs_are_refused(tmp_
 def test_designs_by_one_column_kind_get_the_other_and_fit_checks_both(tmp_path):
     """A design with only actual columns is coded from the case (and the reverse); a results table whose
     coded and actual columns disagree is refused by fit as it is by run."""
-    from cotton_calib.design import read_design
+    from cotton_calib.doe.design import read_design
 
     case = load_case(TINY)
     full = _design()
@@ -299,7 +299,7 @@ def test_factors_that_reach_no_deck_parameter_are_refused(tmp_path):
 def test_every_allowed_factor_changes_a_line_the_solver_reads(tmp_path):
     """The allowed names are the renderer's: each one, from its low to its high level, changes a deck line
     that is not a comment (what a factor named 'cohesion' never did)."""
-    from cotton_calib.render import render_run
+    from cotton_calib.sim.render import render_run
 
     case = load_case(TINY)
     for f in case.factors:
@@ -508,7 +508,7 @@ def test_a_missing_solver_is_found_once_before_the_campaign(tmp_path, monkeypatc
 
 
 def test_solver_errors_about_the_input_are_told_from_the_others(tmp_path):
-    from cotton_calib.runner import input_error
+    from cotton_calib.sim.runner import input_error
 
     out = tmp_path / "solver.out"
     out.write_text("LIGGGHTS (Version ...)\nReading deck\nERROR: rollingStiffness >= 1 required for SI units\n")

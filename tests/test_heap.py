@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from cotton_calib import heap
+from cotton_calib.measure import heap
 
 
 def test_aggregate_replicates():

@@ -6,7 +6,7 @@ import time
 import pytest
 
 from cotton_calib.errors import SolverError
-from cotton_calib.liggghts import command, discharge_time, parse_markers, parse_thermo, run_solver
+from cotton_calib.sim.liggghts import command, discharge_time, parse_markers, parse_thermo, run_solver
 
 needs_liggghts = pytest.mark.skipif(shutil.which("liggghts") is None, reason="liggghts not installed")
 

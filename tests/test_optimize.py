@@ -6,8 +6,8 @@ import pytest
 
 from cotton_calib.case import load_case
 from cotton_calib.errors import OptimizeError
-from cotton_calib.optimize import on_solution_set, solutions_table, solve_target, solve_targets
-from cotton_calib.surface import fit_file
+from cotton_calib.doe.optimize import on_solution_set, solutions_table, solve_target, solve_targets
+from cotton_calib.doe.surface import fit_file
 
 T5_COLS = ["restitution_e", "static_friction_mu", "rolling_friction_gamma"]
 

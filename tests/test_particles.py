@@ -7,9 +7,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from cotton_calib import particles
+from cotton_calib.measure import particles
 from cotton_calib.case import Measurement
-from cotton_calib.dumps import write_dump
+from cotton_calib.measure.dumps import write_dump
 from cotton_calib.errors import MeasureError
 
 
@@ -142,7 +142,7 @@ def test_heap_mass_tells_classes_of_one_sphere_count_apart_by_their_fingerprints
     """Three classes of 3 spheres each: thin, thick (larger spheres) and long (wider spacing), lying on the
     plate in random orientations about z. By sphere count alone each body weighs the classes' mean; with the
     deck's fingerprints (Σ radii, RMS centre spread) each is weighed as its own class."""
-    from cotton_calib.stems import StemTemplate
+    from cotton_calib.sim.stems import StemTemplate
 
     rng = np.random.default_rng(5)
     shapes = {"thin": (0.002, 0.004), "thick": (0.003, 0.006), "long": (0.002, 0.006)}  # radius, spacing

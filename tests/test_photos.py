@@ -7,9 +7,11 @@ import cv2
 import numpy as np
 import pytest
 
-from cotton_calib import particles, photos
+from cotton_calib.measure import particles
+
+from cotton_calib.measure import photos
 from cotton_calib.case import Measurement
-from cotton_calib.dumps import read_dump
+from cotton_calib.measure.dumps import read_dump
 from cotton_calib.errors import InputError, MeasureError
 
 from test_particles import cone_heap
@@ -304,7 +306,7 @@ def test_measure_photo_zone_angles_of_a_two_slope_heap(tmp_path):
     from click.testing import CliRunner
 
     from cotton_calib.cli import main
-    from cotton_calib.observations import read_physical
+    from cotton_calib.diagnosis.observations import read_physical
 
     H, top, toe = 240.0, math.tan(math.radians(24.0)), math.tan(math.radians(38.0))
     r_mid = 0.5 * H / top  # the slope changes at half the height
@@ -342,7 +344,7 @@ def test_measure_photo_test_subfolders_average_the_views_of_one_heap(tmp_path):
     from click.testing import CliRunner
 
     from cotton_calib.cli import main
-    from cotton_calib.observations import read_physical
+    from cotton_calib.diagnosis.observations import read_physical
 
     dry = tmp_path / "dry"
     for test, views in (("heap1", ((30.0, 34.0), (34.0, 30.0))), ("heap2", ((38.0, 38.0), (38.0, 38.0)))):

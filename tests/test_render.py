@@ -7,8 +7,8 @@ import pytest
 from numpy.testing import assert_allclose
 
 from cotton_calib.case import load_case
-from cotton_calib.render import build_context, deck_seeds, environment, is_prime, rayleigh_time, render_run
-from cotton_calib.runner import apply_overrides
+from cotton_calib.sim.render import build_context, deck_seeds, environment, is_prime, rayleigh_time, render_run
+from cotton_calib.sim.runner import apply_overrides
 
 FACTORS = {"restitution": 0.25, "friction": 0.55, "rolling_friction": 0.033}
 

@@ -5,9 +5,9 @@ import re
 import pandas as pd
 
 from cotton_calib.case import load_case
-from cotton_calib.optimize import solutions_table, solve_targets
-from cotton_calib.report import build_report
-from cotton_calib.surface import anova_table, fit_file
+from cotton_calib.doe.optimize import solutions_table, solve_targets
+from cotton_calib.report.html import build_report
+from cotton_calib.doe.surface import anova_table, fit_file
 
 
 def test_report_from_paper_statistics(tmp_path, paper_case_dir):

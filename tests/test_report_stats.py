@@ -3,9 +3,9 @@
 import pytest
 from matplotlib.image import imread
 
-from cotton_calib import report_stats as rs
-from cotton_calib.optimize import solve_target
-from cotton_calib.surface import fit_file
+from cotton_calib.report import figures as rs
+from cotton_calib.doe.optimize import solve_target
+from cotton_calib.doe.surface import fit_file
 
 
 @pytest.fixture(scope="module")

@@ -17,10 +17,10 @@ import pytest
 
 from cotton_calib.case import load_case
 from cotton_calib.errors import InputError
-from cotton_calib.executors import LocalExecutor
+from cotton_calib.sim.executors import LocalExecutor
 from cotton_calib.progress import CampaignProgress
-from cotton_calib.render import is_prime
-from cotton_calib.runner import SimSpec, run_specs, specs_from_design
+from cotton_calib.sim.render import is_prime
+from cotton_calib.sim.runner import SimSpec, run_specs, specs_from_design
 
 pytestmark = [pytest.mark.liggghts,
               pytest.mark.skipif(shutil.which("liggghts") is None, reason="liggghts not installed")]
@@ -48,7 +48,7 @@ def twin_runs(tiny, tmp_path_factory):
     """The same spec (same seed) run in two folders."""
     a, b = tmp_path_factory.mktemp("a"), tmp_path_factory.mktemp("b")
     spec = SimSpec("C-1", CENTER, seed=100003, run_id="C", replicate=1)
-    from cotton_calib.runner import _Job, run_one
+    from cotton_calib.sim.runner import _Job, run_one
 
     with LocalExecutor(1) as ex:
         rows = dict((str(job.out_dir), r) for job, r in ex.as_completed(run_one, [_Job(tiny, spec, a),
@@ -83,8 +83,8 @@ def test_tiny_case_runs_end_to_end_and_the_heap_settles(twin_runs, tiny):
     assert z.max() > 3 * r.max()  # a heap, not a single layer
     assert np.hypot(d[:, 3], d[:, 4]).mean() < 0.1  # around the funnel axis x = y = 0
     # every stem came to rest on the plate: the heap weighs all of them, and it is looser than a stem
-    from cotton_calib.dumps import read_dump
-    from cotton_calib.particles import run_heap_mass
+    from cotton_calib.measure.dumps import read_dump
+    from cotton_calib.measure.particles import run_heap_mass
     deck = json.loads((run / "deck.json").read_text())
     weighed = run_heap_mass(run, read_dump(run / "final.dump"))
     _, per_body = np.unique(d[:, 1], return_counts=True)  # spheres per body tell the size class
@@ -92,8 +92,8 @@ def test_tiny_case_runs_end_to_end_and_the_heap_settles(twin_runs, tiny):
     assert len(per_body) == tiny.stems.count
     assert weighed == pytest.approx(sum(by_count[n] for n in per_body), rel=1e-9)
     # the dump keeps each body's template geometry: its fingerprint is its class's, to the dump's precision
-    from cotton_calib.particles import FINGERPRINT_TOL
-    from cotton_calib.stems import body_fingerprints
+    from cotton_calib.measure.particles import FINGERPRINT_TOL
+    from cotton_calib.sim.stems import body_fingerprints
     _, inv, n_sph = np.unique(d[:, 1], return_inverse=True, return_counts=True)
     got = body_fingerprints(d[:, 3:6], r, inv)
     prints = dict(zip(deck["spheres_per_class"], deck["fingerprint_per_class"]))
@@ -206,8 +206,8 @@ def test_resume_after_kill_keeps_completed_runs(tiny, tmp_path):
 def _rotation_share(run_dir: Path) -> float:
     """The stems' rotational share of kinetic energy, er / (ke + er) summed over the thermo rows of the
     fill and the discharge (up to the end of the lift), from the run's log."""
-    from cotton_calib.liggghts import parse_thermo
-    from cotton_calib.render import release_step
+    from cotton_calib.sim.liggghts import parse_thermo
+    from cotton_calib.sim.render import release_step
 
     deck = json.loads((run_dir / "deck.json").read_text())
     end = release_step(deck["fill_steps"]) + deck["release_steps"]

@@ -7,7 +7,7 @@ import pytest
 from numpy.testing import assert_allclose
 
 from cotton_calib.case import Stems
-from cotton_calib.stems import (cylinder_inertia, size_classes, stem_spheres, stem_template, union_properties,
+from cotton_calib.sim.stems import (cylinder_inertia, size_classes, stem_spheres, stem_template, union_properties,
                                 write_sphere_file)
 
 

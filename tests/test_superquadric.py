@@ -9,14 +9,14 @@ import numpy as np
 import pytest
 from scipy.special import beta
 
-from cotton_calib import superquadric as sq
-from cotton_calib.bodies import BodyHeap
+from cotton_calib.sim import superquadric as sq
+from cotton_calib.measure.bodies import BodyHeap
 from cotton_calib.case import Measurement
-from cotton_calib.cones import as_spheres, as_superquadrics, cone_heap
-from cotton_calib.dumps import read_dump
-from cotton_calib.liggghts import superquadric_binary
-from cotton_calib.particles import measure_heap, measure_particles
-from cotton_calib.stems import SuperquadricClass, stem_spheres
+from cotton_calib.synth.cones import as_spheres, as_superquadrics, cone_heap
+from cotton_calib.measure.dumps import read_dump
+from cotton_calib.sim.liggghts import superquadric_binary
+from cotton_calib.measure.particles import measure_heap, measure_particles
+from cotton_calib.sim.stems import SuperquadricClass, stem_spheres
 
 DATA = Path(__file__).parent / "data"
 needs_sq = pytest.mark.skipif(superquadric_binary() is None,
@@ -107,7 +107,7 @@ def test_known_cone_of_sphere_clumps_is_measured_within_1_5_degrees(angle):
 
 def test_vtk_file_holds_every_body_surface(tmp_path):
     meshio = pytest.importorskip("meshio")
-    from cotton_calib.vtk import write_superquadric_vtk
+    from cotton_calib.measure.vtk import write_superquadric_vtk
 
     heap = BodyHeap.from_snapshot(read_dump(DATA / "stems_superquadric.dump.gz"))
     out = write_superquadric_vtk(heap, tmp_path / "heap.vtk")

@@ -17,7 +17,7 @@ from scipy.optimize import linprog
 
 from cotton_calib.case import load_case
 from cotton_calib.errors import FitError, InputError
-from cotton_calib.surface import SurfaceModel, fit_surface, load_fit_data, quadratic_terms
+from cotton_calib.doe.surface import SurfaceModel, fit_surface, load_fit_data, quadratic_terms
 
 STAT_KEYS = {"R2": "r2", "R2_adj": "r2_adj", "R2_pred": "r2_pred", "CV_percent": "cv_percent",
              "adeq_precision": "adeq_precision"}
@@ -190,7 +190,7 @@ def test_json_round_trip_prediction_interval_and_refit(table3, tmp_path):
 
 def test_replicate_rows_give_pure_error_from_replicates(case, tmp_path):
     rng = np.random.default_rng(0)
-    from cotton_calib.design import design_for_case
+    from cotton_calib.doe.design import design_for_case
     d = design_for_case(case, center_points=1)
     rows = []
     for rep in (1, 2):

@@ -7,10 +7,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from cotton_calib import observations as ov
+from cotton_calib.diagnosis import observations as ov
 from cotton_calib.case import load_case
 from cotton_calib.errors import InputError
-from cotton_calib.synth import measure_run_photo, physical_from_rows, synthesize, true_points
+from cotton_calib.synth.withheld import measure_run_photo, physical_from_rows, synthesize, true_points
 
 
 def _write_cone_dump(path, angle_deg=30.0, radius=0.1, r_sphere=0.002, seed=0):
@@ -98,7 +98,7 @@ def test_synth_one_condition_on_tiny(tiny_case_dir, tmp_path):
     """One real LIGGGHTS run with cohesion on, rendered and measured; truth kept apart (≈ 1 min)."""
     import dataclasses
 
-    from cotton_calib.executors import LocalExecutor
+    from cotton_calib.sim.executors import LocalExecutor
 
     case = load_case(tiny_case_dir)
     case = case.with_changes(targets=case.targets[:1])
@@ -128,7 +128,7 @@ def test_synth_one_condition_on_tiny(tiny_case_dir, tmp_path):
     assert status["overrides"]["simulation"]["cohesion_energy_density"] == pytest.approx(5e4 * 10 / 50)
     # the heap is weighed: each body has its cylinder's mass, and a stem heap is looser than its stems
     deck = json.loads(next((tmp_path / "s" / "runs").glob("*/deck.json")).read_text())
-    from cotton_calib.stems import size_classes
+    from cotton_calib.sim.stems import size_classes
     cyl = [case.material.density * c.cylinder_volume for c in size_classes(case.stems)]
     assert deck["mass_per_class"] == pytest.approx(cyl, rel=1e-6)
     bulk = phys[phys["observable"] == "bulk_density_kg_m3"]["mean"].iloc[0]

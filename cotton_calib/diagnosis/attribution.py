@@ -5,8 +5,8 @@ the gap table (physical − base simulation): :class:`LocalSurrogate` / :func:`l
 leave-one-condition-out fit :func:`attribute` with its structural tests (:func:`targeted_test`), the
 bootstrap over signature runs (:func:`bootstrap_attribution`), the honest :func:`verdict`,
 :func:`collinearity` and :func:`separating_observable`; and the gap table itself (:func:`gaps_table`,
-:func:`replicate_noise`). Step 1 (where the gap lies) is :mod:`cotton_calib.diagnose`, step 3 (how far it
-shrinks) :mod:`cotton_calib.shrinkage`, the simulations of both :mod:`cotton_calib.attribution_runs`.
+:func:`replicate_noise`). Step 1 (where the gap lies) is :mod:`cotton_calib.diagnosis.gap`, step 3 (how far it
+shrinks) :mod:`cotton_calib.diagnosis.shrinkage`, the simulations of both :mod:`cotton_calib.diagnosis.campaign`.
 
 The model is written up in ``docs/diagnose.md``.
 """
@@ -23,7 +23,7 @@ from scipy import stats
 from scipy.optimize import brentq
 
 from .observations import ALPHA, TARGET_OBSERVABLE
-from .errors import InputError
+from ..errors import InputError
 
 
 def _rows(frame: pd.DataFrame, labels) -> np.ndarray:

@@ -1,11 +1,11 @@
 """The simulations of the diagnosis' steps 2–3: signatures, the blind base calibration, re-verifications.
 
-:class:`SimulationBudget` spends ``--budget`` through :mod:`cotton_calib.runner` (resumable, on any
+:class:`SimulationBudget` spends ``--budget`` through :mod:`cotton_calib.sim.runner` (resumable, on any
 executor) and measures every heap through the photo path; :func:`attribute_case` plans the signature runs
 (:func:`_plan_signatures`), calibrates and verifies the base model when no verification is given,
-attributes the gap (:mod:`cotton_calib.attribution`), reports what its test could detect
-(:mod:`cotton_calib.detectability`) and re-verifies the candidates
-(:mod:`cotton_calib.reverify`).
+attributes the gap (:mod:`cotton_calib.diagnosis.attribution`), reports what its test could detect
+(:mod:`cotton_calib.diagnosis.power`) and re-verifies the candidates
+(:mod:`cotton_calib.diagnosis.reverify`).
 """
 
 from __future__ import annotations
@@ -21,10 +21,10 @@ from .attribution import (DESIGN_RUN, LocalSurrogate, attribute, bootstrap_attri
                           local_linear_surrogate, recalibrated_point, replicate_noise, scales_for, verdict)
 from .observations import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_csv, conditions_moisture,
                            summarize_replicates)
-from .errors import InputError
-from .files import write_csv_atomic, write_json_atomic
-from .design import actual_to_coded, coded_columns, point_actual, point_coded, search_box
-from .detectability import (detectable_magnitudes, sided_signatures, signature_spans, step_rounds,
+from ..errors import InputError
+from ..files import write_csv_atomic, write_json_atomic
+from ..doe.design import actual_to_coded, coded_columns, point_actual, point_coded, search_box
+from .power import (detectable_magnitudes, sided_signatures, signature_spans, step_rounds,
                             verification_size)
 from .reverify import Reverification, reverify, verified_points
 
@@ -65,7 +65,7 @@ class SimulationBudget:
         self.rows: list[dict] = []
 
     def seed_index(self, name: str) -> int:
-        """The seed index (:func:`~cotton_calib.runner.campaign_seed`) of job ``name``: the one it was given
+        """The seed index (:func:`~cotton_calib.sim.runner.campaign_seed`) of job ``name``: the one it was given
         when first run in this folder, else the next one unused there, so no two jobs share a seed. The
         first run of a folder numbers its jobs in order, as the seeds were before they were recorded
         (folders from then keep their runs while the order is the same)."""
@@ -86,8 +86,8 @@ class SimulationBudget:
     def run(self, jobs: list[dict], stage: str) -> pd.DataFrame:
         """``jobs``: dicts with ``name, factors (actual), overrides, effect, magnitude, condition``.
         Runs as many as the budget allows; returns one row per ok simulation with the photo observables."""
-        from .runner import SimSpec, campaign_seed, run_specs
-        from .synth import measure_run_photo, timed_row
+        from ..sim.runner import SimSpec, campaign_seed, run_specs
+        from ..synth.withheld import measure_run_photo, timed_row
 
         jobs = jobs[: max(self.left, 0)]
         if not jobs:
@@ -136,15 +136,15 @@ def design_measurement(case, azimuths: tuple[float, ...] | None = None, camera: 
 def design_rows(case, campaign: str | Path, cache: Path | None = None, camera: dict | None = None,
                 azimuths: tuple[float, ...] | None = None, progress=None) -> pd.DataFrame:
     """The calibration campaign's runs (``cotton-calib run``'s output folder: ``results.csv`` and ``runs/``)
-    as signature rows of the base model (``effect`` :data:`~cotton_calib.attribution.DESIGN_RUN`): each
+    as signature rows of the base model (``effect`` :data:`~cotton_calib.diagnosis.attribution.DESIGN_RUN`): each
     completed run's heap measured again through the photo path the signature runs use, so that
-    :func:`~cotton_calib.attribution.local_linear_surrogate` can pool them (its Jacobian then rests on the
+    :func:`~cotton_calib.diagnosis.attribution.local_linear_surrogate` can pool them (its Jacobian then rests on the
     CCD's 20 runs as well as on the few factor steps). Refused when a run was made with another model
     than ``case`` (another simulation hash). Measured rows are kept in ``cache`` (a CSV) and re-used while
     the measurement is the same: a view costs about a second, 8 views × 20 runs a few minutes. ``campaign``
     may also be such a kept table (it carries the model and measurement it was made with, and is refused
     for another)."""
-    from .synth import measure_run_photo, timed_row
+    from ..synth.withheld import measure_run_photo, timed_row
 
     campaign = Path(campaign)
     results = campaign / "results.csv" if campaign.is_dir() else campaign
@@ -298,11 +298,11 @@ def _at_bound(names, x, lo, hi) -> list[str]:
 
 def surface_points(case, surface, physical: pd.DataFrame, conds) -> tuple[dict, dict]:
     """Each condition's verification point, coded as the case codes its factors, where ``calibrate`` would
-    choose it on ``surface`` (a :class:`~cotton_calib.surface.SurfaceModel`, or the diagnosis' wrapper of
-    one): :func:`~cotton_calib.optimize.solve_reachable` for the physical angle — on the level set nearest
+    choose it on ``surface`` (a :class:`~cotton_calib.doe.surface.SurfaceModel`, or the diagnosis' wrapper of
+    one): :func:`~cotton_calib.doe.optimize.solve_reachable` for the physical angle — on the level set nearest
     the design centre, inside the design's low/high, the closest reachable angle where the target is beyond
     the surface's range. Second item: those unreached (as :func:`unreached_target`, by the surface)."""
-    from .optimize import solve_reachable
+    from ..doe.optimize import solve_reachable
 
     model = getattr(surface, "model", surface)
     model.require_factors(case.factor_names, "surface")
@@ -338,21 +338,21 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     (:func:`surface_points`), else with the local linear surrogate (the nearest point inside the search box
     that the signature centre's J takes to each physical angle). With ``miss_step`` every re-verification's
     base point is also stepped by the verification's measured angle miss, and judged against the base model
-    stepped the same way (:meth:`~cotton_calib.reverify.Reverification.base_pass`, one verification more):
+    stepped the same way (:meth:`~cotton_calib.diagnosis.reverify.Reverification.base_pass`, one verification more):
     a target the verification did not meet is then aimed at, not left unmet. With ``second_pass`` and budget left, a best candidate that its
     re-verification did not confirm is re-verified once more at the magnitude :func:`second_pass_plan`
     derives from that measurement. A candidate whose runs would each cost more than ``max_cost`` base runs
-    is not re-verified (:meth:`~cotton_calib.reverify.Reverification.cost_ratio`). With ``verify_max`` >
+    is not re-verified (:meth:`~cotton_calib.diagnosis.reverify.Reverification.cost_ratio`). With ``verify_max`` >
     ``reps_verify`` the verification made here is topped up to the size
-    :func:`~cotton_calib.detectability.verification_size` finds worth running (at most ``verify_max`` per
+    :func:`~cotton_calib.diagnosis.power.verification_size` finds worth running (at most ``verify_max`` per
     condition, budget allowing): decided on the SEs alone, before the gaps are tested; the re-verifications
     then run as many per condition. Budget left after step 3's reserve goes first to more rounds of the
-    factor steps, as many as :func:`~cotton_calib.detectability.step_rounds` finds worth running (at most
+    factor steps, as many as :func:`~cotton_calib.diagnosis.power.step_rounds` finds worth running (at most
     3 × ``reps_step`` more; the Jacobian's SEs, not the gaps, decide), then to replicates of the top-ranked
     effects. ``design_runs`` (:func:`design_rows`: the calibration campaign's runs through the photo path)
     are pooled into every signature fit, in place of any design rows a ``signatures_path`` table holds.
     ``cross_fit``: the first re-verification's magnitude at each condition is fitted on the other conditions
-    and half of its own cells (:func:`~cotton_calib.attribution.attribute`), and each condition is judged
+    and half of its own cells (:func:`~cotton_calib.diagnosis.attribution.attribute`), and each condition is judged
     without those cells; the ranking is the same either way.
     """
     from .effects import CATALOGUE
@@ -494,7 +494,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     out["signatures"] = _signature_summary(sur, list(res["effects"]))
     out["predicted_shrinkage"] = _shrinkage_table(res, v)
     # step 3: re-calibrate with the top effect (and the close contenders), re-run the verification, and let
-    # the measurement settle the verdict (cotton_calib.reverify)
+    # the measurement settle the verdict (cotton_calib.diagnosis.reverify)
     if v.get("kind") in ("identified", "not_identifiable", "unexplained"):
         rv = Reverification(case, sim, sur, res, verification, physical, conds, scales, factor_cols, effects,
                             reps_verify, pool, points, max_cost, signature_spans(runs))
@@ -524,7 +524,7 @@ def _reserve(n_conds: int, reps_verify: int, second_pass: bool, miss_step: bool)
 
 def _verification_size(case, physical, verification, runs, effects, observables, sur, most: int,
                        asked: int) -> dict:
-    """:func:`~cotton_calib.detectability.verification_size` of the first verification, at most ``most`` runs
+    """:func:`~cotton_calib.diagnosis.power.verification_size` of the first verification, at most ``most`` runs
     per condition (what the budget affords of the ``asked``)."""
     inp = prediction_inputs(case, physical, verification, runs, effects, observables)
     sided, steps = sided_signatures(runs, coded_columns(case.factors), observables)

@@ -10,7 +10,7 @@ the diagnosis does not know — the test that it does not blame a catalogue effe
 
 Example
 -------
->>> from cotton_calib.effects import get_effect
+>>> from cotton_calib.diagnosis.effects import get_effect
 >>> wet = get_effect("cohesion").apply(case, 2e4, moisture=30.0)   # doctest: +SKIP
 """
 
@@ -20,7 +20,7 @@ import dataclasses
 from dataclasses import dataclass, replace
 from typing import Callable
 
-from .errors import InputError, plain
+from ..errors import InputError, plain
 
 REF_MOISTURE = 50.0  # %: a moisture-scaled effect has its nominal magnitude at this moisture
 

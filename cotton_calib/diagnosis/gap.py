@@ -9,15 +9,15 @@ Three layers, each usable alone:
    physical mean, the simulation mean and the surface prediction) and the structural remainder (what the
    noise cannot explain). Its pattern across conditions (constant offset / trend with moisture / random) and
    along the heap (apex / flank / toe, left / right).
-2. **Attribution** (:mod:`cotton_calib.attribution`): pure functions over signature tables.
+2. **Attribution** (:mod:`cotton_calib.diagnosis.attribution`): pure functions over signature tables.
    Each candidate effect's magnitude is fitted to the observed gaps with the base parameters re-calibrated so
    the target angle is still met; effects are ranked by the held-out gap they explain (leave-one-condition-
    out), with bootstrap uncertainties over replicates, and honest verdicts.
-3. **Simulations** (:func:`cotton_calib.attribution_runs.attribute_case`, :mod:`cotton_calib.reverify`):
-   spend a simulation budget through :mod:`cotton_calib.runner` on the signatures, the verification and the
-   re-verifications; :mod:`cotton_calib.detectability` says what the structural test could have found.
+3. **Simulations** (:func:`cotton_calib.diagnosis.campaign.attribute_case`, :mod:`cotton_calib.diagnosis.reverify`):
+   spend a simulation budget through :mod:`cotton_calib.sim.runner` on the signatures, the verification and the
+   re-verifications; :mod:`cotton_calib.diagnosis.power` says what the structural test could have found.
 
-The tables it reads (physical tests, verification runs) are :mod:`cotton_calib.observations`; this module
+The tables it reads (physical tests, verification runs) are :mod:`cotton_calib.diagnosis.observations`; this module
 adds the surrogate, the gap budget, the report and :func:`diagnose`, the command's entry point. All angles
 in degrees, lengths in metres. See ``docs/diagnose.md``.
 """
@@ -33,13 +33,13 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from . import __version__
-from .attribution_text import attribution_sentences
-from .design import actual_to_coded
-from .errors import InputError, plain
+from .. import __version__
+from .text import attribution_sentences
+from ..doe.design import actual_to_coded
+from ..errors import InputError, plain
 from .observations import (ALPHA, OBSERVABLES, TARGET_OBSERVABLE, ZONES, Verification, conditions_moisture,
                            read_physical, read_verification)
-from .plots import pyplot
+from ..plots import pyplot
 
 SCHEMA_VERSION = 1
 # ================================================================================ surface (the surrogate)
@@ -52,7 +52,7 @@ class Surrogate:
         self.k = model.k
 
     def predict(self, coded: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        from .surface import model_matrix
+        from ..doe.surface import model_matrix
 
         X = model_matrix(np.atleast_2d(np.asarray(coded, float)), self.model.terms)
         mean = X @ self.model.coef
@@ -70,7 +70,7 @@ class Surrogate:
 def fit_surface_from_table(path: str | Path, case) -> Surrogate:
     """Quadratic angle surface (``surface.fit_file``) from a CCD table: the paper's per-run table (coded
     ``a, b, c`` and ``angle_mean``) or a results.csv."""
-    from .surface import fit_file
+    from ..doe.surface import fit_file
 
     return Surrogate(fit_file(path, case))
 
@@ -78,7 +78,7 @@ def fit_surface_from_table(path: str | Path, case) -> Surrogate:
 def load_surface(case, model_path: str | Path | None = None) -> Surrogate:
     """The angle surrogate: ``model.json`` (``surface.SurfaceModel.from_json``) when given, else fitted from
     the case's CCD results (``[data] ccd_results``)."""
-    from .surface import SurfaceModel
+    from ..doe.surface import SurfaceModel
 
     if model_path is not None:
         if not Path(model_path).is_file():
@@ -467,7 +467,7 @@ def write_gap_report(report: dict, out_dir: str | Path, case=None) -> dict[str, 
     if report.get("attribution") and report["attribution"].get("signatures"):
         paths["signature_plot"] = plot_signatures(report["attribution"]["signatures"], out / "signatures.png")
     if (report.get("attribution") or {}).get("detectable"):
-        from .detectability import plot_detectability
+        from .power import plot_detectability
 
         paths["detectability_plot"] = plot_detectability(report["attribution"]["detectable"],
                                                          out / "detectability.png")
@@ -570,17 +570,17 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
     Step 1 (the gap budget) needs only summary numbers: physical data (default: the case's targets file),
     the surrogate (``model_path`` or the case's CCD table) and the verification simulations (default: the
     case's ``[data] verification``). Step 2 (attribution) runs when ``budget`` > 0 simulations may be spent
-    on signatures (through :mod:`cotton_calib.runner`, resumable in ``out_dir/signature_runs``) or when a
+    on signatures (through :mod:`cotton_calib.sim.runner`, resumable in ``out_dir/signature_runs``) or when a
     signature table from an earlier run is given (``signatures_path``). ``verify_replicates``: simulations
     per condition of each verification and re-verification the budget pays for; ``second_pass``: re-verify an
     unconfirmed best candidate once more, re-calibrated on what the first re-verification measured;
     ``miss_step``: step every re-verification's base point by the verification's measured angle miss too, and
     judge it against the base model stepped the same way; ``verify_max``: top a verification made here up to
     as many simulations per condition as buy the structural test power (decided on the SEs alone,
-    :func:`~cotton_calib.detectability.verification_size`); ``design_runs_path``: the calibration campaign
+    :func:`~cotton_calib.diagnosis.power.verification_size`); ``design_runs_path``: the calibration campaign
     (`run`'s output folder, or the ``design_runs.csv`` a diagnosis wrote from it), pooled into the signature
-    fits so that its 20 runs pin the Jacobian (:func:`~cotton_calib.attribution_runs.design_rows`);
-    ``cross_fit``: the first re-verification's magnitudes cross-fitted (:func:`~cotton_calib.attribution.attribute`).
+    fits so that its 20 runs pin the Jacobian (:func:`~cotton_calib.diagnosis.campaign.design_rows`);
+    ``cross_fit``: the first re-verification's magnitudes cross-fitted (:func:`~cotton_calib.diagnosis.attribution.attribute`).
     """
     physical_path = Path(physical_path) if physical_path else _case_targets_path(case)
     physical = read_physical(physical_path)
@@ -608,7 +608,7 @@ def diagnose(case, physical_path: str | Path | None = None, model_path: str | Pa
         surface = None  # no surrogate: the budget has no calibration/surrogate split
     attribution = None
     if budget > 0 or signatures_path is not None:
-        from .attribution_runs import attribute_case, design_rows
+        from .campaign import attribute_case, design_rows
 
         design = None if design_runs_path is None else design_rows(
             case, design_runs_path, cache=out_dir / "design_runs.csv", progress=progress)

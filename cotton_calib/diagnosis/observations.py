@@ -1,7 +1,7 @@
 """The diagnosis' observations: which heap observables it knows, the long tables of physical tests and
 verification simulations (``condition, observable, mean, sd, n``) and their readers, the zone angles of a
-heap profile, and each condition's moisture. Shared by every step of the diagnosis (:mod:`cotton_calib.diagnose`,
-:mod:`cotton_calib.attribution`, :mod:`cotton_calib.reverify`, :mod:`cotton_calib.synth`), below all of them.
+heap profile, and each condition's moisture. Shared by every step of the diagnosis (:mod:`cotton_calib.diagnosis.gap`,
+:mod:`cotton_calib.diagnosis.attribution`, :mod:`cotton_calib.diagnosis.reverify`, :mod:`cotton_calib.synth.withheld`), below all of them.
 """
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from .errors import InputError, plain
-from .files import read_csv
+from ..errors import InputError, plain
+from ..files import read_csv
 
 ALPHA = 0.05
 

@@ -6,7 +6,7 @@ A verdict "no significant structural gap" is only worth what the test could have
 condition a doubled stem density may leave no trace a test could see, while a tenth of the catalogue's
 cohesion already would. So the diagnosis reports, beside the verdict, per candidate the magnitude the test
 detects with 80 % power (``detectable_magnitudes``), and how that falls with more replicates. The power is
-computed on the draws the calibrated test refers its p-values to (:func:`cotton_calib.attribution.null_draws`:
+computed on the draws the calibrated test refers its p-values to (:func:`cotton_calib.diagnosis.attribution.null_draws`:
 the SEs and the Jacobian re-estimated in every draw), with the structural gap ``k × scale × signature`` added; a structural
 gap along the re-calibration directions is partly absorbed by the prior, as in the test itself. It rests on
 the linear signatures: a magnitude far beyond the signature steps is an extrapolation (flagged), and on
@@ -35,7 +35,7 @@ def with_replicates(gaps: pd.DataFrame, heaps: int | None = None, sims: int | No
     """The gaps table as ``heaps`` physical heaps and ``sims`` verification simulations per condition would
     give it, the scatter unchanged: each variance part scaled by ``n / new n`` and its degrees of freedom
     re-counted (pooled over the table's conditions when the SDs were pooled). ``None`` keeps a side as it
-    is. Needs ``n_p``/``n_s`` (:func:`~cotton_calib.attribution.gaps_table`)."""
+    is. Needs ``n_p``/``n_s`` (:func:`~cotton_calib.diagnosis.attribution.gaps_table`)."""
     g = gaps.copy()
     pooled = sds_pooled(g)
     for side, new in (("p", heaps), ("s", sims)):
@@ -207,7 +207,7 @@ def power_curve(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict | No
                 alpha: float = ALPHA, heaps: int | None = None, sims: int | None = None,
                 recalibrated: bool = True, sided: LocalSurrogate | None = None, step_runs: float = 1.0,
                 noise: bool = False, debiased: bool = False, n_draw: int = 2000, seed: int = 0) -> PowerCurve:
-    """The :class:`PowerCurve` of :func:`~cotton_calib.attribution.attribute`'s structural test on these
+    """The :class:`PowerCurve` of :func:`~cotton_calib.diagnosis.attribution.attribute`'s structural test on these
     gaps' SEs (``heaps``, ``sims``: as that many heaps and verification simulations per condition would give
     them, :func:`with_replicates`). With ``recalibrated`` the effect is present as a calibration meeting the
     target angle leaves it (the signatures at constant target); otherwise as its raw signature. ``sided``: a
@@ -350,7 +350,7 @@ def _noisy(d: dict) -> bool:
 def plot_detectability(det: dict, path) -> object:
     """Per candidate the magnitude detected with the report's power, relative to its signature's largest
     step on that side (the nearer side), under each plan (log scale; hatched at the right edge: not within the effect's bounds)."""
-    from .plots import pyplot
+    from ..plots import pyplot
 
     plt = pyplot()
     ranges = det.get("step_range") or {}

@@ -4,7 +4,7 @@
 budget, the local surrogate, the attribution, the verification and the physical data); :func:`reverify`
 runs the whole step for a verdict: the base model stepped by the verification's measured angle miss (the
 fair "before"), each contender re-calibrated with its effect and re-run, a second pass for an unconfirmed
-best candidate, and the verdict settled by the measurements (:mod:`cotton_calib.shrinkage`).
+best candidate, and the verdict settled by the measurements (:mod:`cotton_calib.diagnosis.shrinkage`).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from .attribution import LocalSurrogate, gaps_table, recalibrated_point, separating_observable
-from .design import point_actual, point_coded, search_box
+from ..doe.design import point_actual, point_coded, search_box
 from .observations import (TARGET_OBSERVABLE, Verification, conditions_moisture, pool_summaries,
                            summarize_replicates)
 from .shrinkage import (_confirmed, _shrinkage_ci, angle_miss, contenders, inconclusive, second_pass_plan,
@@ -89,12 +89,12 @@ def lost_conditions(first: dict, second: dict) -> list[str]:
 
 @dataclass
 class Reverification:
-    """The shared inputs of step 3's runs. ``sim``: the :class:`~cotton_calib.attribution_runs.SimulationBudget`
-    to spend; ``res``: :func:`~cotton_calib.attribution.attribute`'s result (per-effect k, LOCO cells);
+    """The shared inputs of step 3's runs. ``sim``: the :class:`~cotton_calib.diagnosis.campaign.SimulationBudget`
+    to spend; ``res``: :func:`~cotton_calib.diagnosis.attribution.attribute`'s result (per-effect k, LOCO cells);
     ``scales``: per effect and condition the magnitude's scale; ``reps``: runs per condition and pass;
     ``pool``: the pooled simulation noise of the gap SEs; ``points``: each condition's verified point, coded
     (default: from the verification's points); ``max_cost``: a candidate whose runs would each cost more than
-    this many base runs (:func:`~cotton_calib.render.run_cost`) is not re-verified — the budget counts
+    this many base runs (:func:`~cotton_calib.sim.render.run_cost`) is not re-verified — the budget counts
     simulations, and a re-verification run of finer spheres was unfinished after 20 minutes (1.5 for a
     base run)."""
 
@@ -149,7 +149,7 @@ class Reverification:
 
     def measured_value(self, effect: str, value: float, condition) -> float:
         """``value`` (in force at ``condition``) with its magnitude brought inside the span of the effect's
-        signature magnitudes and 0 (``spans``, :func:`~cotton_calib.detectability.signature_spans`; without
+        signature magnitudes and 0 (``spans``, :func:`~cotton_calib.diagnosis.power.signature_spans`; without
         it the catalogue's signature magnitudes): a fit beyond them extrapolates the linear signature, and can
         reach where the test cannot run at all — stem–plate friction fitted at its bound, a frictionless plate,
         lets the stems slide off it. Unchanged for an effect not among ``effects`` or a value already inside."""
@@ -166,16 +166,16 @@ class Reverification:
 
     @cached_property
     def _base_cost(self) -> float:
-        """:func:`~cotton_calib.render.run_cost` of a base run at the factors' centre (≈ 1 s to build:
+        """:func:`~cotton_calib.sim.render.run_cost` of a base run at the factors' centre (≈ 1 s to build:
         once per diagnosis, not once per candidate)."""
-        from .render import run_cost
+        from ..sim.render import run_cost
 
         return run_cost(self.case, {f.name: f.center for f in self.case.factors})
 
     def cost_ratio(self, effect, plan: dict) -> float:
         """The largest cost of one of the plan's runs relative to a base run (taken at the factors' centre:
         the calibrated contact coefficients do not change the timestep or the sphere count)."""
-        from .render import run_cost
+        from ..sim.render import run_cost
 
         moist = conditions_moisture(self.case, self.physical)
         x = {f.name: f.center for f in self.case.factors}
@@ -272,7 +272,7 @@ class Reverification:
         """An inconclusive re-verification ``r`` run once more at the same size: ``self.reps`` more runs per
         condition of the effect at its plan and of the base model at ``before_points`` (coded, per
         condition: the points its "before" ``before_sims`` ran at), pooled with the first runs
-        (:func:`~cotton_calib.observations.pool_summaries`) and judged again. The plan does not change, only
+        (:func:`~cotton_calib.diagnosis.observations.pool_summaries`) and judged again. The plan does not change, only
         how precisely it is measured: where the runs' scatter has tails (near jamming) 2 runs per condition
         can leave a true effect unconfirmed that 4 confirm (docs/benchmark-log.md, session 25). Returns the
         re-judged re-verification (``topped_up``: the runs per condition now and the judgement before), or
@@ -402,7 +402,7 @@ def overshot(r: dict) -> bool:
 def _second_pass(rv: Reverification, first: dict, bounds: dict, base_points: dict,
                  before: pd.DataFrame | None) -> dict | None:
     """One more re-verification of ``first["effect"]``, re-calibrated on what ``first`` measured (magnitude:
-    leave-one-condition-out, :func:`~cotton_calib.shrinkage.second_pass_plan`), judged against the base
+    leave-one-condition-out, :func:`~cotton_calib.diagnosis.shrinkage.second_pass_plan`), judged against the base
     model re-calibrated on its own measured angle (``base_points``: the first pass's base points, ``before``
     their simulations). Returns the second pass, which replaces ``first``, or None — with why in
     ``first["second_pass"]`` where it ran but cannot replace it."""

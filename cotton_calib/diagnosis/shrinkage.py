@@ -4,7 +4,7 @@ Over re-verification results (the verification re-run with a candidate effect ad
 re-calibrated): which candidates to re-verify (:func:`contenders`), what the measurement says
 (:func:`shrinkage_stats`: held-out gap before → after, raw and structural), who is named
 (:func:`settle_by_reverification`), and the magnitudes of a second re-verification fitted on the response
-the first one measured (:func:`second_pass_plan`). The simulations are :mod:`cotton_calib.attribution_runs`.
+the first one measured (:func:`second_pass_plan`). The simulations are :mod:`cotton_calib.diagnosis.campaign`.
 """
 
 from __future__ import annotations
@@ -197,7 +197,7 @@ def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, s
     others' gaps, and the best k on a flat profile is their noise: session 24's 2-run benchmark moved
     cohesion at 66 % from 1.2·10⁴ to 5.5·10³ on a fall of 0.05, and so refuted the true effect. Such a
     condition is cross-fitted: k fitted on the others' cells and half of c's own
-    (:func:`~cotton_calib.attribution.cross_fit_cells`), which (``"fitted_on"``) are then left out of c's
+    (:func:`~cotton_calib.diagnosis.attribution.cross_fit_cells`), which (``"fitted_on"``) are then left out of c's
     judgement, so every judged cell is still held out. Where even they do not pin it (the same rule), c
     keeps the first pass's k (``"unpinned": True``), and with it the cells a cross-fitted first pass fitted
     that k on (``"fitted_on"``). Returns ``{condition: {"coded", "value", "k", "curvature"}}``, with

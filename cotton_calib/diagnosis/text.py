@@ -1,6 +1,6 @@
 """The diagnosis conclusion's sentences on steps 2–3 (attribution, what its test could detect, the
 verification's size, the re-verifications), from the ``attribution`` dict of
-:func:`cotton_calib.attribution_runs.attribute_case` — plain text for ``gap_report.json`` and the CLI."""
+:func:`cotton_calib.diagnosis.campaign.attribute_case` — plain text for ``gap_report.json`` and the CLI."""
 
 from __future__ import annotations
 
@@ -85,7 +85,7 @@ def _detectable(det: dict | None) -> list[str]:
     """Beside a "no gap" verdict: what the test would have found, with these replicates and the most."""
     if not det:
         return []
-    from .detectability import describe
+    from .power import describe
     from .effects import CATALOGUE
 
     units = {e: CATALOGUE[e].unit for e in det["plans"][0]["effects"] if e in CATALOGUE}

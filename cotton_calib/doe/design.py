@@ -25,7 +25,7 @@ import numpy as np
 import pandas as pd
 from scipy.optimize import brentq
 
-from .errors import DesignError, InputError, plain
+from ..errors import DesignError, InputError, plain
 
 LETTERS = string.ascii_lowercase
 
@@ -341,7 +341,7 @@ def check_actual_values(df: pd.DataFrame, case, source, solver: bool = True) -> 
     """Refuse a table of parameter points (a column per factor, actual values) with a value that is not a
     finite number, lies outside the factor's bounds (the case's, cut to the physical range) or, with
     ``solver``, outside what LIGGGHTS runs — one ``InputError`` naming ``source``, the row and the column."""
-    from .case import in_range, solver_ranges
+    from ..case import in_range, solver_ranges
 
     limits = solver_ranges() if solver else {}
     for f in case.factors:
@@ -363,14 +363,14 @@ def check_actual_values(df: pd.DataFrame, case, source, solver: bool = True) -> 
 
 def read_design(path, case, solver: bool = True) -> pd.DataFrame:
     """Read ``design.csv`` and check it whole (:func:`check_design`)."""
-    from .files import read_csv
+    from ..files import read_csv
 
     return check_design(read_csv(path), case, path, solver=solver)
 
 
 def solver_limit_violation(design: pd.DataFrame, case, source="design") -> str:
     """The first design point LIGGGHTS cannot run, as a one-line message ('' if it can run them all)."""
-    from .case import in_range, solver_ranges
+    from ..case import in_range, solver_ranges
 
     limits = solver_ranges()
     for f in case.factors:

@@ -31,7 +31,7 @@ import numpy as np
 import pandas as pd
 from scipy.optimize import minimize
 
-from .errors import OptimizeError, plain
+from ..errors import OptimizeError, plain
 from .surface import SurfaceModel
 
 RULE = ("desirability 1 (prediction = target) inside the bounds; ties broken by the smallest coded distance "

@@ -30,10 +30,10 @@ import pandas as pd
 import statsmodels.api as sm
 from scipy import stats
 
-from .case import Factor
+from ..case import Factor
 from .design import LETTERS, check_coded_actual, coded_columns, coded_names
-from .errors import FitError, InputError, plain
-from .files import ensure_dir, read_csv, write_csv_atomic, write_text_atomic
+from ..errors import FitError, InputError, plain
+from ..files import ensure_dir, read_csv, write_csv_atomic, write_text_atomic
 
 SCHEMA_VERSION = 1
 SIGNIFICANCE = 0.05
@@ -611,7 +611,7 @@ def _nan(v) -> bool:
 def fit_file(path: str | Path, case=None, response: str | None = None, reduce: bool = False) -> SurfaceModel:
     """Load ``path`` (see :func:`load_fit_data`) and fit; ``case`` may be a Case, a path, or None (then a
     ``case.toml`` beside ``path`` is used if there is one, else factors come from the table)."""
-    from .case import load_case
+    from ..case import load_case
 
     path = Path(path)
     if case is None and (path.parent / "case.toml").is_file():

@@ -17,8 +17,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from . import superquadric as sq
-from .errors import MeasureError
+from ..sim import superquadric as sq
+from ..errors import MeasureError
 from .heap import HeapImage
 
 #: contact tolerance as a fraction of the smallest semi-axis of the heap's bodies (cf. particles.CONTACT_TOL)
@@ -41,7 +41,7 @@ class BodyHeap:
 
     @classmethod
     def from_snapshot(cls, snap) -> "BodyHeap":
-        """From a dump snapshot (``cotton_calib.dumps.Snapshot``) holding the superquadric columns."""
+        """From a dump snapshot (``cotton_calib.measure.dumps.Snapshot``) holding the superquadric columns."""
         c = snap.columns
         need = ("shapex", "shapey", "shapez", "quat1", "quat2", "quat3", "quat4", "blockiness1", "blockiness2")
         missing = [k for k in need if k not in c]

@@ -31,7 +31,7 @@ import pandas as pd
 from scipy.integrate import trapezoid
 from scipy.ndimage import median_filter
 
-from .errors import MeasureError
+from ..errors import MeasureError
 
 SCHEMA_VERSION = 1
 

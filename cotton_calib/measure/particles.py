@@ -27,11 +27,11 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from .errors import InputError, MeasureError
-from .files import write_text_atomic
+from ..errors import InputError, MeasureError
+from ..files import write_text_atomic
 from .heap import (FlankFit, HeapImage, HeapMeasurement, draw_annotated, extract_profile, fit_flanks, heap_volume,
                    odd_window, profile_table, view_kernel, view_smooth)
-from .stems import body_fingerprints
+from ..sim.stems import body_fingerprints
 
 MIN_HEAP_PX = 200  # rendered views are at least this many pixels tall (pixel_size is refined if needed)
 
@@ -174,7 +174,7 @@ def heap_mass(positions: np.ndarray, radii: np.ndarray, bodies: np.ndarray | Non
     A body rests on the plate when one of its spheres does (:func:`resting_on_plate`) and none lies wholly
     below the plate's plane (a stem falling past the edge). A body's class is known by its sphere count and,
     among classes sharing a count, by the nearest ``fingerprints`` (per class: Σ sphere radii, RMS centre
-    distance from the centroid; :attr:`~cotton_calib.stems.StemTemplate.fingerprint`). Classes that share a
+    distance from the centroid; :attr:`~cotton_calib.sim.stems.StemTemplate.fingerprint`). Classes that share a
     count and whose fingerprints differ by less than ``FINGERPRINT_TOL`` (or without fingerprints) get their
     mean mass, weighted by ``fractions``.
     """
@@ -247,7 +247,7 @@ def _summary(fits: list[FlankFit]) -> dict:
 @dataclass(frozen=True)
 class SphereHeap:
     """Spheres (positions (n, 3), radii (n,) m, optional multisphere body ids) as the measurement sees them;
-    :class:`cotton_calib.bodies.BodyHeap` is the same for superquadric bodies."""
+    :class:`cotton_calib.measure.bodies.BodyHeap` is the same for superquadric bodies."""
 
     positions: np.ndarray
     radii: np.ndarray
@@ -296,7 +296,7 @@ def measure_particles(positions: np.ndarray, radii: np.ndarray, settings, *, bod
 
 def measure_heap(heap, settings, *, min_resting: float = 0.5
                  ) -> tuple[HeapMeasurement, list[FlankFit], list[FlankFit]]:
-    """Measure a heap on the plate z = 0: a :class:`SphereHeap` or a :class:`~cotton_calib.bodies.BodyHeap`.
+    """Measure a heap on the plate z = 0: a :class:`SphereHeap` or a :class:`~cotton_calib.measure.bodies.BodyHeap`.
 
     Views are rendered at ``settings.pixel_size``, refined to make the heap at least ``MIN_HEAP_PX`` pixels
     tall. Only what rests on the plate through contacts is the heap (``heap.resting``); fewer than

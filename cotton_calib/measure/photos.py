@@ -54,11 +54,11 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from .errors import InputError, MeasureError, plain
-from .files import ensure_dir
+from ..errors import InputError, MeasureError, plain
+from ..files import ensure_dir
 from .heap import (HeapImage, aggregate, draw_annotated, extract_profile, fit_flanks, heap_volume, profile_table,
                    view_kernel, view_smooth)
-from .observations import ZONES, per_test, profile_features
+from ..diagnosis.observations import ZONES, per_test, profile_features
 from .particles import cull_hidden, heap_axis
 
 METHODS = ("otsu", "adaptive", "color")
@@ -590,8 +590,8 @@ def zone_fit(prof, apex_fraction: float = 0.15, toe_fraction: float = 0.15):
 
 def photo_shape(prof, apex_fraction: float = 0.15, toe_fraction: float = 0.15) -> tuple[float, dict[str, float]]:
     """The heap's shape beyond its angle, from a photo's profile (both from one :func:`zone_fit`): its volume
-    (m³, :func:`cotton_calib.heap.heap_volume`) and its apex / flank / toe angles (degrees,
-    :func:`cotton_calib.observations.profile_features`); nan where the flanks cannot be fitted that way."""
+    (m³, :func:`cotton_calib.measure.heap.heap_volume`) and its apex / flank / toe angles (degrees,
+    :func:`cotton_calib.diagnosis.observations.profile_features`); nan where the flanks cannot be fitted that way."""
     try:
         fit = zone_fit(prof, apex_fraction, toe_fraction)
     except MeasureError:

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import superquadric as sq
+from ..sim import superquadric as sq
 
 
 def _grid(n1: float, n2: float, n_eta: int, n_omega: int) -> np.ndarray:
@@ -28,7 +28,7 @@ def _grid(n1: float, n2: float, n_eta: int, n_omega: int) -> np.ndarray:
 
 
 def write_superquadric_vtk(heap, path: str | Path, n_eta: int = 11, n_omega: int = 12) -> Path:
-    """Write the bodies of ``heap`` (:class:`cotton_calib.bodies.BodyHeap`) as one triangulated surface."""
+    """Write the bodies of ``heap`` (:class:`cotton_calib.measure.bodies.BodyHeap`) as one triangulated surface."""
     n = len(heap)
     rot = sq.rotation_matrices(heap.quats) if n else np.zeros((0, 3, 3))
     pts_all, tris = [], []

@@ -1,6 +1,6 @@
 """PNG figures of a response surface (matplotlib, Agg canvas; no global pyplot state).
 
-Each function takes a :class:`~cotton_calib.surface.SurfaceModel` and an output path and returns the path:
+Each function takes a :class:`~cotton_calib.doe.surface.SurfaceModel` and an output path and returns the path:
 
 - :func:`plot_single_factor` — each factor from −α to +α with the others at the centre (the paper's Fig. 4);
 - :func:`plot_interaction` / :func:`plot_interactions` — contour and 3-D surface of a factor pair with the third
@@ -23,7 +23,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from scipy import stats
 
-from .surface import SurfaceModel, fitted_residuals, model_matrix
+from ..doe.surface import SurfaceModel, fitted_residuals, model_matrix
 
 DPI = 110
 
@@ -188,7 +188,7 @@ def plot_solution_set(model: SurfaceModel, out_path, target: float | None = None
                       solution=None) -> Path:
     """The level set ``ŷ = target`` inside the bounds: a 3-D view (for 3 factors) and every pair projection,
     with the target ± sd level sets and the chosen point. ``target`` defaults to the mean response."""
-    from .optimize import level_set_points, solve_target
+    from ..doe.optimize import level_set_points, solve_target
 
     if isinstance(out_path, (int, float)) and isinstance(target, (str, Path)):  # tolerate (model, target, path)
         out_path, target = target, out_path

@@ -18,9 +18,9 @@ import jinja2
 import numpy as np
 import pandas as pd
 
-from . import TEMPLATES, __version__
-from .errors import InputError, OptimizeError
-from .files import ensure_dir, read_csv, write_text_atomic
+from .. import TEMPLATES, __version__
+from ..errors import InputError, OptimizeError
+from ..files import ensure_dir, read_csv, write_text_atomic
 
 #: the files a report is made of (at least one must be in the folder)
 STAGE_FILES = ("design.csv", "results.csv", "anova.csv", "model.json", "solutions.csv", "verify.csv",
@@ -63,8 +63,8 @@ def _read_json(path: Path) -> dict:
 
 def _stats_figures(model_path: Path, fig_dir: Path, section: Section, solutions: pd.DataFrame | None) -> None:
     """Response-surface figures (paper Figs. 4–6 and diagnostics) via ``report_stats``."""
-    from . import report_stats
-    from .surface import SurfaceModel
+    from . import figures as report_stats
+    from ..doe.surface import SurfaceModel
 
     model = SurfaceModel.from_json(model_path)
     fig_dir.mkdir(parents=True, exist_ok=True)
@@ -101,7 +101,7 @@ def _stats_figures(model_path: Path, fig_dir: Path, section: Section, solutions:
 
 def _verification_figure(verify: pd.DataFrame, path: Path) -> Path:
     """Verification means ± sd against the physical targets, one pair of bars per condition."""
-    from .plots import pyplot
+    from ..plots import pyplot
 
     plt = pyplot()
 

@@ -33,7 +33,7 @@ from abc import ABC, abstractmethod
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any, Callable, Iterable, Iterator
 
-from .errors import SolverError, plain
+from ..errors import SolverError, plain
 
 
 class Executor(ABC):

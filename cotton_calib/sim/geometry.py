@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .case import Apparatus
+from ..case import Apparatus
 
 #: Gap between outlet and plate at the start of a lift release (m): small, but no contact with the plate.
 LIFT_GAP = 0.002

@@ -17,7 +17,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import SolverError
+from ..errors import SolverError
 
 INSTALL_HINT = "install it with: apt-get update && apt-get install -y liggghts"
 SQ_HINT = ("build it once with: bash scripts/build-superquadric.sh (scripts/install.sh runs it), or point "
@@ -35,7 +35,7 @@ def models_hash() -> str:
     in, as the build script records it in BUILD_INFO: a build of other models is not this tool's solver."""
     import hashlib
 
-    from . import SOLVER
+    from .. import SOLVER
 
     data = b"".join(p.read_bytes() for p in sorted(SOLVER.iterdir()) if p.is_file())
     return hashlib.sha1(data).hexdigest()

@@ -21,10 +21,10 @@ from pathlib import Path
 import jinja2
 import numpy as np
 
-from . import TEMPLATES, __version__
-from .case import Case
-from .errors import CaseError
-from .files import write_json_atomic
+from .. import TEMPLATES, __version__
+from ..case import Case
+from ..errors import CaseError
+from ..files import write_json_atomic
 from .geometry import LIFT_GAP, funnel_start_height, write_apparatus
 from .stems import StemTemplate, SuperquadricClass, size_classes, superquadric_classes, write_sphere_file
 
@@ -101,11 +101,11 @@ class DeckInfo:
     check_steps: int
     max_checks: int
     #: kg per body of each class (template density × union volume, as LIGGGHTS gives it); the heap's mass
-    #: for its bulk density (:func:`cotton_calib.particles.heap_mass`)
+    #: for its bulk density (:func:`cotton_calib.measure.particles.heap_mass`)
     mass_per_class: tuple[float, ...] = ()
     fraction_per_class: tuple[float, ...] = ()  # number fractions (weigh classes that share a sphere count)
     #: per class (Σ sphere radii, RMS centre distance from the centroid), m: tells classes with one sphere
-    #: count apart in a dump (:attr:`cotton_calib.stems.StemTemplate.fingerprint`)
+    #: count apart in a dump (:attr:`cotton_calib.sim.stems.StemTemplate.fingerprint`)
     fingerprint_per_class: tuple[tuple[float, float], ...] = ()
 
     @property

@@ -11,11 +11,11 @@ optional overrides of whole case sections (e.g. ``{"plate": {"friction": 0.8}}``
 * checks first what would fail every run alike: a design table whole (``design.check_design``), each
   spec's overrides against the case schema and the solver's limits, and that ``liggghts`` is there (once,
   where the runs execute) — any of these is one error before any solver starts;
-* runs the rest on an :class:`~cotton_calib.executors.Executor`; a failure (solver error, timeout, lost
+* runs the rest on an :class:`~cotton_calib.sim.executors.Executor`; a failure (solver error, timeout, lost
   stems, heap never settled, unmeasurable heap) is recorded with its reason and retried once with a new
   seed — except a solver ``ERROR`` about its input (printed before the first time step, or naming an
   illegal, unknown, invalid or required input), which every seed repeats; the campaign goes on;
-* measures each heap right after its run (``cotton_calib.particles.measure_run``);
+* measures each heap right after its run (``cotton_calib.measure.particles.measure_run``);
 * rewrites ``results.csv`` atomically (temporary file + ``os.replace``) after every finished simulation,
   so a killed campaign loses no completed run.
 """
@@ -34,15 +34,15 @@ from typing import Iterable
 import numpy as np
 import pandas as pd
 
-from . import __version__
-from .case import _RANGES, Case, _Checker, check_solver_limits
-from .design import check_design
-from .errors import CaseError, InputError, plain
+from .. import __version__
+from ..case import _RANGES, Case, _Checker, check_solver_limits
+from ..doe.design import check_design
+from ..errors import CaseError, InputError, plain
 from .executors import Executor, LocalExecutor
-from .files import ensure_dir, write_text_atomic
+from ..files import ensure_dir, write_text_atomic
 from .liggghts import discharge_time, liggghts_binary, parse_markers, parse_thermo, run_solver
-from .particles import measure_run
-from .progress import CampaignProgress
+from ..measure.particles import measure_run
+from ..progress import CampaignProgress
 from .render import next_prime, render_run
 
 STATUS_SCHEMA = 1
@@ -80,7 +80,7 @@ def campaign_seed(design_seed: int, index: int, attempt: int = 0) -> int:
 def specs_from_design(case: Case, design: pd.DataFrame, replicates: int | None = None,
                       source="design table") -> list[SimSpec]:
     """One :class:`SimSpec` per design row × replicate (``sim_id = <run_id>-<replicate>``); the table is
-    checked whole first (:func:`cotton_calib.design.check_design`, naming ``source``)."""
+    checked whole first (:func:`cotton_calib.doe.design.check_design`, naming ``source``)."""
     reps = int(replicates if replicates is not None else case.design.replicates)
     if reps < 1:
         raise InputError(f"replicates = {reps}; allowed: integer >= 1")
@@ -147,7 +147,7 @@ def _read_dump_summary(path: Path, above: float = math.inf) -> tuple[int, int, i
 
 
 def _measure(run_dir: Path, case: Case) -> tuple[dict, str]:
-    """Measure the run's heap (:func:`cotton_calib.particles.measure_run`); ({}, reason) if it cannot be."""
+    """Measure the run's heap (:func:`cotton_calib.measure.particles.measure_run`); ({}, reason) if it cannot be."""
     try:
         return dict(measure_run(run_dir, case.measurement).to_row()), ""
     except Exception as exc:  # a heap that cannot be measured is a failed result, not a crash
@@ -211,9 +211,9 @@ def _attempt(case: Case, spec: SimSpec, run_dir: Path, seed: int) -> dict:
 
 def _write_superquadric_vtk(dump: Path, out: Path) -> None:
     """ParaView file of a superquadric heap (the solver's own VTK dump is not built; see ``vtk.py``)."""
-    from .bodies import BodyHeap
-    from .dumps import read_dump
-    from .vtk import write_superquadric_vtk
+    from ..measure.bodies import BodyHeap
+    from ..measure.dumps import read_dump
+    from ..measure.vtk import write_superquadric_vtk
 
     write_superquadric_vtk(BodyHeap.from_snapshot(read_dump(dump)), out)
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import superquadric
-from .case import Stems
+from ..case import Stems
 
 
 @dataclass(frozen=True)
@@ -53,7 +53,7 @@ class StemTemplate:
     def fingerprint(self) -> tuple[float, float]:
         """(sum of the sphere radii, RMS distance of the sphere centres from their centroid), m: what tells a
         body of this class from one of another class with the same sphere count (thicker, or longer), and can
-        be read off a dump whatever the body's orientation (:func:`cotton_calib.particles.heap_mass`)."""
+        be read off a dump whatever the body's orientation (:func:`cotton_calib.measure.particles.heap_mass`)."""
         rsum, spread = body_fingerprints(self.spheres[:, :3], self.spheres[:, 3], np.zeros(self.n_spheres, int))[0]
         return float(rsum), float(spread)
 
@@ -149,7 +149,7 @@ def _axial_positions(half_length: float, inset: float, spacing: float) -> np.nda
 def body_fingerprints(centres: np.ndarray, radii: np.ndarray, body: np.ndarray) -> np.ndarray:
     """Per body ``(Σ sphere radii, RMS distance of its sphere centres from their centroid)``, m, shape
     (bodies, 2); ``body``: each sphere's body index 0…n−1. One definition for a class's template
-    (:attr:`StemTemplate.fingerprint`) and the bodies of a dump (:func:`cotton_calib.particles.heap_mass`)."""
+    (:attr:`StemTemplate.fingerprint`) and the bodies of a dump (:func:`cotton_calib.measure.particles.heap_mass`)."""
     n = np.bincount(body)
     rsum = np.bincount(body, weights=radii, minlength=len(n))
     centre = np.stack([np.bincount(body, weights=centres[:, i], minlength=len(n)) for i in range(3)], axis=1)

@@ -1,9 +1,9 @@
 """Synthetic "physical" data with a withheld effect: the ground truth the diagnosis is checked on.
 
-:func:`synthesize` runs LIGGGHTS (through :mod:`cotton_calib.runner`, so resumable and on the same executor
+:func:`synthesize` runs LIGGGHTS (through :mod:`cotton_calib.sim.runner`, so resumable and on the same executor
 as ``run``) with an effect switched on that the calibration model lacks, renders every settled heap into a
-side photo like a camera's (:func:`cotton_calib.photos.render_photo`: scale, noise, blur, uneven lighting),
-measures the photos through the photo path (:func:`cotton_calib.photos.measure_photo`, which gives the zone
+side photo like a camera's (:func:`cotton_calib.measure.photos.render_photo`: scale, noise, blur, uneven lighting),
+measures the photos through the photo path (:func:`cotton_calib.measure.photos.measure_photo`, which gives the zone
 angles of the photo's boundary profile too) and writes
 
 - ``physical.csv`` — the documented long format (condition, observable, mean, sd, n, moisture);
@@ -23,11 +23,11 @@ from typing import Any, Callable
 import numpy as np
 import pandas as pd
 
-from . import __version__
-from .design import check_actual_values
-from .effects import get_effect, section_overrides
-from .errors import InputError, MeasureError, plain
-from .files import ensure_dir, read_csv, write_csv_atomic, write_json_atomic
+from .. import __version__
+from ..doe.design import check_actual_values
+from ..diagnosis.effects import get_effect, section_overrides
+from ..errors import InputError, MeasureError, plain
+from ..files import ensure_dir, read_csv, write_csv_atomic, write_json_atomic
 
 SCHEMA_VERSION = 1
 #: camera of the synthetic "physical" photos (per-photo values drawn around these)
@@ -53,15 +53,15 @@ def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths:
 
     Returns the photo observables averaged over the ``azimuths`` that could be measured (angles in degrees,
     lengths in m) and, when the run's deck.json gives its stems' masses, the heap's bulk density: the mass
-    of the stems on the plate (:func:`~cotton_calib.particles.heap_mass`, what a balance reads) over the volume
-    the photo's profile implies (``heap_volume_m3`` of :func:`~cotton_calib.photos.measure_photo`). Like a
+    of the stems on the plate (:func:`~cotton_calib.measure.particles.heap_mass`, what a balance reads) over the volume
+    the photo's profile implies (``heap_volume_m3`` of :func:`~cotton_calib.measure.photos.measure_photo`). Like a
     person framing a heap, stray stems far out on the plate are left out of the frame
     when the whole view has several blobs (the outermost 3 / 8 / 15 % of spheres by distance from the
     axis, tried in turn). Photos are kept as ``run_dir/photo_<az>.png`` when ``keep``.
     """
-    from .dumps import read_dump
-    from .particles import run_heap_mass
-    from .photos import measure_photo, render_photo
+    from ..measure.dumps import read_dump
+    from ..measure.particles import run_heap_mass
+    from ..measure.photos import measure_photo, render_photo
 
     cam = {**CLEAN_CAMERA, **(camera or {})}
     run_dir = Path(run_dir)
@@ -137,7 +137,7 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
     n_photos = int(photos_per_heap)
     if n_photos < 1:
         raise InputError(f"synth: photos_per_heap = {plain(photos_per_heap)}; allowed: an integer >= 1")
-    from .runner import SimSpec, campaign_seed, run_specs
+    from ..sim.runner import SimSpec, campaign_seed, run_specs
 
     out = Path(out)
     eff = None if effect in ("none", "", None) else get_effect(effect, include_withheld=True)
@@ -219,7 +219,7 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
     write_csv_atomic(phys, out / "physical.csv")
     truth = {"schema_version": SCHEMA_VERSION, "tool_version": __version__, "case": case.name,
              "effect": effect if eff is not None else "none", "magnitude": float(magnitude),
-             "in_catalogue": bool(eff is not None and effect in __import__("cotton_calib.effects",
+             "in_catalogue": bool(eff is not None and effect in __import__("cotton_calib.diagnosis.effects",
                                                                             fromlist=["CATALOGUE"]).CATALOGUE),
              "scaling": None if eff is None else eff.scaling, "replicates": replicates, "seed": seed,
              "camera": base_cam, "photos_per_heap": n_photos, "points": pts.to_dict(orient="records"),
@@ -232,7 +232,7 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
 def physical_from_rows(rows: pd.DataFrame, moisture: dict | None = None) -> pd.DataFrame:
     """Per-photo rows → the long physical.csv (condition, observable, mean, sd, n[, moisture]); photos of
     one test (``test`` column) are averaged first, so n counts tests."""
-    from .observations import per_test, summarize_replicates
+    from ..diagnosis.observations import per_test, summarize_replicates
 
     obs = [o for o in TEST_OBSERVABLES if o in rows.columns]
     phys = summarize_replicates(per_test(rows, obs), ("condition",), obs)
