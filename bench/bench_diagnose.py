@@ -41,7 +41,7 @@ from cotton_calib.diagnosis.attribution import attribute, local_linear_surrogate
 from cotton_calib.diagnosis.campaign import SimulationBudget, _plan_signatures, prediction_inputs
 from cotton_calib.doe.design import coded_columns, search_box
 from cotton_calib.diagnosis.power import power_curve, sided_signatures
-from cotton_calib.diagnosis.gap import diagnose
+from cotton_calib.diagnosis.diagnose import diagnose
 from cotton_calib.diagnosis.observations import _read_csv, read_physical, read_verification
 from cotton_calib.diagnosis.effects import CATALOGUE
 from cotton_calib.errors import CottonCalibError

@@ -16,9 +16,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from cotton_calib.measure import particles
-
-from cotton_calib.measure import photos
+from cotton_calib.measure import camera, particles, photos
 from cotton_calib.case import Measurement
 from cotton_calib.measure.dumps import read_dump, write_dump
 
@@ -69,7 +67,7 @@ def main():
               f"  = {t_run / 1.0:.2f} x the 1 s target; angle {m.angle_deg:.2f} deg (cone 32)")
         for mm in (0.25, 0.5):
             photo = run / f"photo_{mm}.png"
-            t_render, _ = best(lambda: photos.render_photo(pos, rad, photo, mm_per_px=mm, noise=0.03, blur=1.0,
+            t_render, _ = best(lambda: camera.render_photo(pos, rad, photo, mm_per_px=mm, noise=0.03, blur=1.0,
                                                            lighting=0.4), 1)
             t_photo, r = best(lambda: photos.measure_photo(photo, mm_per_px=mm), a.repeat)
             t_ann, _ = best(lambda: photos.measure_photo(photo, mm_per_px=mm, annotate=run / "ann.png"), 1)

@@ -298,7 +298,7 @@ def _campaign(case: Case, out: Path, replicates, verify_replicates, max_iteratio
     if diagnose:
         _stage(console, bar, "diagnose the remaining gap")
         try:
-            from .diagnosis.gap import diagnose as run_diagnosis
+            from .diagnosis.diagnose import diagnose as run_diagnosis
 
             run_diagnosis(case, model_path=out / "model.json", verification_path=out / "verify_runs.csv",
                           out_dir=out / "diagnosis", budget=0)

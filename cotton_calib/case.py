@@ -23,6 +23,10 @@ from .errors import CaseError, plain
 from .files import read_csv
 
 SCHEMA_VERSION = 1
+#: LIGGGHTS refuses coefficientRestitution <= 0.05 (the paper's axial low value 0.048 cannot be run)
+MIN_RESTITUTION = 0.05
+#: factor name → short key used in the materials partial
+FACTOR_KEYS = {"restitution": "e", "friction": "mu", "rolling_friction": "mur"}
 
 
 # ---------------------------------------------------------------------------------------------- dataclasses
@@ -376,16 +380,12 @@ MAX_YOUNGS_MODULUS = 1e9
 
 def factor_names() -> tuple[str, ...]:
     """The factor names a case may calibrate: those the deck renderer maps to a deck parameter
-    (``render.FACTOR_KEYS``). Any other name would change nothing the solver reads."""
-    from .sim.render import FACTOR_KEYS  # render imports this module: imported when needed
-
+    (:data:`FACTOR_KEYS`). Any other name would change nothing the solver reads."""
     return tuple(FACTOR_KEYS)
 
 
 def solver_ranges() -> dict[str, tuple[float, float, bool, str]]:
     """Where LIGGGHTS accepts less than physics: parameter → (lo, hi, lo_open, what the solver says)."""
-    from .sim.render import MIN_RESTITUTION
-
     return {"restitution": (MIN_RESTITUTION, 1.0, True,
                             f"LIGGGHTS requires {MIN_RESTITUTION:g} < coefficientRestitution <= 1")}
 

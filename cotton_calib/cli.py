@@ -419,7 +419,7 @@ def diagnose_cmd(case_dir, physical, model, verification, out_dir, budget, signa
     """Diagnose the sim-to-real gap of CASE_DIR: gap budget, effect attribution, gap_report.json + plots.
     Its simulations (--budget) run through the executor `run` uses, resumably (finished runs are kept)."""
     from .case import load_case
-    from .diagnosis.gap import diagnose
+    from .diagnosis.diagnose import diagnose
     from .files import check_output_dir, removed_on_error
 
     case = load_case(case_dir)

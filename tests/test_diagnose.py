@@ -15,7 +15,9 @@ from cotton_calib.diagnosis import campaign as runs_mod
 from cotton_calib.diagnosis import shrinkage as shr
 from cotton_calib.diagnosis import reverify as rev
 from cotton_calib.diagnosis import gap as d
+from cotton_calib.diagnosis.diagnose import diagnose
 from cotton_calib.diagnosis import observations as ov
+from cotton_calib.measure.heap import profile_features
 from cotton_calib.diagnosis.text import attribution_sentences, second_pass_sentences
 from cotton_calib.case import load_case
 from cotton_calib.doe.design import search_box
@@ -137,7 +139,7 @@ def test_profile_features_of_a_cone():
     r = np.linspace(0, 0.1, 101)
     h = 0.1 * np.tan(np.radians(30)) - r * np.tan(np.radians(30))
     prof = pd.DataFrame({"side": ["left"] * 101 + ["right"] * 101, "r_m": np.r_[-r, r], "h_m": np.r_[h, h]})
-    f = ov.profile_features(prof)
+    f = profile_features(prof)
     for v in f.values():
         assert v == pytest.approx(30.0, abs=1e-6)
 
@@ -440,7 +442,7 @@ def test_diagnose_without_a_gap_says_what_it_could_have_detected(tiny_case_dir, 
     """A null campaign: "no significant structural gap", and beside it the magnitude of each candidate the
     test would have found — the smaller with more replicates."""
     _table_inputs(tiny_case_dir, tmp_path, effect=None, seed=13)
-    res = d.diagnose(load_case(tiny_case_dir), tmp_path / "physical.csv", None, tmp_path / "verify.csv",
+    res = diagnose(load_case(tiny_case_dir), tmp_path / "physical.csv", None, tmp_path / "verify.csv",
                      tmp_path / "o", signatures_path=tmp_path / "signature_runs.csv")
     rep = res["report"]
     assert rep["attribution"]["kind"] == "none_significant"
@@ -513,7 +515,7 @@ def test_diagnose_angle_only_is_not_identifiable(tiny_case_dir, tmp_path):
     phys = pd.DataFrame(rows)[["condition", "observable", "mean", "sd", "n"]]
     phys["mean"] = 33.0
     phys.to_csv(tmp_path / "physical.csv", index=False)
-    res = d.diagnose(case, tmp_path / "physical.csv", None, tmp_path / "verify.csv", tmp_path / "o",
+    res = diagnose(case, tmp_path / "physical.csv", None, tmp_path / "verify.csv", tmp_path / "o",
                      signatures_path=tmp_path / "sig.csv")
     att = res["report"]["attribution"]
     assert att["kind"] == "not_identifiable"

@@ -7,9 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from cotton_calib.measure import particles
-
-from cotton_calib.measure import photos
+from cotton_calib.measure import camera, particles, photos
 from cotton_calib.case import Measurement
 from cotton_calib.measure.dumps import read_dump
 from cotton_calib.errors import InputError, MeasureError
@@ -229,7 +227,7 @@ def test_folder_per_condition_summary(tmp_path):
 def test_dump_and_rendered_photo_agree_on_a_cone(tmp_path):
     pos, rad, H, R = cone_heap(38.0, n=5000, rough=0.3, seed=7)
     m, _, sils = particles.measure_particles(pos, rad, Measurement(azimuths=4))
-    out = photos.render_photo(pos, rad, tmp_path / "cone.png", mm_per_px=0.4, noise=0.03, blur=1.0,
+    out = camera.render_photo(pos, rad, tmp_path / "cone.png", mm_per_px=0.4, noise=0.03, blur=1.0,
                               lighting=0.4, seed=1)
     r = photos.measure_photo(out, mm_per_px=0.4)
     assert abs(r.angle_deg - m.angle_deg) < 1.0
@@ -245,7 +243,7 @@ def test_liggghts_heap_dump_and_photos_agree(tmp_path):
     assert abs(m.angle_silhouette_deg - m.angle_deg) < 1.0
     got = []
     for az, sil in zip((0.0, 45.0, 90.0, 135.0), sils):
-        out = photos.render_photo(snap.positions, snap.radii, tmp_path / f"az{az:g}.png", mm_per_px=0.25,
+        out = camera.render_photo(snap.positions, snap.radii, tmp_path / f"az{az:g}.png", mm_per_px=0.25,
                                   azimuth=az, noise=0.02, blur=0.8, plate_color=(70, 70, 75), seed=int(az))
         r = photos.measure_photo(out, mm_per_px=0.25)
         assert abs(r.angle_deg - sil.angle_deg) < 1.0  # the same view of the same heap
@@ -262,7 +260,7 @@ def test_liggghts_stem_heap_silhouettes_match_rendered_photos(tmp_path):
                                             bodies=snap.bodies)
     assert m.n_bodies == 400 and m.resting_fraction > 0.95 and 5 < m.angle_deg < 45
     for az, sil in zip((0.0, 90.0), sils):
-        out = photos.render_photo(snap.positions, snap.radii, tmp_path / f"s{az:g}.png", mm_per_px=0.3,
+        out = camera.render_photo(snap.positions, snap.radii, tmp_path / f"s{az:g}.png", mm_per_px=0.3,
                                   azimuth=az, noise=0.02, blur=1.0, seed=3)
         r = photos.measure_photo(out, mm_per_px=0.3)
         assert abs(r.angle_deg - sil.angle_deg) < 1.0

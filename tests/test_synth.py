@@ -10,7 +10,8 @@ import pytest
 from cotton_calib.diagnosis import observations as ov
 from cotton_calib.case import load_case
 from cotton_calib.errors import InputError
-from cotton_calib.synth.withheld import measure_run_photo, physical_from_rows, synthesize, true_points
+from cotton_calib.measure.camera import measure_run_photo
+from cotton_calib.synth.withheld import physical_from_rows, synthesize, true_points
 
 
 def _write_cone_dump(path, angle_deg=30.0, radius=0.1, r_sphere=0.002, seed=0):

@@ -20,7 +20,7 @@ import pandas as pd
 from .attribution import (DESIGN_RUN, LocalSurrogate, attribute, bootstrap_attribution, gaps_table,
                           local_linear_surrogate, recalibrated_point, replicate_noise, scales_for, verdict)
 from .observations import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_csv, conditions_moisture,
-                           summarize_replicates)
+                           summarize_replicates, timed_row)
 from ..errors import InputError
 from ..files import write_csv_atomic, write_json_atomic
 from ..doe.design import actual_to_coded, coded_columns, point_actual, point_coded, search_box
@@ -87,7 +87,7 @@ class SimulationBudget:
         """``jobs``: dicts with ``name, factors (actual), overrides, effect, magnitude, condition``.
         Runs as many as the budget allows; returns one row per ok simulation with the photo observables."""
         from ..sim.runner import SimSpec, campaign_seed, run_specs
-        from ..synth.withheld import measure_run_photo, timed_row
+        from ..measure.camera import measure_run_photo
 
         jobs = jobs[: max(self.left, 0)]
         if not jobs:
@@ -144,7 +144,7 @@ def design_rows(case, campaign: str | Path, cache: Path | None = None, camera: d
     the measurement is the same: a view costs about a second, 8 views × 20 runs a few minutes. ``campaign``
     may also be such a kept table (it carries the model and measurement it was made with, and is refused
     for another)."""
-    from ..synth.withheld import measure_run_photo, timed_row
+    from ..measure.camera import measure_run_photo
 
     campaign = Path(campaign)
     results = campaign / "results.csv" if campaign.is_dir() else campaign

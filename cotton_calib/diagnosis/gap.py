@@ -1,30 +1,18 @@
-"""The sim-to-real gap: where it lies, which unmodelled effect causes it, how far it shrinks.
+"""Step 1 of the diagnosis, where the gap lies: the gap budget, its pattern across conditions and along the heap.
 
-Three layers, each usable alone:
-
-1. **Gap budget** (:func:`gap_budget`, :func:`gap_pattern`, :func:`where_gap_lies`): per condition and
-   observable, the total gap physical − verification simulation (Welch CI), split by *step* into the
-   calibration residual (target − surface prediction at the chosen point) and the surrogate error (surface
-   prediction − verification-simulation mean), and by *cause* into the noise floor (standard errors of the
-   physical mean, the simulation mean and the surface prediction) and the structural remainder (what the
-   noise cannot explain). Its pattern across conditions (constant offset / trend with moisture / random) and
-   along the heap (apex / flank / toe, left / right).
-2. **Attribution** (:mod:`cotton_calib.diagnosis.attribution`): pure functions over signature tables.
-   Each candidate effect's magnitude is fitted to the observed gaps with the base parameters re-calibrated so
-   the target angle is still met; effects are ranked by the held-out gap they explain (leave-one-condition-
-   out), with bootstrap uncertainties over replicates, and honest verdicts.
-3. **Simulations** (:func:`cotton_calib.diagnosis.campaign.attribute_case`, :mod:`cotton_calib.diagnosis.reverify`):
-   spend a simulation budget through :mod:`cotton_calib.sim.runner` on the signatures, the verification and the
-   re-verifications; :mod:`cotton_calib.diagnosis.power` says what the structural test could have found.
-
-The tables it reads (physical tests, verification runs) are :mod:`cotton_calib.diagnosis.observations`; this module
-adds the surrogate, the gap budget, the report and :func:`diagnose`, the command's entry point. All angles
-in degrees, lengths in metres. See ``docs/diagnose.md``.
+Per condition and observable (:func:`gap_budget`): the total gap physical − verification simulation (Welch CI),
+split by *step* into the calibration residual (target − surface prediction at the chosen point) and the
+surrogate error (surface prediction − verification-simulation mean), and by *cause* into the noise floor
+(standard errors of the physical mean, the simulation mean and the surface prediction) and the structural
+remainder (what the noise cannot explain). Its pattern across conditions (:func:`gap_pattern`: constant
+offset, trend with moisture, random) and along the heap (:func:`along_heap`: apex / flank / toe, left /
+right); :func:`where_gap_lies` puts it together with the conclusion's facts and sentences. The angle's
+surrogate is the fitted response surface (:class:`Surrogate`). Summary numbers only, no simulation. All angles
+in degrees, lengths in metres.
 """
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any, Sequence
@@ -33,15 +21,12 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from .. import __version__
-from .text import attribution_sentences
 from ..doe.design import actual_to_coded
-from ..errors import InputError, plain
-from .observations import (ALPHA, OBSERVABLES, TARGET_OBSERVABLE, ZONES, Verification, conditions_moisture,
-                           read_physical, read_verification)
-from ..plots import pyplot
+from ..errors import InputError
+from ..measure.heap import ZONES
+from .observations import ALPHA, TARGET_OBSERVABLE, Verification, conditions_moisture
 
-SCHEMA_VERSION = 1
+
 # ================================================================================ surface (the surrogate)
 class Surrogate:
     """The angle surrogate as the diagnosis needs it: ``predict(coded) -> (mean, se of the mean)`` and
@@ -436,215 +421,4 @@ def conclude(budget: pd.DataFrame, patterns: dict, heap: dict, alpha: float = AL
     return {"facts": facts, "text": lines}
 
 
-# ============================================================================================== reporting
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, pd.DataFrame):
-        return [_jsonable(r) for r in obj.to_dict(orient="records")]
-    if isinstance(obj, (np.floating, float)):
-        v = float(obj)
-        return v if math.isfinite(v) else None
-    if isinstance(obj, (np.integer,)):
-        return int(obj)
-    if isinstance(obj, (np.bool_,)):
-        return bool(obj)
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
 
-
-def write_gap_report(report: dict, out_dir: str | Path, case=None) -> dict[str, Path]:
-    """Write ``gap_report.json`` (schema_version 1) and the plots into ``out_dir``; return the paths."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    paths = {"gap_budget_plot": plot_gap_budget(report["budget"], out / "gap_budget.png")}
-    prof = plot_profile_residuals(report["budget"], out / "profile_residuals.png")
-    if prof:
-        paths["profile_plot"] = prof
-    if report.get("attribution") and report["attribution"].get("signatures"):
-        paths["signature_plot"] = plot_signatures(report["attribution"]["signatures"], out / "signatures.png")
-    if (report.get("attribution") or {}).get("detectable"):
-        from .power import plot_detectability
-
-        paths["detectability_plot"] = plot_detectability(report["attribution"]["detectable"],
-                                                         out / "detectability.png")
-    doc = {"schema_version": SCHEMA_VERSION, "tool_version": __version__,
-           "case": None if case is None else case.name,
-           "case_hash": None if case is None else case.hash,
-           **{k: v for k, v in report.items()}, "plots": {k: p.name for k, p in paths.items()}}
-    tmp = out / "gap_report.json.tmp"
-    tmp.write_text(json.dumps(_jsonable(doc), indent=2, allow_nan=False))
-    tmp.replace(out / "gap_report.json")
-    paths["report"] = out / "gap_report.json"
-    return paths
-
-
-def plot_gap_budget(budget: pd.DataFrame, path: Path) -> Path:
-    """Bars per condition and observable: total gap (95% CI), calibration residual, surrogate error,
-    structural remainder, with the noise band shaded."""
-    plt = pyplot()
-    obs = list(dict.fromkeys(budget["observable"]))
-    fig, axes = plt.subplots(len(obs), 1, figsize=(11, 3.2 * len(obs)), squeeze=False)
-    for ax, o in zip(axes[:, 0], obs):
-        b = budget[budget["observable"] == o].reset_index(drop=True)
-        x = np.arange(len(b))
-        wd = 0.2
-        err = np.vstack([b["total"] - b["total_ci_low"], b["total_ci_high"] - b["total"]])
-        ax.bar(x - 1.5 * wd, b["total"], wd, yerr=err, capsize=3, label="total (phys − sim), 95% CI")
-        ax.bar(x - 0.5 * wd, b["calibration_residual"], wd, label="calibration residual (target − surface)")
-        ax.bar(x + 0.5 * wd, b["surrogate_error"].fillna(0), wd, label="surrogate error (surface − sim)")
-        ax.bar(x + 1.5 * wd, b["structural_remainder"], wd, label="structural remainder (beyond noise)")
-        for i, band in enumerate(b["noise_band"]):
-            ax.fill_between([i - 2 * wd, i + 2 * wd], -band, band, color="grey", alpha=0.2, lw=0)
-        # pooled over conditions (inverse-variance): what the noise of one condition hides
-        w = 1 / np.maximum(b["total_se"].to_numpy(float), 1e-12) ** 2
-        pm, pse = float(np.sum(w * b["total"]) / np.sum(w)), float(1 / np.sqrt(np.sum(w)))
-        xp = len(b) + 0.3
-        ax.bar(xp, pm, 2 * wd, yerr=1.96 * pse, capsize=3, color="navy", label="pooled total, 95% CI")
-        ax.axhline(0, color="k", lw=0.8)
-        ax.set_xticks([*x, xp], [*b["condition"], "pooled"], fontsize=8)
-        ax.set_ylabel(f"{o} gap [{OBSERVABLES.get(o, '')}]")
-        ax.set_title(f"gap budget: {o} (grey: noise band ±t·SE)")
-    axes[0, 0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
-def plot_profile_residuals(budget: pd.DataFrame, path: Path) -> Path | None:
-    """Gap of the zone angles along the heap (toe → flank → apex) per condition; None without profiles."""
-    zones = [z for z in ("toe", "flank", "apex") if ZONES[z] in set(budget["observable"])]
-    if not zones:
-        return None
-    plt = pyplot()
-    fig, ax = plt.subplots(figsize=(6, 3.5))
-    for c, b in budget.groupby("condition", sort=False):
-        b = b.set_index("observable")
-        y = [b.loc[ZONES[z], "total"] if ZONES[z] in b.index else np.nan for z in zones]
-        e = [b.loc[ZONES[z], "total_se"] * 1.96 if ZONES[z] in b.index else np.nan for z in zones]
-        ax.errorbar(range(len(zones)), y, yerr=e, marker="o", capsize=3, label=str(c))
-    ax.axhline(0, color="k", lw=0.8)
-    ax.set_xticks(range(len(zones)), zones)
-    ax.set_ylabel("zone angle gap phys − sim [deg]")
-    ax.set_title("profile residuals along the heap")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
-def plot_signatures(signatures: dict, path: Path) -> Path:
-    """Heat map of the (re-calibrated) signatures: observable change per unit magnitude, in SE units."""
-    plt = pyplot()
-    effects = list(signatures)
-    obs = sorted({o for s in signatures.values() for o in s.get("recalibrated", {})})
-    Z = np.array([[signatures[e]["recalibrated"].get(o, np.nan) / max(signatures[e].get("scale", {}).get(o, 1.0),
-                                                                      1e-12) for o in obs] for e in effects])
-    fig, ax = plt.subplots(figsize=(1.2 + 0.9 * len(obs), 0.8 + 0.45 * len(effects)))
-    lim = np.nanmax(np.abs(Z)) if np.isfinite(Z).any() else 1.0
-    im = ax.imshow(Z, cmap="coolwarm", vmin=-lim, vmax=lim, aspect="auto")
-    ax.set_xticks(range(len(obs)), obs, rotation=40, ha="right", fontsize=7)
-    ax.set_yticks(range(len(effects)), effects, fontsize=7)
-    fig.colorbar(im, ax=ax, label="change at the typical magnitude / noise SE")
-    ax.set_title("effect signatures at constant target angle")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
-# ============================================================================================ entry point
-def diagnose(case, physical_path: str | Path | None = None, model_path: str | Path | None = None,
-             verification_path: str | Path | None = None, out_dir: str | Path = "diagnosis",
-             budget: int = 0, signatures_path: str | Path | None = None, executor: Any = None,
-             seed: int = 1, progress=None, verify_replicates: int = 2, second_pass: bool = True,
-             miss_step: bool = True, max_cost: float = 4.0, verify_max: int = 0,
-             design_runs_path: str | Path | None = None, cross_fit: bool = False) -> dict:
-    """Run the diagnosis of ``case`` and write the gap report; return ``{"report": …, "paths": …}``.
-
-    Step 1 (the gap budget) needs only summary numbers: physical data (default: the case's targets file),
-    the surrogate (``model_path`` or the case's CCD table) and the verification simulations (default: the
-    case's ``[data] verification``). Step 2 (attribution) runs when ``budget`` > 0 simulations may be spent
-    on signatures (through :mod:`cotton_calib.sim.runner`, resumable in ``out_dir/signature_runs``) or when a
-    signature table from an earlier run is given (``signatures_path``). ``verify_replicates``: simulations
-    per condition of each verification and re-verification the budget pays for; ``second_pass``: re-verify an
-    unconfirmed best candidate once more, re-calibrated on what the first re-verification measured;
-    ``miss_step``: step every re-verification's base point by the verification's measured angle miss too, and
-    judge it against the base model stepped the same way; ``verify_max``: top a verification made here up to
-    as many simulations per condition as buy the structural test power (decided on the SEs alone,
-    :func:`~cotton_calib.diagnosis.power.verification_size`); ``design_runs_path``: the calibration campaign
-    (`run`'s output folder, or the ``design_runs.csv`` a diagnosis wrote from it), pooled into the signature
-    fits so that its 20 runs pin the Jacobian (:func:`~cotton_calib.diagnosis.campaign.design_rows`);
-    ``cross_fit``: the first re-verification's magnitudes cross-fitted (:func:`~cotton_calib.diagnosis.attribution.attribute`).
-    """
-    physical_path = Path(physical_path) if physical_path else _case_targets_path(case)
-    physical = read_physical(physical_path)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    if verification_path is None and "verification" in case.data:
-        verification_path = case.data["verification"]
-    if verification_path is None and budget <= 0 and signatures_path is None:
-        raise InputError(f"{case.path}: data.verification = missing; allowed: a verification table "
-                         "(--verification), or --budget > 0 to calibrate and verify here")
-    if design_runs_path is not None and budget <= 0 and signatures_path is None:
-        raise InputError(f"{design_runs_path}: --design-runs = given without step 2; allowed: with --budget > 0 "
-                         "or --signatures (the design runs join the signature fit, which only they run)")
-    conds = [t.condition for t in case.targets] or list(dict.fromkeys(physical["condition"]))
-    moist_map = conditions_moisture(case, physical)
-    verification = None
-    if verification_path is not None:
-        verification = read_verification(verification_path, case.factor_names, conds,
-                                         [moist_map.get(c) for c in conds])
-    try:
-        surface = load_surface(case, model_path)
-    except InputError:
-        if model_path is not None:
-            raise
-        surface = None  # no surrogate: the budget has no calibration/surrogate split
-    attribution = None
-    if budget > 0 or signatures_path is not None:
-        from .campaign import attribute_case, design_rows
-
-        design = None if design_runs_path is None else design_rows(
-            case, design_runs_path, cache=out_dir / "design_runs.csv", progress=progress)
-        attribution = attribute_case(case, physical, verification, surface, out_dir=out_dir, budget=budget,
-                                     signatures_path=signatures_path, executor=executor, seed=seed,
-                                     progress=progress, reps_verify=verify_replicates, second_pass=second_pass,
-                                     miss_step=miss_step, max_cost=max_cost, verify_max=verify_max,
-                                     design_runs=design, cross_fit=cross_fit)
-        if verification is None:
-            verification = attribution.pop("verification", None)
-            if verification is None:
-                raise InputError(f"diagnose: {attribution['verdict']}")
-            verification_path = out_dir / "verify.csv"
-        attribution.pop("verification", None)
-    report = where_gap_lies(case, physical, verification, surface)
-    report["inputs"] = {"physical": str(physical_path), "verification": str(verification_path),
-                        "model": None if model_path is None else str(model_path),
-                        "surface": "model.json" if model_path else ("case ccd_results" if surface else None),
-                        "budget": budget, "design_runs": None if design_runs_path is None else str(design_runs_path)}
-    if attribution is not None:
-        if report["conclusion"]["facts"]["significant_gap"] is False and attribution.get("kind") not in (
-                "none_significant", "insufficient"):
-            attribution["note"] = "step 1 found no significant gap on the budget's own tests"
-        if attribution.get("kind") == "none_significant":
-            # step 1's held-out gaps that step 2 finds within the re-calibration's reach, named for the text
-            attribution["within_recalibration"] = [
-                o for o, pat in report["patterns"].items()
-                if o != TARGET_OBSERVABLE and pat["total"]["verdict"] != "no significant gap"]
-        report["attribution"] = attribution
-        report["conclusion"]["text"] += attribution_sentences(attribution)
-    paths = write_gap_report(report, out_dir, case)
-    return {"report": report, "paths": paths}
-
-
-def _case_targets_path(case) -> Path:
-    t = case.raw.get("targets")
-    if isinstance(t, str):
-        return case.directory / t
-    raise InputError(f"{case.path}: targets = {plain(t)}; allowed: a CSV file name, or pass --physical")

@@ -1,7 +1,8 @@
 """The diagnosis' observations: which heap observables it knows, the long tables of physical tests and
-verification simulations (``condition, observable, mean, sd, n``) and their readers, the zone angles of a
-heap profile, and each condition's moisture. Shared by every step of the diagnosis (:mod:`cotton_calib.diagnosis.gap`,
-:mod:`cotton_calib.diagnosis.attribution`, :mod:`cotton_calib.diagnosis.reverify`, :mod:`cotton_calib.synth.withheld`), below all of them.
+verification simulations (``condition, observable, mean, sd, n``) and their readers, and each condition's
+moisture. Shared by every step of the diagnosis (:mod:`.gap`, :mod:`.attribution`, :mod:`.reverify`) and by
+:mod:`cotton_calib.synth`, below all of them; the observables themselves are measured in
+:mod:`cotton_calib.measure` (zone angles: :func:`cotton_calib.measure.heap.profile_features`).
 """
 
 from __future__ import annotations
@@ -12,10 +13,10 @@ from typing import Iterable, Sequence
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
 from ..errors import InputError, plain
 from ..files import read_csv
+from ..measure.photos import per_test
 
 ALPHA = 0.05
 
@@ -97,27 +98,6 @@ def _check_long(df: pd.DataFrame, path: Path | str) -> pd.DataFrame:
         raise InputError(f"{path}: (condition, observable) = ({plain(dup['condition'])}, {plain(dup['observable'])}); "
                          "allowed: one row per pair")
     return df.reset_index(drop=True)
-
-
-def per_test(rows: pd.DataFrame, observables: Sequence[str]) -> pd.DataFrame:
-    """Per-photo rows → one row per test: photos sharing a non-empty ``test`` id (several views of one
-    heap) are averaged, so the SD and n that follow count tests, not photos. Without a ``test`` column
-    every photo is its own test."""
-    if "test" not in rows.columns:
-        return rows
-    rows = rows.copy()
-    if "status" in rows.columns:
-        rows = rows[rows["status"].astype(str) == "ok"]
-    tid = rows["test"].astype(str).where(rows["test"].notna() & (rows["test"].astype(str) != ""),
-                                         "_photo_" + rows.index.astype(str))
-    rows["_test"] = tid
-    num = {o: pd.to_numeric(rows[o], errors="coerce") for o in observables if o in rows.columns}
-    rows["condition"] = rows["condition"].astype(str)
-    keys = ["condition", "_test"]
-    keep = [c for c in rows.columns if c not in num and c not in (*keys, "test")]
-    grouped = rows.assign(**num).groupby(keys, sort=False)
-    out = grouped[keep].first().join(grouped[list(num)].mean()).reset_index()
-    return out.rename(columns={"_test": "test"})
 
 
 def summarize_replicates(rows: pd.DataFrame, by: Sequence[str] = ("condition",),
@@ -238,44 +218,6 @@ def _verification_from_table5(df, path, factor_names, conditions, moisture) -> V
     return Verification(pd.DataFrame(rows), pd.DataFrame(sims))
 
 
-#: Zones of the heap profile (fractions of heap height) and the observables that describe them.
-ZONES = {"apex": "apex_angle_deg", "flank": "flank_angle_deg", "toe": "toe_angle_deg"}
-#: boundary points lower than this fraction of the heap height lie on the plate (no zone uses them)
-PLATE_LEVEL = 0.02
-
-
-def profile_features(profile: pd.DataFrame, zones: Sequence[tuple[float, float]] = ((2 / 3, 1.0),
-                     (1 / 3, 2 / 3), (0.0, 1 / 3))) -> dict[str, float]:
-    """Zone angles of a heap boundary profile (``side, r_m, h_m``): apex / flank / toe.
-
-    The heap height H is the largest h; each zone is the band of heights ``[lo·H, hi·H]``; per side (and
-    per view/azimuth when the table has them) the zone angle is the arctangent of the robust (Theil–Sen)
-    slope −dh/dr of that side's points in the band (r = distance from the axis); the zone angle is the
-    mean over sides and views. Zones with too few points give NaN. Points within ``PLATE_LEVEL`` × H of the
-    plate are the plate's, not the heap's (a photo's plate strip reaches past the heap, as far as the
-    frame shows it): they would make the toe angle depend on the framing.
-    """
-    for col in ("r_m", "h_m"):
-        if col not in profile.columns:
-            raise InputError(f"profile: columns = {list(profile.columns)}; allowed: must include '{col}'")
-    keys = [c for c in ("view", "azimuth_deg", "side") if c in profile.columns]
-    groups = [g for _, g in profile.groupby(keys)] if keys else [profile]
-    H = float(np.nanmax(profile["h_m"].to_numpy(float))) if len(profile) else np.nan
-    out = {}
-    for (lo, hi), name in zip(zones, ZONES.values()):
-        angles = []
-        for g in groups:
-            r = np.abs(g["r_m"].to_numpy(float))
-            h = g["h_m"].to_numpy(float)
-            sel = (h >= max(lo, PLATE_LEVEL) * H) & (h <= hi * H) & np.isfinite(r) & np.isfinite(h)
-            if sel.sum() < 3 or np.ptp(r[sel]) <= 0:
-                continue
-            slope = stats.theilslopes(h[sel], r[sel])[0]
-            angles.append(float(np.degrees(np.arctan(-slope))))
-        out[name] = float(np.mean(angles)) if angles else np.nan
-    return out
-
-
 def conditions_moisture(case, physical: pd.DataFrame) -> dict[str, float]:
     """Moisture per condition from the physical table (column ``moisture``) or the case targets."""
     out = {t.condition: t.moisture for t in case.targets if t.moisture is not None}
@@ -284,3 +226,9 @@ def conditions_moisture(case, physical: pd.DataFrame) -> dict[str, float]:
             if pd.notna(m):
                 out[c] = float(m)
     return out
+
+
+def timed_row(row) -> dict:
+    """``{"discharge_time_s": t}`` from a results row when its solver log gave one, else ``{}``."""
+    t = pd.to_numeric(pd.Series([row.get("discharge_time_s")]), errors="coerce").iloc[0]
+    return {} if pd.isna(t) else {"discharge_time_s": float(t)}

@@ -347,51 +347,6 @@ def _noisy(d: dict) -> bool:
                                                                  or d["negative"] is not None)
 
 
-def plot_detectability(det: dict, path) -> object:
-    """Per candidate the magnitude detected with the report's power, relative to its signature's largest
-    step on that side (the nearer side), under each plan (log scale; hatched at the right edge: not within the effect's bounds)."""
-    from ..plots import pyplot
-
-    plt = pyplot()
-    ranges = det.get("step_range") or {}
-    plans = det["plans"]
-    effects = [e for e in plans[0]["effects"] if _step(ranges, e, 1.0) or _step(ranges, e, -1.0)]
-    vals = {}
-    for j, pl in enumerate(plans):
-        for i, e in enumerate(effects):
-            d = pl["effects"][e]
-            v = [abs(x) / r for x, sg in ((d["positive"], 1.0), (d["negative"], -1.0))
-                 if x is not None and (r := _step(ranges, e, sg))]
-            vals[(i, j)] = min(v) if v else None
-    edge = 2 * max([1.0, *(v for v in vals.values() if v is not None)])
-    fig, ax = plt.subplots(figsize=(11, 1.2 + 0.4 * len(effects)))
-    h = 0.8 / max(len(plans), 1)
-    for j, pl in enumerate(plans):
-        ys = [i + (j - (len(plans) - 1) / 2) * h for i in range(len(effects))]
-        xs = [vals[(i, j)] if vals[(i, j)] is not None else edge for i in range(len(effects))]
-        bars = ax.barh(ys, xs, h, label=_plan_name(pl) + (" (this campaign)" if pl["current"] else ""))
-        for i, b in enumerate(bars):
-            if vals[(i, j)] is None:
-                b.set_hatch("//")
-    ax.axvline(1.0, color="k", lw=0.8)
-    ax.set_xscale("log")
-    from matplotlib.ticker import NullFormatter
-
-    lo, hi = ax.get_xlim()
-    ticks = [t for t in (0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1, 2, 5, 10, 20, 50, 100) if lo <= t <= hi]
-    ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
-    ax.xaxis.set_minor_formatter(NullFormatter())
-    ax.set_yticks(range(len(effects)), effects, fontsize=7)
-    ax.invert_yaxis()
-    ax.set_xlabel("magnitude detected / signature's largest step (hatched: not within the bounds)")
-    ax.set_title(f"what the structural test detects with {100 * det['power']:.0f} % power")
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
 def mean_power(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict | None = None, bounds: dict | None = None,
                points: dict | None = None, box: float | None = None, step_range: dict | None = None,
                alpha: float = ALPHA, sided: LocalSurrogate | None = None, sims: int | None = None,

@@ -171,7 +171,7 @@ class BodyHeap:
         rows = np.round(((z_top - z) / p - 0.5) * f).astype(np.int32)
         order = range(len(u))
         if cull and keep is None and len(u) > 200:  # bodies hidden deep inside cannot reach the outline
-            from .particles import cull_hidden
+            from .heap import cull_hidden
             top = z.max(axis=1)
             half = 0.5 * (z.max(axis=1) - z.min(axis=1))
             order = np.flatnonzero(cull_hidden(u.mean(axis=1), top, float(half.max()),

@@ -29,9 +29,10 @@ import cv2
 import numpy as np
 import pandas as pd
 from scipy.integrate import trapezoid
+from scipy import stats
 from scipy.ndimage import median_filter
 
-from ..errors import MeasureError
+from ..errors import InputError, MeasureError
 
 SCHEMA_VERSION = 1
 
@@ -500,3 +501,55 @@ def draw_annotated(fit: FlankFit, out_path: str | Path, *, background: np.ndarra
     if not cv2.imwrite(str(out_path), canvas):
         raise MeasureError(f"{out_path}: could not write the annotated image")
     return out_path
+
+
+def cull_hidden(u: np.ndarray, top: np.ndarray, rmax: float, bin_w: float) -> np.ndarray:
+    """Keep particles whose top lies within 4 rmax of the highest top in their column bin.
+
+    Deeper particles cannot reach the top boundary at the slopes of a heap (< ~70°); dropping them keeps
+    rendering a 50 000-sphere silhouette cheap. The kept surface layer stays one connected blob.
+    """
+    b = np.floor((u - u.min()) / bin_w).astype(np.int64)
+    colmax = np.full(b.max() + 1, -np.inf)
+    np.maximum.at(colmax, b, top)
+    # a neighbour column may be higher on a steep flank: compare with the max over adjacent bins
+    cm = np.maximum(colmax, np.maximum(np.r_[colmax[1:], -np.inf], np.r_[-np.inf, colmax[:-1]]))
+    return top >= cm[b] - 4.0 * rmax
+
+
+#: Zones of the heap profile (fractions of heap height) and the observables that describe them.
+ZONES = {"apex": "apex_angle_deg", "flank": "flank_angle_deg", "toe": "toe_angle_deg"}
+#: boundary points lower than this fraction of the heap height lie on the plate (no zone uses them)
+PLATE_LEVEL = 0.02
+
+
+def profile_features(profile: pd.DataFrame, zones: Sequence[tuple[float, float]] = ((2 / 3, 1.0),
+                     (1 / 3, 2 / 3), (0.0, 1 / 3))) -> dict[str, float]:
+    """Zone angles of a heap boundary profile (``side, r_m, h_m``): apex / flank / toe.
+
+    The heap height H is the largest h; each zone is the band of heights ``[lo·H, hi·H]``; per side (and
+    per view/azimuth when the table has them) the zone angle is the arctangent of the robust (Theil–Sen)
+    slope −dh/dr of that side's points in the band (r = distance from the axis); the zone angle is the
+    mean over sides and views. Zones with too few points give NaN. Points within ``PLATE_LEVEL`` × H of the
+    plate are the plate's, not the heap's (a photo's plate strip reaches past the heap, as far as the
+    frame shows it): they would make the toe angle depend on the framing.
+    """
+    for col in ("r_m", "h_m"):
+        if col not in profile.columns:
+            raise InputError(f"profile: columns = {list(profile.columns)}; allowed: must include '{col}'")
+    keys = [c for c in ("view", "azimuth_deg", "side") if c in profile.columns]
+    groups = [g for _, g in profile.groupby(keys)] if keys else [profile]
+    H = float(np.nanmax(profile["h_m"].to_numpy(float))) if len(profile) else np.nan
+    out = {}
+    for (lo, hi), name in zip(zones, ZONES.values()):
+        angles = []
+        for g in groups:
+            r = np.abs(g["r_m"].to_numpy(float))
+            h = g["h_m"].to_numpy(float)
+            sel = (h >= max(lo, PLATE_LEVEL) * H) & (h <= hi * H) & np.isfinite(r) & np.isfinite(h)
+            if sel.sum() < 3 or np.ptp(r[sel]) <= 0:
+                continue
+            slope = stats.theilslopes(h[sel], r[sel])[0]
+            angles.append(float(np.degrees(np.arctan(-slope))))
+        out[name] = float(np.mean(angles)) if angles else np.nan
+    return out

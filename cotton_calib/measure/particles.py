@@ -29,9 +29,9 @@ import pandas as pd
 
 from ..errors import InputError, MeasureError
 from ..files import write_text_atomic
-from .heap import (FlankFit, HeapImage, HeapMeasurement, draw_annotated, extract_profile, fit_flanks, heap_volume,
-                   odd_window, profile_table, view_kernel, view_smooth)
 from ..sim.stems import body_fingerprints
+from .heap import (FlankFit, HeapImage, HeapMeasurement, cull_hidden, draw_annotated, extract_profile,
+                   fit_flanks, heap_volume, odd_window, profile_table, view_kernel, view_smooth)
 
 MIN_HEAP_PX = 200  # rendered views are at least this many pixels tall (pixel_size is refined if needed)
 
@@ -49,20 +49,6 @@ def heap_axis(positions: np.ndarray, radii: np.ndarray) -> tuple[float, float]:
     w = radii[near] ** 3
     c = (xy[near] * w[:, None]).sum(axis=0) / w.sum()
     return float(c[0]), float(c[1])
-
-
-def cull_hidden(u: np.ndarray, top: np.ndarray, rmax: float, bin_w: float) -> np.ndarray:
-    """Keep particles whose top lies within 4 rmax of the highest top in their column bin.
-
-    Deeper particles cannot reach the top boundary at the slopes of a heap (< ~70°); dropping them keeps
-    rendering a 50 000-sphere silhouette cheap. The kept surface layer stays one connected blob.
-    """
-    b = np.floor((u - u.min()) / bin_w).astype(np.int64)
-    colmax = np.full(b.max() + 1, -np.inf)
-    np.maximum.at(colmax, b, top)
-    # a neighbour column may be higher on a steep flank: compare with the max over adjacent bins
-    cm = np.maximum(colmax, np.maximum(np.r_[colmax[1:], -np.inf], np.r_[-np.inf, colmax[:-1]]))
-    return top >= cm[b] - 4.0 * rmax
 
 
 def rasterize_discs(cx: np.ndarray, cy: np.ndarray, rp: np.ndarray, shape: tuple[int, int]) -> np.ndarray:

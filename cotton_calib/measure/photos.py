@@ -56,10 +56,8 @@ import pandas as pd
 
 from ..errors import InputError, MeasureError, plain
 from ..files import ensure_dir
-from .heap import (HeapImage, aggregate, draw_annotated, extract_profile, fit_flanks, heap_volume, profile_table,
-                   view_kernel, view_smooth)
-from ..diagnosis.observations import ZONES, per_test, profile_features
-from .particles import cull_hidden, heap_axis
+from .heap import (ZONES, HeapImage, aggregate, draw_annotated, extract_profile, fit_flanks, heap_volume,
+                   profile_features, profile_table, view_kernel, view_smooth)
 
 METHODS = ("otsu", "adaptive", "color")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".webp")
@@ -691,106 +689,22 @@ def summarize(rows: pd.DataFrame) -> pd.DataFrame:
         ["condition", "angle_mean", "angle_sd", "n"]]
 
 
-# ------------------------------------------------------------------------------------------ rendering
-def _visible(u: np.ndarray, z: np.ndarray, depth: np.ndarray, rad: np.ndarray) -> np.ndarray:
-    """Indices of the spheres that can be seen from the camera (the others are skipped when drawing).
-
-    On a grid of cells of the largest radius in the image plane, f(c) is the nearest sphere front in
-    cell c; a sphere is hidden when in every cell of its 3 × 3 neighbourhood something lies in front of
-    it by more than two largest diameters — unless it is near the top of its column (it may draw the
-    outline, see ``particles.cull_hidden``).
-    """
-    from scipy.ndimage import maximum_filter
-
-    rmax = float(rad.max())
-    front = depth - rad
-    iu = np.floor((u - u.min()) / rmax).astype(np.int64)
-    iz = np.floor((z - z.min()) / rmax).astype(np.int64)
-    grid = np.full((iu.max() + 1, iz.max() + 1), np.inf)
-    np.minimum.at(grid, (iu, iz), front)
-    reach = maximum_filter(grid, size=3, mode="constant", cval=np.inf)
-    near_front = front <= reach[iu, iz] + 4 * rmax
-    # the outline is drawn by the spheres at the top of their column, whatever their depth
-    near_top = cull_hidden(u, z + rad, rmax, max(float(np.median(rad)), 1e-9))
-    return np.nonzero(near_front | near_top)[0]
-
-
-def render_photo(positions: np.ndarray, radii: np.ndarray, out_path: str | Path, *, mm_per_px: float,
-                 azimuth: float = 0.0, noise: float = 0.0, blur: float = 0.0, lighting: float = 0.0,
-                 seed: int = 0, background: tuple[int, int, int] = (232, 230, 222),
-                 heap_color: tuple[int, int, int] = (150, 116, 78), plate_color: tuple[int, int, int] | None = None,
-                 plate_thickness: float = 0.006, margin: float = 0.25, color_jitter: float = 0.15,
-                 supersample: int = 2) -> Path:
-    """Render a side photo of a particle heap as an orthographic camera would see it.
-
-    The camera looks horizontally along the normal of the vertical plane at ``azimuth`` (degrees) through
-    the heap axis; the image's x axis is u = (x − cx)·cos θ + (y − cy)·sin θ, as in ``particles.render_view``.
-    Spheres are drawn far-to-near (painter's order) as shaded discs with a per-particle colour jitter
-    (rough, textured edges), supersampled and area-averaged. Camera effects, in this order: uneven
-    ``lighting`` (a multiplicative linear gradient of ± lighting across the frame, direction from ``seed``,
-    times a vignette of depth lighting/2), Gaussian ``blur`` (σ in output pixels), Gaussian ``noise``
-    (σ as a fraction of 255). ``plate_color`` draws the plate as a strip of ``plate_thickness`` m under
-    z = 0, 1.3 × the heap's width. Colours are RGB. The file type follows ``out_path``'s suffix.
-    """
-    rng = np.random.default_rng(seed)
-    pos = np.asarray(positions, float).reshape(-1, 3)
-    rad = np.broadcast_to(np.asarray(radii, float), (len(pos),))
-    if len(pos) == 0:
-        raise InputError("render_photo: no particles")
-    if not mm_per_px > 0:
-        raise InputError(f"render_photo: mm_per_px = {plain(mm_per_px)}; allowed: number > 0")
-    cx, cy = heap_axis(pos, np.asarray(rad, float))
-    th = math.radians(azimuth)
-    dx, dy = pos[:, 0] - cx, pos[:, 1] - cy
-    u = dx * math.cos(th) + dy * math.sin(th)
-    depth = -dx * math.sin(th) + dy * math.cos(th)  # camera at depth -inf
-    z = pos[:, 2]
-    px = mm_per_px / 1000.0 / supersample
-    half = max(abs((u - rad).min()), abs((u + rad).max()))
-    zmax = float((z + rad).max())
-    x_lo = -half * (1 + 2 * margin)
-    z_hi = zmax * (1 + 2 * margin)
-    z_lo = -max(0.25 * zmax, 1.5 * plate_thickness)
-    w = int(math.ceil((2 * half * (1 + 2 * margin)) / px))
-    h = int(math.ceil((z_hi - z_lo) / px))
-    canvas = np.empty((h, w, 3), np.uint8)
-    canvas[:] = background[::-1]
-    shift = 4
-    f = 1 << shift
-    if plate_color is not None:
-        p0 = (int((-1.3 * half - x_lo) / px), int((z_hi - 0.0) / px))
-        p1 = (int((1.3 * half - x_lo) / px), int((z_hi + plate_thickness) / px))
-        cv2.rectangle(canvas, p0, p1, tuple(int(c) for c in plate_color[::-1]), -1)
-    vis = _visible(u, z, depth, np.asarray(rad, float))
-    order = vis[np.argsort(-depth[vis])]  # far first
-    base = np.array(heap_color[::-1], float)
-    jit = 1.0 + color_jitter * rng.uniform(-1, 1, len(pos))
-    ccol = ((u - x_lo) / px * f).round().astype(np.int64)
-    crow = ((z_hi - z) / px * f).round().astype(np.int64)
-    crad = (rad / px * f).round().astype(np.int64)
-    shade = np.clip(base[None, :] * jit[order, None] * 0.8, 0, 255).astype(int).tolist()
-    light = np.clip(base[None, :] * jit[order, None] * 1.05, 0, 255).astype(int).tolist()
-    off = (crad[order] * 0.25).astype(np.int64)
-    for cc, rr, ra, o, c, hi in zip(ccol[order].tolist(), crow[order].tolist(), crad[order].tolist(),
-                                    off.tolist(), shade, light):
-        cv2.circle(canvas, (cc, rr), ra, c, -1, cv2.LINE_8, shift)
-        cv2.circle(canvas, (cc - o, rr - o), int(ra * 0.55), hi, -1, cv2.LINE_8, shift)
-    if supersample > 1:
-        canvas = cv2.resize(canvas, (w // supersample, h // supersample), interpolation=cv2.INTER_AREA)
-    out = canvas.astype(np.float32)
-    hh, ww = out.shape[:2]
-    if lighting:
-        ang = rng.uniform(0, 2 * math.pi)
-        xn = (2 * np.arange(ww, dtype=np.float32) / ww - 1)[None, :]
-        yn = (2 * np.arange(hh, dtype=np.float32) / hh - 1)[:, None]
-        field = (1 + lighting * (math.cos(ang) * xn + math.sin(ang) * yn) / 2) \
-            * (1 - 0.5 * lighting * (xn**2 + yn**2) / 2)
-        out *= field[..., None].astype(np.float32)
-    if blur:
-        out = cv2.GaussianBlur(out, (0, 0), blur)
-    if noise:
-        out += rng.normal(0, noise * 255, out.shape).astype(np.float32)
-    out_path = Path(out_path)
-    if not cv2.imwrite(str(out_path), np.clip(out, 0, 255).astype(np.uint8)):
-        raise InputError(f"{out_path}: could not write the image (allowed suffixes: {', '.join(IMAGE_SUFFIXES)})")
-    return out_path
+def per_test(rows: pd.DataFrame, observables: Sequence[str]) -> pd.DataFrame:
+    """Per-photo rows → one row per test: photos sharing a non-empty ``test`` id (several views of one
+    heap) are averaged, so the SD and n that follow count tests, not photos. Without a ``test`` column
+    every photo is its own test."""
+    if "test" not in rows.columns:
+        return rows
+    rows = rows.copy()
+    if "status" in rows.columns:
+        rows = rows[rows["status"].astype(str) == "ok"]
+    tid = rows["test"].astype(str).where(rows["test"].notna() & (rows["test"].astype(str) != ""),
+                                         "_photo_" + rows.index.astype(str))
+    rows["_test"] = tid
+    num = {o: pd.to_numeric(rows[o], errors="coerce") for o in observables if o in rows.columns}
+    rows["condition"] = rows["condition"].astype(str)
+    keys = ["condition", "_test"]
+    keep = [c for c in rows.columns if c not in num and c not in (*keys, "test")]
+    grouped = rows.assign(**num).groupby(keys, sort=False)
+    out = grouped[keep].first().join(grouped[list(num)].mean()).reset_index()
+    return out.rename(columns={"_test": "test"})

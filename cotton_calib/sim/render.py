@@ -22,16 +22,11 @@ import jinja2
 import numpy as np
 
 from .. import TEMPLATES, __version__
-from ..case import Case
+from ..case import FACTOR_KEYS, MIN_RESTITUTION, Case
 from ..errors import CaseError
 from ..files import write_json_atomic
 from .geometry import LIFT_GAP, funnel_start_height, write_apparatus
 from .stems import StemTemplate, SuperquadricClass, size_classes, superquadric_classes, write_sphere_file
-
-#: LIGGGHTS refuses coefficientRestitution <= 0.05 (the paper's axial low value 0.048 cannot be run)
-MIN_RESTITUTION = 0.05
-#: factor name → short key used in the materials partial
-FACTOR_KEYS = {"restitution": "e", "friction": "mu", "rolling_friction": "mur"}
 
 
 def environment() -> jinja2.Environment:

@@ -26,8 +26,10 @@ import pandas as pd
 from .. import __version__
 from ..doe.design import check_actual_values
 from ..diagnosis.effects import get_effect, section_overrides
+from ..diagnosis.observations import timed_row
 from ..errors import InputError, MeasureError, plain
 from ..files import ensure_dir, read_csv, write_csv_atomic, write_json_atomic
+from ..measure.camera import PHOTO_OBSERVABLES, measure_run_photo
 
 SCHEMA_VERSION = 1
 #: camera of the synthetic "physical" photos (per-photo values drawn around these)
@@ -36,76 +38,11 @@ CAMERA = {"mm_per_px": 0.5, "noise": 0.03, "blur": 0.8, "lighting": 0.15}
 STOPWATCH_SD = 0.05
 #: relative SD of weighing a test heap (the stems on the plate: balance, stems lost or added in handling)
 BALANCE_SD = 0.005
-#: camera for simulated heaps in the diagnosis (same scale, clean)
-CLEAN_CAMERA = {"mm_per_px": 0.5, "noise": 0.0, "blur": 0.0, "lighting": 0.0}
-PHOTO_OBSERVABLES = ("angle_deg", "angle_left_deg", "angle_right_deg", "height_m", "base_diameter_m",
-                     "apex_angle_deg", "flank_angle_deg", "toe_angle_deg")
 #: side photos per synthetic test heap (a lab's front and side view; simulated heaps take every case azimuth)
 PHOTOS_PER_HEAP = 2
 #: what a synthetic physical test records: the photo observables, the heap's bulk density (weighed, over
 #: the photo's volume) and the stopwatch discharge time
 TEST_OBSERVABLES = (*PHOTO_OBSERVABLES, "bulk_density_kg_m3", "discharge_time_s")
-
-
-def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths: tuple[float, ...] = (0.0,),
-                      seed: int = 0, keep: bool = False, dump_name: str = "final.dump") -> dict[str, float]:
-    """Render the settled heap of ``run_dir`` as side photos and measure them like physical photos.
-
-    Returns the photo observables averaged over the ``azimuths`` that could be measured (angles in degrees,
-    lengths in m) and, when the run's deck.json gives its stems' masses, the heap's bulk density: the mass
-    of the stems on the plate (:func:`~cotton_calib.measure.particles.heap_mass`, what a balance reads) over the volume
-    the photo's profile implies (``heap_volume_m3`` of :func:`~cotton_calib.measure.photos.measure_photo`). Like a
-    person framing a heap, stray stems far out on the plate are left out of the frame
-    when the whole view has several blobs (the outermost 3 / 8 / 15 % of spheres by distance from the
-    axis, tried in turn). Photos are kept as ``run_dir/photo_<az>.png`` when ``keep``.
-    """
-    from ..measure.dumps import read_dump
-    from ..measure.particles import run_heap_mass
-    from ..measure.photos import measure_photo, render_photo
-
-    cam = {**CLEAN_CAMERA, **(camera or {})}
-    run_dir = Path(run_dir)
-    snap = read_dump(run_dir / dump_name)
-    pos, rad = np.asarray(snap.positions, float), np.asarray(snap.radii, float)
-    r_axis = np.hypot(pos[:, 0] - np.median(pos[:, 0]), pos[:, 1] - np.median(pos[:, 1]))
-    mass = run_heap_mass(run_dir, snap)
-    vals: list[dict] = []
-    errors = []
-    for i, az in enumerate(azimuths):
-        out = run_dir / f"photo_{int(round(az)):03d}.png"
-        # like a person framing the heap: stray stems far out on the plate are left outside the crop
-        for q in (1.0, 0.97, 0.92, 0.85):
-            sel = r_axis <= np.quantile(r_axis, q) + 1e-12
-            render_photo(pos[sel], rad[sel], out, mm_per_px=cam["mm_per_px"], azimuth=az, noise=cam["noise"],
-                         blur=cam["blur"], lighting=cam["lighting"], seed=seed + 7919 * i)
-            try:
-                m = measure_photo(out, mm_per_px=cam["mm_per_px"])
-                break
-            except MeasureError as exc:
-                m = None
-                err = exc
-        if m is None:
-            errors.append(str(err))
-            if not keep:
-                out.unlink(missing_ok=True)
-            continue
-        row = {k: getattr(m, k) for k in PHOTO_OBSERVABLES}  # zone angles from the photo's own profile
-        volume = m.heap_volume_m3  # the same volume measure-photo reports for a physical photo
-        if mass is not None and volume > 0:
-            row["bulk_density_kg_m3"] = mass / volume
-        vals.append(row)
-        if not keep:
-            out.unlink(missing_ok=True)
-    if not vals:
-        raise MeasureError(f"{run_dir}: no photo measurable ({errors[0] if errors else 'no azimuth'})")
-    df = pd.DataFrame(vals)
-    return {k: float(df[k].mean()) for k in df.columns}
-
-
-def timed_row(row) -> dict:
-    """``{"discharge_time_s": t}`` from a results row when its solver log gave one, else ``{}``."""
-    t = pd.to_numeric(pd.Series([row.get("discharge_time_s")]), errors="coerce").iloc[0]
-    return {} if pd.isna(t) else {"discharge_time_s": float(t)}
 
 
 def true_points(case, n: int, spread: float = 0.5) -> pd.DataFrame:
@@ -232,7 +169,8 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
 def physical_from_rows(rows: pd.DataFrame, moisture: dict | None = None) -> pd.DataFrame:
     """Per-photo rows → the long physical.csv (condition, observable, mean, sd, n[, moisture]); photos of
     one test (``test`` column) are averaged first, so n counts tests."""
-    from ..diagnosis.observations import per_test, summarize_replicates
+    from ..diagnosis.observations import summarize_replicates
+    from ..measure.photos import per_test
 
     obs = [o for o in TEST_OBSERVABLES if o in rows.columns]
     phys = summarize_replicates(per_test(rows, obs), ("condition",), obs)
