@@ -16,7 +16,8 @@ import numpy as np
 from _common import case_and_runs
 from cotton_calib.sim.liggghts import parse_markers, run_solver
 from cotton_calib.sim.render import render_run
-from cotton_calib.sim.runner import _read_dump_summary, campaign_seed
+from cotton_calib.sim.runner import campaign_seed
+from cotton_calib.sim.simulator import read_dump_summary
 
 
 def measure(run_dir, case):
@@ -32,7 +33,7 @@ def one(case, seed, d):
     info = render_run(case, {f.name: f.center for f in case.factors}, seed, d)
     res = run_solver(d, procs=case.simulation.procs, timeout=case.simulation.timeout)
     mk = parse_markers(res.markers)
-    step, _, _, _ = _read_dump_summary(d / "final.dump")
+    step, _, _, _ = read_dump_summary(d / "final.dump")
     return step * info.dt, res.wall_s, mk["settled"], measure(d, case)
 
 

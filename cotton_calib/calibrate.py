@@ -28,20 +28,19 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from . import CASES, __version__
-from .case import Case
+from . import __version__
+from .case import Case, Reference
 from .doe.design import design_for_case
 from .errors import InputError, OptimizeError
-from .sim.executors import Executor
-from .files import write_csv_atomic, write_json_atomic
 from .doe.optimize import Solution, solutions_table, solve_reachable, solve_target
-from .progress import CampaignProgress
-from .sim.runner import SimSpec, campaign_seed, run_design, run_specs
 from .doe.surface import SurfaceModel, anova_table, fit_surface, load_fit_data
+from .files import write_csv_atomic, write_json_atomic
+from .progress import CampaignProgress
+from .sim.executors import Executor
+from .sim.runner import SimSpec, campaign_seed, run_design, run_specs
+from .sim.simulator import Simulator
 
 SCHEMA_VERSION = 1
-#: the paper's verification errors (Table 5), by moisture content, printed beside ours
-PAPER_TABLE5 = CASES / "liang2022" / "table5_verification.csv"
 
 
 @dataclass
@@ -62,21 +61,23 @@ def _stage(console, bar: CampaignProgress, text: str, key: str | None = None) ->
     bar.stage(text, key=key)
 
 
-def paper_errors() -> pd.DataFrame:
-    """The paper's Table 5 verification errors (moisture_percent, error_percent)."""
-    if not PAPER_TABLE5.is_file():
-        return pd.DataFrame(columns=["moisture_percent", "error_percent"])
-    return pd.read_csv(PAPER_TABLE5)[["moisture_percent", "error_percent"]]
-
-
-def with_paper_errors(verify: pd.DataFrame) -> pd.DataFrame:
-    """``verify`` with the paper's error at the same moisture (``paper_error_percent``; NaN where none)."""
-    pe = paper_errors()
-    if not len(pe) or "moisture" not in verify:
+def with_reference(verify: pd.DataFrame, reference: Reference | None) -> pd.DataFrame:
+    """``verify`` with the case's reference error beside each target (``<label>_error_percent``; NaN where the
+    reference has none), matched on the condition or, where the reference gives moistures, on the target's
+    moisture. Unchanged without a reference."""
+    if reference is None:
         return verify
-    verify = verify.assign(moisture=pd.to_numeric(verify["moisture"], errors="coerce"))  # targets may have none
-    return verify.merge(pe.rename(columns={"moisture_percent": "moisture", "error_percent": "paper_error_percent"}),
-                        on="moisture", how="left")
+    ref = reference.errors()
+    key = ref.columns[0]
+    if key not in verify:
+        return verify
+    if key == "moisture":  # targets may have none
+        verify = verify.assign(moisture=pd.to_numeric(verify["moisture"], errors="coerce"))
+        ref = ref.assign(moisture=pd.to_numeric(ref["moisture"], errors="coerce"))
+    else:
+        ref = ref.assign(condition=ref["condition"].astype(str))
+    return verify.merge(ref.rename(columns={"error_percent": f"{reference.label}_error_percent"}), on=key,
+                        how="left")
 
 
 #: verification rounds, targets and replicates the seed windows keep distinct
@@ -157,174 +158,239 @@ def _ok(df: pd.DataFrame) -> pd.DataFrame:
 
 def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None, verify_replicates: int | None = None,
               max_iterations: int = 3, tolerance_deg: float = 0.0, goal_percent: float | None = None,
-              executor: Executor | None = None, force: bool = False, progress: bool | CampaignProgress = True,
-              report: bool = True, diagnose: bool = True, console=None) -> CalibrationResult:
+              executor: Executor | None = None, simulator: Simulator | None = None, force: bool = False,
+              progress: bool | CampaignProgress = True, report: bool = True, diagnose: bool = True,
+              console=None) -> CalibrationResult:
     """Run the whole calibration of ``case`` into ``out_dir`` and return what it found.
 
     ``replicates`` per design point (default ``case.design.replicates``); ``verify_replicates`` per
     verification point (default max(3, replicates)); ``max_iterations`` verification rounds at most.
     ``goal_percent``: a target also needs |miss| ≤ this % of it to stop (e.g. 3); None = the noise alone.
-    ``progress``: one campaign bar (on ``console``) for every stage, False for none, or a
+    ``simulator``: who makes the heaps (default LIGGGHTS; :mod:`cotton_calib.sim.simulator`), ``executor``
+    where. ``progress``: one campaign bar (on ``console``) for every stage, False for none, or a
     :class:`~cotton_calib.progress.CampaignProgress` to report to.
     """
-    bar = progress if isinstance(progress, CampaignProgress) else \
-        CampaignProgress(enabled=bool(progress), console=console, label="campaign")
-    with bar:
-        return _campaign(case, Path(out_dir), replicates, verify_replicates, max_iterations, tolerance_deg,
-                         goal_percent, executor, force, bar, report, diagnose, console)
-
-
-def _campaign(case: Case, out: Path, replicates, verify_replicates, max_iterations: int, tolerance_deg: float,
-              goal_percent: float | None, executor: Executor | None, force: bool, bar: CampaignProgress,
-              report: bool, diagnose: bool, console) -> CalibrationResult:
-    """The body of :func:`calibrate`, reporting every simulation to one open campaign bar."""
     if not case.targets:
         raise InputError(f"{case.path}: targets: no physical targets; give targets = \"physical.csv\"")
-    out.mkdir(parents=True, exist_ok=True)
+    bar = progress if isinstance(progress, CampaignProgress) else \
+        CampaignProgress(enabled=bool(progress), console=console, label="campaign")
     reps = int(replicates or case.design.replicates)
-    vreps = int(verify_replicates or max(3, reps))
-    warnings: list[str] = []
-
-    _stage(console, bar, "1/5 design")
-    design = design_for_case(case)
-    write_csv_atomic(design, out / "design.csv")
-    # planned: the design, and round 1 at most one point per target (fewer when targets share a point)
-    bar.plan("design", len(design) * reps)
-    bar.plan("verify round 1", len(case.targets) * vreps)
-
-    _stage(console, bar, f"2/5 simulate {len(design)} design runs × {reps} replicates", key="design")
-    results = run_design(case, design, out, replicates=reps, executor=executor, force=force, progress=bar)
-    failed = int((results["status"] != "ok").sum())
-    if failed:
-        warnings.append(f"{failed} of {len(results)} design simulations failed (see results.csv reasons); "
-                        "the surface is fitted on the rest")
-
-    _stage(console, bar, "3/5 fit the response surface")
-    data, factors, response = load_fit_data(out / "results.csv", case=case)
-    model = fit_surface(data, factors, response, source=str(out / "results.csv"))
-    model.to_json(out / "model.json")
-    write_csv_atomic(anova_table(model), out / "anova.csv")
-
-    _stage(console, bar, "4/5 optimise for every physical target")
-    targets = list(case.targets)
-    solutions: dict[int, Solution] = {}
-    unreachable: set[int] = set()
-    for i, t in enumerate(targets):
-        solutions[i], why = solve_reachable(model, t.angle_mean, t.angle_sd, condition=t.condition)
-        if why:  # honest fallback: verify the closest reachable point, and say so everywhere
-            warnings.append(f"{why}; verifying the closest reachable point instead")
-            unreachable.add(i)
-    write_csv_atomic(solutions_table(list(solutions.values())), out / "solutions.csv")
-
-    _stage(console, bar, "5/5 verify and close the loop")
-    vdir = out / "verify"
-    rows_all: list[pd.DataFrame] = []  # every verification replicate, all rounds
-    iter_rows: list[dict] = []
-    bias: dict[int, float] = {i: 0.0 for i in solutions}
-    pending = set(solutions)
-    final: dict[int, dict] = {}
-    current_model = model
-    for it in range(1, max_iterations + 1):
-        # targets whose points coincide (often: several unreachable targets at one corner) share one set
-        specs, users = _verification_round(case, solutions, pending, it, vreps)
-        run_of = {i: run_id for run_id, members in users.items() for i in members}
-        _stage(console, bar, f"verify round {it}: {len(users)} point(s) × {vreps} replicates for "
-                             f"{len(pending)} target(s)", key=f"verify round {it}")
-        res = run_specs(case, specs, vdir / f"round{it}", executor=executor, force=force, progress=bar)
-        bad = res[res["status"] != "ok"]
-        if len(bad):
-            warnings.append(f"verify round {it}: {len(bad)} of {len(res)} simulations failed ("
-                            + "; ".join(f"{r.sim_id}: {r.reason}" for r in bad.itertuples())
-                            + "); the verification means use the rest")
-        res = _per_target_rows(res, users, it)
-        rows_all.append(res)
-        for i in sorted(pending):
-            t = targets[i]
-            s = solutions[i]
-            r = _ok(res[res["target_index"] == i])
-            n = len(r)
-            mean = float(r["angle_deg"].mean()) if n else math.nan
-            sd = float(r["angle_deg"].std(ddof=1)) if n > 1 else math.nan
-            se = sd / math.sqrt(n) if n > 1 else math.nan
-            miss = mean - t.angle_mean
-            inside = bool(n > 1 and abs(miss) <= max(se, tolerance_deg))
-            err = 100 * abs(miss) / t.angle_mean
-            meets = bool(inside and (goal_percent is None or err <= goal_percent))
-            reachable = i not in unreachable
-            row = {"iteration": it, "condition": t.condition, "target_deg": t.angle_mean,
-                   "target_sd_deg": t.angle_sd,
-                   **{n_: float(v) for n_, v in zip(s.factor_names, s.actual)},
-                   "solved_for_deg": t.angle_mean - bias[i], "predicted_deg": s.predicted,
-                   "pi95_low_deg": s.pi_low, "pi95_high_deg": s.pi_high,
-                   "verify_mean_deg": mean, "verify_sd_deg": sd, "verify_n": n, "verify_se_deg": se,
-                   "miss_deg": miss, "error_percent": err, "within_noise": inside,
-                   "meets_goal": meets,
-                   "target_reachable": reachable, "moisture": t.moisture, "verify_run_id": run_of[i]}
-            iter_rows.append(row)
-            final[i] = row
-            if meets or not reachable:
-                pending.discard(i)
-        write_csv_atomic(pd.DataFrame(iter_rows), out / "iterations.csv")
-        if not pending or it == max_iterations:
-            break
-        # refit on design + every verification replicate so far, then correct locally per target
-        allv = _ok(pd.concat(rows_all, ignore_index=True))
-        once = allv.drop_duplicates(["iteration", "sim_id"])  # a shared replicate is one observation
-        extra = once[[*case.factor_names, "angle_deg"]].rename(columns={"angle_deg": response})
-        current_model = model.refit(extra)
-        for i in sorted(pending):
-            mine = allv[allv["target_index"] == i]
-            resid = mine["angle_deg"].to_numpy(float) - current_model.predict(mine[case.factor_names], coded=False)
-            bias[i] = float(np.mean(resid)) if len(resid) else 0.0
-            t = targets[i]
-            try:
-                solutions[i] = solve_target(current_model, t.angle_mean - bias[i], t.angle_sd,
-                                            condition=t.condition)
-            except OptimizeError as exc:
-                warnings.append(f"round {it + 1}, {t.condition}: {exc}; kept the previous point")
-                pending.discard(i)
-
-    if current_model is not model:
-        current_model.to_json(out / "model_refit.json")
-    write_csv_atomic(solutions_table([solutions[i] for i in sorted(solutions)]), out / "solutions_final.csv")
-    verify = with_paper_errors(pd.DataFrame([final[i] for i in sorted(final)]))
-    write_csv_atomic(verify, out / "verify.csv")
-
-    # the replicate rows of each target's final round, for the gap diagnosis (physical vs verification)
-    allv = pd.concat(rows_all, ignore_index=True)
-    last = [allv[(allv["target_index"] == i) & (allv["iteration"] == int(final[i]["iteration"]))]
-            .assign(condition=targets[i].condition, target_angle_deg=targets[i].angle_mean) for i in sorted(final)]
-    write_csv_atomic(pd.concat(last, ignore_index=True), out / "verify_runs.csv")
-    if diagnose:
-        _stage(console, bar, "diagnose the remaining gap")
-        try:
-            from .diagnosis.diagnose import diagnose as run_diagnosis
-
-            run_diagnosis(case, model_path=out / "model.json", verification_path=out / "verify_runs.csv",
-                          out_dir=out / "diagnosis", budget=0)
-        except Exception as exc:  # the diagnosis must never lose a finished calibration
-            warnings.append(f"gap diagnosis not written: {exc}")
-
-    summary = []
-    for r in verify.itertuples():
-        paper = getattr(r, "paper_error_percent", math.nan)
-        ptxt = f" (paper: {paper:.2f} %)" if isinstance(paper, float) and math.isfinite(paper) else ""
-        summary.append(f"{r.condition}: target {r.target_deg:.2f}°, verification {r.verify_mean_deg:.2f} ± "
-                       f"{r.verify_sd_deg:.2f}° (n={r.verify_n}), error {r.error_percent:.2f} %{ptxt}, "
-                       f"{'inside' if r.within_noise else 'outside'} the replicate standard error after "
-                       f"{int(r.iteration)} round(s)"
-                       + ("" if goal_percent is None else
-                          f", {'meets' if r.meets_goal else 'misses'} the {goal_percent:g} % goal")
-                       + ("" if r.target_reachable else " — TARGET NOT REACHABLE by the surface inside the bounds; "
-                          "this is the closest reachable point"))
-    meta = {"schema_version": SCHEMA_VERSION, "tool_version": __version__, "case": str(case.path),
-            "case_name": case.name, "case_hash": case.hash, "replicates": reps, "verify_replicates": vreps,
-            "max_iterations": max_iterations, "goal_percent": goal_percent, "summary": summary, "warnings": warnings}
-    write_json_atomic(meta, out / "calibration.json")
-    result = CalibrationResult(out, current_model, [solutions[i] for i in sorted(solutions)], verify,
-                               pd.DataFrame(iter_rows), warnings)
+    run = _Campaign(case, Path(out_dir), reps, int(verify_replicates or max(3, reps)), max_iterations,
+                    tolerance_deg, goal_percent, {"executor": executor, "simulator": simulator, "force": force},
+                    bar, console)
+    with bar:
+        model = run.fit(run.simulate_design())
+        solutions = run.solve(model)
+        final, refit = run.verify(model, solutions)
+        verify = run.finish(model, solutions, final, refit, diagnose)
+    result = CalibrationResult(run.out, refit, [solutions[i] for i in sorted(solutions)], verify,
+                               pd.DataFrame(run.iterations), run.warnings)
     if report:
         from .report.html import build_report
 
-        result.report = build_report(out)
+        result.report = build_report(run.out)
     return result
+
+
+@dataclass
+class _Campaign:
+    """One calibration's state between its stages: the settings, where its simulations run, the campaign bar,
+    and what the stages found (warnings, every verification round's rows)."""
+
+    case: Case
+    out: Path
+    reps: int
+    vreps: int
+    max_iterations: int
+    tolerance_deg: float
+    goal_percent: float | None
+    where: dict  # executor, simulator, force: keywords of every run_specs call
+    bar: CampaignProgress
+    console: object = None
+    warnings: list = field(default_factory=list)
+    rounds: list = field(default_factory=list)  # every verification replicate, all rounds (DataFrames)
+    iterations: list = field(default_factory=list)  # iterations.csv rows
+
+    def stage(self, text: str, key: str | None = None) -> None:
+        _stage(self.console, self.bar, text, key)
+
+    def simulate_design(self) -> pd.DataFrame:
+        """Stages 1–2: the design (design.csv) and its simulations (results.csv)."""
+        case, out = self.case, self.out
+        out.mkdir(parents=True, exist_ok=True)
+        self.stage("1/5 design")
+        design = design_for_case(case)
+        write_csv_atomic(design, out / "design.csv")
+        # planned: the design, and round 1 at most one point per target (fewer when targets share a point)
+        self.bar.plan("design", len(design) * self.reps)
+        self.bar.plan("verify round 1", len(case.targets) * self.vreps)
+        self.stage(f"2/5 simulate {len(design)} design runs × {self.reps} replicates", key="design")
+        results = run_design(case, design, out, replicates=self.reps, progress=self.bar, **self.where)
+        failed = int((results["status"] != "ok").sum())
+        if failed:
+            self.warnings.append(f"{failed} of {len(results)} design simulations failed (see results.csv "
+                                 "reasons); the surface is fitted on the rest")
+        return results
+
+    def fit(self, results: pd.DataFrame) -> SurfaceModel:
+        """Stage 3: the response surface of results.csv (model.json, anova.csv)."""
+        self.stage("3/5 fit the response surface")
+        path = self.out / "results.csv"
+        data, factors, response = load_fit_data(path, case=self.case)
+        model = fit_surface(data, factors, response, source=str(path))
+        model.to_json(self.out / "model.json")
+        write_csv_atomic(anova_table(model), self.out / "anova.csv")
+        return model
+
+    def solve(self, model: SurfaceModel) -> dict[int, Solution]:
+        """Stage 4: a point per target (solutions.csv); an unreachable target gets the closest reachable
+        point, and a warning."""
+        self.stage("4/5 optimise for every physical target")
+        solutions: dict[int, Solution] = {}
+        self.unreachable: set[int] = set()
+        for i, t in enumerate(self.case.targets):
+            solutions[i], why = solve_reachable(model, t.angle_mean, t.angle_sd, condition=t.condition)
+            if why:  # honest fallback: verify the closest reachable point, and say so everywhere
+                self.warnings.append(f"{why}; verifying the closest reachable point instead")
+                self.unreachable.add(i)
+        write_csv_atomic(solutions_table(list(solutions.values())), self.out / "solutions.csv")
+        return solutions
+
+    def verify(self, model: SurfaceModel, solutions: dict[int, Solution]) -> tuple[dict[int, dict], SurfaceModel]:
+        """Stage 5: verification rounds until every target is inside its noise (or the goal), or the
+        budget of rounds is spent; between rounds the surface is refitted and each pending target solved
+        again for its locally bias-corrected angle. Returns each target's last row and the last surface."""
+        self.stage("5/5 verify and close the loop")
+        bias = {i: 0.0 for i in solutions}
+        pending = set(solutions)
+        final: dict[int, dict] = {}
+        current = model
+        for it in range(1, self.max_iterations + 1):
+            res, run_of = self.verification_round(solutions, pending, it)
+            for i in sorted(pending):
+                row = self.judge(it, i, solutions[i], res, bias[i], run_of[i])
+                self.iterations.append(row)
+                final[i] = row
+                if row["meets_goal"] or not row["target_reachable"]:
+                    pending.discard(i)
+            write_csv_atomic(pd.DataFrame(self.iterations), self.out / "iterations.csv")
+            if not pending or it == self.max_iterations:
+                break
+            current = self.refit(model)
+            self.resolve(current, solutions, pending, bias, it)
+        return final, current
+
+    def verification_round(self, solutions: dict[int, Solution], pending: set[int], it: int
+                           ) -> tuple[pd.DataFrame, dict[int, str]]:
+        """Round ``it``'s simulations (targets whose points coincide — often several unreachable targets at
+        one corner — share one set), its rows once per target, and each target's verify run_id."""
+        specs, users = _verification_round(self.case, solutions, pending, it, self.vreps)
+        self.stage(f"verify round {it}: {len(users)} point(s) × {self.vreps} replicates for "
+                   f"{len(pending)} target(s)", key=f"verify round {it}")
+        res = run_specs(self.case, specs, self.out / "verify" / f"round{it}", progress=self.bar, **self.where)
+        bad = res[res["status"] != "ok"]
+        if len(bad):
+            self.warnings.append(f"verify round {it}: {len(bad)} of {len(res)} simulations failed ("
+                                 + "; ".join(f"{r.sim_id}: {r.reason}" for r in bad.itertuples())
+                                 + "); the verification means use the rest")
+        res = _per_target_rows(res, users, it)
+        self.rounds.append(res)
+        return res, {i: run_id for run_id, members in users.items() for i in members}
+
+    def judge(self, it: int, i: int, s: Solution, res: pd.DataFrame, bias: float, run_id: str) -> dict:
+        """Target ``i``'s iterations.csv row of round ``it``: its verification mean, SE and miss, whether it is
+        inside the noise (and meets the goal)."""
+        t = self.case.targets[i]
+        r = _ok(res[res["target_index"] == i])
+        n = len(r)
+        mean = float(r["angle_deg"].mean()) if n else math.nan
+        sd = float(r["angle_deg"].std(ddof=1)) if n > 1 else math.nan
+        se = sd / math.sqrt(n) if n > 1 else math.nan
+        miss = mean - t.angle_mean
+        inside = bool(n > 1 and abs(miss) <= max(se, self.tolerance_deg))
+        err = 100 * abs(miss) / t.angle_mean
+        return {"iteration": it, "condition": t.condition, "target_deg": t.angle_mean, "target_sd_deg": t.angle_sd,
+                **{n_: float(v) for n_, v in zip(s.factor_names, s.actual)},
+                "solved_for_deg": t.angle_mean - bias, "predicted_deg": s.predicted,
+                "pi95_low_deg": s.pi_low, "pi95_high_deg": s.pi_high,
+                "verify_mean_deg": mean, "verify_sd_deg": sd, "verify_n": n, "verify_se_deg": se,
+                "miss_deg": miss, "error_percent": err, "within_noise": inside,
+                "meets_goal": bool(inside and (self.goal_percent is None or err <= self.goal_percent)),
+                "target_reachable": i not in self.unreachable, "moisture": t.moisture, "verify_run_id": run_id}
+
+    def refit(self, model: SurfaceModel) -> SurfaceModel:
+        """The design's surface refitted with every verification replicate so far (a shared replicate once)."""
+        allv = _ok(pd.concat(self.rounds, ignore_index=True))
+        once = allv.drop_duplicates(["iteration", "sim_id"])  # a shared replicate is one observation
+        extra = once[[*self.case.factor_names, "angle_deg"]].rename(columns={"angle_deg": model.response})
+        return model.refit(extra)
+
+    def resolve(self, current: SurfaceModel, solutions: dict[int, Solution], pending: set[int],
+                bias: dict[int, float], it: int) -> None:
+        """Each pending target solved again on the refitted surface for ``target − bias``, the bias being the
+        mean residual of its verification runs under that surface (what refitting alone cannot absorb)."""
+        allv = _ok(pd.concat(self.rounds, ignore_index=True))
+        names = self.case.factor_names
+        for i in sorted(pending):
+            mine = allv[allv["target_index"] == i]
+            resid = mine["angle_deg"].to_numpy(float) - current.predict(mine[names], coded=False)
+            bias[i] = float(np.mean(resid)) if len(resid) else 0.0
+            t = self.case.targets[i]
+            try:
+                solutions[i] = solve_target(current, t.angle_mean - bias[i], t.angle_sd, condition=t.condition)
+            except OptimizeError as exc:
+                self.warnings.append(f"round {it + 1}, {t.condition}: {exc}; kept the previous point")
+                pending.discard(i)
+
+    def finish(self, model: SurfaceModel, solutions: dict[int, Solution], final: dict[int, dict],
+               refit: SurfaceModel, diagnose: bool) -> pd.DataFrame:
+        """The final files: model_refit.json, solutions_final.csv, verify.csv (with the case's reference),
+        verify_runs.csv, the gap diagnosis and calibration.json. Returns the verify table."""
+        out, targets = self.out, self.case.targets
+        if refit is not model:
+            refit.to_json(out / "model_refit.json")
+        write_csv_atomic(solutions_table([solutions[i] for i in sorted(solutions)]), out / "solutions_final.csv")
+        verify = with_reference(pd.DataFrame([final[i] for i in sorted(final)]), self.case.reference)
+        write_csv_atomic(verify, out / "verify.csv")
+        # the replicate rows of each target's final round, for the gap diagnosis (physical vs verification)
+        allv = pd.concat(self.rounds, ignore_index=True)
+        last = [allv[(allv["target_index"] == i) & (allv["iteration"] == int(final[i]["iteration"]))]
+                .assign(condition=targets[i].condition, target_angle_deg=targets[i].angle_mean)
+                for i in sorted(final)]
+        write_csv_atomic(pd.concat(last, ignore_index=True), out / "verify_runs.csv")
+        if diagnose:
+            self.diagnose()
+        meta = {"schema_version": SCHEMA_VERSION, "tool_version": __version__, "case": str(self.case.path),
+                "case_name": self.case.name, "case_hash": self.case.hash, "replicates": self.reps,
+                "verify_replicates": self.vreps, "max_iterations": self.max_iterations,
+                "goal_percent": self.goal_percent, "summary": self.summary(verify), "warnings": self.warnings}
+        write_json_atomic(meta, out / "calibration.json")
+        return verify
+
+    def diagnose(self) -> None:
+        """The remaining gap's budget (no simulations) into ``diagnosis/``; a failure is a warning."""
+        self.stage("diagnose the remaining gap")
+        try:
+            from .diagnosis.diagnose import diagnose as run_diagnosis
+
+            run_diagnosis(self.case, self.out / "diagnosis", model=self.out / "model.json",
+                          verification=self.out / "verify_runs.csv")
+        except Exception as exc:  # the diagnosis must never lose a finished calibration
+            self.warnings.append(f"gap diagnosis not written: {exc}")
+
+    def summary(self, verify: pd.DataFrame) -> list[str]:
+        """One line per target: its verification against the target (and the reference's error)."""
+        ref = self.case.reference
+        lines = []
+        for r in verify.itertuples():
+            other = getattr(r, f"{ref.label}_error_percent", math.nan) if ref is not None else math.nan
+            rtxt = f" ({ref.label}: {other:.2f} %)" if isinstance(other, float) and math.isfinite(other) else ""
+            lines.append(f"{r.condition}: target {r.target_deg:.2f}°, verification {r.verify_mean_deg:.2f} ± "
+                         f"{r.verify_sd_deg:.2f}° (n={r.verify_n}), error {r.error_percent:.2f} %{rtxt}, "
+                         f"{'inside' if r.within_noise else 'outside'} the replicate standard error after "
+                         f"{int(r.iteration)} round(s)"
+                         + ("" if self.goal_percent is None else
+                            f", {'meets' if r.meets_goal else 'misses'} the {self.goal_percent:g} % goal")
+                         + ("" if r.target_reachable else " — TARGET NOT REACHABLE by the surface inside the bounds; "
+                            "this is the closest reachable point"))
+        return lines

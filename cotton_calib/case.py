@@ -163,6 +163,26 @@ class Target:
 
 
 @dataclass(frozen=True)
+class Reference:
+    """Published results a case wants its verification compared with (``[reference]``): a table beside the
+    case with an ``error_percent`` column and either a ``condition`` column or the targets' moisture
+    (``moisture`` or ``moisture_percent``); shown as ``<label>_error_percent`` beside the verification."""
+
+    path: Path
+    label: str = "reference"
+
+    def errors(self) -> pd.DataFrame:
+        """``key, error_percent`` with ``key`` the ``condition`` or ``moisture`` the rows are matched on."""
+        df = read_csv(self.path, CaseError)
+        key = next((c for c in ("condition", "moisture", "moisture_percent") if c in df.columns), None)
+        if key is None or "error_percent" not in df.columns:
+            raise CaseError(f"{self.path}: columns = {plain(list(df.columns))}; allowed: error_percent and one "
+                            f"of condition, moisture, moisture_percent")
+        out = df[[key, "error_percent"]].rename(columns={key: "moisture" if key.startswith("moisture") else key})
+        return out
+
+
+@dataclass(frozen=True)
 class Case:
     path: Path
     name: str
@@ -178,6 +198,7 @@ class Case:
     measurement: Measurement
     targets: tuple[Target, ...]
     data: dict[str, Path] = field(default_factory=dict)  # named data files beside the case
+    reference: Reference | None = None  # published results shown beside the verification ([reference])
     raw: dict[str, Any] = field(default_factory=dict, compare=False, repr=False)
     file_hash: str = ""  # of the case file's bytes as loaded
 
@@ -564,6 +585,28 @@ def _num(v):
         return v
 
 
+def _reference(chk: _Checker, raw: dict, path: Path) -> Reference | None:
+    """The ``[reference]`` table (``file``, ``label``), its columns checked; None when the case has none."""
+    ref = raw.get("reference")
+    if ref is None:
+        return None
+    if not isinstance(ref, dict):
+        chk.fail("reference", ref, "a table [reference] with file = \"table.csv\"")
+    for key in ref:
+        if key not in ("file", "label"):
+            chk.fail(f"reference.{key}", ref[key], "a known field: file, label")
+    rel = chk.text("reference.file", ref.get("file"))
+    p = (path.parent / rel).resolve()
+    if not p.is_file():
+        chk.fail("reference.file", rel, "an existing CSV file (relative to the case)")
+    label = chk.text("reference.label", ref.get("label", "reference"))
+    if not label.isidentifier():
+        chk.fail("reference.label", label, "a name of letters, digits and _ (it names a column)")
+    out = Reference(p, label)
+    out.errors()  # its columns: refused at load, not after a campaign
+    return out
+
+
 def load_case(path: str | Path) -> Case:
     """Load ``path`` (a case.toml, or a folder holding one) and validate every field."""
     path = Path(path)
@@ -580,7 +623,8 @@ def load_case(path: str | Path) -> Case:
     version = raw.get("schema_version", SCHEMA_VERSION)
     if version != SCHEMA_VERSION:
         chk.fail("schema_version", version, str(SCHEMA_VERSION))
-    known_top = {"schema_version", "name", "description", "factors", "targets", "data", *_SECTION_TYPES}
+    known_top = {"schema_version", "name", "description", "factors", "targets", "data", "reference",
+                 *_SECTION_TYPES}
     for key in raw:
         if key not in known_top:
             chk.fail(key, raw[key], "a known section: " + ", ".join(sorted(known_top)))
@@ -649,6 +693,7 @@ def load_case(path: str | Path) -> Case:
         factors=_factors(chk, raw),
         targets=targets,
         data=data,
+        reference=_reference(chk, raw, path),
         raw=raw,
         file_hash=hashlib.sha256(data_bytes).hexdigest()[:12],
         **sections,

@@ -419,25 +419,26 @@ def diagnose_cmd(case_dir, physical, model, verification, out_dir, budget, signa
     """Diagnose the sim-to-real gap of CASE_DIR: gap budget, effect attribution, gap_report.json + plots.
     Its simulations (--budget) run through the executor `run` uses, resumably (finished runs are kept)."""
     from .case import load_case
+    from .diagnosis.campaign import DiagnosisSettings
     from .diagnosis.diagnose import diagnose
     from .files import check_output_dir, removed_on_error
 
     case = load_case(case_dir)
     check_output_dir(out_dir)
+    settings = DiagnosisSettings(budget=budget, seed=seed, reps_verify=verify_replicates, verify_max=verify_max,
+                                 max_cost=max_cost, cross_fit=cross_fit)
     # with no simulations (budget 0) a failed diagnosis takes back all it wrote, else only empty folders
     with removed_on_error(out_dir, keep_files=budget > 0), \
             open_executor(executor_kind, workers, scheduler) if budget > 0 else nullcontext() as ex:
-        res = diagnose(case, physical, model, verification, out_dir, budget=budget,
-                       signatures_path=signatures, executor=ex, seed=seed,
-                       progress=lambda m: click.echo(m, err=True), verify_replicates=verify_replicates,
-                       verify_max=verify_max, max_cost=max_cost, design_runs_path=design_runs,
-                       cross_fit=cross_fit)
-    for line in res["report"]["conclusion"]["text"]:
+        res = diagnose(case, out_dir, physical=physical, model=model, verification=verification,
+                       signatures=signatures, design_runs=design_runs, settings=settings, executor=ex,
+                       progress=lambda m: click.echo(m, err=True))
+    for line in res.report["conclusion"]["text"]:
         click.echo(line)
-    att = res["report"].get("attribution")
+    att = res.report.get("attribution")
     if att:
         click.echo(f"attribution: {att['verdict']}")
-    click.echo(f"wrote {res['paths']['report']}")
+    click.echo(f"wrote {res.paths['report']}")
 
 
 @main.command("synth")

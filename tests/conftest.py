@@ -1,4 +1,7 @@
-"""Shared fixtures: the repository's cases, the paper's published tables, a real Dask cluster on loopback."""
+"""Shared fixtures: the repository's cases, the paper's published tables, a real Dask cluster on loopback.
+
+A test marked ``liggghts`` runs the real solver; it is skipped, saying so, where the solver of the stem model
+it needs is not installed (``superquadric`` in its keywords: the superquadric build)."""
 
 import os
 import shutil
@@ -12,6 +15,28 @@ from pathlib import Path
 import pytest
 
 from cotton_calib import CASES
+from cotton_calib.errors import SolverError
+from cotton_calib.sim.liggghts import liggghts_binary
+
+
+def _missing(model: str) -> str | None:
+    try:
+        liggghts_binary(model)
+    except SolverError as exc:
+        return str(exc)
+    return None
+
+
+def pytest_collection_modifyitems(config, items):
+    missing = {}
+    for item in items:
+        if "liggghts" not in item.keywords:
+            continue
+        model = "superquadric" if "superquadric" in item.keywords else "multisphere"
+        if model not in missing:
+            missing[model] = _missing(model)
+        if missing[model]:
+            item.add_marker(pytest.mark.skip(reason=f"needs the real solver: {missing[model]}"))
 
 
 @pytest.fixture(scope="session")

@@ -1,4 +1,9 @@
-"""The whole chain on the tiny case with the real LIGGGHTS: design → run → fit → optimise → verify → report."""
+"""The whole chain on the tiny case: design → run → fit → optimise → verify → report.
+
+The chain's logic is what is tested here, so its simulations are the analytic stand-in's (the paper's Eq. 3
+with heap noise, :mod:`cotton_calib.sim.analytic`): the runner, the files, the fit, the solution sets, the
+verification loop and the report are the real ones. The solver itself is tested in test_runner.py, the
+command on a non-editable install in test_install.py."""
 
 import io
 import json
@@ -13,17 +18,19 @@ from cotton_calib.calibrate import calibrate
 from cotton_calib.case import load_case
 from cotton_calib.errors import InputError
 from cotton_calib.progress import CampaignProgress
+from cotton_calib.sim.analytic import equation3
 
-# every test on tiny_chain runs in one xdist worker, so the chain is calibrated once
-pytestmark = [pytest.mark.liggghts, pytest.mark.xdist_group("tiny_chain")]
+STAND_IN = equation3()
+#: every test on tiny_chain runs in one xdist worker, so the chain is calibrated once
+chain = pytest.mark.xdist_group("tiny_chain")
 
 
 @pytest.fixture(scope="module")
 def tiny_chain(tmp_path_factory, tiny_case_dir):
     """A copy of the tiny case with 2 centre points (16 runs) and three targets; calibrated once.
 
-    'dry' (6°) and 'low' (12°) are both below what the tiny surface reaches (about 15°), so both are
-    verified at the same closest reachable point: one set of simulations for the two. The campaign
+    'dry' (22°) and 'low' (26°) are both below what the surface reaches inside the bounds (about 30°), so
+    both are verified at the same closest reachable point: one set of simulations for the two. The campaign
     progress is captured from a non-terminal console.
     """
     d = tmp_path_factory.mktemp("chain")
@@ -34,17 +41,19 @@ def tiny_chain(tmp_path_factory, tiny_case_dir):
     toml = toml.replace("[design]", "[design]\ncenter_points = 2", 1).replace("center_points = 6\n", "")
     (case_dir / "case.toml").write_text(toml)
     pd.DataFrame({"condition": ["low", "high", "dry"], "moisture": [10.0, 50.0, 5.0],
-                  "angle_mean": [12.0, 20.0, 6.0], "angle_sd": [2.0, 2.0, 2.0],
+                  "angle_mean": [26.0, 35.0, 22.0], "angle_sd": [2.0, 2.0, 2.0],
                   "n": [20, 20, 20]}).to_csv(case_dir / "physical.csv", index=False)
     case = load_case(case_dir)
     out = d / "out"
     buf = io.StringIO()
     console = Console(file=buf, width=200, force_terminal=False)
     bar = CampaignProgress(console=console, label="campaign")
-    res = calibrate(case, out, replicates=1, verify_replicates=2, max_iterations=2, progress=bar, console=console)
+    res = calibrate(case, out, replicates=1, verify_replicates=2, max_iterations=2, progress=bar, console=console,
+                    simulator=STAND_IN)
     return case, out, res, bar, buf.getvalue()
 
 
+@chain
 def test_chain_writes_every_stage(tiny_chain):
     case, out, res, _, _ = tiny_chain
     for name in ("design.csv", "results.csv", "model.json", "anova.csv", "solutions.csv", "verify.csv",
@@ -69,6 +78,7 @@ def test_chain_writes_every_stage(tiny_chain):
     assert 'id="diagnosis"' in html
 
 
+@chain
 def test_chosen_points_hit_what_they_were_solved_for(tiny_chain):
     _, out, res, _, _ = tiny_chain
     it = pd.read_csv(out / "iterations.csv")
@@ -88,16 +98,19 @@ def test_chosen_points_hit_what_they_were_solved_for(tiny_chain):
             assert len(later) == 1
 
 
+@chain
 def test_chain_resumes_without_new_simulations(tiny_chain):
     case, out, _, first, _ = tiny_chain
     stamps = {p: p.stat().st_mtime_ns for p in out.glob("**/status.json")}
     bar = CampaignProgress(enabled=False)
-    calibrate(case, out, replicates=1, verify_replicates=2, max_iterations=2, progress=bar, report=False)
+    calibrate(case, out, replicates=1, verify_replicates=2, max_iterations=2, progress=bar, report=False,
+              simulator=STAND_IN)
     assert {p: p.stat().st_mtime_ns for p in out.glob("**/status.json")} == stamps
     # the same campaign, every simulation kept
     assert bar.total == first.total and bar.kept == bar.total and bar.executed == 0
 
 
+@chain
 def test_targets_at_one_point_share_one_set_of_verification_runs(tiny_chain):
     case, out, _, _, _ = tiny_chain
     names = list(case.factor_names)
@@ -122,9 +135,10 @@ def test_targets_at_one_point_share_one_set_of_verification_runs(tiny_chain):
     vr = pd.read_csv(out / "verify_runs.csv")
     dry, low = vr[vr["condition"] == "dry"], vr[vr["condition"] == "low"]
     assert len(dry) == 2 and list(dry["sim_id"]) == list(low["sim_id"])
-    assert (dry["target_angle_deg"] == 6.0).all() and (low["target_angle_deg"] == 12.0).all()
+    assert (dry["target_angle_deg"] == 22.0).all() and (low["target_angle_deg"] == 26.0).all()
 
 
+@chain
 def test_one_campaign_progress_counts_every_simulation_run(tiny_chain):
     _, out, _, bar, text = tiny_chain
     ran = len(pd.read_csv(out / "results.csv")) + sum(len(pd.read_csv(p))
@@ -139,22 +153,31 @@ def test_one_campaign_progress_counts_every_simulation_run(tiny_chain):
     assert len(sims) == len(pd.read_csv(out / "results.csv"))
 
 
-def test_paper_errors_join_on_moisture_and_targets_without_moisture_still_work():
-    from cotton_calib.calibrate import with_paper_errors
+def test_a_declared_reference_joins_on_moisture_and_targets_without_moisture_still_work(paper_case_dir, tmp_path):
+    from cotton_calib.calibrate import with_reference
+    from cotton_calib.case import Reference
 
-    v = with_paper_errors(pd.DataFrame({"condition": ["wet", "demo"], "moisture": [30.0, None]}))
+    ref = load_case(paper_case_dir).reference  # the paper's Table 5, declared by its case
+    assert ref.label == "paper" and ref.path.name == "table5_verification.csv"
+    v = with_reference(pd.DataFrame({"condition": ["wet", "demo"], "moisture": [30.0, None]}), ref)
     assert v.loc[0, "paper_error_percent"] == pytest.approx(8.69)
     assert np.isnan(v.loc[1, "paper_error_percent"])
-    none = with_paper_errors(pd.DataFrame({"condition": ["a"], "moisture": [None]}))  # object column
+    none = with_reference(pd.DataFrame({"condition": ["a"], "moisture": [None]}), ref)  # object column
     assert np.isnan(none.loc[0, "paper_error_percent"])
+    # matched by condition where the reference names them; nothing is added without a reference
+    (tmp_path / "ref.csv").write_text("condition,error_percent\nwet,3.5\n")
+    byname = with_reference(pd.DataFrame({"condition": ["wet", "dry"]}), Reference(tmp_path / "ref.csv", "lab"))
+    assert byname["lab_error_percent"].tolist()[0] == 3.5 and np.isnan(byname["lab_error_percent"].tolist()[1])
+    assert list(with_reference(pd.DataFrame({"condition": ["wet"]}), None).columns) == ["condition"]
 
 
+@chain
 def test_goal_percent_is_a_stop_rule_on_top_of_the_noise(tiny_chain, tmp_path):
     case, out, _, _, _ = tiny_chain
     copy = tmp_path / "goal"
     shutil.copytree(out, copy)
     calibrate(case, copy, replicates=1, verify_replicates=2, max_iterations=1, goal_percent=0.5,
-              progress=False, report=False, diagnose=False)
+              progress=False, report=False, diagnose=False, simulator=STAND_IN)
     it = pd.read_csv(copy / "iterations.csv")
     assert set(it.iteration) == {1}  # one round allowed
     expect = it.within_noise & (it.error_percent <= 0.5)

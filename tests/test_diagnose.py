@@ -19,6 +19,7 @@ from cotton_calib.diagnosis.diagnose import diagnose
 from cotton_calib.diagnosis import observations as ov
 from cotton_calib.measure.heap import profile_features
 from cotton_calib.diagnosis.text import attribution_sentences, second_pass_sentences
+from cotton_calib.sim.analytic import AnalyticSimulator
 from cotton_calib.case import load_case
 from cotton_calib.doe.design import search_box
 from cotton_calib.cli import main
@@ -257,11 +258,11 @@ def test_attribution_names_the_true_effect(effect):
     runs = _runs(rng)
     sur = att.local_linear_surrogate(runs, FAC, OBS)
     gaps = _gaps(rng, effect, k=2.0)
-    res = att.attribute(gaps, sur, SCALES)
-    assert res["ranking"][0] == effect
-    assert res["effects"][effect]["explained"] > 0.8
-    assert res["effects"][effect]["k"] == pytest.approx(2.0, rel=0.25)
-    boot = att.bootstrap_attribution(gaps, runs, FAC, OBS, n_boot=30, seed=3, scales=SCALES)
+    res = att.attribute(gaps, sur, att.Prior(SCALES))
+    assert res.ranking[0] == effect
+    assert res.effects[effect].explained > 0.8
+    assert res.effects[effect].k == pytest.approx(2.0, rel=0.25)
+    boot = att.bootstrap_attribution(gaps, runs, FAC, OBS, n_boot=30, seed=3, prior=att.Prior(SCALES))
     v = att.verdict(res, boot, sur, OBS)
     assert v["kind"] == "identified" and v["effect"] == effect
     assert v["effects"][effect]["explained_ci"][0] > 0.0
@@ -286,20 +287,20 @@ def test_cells_held_out_one_at_a_time_rank_an_effect_acting_at_one_condition_and
         gaps = _gaps(np.random.default_rng(seed), None, se_scale=0.5)
         gaps = gaps[gaps["condition"] != "w50"].copy()
         gaps["gap"] += [1.5 * wet["cohesion"][c] * resp[o] for c, o in zip(gaps["condition"], gaps["observable"])]
-        plain = att.attribute(gaps, sur, wet, calibrate=False, cells_out=False)
-        cells = att.attribute(gaps, sur, wet, calibrate=False)
-        cross = att.attribute(gaps, sur, wet, calibrate=False, cross_fit=True)
-        first["plain"] += plain["ranking"][0] == "cohesion"
-        first["cells"] += cells["ranking"][0] == "cohesion"
-        assert cross["ranking"] == cells["ranking"]  # cross-fitting moves the magnitude only
-        near["plain"] += abs(plain["effects"]["cohesion"]["fold_k"]["w66"] - 1.5) < 0.25
-        coh = cross["effects"]["cohesion"]
-        near["cross"] += abs(coh["fold_k"]["w66"] - 1.5) < 0.25
-        fitted = coh["fitted_on"]["w66"]
-        assert set(coh["fitted_on"]) == {"w10", "w30", "w66"} and 0 < len(fitted) < len(OBS) - 1
-        assert "fitted_on" not in cells["effects"]["cohesion"]
-        assert coh["n_heldout"] == len(gaps)  # every cell scored, each once
-        c66 = cells["cells"][(cells["cells"]["effect"] == "cohesion") & (cells["cells"]["condition"] == "w66")]
+        plain = att.attribute(gaps, sur, att.Prior(wet), att.Scoring(calibrate=False, cells_out=False))
+        cells = att.attribute(gaps, sur, att.Prior(wet), att.Scoring(calibrate=False))
+        cross = att.attribute(gaps, sur, att.Prior(wet), att.Scoring(calibrate=False, cross_fit=True))
+        first["plain"] += plain.ranking[0] == "cohesion"
+        first["cells"] += cells.ranking[0] == "cohesion"
+        assert cross.ranking == cells.ranking  # cross-fitting moves the magnitude only
+        near["plain"] += abs(plain.effects["cohesion"].fold_k["w66"] - 1.5) < 0.25
+        coh = cross.effects["cohesion"]
+        near["cross"] += abs(coh.fold_k["w66"] - 1.5) < 0.25
+        fitted = coh.fitted_on["w66"]
+        assert set(coh.fitted_on) == {"w10", "w30", "w66"} and 0 < len(fitted) < len(OBS) - 1
+        assert not cells.effects["cohesion"].fitted_on
+        assert coh.n_heldout == len(gaps)  # every cell scored, each once
+        c66 = cells.cells[(cells.cells["effect"] == "cohesion") & (cells.cells["condition"] == "w66")]
         assert len(c66) == len(OBS) and c66["k_fold"].nunique() > 1  # a k per held-out cell
     assert first["cells"] == 8 and first["plain"] < 8
     assert near["cross"] == 8 and near["plain"] <= 1
@@ -320,8 +321,8 @@ def test_each_held_out_cell_is_scored_on_its_conditional_distribution():
             rows += [{"condition": c, "observable": o, "gap": v, "se": s_} for o, v, s_ in zip(OBS, g, NOISE)]
         gaps = pd.DataFrame(rows)
         for cells_out in per_cell:
-            eff = att.attribute(gaps, sur, SCALES, calibrate=False, cells_out=cells_out)["effects"]["cohesion"]
-            per_cell[cells_out].append(eff["sse0_heldout"] / eff["n_heldout"])
+            eff = att.attribute(gaps, sur, att.Prior(SCALES), att.Scoring(calibrate=False, cells_out=cells_out)).effects["cohesion"]
+            per_cell[cells_out].append(eff.sse0_heldout / eff.n_heldout)
     for cells_out, v in per_cell.items():
         assert np.mean(v) == pytest.approx(1.0, abs=0.1), cells_out
 
@@ -330,7 +331,7 @@ def test_attribution_null_case():
     rng = np.random.default_rng(4)
     runs = _runs(rng)
     sur = att.local_linear_surrogate(runs, FAC, OBS)
-    res = att.attribute(_gaps(rng, None), sur, SCALES)
+    res = att.attribute(_gaps(rng, None), sur, att.Prior(SCALES))
     v = att.verdict(res, None, sur, OBS)
     assert v["kind"] == "none_significant"
     assert v["verdict"].startswith("no significant structural gap")
@@ -347,7 +348,7 @@ def test_attribution_outside_catalogue():
     q, _ = np.linalg.qr(np.column_stack([A, np.eye(4)]))
     v_white = q[:, A.shape[1]] * 8.0
     vec = np.r_[0.0, v_white * NOISE.drop("angle_deg").to_numpy()]
-    res = att.attribute(_gaps(rng, None, vec=vec), sur, SCALES)
+    res = att.attribute(_gaps(rng, None, vec=vec), sur, att.Prior(SCALES))
     v = att.verdict(res, None, sur, OBS)
     assert v["kind"] == "unexplained", v["verdict"]
 
@@ -363,17 +364,17 @@ def test_attribution_not_identifiable():
     measured = ["angle_deg", "height_m", "base_diameter_m", "toe_angle_deg"]
     gaps = _gaps(rng, "cohesion", k=2.0, observables=measured)
     scales = {**SCALES, "twin": SCALES["cohesion"]}
-    res = att.attribute(gaps, sur, scales)
+    res = att.attribute(gaps, sur, att.Prior(scales))
     # the signatures' own noise tells them apart by chance (fitted toe 0.8 against 0.08): the bootstrap,
     # as diagnose runs it, redraws them
-    boot = att.bootstrap_attribution(gaps, runs, FAC, OBS, n_boot=30, seed=3, scales=scales)
+    boot = att.bootstrap_attribution(gaps, runs, FAC, OBS, n_boot=30, seed=3, prior=att.Prior(scales))
     v = att.verdict(res, boot, sur, measured)
     assert v["kind"] == "not_identifiable", v["verdict"]
     assert set(v["candidates"]) == {"cohesion", "twin"}
     assert v["measure"] == "apex_angle_deg"
     # once the apex is measured, it is identified
     gaps_all = _gaps(np.random.default_rng(7), "cohesion", k=2.0)
-    v2 = att.verdict(att.attribute(gaps_all, sur, scales), None, sur, OBS)
+    v2 = att.verdict(att.attribute(gaps_all, sur, att.Prior(scales)), None, sur, OBS)
     assert v2["kind"] == "identified" and v2["effect"] == "cohesion"
 
 
@@ -442,9 +443,9 @@ def test_diagnose_without_a_gap_says_what_it_could_have_detected(tiny_case_dir, 
     """A null campaign: "no significant structural gap", and beside it the magnitude of each candidate the
     test would have found — the smaller with more replicates."""
     _table_inputs(tiny_case_dir, tmp_path, effect=None, seed=13)
-    res = diagnose(load_case(tiny_case_dir), tmp_path / "physical.csv", None, tmp_path / "verify.csv",
-                     tmp_path / "o", signatures_path=tmp_path / "signature_runs.csv")
-    rep = res["report"]
+    res = diagnose(load_case(tiny_case_dir), tmp_path / "o", physical=tmp_path / "physical.csv",
+                   verification=tmp_path / "verify.csv", signatures=tmp_path / "signature_runs.csv")
+    rep = res.report
     assert rep["attribution"]["kind"] == "none_significant"
     text = " ".join(rep["conclusion"]["text"])
     assert "No gap is not no effect: with 8 heaps and 8 simulations per condition" in text
@@ -515,9 +516,9 @@ def test_diagnose_angle_only_is_not_identifiable(tiny_case_dir, tmp_path):
     phys = pd.DataFrame(rows)[["condition", "observable", "mean", "sd", "n"]]
     phys["mean"] = 33.0
     phys.to_csv(tmp_path / "physical.csv", index=False)
-    res = diagnose(case, tmp_path / "physical.csv", None, tmp_path / "verify.csv", tmp_path / "o",
-                     signatures_path=tmp_path / "sig.csv")
-    att = res["report"]["attribution"]
+    res = diagnose(case, tmp_path / "o", physical=tmp_path / "physical.csv", verification=tmp_path / "verify.csv",
+                   signatures=tmp_path / "sig.csv")
+    att = res.report["attribution"]
     assert att["kind"] == "not_identifiable"
     assert att["measure"] in OBS and att["measure"] != "angle_deg"
 
@@ -691,17 +692,17 @@ def test_targeted_test_finds_a_gap_along_one_candidate_that_the_omnibus_test_mis
     """Power and level over 20 draws each: a weak cohesion gap (k = 0.2) and no gap."""
     rng = np.random.default_rng(2)
     sur = att.local_linear_surrogate(_runs(rng), FAC, OBS)
-    weak = [att.attribute(_gaps(np.random.default_rng(100 + s), "cohesion", k=0.2), sur, SCALES)["structural"]
+    weak = [att.attribute(_gaps(np.random.default_rng(100 + s), "cohesion", k=0.2), sur, att.Prior(SCALES)).structural
             for s in range(20)]
-    null = [att.attribute(_gaps(np.random.default_rng(200 + s), None), sur, SCALES)["structural"]
+    null = [att.attribute(_gaps(np.random.default_rng(200 + s), None), sur, att.Prior(SCALES)).structural
             for s in range(20)]
-    omnibus = np.mean([w["p_omnibus"] < 0.05 for w in weak])
-    combined = np.mean([w["p"] < 0.05 for w in weak])
+    omnibus = np.mean([w.p_omnibus < 0.05 for w in weak])
+    combined = np.mean([w.p < 0.05 for w in weak])
     assert combined >= 0.9 and combined > omnibus, (omnibus, combined)
-    assert np.mean([w["targeted_effect"] == "cohesion" for w in weak]) >= 0.5
-    assert np.mean([n["p"] < 0.05 for n in null]) <= 0.1
+    assert np.mean([w.targeted_effect == "cohesion" for w in weak]) >= 0.5
+    assert np.mean([n.p < 0.05 for n in null]) <= 0.1
     for w in weak:  # the decision is Bonferroni over the two tests
-        assert w["p"] == pytest.approx(min(1.0, 2 * min(w["p_omnibus"], w["targeted_p"])))
+        assert w.p == pytest.approx(min(1.0, 2 * min(w.p_omnibus, w.targeted_p)))
 
 
 def test_a_recalibration_in_the_box_lets_the_other_factors_take_over_and_says_what_it_cannot_reach():
@@ -832,6 +833,34 @@ def _centre_points(case, conds) -> pd.DataFrame:
     return pd.DataFrame([{"condition": c, **{f.name: f.center for f in case.factors}} for c in conds])
 
 
+#: the base model's heap at the factors' centre, as the stand-in simulator of these tests makes it
+BASE_HEAP = {"angle_deg": 30.0, "height_m": 0.05, "base_diameter_m": 0.2, "toe_angle_deg": 25.0,
+             "apex_angle_deg": 30.0}
+
+
+@dataclasses.dataclass(frozen=True)
+class _LinearHeaps:
+    """The stand-in's response for the diagnosis' campaign tests: ``BASE_HEAP + J_TRUE·x + S_TRUE·v`` (x the
+    coded factors; v each effect's value in force, read off the case the run is made of against the case
+    without effects: cohesion per 10⁴ J/m³, the stem–plate friction added, the density's fraction added)."""
+
+    base: object
+
+    def __call__(self, case, factors):
+        x = np.array([(float(factors[f.name]) - f.center) / f.half_range for f in case.factors])
+        v = {"cohesion": (case.simulation.cohesion_energy_density - self.base.simulation.cohesion_energy_density) / 1e4,
+             "plate_friction": case.plate.friction - self.base.plate.friction,
+             "density": case.material.density / self.base.material.density - 1.0}
+        y = (pd.Series(BASE_HEAP)[OBS].to_numpy() + J_TRUE.to_numpy() @ x
+             + S_TRUE[list(v)].to_numpy() @ np.array(list(v.values())))
+        return dict(zip(OBS, y))
+
+
+def _stand_in(case, noise: float = 1.0, **kw) -> AnalyticSimulator:
+    """The analytic stand-in simulator of ``case`` with ``noise`` × the heap noise of the synthetic signatures."""
+    return AnalyticSimulator(_LinearHeaps(case), noise_sd=dict(zip(OBS, noise * NOISE)), **kw)
+
+
 def _reverify_tables(case, conds):
     """A verification (two runs per condition of the angle and the heap height), "physical" data 10 % above
     it, and the verified points at the centre: the inputs of a re-verification on the tiny case."""
@@ -841,11 +870,9 @@ def _reverify_tables(case, conds):
 
 
 def test_base_pass_recalibrates_the_base_on_its_measured_angle_miss(tiny_case_dir, tmp_path):
-    """The fair "before" of a second pass, with the real solver on the tiny case: each condition's base point
-    is stepped along J by the verification's measured angle miss (inside the searched region), run, and
-    compared with the physical data on the held-out observables only."""
-    from cotton_calib.sim.executors import LocalExecutor
-
+    """The fair "before" of a second pass, on the tiny case (the stand-in simulator): each condition's base
+    point is stepped along J by the verification's measured angle miss (inside the searched region), run,
+    and compared with the physical data on the held-out observables only."""
     case = load_case(tiny_case_dir)
     conds = ["low", "high"]
     miss = {"low": 2.0, "high": -40.0}  # the second lands outside the searched region: clipped
@@ -856,11 +883,10 @@ def test_base_pass_recalibrates_the_base_on_its_measured_angle_miss(tiny_case_di
     phys = pd.DataFrame([{"condition": c, "observable": o, "mean": 20.0 + miss[c] if o == "angle_deg" else 0.03,
                           "sd": 1.0 if o == "angle_deg" else 0.005, "n": 2} for c in conds
                          for o in ("angle_deg", "height_m")])
-    with LocalExecutor(2) as ex:
-        sim = runs_mod.SimulationBudget(case, tmp_path, 10, ex, seed=5)
-        coded = {c: np.zeros(3) for c in conds}  # the verified points, coded: the centre
-        rv = rev.Reverification(case, sim, sur, {}, None, phys, conds, {}, list(J.columns), [], 1)
-        before, n, stepped = rv.base_pass(coded, sims)
+    sim = runs_mod.SimulationBudget(case, tmp_path, 10, seed=5, simulator=_stand_in(case))
+    coded = {c: np.zeros(3) for c in conds}  # the verified points, coded: the centre
+    rv = rev.Reverification(case, sim, sur, {}, None, phys, conds, {}, list(J.columns), [], 1)
+    before, n, stepped = rv.base_pass(coded, sims)
     assert n == 2 and sim.used == 2 and set(before["condition"]) == set(conds)
     assert json.loads((tmp_path / sim.SEEDS).read_text()) == {"5": {"B01-base-pass2-1": 0, "B02-base-pass2-1": 1}}
     done = pd.read_csv(tmp_path / "results_recalibrated_base_pass2.csv").set_index("sim_id")
@@ -893,11 +919,10 @@ def test_pooled_summaries_are_those_of_all_the_runs_at_once():
 
 
 def test_an_inconclusive_reverification_is_topped_up_at_its_own_points(tiny_case_dir, tmp_path):
-    """With the real solver on the tiny case: an inconclusive re-verification runs as many runs again of
+    """On the tiny case (the stand-in simulator): an inconclusive re-verification runs as many runs again of
     the effect at its plan and of the base model at the points its "before" ran at, pools them with the
     first runs and is judged again on all of them."""
     from cotton_calib.diagnosis.effects import CATALOGUE
-    from cotton_calib.sim.executors import LocalExecutor
 
     case = load_case(tiny_case_dir)
     conds = ["low", "high"]
@@ -910,11 +935,9 @@ def test_an_inconclusive_reverification_is_topped_up_at_its_own_points(tiny_case
          "structural_shrinkage": 0.3, "structural_shrinkage_ci": [-0.2, 0.8]}
     assert shr.inconclusive(r) and not shr.inconclusive({**r, "structural_shrinkage_ci": [-0.9, 0.4]})
     pool = {"sim_noise": pd.Series({"angle_deg": 1.0, "height_m": 0.005}), "sim_noise_df": 4.0}
-    with LocalExecutor(2) as ex:
-        sim = runs_mod.SimulationBudget(case, tmp_path, 4, ex, seed=5)
-        rv = rev.Reverification(case, sim, None, {}, None, phys, conds, {}, FAC, [CATALOGUE["density"]], 1,
-                                pool=pool)
-        out = rv.top_up(r, {c: np.zeros(3) for c in conds}, first)
+    sim = runs_mod.SimulationBudget(case, tmp_path, 4, seed=5, simulator=_stand_in(case))
+    rv = rev.Reverification(case, sim, None, {}, None, phys, conds, {}, FAC, [CATALOGUE["density"]], 1, pool=pool)
+    out = rv.top_up(r, {c: np.zeros(3) for c in conds}, first)
     assert sim.used == 4
     seeds = json.loads((tmp_path / sim.SEEDS).read_text())["5"]
     assert set(seeds) == {"X01-density-more-2", "X02-density-more-2", "B01-base-more-2", "B02-base-more-2"}
@@ -943,7 +966,7 @@ def test_first_pass_aims_at_the_target_the_verification_missed(tiny_case_dir):
     J.columns = [f"{f.name}_coded" for f in case.factors]
     sur = att.LocalSurrogate(J=J, S=S_TRUE, S_se=S_TRUE * 0, noise=NOISE, base=pd.Series(0.0, index=OBS))
     pts = _centre_points(case, conds)
-    res = {"effects": {"cohesion": {"k": 0.5, "fold_k": dict(zip(conds, [0.1, 0.2]))}}}
+    res = att.Attribution({"cohesion": att.EffectFit(k=0.5, fold_k=dict(zip(conds, [0.1, 0.2])))})
     scales = {"cohesion": {"low": 1.0, "high": 2.0}}
     ver = ov.Verification(pts, pd.DataFrame())
     rv = rev.Reverification(case, None, sur, res, ver, pd.DataFrame(), conds, scales, list(J.columns), [], 1)
@@ -977,7 +1000,7 @@ def test_a_first_pass_fitted_beyond_the_signatures_backtracks_towards_them_in_ma
     J = J_TRUE.copy()
     J.columns = [f"{f.name}_coded" for f in case.factors]
     sur = att.LocalSurrogate(J=J, S=S_TRUE, S_se=S_TRUE * 0, noise=NOISE, base=pd.Series(0.0, index=OBS))
-    res = {"effects": {"plate_friction": {"k": -0.4, "fold_k": dict(zip(conds, [-0.5, -0.2]))}}}
+    res = att.Attribution({"plate_friction": att.EffectFit(k=-0.4, fold_k=dict(zip(conds, [-0.5, -0.2])))})
     phys = pd.DataFrame([{"condition": c, "observable": "angle_deg", "mean": 20.0, "sd": 1.0, "n": 2,
                           "moisture": m} for c, m in zip(conds, (10.0, 50.0))])
     pf = CATALOGUE["plate_friction"]
@@ -1033,14 +1056,11 @@ def test_a_job_keeps_its_seeds_in_its_folder_whatever_runs_before_it(tiny_case_d
     other = runs_mod.SimulationBudget(case, tmp_path, 10, seed=4)  # another campaign seed numbers on its own
     assert other.seed_index("X01-a-1") == 0
 
-def test_reverification_with_the_real_solver_is_judged_against_the_base_stepped_by_the_same_miss(
-        tiny_case_dir, tmp_path):
-    """Step 3 end to end with the real solver on the tiny case (a synthetic signature table and verification,
-    two conditions, one run per verification): the base model is re-run stepped by the verification's
-    measured angle miss, each re-verified candidate is aimed at the same miss, and its held-out gap is
-    compared with the stepped base model's runs, not with the verification's."""
-    from cotton_calib.sim.executors import LocalExecutor
-
+def test_a_reverification_is_judged_against_the_base_stepped_by_the_same_miss(tiny_case_dir, tmp_path):
+    """Step 3 end to end on the tiny case (the stand-in simulator; a synthetic signature table and
+    verification, two conditions, one run per verification): the base model is re-run stepped by the
+    verification's measured angle miss, each re-verified candidate is aimed at the same miss, and its
+    held-out gap is compared with the stepped base model's runs, not with the verification's."""
     rng = np.random.default_rng(11)
     runs = _runs(rng)
     case = load_case(tiny_case_dir)
@@ -1058,11 +1078,10 @@ def test_reverification_with_the_real_solver_is_judged_against_the_base_stepped_
                          "sd": sd[g.observable], "n": 8} for g in gaps.itertuples()])
     phys = ver.assign(mean=ver["mean"] + gaps["gap"].to_numpy(), moisture=ver["condition"].map(conds))
     pts = _centre_points(case, conds)
-    with LocalExecutor(2) as ex:
-        out = runs_mod.attribute_case(case, phys, ov.Verification(pts, ver), None, tmp_path / "o", budget=8,
-                                      signatures_path=tmp_path / "signature_runs.csv", executor=ex, seed=3,
-                                      reps_verify=1, n_boot=20)
-    # the synthetic signatures name cohesion; the real tiny heaps decide whether it is confirmed
+    out = runs_mod.attribute_case(case, phys, ov.Verification(pts, ver), None, tmp_path / "o",
+                                  runs_mod.DiagnosisSettings(budget=8, seed=3, reps_verify=1, n_boot=20),
+                                  signatures=tmp_path / "signature_runs.csv", simulator=_stand_in(case))
+    # the synthetic signatures name cohesion; the stand-in's heaps decide whether it is confirmed
     assert out["kind"] in ("identified", "unexplained") and out["shrinkage"]["effect"] == "cohesion"
     miss = phys[phys["observable"] == "angle_deg"].set_index("condition")["mean"] - 30.0
     assert out["base_pass"]["angle_miss"] == pytest.approx(miss.to_dict())
@@ -1086,13 +1105,15 @@ def test_reverification_with_the_real_solver_is_judged_against_the_base_stepped_
 
 
 def test_a_reverification_the_solver_cannot_run_backtracks_halfway_to_the_unstepped_point(tiny_case_dir, tmp_path):
-    """A stepped point where every run fails (here: restitution 0, which this case's bounds allow and
-    LIGGGHTS rejects — a recorded failure, like the jam of cohesive stems at the box corner) is re-run once
-    halfway back towards its un-stepped point; a condition whose runs succeed is not re-run."""
-    import dataclasses
-
+    """A stepped point where every run fails (here: restitution 0, which this case's bounds allow and the
+    stand-in, like LIGGGHTS, rejects — a recorded failure, like the jam of cohesive stems at the box corner)
+    is re-run once halfway back towards its un-stepped point; a condition whose runs succeed is not re-run."""
+    from cotton_calib.case import MIN_RESTITUTION
     from cotton_calib.diagnosis.effects import CATALOGUE
-    from cotton_calib.sim.executors import LocalExecutor
+
+    def jams(case, factors):
+        e = factors["restitution"]
+        return f"solver error: restitution = {e:g}; allowed: > {MIN_RESTITUTION:g}" if e <= MIN_RESTITUTION else None
 
     case = load_case(tiny_case_dir)
     e = dataclasses.replace(case.factors[0], bounds=(0.0, 1.0), min_exclusive=False)
@@ -1103,11 +1124,10 @@ def test_a_reverification_the_solver_cannot_run_backtracks_halfway_to_the_unstep
             "high": {"coded": [0.5, 0.0, 0.0], "value": 0.0, "k": 0.0}}
     # the anchor of a second pass: the first pass's plan, with its (smaller) magnitude
     anchor = {"low": {"coded": [6.0, 0.0, 0.0], "value": 0.1}, "high": {"coded": [0.0, 0.0, 0.0]}}
-    with LocalExecutor(2) as ex:
-        sim = runs_mod.SimulationBudget(case, tmp_path, 10, ex, seed=5)
-        rv = rev.Reverification(case, sim, None, None, ov.Verification(pts, sims), phys, conds, {}, FAC,
-                                list(CATALOGUE.values()), 1)
-        out = rv.run_effect("plate_friction", plan=plan, anchor=anchor)
+    sim = runs_mod.SimulationBudget(case, tmp_path, 10, seed=5, simulator=_stand_in(case, fails=jams))
+    rv = rev.Reverification(case, sim, None, None, ov.Verification(pts, sims), phys, conds, {}, FAC,
+                            list(CATALOGUE.values()), 1)
+    out = rv.run_effect("plate_friction", plan=plan, anchor=anchor)
     first = pd.read_csv(tmp_path / "results_shrinkage_plate_friction.csv").set_index("sim_id")
     assert first.loc["X01-plate_friction-1", "status"] == "failed" and "restitution" in first.loc[
         "X01-plate_friction-1", "reason"]
@@ -1350,11 +1370,12 @@ def test_the_conclusion_names_every_candidates_unused_or_stepped_down_second_pas
 
 
 def test_a_candidate_too_costly_to_reverify_gives_its_place_to_the_next_ranked(tiny_case_dir, tmp_path):
-    """reverify() end to end with the real solver on the tiny case: the prediction's only contender (finer
-    spheres at −0.6, ≈ 30× a base run) is skipped for cost without a run and named in ``not_reverified``;
-    its place goes to the best-ranked effect not yet tried (density), which is re-run and compared."""
+    """reverify() end to end on the tiny case (the stand-in simulator, costing its runs as LIGGGHTS would):
+    the prediction's only contender (finer spheres at −0.6, ≈ 30× a base run) is skipped for cost without a
+    run and named in ``not_reverified``; its place goes to the best-ranked effect not yet tried (density),
+    which is re-run and compared."""
     from cotton_calib.diagnosis.effects import CATALOGUE
-    from cotton_calib.sim.executors import LocalExecutor
+    from cotton_calib.sim.render import run_cost
 
     case = load_case(tiny_case_dir)
     conds = ["dry", "wet"]
@@ -1364,16 +1385,16 @@ def test_a_candidate_too_costly_to_reverify_gives_its_place_to_the_next_ranked(t
                              S=pd.DataFrame([[-2.0, 0.5, 1e-4], [0.01, 0.001, 1e-7]], index=obs, columns=effs),
                              S_se=pd.DataFrame(0.0, index=obs, columns=effs), noise=pd.Series([1.0, 0.005], index=obs),
                              base=pd.Series([20.0, 0.03], index=obs))
-    res = {"effects": {"sphere_resolution": {"k": -0.6}, "density": {"k": 0.5}, "cohesion": {"k": 2e4}}}
+    res = att.Attribution({e: att.EffectFit(k=k) for e, k in (("sphere_resolution", -0.6), ("density", 0.5),
+                                                              ("cohesion", 2e4))})
     v = {"kind": "unexplained", "ranking": ["sphere_resolution", "density", "cohesion"],
          "effects": {"sphere_resolution": {"explained": 0.4, "p_first": 0.9},
                      "density": {"explained": 0.1, "p_first": 0.05}, "cohesion": {"explained": 0.0, "p_first": 0.05}}}
-    with LocalExecutor(2) as ex:
-        sim = runs_mod.SimulationBudget(case, tmp_path, 6, ex, seed=7)
-        rv = rev.Reverification(case, sim, sur, res, ov.Verification(pts, sims), phys, conds,
-                                {e: {} for e in effs}, FAC, list(CATALOGUE.values()), 1)
-        out = rev.reverify(rv, v, {e: (-1.0, 1e6) for e in effs}, obs, max_contenders=1, second_pass=False,
-                           miss_step=False)
+    sim = runs_mod.SimulationBudget(case, tmp_path, 6, seed=7, simulator=_stand_in(case, costs=run_cost))
+    rv = rev.Reverification(case, sim, sur, res, ov.Verification(pts, sims), phys, conds,
+                            {e: {} for e in effs}, FAC, list(CATALOGUE.values()), 1)
+    out = rev.reverify(rv, v, {e: (-1.0, 1e6) for e in effs}, obs, max_contenders=1, second_pass=False,
+                       miss_step=False)
     assert [r["effect"] for r in out["not_reverified"]] == ["sphere_resolution"]
     assert "not re-verified" in out["not_reverified"][0]["status"] and "×" in out["not_reverified"][0]["status"]
     assert not (tmp_path / "results_shrinkage_sphere_resolution.csv").exists()
@@ -1422,15 +1443,15 @@ def test_the_structural_test_holds_its_level_when_the_gap_ses_are_rough_estimate
     def structural(seed, k=0.0):
         g = _rough_gaps(seed, k)
         assert {"var_p", "df_p", "var_s", "df_s"} <= set(g.columns) and (g["df_p"] == 3).all()
-        return att.attribute(g, sur, ROUGH_SCALES)["structural"]
+        return att.attribute(g, sur, att.Prior(ROUGH_SCALES)).structural
 
     null = [structural(3000 + s) for s in range(160)]
-    plug_in = np.mean([st["p_plugin"] < 0.05 for st in null])
-    calibrated = np.mean([st["p"] < 0.05 for st in null])
+    plug_in = np.mean([st.p_plugin < 0.05 for st in null])
+    calibrated = np.mean([st.p < 0.05 for st in null])
     print(f"null rejection: plug-in {plug_in:.3f}, calibrated {calibrated:.3f}")
     assert plug_in > 0.12 and calibrated <= 0.08, (plug_in, calibrated)
-    assert all(st["calibrated"] for st in null)
-    gap = [structural(4000 + s, k=1.0)["p"] < 0.05 for s in range(20)]
+    assert all(st.calibrated for st in null)
+    gap = [structural(4000 + s, k=1.0).p < 0.05 for s in range(20)]
     print(f"power at k = 1: {np.mean(gap):.2f}")
     assert np.mean(gap) >= 0.8
 
@@ -1443,12 +1464,12 @@ def test_detection_power_predicts_how_often_the_structural_test_finds_the_gap():
     from cotton_calib.diagnosis.power import power_curve
 
     sur = _rough_surrogate()
-    curve = power_curve(_rough_gaps(0, exact=True), sur, ROUGH_SCALES)
+    curve = power_curve(_rough_gaps(0, exact=True), sur, att.Prior(ROUGH_SCALES))
     ks = [0.0, 0.25, 0.5]
     predicted = curve.power("cohesion", ks)
     assert predicted[0] < 0.09 and predicted[1] < 0.5 < predicted[2], predicted
     for k, pred in zip(ks, predicted):
-        found = np.mean([att.attribute(_rough_gaps(6000 + s, k), sur, ROUGH_SCALES)["structural"]["p"] < 0.05
+        found = np.mean([att.attribute(_rough_gaps(6000 + s, k), sur, att.Prior(ROUGH_SCALES)).structural.p < 0.05
                          for s in range(50)])
         print(f"k = {k}: predicted power {pred:.2f}, found in {found:.2f} of the campaigns")
         assert abs(found - pred) < 0.2, (k, pred, found)
@@ -1479,11 +1500,11 @@ def test_a_noisy_signature_makes_the_power_optimistic_at_small_magnitudes_and_de
     shares = []
     for m in range(10):
         sur = att.local_linear_surrogate(_small_step_runs(np.random.default_rng(100 + m), 0.3), FAC, OBS)
-        plug, deb = power_curve(table, sur, sc, noise=True), power_curve(table, sur, sc, debiased=True)
+        plug, deb = power_curve(table, sur, att.Prior(sc), noise=True), power_curve(table, sur, att.Prior(sc), debiased=True)
         shares.append(plug.share_of_noise("cohesion"))
         for k, n_camp in ((0.15, 32), (0.6, 12)):
             found = np.mean([att.attribute(_rough_gaps(5000 + 100 * m + s, k, heaps=4, phys_scale=1.0), sur,
-                                           sc)["structural"]["p"] < 0.05 for s in range(n_camp)])
+                                           att.Prior(sc)).structural.p < 0.05 for s in range(n_camp)])
             rows[k].append((plug.power("cohesion", k)[0], deb.power("cohesion", k)[0], found))
     (p1, d1, f1), (p2, d2, f2) = (np.array(rows[k]).T for k in (0.15, 0.6))
     print(f"noise shares {np.round(shares, 2)}")
@@ -1541,11 +1562,11 @@ def test_a_signature_far_above_its_noise_is_not_flagged_and_one_within_it_is():
     assert np.allclose(var.loc["angle_deg"], 0.0)  # the target's re-calibrated entry is 0 exactly
     assert (var.drop(index="angle_deg") > 0).all().all()
     g = _rough_gaps(0, exact=True)
-    assert power_curve(g, sur, ROUGH_SCALES, noise=True).share_of_noise("cohesion") < 0.1
-    assert "†" not in describe(detectable_magnitudes(g, sur, ROUGH_SCALES, {"cohesion": (0.0, 50.0)},
+    assert power_curve(g, sur, att.Prior(ROUGH_SCALES), noise=True).share_of_noise("cohesion") < 0.1
+    assert "†" not in describe(detectable_magnitudes(g, sur, att.Prior(ROUGH_SCALES, {"cohesion": (0.0, 50.0)}),
                                                      plans=[(2, 2)]))
     noisy = dataclasses.replace(sur, S_se=sur.S_se * 30)
-    det = detectable_magnitudes(g, noisy, ROUGH_SCALES, {"cohesion": (0.0, 50.0)}, plans=[(2, 2)])
+    det = detectable_magnitudes(g, noisy, att.Prior(ROUGH_SCALES, {"cohesion": (0.0, 50.0)}), plans=[(2, 2)])
     d = det["plans"][0]["effects"]["cohesion"]
     assert d["noise_share"] == 1.0 and d["positive"] is not None  # the plug-in magnitude, flagged
     assert f"cohesion ≥ {d['positive']:.3g}†" in describe(det) and "its runs' noise" in describe(det)
@@ -1566,12 +1587,12 @@ def test_detectable_magnitude_is_where_the_power_reaches_the_target_and_falls_wi
     sur = _rough_surrogate()
     g = _rough_gaps(0, exact=True)
     bounds = {"cohesion": (0.0, 50.0), "density": (-0.9, 5.0)}
-    det = detectable_magnitudes(g, sur, ROUGH_SCALES, bounds, step_range={"cohesion": 1.0, "density": 1.0})
+    det = detectable_magnitudes(g, sur, att.Prior(ROUGH_SCALES, bounds), step_range={"cohesion": 1.0, "density": 1.0})
     plans = det["plans"]
     assert [(p["heaps"], p["sims"], p["steps"]) for p in plans] == [(2, 2, 1), (4, 2, 1), (8, 2, 1), (8, 8, 1),
                                                                     (8, 8, 4)] and plans[0]["current"]
     k = plans[0]["effects"]["cohesion"]["positive"]
-    curve = power_curve(g, sur, ROUGH_SCALES)
+    curve = power_curve(g, sur, att.Prior(ROUGH_SCALES))
     assert curve.power("cohesion", k)[0] >= 0.8 > curve.power("cohesion", 0.9 * k)[0]
     assert plans[0]["effects"]["cohesion"]["negative"] is None  # cohesion cannot be negative
     ks = [p["effects"]["cohesion"]["positive"] for p in plans]
@@ -1589,9 +1610,9 @@ def test_the_verification_is_topped_up_only_where_its_own_noise_limits_the_test(
 
     sur = _rough_surrogate()
     steps = {"cohesion": 0.2, "plate_friction": 0.2, "density": 0.4}
-    few = verification_size(_rough_gaps(0, exact=True), sur, 16, ROUGH_SCALES, step_range=steps)
+    few = verification_size(_rough_gaps(0, exact=True), sur, 16, att.Prior(ROUGH_SCALES), step_range=steps)
     assert few["sims"] == 2 and few["power"][16] - few["power"][2] < 0.05, few
-    many = verification_size(_rough_gaps(0, heaps=8, exact=True, phys_scale=1.0), sur, 16, ROUGH_SCALES,
+    many = verification_size(_rough_gaps(0, heaps=8, exact=True, phys_scale=1.0), sur, 16, att.Prior(ROUGH_SCALES),
                              step_range=steps)
     gain = many["power"][16] - many["power"][2]
     assert gain > 0.05 and 2 < many["sims"] < 16, many
@@ -1599,12 +1620,11 @@ def test_the_verification_is_topped_up_only_where_its_own_noise_limits_the_test(
 
 
 def test_a_verification_made_here_is_topped_up_before_the_gaps_are_tested(tiny_case_dir, tmp_path):
-    """attribute_case with the real solver on the tiny case, no verification given: it calibrates and
-    verifies with two runs per condition; against eight tightly scattered "physical" heaps those two runs
+    """attribute_case on the tiny case (the stand-in simulator, its heaps scattering ten times as much as the
+    synthetic signature runs — a few degrees, as the tiny case's real heaps do), no verification given: it calibrates and verifies with two runs
+    per condition; against eight tightly scattered "physical" heaps those two runs
     are what limits the test, so the verification grows (as far as the budget leaves beside step 3) and
     the gaps are tested on all of its runs."""
-    from cotton_calib.sim.executors import LocalExecutor
-
     runs = _runs(np.random.default_rng(11))
     case = load_case(tiny_case_dir)
     for f in case.factors:
@@ -1616,11 +1636,11 @@ def test_a_verification_made_here_is_topped_up_before_the_gaps_are_tested(tiny_c
                           "sd": 0.05 * float(NOISE[o]), "n": 8, "moisture": t.moisture}
                          for i, t in enumerate(case.targets) for o, m in base.items()])
     n = len(case.targets)
-    with LocalExecutor(2) as ex:
-        out = runs_mod.attribute_case(case, phys, None, None, tmp_path / "o", budget=8 * n + 4,
-                                      signatures_path=tmp_path / "signature_runs.csv", executor=ex, seed=3,
-                                      reps_verify=2, n_boot=10, second_pass=False, miss_step=False,
-                                      significant_gap=False, verify_max=8)
+    settings = runs_mod.DiagnosisSettings(budget=8 * n + 4, seed=3, reps_verify=2, n_boot=10, second_pass=False,
+                                          miss_step=False, verify_max=8)
+    out = runs_mod.attribute_case(case, phys, None, None, tmp_path / "o", settings,
+                                  signatures=tmp_path / "signature_runs.csv", simulator=_stand_in(case, noise=10.0),
+                                  significant_gap=False)
     size = out["verification_size"]
     # the budget holds 4 runs per condition and step 3's reserve at 4 (one re-verification of 4 per condition,
     # one condition re-run backtracked)
@@ -1652,7 +1672,7 @@ def test_a_one_sided_response_gets_the_power_of_its_own_side():
     sided = att.local_linear_surrogate(two_sided(runs), FAC, OBS)
     scales = {**ROUGH_SCALES, "kink": {c: 1.0 for c in ROUGH_CONDS}}
     g = _rough_gaps(0, exact=True)
-    one, both = power_curve(g, sur, scales), power_curve(g, sur, scales, sided=sided)
+    one, both = power_curve(g, sur, att.Prior(scales)), power_curve(g, sur, att.Prior(scales), sided=sided)
     print("one slope ±1:", one.power("kink", [1.0, -1.0]), "per side ±1:", both.power("kink", [1.0, -1.0]))
     up, down = one.power("kink", [1.0, -1.0])
     assert up > 0.25 and abs(up - down) < 0.05  # one slope: half the real one, on both sides
@@ -1682,9 +1702,9 @@ def test_a_verification_topped_up_on_its_ses_keeps_the_tests_level():
         phys = {(c, o): rng.normal(off[c][i], sd[o], 8) for c in ROUGH_CONDS for i, o in enumerate(OBS)}
         sims = {(c, o): rng.normal(0.0, sd[o], 16) for c in ROUGH_CONDS for o in OBS}
         first = att.gaps_table(summary(phys, 8), summary(sims, 2), sim_noise=sim_noise, sim_noise_df=12)
-        m = verification_size(first, sur, 16, ROUGH_SCALES, step_range=steps, n_draw=400)["sims"]
+        m = verification_size(first, sur, 16, att.Prior(ROUGH_SCALES), step_range=steps, n_draw=400)["sims"]
         g = att.gaps_table(summary(phys, 8), summary(sims, m), sim_noise=sim_noise, sim_noise_df=12)
-        rejected.append(att.attribute(g, sur, ROUGH_SCALES)["structural"]["p"] < 0.05)
+        rejected.append(att.attribute(g, sur, att.Prior(ROUGH_SCALES)).structural.p < 0.05)
         sizes.append(m)
     print(f"verification sizes {np.bincount(sizes)}; null rejection {np.mean(rejected):.3f}")
     assert max(sizes) > 2  # the runs were topped up
@@ -1702,22 +1722,21 @@ def test_factor_step_rounds_are_added_only_where_the_jacobians_uncertainty_limit
     sur = _rough_surrogate()
     g = _rough_gaps(0, heaps=8, sims=8, exact=True, phys_scale=1.0)
     steps = {e: 1.0 for e in S_TRUE.columns}
-    loose = step_rounds(g, dataclasses.replace(sur, J_se=sur.J_se * 5), 1, 3, ROUGH_SCALES, step_range=steps)
+    loose = step_rounds(g, dataclasses.replace(sur, J_se=sur.J_se * 5), 1, 3, att.Prior(ROUGH_SCALES), step_range=steps)
     pw = [loose["power"][m] for m in range(4)]
     assert loose["more"] >= 1 and all(b >= a for a, b in zip(pw, pw[1:])) and pw[3] - pw[0] > 0.1, loose
-    tight = step_rounds(g, dataclasses.replace(sur, J_se=sur.J_se * 0.1), 1, 3, ROUGH_SCALES, step_range=steps)
+    tight = step_rounds(g, dataclasses.replace(sur, J_se=sur.J_se * 0.1), 1, 3, att.Prior(ROUGH_SCALES), step_range=steps)
     assert tight["more"] == 0 and tight["power"][3] - tight["power"][0] < 0.02
-    assert step_rounds(g, dataclasses.replace(sur, J_se=None), 1, 3, ROUGH_SCALES, step_range=steps)["more"] == 0
+    assert step_rounds(g, dataclasses.replace(sur, J_se=None), 1, 3, att.Prior(ROUGH_SCALES), step_range=steps)["more"] == 0
 
 
 def test_the_budget_left_goes_to_factor_steps_before_effect_replicates(tiny_case_dir, tmp_path):
-    """attribute_case making its own signatures with the real solver on the tiny case (two candidates, one
+    """attribute_case making its own signatures on the tiny case (the stand-in simulator; two candidates, one
     round of factor steps, two conditions), against tightly scattered "physical" heaps: the budget left
     beside step 3's reserve is offered to more factor-step rounds first (here room for one). Whatever step_rounds decides is what ran: that many
     − and + steps per factor, named as further rounds, in the signature table the attribution used; the
     rest went to effect replicates."""
     from cotton_calib.diagnosis.effects import CATALOGUE
-    from cotton_calib.sim.executors import LocalExecutor
 
     case = load_case(tiny_case_dir)
     base = {"angle_deg": 22.0, "height_m": 0.03, "base_diameter_m": 0.15, "toe_angle_deg": 20.0,
@@ -1730,10 +1749,10 @@ def test_the_budget_left_goes_to_factor_steps_before_effect_replicates(tiny_case
     # signatures (2 base, 3 one-sided steps, 2 effects, 3 − steps), the verification, a round more, one more
     # effect run and step 3's reserve (one re-verification of 2 per condition, one condition backtracked)
     budget = 10 + 2 * n + 2 * k + 1 + (2 * n + 2)
-    with LocalExecutor(2) as ex:
-        out = runs_mod.attribute_case(case, phys, None, None, tmp_path / "o", budget=budget, executor=ex, seed=3,
-                                      effects=effects, reps_verify=2, n_boot=10, second_pass=False,
-                                      miss_step=False, significant_gap=False)
+    settings = runs_mod.DiagnosisSettings(budget=budget, seed=3, effects=tuple(effects), reps_verify=2, n_boot=10,
+                                          second_pass=False, miss_step=False)
+    out = runs_mod.attribute_case(case, phys, None, None, tmp_path / "o", settings, simulator=_stand_in(case),
+                                  significant_gap=False)
     sr = out["step_rounds"]
     assert (sr["rounds"], sr["most"]) == (1, 1) and set(sr["power"]) == {0, 1}, sr
     print("step rounds:", sr)
@@ -1907,10 +1926,10 @@ def test_the_calibration_campaign_is_measured_through_the_photo_path_once_and_re
 
 
 def test_diagnose_verifies_a_given_surface_where_calibrate_would(tiny_case_dir, tmp_path):
-    """diagnose --model M --budget without a verification: the base model is verified (real solver) where
-    calibrate would verify it — the surface's solution for each physical angle, the closest reachable
-    point where a target lies beyond the surface's range, which the report names — not where the
-    signature runs' local J would put it; step 1 then splits the gap at those points."""
+    """diagnose with a model.json and a budget, without a verification: the base model is verified (by the
+    stand-in simulator) where calibrate would verify it — the surface's solution for each physical angle,
+    the closest reachable point where a target lies beyond the surface's range, which the report names —
+    not where the signature runs' local J would put it; step 1 then splits the gap at those points."""
     from cotton_calib.doe.design import ccd_coded, coded_names
     from cotton_calib.doe.optimize import solve_reachable
     from cotton_calib.doe.surface import fit_file
@@ -1932,12 +1951,9 @@ def test_diagnose_verifies_a_given_surface_where_calibrate_would(tiny_case_dir, 
     phys.loc[(phys["condition"] == wet) & (phys["observable"] == "angle_deg"), "mean"] = 60.0  # out of reach
     phys.to_csv(tmp_path / "physical.csv", index=False)
     out = tmp_path / "diag"
-    res = CliRunner().invoke(main, [
-        "diagnose", str(tiny_case_dir), "--physical", str(tmp_path / "physical.csv"), "--model",
-        str(tmp_path / "model.json"), "--signatures", str(tmp_path / "signature_runs.csv"),
-        "--budget", str(2 * len(conds)), "--verify-replicates", "2", "--verify-max", "0", "--workers", "2",
-        "--out-dir", str(out)])
-    assert res.exit_code == 0, res.output
+    diagnose(case, out, physical=tmp_path / "physical.csv", model=tmp_path / "model.json",
+             signatures=tmp_path / "signature_runs.csv", simulator=_stand_in(case),
+             settings=runs_mod.DiagnosisSettings(budget=2 * len(conds), reps_verify=2, verify_max=0))
     rep = json.loads((out / "gap_report.json").read_text())
     att_ = rep["attribution"]
     assert att_["blind_calibration"] == "surface" and list(att_["unreached_targets"]) == [wet]

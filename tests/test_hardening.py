@@ -508,7 +508,7 @@ def test_a_missing_solver_is_found_once_before_the_campaign(tmp_path, monkeypatc
 
 
 def test_solver_errors_about_the_input_are_told_from_the_others(tmp_path):
-    from cotton_calib.sim.runner import input_error
+    from cotton_calib.sim.simulator import input_error
 
     out = tmp_path / "solver.out"
     out.write_text("LIGGGHTS (Version ...)\nReading deck\nERROR: rollingStiffness >= 1 required for SI units\n")

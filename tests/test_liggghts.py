@@ -1,14 +1,11 @@
 """The solver wrapper: missing binary, parsed error line, timeout — with the real binary."""
 
-import shutil
 import time
 
 import pytest
 
 from cotton_calib.errors import SolverError
 from cotton_calib.sim.liggghts import command, discharge_time, parse_markers, parse_thermo, run_solver
-
-needs_liggghts = pytest.mark.skipif(shutil.which("liggghts") is None, reason="liggghts not installed")
 
 
 def test_missing_binary_names_the_install_command(monkeypatch):
@@ -17,14 +14,13 @@ def test_missing_binary_names_the_install_command(monkeypatch):
         command()
 
 
-@needs_liggghts
+@pytest.mark.liggghts  # the argv names the installed binary
 def test_mpirun_argv_for_several_procs():
     argv = command("in.deck", procs=2)
     i = argv.index("-np")
     assert argv[i + 1] == "2" and "--allow-run-as-root" in argv and argv[-4:-2] == ["-in", "in.deck"]
 
 
-@needs_liggghts
 @pytest.mark.liggghts
 def test_error_line_is_parsed(tmp_path):
     (tmp_path / "in.deck").write_text("units si\natom_style sphere\nfix 1 all no/such/fix\n")
@@ -33,7 +29,6 @@ def test_error_line_is_parsed(tmp_path):
     assert res.error.startswith("ERROR") and "fix" in res.error.lower()
 
 
-@needs_liggghts
 @pytest.mark.liggghts
 def test_timeout_kills_the_solver(tmp_path):
     (tmp_path / "in.deck").write_text(

@@ -4,7 +4,6 @@ import dataclasses
 import io
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -22,8 +21,6 @@ from cotton_calib.progress import CampaignProgress
 from cotton_calib.sim.render import is_prime
 from cotton_calib.sim.runner import SimSpec, run_specs, specs_from_design
 
-pytestmark = [pytest.mark.liggghts,
-              pytest.mark.skipif(shutil.which("liggghts") is None, reason="liggghts not installed")]
 CENTER = {"restitution": 0.3, "friction": 0.45, "rolling_friction": 0.04}
 
 
@@ -62,6 +59,7 @@ def _dump(path):
     return np.loadtxt(lines[start + 1:])
 
 
+@pytest.mark.liggghts
 @pytest.mark.xdist_group("twin_runs")
 def test_tiny_case_runs_end_to_end_and_the_heap_settles(twin_runs, tiny):
     a, _, rows = twin_runs
@@ -102,6 +100,7 @@ def test_tiny_case_runs_end_to_end_and_the_heap_settles(twin_runs, tiny):
     assert 0.05 * tiny.material.density < rows[str(a)]["bulk_density_kg_m3"] < tiny.material.density
 
 
+@pytest.mark.liggghts
 @pytest.mark.xdist_group("twin_runs")
 def test_same_seed_gives_the_same_heap(twin_runs):
     a, b, _ = twin_runs
@@ -109,6 +108,7 @@ def test_same_seed_gives_the_same_heap(twin_runs):
     np.testing.assert_array_equal(da, db)
 
 
+@pytest.mark.liggghts
 def test_broken_parameter_is_a_recorded_failure_with_the_solver_error(tiny, tmp_path):
     """A deck LIGGGHTS refuses (a case built in code, past the validation that refuses it in a case file or
     an override) is a failed row with the solver's ERROR line; an error about the input is not retried with
@@ -169,6 +169,7 @@ def _kill_orphans(root: Path):
             pass
 
 
+@pytest.mark.liggghts
 def test_resume_after_kill_keeps_completed_runs(tiny, tmp_path):
     design = tmp_path / "design.csv"
     design_table(tiny, 3).to_csv(design, index=False)
@@ -217,6 +218,7 @@ def _rotation_share(run_dir: Path) -> float:
     return sum(er[s] for s in steps) / sum(ke[s] + er[s] for s in steps)
 
 
+@pytest.mark.liggghts
 @pytest.mark.timeout(1200)  # 16 runs; each is capped by the case's own 300 s solver timeout
 def test_higher_rolling_friction_gives_a_steeper_heap(tiny, tmp_path):
     """Rolling friction 0 vs 0.06 over 8 paired replicates (same seeds): one-sided, a steeper heap on average;
@@ -297,6 +299,7 @@ def test_campaign_progress_total_grows_by_stage_and_eta_ignores_kept_runs():
     assert silent.getvalue() == "" and quiet.completed == 1
 
 
+@pytest.mark.liggghts
 def test_a_measurement_edit_measures_kept_simulations_again_without_the_solver(tiny, tmp_path):
     """A heap that cannot be measured with the case's [measurement] settings is a failed run with its reason;
     once the settings are fixed, a resume measures the kept dump again (no solver run) and the row is ok —

@@ -1,8 +1,6 @@
 """Superquadric stems: geometry against closed forms and the real solver, the measurement on heaps whose true
 cone is known, ParaView output."""
 
-import math
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -19,8 +17,6 @@ from cotton_calib.measure.particles import measure_heap, measure_particles
 from cotton_calib.sim.stems import SuperquadricClass, stem_spheres
 
 DATA = Path(__file__).parent / "data"
-needs_sq = pytest.mark.skipif(superquadric_binary() is None,
-                              reason="no superquadric LIGGGHTS build (bash scripts/build-superquadric.sh)")
 
 
 def _closed_form(a, b, c, n1, n2):
@@ -117,8 +113,8 @@ def test_vtk_file_holds_every_body_surface(tmp_path):
     assert mesh.points[:, 2].max() == pytest.approx(heap.top, abs=5e-4)
 
 
-@needs_sq
 @pytest.mark.liggghts
+@pytest.mark.superquadric
 def test_solver_gives_the_analytic_mass_inertia_and_orientation(tmp_path):
     """One flat-ended stem set up in the superquadric build: LIGGGHTS' mass and inertia are the analytic ones,
     and the stem turned 90° about x comes to rest on its side (its height is its radius)."""

@@ -14,16 +14,16 @@ The model is written up in ``docs/diagnose.md``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Iterable, Sequence
+from dataclasses import dataclass, field, fields, replace
+from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
 from scipy import stats
 from scipy.optimize import brentq
 
-from .observations import ALPHA, TARGET_OBSERVABLE
 from ..errors import InputError
+from .observations import ALPHA, TARGET_OBSERVABLE
 
 
 def _rows(frame: pd.DataFrame, labels) -> np.ndarray:
@@ -296,138 +296,178 @@ def targeted_test(chi2: float, chi2_after: dict[str, float], p_omnibus: float) -
             "targeted_p": p_t, "p": min(1.0, 2.0 * min(p_omnibus, p_t))}
 
 
-def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, dict[str, float]] | None = None,
-              bounds: dict[str, tuple[float, float]] | None = None, target: str = TARGET_OBSERVABLE,
-              fit_observables: Sequence[str] | None = None, heldout_observables: Sequence[str] | None = None,
-              recal_scale: float = 1.0, points: dict[str, Sequence[float]] | None = None,
-              box: float | None = None, noise_floor: float = 1.0, calibrate: bool = True,
-              cross_fit: bool = False, cells_out: bool = True) -> dict:
-    """Fit every effect to the observed gaps with a re-calibrated base; score it on held-out data.
+@dataclass(frozen=True)
+class Prior:
+    """What the attribution knows of the case besides the gaps.
 
-    Parameters
-    ----------
-    gaps
-        Long ``condition, observable, gap, se``: physical − base simulation at each condition's calibrated
-        point (``se`` combines physical and simulation SEs).
-    surrogate
-        From :func:`local_linear_surrogate`.
-    scales
-        ``{effect: {condition: factor}}``: the effect's value at a condition is ``k × factor`` (moisture
-        scaling); default 1.
-    bounds
-        ``{effect: (lo, hi)}`` for the fitted magnitude ``k``.
-    fit_observables, heldout_observables
-        Observables the magnitude is fitted on / scored on (default: all measured, the target included).
-    recal_scale
-        SD (coded units) of the re-calibration freedom: how far the calibrated base point may sit from the
-        truth in each factor.
-    points, box
-        Each condition's calibrated point (coded, factor order of ``surrogate.J``) and the half-width of the
-        coded region the calibration searched (e.g. the design's α). The truth lies inside it too, so the
-        offset δ_c is the N(0, recal_scale²) prior truncated to ``[−box − x_c, box − x_c]`` per factor: a
-        point calibrated against a bound (a target the base model cannot reach) keeps no freedom beyond it,
-        and the gap is modelled with the truncated mean ``J·m_c`` and covariance ``J·diag(v_c)·Jᵀ``.
+    ``scales``: ``{effect: {condition: factor}}``, the effect's value at a condition is ``k × factor``
+    (moisture scaling; default 1); ``bounds``: ``{effect: (lo, hi)}`` for the fitted magnitude ``k``;
+    ``points``, ``box``: each condition's calibrated point (coded, factor order of the surrogate's ``J``) and
+    the half-width of the coded region the calibration searched (e.g. the design's α) — the truth lies
+    inside it too, so the re-calibration offset δ_c is the N(0, recal_scale²) prior truncated to
+    ``[−box − x_c, box − x_c]`` per factor; ``recal_scale``: SD (coded units) of the re-calibration freedom,
+    how far the calibrated base point may sit from the truth in each factor."""
 
-    Model, per condition c: ``gap[c] = k·scale[c]·S[:, e] + J·δ_c + ε`` with ε ~ N(0, diag(se²)) and the
-    re-calibration offset δ_c ~ N(0, recal_scale² I) integrated out, so
-    ``gap[c] ~ N(k·scale[c]·S[:, e], Σ_c)``, ``Σ_c = diag(se²) + recal_scale²·J Jᵀ``. A gap that a shift of
-    the calibrated factors can make (e.g. the target angle when it was met) costs little; what no factor
-    shift makes — a changed profile at the same angle, or a target the base model cannot reach inside its
-    bounds — must come from the effect. k is fitted by generalised least squares inside the bounds on all
-    conditions but one and scored on the held-out condition (leave-one-condition-out, ≥ 3 conditions; with
-    two conditions, leave-one-observable-out across both; with one, fit and held-out observables must be
-    given) by the Mahalanobis SSE. With a whole condition held out and ``cells_out`` (the default), each of
-    its cells is scored on its own, *given* the condition's other cells (its conditional distribution: the
-    cells share the condition's re-calibration offset δ_c), with k fitted on the other conditions and those
-    cells. Plain leave-one-condition-out (``cells_out=False``) fits a moisture-scaled effect at the wettest
-    condition on the drier ones, where it may hardly act, and scores it on that noise
-    (docs/diagnose.md, section 2, "Held-out cells"). ``fold_k`` per effect: each held-out condition's
-    magnitude for the re-verification (none with observables held out instead: the re-verification then
-    runs ``k``) — fitted without the condition, or with ``cross_fit`` on the others and half of its own
-    cells (:func:`cross_fit_cells`), which are named in ``fitted_on`` and so left out of the
-    re-verification's judgement there.
+    scales: Mapping[str, Mapping[str, float]] = field(default_factory=dict)
+    bounds: Mapping[str, tuple[float, float]] = field(default_factory=dict)
+    points: Mapping[str, Sequence[float]] | None = None
+    box: float | None = None
+    recal_scale: float = 1.0
 
-    Returns
-    -------
-    dict with ``effects`` (per effect: ``k``, ``k_se`` from all conditions, ``explained`` = 1 −
-    SSE_heldout(effect)/SSE_heldout(no effect), ``explained_structural`` the same with the noise floor
-    (``noise_floor`` per held-out cell; 2 for bootstrap draws, which add a second noise) removed from both
-    (:func:`structural_fraction`), ``rms_before/after_se_units`` of the held-out gap,
-    ``chi2_after``), ``ranking`` (best first), ``structural`` (χ² test of the gaps against Σ: is there any
-    gap the re-calibration and the noise cannot make? — ``p_omnibus``; plus :func:`targeted_test`; ``p`` is
-    the combined decision; with ``calibrate`` and a gaps table that carries its variance parts, both
-    p-values come from :func:`_calibrated_null` and the χ²-referred ones are kept as ``*_plugin``),
-    ``cells`` (held-out before/after per effect and cell, ``k_fold`` the k each cell was predicted at).
-    """
-    scales = scales or {}
-    bounds = bounds or {}
-    S = surrogate.S
-    J = surrogate.J
-    fr = structural_frame(gaps, surrogate, scales, points, box, recal_scale)
-    g, conds, prior = fr.gaps, fr.conditions, fr.prior
-    fit_obs = set(fit_observables or g["observable"])
-    held_obs = set(heldout_observables or g["observable"])
+    def scale(self, effect: str, condition) -> float:
+        return self.scales.get(effect, {}).get(condition, 1.0)
 
-    def block(c, obs_set):
+
+@dataclass(frozen=True)
+class Scoring:
+    """How :func:`attribute` fits and scores: ``fit_observables`` / ``heldout_observables``, the observables a
+    magnitude is fitted on / scored on (default: all measured, the target included); ``noise_floor`` per
+    held-out cell (2 for bootstrap draws, which add a second noise); ``calibrate``: p-values from the
+    calibrated null (:func:`_calibrated_null`) where the gaps carry their variance parts; ``cross_fit``: each
+    held-out condition's re-verification magnitude fitted on the others and half of its own cells
+    (:func:`cross_fit_cells`); ``cells_out``: each held-out condition's cells scored one at a time, given the
+    rest."""
+
+    target: str = TARGET_OBSERVABLE
+    fit_observables: Sequence[str] | None = None
+    heldout_observables: Sequence[str] | None = None
+    noise_floor: float = 1.0
+    calibrate: bool = True
+    cross_fit: bool = False
+    cells_out: bool = True
+
+
+@dataclass(frozen=True)
+class EffectFit:
+    """One effect's attribution: its magnitude ``k`` (± ``k_se``) fitted on all conditions, the share of the
+    held-out gap it explains (``explained``; ``explained_structural`` with the noise floor removed from both
+    sides, :func:`structural_fraction`), the held-out SSEs and RMS gaps in SE units, the χ² left with it on
+    all cells, its whitened design per (condition, cell), and per held-out condition the magnitude it was
+    predicted with (``fold_k``) and, cross-fitted, the observables that magnitude was fitted on (``fitted_on``)."""
+
+    k: float
+    k_se: float = math.nan
+    explained: float = math.nan
+    explained_structural: float = math.nan
+    sse_heldout: float = math.nan
+    sse0_heldout: float = math.nan
+    n_heldout: int = 0
+    rms_before_se_units: float = math.nan
+    rms_after_se_units: float = math.nan
+    chi2_after: float = math.nan
+    chi2_after_p: float = math.nan
+    design: Mapping[tuple, float] = field(default_factory=dict)
+    fold_k: Mapping[str, float] = field(default_factory=dict)
+    fitted_on: Mapping[str, list] = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        if not self.fitted_on:
+            d.pop("fitted_on")
+        return d
+
+
+@dataclass(frozen=True)
+class StructuralTest:
+    """Is there any gap the re-calibration and the noise cannot make? The omnibus χ² of the gaps against their
+    covariance (``p_omnibus``), the targeted test of the best candidate direction (:func:`targeted_test`) and
+    the combined decision ``p``; calibrated on the SEs' roughness where possible (``calibrated``, the
+    χ²-referred p-values then kept as ``*_plugin``)."""
+
+    chi2: float
+    df: int
+    p: float
+    p_omnibus: float
+    targeted_effect: str | None = None
+    targeted_delta_chi2: float | None = None
+    targeted_p: float | None = None
+    calibrated: bool = False
+    p_plugin: float | None = None
+    p_omnibus_plugin: float | None = None
+    targeted_p_plugin: float | None = None
+
+    def to_dict(self) -> dict:
+        """The report's keys: those computed (a targeted test needs candidates, the ``*_plugin`` ones a
+        calibrated null)."""
+        return {f.name: v for f in fields(self) if (v := getattr(self, f.name)) is not None
+                and not (f.name == "calibrated" and not v)}
+
+
+@dataclass(frozen=True)
+class Attribution:
+    """What :func:`attribute` found: per effect its :class:`EffectFit`, the ranking (best first), the
+    :class:`StructuralTest`, the held-out cells (before/after per effect and cell, ``k_fold`` the k each cell
+    was predicted at) and the re-calibration SD it assumed."""
+
+    effects: Mapping[str, EffectFit]
+    ranking: list[str] = field(default_factory=list)
+    structural: StructuralTest | None = None
+    cells: pd.DataFrame = field(default_factory=pd.DataFrame)
+    recal_scale: float = 1.0
+
+    def to_dict(self) -> dict:
+        return {"effects": {e: f.to_dict() for e, f in self.effects.items()}, "ranking": list(self.ranking),
+                "structural": None if self.structural is None else self.structural.to_dict(), "cells": self.cells,
+                "recal_scale": self.recal_scale}
+
+
+def _folds(conds: list, all_obs: list, scoring: Scoring, fit_obs: set, held_obs: set) -> list[tuple]:
+    """The cross-validation folds ``(train conditions, their observables, test conditions, theirs)``:
+    leave-one-condition-out with ≥ 3 conditions (or 2 conditions and < 3 observables); with two conditions
+    leave-one-observable-out across both; with one, the given fit and held-out observables."""
+    if len(conds) >= 3 or (len(conds) == 2 and len(all_obs) < 3):
+        return [([x for x in conds if x != c], fit_obs, [c], held_obs) for c in conds]
+    given = scoring.fit_observables is not None or scoring.heldout_observables is not None
+    if len(conds) == 2 and not given:
+        # two conditions: one condition is a poor base for the other (a moisture-scaled effect is ~0 at the
+        # dry one), so hold out one observable at a time across both conditions instead
+        return [(conds, set(all_obs) - {o}, conds, {o}) for o in all_obs]
+    if len(conds) == 2:
+        return [([x for x in conds if x != c], fit_obs, [c], held_obs) for c in conds]
+    if fit_obs == held_obs:
+        raise InputError("attribution: one condition only; allowed: fit_observables distinct from "
+                         "heldout_observables")
+    return [(conds, fit_obs - held_obs, conds, held_obs - fit_obs)]
+
+
+class _Whitened:
+    """The gap cells whitened condition by condition: ``Σ_c = diag(se²) + J·diag(v_c)·Jᵀ`` with the
+    re-calibration prior's variance v_c, and per cell of a held-out condition its conditional regression on
+    the condition's other cells (cached: it does not depend on the effect)."""
+
+    def __init__(self, fr: StructuralFrame, surrogate: LocalSurrogate, prior: Prior):
+        self.g, self.prior, self.J, self.S, self.p = fr.gaps, fr.prior, surrogate.J, surrogate.S, prior
+        self._one_out: dict = {}
+
+    def block(self, c, obs_set):
         """Whitening of the cells of condition c restricted to obs_set: (cells, L⁻¹, g − J·m_c)."""
+        g = self.g
         cell = g[(g["condition"] == c) & g["observable"].isin(obs_set)]
         if cell.empty:
             return cell, None, None
-        Jc = J.loc[cell["observable"]].to_numpy(float)
-        mean, var = prior[c]
+        Jc = self.J.loc[cell["observable"]].to_numpy(float)
+        mean, var = self.prior[c]
         cov = np.diag(cell["se"].to_numpy(float) ** 2) + Jc @ np.diag(var) @ Jc.T
         Linv = np.linalg.inv(np.linalg.cholesky(cov + 1e-18 * np.eye(len(cell))))
         return cell, Linv, cell["gap"].to_numpy(float) - Jc @ mean
 
-    all_obs = sorted(set(g["observable"]))
-    if len(conds) >= 3 or (len(conds) == 2 and len(all_obs) < 3):
-        folds = [([x for x in conds if x != c], fit_obs, [c], held_obs) for c in conds]
-    elif len(conds) == 2 and fit_observables is None and heldout_observables is None:
-        # two conditions: one condition is a poor base for the other (a moisture-scaled effect is ~0 at the
-        # dry one), so hold out one observable at a time across both conditions instead
-        folds = [(conds, set(all_obs) - {o}, conds, {o}) for o in all_obs]
-    elif len(conds) == 2:
-        folds = [([x for x in conds if x != c], fit_obs, [c], held_obs) for c in conds]
-    else:
-        if fit_obs == held_obs:
-            raise InputError("attribution: one condition only; allowed: fit_observables distinct from "
-                             "heldout_observables")
-        folds = [(conds, fit_obs - held_obs, conds, held_obs - fit_obs)]
-    blocks_all = {c: block(c, set(g["observable"])) for c in conds}
-    chi2 = float(sum(np.sum((Li @ gv) ** 2) for _, Li, gv in blocks_all.values() if Li is not None))
-    structural = {"chi2": chi2, "df": int(len(g)), "p": float(stats.chi2.sf(chi2, len(g)))}
+    def design(self, e, c, cell) -> np.ndarray:
+        return self.p.scale(e, c) * self.S.loc[cell["observable"], e].to_numpy(float)
 
-    def design(e, c, cell):
-        return scales.get(e, {}).get(c, 1.0) * S.loc[cell["observable"], e].to_numpy(float)
-
-    out_effects, cells = {}, []
-    fold_blocks = [([block(c, fo) for c in train], [block(c, ho) + (c,) for c in test]) for train, fo, test, ho in folds]
-
-    def gls(e, blocks, conds_):
+    def gls(self, e, blocks, conds_) -> tuple[float, float]:
         """Σ wa·wg and Σ wa·wa of effect e's whitened design against the whitened gaps over ``blocks``."""
         num = den = 0.0
         for (cell, Li, gv), c in zip(blocks, conds_):
             if Li is not None:
-                wa = Li @ design(e, c, cell)
+                wa = Li @ self.design(e, c, cell)
                 num += float(wa @ (Li @ gv))
                 den += float(wa @ wa)
         return num, den
 
-    def k_of(num, den, bnd):
-        """The GLS magnitude Σ wa·wg / Σ wa·wa inside the effect's bounds (0 without any design)."""
-        return float(np.clip(num / den, *bnd)) if den > 0 else 0.0
-
-    def fit_with(e, num, den, c, obs_f, bnd):
-        """k fitted on the other conditions' sums (``num``, ``den``) and condition c's cells ``obs_f``."""
-        n_f, d_f = gls(e, [block(c, set(obs_f))], [c])
-        return k_of(num + n_f, den + d_f, bnd)
-
-    left_out = {}
-
-    def one_out(c, Li):
+    def one_out(self, c, Li) -> list[tuple]:
         """Per cell j of held-out condition c (whitening ``Li``): the other cells, their whitening (to fit k
-        on), and j's conditional regression on them and SD (to score j given them). Effect-free, so cached."""
-        if (c, len(Li)) not in left_out:
+        on), and j's conditional regression on them and SD (to score j given them)."""
+        if (c, len(Li)) not in self._one_out:
             L = np.linalg.inv(Li)
             cov = L @ L.T
             n = len(cov)
@@ -438,82 +478,148 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict[str, d
                 A = np.linalg.solve(c_rr, cov[rest, j])
                 Li_r = np.linalg.inv(np.linalg.cholesky(c_rr + 1e-18 * np.eye(n - 1)))
                 rows.append((rest, Li_r, A, math.sqrt(max(cov[j, j] - A @ cov[rest, j], 1e-300))))
-            left_out[c, len(Li)] = rows
-        return left_out[c, len(Li)]
+            self._one_out[c, len(Li)] = rows
+        return self._one_out[c, len(Li)]
 
-    for e in S.columns:
-        bnd = bounds.get(e, (-np.inf, np.inf))
-        sse, sse0, n_held = 0.0, 0.0, 0
-        fitted_on, fold_k = {}, {}
-        for (train, test), (tr_c, _, _, _) in zip(fold_blocks, folds):
-            num, den = gls(e, train, tr_c)
-            k = k_of(num, den, bnd)
-            for cell, Li, gv, c in test:
-                if Li is None:
-                    continue
-                a = design(e, c, cell)
-                obs_c = cell["observable"].to_numpy()
-                held_c = c not in tr_c  # a whole condition held out (not an observable across conditions)
-                if held_c:
-                    fold_k[c] = k
-                    if cross_fit:
-                        own = cross_fit_cells(a, 1 / cell["se"].to_numpy(float) ** 2)
-                        if own.any():  # the re-verification's k: the others and half of c's own cells
-                            fold_k[c], fitted_on[c] = fit_with(e, num, den, c, obs_c[own], bnd), list(obs_c[own])
-                if held_c and cells_out and len(cell) >= 2:
-                    # each cell scored given the rest of its condition, k fitted on those and the others
-                    k_j = np.empty(len(cell))
-                    for j, (rest, Li_r, A, sd) in enumerate(one_out(c, Li)):
-                        wa, wg = Li_r @ a[rest], Li_r @ gv[rest]
-                        k_j[j] = k_of(num + float(wa @ wg), den + float(wa @ wa), bnd)
-                        gh, ah = gv[j] - A @ gv[rest], a[j] - A @ a[rest]
-                        sse += float((gh - k_j[j] * ah) / sd) ** 2
-                        sse0 += float(gh / sd) ** 2
-                else:
-                    k_j = np.full(len(cell), k)
-                    sse += float(np.sum((Li @ (gv - k * a)) ** 2))
-                    sse0 += float(np.sum((Li @ gv) ** 2))
-                n_held += len(gv)
-                # report what a re-calibration cannot remove: v − E[Jδ | v] = (Σ − τ²JJᵀ) Σ⁻¹ v
-                keep = np.diag(cell["se"].to_numpy(float) ** 2) @ (Li.T @ Li)
-                before = keep @ gv
-                after = before - k_j * (keep @ a)  # each cell at the k it was predicted with
-                for (_, row), b0, a0, kj in zip(cell.iterrows(), before, after, k_j):
-                    cells.append({"effect": e, "condition": c, "observable": row["observable"],
-                                  "gap": float(row["gap"]), "before": float(b0), "after": float(a0),
-                                  "se": float(row["se"]), "k_fold": float(kj)})
-        # all conditions: the magnitude reported, its SE and the χ² left with it
-        wd = [(c, Li @ design(e, c, cell), Li @ gv) for c, (cell, Li, gv) in blocks_all.items() if Li is not None]
-        num_all = den_all = 0.0
-        for _, wa, wg in wd:
-            num_all += float(wa @ wg)
-            den_all += float(wa @ wa)
-        k_all = k_of(num_all, den_all, bnd)
-        chi_after = sum(float(np.sum((wg - k_all * wa) ** 2)) for _, wa, wg in wd)
-        whitened = {(c, i): float(v) for c, wa, _ in wd for i, v in enumerate(wa)}
-        out_effects[e] = {
-            "k": k_all, "k_se": 1.0 / math.sqrt(den_all) if den_all > 0 else math.inf,
-            "explained": 1.0 - sse / sse0 if sse0 > 0 else 0.0,
-            "explained_structural": structural_fraction(sse, sse0, n_held * noise_floor),
-            "sse_heldout": sse, "sse0_heldout": sse0, "n_heldout": n_held,
-            "rms_before_se_units": math.sqrt(sse0 / max(n_held, 1)),
-            "rms_after_se_units": math.sqrt(sse / max(n_held, 1)),
-            "chi2_after": chi_after, "chi2_after_p": float(stats.chi2.sf(chi_after, max(len(g) - 1, 1))),
-            "design": whitened, "fold_k": fold_k, **({"fitted_on": fitted_on} if fitted_on else {}),
-        }
-    ranking = sorted(out_effects, key=lambda e: -out_effects[e]["explained"])
-    chi2_after = {e: v["chi2_after"] for e, v in out_effects.items()}
-    structural.update(targeted_test(chi2, chi2_after, structural["p"]))
-    cal = None
-    if calibrate and chi2_after:
-        cal = _calibrated_null(fr, chi2, structural["targeted_delta_chi2"])
-    if cal is not None:  # the SEs are estimates: both references are calibrated on their roughness
-        p_omni, p_t = cal
-        structural.update(p_plugin=structural["p"], p_omnibus_plugin=structural["p_omnibus"],
-                          targeted_p_plugin=structural["targeted_p"], p_omnibus=p_omni, targeted_p=p_t,
-                          p=min(1.0, 2.0 * min(p_omni, p_t)), calibrated=True)
-    return {"effects": out_effects, "ranking": ranking, "structural": structural, "cells": pd.DataFrame(cells),
-            "recal_scale": recal_scale}
+
+def _k_of(num: float, den: float, bnd) -> float:
+    """The GLS magnitude Σ wa·wg / Σ wa·wa inside the effect's bounds (0 without any design)."""
+    return float(np.clip(num / den, *bnd)) if den > 0 else 0.0
+
+
+def _fit_effect(e: str, w: _Whitened, folds, fold_blocks, blocks_all, n_cells: int, scoring: Scoring,
+                bnd) -> tuple[EffectFit, list[dict]]:
+    """One effect: its magnitude fitted fold by fold and scored on each fold's held-out cells, then fitted on
+    all conditions (see :func:`attribute`). Returns its fit and its held-out cell rows."""
+    sse, sse0, n_held = 0.0, 0.0, 0
+    fitted_on, fold_k, cells = {}, {}, []
+    for (train, test), (tr_c, _, _, _) in zip(fold_blocks, folds):
+        num, den = w.gls(e, train, tr_c)
+        k = _k_of(num, den, bnd)
+        for cell, Li, gv, c in test:
+            if Li is None:
+                continue
+            a = w.design(e, c, cell)
+            obs_c = cell["observable"].to_numpy()
+            held_c = c not in tr_c  # a whole condition held out (not an observable across conditions)
+            if held_c:
+                fold_k[c] = k
+                if scoring.cross_fit:
+                    own = cross_fit_cells(a, 1 / cell["se"].to_numpy(float) ** 2)
+                    if own.any():  # the re-verification's k: the others and half of c's own cells
+                        n_f, d_f = w.gls(e, [w.block(c, set(obs_c[own]))], [c])
+                        fold_k[c], fitted_on[c] = _k_of(num + n_f, den + d_f, bnd), list(obs_c[own])
+            if held_c and scoring.cells_out and len(cell) >= 2:
+                # each cell scored given the rest of its condition, k fitted on those and the others
+                k_j = np.empty(len(cell))
+                for j, (rest, Li_r, A, sd) in enumerate(w.one_out(c, Li)):
+                    wa, wg = Li_r @ a[rest], Li_r @ gv[rest]
+                    k_j[j] = _k_of(num + float(wa @ wg), den + float(wa @ wa), bnd)
+                    gh, ah = gv[j] - A @ gv[rest], a[j] - A @ a[rest]
+                    sse += float((gh - k_j[j] * ah) / sd) ** 2
+                    sse0 += float(gh / sd) ** 2
+            else:
+                k_j = np.full(len(cell), k)
+                sse += float(np.sum((Li @ (gv - k * a)) ** 2))
+                sse0 += float(np.sum((Li @ gv) ** 2))
+            n_held += len(gv)
+            # report what a re-calibration cannot remove: v − E[Jδ | v] = (Σ − τ²JJᵀ) Σ⁻¹ v
+            keep = np.diag(cell["se"].to_numpy(float) ** 2) @ (Li.T @ Li)
+            before = keep @ gv
+            after = before - k_j * (keep @ a)  # each cell at the k it was predicted with
+            for (_, row), b0, a0, kj in zip(cell.iterrows(), before, after, k_j):
+                cells.append({"effect": e, "condition": c, "observable": row["observable"],
+                              "gap": float(row["gap"]), "before": float(b0), "after": float(a0),
+                              "se": float(row["se"]), "k_fold": float(kj)})
+    # all conditions: the magnitude reported, its SE and the χ² left with it
+    wd = [(c, Li @ w.design(e, c, cell), Li @ gv) for c, (cell, Li, gv) in blocks_all.items() if Li is not None]
+    num_all = den_all = 0.0
+    for _, wa, wg in wd:
+        num_all += float(wa @ wg)
+        den_all += float(wa @ wa)
+    k_all = _k_of(num_all, den_all, bnd)
+    chi_after = sum(float(np.sum((wg - k_all * wa) ** 2)) for _, wa, wg in wd)
+    fit = EffectFit(
+        k=k_all, k_se=1.0 / math.sqrt(den_all) if den_all > 0 else math.inf,
+        explained=1.0 - sse / sse0 if sse0 > 0 else 0.0,
+        explained_structural=structural_fraction(sse, sse0, n_held * scoring.noise_floor),
+        sse_heldout=sse, sse0_heldout=sse0, n_heldout=n_held,
+        rms_before_se_units=math.sqrt(sse0 / max(n_held, 1)), rms_after_se_units=math.sqrt(sse / max(n_held, 1)),
+        chi2_after=chi_after, chi2_after_p=float(stats.chi2.sf(chi_after, max(n_cells - 1, 1))),
+        design={(c, i): float(v) for c, wa, _ in wd for i, v in enumerate(wa)}, fold_k=fold_k, fitted_on=fitted_on)
+    return fit, cells
+
+
+def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, prior: Prior | None = None,
+              scoring: Scoring | None = None) -> Attribution:
+    """Fit every effect to the observed gaps with a re-calibrated base; score it on held-out data.
+
+    ``gaps``: long ``condition, observable, gap, se``, physical − base simulation at each condition's
+    calibrated point (``se`` combines physical and simulation SEs); ``surrogate``: from
+    :func:`local_linear_surrogate`; ``prior``: what is known of the case (:class:`Prior`: moisture scales,
+    bounds of the magnitudes, the calibrated points and the searched region); ``scoring``: how (:class:`Scoring`).
+
+    Model, per condition c: ``gap[c] = k·scale[c]·S[:, e] + J·δ_c + ε`` with ε ~ N(0, diag(se²)) and the
+    re-calibration offset δ_c ~ N(0, recal_scale² I) integrated out, so
+    ``gap[c] ~ N(k·scale[c]·S[:, e], Σ_c)``, ``Σ_c = diag(se²) + recal_scale²·J Jᵀ``. A gap that a shift of
+    the calibrated factors can make (e.g. the target angle when it was met) costs little; what no factor
+    shift makes — a changed profile at the same angle, or a target the base model cannot reach inside its
+    bounds — must come from the effect. A point calibrated against a bound keeps no freedom beyond it: the
+    gap is modelled with the truncated prior's mean ``J·m_c`` and covariance ``J·diag(v_c)·Jᵀ``. k is fitted
+    by generalised least squares inside the bounds on all conditions but one and scored on the held-out
+    condition (leave-one-condition-out, ≥ 3 conditions; with two conditions, leave-one-observable-out across
+    both; with one, fit and held-out observables must be given) by the Mahalanobis SSE. With a whole
+    condition held out and ``cells_out`` (the default), each of its cells is scored on its own, *given* the
+    condition's other cells (its conditional distribution: the cells share the condition's re-calibration
+    offset δ_c), with k fitted on the other conditions and those cells. Plain leave-one-condition-out
+    (``cells_out=False``) fits a moisture-scaled effect at the wettest condition on the drier ones, where it
+    may hardly act, and scores it on that noise (docs/diagnose.md, section 2, "Held-out cells"). ``fold_k``
+    per effect: each held-out condition's magnitude for the re-verification (none with observables held out
+    instead: the re-verification then runs ``k``) — fitted without the condition, or with ``cross_fit`` on
+    the others and half of its own cells (:func:`cross_fit_cells`), which are named in ``fitted_on`` and so
+    left out of the re-verification's judgement there.
+
+    Returns an :class:`Attribution`: per effect its :class:`EffectFit` (``explained`` = 1 −
+    SSE_heldout(effect)/SSE_heldout(no effect)), the ranking by it, the :class:`StructuralTest` and the
+    held-out cells.
+    """
+    prior = prior or Prior()
+    scoring = scoring or Scoring()
+    fr = structural_frame(gaps, surrogate, prior)
+    g, conds = fr.gaps, fr.conditions
+    w = _Whitened(fr, surrogate, prior)
+    fit_obs = set(scoring.fit_observables or g["observable"])
+    held_obs = set(scoring.heldout_observables or g["observable"])
+    folds = _folds(conds, sorted(set(g["observable"])), scoring, fit_obs, held_obs)
+    blocks_all = {c: w.block(c, set(g["observable"])) for c in conds}
+    chi2 = float(sum(np.sum((Li @ gv) ** 2) for _, Li, gv in blocks_all.values() if Li is not None))
+    p_omnibus = float(stats.chi2.sf(chi2, len(g)))
+    fold_blocks = [([w.block(c, fo) for c in train], [w.block(c, ho) + (c,) for c in test])
+                   for train, fo, test, ho in folds]
+    effects, cells = {}, []
+    for e in surrogate.S.columns:
+        effects[e], rows = _fit_effect(e, w, folds, fold_blocks, blocks_all, len(g), scoring,
+                                       prior.bounds.get(e, (-np.inf, np.inf)))
+        cells += rows
+    ranking = sorted(effects, key=lambda e: -effects[e].explained)
+    structural = _structural_test(fr, chi2, len(g), p_omnibus, {e: f.chi2_after for e, f in effects.items()},
+                                  scoring.calibrate)
+    return Attribution(effects, ranking, structural, pd.DataFrame(cells), prior.recal_scale)
+
+
+def _structural_test(fr: StructuralFrame, chi2: float, df: int, p_omnibus: float, chi2_after: dict[str, float],
+                     calibrate: bool) -> StructuralTest:
+    """The omnibus and targeted tests, calibrated on the SEs' roughness where the gaps allow it."""
+    t = targeted_test(chi2, chi2_after, p_omnibus)
+    base = StructuralTest(chi2=chi2, df=df, p=t.get("p", p_omnibus), p_omnibus=p_omnibus,
+                          targeted_effect=t.get("targeted_effect"), targeted_delta_chi2=t.get("targeted_delta_chi2"),
+                          targeted_p=t.get("targeted_p"))
+    cal = _calibrated_null(fr, chi2, base.targeted_delta_chi2) if calibrate and chi2_after else None
+    if cal is None:
+        return base
+    p_omni, p_t = cal  # the SEs are estimates: both references are calibrated on their roughness
+    return replace(base, p_plugin=base.p, p_omnibus_plugin=base.p_omnibus, targeted_p_plugin=base.targeted_p,
+                   p_omnibus=p_omni, targeted_p=p_t, p=min(1.0, 2.0 * min(p_omni, p_t)), calibrated=True)
 
 
 @dataclass(frozen=True)
@@ -532,29 +638,28 @@ class StructuralFrame:
     J_se: pd.DataFrame | None = None
 
 
-def structural_frame(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict | None = None,
-                     points: dict | None = None, box: float | None = None, recal_scale: float = 1.0,
+def structural_frame(gaps: pd.DataFrame, surrogate: LocalSurrogate, prior: Prior | None = None,
                      signatures: pd.DataFrame | None = None) -> StructuralFrame:
     """The :class:`StructuralFrame` of :func:`attribute` (same arguments); ``signatures``: columns to use
     instead of the surrogate's ``S`` (e.g. the re-calibrated ones, :meth:`LocalSurrogate.recalibrated`)."""
-    scales = scales or {}
+    prior = prior or Prior()
     S, J = (surrogate.S if signatures is None else signatures), surrogate.J
     obs_ok = [o for o in S.index if o in J.index]
     g = gaps[gaps["observable"].isin(obs_ok)].copy().reset_index(drop=True)
     if g.empty:
         raise InputError("attribution: no measured observable is in the signatures")
     conds = list(dict.fromkeys(g["condition"]))
-    prior = {c: recalibration_prior(None if points is None else points.get(c), box, float(recal_scale), J.shape[1])
-             for c in conds}
+    recal = {c: recalibration_prior(None if prior.points is None else prior.points.get(c), prior.box,
+                                    float(prior.recal_scale), J.shape[1]) for c in conds}
     effects = list(S.columns)
     designs = {}
     cond, cells = g["condition"].to_numpy(), g["observable"].to_numpy()
     S_cells = _rows(S, cells)  # one row per cell, in the frame's order
     for c in conds:
         at = cond == c
-        scale = np.array([scales.get(e, {}).get(c, 1.0) for e in effects], float)
+        scale = np.array([prior.scale(e, c) for e in effects], float)
         designs[c] = S_cells[at] * scale if effects else np.zeros((int(at.sum()), 0))
-    return StructuralFrame(g, J, conds, prior, effects, designs, surrogate.J_se)
+    return StructuralFrame(g, J, conds, recal, effects, designs, surrogate.J_se)
 
 
 def null_draws(fr: StructuralFrame, n_draw: int = 4000, seed: int = 0) -> tuple[np.ndarray, np.ndarray] | None:
@@ -653,21 +758,21 @@ def _calibrated_null(fr: StructuralFrame, chi2: float, drop: float, n_draw: int 
     return p_omni, float((1 + np.sum(max_drop(z, W) >= drop)) / (n_draw + 1))
 
 
-def collinearity(result: dict, a: str, b: str) -> float:
+def collinearity(result: Attribution, a: str, b: str) -> float:
     """Cosine between two effects' whitened design vectors on the measured cells (1 = indistinguishable)."""
-    da, db = result["effects"][a]["design"], result["effects"][b]["design"]
+    da, db = result.effects[a].design, result.effects[b].design
     keys = sorted(set(da) & set(db))
     va, vb = np.array([da[k] for k in keys]), np.array([db[k] for k in keys])
     na, nb = np.linalg.norm(va), np.linalg.norm(vb)
     return float(abs(va @ vb) / (na * nb)) if na > 0 and nb > 0 else 1.0
 
 
-def separating_observable(surrogate: LocalSurrogate, result: dict, a: str, b: str, measured: Iterable[str],
+def separating_observable(surrogate: LocalSurrogate, result: Attribution, a: str, b: str, measured: Iterable[str],
                           target: str = TARGET_OBSERVABLE) -> str | None:
     """The observable (preferably one not yet measured) where effects a and b, each at its fitted magnitude,
     differ most in noise units — what to measure to tell them apart."""
     R, _ = surrogate.recalibrated(target)
-    ka, kb = result["effects"][a]["k"], result["effects"][b]["k"]
+    ka, kb = result.effects[a].k, result.effects[b].k
     diff = ((R[a] * ka - R[b] * kb).abs() / surrogate.noise.reindex(R.index).clip(lower=1e-12)).drop(
         target, errors="ignore")
     if diff.empty:
@@ -716,28 +821,29 @@ def resampled_runs(runs: pd.DataFrame, factor_cols: Sequence[str], observables: 
 
 def bootstrap_attribution(gaps: pd.DataFrame, runs: pd.DataFrame, factor_cols: Sequence[str],
                           observables: Sequence[str], n_boot: int = 200, seed: int = 0, own_scatter: bool = True,
-                          **kwargs) -> pd.DataFrame:
+                          prior: Prior | None = None, scoring: Scoring | None = None) -> pd.DataFrame:
     """Bootstrap over replicates: the signature runs are rebuilt by :func:`resampled_runs` (fitted value +
     a residual of the run's own group scatter), and the physical/base gaps are drawn from N(gap, se); then
-    refitted and re-scored. One row per draw and effect."""
+    refitted and re-scored (:func:`attribute` with ``prior`` and ``scoring``; each draw's noise floor 2,
+    its p-values not calibrated). One row per draw and effect."""
+    draw_scoring = replace(scoring or Scoring(), noise_floor=2.0, calibrate=False)
     rng = np.random.default_rng(seed)
     rows = []
     for bi, (r, fitted) in enumerate(resampled_runs(runs, factor_cols, observables, n_boot, rng, own_scatter)):
         gg = gaps.copy()
         gg["gap"] = gg["gap"] + rng.normal(0.0, gg["se"].to_numpy(float))
         try:
-            res = attribute(gg, local_linear_surrogate(r, factor_cols, fitted), noise_floor=2.0,
-                            calibrate=False, **kwargs)
+            res = attribute(gg, local_linear_surrogate(r, factor_cols, fitted), prior, draw_scoring)
         except (InputError, np.linalg.LinAlgError):
             continue
-        first = res["ranking"][0]
-        for e, v in res["effects"].items():
-            rows.append({"draw": bi, "effect": e, "explained": v["explained"],
-                         "explained_structural": v["explained_structural"], "k": v["k"], "first": e == first})
+        first = res.ranking[0]
+        for e, v in res.effects.items():
+            rows.append({"draw": bi, "effect": e, "explained": v.explained,
+                         "explained_structural": v.explained_structural, "k": v.k, "first": e == first})
     return pd.DataFrame(rows)
 
 
-def verdict(result: dict, boot: pd.DataFrame | None, surrogate: LocalSurrogate, measured: Iterable[str],
+def verdict(result: Attribution, boot: pd.DataFrame | None, surrogate: LocalSurrogate, measured: Iterable[str],
             alpha: float = ALPHA, min_explained: float = 0.5, collinear: float = 0.9,
             significant_gap: bool | None = None) -> dict:
     """Honest answer from an attribution: one of
@@ -756,13 +862,13 @@ def verdict(result: dict, boot: pd.DataFrame | None, surrogate: LocalSurrogate, 
     """
     measured = list(measured)
     summ = {}
-    for e, v in result["effects"].items():
-        rb, ra = v["rms_before_se_units"], v["rms_after_se_units"]
-        es = v.get("explained_structural", float("nan"))
-        s = {"explained_raw": v["explained"], "explained_structural": es,
+    for e, v in result.effects.items():
+        rb, ra = v.rms_before_se_units, v.rms_after_se_units
+        es = v.explained_structural
+        s = {"explained_raw": v.explained, "explained_structural": es,
              # the verdict's figure: the structural share when there is a gap above the noise floor
-             "explained": es if np.isfinite(es) else v["explained"],
-             "k": v["k"], "k_se": v["k_se"], "rms_before_se_units": rb,
+             "explained": es if np.isfinite(es) else v.explained,
+             "k": v.k, "k_se": v.k_se, "rms_before_se_units": rb,
              "rms_after_se_units": ra, "shrinkage": 1 - ra / rb if rb > 0 else 0.0,
              "structural_shrinkage": structural_shrinkage(rb, ra)}
         if boot is not None and not boot.empty:
@@ -773,13 +879,13 @@ def verdict(result: dict, boot: pd.DataFrame | None, surrogate: LocalSurrogate, 
                       "explained_median": float(col.median()), "p_first": float(b["first"].mean()),
                       "k_ci": [float(b["k"].quantile(0.025)), float(b["k"].quantile(0.975))]})
         summ[e] = s
-    ranking = result["ranking"]
-    out = {"ranking": ranking, "effects": summ, "structural_test": result["structural"]}
-    struct_sig = result["structural"]["p"] < alpha
+    ranking = result.ranking
+    st_ = result.structural.to_dict()
+    out = {"ranking": ranking, "effects": summ, "structural_test": st_}
+    struct_sig = st_["p"] < alpha
     if significant_gap is False or not struct_sig:
-        st_ = result["structural"]
         tgt = (f"; best single candidate {st_['targeted_effect']}: Δχ² = {st_['targeted_delta_chi2']:.1f}, "
-               f"p = {st_['targeted_p']:.2f} over {len(result['effects'])}") if "targeted_p" in st_ else ""
+               f"p = {st_['targeted_p']:.2f} over {len(result.effects)}") if "targeted_p" in st_ else ""
         out.update(kind="none_significant", verdict="no significant structural gap "
                    f"(χ² = {st_['chi2']:.1f}, df = {st_['df']}, p = {st_.get('p_omnibus', st_['p']):.2f}{tgt}; "
                    f"combined p = {st_['p']:.2f}"

@@ -11,19 +11,21 @@ attributes the gap (:mod:`cotton_calib.diagnosis.attribution`), reports what its
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from .attribution import (DESIGN_RUN, LocalSurrogate, attribute, bootstrap_attribution, gaps_table,
-                          local_linear_surrogate, recalibrated_point, replicate_noise, scales_for, verdict)
-from .observations import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_csv, conditions_moisture,
-                           summarize_replicates, timed_row)
+from ..doe.design import actual_to_coded, coded_columns, point_actual, point_coded, search_box
 from ..errors import InputError
 from ..files import write_csv_atomic, write_json_atomic
-from ..doe.design import actual_to_coded, coded_columns, point_actual, point_coded, search_box
+from .attribution import (DESIGN_RUN, Attribution, LocalSurrogate, Prior, Scoring, attribute, bootstrap_attribution,
+                          gaps_table, local_linear_surrogate, recalibrated_point, replicate_noise, scales_for,
+                          verdict)
+from .observations import (OBSERVABLES, TARGET_OBSERVABLE, Verification, _read_csv, conditions_moisture,
+                           summarize_replicates, timed_row)
 from .power import (detectable_magnitudes, sided_signatures, signature_spans, step_rounds,
                             verification_size)
 from .reverify import Reverification, reverify, verified_points
@@ -56,10 +58,13 @@ class SimulationBudget:
     SEEDS = "seeds.json"
 
     def __init__(self, case, out_dir: Path, budget: int, executor=None, seed: int = 1, progress=None,
-                 camera: dict | None = None, azimuths: tuple[float, ...] | None = None):
+                 camera: dict | None = None, azimuths: tuple[float, ...] | None = None, simulator=None):
+        from ..sim.simulator import LiggghtsSimulator
+
         self.case, self.out_dir, self.budget = case, Path(out_dir), int(budget)
         self.used = 0
         self.executor, self.seed, self.progress = executor, seed, progress
+        self.simulator = LiggghtsSimulator() if simulator is None else simulator
         self.camera, self.azimuths = camera, sim_azimuths(case) if azimuths is None else tuple(azimuths)
         self._seeds: dict | None = None
         self.rows: list[dict] = []
@@ -87,7 +92,6 @@ class SimulationBudget:
         """``jobs``: dicts with ``name, factors (actual), overrides, effect, magnitude, condition``.
         Runs as many as the budget allows; returns one row per ok simulation with the photo observables."""
         from ..sim.runner import SimSpec, campaign_seed, run_specs
-        from ..measure.camera import measure_run_photo
 
         jobs = jobs[: max(self.left, 0)]
         if not jobs:
@@ -105,14 +109,14 @@ class SimulationBudget:
         write_json_atomic(self._seeds, self.out_dir / self.SEEDS)  # before the runs: a crash keeps them
         # a bar with ETA per stage where the caller follows progress (the CLI): a stage can take an hour
         res = run_specs(self.case, specs, self.out_dir, executor=self.executor, progress=self.progress is not None,
-                        results_name=f"results_{stage}.csv")
+                        results_name=f"results_{stage}.csv", simulator=self.simulator)
         self.used += len(specs)
         rows = []
         for j, (_, r) in zip(jobs, res.set_index("sim_id").loc[[s.sim_id for s in specs]].reset_index().iterrows()):
             if r["status"] != "ok":
                 continue
             try:
-                obs = measure_run_photo(self.out_dir / "runs" / r["sim_id"], self.camera, self.azimuths)
+                obs = self.simulator.photograph(self.out_dir / "runs" / r["sim_id"], self.camera, self.azimuths)
             except Exception as exc:  # unmeasurable heap: a recorded miss, not a crash
                 if self.progress:
                     self.progress(f"diagnose: {r['sim_id']}: photo not measurable ({exc})".splitlines()[0])
@@ -134,7 +138,7 @@ def design_measurement(case, azimuths: tuple[float, ...] | None = None, camera: 
 
 
 def design_rows(case, campaign: str | Path, cache: Path | None = None, camera: dict | None = None,
-                azimuths: tuple[float, ...] | None = None, progress=None) -> pd.DataFrame:
+                azimuths: tuple[float, ...] | None = None, progress=None, simulator=None) -> pd.DataFrame:
     """The calibration campaign's runs (``cotton-calib run``'s output folder: ``results.csv`` and ``runs/``)
     as signature rows of the base model (``effect`` :data:`~cotton_calib.diagnosis.attribution.DESIGN_RUN`): each
     completed run's heap measured again through the photo path the signature runs use, so that
@@ -143,8 +147,10 @@ def design_rows(case, campaign: str | Path, cache: Path | None = None, camera: d
     than ``case`` (another simulation hash). Measured rows are kept in ``cache`` (a CSV) and re-used while
     the measurement is the same: a view costs about a second, 8 views × 20 runs a few minutes. ``campaign``
     may also be such a kept table (it carries the model and measurement it was made with, and is refused
-    for another)."""
-    from ..measure.camera import measure_run_photo
+    for another). ``simulator``: the one that made the campaign's heaps (default LIGGGHTS)."""
+    from ..sim.simulator import LiggghtsSimulator
+
+    simulator = LiggghtsSimulator() if simulator is None else simulator
 
     campaign = Path(campaign)
     results = campaign / "results.csv" if campaign.is_dir() else campaign
@@ -189,7 +195,7 @@ def design_rows(case, campaign: str | Path, cache: Path | None = None, camera: d
         if progress:
             progress(f"diagnose: design run {sid}: measured through the photo path ({i + 1}/{len(ok)})")
         try:
-            obs = measure_run_photo(run_dir, camera, az)
+            obs = simulator.photograph(run_dir, camera, az)
         except Exception as exc:  # an unmeasurable heap is left out, as in SimulationBudget.run
             if progress:
                 progress(f"diagnose: design run {sid}: photo not measurable ({exc})".splitlines()[0])
@@ -324,183 +330,267 @@ def surface_points(case, surface, physical: pd.DataFrame, conds) -> tuple[dict, 
     return points, short
 
 
+@dataclass(frozen=True)
+class DiagnosisSettings:
+    """How the diagnosis' steps 2–3 spend simulations.
+
+    ``budget``: simulations at most; ``seed``: the campaign seed of their runs; ``effects``: the candidates
+    (default the catalogue, :data:`~cotton_calib.diagnosis.effects.CATALOGUE`); ``step``: the factor step of
+    the signatures (coded); ``reps_base``: base replicates of the signatures; ``reps_verify``: simulations per
+    condition of each verification and re-verification; ``n_boot``: bootstrap draws of the attribution;
+    ``reps_step``: rounds of ± factor steps planned at first; ``max_contenders``: candidates re-verified at
+    most; ``second_pass``: an unconfirmed best candidate re-verified once more, re-calibrated on what the first
+    re-verification measured; ``miss_step``: every re-verification's base point also stepped by the
+    verification's measured angle miss, and judged against the base model stepped the same way;
+    ``max_cost``: no candidate re-verified whose runs would each cost more than this many base runs;
+    ``verify_max``: a verification made here topped up to as many runs per condition as buy the structural
+    test power (decided on the SEs alone); ``cross_fit``: the first re-verification's magnitudes cross-fitted
+    (:class:`~cotton_calib.diagnosis.attribution.Scoring`)."""
+
+    budget: int = 0
+    seed: int = 1
+    effects: tuple = ()
+    step: float = 0.8
+    reps_base: int = 2
+    reps_verify: int = 2
+    n_boot: int = 100
+    reps_step: int = 1
+    max_contenders: int = 2
+    second_pass: bool = True
+    miss_step: bool = True
+    max_cost: float = 4.0
+    verify_max: int = 0
+    cross_fit: bool = False
+
+    def candidates(self) -> list:
+        from .effects import CATALOGUE
+
+        return list(self.effects or CATALOGUE.values())
+
+    def reserve(self, n_conds: int, reps_verify: int | None = None) -> int:
+        """Simulations kept for step 3 (:func:`_reserve`) at ``reps_verify`` runs per condition."""
+        return _reserve(n_conds, self.reps_verify if reps_verify is None else reps_verify, self.second_pass,
+                        self.miss_step)
+
+
 def attribute_case(case, physical: pd.DataFrame, verification: Verification | None, surface, out_dir: Path,
-                   budget: int = 0, signatures_path=None, executor=None, seed: int = 1, progress=None,
-                   significant_gap: bool | None = None, effects=None, step: float = 0.8, reps_base: int = 2,
-                   reps_verify: int = 2, n_boot: int = 100, reps_step: int = 1, max_contenders: int = 2,
-                   second_pass: bool = True, miss_step: bool = True, max_cost: float = 4.0,
-                   verify_max: int = 0, design_runs: pd.DataFrame | None = None, cross_fit: bool = False) -> dict:
+                   settings: DiagnosisSettings = DiagnosisSettings(), *, signatures=None,
+                   design_runs: pd.DataFrame | None = None, significant_gap: bool | None = None,
+                   simulator=None, executor=None, progress=None) -> dict:
     """Steps 2–3 with simulations: signatures → attribution → verdict → (budget left) shrinkage runs.
+
+    ``settings`` (:class:`DiagnosisSettings`) say how many simulations and how they are spent; they are made
+    by ``simulator`` (default LIGGGHTS) on ``executor``, resumably in ``out_dir/signature_runs``
+    (:class:`SimulationBudget`). ``signatures``: a signature table of an earlier diagnosis, used instead of
+    simulating signatures (and nothing else is then spent on them); ``design_runs`` (:func:`design_rows`: the
+    calibration campaign's runs through the photo path) are pooled into every signature fit, in place of any
+    design rows that table holds.
 
     Without verification simulations (e.g. synthetic data on the tiny case) the base model is calibrated
     here and verified with ``reps_verify`` runs per condition: on ``surface`` (the angle's response surface,
-    e.g. ``model.json``) where one is given, as ``calibrate`` chooses its points
-    (:func:`surface_points`), else with the local linear surrogate (the nearest point inside the search box
-    that the signature centre's J takes to each physical angle). With ``miss_step`` every re-verification's
-    base point is also stepped by the verification's measured angle miss, and judged against the base model
-    stepped the same way (:meth:`~cotton_calib.diagnosis.reverify.Reverification.base_pass`, one verification more):
-    a target the verification did not meet is then aimed at, not left unmet. With ``second_pass`` and budget left, a best candidate that its
-    re-verification did not confirm is re-verified once more at the magnitude :func:`second_pass_plan`
-    derives from that measurement. A candidate whose runs would each cost more than ``max_cost`` base runs
-    is not re-verified (:meth:`~cotton_calib.diagnosis.reverify.Reverification.cost_ratio`). With ``verify_max`` >
-    ``reps_verify`` the verification made here is topped up to the size
-    :func:`~cotton_calib.diagnosis.power.verification_size` finds worth running (at most ``verify_max`` per
-    condition, budget allowing): decided on the SEs alone, before the gaps are tested; the re-verifications
-    then run as many per condition. Budget left after step 3's reserve goes first to more rounds of the
-    factor steps, as many as :func:`~cotton_calib.diagnosis.power.step_rounds` finds worth running (at most
-    3 × ``reps_step`` more; the Jacobian's SEs, not the gaps, decide), then to replicates of the top-ranked
-    effects. ``design_runs`` (:func:`design_rows`: the calibration campaign's runs through the photo path)
-    are pooled into every signature fit, in place of any design rows a ``signatures_path`` table holds.
-    ``cross_fit``: the first re-verification's magnitude at each condition is fitted on the other conditions
-    and half of its own cells (:func:`~cotton_calib.diagnosis.attribution.attribute`), and each condition is judged
-    without those cells; the ranking is the same either way.
+    e.g. ``model.json``) where one is given, as ``calibrate`` chooses its points (:func:`surface_points`), else
+    with the local linear surrogate (the nearest point inside the search box that the signature centre's J
+    takes to each physical angle); with ``verify_max`` > ``reps_verify`` that verification is topped up to the
+    size :func:`~cotton_calib.diagnosis.power.verification_size` finds worth running (at most ``verify_max``
+    per condition, budget allowing): decided on the SEs alone, before the gaps are tested; the
+    re-verifications then run as many per condition. Budget left after step 3's reserve goes first to more
+    rounds of the factor steps, as many as :func:`~cotton_calib.diagnosis.power.step_rounds` finds worth
+    running (at most 3 × ``reps_step`` more; the Jacobian's SEs, not the gaps, decide), then to replicates of
+    the top-ranked effects. Step 3 is :func:`~cotton_calib.diagnosis.reverify.reverify`: with ``miss_step``
+    every re-verification's base point is also stepped by the verification's measured angle miss and judged
+    against the base model stepped the same way (a target the verification did not meet is then aimed at);
+    with ``second_pass`` and budget left a best candidate its re-verification did not confirm is re-verified
+    once more at the magnitude :func:`~cotton_calib.diagnosis.shrinkage.second_pass_plan` derives from that
+    measurement; a candidate whose runs would each cost more than ``max_cost`` base runs is not re-verified;
+    with ``cross_fit`` the first re-verification's magnitude at each condition is fitted on the other
+    conditions and half of its own cells, and each condition is judged without those cells (the ranking is
+    the same either way).
     """
-    from .effects import CATALOGUE
-
-    effects = list(effects or CATALOGUE.values())
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    factor_cols = coded_columns(case.factors)
-    sim = SimulationBudget(case, out_dir / "signature_runs", budget, executor, seed, progress)
-    conds = list(dict.fromkeys(physical["condition"]))
+    sim = SimulationBudget(case, out_dir / "signature_runs", settings.budget, executor, settings.seed, progress,
+                           simulator=simulator)
+    st = _Step2(case, physical, settings, sim, out_dir, signatures is not None)
     if verification is not None and len(verification.points):
-        x0 = actual_to_coded(verification.points, case.factors).to_numpy(float).mean(axis=0)
-    else:
-        x0 = np.zeros(len(case.factors))
+        st.x0 = actual_to_coded(verification.points, case.factors).to_numpy(float).mean(axis=0)
     make_verification = verification is None or verification.sims.empty
-    if signatures_path is not None:
-        runs = _read_csv(Path(signatures_path))
-    else:
-        plan = _plan_signatures(case, x0, effects, step, reps_base, "S", reps_step=reps_step)
-        check_budget(budget, len(plan), len(conds) * reps_verify if make_verification else 0,
-                     _reserve(len(conds), reps_verify, second_pass, miss_step))
-        runs = sim.run(plan, "signatures")
-    if design_runs is not None and not design_runs.empty and not runs.empty:
-        runs = pd.concat([runs[runs["effect"].astype(str) != DESIGN_RUN], design_runs], ignore_index=True)
+    runs = st.signature_runs(signatures, design_runs, make_verification)
     if runs.empty or (runs["effect"] == "base").sum() < 2:
         return {"verdict": "not enough signature simulations (raise --budget)", "kind": "insufficient",
                 "simulations": sim.used}
-    observables = [o for o in OBSERVABLES if o in runs.columns and runs[o].notna().sum() > len(factor_cols) + 1]
-
-    # the base model's simulations at each condition's calibrated point
-    box = search_box(case)
-    out_size = None
+    observables = [o for o in OBSERVABLES if o in runs.columns and runs[o].notna().sum() > len(st.factor_cols) + 1]
+    out: dict[str, Any] = {}
     if make_verification:
-        sur0 = local_linear_surrogate(runs, factor_cols, observables)
-        ang = physical[physical["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
-        if surface is not None:  # the points calibrate would verify
-            points, short = surface_points(case, surface, physical, conds)
-            points = {c: points.get(c, x0) for c in conds}  # a condition without an angle: not stepped
-        else:
-            points, short = {}, {}
-            for c in conds:
-                target = float(ang.get(c, sur0.base[TARGET_OBSERVABLE]))
-                points[c] = recalibrated_point(sur0, x0, target - float(sur0.base[TARGET_OBSERVABLE]),
-                                               factor_cols, box=box)
-                miss = unreached_target(sur0, x0, points[c], target, factor_cols, box)
-                if miss:
-                    short[c] = miss
-        jobs = [{"name": f"V{ci + 1:02d}-{r + 1}", "factors": point_actual(case.factors, points[c]),
-                 "condition": c} for ci, c in enumerate(conds) for r in range(reps_verify)]
-        vrows = sim.run(jobs, "verification")
-        if vrows.empty:
+        verification = st.blind_verification(surface, runs, observables, out)
+        if verification is None:
             return {"verdict": "no verification simulation succeeded (raise --budget)", "kind": "insufficient",
                     "simulations": sim.used}
-        vpoints = pd.DataFrame([{"condition": c, **point_actual(case.factors, x)} for c, x in points.items()])
-        verification = Verification(vpoints, summarize_replicates(vrows, ("condition",), observables))
-        if verify_max > reps_verify:  # more verification runs where they buy the test power heaps cannot
-            # the re-verifications then run as many per condition, so step 3 compares at the same precision:
-            # the budget must hold m − reps_verify more verification runs and step 3's reserve at m
-            n = len(conds)
-            afford = (sim.left + n * reps_verify) // (n + _reserve(n, 1, second_pass, miss_step))
-            size = _verification_size(case, physical, verification, runs, effects, observables, sur0,
-                                      min(verify_max, max(afford, reps_verify)), verify_max)
-            more = [{"name": f"V{ci + 1:02d}-{r + 1}", "factors": point_actual(case.factors, points[c]),
-                     "condition": c} for ci, c in enumerate(conds) for r in range(reps_verify, size["sims"])]
-            if more:
-                vrows = pd.concat([vrows, sim.run(more, "verification2")], ignore_index=True)
-                verification = Verification(vpoints, summarize_replicates(vrows, ("condition",), observables))
-                reps_verify = size["sims"]
-            out_size = size
-        write_csv_atomic(vrows, out_dir / "verify.csv")
-    inp = prediction_inputs(case, physical, verification, runs, effects, observables)
-    pool, gaps, scales, bounds, points = inp["pool"], inp["gaps"], inp["scales"], inp["bounds"], inp["points"]
+    inp = prediction_inputs(case, physical, verification, runs, st.effects, observables)
+    gaps, prior = inp["gaps"], st.prior(inp)
     measured = sorted(set(gaps["observable"]))
-    vref = verification
-    out: dict[str, Any] = {"observables": observables, "measured": measured, "gaps": gaps,
-                           "signature_centre_coded": x0.tolist(), "verification": vref, "cross_fit": cross_fit,
-                           "held_out": "cells"}  # each held-out condition's cells scored one at a time
-    if make_verification:  # how the blind calibration chose its points, and where it could not reach the target
-        out["blind_calibration"] = "surface" if surface is not None else "local_linear"
-        out["unreached_targets"] = short
-    if out_size is not None:
-        out["verification_size"] = out_size
-    prior_kw = {"points": points, "box": box, "cross_fit": cross_fit}
-
-    def analyse(runs_now):
-        sur = local_linear_surrogate(runs_now, factor_cols, observables)
-        res = attribute(gaps, sur, scales, bounds, **prior_kw)
-        return sur, res
-
+    out = {"observables": observables, "measured": measured, "gaps": gaps,
+           "signature_centre_coded": st.x0.tolist(), "verification": verification, "cross_fit": settings.cross_fit,
+           "held_out": "cells", **out}  # each held-out condition's cells scored one at a time
     if not [o for o in measured if o != TARGET_OBSERVABLE]:
-        sur = local_linear_surrogate(runs, factor_cols, observables)
-        R, _ = sur.recalibrated()
-        spread = (R.std(axis=1) / sur.noise.reindex(R.index).clip(lower=1e-12)).drop(TARGET_OBSERVABLE,
-                                                                                       errors="ignore")
-        x = str(spread.idxmax()) if not spread.empty else "height_m"
-        out.update(kind="not_identifiable", measure=x, verdict=(
-            "not identifiable with these observables — the angle alone cannot tell the candidates apart "
-            f"once the base is re-calibrated; also measure {x} (and the heap profile) to separate them"))
-        out["signatures"] = _signature_summary(sur, [e.name for e in effects if e.name in sur.S.columns])
-        return out
+        return {**out, **_angle_only(runs, st.factor_cols, observables, st.effects)}
     try:
-        sur, res = analyse(runs)
+        runs, sur, res = st.spend_rest(runs, observables, gaps, prior, out)
     except InputError as exc:
         return {**out, "verdict": f"attribution impossible: {exc}", "kind": "insufficient", "simulations": sim.used}
-    # phase 2: spend what is left (minus the shrinkage reserve: one re-verification, one for the base model
-    # stepped by the measured miss, and two more verifications' worth for a second pass — the measurement
-    # decides more than further signature replicates do — and per pass one condition re-run backtracked,
-    # where the solver failed) on factor steps where J limits the test, then on the effects that matter
-    # for the ranking
-    extra = sim.left - _reserve(len(conds), reps_verify, second_pass, miss_step)
-    per_round, r0 = 2 * len(case.factors), max(reps_step, 1)  # a round: a − and a + step per factor
-    if signatures_path is None and extra >= per_round:  # decided on the SEs alone
-        sided, steps = sided_signatures(runs, factor_cols, observables)
-        size = step_rounds(gaps, sur, r0, min(extra // per_round, 3 * reps_step), scales, bounds, points, box,
-                           steps, sided=sided)
-        out["step_rounds"] = size
-        if size["more"]:
-            more = sim.run(_step_jobs(case, x0, step, "S", range(r0, r0 + size["more"])), "signatures_steps")
-            if not more.empty:
-                runs = pd.concat([runs, more], ignore_index=True)
-                sur, res = analyse(runs)
-        extra = sim.left - _reserve(len(conds), reps_verify, second_pass, miss_step)
-    if signatures_path is None and extra > 0:
-        top = res["ranking"][:3]
-        more = sim.run(_more_replicates(case, x0, effects, top, extra, "S", {}), "signatures2")
-        if not more.empty:
-            runs = pd.concat([runs, more], ignore_index=True)
-            sur, res = analyse(runs)
     write_csv_atomic(runs, out_dir / "signature_runs.csv")
-    boot = bootstrap_attribution(gaps, runs, factor_cols, observables, n_boot=n_boot, seed=seed, scales=scales,
-                                 bounds=bounds, **prior_kw)
+    boot = bootstrap_attribution(gaps, runs, st.factor_cols, observables, n_boot=settings.n_boot, seed=settings.seed,
+                                 prior=prior, scoring=st.scoring)
     v = verdict(res, boot, sur, measured, significant_gap=significant_gap)
     out.update(v)
     # what the test could have found at all: beside a "no gap" verdict it tells "nothing there" from "too
     # few heaps to see it"
-    sided, steps = sided_signatures(runs, factor_cols, observables)
-    out["detectable"] = detectable_magnitudes(gaps, sur, scales, bounds, points, box, step_range=steps, sided=sided)
-    out["cells"] = res["cells"]
-    out["signatures"] = _signature_summary(sur, list(res["effects"]))
+    sided, steps = sided_signatures(runs, st.factor_cols, observables)
+    out["detectable"] = detectable_magnitudes(gaps, sur, prior, step_range=steps, sided=sided)
+    out["cells"] = res.cells
+    out["signatures"] = _signature_summary(sur, list(res.effects))
     out["predicted_shrinkage"] = _shrinkage_table(res, v)
     # step 3: re-calibrate with the top effect (and the close contenders), re-run the verification, and let
     # the measurement settle the verdict (cotton_calib.diagnosis.reverify)
     if v.get("kind") in ("identified", "not_identifiable", "unexplained"):
-        rv = Reverification(case, sim, sur, res, verification, physical, conds, scales, factor_cols, effects,
-                            reps_verify, pool, points, max_cost, signature_spans(runs))
-        out.update(reverify(rv, v, bounds, measured, max_contenders, second_pass, miss_step))
+        rv = Reverification(case, sim, sur, res, verification, physical, st.conds, dict(prior.scales),
+                            st.factor_cols, st.effects, st.reps_verify, inp["pool"], dict(prior.points or {}),
+                            settings.max_cost, signature_spans(runs))
+        out.update(reverify(rv, v, dict(prior.bounds), measured, settings.max_contenders, settings.second_pass,
+                            settings.miss_step))
     out["simulations"] = sim.used
     return out
+
+
+class _Step2:
+    """Step 2's campaign for one case: the signature runs, a verification made here, the rest of the budget
+    spent where it buys the test power, and the attribution on the runs so far."""
+
+    def __init__(self, case, physical: pd.DataFrame, settings: DiagnosisSettings, sim: SimulationBudget,
+                 out_dir: Path, given_signatures: bool):
+        self.case, self.physical, self.settings, self.sim, self.out_dir = case, physical, settings, sim, out_dir
+        self.given = given_signatures
+        self.effects = settings.candidates()
+        self.factor_cols = coded_columns(case.factors)
+        self.conds = list(dict.fromkeys(physical["condition"]))
+        self.x0 = np.zeros(len(case.factors))
+        self.box = search_box(case)
+        self.reps_verify = settings.reps_verify
+        self.scoring = Scoring(cross_fit=settings.cross_fit)
+
+    def prior(self, inp: dict) -> Prior:
+        return Prior(inp["scales"], inp["bounds"], inp["points"], self.box)
+
+    def signature_runs(self, signatures, design_runs: pd.DataFrame | None, make_verification: bool) -> pd.DataFrame:
+        """The signature runs: a given table, or those simulated here (the budget checked first); the
+        calibration campaign's design runs in place of any design rows among them."""
+        s = self.settings
+        if signatures is not None:
+            runs = _read_csv(Path(signatures))
+        else:
+            plan = _plan_signatures(self.case, self.x0, self.effects, s.step, s.reps_base, "S", reps_step=s.reps_step)
+            check_budget(s.budget, len(plan), len(self.conds) * s.reps_verify if make_verification else 0,
+                         s.reserve(len(self.conds)))
+            runs = self.sim.run(plan, "signatures")
+        if design_runs is not None and not design_runs.empty and not runs.empty:
+            runs = pd.concat([runs[runs["effect"].astype(str) != DESIGN_RUN], design_runs], ignore_index=True)
+        return runs
+
+    def blind_points(self, surface, sur0: LocalSurrogate) -> tuple[dict, dict]:
+        """Each condition's point of the blind base calibration, and the conditions whose target it cannot
+        reach: on ``surface`` as ``calibrate`` would choose them, else the local linear surrogate's."""
+        if surface is not None:  # the points calibrate would verify
+            points, short = surface_points(self.case, surface, self.physical, self.conds)
+            return {c: points.get(c, self.x0) for c in self.conds}, short  # a condition without an angle: not stepped
+        ang = self.physical[self.physical["observable"] == TARGET_OBSERVABLE].set_index("condition")["mean"]
+        points, short = {}, {}
+        for c in self.conds:
+            target = float(ang.get(c, sur0.base[TARGET_OBSERVABLE]))
+            points[c] = recalibrated_point(sur0, self.x0, target - float(sur0.base[TARGET_OBSERVABLE]),
+                                           self.factor_cols, box=self.box)
+            miss = unreached_target(sur0, self.x0, points[c], target, self.factor_cols, self.box)
+            if miss:
+                short[c] = miss
+        return points, short
+
+    def blind_verification(self, surface, runs: pd.DataFrame, observables: list[str], out: dict
+                           ) -> Verification | None:
+        """The base model calibrated and verified here (verify.csv), topped up where more runs buy the test
+        power; what it did goes to ``out``. None when no verification run succeeded."""
+        case, sim, s, n = self.case, self.sim, self.settings, len(self.conds)
+        sur0 = local_linear_surrogate(runs, self.factor_cols, observables)
+        points, short = self.blind_points(surface, sur0)
+        # how the blind calibration chose its points, and where it could not reach the target
+        out.update(blind_calibration="surface" if surface is not None else "local_linear", unreached_targets=short)
+
+        def jobs(reps):
+            return [{"name": f"V{ci + 1:02d}-{r + 1}", "factors": point_actual(case.factors, points[c]), "condition": c}
+                    for ci, c in enumerate(self.conds) for r in reps]
+
+        vrows = sim.run(jobs(range(s.reps_verify)), "verification")
+        if vrows.empty:
+            return None
+        vpoints = pd.DataFrame([{"condition": c, **point_actual(case.factors, x)} for c, x in points.items()])
+        verification = Verification(vpoints, summarize_replicates(vrows, ("condition",), observables))
+        if s.verify_max > s.reps_verify:  # more verification runs where they buy the test power heaps cannot
+            # the re-verifications then run as many per condition, so step 3 compares at the same precision:
+            # the budget must hold m − reps_verify more verification runs and step 3's reserve at m
+            afford = (sim.left + n * s.reps_verify) // (n + s.reserve(n, 1))
+            size = _verification_size(case, self.physical, verification, runs, self.effects, observables, sur0,
+                                      min(s.verify_max, max(afford, s.reps_verify)), s.verify_max)
+            more = jobs(range(s.reps_verify, size["sims"]))
+            if more:
+                vrows = pd.concat([vrows, sim.run(more, "verification2")], ignore_index=True)
+                verification = Verification(vpoints, summarize_replicates(vrows, ("condition",), observables))
+                self.reps_verify = size["sims"]
+            out["verification_size"] = size
+        write_csv_atomic(vrows, self.out_dir / "verify.csv")
+        return verification
+
+    def attribute(self, runs: pd.DataFrame, observables, gaps, prior: Prior):
+        sur = local_linear_surrogate(runs, self.factor_cols, observables)
+        return sur, attribute(gaps, sur, prior, self.scoring)
+
+    def spend_rest(self, runs: pd.DataFrame, observables, gaps, prior: Prior, out: dict):
+        """The attribution, after the budget left beside step 3's reserve (one re-verification, one for the
+        base model stepped by the measured miss, two more verifications' worth for a second pass — the
+        measurement decides more than further signature replicates do — and per pass one condition re-run
+        backtracked, where the solver failed) is spent on factor steps where J limits the test, then on the
+        effects that matter for the ranking. Returns the runs, the surrogate and the attribution."""
+        case, sim, s = self.case, self.sim, self.settings
+        sur, res = self.attribute(runs, observables, gaps, prior)
+        extra = sim.left - s.reserve(len(self.conds), self.reps_verify)
+        per_round, r0 = 2 * len(case.factors), max(s.reps_step, 1)  # a round: a − and a + step per factor
+        if not self.given and extra >= per_round:  # decided on the SEs alone
+            sided, steps = sided_signatures(runs, self.factor_cols, observables)
+            size = step_rounds(gaps, sur, r0, min(extra // per_round, 3 * s.reps_step), prior, steps, sided=sided)
+            out["step_rounds"] = size
+            if size["more"]:
+                more = sim.run(_step_jobs(case, self.x0, s.step, "S", range(r0, r0 + size["more"])),
+                               "signatures_steps")
+                if not more.empty:
+                    runs = pd.concat([runs, more], ignore_index=True)
+                    sur, res = self.attribute(runs, observables, gaps, prior)
+            extra = sim.left - s.reserve(len(self.conds), self.reps_verify)
+        if not self.given and extra > 0:
+            more = sim.run(_more_replicates(case, self.x0, self.effects, res.ranking[:3], extra, "S", {}),
+                           "signatures2")
+            if not more.empty:
+                runs = pd.concat([runs, more], ignore_index=True)
+                sur, res = self.attribute(runs, observables, gaps, prior)
+        return runs, sur, res
+
+
+def _angle_only(runs: pd.DataFrame, factor_cols, observables, effects) -> dict:
+    """The verdict when the angle is the only measured observable: it cannot tell the candidates apart once
+    the base is re-calibrated; what else to measure."""
+    sur = local_linear_surrogate(runs, factor_cols, observables)
+    R, _ = sur.recalibrated()
+    spread = (R.std(axis=1) / sur.noise.reindex(R.index).clip(lower=1e-12)).drop(TARGET_OBSERVABLE, errors="ignore")
+    x = str(spread.idxmax()) if not spread.empty else "height_m"
+    return {"kind": "not_identifiable", "measure": x,
+            "verdict": ("not identifiable with these observables — the angle alone cannot tell the candidates apart "
+                        f"once the base is re-calibrated; also measure {x} (and the heap profile) to separate them"),
+            "signatures": _signature_summary(sur, [e.name for e in effects if e.name in sur.S.columns])}
 
 
 def check_budget(budget: int, signatures: int, verification: int, reserve: int) -> None:
@@ -528,8 +618,8 @@ def _verification_size(case, physical, verification, runs, effects, observables,
     per condition (what the budget affords of the ``asked``)."""
     inp = prediction_inputs(case, physical, verification, runs, effects, observables)
     sided, steps = sided_signatures(runs, coded_columns(case.factors), observables)
-    size = verification_size(inp["gaps"], sur, most, inp["scales"], inp["bounds"], inp["points"], search_box(case),
-                             steps, sided=sided)
+    prior = Prior(inp["scales"], inp["bounds"], inp["points"], search_box(case))
+    size = verification_size(inp["gaps"], sur, most, prior, steps, sided=sided)
     return {**size, "asked": asked}
 
 
@@ -558,10 +648,10 @@ def _signature_summary(sur: LocalSurrogate, names: list[str]) -> dict:
                 "scale": sur.noise.to_dict()} for e in names}
 
 
-def _shrinkage_table(res: dict, v: dict) -> list[dict]:
+def _shrinkage_table(res: Attribution, v: dict) -> list[dict]:
     """Held-out (leave-one-condition-out) gap before → after adding the top effect, per cell."""
-    top = v.get("effect") or (v.get("candidates") or res["ranking"])[0]
-    c = res["cells"]
+    top = v.get("effect") or (v.get("candidates") or res.ranking)[0]
+    c = res.cells
     c = c[c["effect"] == top]
     return [{"effect": top, "condition": r.condition, "observable": r.observable, "before": r.before,
              "after": r.after, "se": r.se} for r in c.itertuples()]

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +18,7 @@ import pandas as pd
 
 from .. import __version__
 from ..errors import InputError, plain
+from .campaign import DiagnosisSettings
 from .gap import load_surface, where_gap_lies
 from .observations import TARGET_OBSERVABLE, conditions_moisture, read_physical, read_verification
 from .plots import plot_detectability, plot_gap_budget, plot_profile_residuals, plot_signatures
@@ -27,6 +29,8 @@ SCHEMA_VERSION = 1
 
 # ============================================================================================== reporting
 def _jsonable(obj):
+    if hasattr(obj, "to_dict") and not isinstance(obj, pd.DataFrame):
+        return _jsonable(obj.to_dict())
     if isinstance(obj, dict):
         return {str(k): _jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -69,89 +73,94 @@ def write_gap_report(report: dict, out_dir: str | Path, case=None) -> dict[str, 
     return paths
 
 
-# ============================================================================================ entry point
-def diagnose(case, physical_path: str | Path | None = None, model_path: str | Path | None = None,
-             verification_path: str | Path | None = None, out_dir: str | Path = "diagnosis",
-             budget: int = 0, signatures_path: str | Path | None = None, executor: Any = None,
-             seed: int = 1, progress=None, verify_replicates: int = 2, second_pass: bool = True,
-             miss_step: bool = True, max_cost: float = 4.0, verify_max: int = 0,
-             design_runs_path: str | Path | None = None, cross_fit: bool = False) -> dict:
-    """Run the diagnosis of ``case`` and write the gap report; return ``{"report": …, "paths": …}``.
+@dataclass(frozen=True)
+class Diagnosis:
+    """What :func:`diagnose` wrote: the gap report (the document of ``gap_report.json``) and the paths of its
+    files (``report``, the plots)."""
 
-    Step 1 (the gap budget) needs only summary numbers: physical data (default: the case's targets file),
-    the surrogate (``model_path`` or the case's CCD table) and the verification simulations (default: the
-    case's ``[data] verification``). Step 2 (attribution) runs when ``budget`` > 0 simulations may be spent
-    on signatures (through :mod:`cotton_calib.sim.runner`, resumable in ``out_dir/signature_runs``) or when a
-    signature table from an earlier run is given (``signatures_path``). ``verify_replicates``: simulations
-    per condition of each verification and re-verification the budget pays for; ``second_pass``: re-verify an
-    unconfirmed best candidate once more, re-calibrated on what the first re-verification measured;
-    ``miss_step``: step every re-verification's base point by the verification's measured angle miss too, and
-    judge it against the base model stepped the same way; ``verify_max``: top a verification made here up to
-    as many simulations per condition as buy the structural test power (decided on the SEs alone,
-    :func:`~cotton_calib.diagnosis.power.verification_size`); ``design_runs_path``: the calibration campaign
-    (`run`'s output folder, or the ``design_runs.csv`` a diagnosis wrote from it), pooled into the signature
-    fits so that its 20 runs pin the Jacobian (:func:`~cotton_calib.diagnosis.campaign.design_rows`);
-    ``cross_fit``: the first re-verification's magnitudes cross-fitted (:func:`~cotton_calib.diagnosis.attribution.attribute`).
+    report: dict
+    paths: dict
+
+    def to_dict(self) -> dict:
+        return {"report": self.report, "paths": {k: str(v) for k, v in self.paths.items()}}
+
+
+def diagnose(case, out_dir: str | Path = "diagnosis", *, physical: str | Path | None = None,
+             model: str | Path | None = None, verification: str | Path | None = None,
+             signatures: str | Path | None = None, design_runs: str | Path | None = None,
+             settings: DiagnosisSettings = DiagnosisSettings(), simulator=None, executor: Any = None,
+             progress=None) -> Diagnosis:
+    """Run the diagnosis of ``case`` and write the gap report into ``out_dir``.
+
+    Step 1 (the gap budget) needs only summary numbers: ``physical`` data (default: the case's targets file),
+    the surrogate (``model``, a model.json, or the case's CCD table) and the ``verification`` simulations
+    (default: the case's ``[data] verification``). Steps 2–3 (attribution, re-verification) run when
+    ``settings.budget`` > 0 simulations may be spent (:class:`~cotton_calib.diagnosis.campaign.DiagnosisSettings`,
+    made by ``simulator`` on ``executor``, resumable in ``out_dir/signature_runs``) or when a signature table
+    of an earlier run is given (``signatures``). ``design_runs``: the calibration campaign (`run`'s output
+    folder, or the ``design_runs.csv`` a diagnosis wrote from it), pooled into the signature fits so that its
+    runs pin the Jacobian (:func:`~cotton_calib.diagnosis.campaign.design_rows`).
     """
-    physical_path = Path(physical_path) if physical_path else _case_targets_path(case)
-    physical = read_physical(physical_path)
+    physical_path = Path(physical) if physical else _case_targets_path(case)
+    table = read_physical(physical_path)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    if verification_path is None and "verification" in case.data:
-        verification_path = case.data["verification"]
-    if verification_path is None and budget <= 0 and signatures_path is None:
+    if verification is None and "verification" in case.data:
+        verification = case.data["verification"]
+    budget = settings.budget
+    if verification is None and budget <= 0 and signatures is None:
         raise InputError(f"{case.path}: data.verification = missing; allowed: a verification table "
                          "(--verification), or --budget > 0 to calibrate and verify here")
-    if design_runs_path is not None and budget <= 0 and signatures_path is None:
-        raise InputError(f"{design_runs_path}: --design-runs = given without step 2; allowed: with --budget > 0 "
+    if design_runs is not None and budget <= 0 and signatures is None:
+        raise InputError(f"{design_runs}: --design-runs = given without step 2; allowed: with --budget > 0 "
                          "or --signatures (the design runs join the signature fit, which only they run)")
-    conds = [t.condition for t in case.targets] or list(dict.fromkeys(physical["condition"]))
-    moist_map = conditions_moisture(case, physical)
-    verification = None
-    if verification_path is not None:
-        verification = read_verification(verification_path, case.factor_names, conds,
-                                         [moist_map.get(c) for c in conds])
+    conds = [t.condition for t in case.targets] or list(dict.fromkeys(table["condition"]))
+    moist_map = conditions_moisture(case, table)
+    ver = None
+    if verification is not None:
+        ver = read_verification(verification, case.factor_names, conds, [moist_map.get(c) for c in conds])
     try:
-        surface = load_surface(case, model_path)
+        surface = load_surface(case, model)
     except InputError:
-        if model_path is not None:
+        if model is not None:
             raise
         surface = None  # no surrogate: the budget has no calibration/surrogate split
     attribution = None
-    if budget > 0 or signatures_path is not None:
+    if budget > 0 or signatures is not None:
         from .campaign import attribute_case, design_rows
 
-        design = None if design_runs_path is None else design_rows(
-            case, design_runs_path, cache=out_dir / "design_runs.csv", progress=progress)
-        attribution = attribute_case(case, physical, verification, surface, out_dir=out_dir, budget=budget,
-                                     signatures_path=signatures_path, executor=executor, seed=seed,
-                                     progress=progress, reps_verify=verify_replicates, second_pass=second_pass,
-                                     miss_step=miss_step, max_cost=max_cost, verify_max=verify_max,
-                                     design_runs=design, cross_fit=cross_fit)
-        if verification is None:
-            verification = attribution.pop("verification", None)
-            if verification is None:
+        design = None if design_runs is None else design_rows(
+            case, design_runs, cache=out_dir / "design_runs.csv", progress=progress, simulator=simulator)
+        attribution = attribute_case(case, table, ver, surface, out_dir, settings, signatures=signatures,
+                                     design_runs=design, simulator=simulator, executor=executor, progress=progress)
+        if ver is None:
+            ver = attribution.pop("verification", None)
+            if ver is None:
                 raise InputError(f"diagnose: {attribution['verdict']}")
-            verification_path = out_dir / "verify.csv"
+            verification = out_dir / "verify.csv"
         attribution.pop("verification", None)
-    report = where_gap_lies(case, physical, verification, surface)
-    report["inputs"] = {"physical": str(physical_path), "verification": str(verification_path),
-                        "model": None if model_path is None else str(model_path),
-                        "surface": "model.json" if model_path else ("case ccd_results" if surface else None),
-                        "budget": budget, "design_runs": None if design_runs_path is None else str(design_runs_path)}
+    report = where_gap_lies(case, table, ver, surface)
+    report["inputs"] = {"physical": str(physical_path), "verification": str(verification),
+                        "model": None if model is None else str(model),
+                        "surface": "model.json" if model else ("case ccd_results" if surface else None),
+                        "budget": budget, "design_runs": None if design_runs is None else str(design_runs)}
     if attribution is not None:
-        if report["conclusion"]["facts"]["significant_gap"] is False and attribution.get("kind") not in (
-                "none_significant", "insufficient"):
-            attribution["note"] = "step 1 found no significant gap on the budget's own tests"
-        if attribution.get("kind") == "none_significant":
-            # step 1's held-out gaps that step 2 finds within the re-calibration's reach, named for the text
-            attribution["within_recalibration"] = [
-                o for o, pat in report["patterns"].items()
-                if o != TARGET_OBSERVABLE and pat["total"]["verdict"] != "no significant gap"]
-        report["attribution"] = attribution
+        report["attribution"] = _with_step1(attribution, report)
         report["conclusion"]["text"] += attribution_sentences(attribution)
-    paths = write_gap_report(report, out_dir, case)
-    return {"report": report, "paths": paths}
+    return Diagnosis(report, write_gap_report(report, out_dir, case))
+
+
+def _with_step1(attribution: dict, report: dict) -> dict:
+    """Steps 2–3's result with what step 1 adds to it: a note where step 1 found no significant gap, and
+    beside a "no gap" verdict step 1's held-out gaps that are within the re-calibration's reach."""
+    if report["conclusion"]["facts"]["significant_gap"] is False and attribution.get("kind") not in (
+            "none_significant", "insufficient"):
+        attribution["note"] = "step 1 found no significant gap on the budget's own tests"
+    if attribution.get("kind") == "none_significant":
+        attribution["within_recalibration"] = [
+            o for o, pat in report["patterns"].items()
+            if o != TARGET_OBSERVABLE and pat["total"]["verdict"] != "no significant gap"]
+    return attribution
 
 
 def _case_targets_path(case) -> Path:

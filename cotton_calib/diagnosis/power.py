@@ -23,7 +23,7 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
-from .attribution import (NO_EFFECT, LocalSurrogate, StructuralFrame, largest_drop, local_linear_surrogate,
+from .attribution import (NO_EFFECT, LocalSurrogate, Prior, StructuralFrame, largest_drop, local_linear_surrogate,
                           max_drop, null_draws, sds_pooled, structural_frame)
 from .observations import ALPHA
 
@@ -202,13 +202,13 @@ def _side_base(name: str) -> str:
     return name[:-1] if name.endswith(("+", "-")) else name
 
 
-def power_curve(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict | None = None,
-                points: dict | None = None, box: float | None = None, recal_scale: float = 1.0,
+def power_curve(gaps: pd.DataFrame, surrogate: LocalSurrogate, prior: Prior | None = None,
                 alpha: float = ALPHA, heaps: int | None = None, sims: int | None = None,
                 recalibrated: bool = True, sided: LocalSurrogate | None = None, step_runs: float = 1.0,
                 noise: bool = False, debiased: bool = False, n_draw: int = 2000, seed: int = 0) -> PowerCurve:
     """The :class:`PowerCurve` of :func:`~cotton_calib.diagnosis.attribution.attribute`'s structural test on these
-    gaps' SEs (``heaps``, ``sims``: as that many heaps and verification simulations per condition would give
+    gaps' SEs, under ``prior`` (the attribution's :class:`~cotton_calib.diagnosis.attribution.Prior`; its
+    ``bounds`` are not used here) (``heaps``, ``sims``: as that many heaps and verification simulations per condition would give
     them, :func:`with_replicates`). With ``recalibrated`` the effect is present as a calibration meeting the
     target angle leaves it (the signatures at constant target); otherwise as its raw signature. ``sided``: a
     surrogate fitted on :func:`two_sided` runs, whose per-side signatures give the gap present (the test
@@ -219,15 +219,17 @@ def power_curve(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict | No
     g = gaps if heaps is None and sims is None else with_replicates(gaps, heaps, sims)
     if step_runs != 1.0 and surrogate.J_se is not None:
         surrogate = dataclasses.replace(surrogate, J_se=surrogate.J_se / math.sqrt(step_runs))
-    test = structural_frame(g, surrogate, scales, points, box, recal_scale)
+    prior = prior or Prior()
+    test = structural_frame(g, surrogate, prior)
     src = sided or surrogate
-    sc = {e: (scales or {}).get(_side_base(e), {}) for e in src.S.columns}
-    present = structural_frame(g, src, sc, points, box, recal_scale,
+    sc = {e: prior.scales.get(_side_base(e), {}) for e in src.S.columns}
+    present = structural_frame(g, src, dataclasses.replace(prior, scales=sc),
                                signatures=src.recalibrated()[0] if recalibrated else None)
     var = None
     if noise or debiased:  # an entry scaled by s has variance s²·var
         sc2 = {e: {c: v * v for c, v in d.items()} for e, d in sc.items()}
-        var = structural_frame(g, src, sc2, points, box, recal_scale, signatures=src.signature_var(recalibrated))
+        var = structural_frame(g, src, dataclasses.replace(prior, scales=sc2),
+                               signatures=src.signature_var(recalibrated))
     return PowerCurve(test, present, alpha, n_draw, seed, present_var=var, debias=debiased)
 
 
@@ -235,9 +237,8 @@ def _count(gaps: pd.DataFrame, col: str) -> int | None:
     return int(round(float(gaps[col].median()))) if col in gaps.columns and len(gaps) else None
 
 
-def detectable_magnitudes(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict | None = None,
-                          bounds: dict | None = None, points: dict | None = None, box: float | None = None,
-                          recal_scale: float = 1.0, power: float = 0.8, alpha: float = ALPHA,
+def detectable_magnitudes(gaps: pd.DataFrame, surrogate: LocalSurrogate, prior: Prior | None = None,
+                          power: float = 0.8, alpha: float = ALPHA,
                           plans: Sequence[tuple] | None = None, step_range: dict | None = None,
                           sided: LocalSurrogate | None = None, n_draw: int = 2000, seed: int = 0) -> dict:
     """Per candidate the smallest magnitude the structural test detects with ``power``, in each direction
@@ -251,7 +252,8 @@ def detectable_magnitudes(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales:
     Returns ``{"power", "alpha", "step_range", "plans": [{"heaps", "sims", "steps", "current", "effects":
     {e: {"positive", "negative", "extrapolated"[, "noise_share"]}}}, …]}`` (the campaign's own plan first;
     ``noise_share``: the signature's share of noise in the campaign's own plan, :class:`PowerCurve`)."""
-    bounds = bounds or {}
+    prior = prior or Prior()
+    bounds = prior.bounds
     n, m = _count(gaps, "n_p"), _count(gaps, "n_s")
     if plans is None:
         plans = ([(n, m), (2 * n, m), (4 * n, m), (4 * n, 4 * m), (4 * n, 4 * m, 4)] if n and m else [(n, m)])
@@ -261,7 +263,7 @@ def detectable_magnitudes(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales:
     for plan in plans:
         heaps, sims, steps = (*plan, 1)[:3]
         current = (heaps, sims, steps) == (n, m, 1)
-        curve = power_curve(gaps, surrogate, scales, points, box, recal_scale, alpha,
+        curve = power_curve(gaps, surrogate, prior, alpha,
                             None if current else heaps, None if current else sims, sided=sided,
                             step_runs=steps, noise=current, n_draw=n_draw, seed=seed)
         effects = {}
@@ -347,15 +349,16 @@ def _noisy(d: dict) -> bool:
                                                                  or d["negative"] is not None)
 
 
-def mean_power(gaps: pd.DataFrame, surrogate: LocalSurrogate, scales: dict | None = None, bounds: dict | None = None,
-               points: dict | None = None, box: float | None = None, step_range: dict | None = None,
-               alpha: float = ALPHA, sided: LocalSurrogate | None = None, sims: int | None = None,
+def mean_power(gaps: pd.DataFrame, surrogate: LocalSurrogate, prior: Prior | None = None,
+               step_range: dict | None = None, alpha: float = ALPHA, sided: LocalSurrogate | None = None,
+               sims: int | None = None,
                step_runs: float = 1.0, n_draw: int = 1000, seed: int = 0) -> float:
     """Mean power of the structural test against the candidates, each at its signature's largest step on
     every side its bounds allow: one figure for "how much can this campaign see", as ``sims`` verification
     runs per condition and ``step_runs`` × the factor-step runs would give it (:func:`power_curve`)."""
-    bounds, step_range = bounds or {}, step_range or {}
-    curve = power_curve(gaps, surrogate, scales, points, box, alpha=alpha, sims=sims, sided=sided,
+    prior, step_range = prior or Prior(), step_range or {}
+    bounds = prior.bounds
+    curve = power_curve(gaps, surrogate, prior, alpha=alpha, sims=sims, sided=sided,
                         step_runs=step_runs, n_draw=n_draw, seed=seed)
     pw = []
     for e in curve.candidates:
@@ -378,8 +381,7 @@ def _smallest_worth(power: dict, share: float, min_gain: float):
     return next(m for m in sizes if power[m] - power[now] >= share * gain)
 
 
-def verification_size(gaps: pd.DataFrame, surrogate: LocalSurrogate, most: int, scales: dict | None = None,
-                      bounds: dict | None = None, points: dict | None = None, box: float | None = None,
+def verification_size(gaps: pd.DataFrame, surrogate: LocalSurrogate, most: int, prior: Prior | None = None,
                       step_range: dict | None = None, share: float = 0.75, min_gain: float = 0.02,
                       alpha: float = ALPHA, sided: LocalSurrogate | None = None, n_draw: int = 1000,
                       seed: int = 0) -> dict:
@@ -399,7 +401,7 @@ def verification_size(gaps: pd.DataFrame, surrogate: LocalSurrogate, most: int, 
     if not now or most <= now:
         return out
     ladder = sorted({now, most, *np.unique(np.round(np.geomspace(now, most, 6)).astype(int))})
-    out["power"] = {int(m): mean_power(gaps, surrogate, scales, bounds, points, box, step_range, alpha, sided,
+    out["power"] = {int(m): mean_power(gaps, surrogate, prior, step_range, alpha, sided,
                                        sims=None if m == now else int(m), n_draw=n_draw, seed=seed)
                     for m in ladder}
     out["sims"] = int(_smallest_worth(out["power"], share, min_gain))
@@ -407,8 +409,7 @@ def verification_size(gaps: pd.DataFrame, surrogate: LocalSurrogate, most: int, 
 
 
 def step_rounds(gaps: pd.DataFrame, surrogate: LocalSurrogate, rounds: int, most: int,
-                scales: dict | None = None, bounds: dict | None = None, points: dict | None = None,
-                box: float | None = None, step_range: dict | None = None, share: float = 0.75,
+                prior: Prior | None = None, step_range: dict | None = None, share: float = 0.75,
                 min_gain: float = 0.02, alpha: float = ALPHA, sided: LocalSurrogate | None = None,
                 n_draw: int = 1000, seed: int = 0) -> dict:
     """How many more rounds of the signature's factor steps (a round: one − and one + step per factor) are
@@ -417,14 +418,14 @@ def step_rounds(gaps: pd.DataFrame, surrogate: LocalSurrogate, rounds: int, most
     ``most`` would (none below ``min_gain``).
 
     The structural test's null re-estimates J, so an uncertain J widens it: with precise heaps the factor
-    steps, not the heaps, are what limits the power (docs/benchmark-log.md, session 10). Like
+    steps, not the heaps, are what limits the power (docs/benchmark-log.md). Like
     :func:`verification_size` the choice rests on the SEs alone (J's and the gaps'), not on the gaps.
 
     Returns ``{"more", "rounds", "most", "power": {more: mean power}}``."""
     out = {"more": 0, "rounds": rounds, "most": most, "power": {}}
     if surrogate.J_se is None or rounds < 1 or most < 1:
         return out
-    out["power"] = {m: mean_power(gaps, surrogate, scales, bounds, points, box, step_range, alpha, sided,
+    out["power"] = {m: mean_power(gaps, surrogate, prior, step_range, alpha, sided,
                                   step_runs=(rounds + m) / rounds, n_draw=n_draw, seed=seed)
                     for m in range(most + 1)}
     out["more"] = int(_smallest_worth(out["power"], share, min_gain))

@@ -15,7 +15,7 @@ from functools import cached_property
 import numpy as np
 import pandas as pd
 
-from .attribution import LocalSurrogate, gaps_table, recalibrated_point, separating_observable
+from .attribution import Attribution, LocalSurrogate, gaps_table, recalibrated_point, separating_observable
 from ..doe.design import point_actual, point_coded, search_box
 from .observations import (TARGET_OBSERVABLE, Verification, conditions_moisture, pool_summaries,
                            summarize_replicates)
@@ -94,14 +94,14 @@ class Reverification:
     ``scales``: per effect and condition the magnitude's scale; ``reps``: runs per condition and pass;
     ``pool``: the pooled simulation noise of the gap SEs; ``points``: each condition's verified point, coded
     (default: from the verification's points); ``max_cost``: a candidate whose runs would each cost more than
-    this many base runs (:func:`~cotton_calib.sim.render.run_cost`) is not re-verified — the budget counts
-    simulations, and a re-verification run of finer spheres was unfinished after 20 minutes (1.5 for a
-    base run)."""
+    this many base runs (the simulator's ``cost``; LIGGGHTS: :func:`~cotton_calib.sim.render.run_cost`) is
+    not re-verified — the budget counts simulations, not what each costs, and finer spheres can make one
+    run cost many base runs."""
 
     case: object
     sim: object
     sur: LocalSurrogate
-    res: dict
+    res: Attribution
     verification: Verification
     physical: pd.DataFrame
     conds: list
@@ -127,10 +127,10 @@ class Reverification:
         value inside the magnitudes the signatures ran at (:meth:`measured_value`), the base stepped back for
         that value. A condition whose magnitude step 2 cross-fitted (``attribute(cross_fit=True)``) carries the
         observables it was fitted on (``fitted_on``), which are not judged there."""
-        k = self.res["effects"][effect]["k"]
-        fitted_on = self.res["effects"][effect].get("fitted_on", {})
+        fit = self.res.effects[effect]
+        k, fitted_on = fit.k, fit.fitted_on
         box = search_box(self.case)
-        kf = self.res["effects"][effect].get("fold_k", {})
+        kf = fit.fold_k
         s_angle = float(self.sur.S.loc[TARGET_OBSERVABLE, effect])
         plan = {}
         for c in self.conds:
@@ -166,23 +166,20 @@ class Reverification:
 
     @cached_property
     def _base_cost(self) -> float:
-        """:func:`~cotton_calib.sim.render.run_cost` of a base run at the factors' centre (≈ 1 s to build:
-        once per diagnosis, not once per candidate)."""
-        from ..sim.render import run_cost
-
-        return run_cost(self.case, {f.name: f.center for f in self.case.factors})
+        """The simulator's cost of a base run at the factors' centre (for LIGGGHTS ≈ 1 s to work out: once per
+        diagnosis, not once per candidate)."""
+        return self.sim.simulator.cost(self.case, {f.name: f.center for f in self.case.factors})
 
     def cost_ratio(self, effect, plan: dict) -> float:
         """The largest cost of one of the plan's runs relative to a base run (taken at the factors' centre:
         the calibrated contact coefficients do not change the timestep or the sphere count)."""
-        from ..sim.render import run_cost
-
         moist = conditions_moisture(self.case, self.physical)
         x = {f.name: f.center for f in self.case.factors}
         worst = 1.0
         for c, p in plan.items():
             mag = _magnitude(effect, p["value"], moist.get(c))
-            worst = max(worst, run_cost(effect.apply(self.case, mag, moisture=moist.get(c)), x) / self._base_cost)
+            changed = effect.apply(self.case, mag, moisture=moist.get(c))
+            worst = max(worst, self.sim.simulator.cost(changed, x) / self._base_cost)
         return worst
 
     def run_effect(self, effect: str, plan: dict | None = None, tag: str = "", misses: dict | None = None,
@@ -237,7 +234,7 @@ class Reverification:
             return {"effect": effect, "status": "no shrinkage simulation succeeded"}
         after = summarize_replicates(rows, ("condition",))
         ks = [p["k"] for p in plan.values()]
-        out = {"effect": effect, "magnitude": float(np.mean(ks)) if ks else self.res["effects"][effect]["k"],
+        out = {"effect": effect, "magnitude": float(np.mean(ks)) if ks else self.res.effects[effect].k,
                "simulations": int(len(rows)), "plan": plan, "after": after, "tag": tag}
         out.update(self.judge(plan, self.verification.sims if before is None else before, after))
         if before is not None:

@@ -5,6 +5,7 @@ jobs complete (not in submission order). A job that raised yields its exception 
 broken job never stops a campaign. Backends:
 
 * :class:`LocalExecutor` — a process pool on this machine (``--workers``, default = CPU cores).
+* :class:`SerialExecutor` — this process, one job after another (cheap simulators, debugging).
 * :class:`DaskExecutor` — a Dask ``distributed`` cluster: a running scheduler (``--scheduler tcp://host:8786``,
   workers started with ``dask worker tcp://host:8786 --nthreads 1``) or, with no address, a
   ``LocalCluster`` of single-threaded worker processes.
@@ -59,6 +60,20 @@ class Executor(ABC):
 
     def __exit__(self, *exc):
         self.close()
+
+
+class SerialExecutor(Executor):
+    """One job after another in this process: for simulations too cheap for a process pool (the analytic
+    stand-in), and for debugging (a breakpoint in a job is reached)."""
+
+    name = "serial"
+
+    def as_completed(self, fn, jobs):
+        for job in jobs:
+            try:
+                yield job, fn(job)
+            except Exception as exc:  # a crashed job is a result
+                yield job, exc
 
 
 class LocalExecutor(Executor):
@@ -169,9 +184,11 @@ def check_scheduler_address(address: str) -> str:
 
 
 def make_executor(kind: str = "local", workers: int | None = None, scheduler: str | None = None) -> Executor:
-    """Build an executor by name: ``local`` or ``dask``."""
+    """Build an executor by name: ``local``, ``dask`` or ``serial``."""
     if kind == "local":
         return LocalExecutor(workers)
+    if kind == "serial":
+        return SerialExecutor()
     if kind == "dask":
         return DaskExecutor(scheduler, workers)
-    raise SolverError(f"executor = {plain(kind)}; allowed: local, dask")
+    raise SolverError(f"executor = {plain(kind)}; allowed: local, dask, serial")

@@ -1,18 +1,15 @@
 """Synthetic "physical" data with a withheld effect: the ground truth the diagnosis is checked on.
 
-:func:`synthesize` runs LIGGGHTS (through :mod:`cotton_calib.sim.runner`, so resumable and on the same executor
-as ``run``) with an effect switched on that the calibration model lacks, renders every settled heap into a
-side photo like a camera's (:func:`cotton_calib.measure.photos.render_photo`: scale, noise, blur, uneven lighting),
-measures the photos through the photo path (:func:`cotton_calib.measure.photos.measure_photo`, which gives the zone
-angles of the photo's boundary profile too) and writes
+:func:`synthesize` simulates the case (through the runner and the simulator seam: resumable, on the same
+executor as ``run``, LIGGGHTS unless told otherwise) with an effect switched on that the calibration model
+lacks, photographs every settled heap with a camera's imperfections (scale, noise, blur, uneven lighting;
+:mod:`cotton_calib.measure.camera`), measures the photos through the photo path of physical heaps (which
+gives the zone angles of the photo's boundary profile too) and writes
 
 - ``physical.csv`` — the documented long format (condition, observable, mean, sd, n, moisture);
 - ``photos/<condition>/*.png`` and ``photo_rows.csv`` — the photos and their per-photo measurements;
 - ``truth.json`` — the effect, its magnitude, the true base parameters per condition. The diagnosis never
   reads it; only benchmarks compare against it.
-
-:func:`measure_run_photo` is the one photo path used for simulations too, so that physical and simulated
-heaps are measured alike.
 """
 
 from __future__ import annotations
@@ -25,11 +22,11 @@ import pandas as pd
 
 from .. import __version__
 from ..doe.design import check_actual_values
-from ..diagnosis.effects import get_effect, section_overrides
+from ..diagnosis.effects import CATALOGUE, get_effect, section_overrides
 from ..diagnosis.observations import timed_row
 from ..errors import InputError, MeasureError, plain
 from ..files import ensure_dir, read_csv, write_csv_atomic, write_json_atomic
-from ..measure.camera import PHOTO_OBSERVABLES, measure_run_photo
+from ..measure.camera import PHOTO_OBSERVABLES
 
 SCHEMA_VERSION = 1
 #: camera of the synthetic "physical" photos (per-photo values drawn around these)
@@ -63,18 +60,23 @@ def true_points(case, n: int, spread: float = 0.5) -> pd.DataFrame:
 def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates: int = 3,
                points_path: str | Path | None = None, seed: int = 1, executor: Any = None,
                camera: dict | None = None, progress: Callable[[str], None] | None = None,
-               photos_per_heap: int = PHOTOS_PER_HEAP) -> dict:
+               photos_per_heap: int = PHOTOS_PER_HEAP, simulator=None) -> dict:
     """Make a synthetic physical dataset of ``case`` with ``effect`` at ``magnitude`` (``none`` = null).
 
     Each heap (one test) is photographed ``photos_per_heap`` times, from directions 180°/n apart starting at
     a random azimuth, each photo with its own camera draw (scale, noise, blur, light); the test's value is
     the mean of its photos (``test`` column of photo_rows.csv), as a simulated heap's value is the mean of
-    its views (``attribution_runs.sim_azimuths``). Returns the paths ``{"physical", "truth", "photos", "rows"}``.
+    its views (:func:`cotton_calib.diagnosis.campaign.sim_azimuths`). ``simulator``: who makes the heaps
+    (default LIGGGHTS; a simulator without heaps to photograph gives no photo files). Returns the paths
+    ``{"physical", "truth", "photos", "rows"}``.
     """
     n_photos = int(photos_per_heap)
     if n_photos < 1:
         raise InputError(f"synth: photos_per_heap = {plain(photos_per_heap)}; allowed: an integer >= 1")
     from ..sim.runner import SimSpec, campaign_seed, run_specs
+    from ..sim.simulator import LiggghtsSimulator
+
+    simulator = LiggghtsSimulator() if simulator is None else simulator
 
     out = Path(out)
     eff = None if effect in ("none", "", None) else get_effect(effect, include_withheld=True)
@@ -104,7 +106,7 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
                                  seed=campaign_seed(seed, k), retry_seed=campaign_seed(seed, k, 1), overrides=ov))
     if progress:
         progress(f"synth: {len(specs)} simulations with {effect} = {magnitude:g}")
-    res = run_specs(case, specs, out, executor=executor, progress=progress is not None)
+    res = run_specs(case, specs, out, executor=executor, progress=progress is not None, simulator=simulator)
     cond_of = {f"P{ci + 1:02d}": r["condition"] for ci, r in pts.iterrows()}
     rng = np.random.default_rng(seed)
     balance = np.random.default_rng([seed, 7])  # its own stream: the camera and stopwatch draws stay as before
@@ -129,7 +131,7 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
                 az0 = float(rng.uniform(0, 180))
             az = (az0 + i * 180.0 / n_photos) % 180.0
             try:
-                meas = measure_run_photo(run_dir, cam, azimuths=(az,), seed=int(rng.integers(1 << 30)), keep=True)
+                meas = simulator.photograph(run_dir, cam, azimuths=(az,), seed=int(rng.integers(1 << 30)), keep=True)
             except MeasureError as exc:
                 if progress:
                     progress(f"synth: photo of {r['sim_id']} at {az:.0f}° not measurable ({exc})")
@@ -137,8 +139,11 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
             dest = out / "photos" / _safe(cond)
             dest.mkdir(parents=True, exist_ok=True)
             photo = dest / (f"{r['sim_id']}.png" if n_photos == 1 else f"{r['sim_id']}_{i + 1}.png")
-            (run_dir / f"photo_{int(round(az)):03d}.png").replace(photo)
-            shots.append({"condition": cond, "test": r["sim_id"], "photo": str(photo.relative_to(out)), **cam,
+            shot = run_dir / f"photo_{int(round(az)):03d}.png"
+            if shot.is_file():
+                shot.replace(photo)
+            shots.append({"condition": cond, "test": r["sim_id"],
+                          "photo": str(photo.relative_to(out)) if photo.is_file() else "", **cam,
                           "azimuth_deg": az, **meas})
         timed = timed_row(r)
         if timed and shots:  # hand-timed once per test: the stopwatch adds its own scatter
@@ -156,8 +161,7 @@ def synthesize(case, effect: str, magnitude: float, out: str | Path, replicates:
     write_csv_atomic(phys, out / "physical.csv")
     truth = {"schema_version": SCHEMA_VERSION, "tool_version": __version__, "case": case.name,
              "effect": effect if eff is not None else "none", "magnitude": float(magnitude),
-             "in_catalogue": bool(eff is not None and effect in __import__("cotton_calib.diagnosis.effects",
-                                                                            fromlist=["CATALOGUE"]).CATALOGUE),
+             "in_catalogue": bool(eff is not None and effect in CATALOGUE),
              "scaling": None if eff is None else eff.scaling, "replicates": replicates, "seed": seed,
              "camera": base_cam, "photos_per_heap": n_photos, "points": pts.to_dict(orient="records"),
              "simulations": int(len(res)), "ok": int((res["status"] == "ok").sum())}
