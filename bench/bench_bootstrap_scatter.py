@@ -49,10 +49,11 @@ def main():
         for d in range(a.draws):
             rng = np.random.default_rng([a.seed, t, d])
             gaps = world.gaps(rng, truth)
-            res = att.attribute(gaps, sur, world.scales, world.bounds)
+            prior = att.Prior(world.scales, world.bounds)
+            res = att.attribute(gaps, sur, prior)
             for kind, own in (("own", True), ("pooled", False)):
                 boot = att.bootstrap_attribution(gaps, runs, world.fac, world.obs, n_boot=a.boot, seed=d,
-                                                 own_scatter=own, scales=world.scales, bounds=world.bounds)
+                                                 own_scatter=own, prior=prior)
                 v = att.verdict(res, boot, sur, world.obs)
                 k = v["kind"]
                 tt = tally[kind]

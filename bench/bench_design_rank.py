@@ -43,18 +43,18 @@ def rank_case(case, cdir: Path, design: pd.DataFrame, n_boot: int, seed: int) ->
     out = []
     for label, table in (("signature runs", runs), ("+ design runs", pd.concat([runs, design], ignore_index=True))):
         inp = prediction_inputs(case, physical, ver, table, effects, obs)
-        kw = {"scales": inp["scales"], "bounds": inp["bounds"], "points": inp["points"], "box": search_box(case)}
+        prior = att.Prior(inp["scales"], inp["bounds"], inp["points"], search_box(case))
         sur = att.local_linear_surrogate(table, fac, obs)
-        res = att.attribute(inp["gaps"], sur, kw["scales"], kw["bounds"], points=kw["points"], box=kw["box"])
-        boot = att.bootstrap_attribution(inp["gaps"], table, fac, obs, n_boot=n_boot, seed=seed, **kw)
+        res = att.attribute(inp["gaps"], sur, prior)
+        boot = att.bootstrap_attribution(inp["gaps"], table, fac, obs, n_boot=n_boot, seed=seed, prior=prior)
         e = truth["effect"]
         p_first = boot.loc[boot["effect"] == e, "first"].mean() if len(boot) else float("nan")
-        rank = res["ranking"]
+        rank = res.ranking
         out.append({"case": cdir.name, "fit": label, "truth": e,
                     **{f"J_se {f[:-len('_coded')]}": float(sur.J_se.loc["angle_deg", f]) for f in fac},
                     "first three": ", ".join(rank[:3]), "truth rank": rank.index(e) + 1 if e in rank else None,
-                    "p_first": p_first, "k": res["effects"].get(e, {}).get("k"), "true k": truth["magnitude"],
-                    "explained": res["effects"].get(e, {}).get("explained")})
+                    "p_first": p_first, "k": res.effects[e].k if e in res.effects else None, "true k": truth["magnitude"],
+                    "explained": res.effects[e].explained if e in res.effects else None})
     return out
 
 

@@ -37,8 +37,8 @@ import pandas as pd
 
 from cotton_calib import CASES
 from cotton_calib.case import load_case
-from cotton_calib.diagnosis.attribution import attribute, local_linear_surrogate
-from cotton_calib.diagnosis.campaign import SimulationBudget, _plan_signatures, prediction_inputs
+from cotton_calib.diagnosis.attribution import Prior, attribute, local_linear_surrogate
+from cotton_calib.diagnosis.campaign import DiagnosisSettings, SimulationBudget, _plan_signatures, prediction_inputs
 from cotton_calib.doe.design import coded_columns, search_box
 from cotton_calib.diagnosis.power import power_curve, sided_signatures
 from cotton_calib.diagnosis.diagnose import diagnose
@@ -72,11 +72,12 @@ def _one_case(case, effect, mag, cdir, args, k, ex, out, log):
     # with --verify-max the verification may grow to that many runs per condition, and the re-verifications
     # with it
     budget = (1 + reverify) * args.conditions * vr + backtrack
-    res = diagnose(case, syn["physical"], args.model, None, cdir / "diagnosis", budget=budget,
-                   signatures_path=out / "signature_runs.csv", executor=ex, seed=args.seed + 100 * (k + 1) + 7,
-                   progress=log, verify_replicates=args.verify_replicates, second_pass=not args.no_second_pass,
-                   miss_step=not args.no_miss_step, max_cost=args.max_cost, verify_max=args.verify_max,
-                   design_runs_path=args.design_runs, cross_fit=args.cross_fit)
+    settings = DiagnosisSettings(budget=budget, seed=args.seed + 100 * (k + 1) + 7, reps_verify=args.verify_replicates,
+                                 second_pass=not args.no_second_pass, miss_step=not args.no_miss_step,
+                                 max_cost=args.max_cost, verify_max=args.verify_max, cross_fit=args.cross_fit)
+    res = diagnose(case, cdir / "diagnosis", physical=syn["physical"], model=args.model,
+                   signatures=out / "signature_runs.csv", design_runs=args.design_runs, settings=settings,
+                   executor=ex, progress=log)
     return syn, res
 
 
@@ -108,19 +109,20 @@ def _oracle(case, syn: dict, cdir: Path, sig_path: Path, truth: dict, att: dict)
     inp = prediction_inputs(case, physical, ver, runs, list(CATALOGUE.values()), obs)
     val = CATALOGUE[e].value(truth["magnitude"])
     sur = local_linear_surrogate(runs, factor_cols, obs)
-    res = attribute(inp["gaps"], sur, inp["scales"],
-                    {**inp["bounds"], e: (val, val)}, points=inp["points"], box=search_box(case))
+    res = attribute(inp["gaps"], sur, Prior(inp["scales"], {**inp["bounds"], e: (val, val)}, inp["points"],
+                                        search_box(case)))
     rank = att.get("ranking") or []
     # could this campaign's test see the truth at all? (its power at the true magnitude, from the gaps' SEs
     # and the truth's own signature: below ½ a "no gap" verdict is the likely outcome), also debiased for
     # the signature runs' noise, and the share of that noise in the signature (high: the power optimistic)
     sided = sided_signatures(runs, factor_cols, obs)[0]
-    curves = {tag: power_curve(inp["gaps"], sur, inp["scales"], inp["points"], search_box(case), sided=sided,
-                               noise=True, debiased=tag == "_debiased") for tag in ("", "_debiased")}
+    prior = Prior(inp["scales"], points=inp["points"], box=search_box(case))
+    curves = {tag: power_curve(inp["gaps"], sur, prior, sided=sided, noise=True, debiased=tag == "_debiased")
+              for tag in ("", "_debiased")}
     power = {f"truth_power{tag}": float(c.power(e, val)[0]) for tag, c in curves.items()}
     return {"truth_rank": rank.index(e) + 1 if e in rank else None, "truth_explained": eff[e].get("explained"),
-            "oracle_explained": res["effects"][e]["explained_structural"],  # nan: no gap above the noise floor
-            "oracle_explained_raw": res["effects"][e]["explained"], **power,
+            "oracle_explained": res.effects[e].explained_structural,  # nan: no gap above the noise floor
+            "oracle_explained_raw": res.effects[e].explained, **power,
             "truth_noise_share": curves[""].share_of_noise(e, np.sign(val) or 1.0)}
 
 
@@ -265,7 +267,7 @@ def main() -> None:
                             "predicted_shrinkage": None, "measured_shrinkage": None,
                             "structural_shrinkage": None, "goal": False, "verdict": str(exc)})
             continue
-        att = res["report"].get("attribution", {})
+        att = res.report.get("attribution", {})
         truth = json.loads(Path(syn["truth"]).read_text())  # opened only now, to score
         kind = att.get("kind")
         named = att.get("effect") or (att.get("candidates") or [None])[0]

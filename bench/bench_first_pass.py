@@ -41,17 +41,17 @@ def attribute(world, sur, gaps, cells_out, drop=None):
     if drop:
         keep = [e for e in sur.S.columns if e != drop]
         sur = dataclasses.replace(sur, S=sur.S[keep], S_se=sur.S_se[keep])
-    return att.attribute(gaps, sur, world.scales, world.bounds, calibrate=False, cross_fit=cells_out,
-                         cells_out=cells_out)
+    return att.attribute(gaps, sur, att.Prior(world.scales, world.bounds),
+                         att.Scoring(calibrate=False, cross_fit=cells_out, cells_out=cells_out))
 
 
 def score(res, truth, k_true, wet):
     """(truth first, truth's structural share, a wrong effect named, truth's k at ``wet`` within 25 %)."""
-    top = res["ranking"][0]
-    eff = res["effects"]
-    share = lambda e: eff[e]["explained_structural"] if np.isfinite(eff[e]["explained_structural"]) else eff[e]["explained"]  # noqa: E731
-    named = res["structural"]["p"] < 0.05 and share(top) >= 0.5
-    k_wet = eff.get(truth, {}).get("fold_k", {}).get(wet, np.nan)
+    top = res.ranking[0]
+    eff = res.effects
+    share = lambda e: eff[e].explained_structural if np.isfinite(eff[e].explained_structural) else eff[e].explained  # noqa: E731
+    named = res.structural.p < 0.05 and share(top) >= 0.5
+    k_wet = eff[truth].fold_k.get(wet, np.nan) if truth in eff else np.nan
     return (top == truth, share(truth) if truth in eff else np.nan, named and top != truth,
             abs(k_wet / k_true - 1) < 0.25 if truth in eff else np.nan)
 

@@ -22,7 +22,7 @@ import numpy as np
 import pandas as pd
 
 from cotton_calib import CASES
-from cotton_calib.calibrate import calibrate, paper_errors
+from cotton_calib.calibrate import calibrate
 from cotton_calib.doe.design import design_for_case
 from cotton_calib.case import Target, load_case
 from cotton_calib.sim.executors import LocalExecutor
@@ -82,12 +82,12 @@ def main() -> None:
               f"{r.verify_sd_deg:5.2f} {r.verify_n:2d} | {r.error_percent:7.2f} {str(bool(r.within_noise)):>5} "
               f"{str(bool(r.meets_goal)):>5}")
     v = res.verify
-    pe = paper_errors()
+    pe = case.reference.errors() if case.reference is not None else pd.DataFrame(columns=["error_percent"])
     print(f"\nfinal error: {', '.join(f'{e:.2f} %' for e in v.error_percent)} "
           f"(mean {v.error_percent.mean():.2f} %; under {a.goal_percent:g} % and inside the SE: "
           f"{int(v.meets_goal.sum())} of {len(v)} targets)")
     if len(pe):
-        print(f"paper (Table 5): {', '.join(f'{e:.2f} %' for e in pe.error_percent)}")
+        print(f"{case.reference.label}: {', '.join(f'{e:.2f} %' for e in pe.error_percent)}")
 
 
 if __name__ == "__main__":

@@ -43,7 +43,7 @@ def shares(runs: pd.DataFrame) -> pd.Series:
     scales = att.scales_for(effects, list(MOISTURE), MOISTURE)
     sur = att.local_linear_surrogate(runs, fac, obs)
     sided, steps = sided_signatures(runs, fac, obs)
-    det = detectable_magnitudes(gaps, sur, scales, None, step_range=steps, sided=sided, plans=[(4, 2)])
+    det = detectable_magnitudes(gaps, sur, att.Prior(scales), step_range=steps, sided=sided, plans=[(4, 2)])
     return pd.Series({e: d.get("noise_share") for e, d in det["plans"][0]["effects"].items()})
 
 

@@ -123,7 +123,7 @@ class World:
             sur = dataclasses.replace(sur, J=t.J, J_se=t.J_se * 0, base=t.base)
         elif known == "S":
             sur = dataclasses.replace(sur, S=t.S, S_se=t.S_se * 0)
-        return att.attribute(gaps, sur, self.scales, self.bounds)["ranking"]
+        return att.attribute(gaps, sur, att.Prior(self.scales, self.bounds)).ranking
 
 
 def more(world, rng, rows, names: list[str], count: int) -> list[dict]:
@@ -172,7 +172,7 @@ def main():
             df = pd.DataFrame(rows)
             sur = att.local_linear_surrogate(df, world.fac, world.obs)
             sided, spans = sided_signatures(df, world.fac, world.obs)
-            n = step_rounds(gaps, sur, 1, min(rounds, 3), world.scales, world.bounds, None, None, spans,
+            n = step_rounds(gaps, sur, 1, min(rounds, 3), att.Prior(world.scales, world.bounds), spans,
                             sided=sided)["more"]
             chosen.append(n)
             rows3 = more(world, r2, rows + world.steps(r2, n), ranking[:3], a.extra - n * 2 * len(world.fac))
@@ -185,7 +185,7 @@ def main():
             df = pd.DataFrame(rows + ccd)
             sur = att.local_linear_surrogate(df, world.fac, world.obs)
             sided, spans = sided_signatures(df, world.fac, world.obs)
-            n = step_rounds(gaps, sur, 1, min(rounds, 3), world.scales, world.bounds, None, None, spans,
+            n = step_rounds(gaps, sur, 1, min(rounds, 3), att.Prior(world.scales, world.bounds), spans,
                             sided=sided)["more"]
             chosen_ccd.append(n)
             rows4 = more(world, r2, rows + ccd + world.steps(r2, n), ranking_ccd[:3],

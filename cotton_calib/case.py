@@ -607,9 +607,24 @@ def _reference(chk: _Checker, raw: dict, path: Path) -> Reference | None:
     return out
 
 
-def load_case(path: str | Path) -> Case:
-    """Load ``path`` (a case.toml, or a folder holding one) and validate every field."""
+def find_case(path: str | Path) -> Path:
+    """``path`` where it exists, else the bundled case it names (``cases/quick`` or ``quick``: the cases the
+    package ships, :data:`cotton_calib.CASES`), so the bundled cases are found from any folder and from an
+    installed package; else ``path`` as it is (refused by :func:`load_case`)."""
+    from . import CASES
+
     path = Path(path)
+    if path.exists() or path.is_absolute():
+        return path
+    parts = path.parts[1:] if path.parts[:1] == ("cases",) else path.parts
+    bundled = CASES.joinpath(*parts) if parts else None
+    return bundled if bundled is not None and bundled.exists() else path
+
+
+def load_case(path: str | Path) -> Case:
+    """Load ``path`` (a case.toml, or a folder holding one; or a bundled case by name, :func:`find_case`) and
+    validate every field."""
+    path = find_case(path)
     if path.is_dir():
         path = path / "case.toml"
     if not path.is_file():

@@ -44,7 +44,10 @@ def friendly(fn):
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="cotton-calib")
 def main():
-    """Calibrate DEM contact parameters of chopped cotton stems against angle-of-repose tests (LIGGGHTS)."""
+    """Calibrate DEM contact parameters of chopped cotton stems against angle-of-repose tests (LIGGGHTS).
+
+    A CASE is a case folder, its case.toml, or a case the package ships, by its name in cases/ (cases/quick,
+    cases/tiny, cases/liang2022), found from any folder."""
 
 
 def where_options(fn):
@@ -85,10 +88,10 @@ def executor_options(fn):
 
 def case_option(**kw):
     return click.option("--case", "case_path", type=click.Path(path_type=Path), required=True,
-                        help="case folder or case.toml", **kw)
+                        help="case folder, case.toml or bundled case (cases/quick)", **kw)
 
 
-# ==== statistics: design / fit / optimize (issue: foundation and statistics) ====
+# ==== statistics: design / fit / optimize ====
 @main.command("design")
 @click.argument("case_path", metavar="CASE", type=click.Path(path_type=Path))
 @click.option("--out", type=click.Path(path_type=Path), default=Path("design.csv"), show_default=True)
@@ -173,7 +176,7 @@ def optimize_cmd(model_path, target_list, sd_list, targets_csv, out):
     click.echo(f"wrote {out}")
 
 
-# ==== simulation: run (issue: simulation) ====
+# ==== simulation: run ====
 @main.command("run")
 @click.argument("design", type=click.Path(path_type=Path))
 @case_option()
@@ -210,7 +213,7 @@ def run_cmd(design, case_path, out_dir, replicates, workers, executor_kind, sche
         sys.exit(1)
 
 
-# ==== measurement: measure / measure-photo (issue: measurement) ====
+# ==== measurement: measure / measure-photo ====
 def _measurement_settings(case_path):
     from .case import Measurement, load_case
 
@@ -311,7 +314,7 @@ def measure_photo_cmd(photos, mm_per_px, reference_mm, method, case_path, out, a
     _echo_groups(summary.rename(columns={"angle_mean": "a_mean", "angle_sd": "a_sd"}), "a")
 
 
-# ==== chain: calibrate / report (issue: calibrate) ====
+# ==== chain: calibrate / report ====
 @main.command("calibrate")
 @click.argument("case_path", metavar="CASE", type=click.Path(path_type=Path))
 @click.option("--out", "out_dir", type=click.Path(path_type=Path), default=None,
@@ -381,7 +384,7 @@ def report_cmd(folder, out_path):
         click.echo(f"report: {build_report(folder, out_path)}")
 
 
-# ==== diagnosis: diagnose / synth (issue: diagnose) ====
+# ==== diagnosis: diagnose / synth ====
 @main.command("diagnose")
 @click.argument("case_dir", type=click.Path(path_type=Path))
 @click.option("--physical", "physical", type=click.Path(path_type=Path), default=None,

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Install cotton-calib and its solver: Debian's LIGGGHTS (+ MPI launcher) and the Python package (editable,
-# so templates/ and cases/ are found beside the package).
+# Install cotton-calib and its solver: Debian's LIGGGHTS (+ MPI launcher) and the Python package, editable
+# (edits take effect at once) with the test and Dask extras (the tests run a real Dask cluster). A user's
+# non-editable install (pip install .) carries templates/, cases/ and solver/ inside the package.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"

@@ -117,8 +117,8 @@ class DaskExecutor(Executor):
     def __init__(self, scheduler: str | None = None, workers: int | None = None):
         try:
             from distributed import Client, LocalCluster
-        except ImportError:  # pragma: no cover - dask[distributed] is a dependency
-            raise SolverError("the dask executor needs dask[distributed]: pip install 'dask[distributed]'") from None
+        except ImportError:  # the dask extra is not installed
+            raise SolverError("the dask executor needs Dask: pip install 'cotton-calib[dask]'") from None
         self._cluster = None
         self._remote = bool(scheduler)
         if scheduler:
