@@ -20,6 +20,7 @@ from typing import Iterable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 from scipy import stats
+from scipy.linalg import lapack
 from scipy.optimize import brentq
 
 from ..errors import InputError
@@ -430,56 +431,92 @@ def _folds(conds: list, all_obs: list, scoring: Scoring, fit_obs: set, held_obs:
     return [(conds, fit_obs - held_obs, conds, held_obs - fit_obs)]
 
 
+def _lower_inverse(L: np.ndarray) -> np.ndarray:
+    """L⁻¹ of a lower-triangular Cholesky factor (LAPACK's triangular inverse, not a general one): the
+    whitening of the cells whose covariance is L·Lᵀ."""
+    inv, info = lapack.dtrtri(L, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError(f"singular Cholesky factor (dtrtri info {info})")
+    return inv
+
+
+@dataclass(frozen=True)
+class _Block:
+    """Cells of one condition (a subset of its observables): their gaps, SEs and signature rows, the whitening
+    ``Linv`` = L⁻¹ of their covariance's Cholesky factor L, and the whitened-to-be gaps ``gv`` = g − J·m_c."""
+
+    obs: np.ndarray
+    se: np.ndarray
+    gap: np.ndarray
+    S: np.ndarray  # cells × effects
+    L: np.ndarray
+    Linv: np.ndarray
+    gv: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.obs)
+
+
 class _Whitened:
     """The gap cells whitened condition by condition: ``Σ_c = diag(se²) + J·diag(v_c)·Jᵀ`` with the
     re-calibration prior's variance v_c, and per cell of a held-out condition its conditional regression on
-    the condition's other cells (cached: it does not depend on the effect)."""
+    the condition's other cells (cached: it does not depend on the effect). The cells are arrays taken
+    from the frame once per condition."""
 
     def __init__(self, fr: StructuralFrame, surrogate: LocalSurrogate, prior: Prior):
-        self.g, self.prior, self.J, self.S, self.p = fr.gaps, fr.prior, surrogate.J, surrogate.S, prior
+        self.prior, self.p = fr.prior, prior
+        self.effects = list(surrogate.S.columns)
+        g = fr.gaps
+        self._cells = {}
+        for c in fr.conditions:
+            cell = g[g["condition"] == c]
+            obs = cell["observable"].to_numpy()
+            self._cells[c] = (obs, cell["se"].to_numpy(float), cell["gap"].to_numpy(float),
+                              _rows(surrogate.J, obs), _rows(surrogate.S, obs))
         self._one_out: dict = {}
 
-    def block(self, c, obs_set):
-        """Whitening of the cells of condition c restricted to obs_set: (cells, L⁻¹, g − J·m_c)."""
-        g = self.g
-        cell = g[(g["condition"] == c) & g["observable"].isin(obs_set)]
-        if cell.empty:
-            return cell, None, None
-        Jc = self.J.loc[cell["observable"]].to_numpy(float)
+    def block(self, c, obs_set) -> _Block | None:
+        """Whitening of the cells of condition c restricted to ``obs_set`` (None: no such cell)."""
+        obs, se, gap, J, S = self._cells[c]
+        keep = np.isin(obs, list(obs_set))
+        if not keep.any():
+            return None
+        Jc = J[keep]
         mean, var = self.prior[c]
-        cov = np.diag(cell["se"].to_numpy(float) ** 2) + Jc @ np.diag(var) @ Jc.T
-        Linv = np.linalg.inv(np.linalg.cholesky(cov + 1e-18 * np.eye(len(cell))))
-        return cell, Linv, cell["gap"].to_numpy(float) - Jc @ mean
+        cov = np.diag(se[keep] ** 2) + Jc @ np.diag(var) @ Jc.T
+        L = np.linalg.cholesky(cov + 1e-18 * np.eye(int(keep.sum())))
+        Linv = _lower_inverse(L)
+        return _Block(obs[keep], se[keep], gap[keep], S[keep], L, Linv, gap[keep] - Jc @ mean)
 
-    def design(self, e, c, cell) -> np.ndarray:
-        return self.p.scale(e, c) * self.S.loc[cell["observable"], e].to_numpy(float)
+    def design(self, e, c, blk: _Block) -> np.ndarray:
+        return self.p.scale(e, c) * blk.S[:, self.effects.index(e)]
 
     def gls(self, e, blocks, conds_) -> tuple[float, float]:
         """Σ wa·wg and Σ wa·wa of effect e's whitened design against the whitened gaps over ``blocks``."""
         num = den = 0.0
-        for (cell, Li, gv), c in zip(blocks, conds_):
-            if Li is not None:
-                wa = Li @ self.design(e, c, cell)
-                num += float(wa @ (Li @ gv))
+        for blk, c in zip(blocks, conds_):
+            if blk is not None:
+                wa = blk.Linv @ self.design(e, c, blk)
+                num += float(wa @ (blk.Linv @ blk.gv))
                 den += float(wa @ wa)
         return num, den
 
-    def one_out(self, c, Li) -> list[tuple]:
-        """Per cell j of held-out condition c (whitening ``Li``): the other cells, their whitening (to fit k
-        on), and j's conditional regression on them and SD (to score j given them)."""
-        if (c, len(Li)) not in self._one_out:
-            L = np.linalg.inv(Li)
-            cov = L @ L.T
+    def one_out(self, c, blk: _Block) -> list[tuple]:
+        """Per cell j of held-out condition c: the other cells, their whitening (to fit k on), and j's
+        conditional regression on them and SD (to score j given them)."""
+        key = (c, len(blk))
+        if key not in self._one_out:
+            cov = blk.L @ blk.L.T
             n = len(cov)
             rows = []
             for j in range(n):
                 rest = np.arange(n) != j
                 c_rr = cov[np.ix_(rest, rest)]
                 A = np.linalg.solve(c_rr, cov[rest, j])
-                Li_r = np.linalg.inv(np.linalg.cholesky(c_rr + 1e-18 * np.eye(n - 1)))
+                Li_r = _lower_inverse(np.linalg.cholesky(c_rr + 1e-18 * np.eye(n - 1)))
                 rows.append((rest, Li_r, A, math.sqrt(max(cov[j, j] - A @ cov[rest, j], 1e-300))))
-            self._one_out[c, len(Li)] = rows
-        return self._one_out[c, len(Li)]
+            self._one_out[key] = rows
+        return self._one_out[key]
 
 
 def _k_of(num: float, den: float, bnd) -> float:
@@ -496,43 +533,43 @@ def _fit_effect(e: str, w: _Whitened, folds, fold_blocks, blocks_all, n_cells: i
     for (train, test), (tr_c, _, _, _) in zip(fold_blocks, folds):
         num, den = w.gls(e, train, tr_c)
         k = _k_of(num, den, bnd)
-        for cell, Li, gv, c in test:
-            if Li is None:
+        for blk, c in test:
+            if blk is None:
                 continue
-            a = w.design(e, c, cell)
-            obs_c = cell["observable"].to_numpy()
+            Li, gv = blk.Linv, blk.gv
+            a = w.design(e, c, blk)
+            obs_c = blk.obs
             held_c = c not in tr_c  # a whole condition held out (not an observable across conditions)
             if held_c:
                 fold_k[c] = k
                 if scoring.cross_fit:
-                    own = cross_fit_cells(a, 1 / cell["se"].to_numpy(float) ** 2)
+                    own = cross_fit_cells(a, 1 / blk.se ** 2)
                     if own.any():  # the re-verification's k: the others and half of c's own cells
                         n_f, d_f = w.gls(e, [w.block(c, set(obs_c[own]))], [c])
                         fold_k[c], fitted_on[c] = _k_of(num + n_f, den + d_f, bnd), list(obs_c[own])
-            if held_c and scoring.cells_out and len(cell) >= 2:
+            if held_c and scoring.cells_out and len(blk) >= 2:
                 # each cell scored given the rest of its condition, k fitted on those and the others
-                k_j = np.empty(len(cell))
-                for j, (rest, Li_r, A, sd) in enumerate(w.one_out(c, Li)):
+                k_j = np.empty(len(blk))
+                for j, (rest, Li_r, A, sd) in enumerate(w.one_out(c, blk)):
                     wa, wg = Li_r @ a[rest], Li_r @ gv[rest]
                     k_j[j] = _k_of(num + float(wa @ wg), den + float(wa @ wa), bnd)
                     gh, ah = gv[j] - A @ gv[rest], a[j] - A @ a[rest]
                     sse += float((gh - k_j[j] * ah) / sd) ** 2
                     sse0 += float(gh / sd) ** 2
             else:
-                k_j = np.full(len(cell), k)
+                k_j = np.full(len(blk), k)
                 sse += float(np.sum((Li @ (gv - k * a)) ** 2))
                 sse0 += float(np.sum((Li @ gv) ** 2))
             n_held += len(gv)
             # report what a re-calibration cannot remove: v − E[Jδ | v] = (Σ − τ²JJᵀ) Σ⁻¹ v
-            keep = np.diag(cell["se"].to_numpy(float) ** 2) @ (Li.T @ Li)
+            keep = np.diag(blk.se ** 2) @ (Li.T @ Li)
             before = keep @ gv
             after = before - k_j * (keep @ a)  # each cell at the k it was predicted with
-            for (_, row), b0, a0, kj in zip(cell.iterrows(), before, after, k_j):
-                cells.append({"effect": e, "condition": c, "observable": row["observable"],
-                              "gap": float(row["gap"]), "before": float(b0), "after": float(a0),
-                              "se": float(row["se"]), "k_fold": float(kj)})
+            for o, g0, s0, b0, a0, kj in zip(obs_c, blk.gap, blk.se, before, after, k_j):
+                cells.append({"effect": e, "condition": c, "observable": o, "gap": float(g0), "before": float(b0),
+                              "after": float(a0), "se": float(s0), "k_fold": float(kj)})
     # all conditions: the magnitude reported, its SE and the χ² left with it
-    wd = [(c, Li @ w.design(e, c, cell), Li @ gv) for c, (cell, Li, gv) in blocks_all.items() if Li is not None]
+    wd = [(c, blk.Linv @ w.design(e, c, blk), blk.Linv @ blk.gv) for c, blk in blocks_all.items() if blk is not None]
     num_all = den_all = 0.0
     for _, wa, wg in wd:
         num_all += float(wa @ wg)
@@ -592,9 +629,9 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, prior: Prior | None
     held_obs = set(scoring.heldout_observables or g["observable"])
     folds = _folds(conds, sorted(set(g["observable"])), scoring, fit_obs, held_obs)
     blocks_all = {c: w.block(c, set(g["observable"])) for c in conds}
-    chi2 = float(sum(np.sum((Li @ gv) ** 2) for _, Li, gv in blocks_all.values() if Li is not None))
+    chi2 = float(sum(np.sum((b.Linv @ b.gv) ** 2) for b in blocks_all.values() if b is not None))
     p_omnibus = float(stats.chi2.sf(chi2, len(g)))
-    fold_blocks = [([w.block(c, fo) for c in train], [w.block(c, ho) + (c,) for c in test])
+    fold_blocks = [([w.block(c, fo) for c in train], [(w.block(c, ho), c) for c in test])
                    for train, fo, test, ho in folds]
     effects, cells = {}, []
     for e in surrogate.S.columns:

@@ -19,6 +19,7 @@ from typing import Any, Sequence
 
 import numpy as np
 import pandas as pd
+import statsmodels.api as sm
 from scipy import stats
 
 from ..doe.design import actual_to_coded
@@ -37,12 +38,8 @@ class Surrogate:
         self.k = model.k
 
     def predict(self, coded: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        from ..doe.surface import model_matrix
-
-        X = model_matrix(np.atleast_2d(np.asarray(coded, float)), self.model.terms)
-        mean = X @ self.model.coef
-        lev = np.einsum("ij,jk,ik->i", X, self.model.xtx_inv, X)
-        return mean, np.sqrt(self.model.sigma2 * lev)
+        sf = self.model.prediction(np.atleast_2d(np.asarray(coded, float))).summary_frame()
+        return sf["mean"].to_numpy(), sf["mean_se"].to_numpy()
 
     def gradient(self, coded: np.ndarray) -> np.ndarray:
         return np.asarray(self.model.gradient(np.atleast_2d(coded)), float)[0]
@@ -83,10 +80,12 @@ def welch(m1: float, s1: float, n1: int, m2: float, s2: float, n2: int, alpha: f
     v2 = s2 ** 2 / n2
     se = math.sqrt(v1 + v2)
     den = (v1 ** 2 / (n1 - 1) if n1 > 1 else 0.0) + (v2 ** 2 / (n2 - 1) if n2 > 1 else 0.0)
-    df = (v1 + v2) ** 2 / den if den > 0 else math.inf
+    df = (v1 + v2) ** 2 / den if den > 0 else math.inf  # Welch–Satterthwaite
     d = m1 - m2
     tcrit = stats.t.ppf(1 - alpha / 2, df) if math.isfinite(df) else stats.norm.ppf(1 - alpha / 2)
-    if se > 0:
+    if se > 0 and n1 > 1 and n2 > 1 and math.isfinite(df):
+        p = stats.ttest_ind_from_stats(m1, s1, n1, m2, s2, n2, equal_var=False).pvalue
+    elif se > 0:  # a side with one value and a known SD (pooled): its variance is taken as known
         p = 2 * (stats.t.sf(abs(d) / se, df) if math.isfinite(df) else stats.norm.sf(abs(d) / se))
     else:
         p = 0.0 if d != 0 else 1.0
@@ -231,11 +230,10 @@ def gap_pattern(values: Sequence[float], ses: Sequence[float], moisture: Sequenc
     trend_p = 1.0
     if x is not None and np.isfinite(x).all() and y.size >= 3 and np.ptp(x) > 0:
         X = np.column_stack([np.ones_like(x), x])
-        W = np.diag(w)
-        cov = np.linalg.inv(X.T @ W @ X)
-        beta = cov @ X.T @ W @ y
+        fit = sm.WLS(y, X, weights=w).fit(cov_type="fixed scale")  # the SEs known: scale 1
+        beta = fit.params
         q_lin = float(np.sum(w * (y - X @ beta) ** 2))
-        slope_se = float(math.sqrt(cov[1, 1]))
+        slope_se = float(fit.bse[1])
         lr = q_const - q_lin  # chi2(1) under the constant model (known variances)
         trend_p = float(stats.chi2.sf(lr, 1))
         out.update({

@@ -23,7 +23,6 @@ from typing import Sequence
 
 import numpy as np
 import pandas as pd
-from scipy.optimize import brentq
 
 from ..errors import DesignError, InputError, plain
 
@@ -38,17 +37,12 @@ def coded_names(k: int) -> list[str]:
 
 
 def _orthogonal_alpha(k: int, center_points: int) -> float:
-    """α that makes the centred pure-quadratic columns orthogonal to each other (orthogonal CCD)."""
-
-    def off_diagonal(alpha: float) -> float:
-        x = ccd_coded(k, alpha, center_points)[coded_names(k)].to_numpy()
-        q = x[:, :2] ** 2
-        q = q - q.mean(axis=0)
-        return float(q[:, 0] @ q[:, 1])
-
+    """α that makes the centred pure-quadratic columns orthogonal to each other (orthogonal CCD): the closed
+    form ``α⁴ = F·(√N − √F)² / 4`` with F = 2^k factorial and N = F + 2k + n₀ runs."""
     if k < 2:
         return 1.0
-    return float(brentq(off_diagonal, 0.5, 10.0, xtol=1e-12))
+    f, n = 2.0 ** k, 2.0 ** k + 2 * k + center_points
+    return float((f * (math.sqrt(n) - math.sqrt(f)) ** 2 / 4) ** 0.25)
 
 
 def resolve_alpha(alpha: str | float, k: int, center_points: int) -> float:

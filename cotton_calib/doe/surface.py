@@ -28,7 +28,9 @@ from typing import Any, Sequence
 import numpy as np
 import pandas as pd
 import statsmodels.api as sm
+import statsmodels.formula.api as smf
 from scipy import stats
+from statsmodels.stats.anova import anova_lm
 
 from ..case import Factor
 from .design import LETTERS, check_coded_actual, coded_columns, coded_names
@@ -194,6 +196,21 @@ class SurfaceModel:
     response: str = "angle_deg"
     removed_terms: list[str] = field(default_factory=list)
     source: str = ""
+    _ols: Any = field(default=None, repr=False, compare=False)  # statsmodels' fit of ``data`` (made when needed)
+
+    def ols(self):
+        """statsmodels' OLS results of these terms on this model's data (fitted once; a model read from
+        model.json is refitted on the data it carries): what prediction and influence come from."""
+        if self._ols is None:
+            X = model_matrix(self.data[self.letters].to_numpy(float), self.terms)
+            self._ols = sm.OLS(self.data[self.response].to_numpy(float), X).fit()
+        return self._ols
+
+    def prediction(self, x, coded: bool = True):
+        """statsmodels' prediction at ``x`` (coded by default): ``.summary_frame(alpha)`` gives the mean, its
+        SE and CI, and the interval of a new observation."""
+        xc = self._as_array(x, by_name=False) if coded else self.to_coded(x)
+        return self.ols().get_prediction(model_matrix(xc, self.terms))
 
     # --------------------------------------------------------------------------- coding
     def require_factors(self, factor_names: Sequence[str], source) -> None:
@@ -261,13 +278,10 @@ class SurfaceModel:
         return g
 
     def prediction_interval(self, x, level: float = 0.95, coded: bool = True):
-        """``(prediction, low, high)`` of a new single observation at ``x`` (Student t, ``df_resid``)."""
-        xc = self._as_array(x, by_name=False) if coded else self.to_coded(x)
-        X = model_matrix(xc, self.terms)
-        pred = X @ self.coef
-        lev = np.einsum("ij,jk,ik->i", X, self.xtx_inv, X)
-        half = stats.t.ppf(0.5 + level / 2, self.df_resid) * np.sqrt(self.sigma2 * (1 + lev))
-        return pred, pred - half, pred + half
+        """``(prediction, low, high)`` of a new single observation at ``x`` (Student t, ``df_resid``):
+        statsmodels' ``obs_ci`` of :meth:`prediction`."""
+        sf = self.prediction(x, coded).summary_frame(alpha=1 - level)
+        return sf["mean"].to_numpy(), sf["obs_ci_lower"].to_numpy(), sf["obs_ci_upper"].to_numpy()
 
     def refit(self, extra: pd.DataFrame | None = None) -> "SurfaceModel":
         """Refit the same terms on this model's data plus ``extra`` rows (coded ``a, b, …`` or
@@ -467,20 +481,21 @@ def _fit(x, y, factors, terms, response, source) -> SurfaceModel:
             if np.linalg.matrix_rank(X[:, :j]) < j:
                 raise FitError(f"singular design: term {term_label(terms[j - 2])} is aliased with earlier terms "
                                f"(rank {rank} < {p}); add runs or drop the term")
-    res = sm.OLS(y, X).fit()
-    b = np.asarray(res.params)
+    frame = pd.DataFrame(x, columns=coded_names(len(factors))).assign(_y=y)
+    res = smf.ols("_y ~ " + " + ".join(_formula_term(t) for t in terms), frame).fit()
+    b = res.params.to_numpy()
     sse = float(res.ssr)
     dfe = int(round(res.df_resid))
     mse = sse / dfe
     sst = float(((y - y.mean()) ** 2).sum())
-    xtx_inv = np.asarray(res.normalized_cov_params)
+    xtx_inv = res.normalized_cov_params.to_numpy()
+    type3 = anova_lm(res, typ=3)["sum_sq"]  # the partial SS of each term: the rise in SSE when it alone is dropped
 
     rows = []
     ssm, dfm = sst - sse, p - 1
     rows.append(_row("model", ssm, dfm, mse, dfe))
-    for j, t in enumerate(terms, start=1):
-        ss = b[j] ** 2 / xtx_inv[j, j]  # Type III (partial) SS of a single-df term
-        rows.append(_row(t, ss, 1, mse, dfe))
+    for t in terms:
+        rows.append(_row(t, float(type3[_formula_term(t)]), 1, mse, dfe))
     rows.append(_row("residual", sse, dfe))
     keys = pd.DataFrame(np.round(x, 9)).apply(tuple, axis=1)
     groups = pd.Series(y).groupby(keys.to_numpy())
@@ -496,9 +511,9 @@ def _fit(x, y, factors, terms, response, source) -> SurfaceModel:
                  "f_value": math.nan, "p_value": math.nan})
     anova = pd.DataFrame(rows)
 
-    h = np.einsum("ij,jk,ik->i", X, xtx_inv, X)  # leverages
-    resid = np.asarray(res.resid)
-    press = float(((resid / (1 - h)) ** 2).sum()) if np.all(h < 1 - 1e-12) else math.nan
+    influence = res.get_influence()
+    h = influence.hat_matrix_diag  # leverages
+    press = float((influence.resid_press ** 2).sum()) if np.all(h < 1 - 1e-12) else math.nan
     fitted = np.asarray(res.fittedvalues)
     sd = math.sqrt(mse)
     st = {
@@ -519,6 +534,13 @@ def _fit(x, y, factors, terms, response, source) -> SurfaceModel:
                         xtx_inv=xtx_inv, anova=anova, stats=st, data=data, response=response, source=source)
 
 
+def _formula_term(term: str) -> str:
+    """A term as statsmodels' formulas name it: ``a``, ``a:b``, ``I(a ** 2)``."""
+    if term.endswith("2") and len(term) == 2:
+        return f"I({term[0]} ** 2)"
+    return ":".join(term)
+
+
 def _row(source, ss, df, mse=None, dfe=None) -> dict:
     ms = ss / df
     if mse is None:
@@ -536,17 +558,14 @@ def anova_table(model: SurfaceModel) -> pd.DataFrame:
 
 
 def fitted_residuals(model: SurfaceModel) -> pd.DataFrame:
-    """Actual, predicted, residual and leverage for each fitted row (for diagnostics plots)."""
-    x = model.data[model.letters].to_numpy(float)
-    y = model.data[model.response].to_numpy(float)
-    X = model_matrix(x, model.terms)
-    pred = X @ model.coef
-    lev = np.einsum("ij,jk,ik->i", X, model.xtx_inv, X)
-    r = y - pred
+    """Actual, predicted, residual, leverage and internally studentized residual of each fitted row (for
+    diagnostics plots; statsmodels' OLSInfluence)."""
+    res = model.ols()
     with np.errstate(divide="ignore", invalid="ignore"):
-        studentized = r / np.sqrt(model.sigma2 * (1 - lev))
-    return pd.DataFrame({"actual": y, "predicted": pred, "residual": r, "leverage": lev,
-                         "studentized": studentized})
+        influence = res.get_influence()
+        studentized = influence.resid_studentized_internal
+    return pd.DataFrame({"actual": res.model.endog, "predicted": res.fittedvalues, "residual": res.resid,
+                         "leverage": influence.hat_matrix_diag, "studentized": studentized})
 
 
 def _fmt_p(p) -> str:

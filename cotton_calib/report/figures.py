@@ -23,7 +23,7 @@ import numpy as np
 from matplotlib.figure import Figure
 from scipy import stats
 
-from ..doe.surface import SurfaceModel, fitted_residuals, model_matrix
+from ..doe.surface import SurfaceModel, fitted_residuals
 
 DPI = 110
 
@@ -60,14 +60,12 @@ def plot_single_factor(model: SurfaceModel, out_path) -> Path:
     for i in range(model.k):
         x = np.zeros((len(t), model.k))
         x[:, i] = t
-        y = model.predict(x)
-        X = model_matrix(x, model.terms)
-        se = np.sqrt(model.sigma2 * np.einsum("ij,jk,ik->i", X, model.xtx_inv, X))
-        q = stats.t.ppf(0.975, model.df_resid)
+        band = model.prediction(x).summary_frame(alpha=0.05)
+        y = band["mean"].to_numpy()
         f = model.factors[i]
         line, = ax.plot(t, y, label=f"{model.letters[i]}: {f.name} ({f.center - a * f.half_range:.3g}–"
                                     f"{f.center + a * f.half_range:.3g})")
-        ax.fill_between(t, y - q * se, y + q * se, color=line.get_color(), alpha=0.12, lw=0)
+        ax.fill_between(t, band["mean_ci_lower"], band["mean_ci_upper"], color=line.get_color(), alpha=0.12, lw=0)
         j = int(np.argmin(y))
         if 0 < j < len(t) - 1:
             ax.plot(t[j], y[j], "o", color=line.get_color(), ms=4)
