@@ -2,6 +2,7 @@
 command works from any folder — design → run on the tiny case with the real LIGGGHTS."""
 
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -16,10 +17,13 @@ from cotton_calib import ROOT
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 def test_a_non_editable_install_designs_and_runs_the_tiny_case_from_another_folder(tmp_path):
-    target, work = tmp_path / "site", tmp_path / "elsewhere"
+    target, work, source = tmp_path / "site", tmp_path / "elsewhere", tmp_path / "source"
     work.mkdir()
+    # a copy of the sources, so that the build leaves nothing in the checkout and takes nothing stale from it
+    shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns(".git", "build", "dist", "out", "*.egg-info",
+                                                                "__pycache__", ".pytest_cache"))
     pip = subprocess.run([sys.executable, "-m", "pip", "install", "--quiet", "--no-deps", "--target", str(target),
-                          str(ROOT)], capture_output=True, text=True, timeout=600)
+                          str(source)], capture_output=True, text=True, timeout=600)
     assert pip.returncode == 0, pip.stderr
     for shipped in ("templates/deck.in.j2", "templates/partials/stems.j2", "cases/tiny/case.toml",
                     "cases/liang2022/table5_verification.csv", "solver/style_contact_model_user.whitelist"):

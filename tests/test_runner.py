@@ -91,7 +91,7 @@ def test_tiny_case_runs_end_to_end_and_the_heap_settles(twin_runs, tiny):
     assert weighed == pytest.approx(sum(by_count[n] for n in per_body), rel=1e-9)
     # the dump keeps each body's template geometry: its fingerprint is its class's, to the dump's precision
     from cotton_calib.measure.particles import FINGERPRINT_TOL
-    from cotton_calib.sim.stems import body_fingerprints
+    from cotton_calib.measure.particles import body_fingerprints
     _, inv, n_sph = np.unique(d[:, 1], return_inverse=True, return_counts=True)
     got = body_fingerprints(d[:, 3:6], r, inv)
     prints = dict(zip(deck["spheres_per_class"], deck["fingerprint_per_class"]))

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from scipy.special import beta
 
-from cotton_calib.sim import superquadric as sq
+from cotton_calib.measure import superquadric as sq
 from cotton_calib.measure.bodies import BodyHeap
 from cotton_calib.case import Measurement
 from cotton_calib.synth.cones import as_spheres, as_superquadrics, cone_heap

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ..sim import superquadric as sq
+from . import superquadric as sq
 from ..errors import MeasureError
 from .heap import HeapImage
 

@@ -29,11 +29,22 @@ import pandas as pd
 
 from ..errors import InputError, MeasureError
 from ..files import write_text_atomic
-from ..sim.stems import body_fingerprints
 from .heap import (FlankFit, HeapImage, HeapMeasurement, cull_hidden, draw_annotated, extract_profile,
                    fit_flanks, heap_volume, odd_window, profile_table, view_kernel, view_smooth)
 
 MIN_HEAP_PX = 200  # rendered views are at least this many pixels tall (pixel_size is refined if needed)
+
+
+def body_fingerprints(centres: np.ndarray, radii: np.ndarray, body: np.ndarray) -> np.ndarray:
+    """Per body ``(Σ sphere radii, RMS distance of its sphere centres from their centroid)``, m, shape
+    (bodies, 2); ``body``: each sphere's body index 0…n−1. One definition for a class's template
+    (:attr:`StemTemplate.fingerprint`) and the bodies of a dump (:func:`cotton_calib.measure.particles.heap_mass`)."""
+    n = np.bincount(body)
+    rsum = np.bincount(body, weights=radii, minlength=len(n))
+    centre = np.stack([np.bincount(body, weights=centres[:, i], minlength=len(n)) for i in range(3)], axis=1)
+    centre /= n[:, None]
+    d2 = np.sum((centres - centre[body]) ** 2, axis=1)
+    return np.stack([rsum, np.sqrt(np.bincount(body, weights=d2, minlength=len(n)) / n)], axis=1)
 
 
 # --------------------------------------------------------------------------------- particles → images

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..sim import superquadric as sq
+from . import superquadric as sq
 
 
 def _grid(n1: float, n2: float, n_eta: int, n_omega: int) -> np.ndarray:

@@ -22,8 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import superquadric
+from ..measure import superquadric
 from ..case import Stems
+from ..measure.particles import body_fingerprints
 
 
 @dataclass(frozen=True)
@@ -145,17 +146,6 @@ def _axial_positions(half_length: float, inset: float, spacing: float) -> np.nda
     n = int(math.ceil(span / spacing)) + 1
     return np.linspace(-span / 2, span / 2, n)
 
-
-def body_fingerprints(centres: np.ndarray, radii: np.ndarray, body: np.ndarray) -> np.ndarray:
-    """Per body ``(Σ sphere radii, RMS distance of its sphere centres from their centroid)``, m, shape
-    (bodies, 2); ``body``: each sphere's body index 0…n−1. One definition for a class's template
-    (:attr:`StemTemplate.fingerprint`) and the bodies of a dump (:func:`cotton_calib.measure.particles.heap_mass`)."""
-    n = np.bincount(body)
-    rsum = np.bincount(body, weights=radii, minlength=len(n))
-    centre = np.stack([np.bincount(body, weights=centres[:, i], minlength=len(n)) for i in range(3)], axis=1)
-    centre /= n[:, None]
-    d2 = np.sum((centres - centre[body]) ** 2, axis=1)
-    return np.stack([rsum, np.sqrt(np.bincount(body, weights=d2, minlength=len(n)) / n)], axis=1)
 
 def stem_spheres(diameter: float, length: float, skin_radius: float, core_radius: float,
                  curvature: float = 0.0, overlap: float = 0.5) -> np.ndarray:

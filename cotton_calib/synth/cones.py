@@ -154,7 +154,7 @@ def as_spheres(bodies: StemBodies, sphere_fn) -> tuple[np.ndarray, np.ndarray, n
 def as_superquadrics(bodies: StemBodies, blockiness: tuple[float, float] = (8.0, 2.0)):
     """The stems as superquadric bodies (:class:`cotton_calib.measure.bodies.BodyHeap`), axis along each stem."""
     from ..measure.bodies import BodyHeap
-    from ..sim.superquadric import quaternion_from_axis
+    from ..measure.superquadric import quaternion_from_axis
 
     n = len(bodies)
     shapes = np.column_stack([bodies.diameters / 2, bodies.diameters / 2, bodies.lengths / 2])
