@@ -1,5 +1,5 @@
-"""What drawing each run's bootstrap residual with its own group's scatter (``attribution.resampled_runs``,
-session 22) changes in the verdicts, against the pooled draw before it (``own_scatter=False``).
+"""What drawing each run's bootstrap residual with its own group's scatter (``attribution.resampled_runs``)
+changes in the verdicts, against one pooled draw (``own_scatter=False``).
 
 No LIGGGHTS. The signature runs are a kept table of ``bench/data/`` as it is (``--table``); the gaps are
 drawn from the synthetic world of ``bench_phase2.py`` (``--world``: a table's fit, by default the same
@@ -12,8 +12,8 @@ bootstrap P(first) and explained-share CI width.
 
     python3 bench/bench_bootstrap_scatter.py [--draws 10] [--boot 100] [--table FILE] [--world FILE]
 
-Session 22: docs/benchmark-log.md, section "Session 22"; the printed tables are kept as
-``bench/data/bootstrap_scatter_session22_e4.txt`` (defaults) and ``…_e2_in_e4.txt`` (``--draws 6 --boot 60
+What it measured: docs/benchmark-log.md ("the bootstrap with each effect's own scatter"); the printed tables are kept as
+``bench/data/bootstrap_scatter_e4.txt`` (defaults) and ``…_e2_in_e4.txt`` (``--draws 6 --boot 60
 --table bench/data/quick200_signature_runs.csv --world bench/data/quick200_e4_signature_runs.csv``).
 """
 

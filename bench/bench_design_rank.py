@@ -12,7 +12,7 @@ were chosen with the runs-alone Jacobian, so this isolates the ranking; a blind 
     python3 bench/bench_design_rank.py --case cases/quick --stems 200 \\
         --design bench/data/quick200_design_runs.csv DIR/cohesion_40000 DIR/aspect_ratio_0.4
 
-Session 23: docs/benchmark-log.md, section "Session 23".
+What it measured: docs/benchmark-log.md ("the calibration's CCD for the Jacobian").
 """
 
 import argparse

@@ -9,7 +9,7 @@ keeps finished runs in ``--out``). Prints the runs' wall time and the table's an
     python3 bench/bench_design_runs.py --case cases/quick --stems 200 --workers 2 \\
         --out /tmp/bench_ccd --table bench/data/quick200_design_runs.csv
 
-Session 23: docs/benchmark-log.md, section "Session 23".
+What it measured: docs/benchmark-log.md ("the calibration's CCD for the Jacobian").
 """
 
 import argparse

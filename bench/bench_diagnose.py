@@ -189,19 +189,18 @@ def main() -> None:
     ap.add_argument("--base-replicates", type=int, default=4)
     ap.add_argument("--effect-replicates", type=int, default=1)
     ap.add_argument("--step-replicates", type=int, default=2,
-                    help="runs per ± factor step of the Jacobian (central differences; session 4 had one + step)")
+                    help="runs per ± factor step of the Jacobian (central differences; 1 = one + step)")
     ap.add_argument("--stems", type=int, default=None, help="override the case's stem count (bigger heaps)")
     ap.add_argument("--photos-per-heap", type=int, default=PHOTOS_PER_HEAP,
-                    help="synth's side photos per 'physical' heap (session 3's documented run used 1)")
+                    help="synth's side photos per 'physical' heap (the first documented runs used 1)")
     ap.add_argument("--shrink-runs", action="store_true",
                     help="also re-run the verification with the named effect (measured shrinkage)")
     ap.add_argument("--contenders", type=int, default=2,
                     help="with --shrink-runs: budget for re-verifying this many close candidates")
     ap.add_argument("--no-second-pass", action="store_true",
-                    help="with --shrink-runs: no second re-verification of an unconfirmed best candidate (session 5)")
+                    help="with --shrink-runs: no second re-verification of an unconfirmed best candidate")
     ap.add_argument("--no-miss-step", action="store_true",
-                    help="with --shrink-runs: first re-verification aimed at the target as if the verification met it "
-                         "(session 6)")
+                    help="with --shrink-runs: first re-verification aimed at the target as if the verification met it")
     ap.add_argument("--signatures-from", default=None,
                     help="a signature_runs.csv this bench wrote before (with its .json): its runs are not re-run")
     ap.add_argument("--design-runs", default=None,

@@ -5,17 +5,17 @@ side at a few coded points along one factor and prints, per observable, the effe
 SE (the pooled replicate SD of all groups), the common effect and the χ² of their heterogeneity.
 
 Simulations through ``SimulationBudget`` (photo observables, resumable in ``--out``); ``--from`` analyses a
-kept table instead (``bench/data/effect_by_point_session21.csv``; its centre-point rows come from the
+kept table instead (``bench/data/effect_by_point.csv``; its centre-point rows come from the
 4-run signature table).
 
     python3 bench/bench_effect_by_point.py --out /tmp/ebp [--effect plate_rolling_friction --magnitude 0.15]
         [--factor rolling_friction --points=-0.5,0.5 --runs 3 --stems 200 --workers 2]
-    python3 bench/bench_effect_by_point.py --from bench/data/effect_by_point_session21.csv
+    python3 bench/bench_effect_by_point.py --from bench/data/effect_by_point.csv
 
-Session 21 (plate rolling friction +0.15, stem rolling friction at −0.5/+0.5 coded, 200 stems, seed 21:
+The kept run (plate rolling friction +0.15, stem rolling friction at −0.5/+0.5 coded, 200 stems, seed 21:
 3 + 3 runs per point, then 2 more base runs at each and 4 at the centre, ≈ 25 min on 2 cores; the kept
-table adds the 4-run signature table's centre runs, seed 11: 4 base and 2 at 0.15): docs/benchmark-log.md,
-section "Session 21".
+table adds the 4-run signature table's centre runs, seed 11: 4 base and 2 at 0.15): docs/benchmark-log.md
+("plate rolling friction at three points").
 """
 
 import argparse

@@ -18,7 +18,7 @@ without any effect (null).
 
     python3 bench/bench_first_pass.py [--draws 40] [--fraction 1.0] [--convex 2] [--effect-runs 4]
 
-Sessions 27–28: docs/benchmark-log.md.
+What it measured: docs/benchmark-log.md ("cross-fitted folds", "held-out cells for the ranking").
 """
 
 import argparse

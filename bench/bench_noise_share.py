@@ -1,5 +1,5 @@
 """Each signature's share of noise (``PowerCurve.noise_share``) with the slopes' SEs from one pooled residual
-variance (before session 21) and from each effect's own scatter (``attribution.group_scatter_se``, now).
+variance and from each effect's own scatter (``attribution.group_scatter_se``, what the diagnosis uses).
 
 No LIGGGHTS: the kept signature tables of ``bench/data/`` and a proxy campaign in their units — 3 conditions
 (10, 66.16 and 30 % moisture), 4 heaps and 2 verification runs per condition, the heaps' SD 1.3× the base
@@ -8,7 +8,7 @@ effect: the share of the noisier reported side, as the diagnosis' ``detectable``
 
     python3 bench/bench_noise_share.py [TABLE.csv ...]
 
-Session 21 (seconds): see docs/benchmark-log.md, section "Session 21".
+Seconds; what it measured: docs/benchmark-log.md ("the heaps' scatter").
 """
 
 import argparse

@@ -18,9 +18,9 @@ heaps limit it).
 
     python3 bench/bench_phase2.py [--draws 20] [--extra 9]
 
-Session 23 adds the calibration's CCD pooled (``diagnose --design-runs``): ``bench/data/phase2_ccd_session23.txt``.
+With the calibration's CCD pooled (``diagnose --design-runs``): ``bench/data/phase2_with_ccd.txt``.
 
-Session 21: docs/benchmark-log.md, section "Session 21".
+What it measured: docs/benchmark-log.md ("where the signature runs should go").
 """
 
 import argparse

@@ -18,7 +18,7 @@ upper bound below 50 %, and how often the 95 % bootstrap CI over the cells cover
     python3 bench/bench_reverify_size.py [--draws 300] [--cells 24] [--runs 2,4,8] [--gap 1.5,2.5]
     python3 bench/bench_reverify_size.py --correlated --removed 1,0.5,0 --runs 2,4
 
-Session 25 (300 draws, ≈ 40 s): Gaussian noise, confirmed in 0.90 / 0.98 / 1.00 of draws at 2 / 4 / 8
+300 draws, ≈ 40 s (docs/benchmark-log.md): Gaussian noise, confirmed in 0.90 / 0.98 / 1.00 of draws at 2 / 4 / 8
 runs for a gap of 1.5 SE (1.00 at 2.5 SE); with tails 0.58 / 0.84 / 0.98 (0.94 / 1.00 / 1.00).
 """
 

@@ -17,7 +17,7 @@ stay low in both passes: the second pass may not turn a wrong candidate into a c
 
     python3 bench/bench_second_pass.py [--draws 300] [--conditions 3]
 
-Session 6 (300 draws, ≈ 1 min): the first pass's k is biased low even for a linear response (0.56–0.84),
+300 draws, ≈ 1 min (docs/benchmark-log.md): the first pass's k is biased low even for a linear response (0.56–0.84),
 because a one-run signature's noise attenuates the least-squares slope; the second pass lifts it where
 the other conditions carry signal (wet gap 4 SE: linear 0.80 → 0.94, convex 0.63 → 0.85 with 3
 conditions, 0.75 → 0.93 with 4) and not where they do not (2 SE). True effects confirmed: convex 4 SE

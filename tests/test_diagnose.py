@@ -1042,11 +1042,10 @@ def test_simulated_heaps_are_photographed_from_every_case_azimuth(tiny_case_dir,
 
 
 def test_a_job_keeps_its_seeds_in_its_folder_whatever_runs_before_it(tiny_case_dir, tmp_path):
-    """Seeds were numbered in the order the jobs ran, so a larger verification (a larger --budget) or a pass
-    moved in front shifted every later job's seed and re-ran runs that had finished (session 18: the
-    contender's, once the second pass went before it). Now a job keeps the seed index it first had in the
-    folder, a new job takes the next unused one (no two share a seed), and the first run of a folder
-    numbers in order as before, so folders from then keep their runs."""
+    """Seeds numbered in the order the jobs run would shift every later job's seed when a larger
+    verification (a larger --budget) or a pass moved in front, and re-run runs that had finished. A job keeps
+    the seed index it first had in the folder, a new job takes the next unused one (no two share a seed),
+    and the first run of a folder numbers in order."""
     case = load_case(tiny_case_dir)
     first = runs_mod.SimulationBudget(case, tmp_path, 10, seed=3)
     assert [first.seed_index(n) for n in ("V-1", "V-2", "X01-a-1")] == [0, 1, 2]  # in order, as before
@@ -1222,10 +1221,10 @@ def test_an_inconclusive_best_is_topped_up_when_the_budget_allows(tiny_case_dir,
 ])
 def test_a_best_candidate_that_overshot_has_its_second_pass_before_the_contenders(tiny_case_dir, response,
                                                                                   shrink, ci, order):
-    """Session 17's plate friction −0.3: the best candidate, re-verified at a fitted magnitude beyond what
-    the heaps can take, made the held-out gap measurably worse (CI wholly below 0) while its measured
+    """Plate friction −0.3, as the blind benchmark found it: the best candidate, re-verified at a fitted
+    magnitude beyond what the heaps can take, made the held-out gap measurably worse (CI wholly below 0) while its measured
     response ran along the gaps — right effect, too much of it. Its second pass (re-fitted on that response)
-    now runs before the contender, which had used up its budget. A first pass that moved the heaps the wrong
+    runs before the contender, which would use up its budget. A first pass that moved the heaps the wrong
     way, or that is merely unconfirmed, leaves the order as it was: contenders first."""
     case = load_case(tiny_case_dir)
     conds = ["w10", "w30", "w66"]
@@ -1820,7 +1819,7 @@ def test_an_effect_that_scatters_the_heaps_gets_the_se_of_its_own_scatter():
 
 def test_the_bootstrap_redraws_each_effect_with_its_own_scatter():
     """The bootstrap's refitted signatures spread as much as fresh runs' would, per effect (within 45 %).
-    With one pooled residual scatter (``own_scatter=False``, the draw before session 22) an effect whose
+    With one pooled residual scatter (``own_scatter=False``) an effect whose
     runs scatter 3× the base's SD spreads about a third as much in the bootstrap as in fresh draws, and the
     quiet ones twice as much."""
     rng = np.random.default_rng(9)

@@ -74,9 +74,10 @@ class LocalSurrogate:
         slopes come from the same runs, their errors correlated as the residuals are: ρ, ``resid_corr``). It
         is what ``|R̂|²`` carries beyond ``|R|²`` from the effect runs' noise: the power computed with the
         estimates is optimistic by it. P is taken as known: the Jacobian's noise, which a large
-        ``S[target]`` carries into R too, is what the structural test's null draws already re-draw, and
-        counted here (delta method on ``J_se``) it called nearly every benchmark signature noise, cohesion's
-        too (session 20, docs/benchmark-log.md). An SE the fit could not give counts as 0."""
+        ``S[target]`` carries into R too, is what the structural test's null draws already re-draw; counted
+        here as well (delta method on ``J_se``) it would be counted twice, and calls real signatures noise
+        (docs/benchmark-log.md, "Evidence behind the diagnosis' rules"). An SE the fit could not give counts
+        as 0."""
         se = self.S_se.reindex(index=self.S.index, columns=self.S.columns).astype(float).fillna(0.0)
         if not recalibrated:
             return se ** 2
@@ -101,9 +102,8 @@ def group_variance(X: np.ndarray, resid: np.ndarray, groups: np.ndarray, referen
     ``1 − h_ii`` (the OLS fit of ``X``).
 
     The pooled residual holds every effect's lack of fit (two magnitudes off one line: size width, curvature)
-    beside the heaps' scatter — on the benchmark's 4-run table its angle SD is 2.38° against the base runs'
-    1.83° — and it gives an effect whose runs scatter more than the base's (a response that jams now and then)
-    the variance of the others. Each group's variance is its residuals' ``SS_g / df_g`` (``df_g = Σ_g (1 − h_ii)``,
+    beside the heaps' scatter, so it overstates the heaps' own scatter, and it gives an effect whose runs
+    scatter more than the base's (a response that jams now and then) the variance of the others. Each group's variance is its residuals' ``SS_g / df_g`` (``df_g = Σ_g (1 − h_ii)``,
     its share of the residual degrees of freedom: unbiased when the scatter is the same everywhere); an
     effect's is shrunk towards the ``reference`` group's (the base runs') with ``prior_df`` degrees of
     freedom, ``(prior_df·s²_ref + SS_g) / (prior_df + df_g)``, so an effect run once, with no scatter of its
@@ -149,9 +149,8 @@ def cross_fit_cells(a: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Half of one condition's held-out cells to fit its magnitude on beside the other conditions (a boolean
     mask over the cells; a cross-fitted fold): ranked by the effect's response in SE units, |a_o|·√w_o (simulation
     only, so the choice does not look at the physical gaps), the 2nd, 4th, 6th …: both halves carry signal,
-    and the strongest cell is judged. (Fitting on the 1st, 3rd … instead confirmed a true effect in 4–7 %
-    fewer of ``bench/bench_second_pass.py``'s draws than without cross-fitting; this way 2–3 %, within its
-    noise.) Empty with fewer than two usable cells."""
+    and the strongest cell stays among the judged ones (fitting on the strongest instead costs confirmations
+    of the true effect: docs/benchmark-log.md). Empty with fewer than two usable cells."""
     strength = np.abs(a) * np.sqrt(w)
     usable = np.flatnonzero((w > 0) & (strength > 0))
     mask = np.zeros(len(a), bool)
@@ -174,7 +173,7 @@ def signature_design(runs: pd.DataFrame, factor_cols: Sequence[str]
     With calibration-design runs among them (``effect`` :data:`DESIGN_RUN`, e.g. the 20 CCD runs at up to
     ±1.682 coded) the design adds the full quadratic's second-order terms, centred at the signature centre
     (the base runs' median point): the wide runs then pin the factor slopes there — the Jacobian, whose
-    noise limits the ranking most (session 22) — without their curvature leaking into the slopes, and the
+    noise can limit the ranking most — without their curvature leaking into the slopes, and the
     effect columns keep meaning the change at the centre. A term the runs cannot identify is left out."""
     if "status" in runs.columns:
         runs = runs[runs["status"].astype(str) == "ok"]
@@ -827,7 +826,7 @@ def resampled_runs(runs: pd.DataFrame, factor_cols: Sequence[str], observables: 
     runs' noise, and an effect whose runs scatter more than the base's keeps its own scatter, as its
     ``S_se`` does — one pooled residual made such an effect's signature look surer than it is. Runs that
     fit exactly (an effect run once at one magnitude: leverage 1) give no residual to the pool. Without
-    ``own_scatter`` every run has the pooled scatter, as before session 22 (for comparison)."""
+    ``own_scatter`` every run has the pooled scatter (for comparison)."""
     runs, X, _ = signature_design(runs, factor_cols)
     runs, X = runs.reset_index(drop=True), X.to_numpy(float)
     eff = runs["effect"].astype(str).to_numpy()

@@ -38,9 +38,9 @@ def _coded(case, factors: dict) -> dict:
 def sim_azimuths(case) -> tuple[float, ...]:
     """The side views every simulated heap is photographed from: ``[measurement] azimuths`` spread over
     180° (a view and its opposite show the same silhouette, mirrored). A simulated heap costs a minute or
-    more, a view about a second, so the simulation side takes all of them: on 200-stem heaps 8 views
-    instead of 2 cut the between-run SD of the angle by 13 %, of each side's angle by 24 % and of the toe
-    angle by 28 % (docs/benchmark-log.md, session 8). The physical side keeps the photos it has."""
+    more, a view about a second, so the simulation side takes all of them: more views cut the between-run
+    scatter of the angles, most of the side and toe angles (docs/benchmark-log.md). The physical side keeps
+    the photos it has."""
     n = int(case.measurement.azimuths)
     return tuple(180.0 * k / n for k in range(n))
 

@@ -71,7 +71,7 @@ class PowerCurve:
     draws, at most 1). Where it is large the plug-in power is optimistic at small magnitudes. ``debias``
     shrinks each present column to its expected true length, ``√(1 − noise_share)``, direction kept — nearer
     the truth at small magnitudes, but a column shrunk to 0 keeps the power at α at any magnitude, and over a
-    range of magnitudes it errs more than the plug-in (docs/benchmark-log.md, "Correcting the power"): the
+    range of magnitudes it errs more than the plug-in (docs/benchmark-log.md): the
     diagnosis reports the plug-in power and flags the noisy signatures with their share.
     """
 

@@ -270,8 +270,8 @@ class Reverification:
         condition of the effect at its plan and of the base model at ``before_points`` (coded, per
         condition: the points its "before" ``before_sims`` ran at), pooled with the first runs
         (:func:`~cotton_calib.diagnosis.observations.pool_summaries`) and judged again. The plan does not change, only
-        how precisely it is measured: where the runs' scatter has tails (near jamming) 2 runs per condition
-        can leave a true effect unconfirmed that 4 confirm (docs/benchmark-log.md, session 25). Returns the
+        how precisely it is measured: where the runs' scatter has tails (near jamming) a small re-verification
+        can leave a true effect unconfirmed that twice its runs confirm. Returns the
         re-judged re-verification (``topped_up``: the runs per condition now and the judgement before), or
         None when no run succeeded."""
         e = {x.name: x for x in self.effects}[r["effect"]]

@@ -194,19 +194,17 @@ def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, s
     the signature's angle change for the new value. The other conditions must pin that k: their weighted
     squared gaps (χ² units) must fall by ``min_evidence`` or more from the first pass's k to the best k. An
     effect that acts at one condition only (cohesion at the wettest) leaves its magnitude there flat in the
-    others' gaps, and the best k on a flat profile is their noise: session 24's 2-run benchmark moved
-    cohesion at 66 % from 1.2·10⁴ to 5.5·10³ on a fall of 0.05, and so refuted the true effect. Such a
-    condition is cross-fitted: k fitted on the others' cells and half of c's own
+    others' gaps, and the best k on a flat profile is their noise, which can step the true effect far off
+    and so refute it (docs/benchmark-log.md). Such a condition is cross-fitted: k fitted on the others' cells and half of c's own
     (:func:`~cotton_calib.diagnosis.attribution.cross_fit_cells`), which (``"fitted_on"``) are then left out of c's
     judgement, so every judged cell is still held out. Where even they do not pin it (the same rule), c
     keeps the first pass's k (``"unpinned": True``), and with it the cells a cross-fitted first pass fitted
     that k on (``"fitted_on"``). Returns ``{condition: {"coded", "value", "k", "curvature"}}``, with
     ``"against": True`` where the response runs against the other conditions' gaps (that condition then
     takes the smallest step allowed, ``k0 / max_factor``) — if their χ² at that step is lower by
-    ``min_evidence`` or more; by less, their running against it is noise, and c is cross-fitted as above
-    (session 27's fresh cohesion draw: 66 % stepped down to a third on a flat profile, and the true effect
-    was refuted); empty when fewer than two
-    conditions ran the effect or the response runs against the gaps at every condition.
+    ``min_evidence`` or more; by less, their running against it is noise (stepping down on a flat profile
+    refutes a true effect too), and c is cross-fitted as above; empty when fewer than two conditions ran the
+    effect or the response runs against the gaps at every condition.
     """
     from scipy.optimize import minimize_scalar
 
