@@ -132,102 +132,13 @@ def build_report(folder: str | Path, out: str | Path | None = None, title: str |
         raise InputError(f"{folder}: nothing to report (none of {', '.join(STAGE_FILES)}); allowed: a folder "
                          f"that 'calibrate', 'run', 'fit' or 'optimize' wrote to")
     fig_dir = ensure_dir(folder / "figures")
-    meta = {}
-    if (folder / "calibration.json").is_file():
-        meta = _read_json(folder / "calibration.json")
-    sections: list[Section] = []
-    summary: list[str] = list(meta.get("summary", []))
+    meta = _read_json(folder / "calibration.json") if (folder / "calibration.json").is_file() else {}
     warnings: list[str] = list(meta.get("warnings", []))
-
     design = _read_csv(folder / "design.csv")
-    results = _read_csv(folder / "results.csv")
-    if design is not None:
-        s = Section("design", "Design (central composite)")
-        s.paragraphs.append(f"{len(design)} design points; the coded and actual factor values of each run.")
-        s.table(design)
-        sections.append(s)
-    if results is not None:
-        s = Section("results", "Simulated repose angles (cf. Table 3)")
-        ok = results[results["status"] == "ok"] if "status" in results else results
-        failed = len(results) - len(ok)
-        s.paragraphs.append(f"{len(results)} simulations, {len(ok)} ok, {failed} failed.")
-        if "angle_deg" in ok and "run_id" in ok:
-            agg = ok.groupby("run_id").agg(angle_mean_deg=("angle_deg", "mean"), angle_sd_deg=("angle_deg", "std"),
-                                           n=("angle_deg", "size")).reset_index()
-            if design is not None:
-                agg = design.merge(agg, on="run_id", how="left")
-            s.table(agg, "Per design run: mean ± sd over replicates")
-        if failed:
-            cols = [c for c in ("sim_id", "status", "reason") if c in results]
-            s.table(results[results["status"] != "ok"][cols], "Failed simulations and their reasons")
-        heaps = sorted(folder.glob("runs/*/heap.png"))[:4]
-        for h in heaps:
-            s.figure(h, f"Heap {h.parent.name}: boundary and fitted flanks")
-        sections.append(s)
-
-    anova = _read_csv(folder / "anova.csv")
-    model_path = folder / "model.json"
     solutions = _read_csv(folder / "solutions.csv")
-    if anova is not None or model_path.is_file():
-        s = Section("anova", "Response surface and ANOVA (cf. Table 4, Eq. 3)")
-        if anova is not None:
-            shown = anova.copy()
-            if "p_value" in shown:
-                shown["p_value"] = [("< 0.0001" if v < 1e-4 else f"{v:.4f}") if pd.notna(v) else ""
-                                    for v in pd.to_numeric(shown["p_value"], errors="coerce")]
-            s.table(shown, "ANOVA of the quadratic model (Type III sums of squares)")
-        if model_path.is_file():
-            m = _read_json(model_path)
-            stats = m.get("fit_statistics") or m.get("statistics") or {}
-            if stats:
-                s.table(pd.DataFrame([{"statistic": k, "value": v} for k, v in stats.items()]), "Fit statistics")
-            eqs = [f"{label}: {m[k]}" for label, k in (("coded", "equation_coded"), ("actual units", "equation_actual"))
-                   if m.get(k)]
-            s.pre = "\n".join(eqs)
-            try:
-                _stats_figures(model_path, fig_dir, s, solutions)
-            except Exception as exc:  # a figure must never lose the report
-                warnings.append(f"statistics figures not drawn: {exc}")
-        sections.append(s)
-
-    if solutions is not None:
-        s = Section("solutions", "Calibrated parameters per target (cf. Eq. 8)")
-        s.paragraphs.append(
-            "One target angle against three parameters has a whole surface of solutions: the table gives the "
-            "chosen point by the stated rule, and each parameter's range over the solution set inside the bounds "
-            "and over target ± sd.")
-        s.table(solutions)
-        sections.append(s)
-
-    verify = _read_csv(folder / "verify.csv")
-    iterations = _read_csv(folder / "iterations.csv")
-    if verify is not None:
-        s = Section("verification", "Verification (cf. Table 5)")
-        s.table(verify, "Verification simulations at the chosen parameters (final iteration)")
-        if {"target_deg", "verify_mean_deg", "condition"} <= set(verify.columns):
-            s.figure(_verification_figure(verify, fig_dir / "verification.png"), "Verification vs physical test")
-        if iterations is not None:
-            s.table(iterations, "Every iteration of the verify → refit → re-optimise loop")
-        sections.append(s)
-
-    gap = folder / "diagnosis" / "gap_report.json"
-    if gap.is_file():
-        s = Section("diagnosis", "Sim-to-real gap")
-        rep = _read_json(gap)
-        conclusion = rep.get("conclusion", {})
-        for line in conclusion.get("text", []) if isinstance(conclusion, dict) else []:
-            s.paragraphs.append(str(line))
-        if rep.get("budget"):
-            cols = ["condition", "observable", "physical_mean", "sim_mean", "pred", "total", "total_ci_low",
-                    "total_ci_high", "calibration_residual", "surrogate_error", "noise_band",
-                    "structural_remainder", "location"]
-            budget = pd.DataFrame(rep["budget"])
-            s.table(budget[[c for c in cols if c in budget]], "Gap budget per condition and observable "
-                    "(physical − simulation, degrees)")
-        for png in sorted((folder / "diagnosis").glob("*.png")):
-            s.figure(png, png.stem.replace("_", " "))
-        sections.append(s)
-
+    sections = [s for s in (_design_section(design), _results_section(folder, design),
+                            _surface_section(folder, fig_dir, solutions, warnings), _solutions_section(solutions),
+                            _verification_section(folder, fig_dir), _diagnosis_section(folder)) if s is not None]
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)), undefined=jinja2.StrictUndefined,
                              autoescape=jinja2.select_autoescape(["html", "j2"]))
     html = env.get_template("report.html.j2").render(
@@ -236,9 +147,118 @@ def build_report(folder: str | Path, out: str | Path | None = None, title: str |
         version=__version__,
         case_hash=meta.get("case_hash", ""),
         folder=str(folder),
-        summary=summary,
+        summary=list(meta.get("summary", [])),
         warnings=warnings,
         sections=sections,
     )
     out = Path(out) if out else folder / "report.html"
     return write_text_atomic(out, html)
+
+
+def _design_section(design: pd.DataFrame | None) -> Section | None:
+    if design is None:
+        return None
+    s = Section("design", "Design (central composite)")
+    s.paragraphs.append(f"{len(design)} design points; the coded and actual factor values of each run.")
+    s.table(design)
+    return s
+
+
+def _results_section(folder: Path, design: pd.DataFrame | None) -> Section | None:
+    """The simulated angles per design run (mean ± sd over replicates), the failures and a few heaps."""
+    results = _read_csv(folder / "results.csv")
+    if results is None:
+        return None
+    s = Section("results", "Simulated repose angles (cf. Table 3)")
+    ok = results[results["status"] == "ok"] if "status" in results else results
+    failed = len(results) - len(ok)
+    s.paragraphs.append(f"{len(results)} simulations, {len(ok)} ok, {failed} failed.")
+    if "angle_deg" in ok and "run_id" in ok:
+        agg = ok.groupby("run_id").agg(angle_mean_deg=("angle_deg", "mean"), angle_sd_deg=("angle_deg", "std"),
+                                       n=("angle_deg", "size")).reset_index()
+        if design is not None:
+            agg = design.merge(agg, on="run_id", how="left")
+        s.table(agg, "Per design run: mean ± sd over replicates")
+    if failed:
+        cols = [c for c in ("sim_id", "status", "reason") if c in results]
+        s.table(results[results["status"] != "ok"][cols], "Failed simulations and their reasons")
+    for h in sorted(folder.glob("runs/*/heap.png"))[:4]:
+        s.figure(h, f"Heap {h.parent.name}: boundary and fitted flanks")
+    return s
+
+
+def _surface_section(folder: Path, fig_dir: Path, solutions: pd.DataFrame | None, warnings: list[str]
+                     ) -> Section | None:
+    """The ANOVA, fit statistics, both equations and the response-surface figures (a figure that cannot be
+    drawn is a warning, never a lost report)."""
+    anova = _read_csv(folder / "anova.csv")
+    model_path = folder / "model.json"
+    if anova is None and not model_path.is_file():
+        return None
+    s = Section("anova", "Response surface and ANOVA (cf. Table 4, Eq. 3)")
+    if anova is not None:
+        shown = anova.copy()
+        if "p_value" in shown:
+            shown["p_value"] = [("< 0.0001" if v < 1e-4 else f"{v:.4f}") if pd.notna(v) else ""
+                                for v in pd.to_numeric(shown["p_value"], errors="coerce")]
+        s.table(shown, "ANOVA of the quadratic model (Type III sums of squares)")
+    if model_path.is_file():
+        m = _read_json(model_path)
+        stats = m.get("fit_statistics") or m.get("statistics") or {}
+        if stats:
+            s.table(pd.DataFrame([{"statistic": k, "value": v} for k, v in stats.items()]), "Fit statistics")
+        s.pre = "\n".join(f"{label}: {m[k]}" for label, k in (("coded", "equation_coded"),
+                                                             ("actual units", "equation_actual")) if m.get(k))
+        try:
+            _stats_figures(model_path, fig_dir, s, solutions)
+        except Exception as exc:  # a figure must never lose the report
+            warnings.append(f"statistics figures not drawn: {exc}")
+    return s
+
+
+def _solutions_section(solutions: pd.DataFrame | None) -> Section | None:
+    if solutions is None:
+        return None
+    s = Section("solutions", "Calibrated parameters per target (cf. Eq. 8)")
+    s.paragraphs.append(
+        "One target angle against three parameters has a whole surface of solutions: the table gives the "
+        "chosen point by the stated rule, and each parameter's range over the solution set inside the bounds "
+        "and over target ± sd.")
+    s.table(solutions)
+    return s
+
+
+def _verification_section(folder: Path, fig_dir: Path) -> Section | None:
+    verify = _read_csv(folder / "verify.csv")
+    if verify is None:
+        return None
+    iterations = _read_csv(folder / "iterations.csv")
+    s = Section("verification", "Verification (cf. Table 5)")
+    s.table(verify, "Verification simulations at the chosen parameters (final iteration)")
+    if {"target_deg", "verify_mean_deg", "condition"} <= set(verify.columns):
+        s.figure(_verification_figure(verify, fig_dir / "verification.png"), "Verification vs physical test")
+    if iterations is not None:
+        s.table(iterations, "Every iteration of the verify → refit → re-optimise loop")
+    return s
+
+
+def _diagnosis_section(folder: Path) -> Section | None:
+    """The gap diagnosis' conclusion, its budget table and plots."""
+    gap = folder / "diagnosis" / "gap_report.json"
+    if not gap.is_file():
+        return None
+    s = Section("diagnosis", "Sim-to-real gap")
+    rep = _read_json(gap)
+    conclusion = rep.get("conclusion", {})
+    for line in conclusion.get("text", []) if isinstance(conclusion, dict) else []:
+        s.paragraphs.append(str(line))
+    if rep.get("budget"):
+        cols = ["condition", "observable", "physical_mean", "sim_mean", "pred", "total", "total_ci_low",
+                "total_ci_high", "calibration_residual", "surrogate_error", "noise_band",
+                "structural_remainder", "location"]
+        budget = pd.DataFrame(rep["budget"])
+        s.table(budget[[c for c in cols if c in budget]], "Gap budget per condition and observable "
+                "(physical − simulation, degrees)")
+    for png in sorted((folder / "diagnosis").glob("*.png")):
+        s.figure(png, png.stem.replace("_", " "))
+    return s

@@ -198,20 +198,26 @@ DUMP_COLUMNS = {
 }
 
 
-def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str = "sim") -> tuple[dict, DeckInfo]:
-    """All numbers of one deck (the template context) and the summary the runner records."""
-    mat, st, app, sim = case.material, case.stems, case.apparatus, case.simulation
-    classes = _classes(case)
-    sq = st.model == "superquadric"
-    seeds = deck_seeds(seed, len(classes) + 2)
+@dataclass(frozen=True)
+class _Insertion:
+    """Where and how the stems enter the funnel: the insertion cylinder (radius, z range), the pour's batches
+    (None for a fill), the funnel's bottom and top and the largest body's bounding radius."""
+
+    radius: float
+    z_low: float
+    z_high: float
+    pour: dict | None
+    z0: float
+    slope: float
+    b: float
+
+
+def _insertion(case: Case, classes, dt: float) -> _Insertion:
+    """The insertion region: a cylinder inside the funnel's top, from where the cone is wide enough for it
+    plus one stem, tall enough for the stems at a packing the random insertion keeps feasible; for a pour,
+    a slab at the funnel top refilled in batches."""
+    app, st, sim = case.apparatus, case.stems, case.simulation
     g = 9.81
-
-    densities = [c.density_for(mat.density) if mat.correct_density else mat.density for c in classes]
-    shear = mat.youngs_modulus / (2 * (1 + mat.poisson))
-    r_min = min(c.min_radius for c in classes)
-    t_r = rayleigh_time(r_min, min(densities), shear, mat.poisson)
-    dt = sim.timestep_fraction * t_r
-
     r_top, r_out = app.funnel_top_diameter / 2, app.funnel_outlet_diameter / 2
     z0 = funnel_start_height(app)
     z_top = z0 + app.funnel_height
@@ -243,50 +249,91 @@ def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str 
         pour_time = st.count / app.pour_rate
         pour = {"every": max(1, int(round(t_batch / dt))), "rate": _num(app.pour_rate),
                 "steps": int(math.ceil(pour_time / dt))}
-    fall = math.sqrt(2 * max(z_high - z0, 0.0) / g)
-    fill_steps = int(math.ceil((sim.fill_time + fall) / dt))
-    if pour is not None:  # the fill phase is the pour itself, plus the fall of the last batch
-        fill_steps = pour["steps"] + int(math.ceil(fall / dt))
+    return _Insertion(ins_r, z_low, z_high, pour, z0, slope, b)
 
+
+@dataclass(frozen=True)
+class _Phases:
+    """Step counts of a run: the fill (or pour) with its fall, the lift, the settle checks."""
+
+    fill_steps: int
+    release_steps: int
+    check_steps: int
+    thermo_steps: int
+    hold_checks: int
+    max_checks: int
+    travel: float
+
+
+def _phases(case: Case, ins: _Insertion, dt: float) -> _Phases:
+    app, sim = case.apparatus, case.simulation
+    fall = math.sqrt(2 * max(ins.z_high - ins.z0, 0.0) / 9.81)
+    fill_steps = int(math.ceil((sim.fill_time + fall) / dt))
+    if ins.pour is not None:  # the fill phase is the pour itself, plus the fall of the last batch
+        fill_steps = ins.pour["steps"] + int(math.ceil(fall / dt))
     travel = (app.outlet_height - LIFT_GAP) if app.release == "lift" else 0.0
     release_steps = int(math.ceil(travel / app.lift_speed / dt)) if app.release == "lift" else 0
     check_steps = max(1, int(round(sim.check_interval / dt)))
     thermo_steps = max(1, check_steps // 5)  # thermo (and check/timestep/gran) 5× per check: discharge time
     hold_checks = max(1, int(math.ceil(sim.hold_time / sim.check_interval - 1e-9)))
     max_checks = max(hold_checks, int(math.ceil(sim.max_time / sim.check_interval)))
-    # the funnel's interior as a cone region (moving with a lifted funnel): spheres in it have not discharged
-    z_hi = z_high + b + 0.01
-    start = release_step(fill_steps)
-    funnel = {"r_lo": _num(r_out), "r_hi": _num(r_out + slope * (z_hi - z0)), "z_lo": _num(z0), "z_hi": _num(z_hi),
-              "lift": None if app.release != "lift" else
-              {"start": start, "stop": start + release_steps, "per_step": _num(app.lift_speed * dt),
-               "travel": _num(release_steps * app.lift_speed * dt)}}
-    half = max(app.plate_diameter / 2, r_top) * 1.25
-    box = [-half, half, -half, half, -0.02, z_high + b + travel + 0.02]
-    if sim.procs > 1:
-        procs = f"{sim.procs} 1 1"
-    else:
-        procs = "1 1 1"
+    return _Phases(fill_steps, release_steps, check_steps, thermo_steps, hold_checks, max_checks, travel)
 
+
+def _funnel_region(case: Case, ins: _Insertion, ph: _Phases, dt: float) -> dict:
+    """The funnel's interior as a cone region (moving with a lifted funnel): spheres in it have not
+    discharged."""
+    app = case.apparatus
+    z_hi = ins.z_high + ins.b + 0.01
+    start = release_step(ph.fill_steps)
+    r_out = app.funnel_outlet_diameter / 2
+    return {"r_lo": _num(r_out), "r_hi": _num(r_out + ins.slope * (z_hi - ins.z0)), "z_lo": _num(ins.z0),
+            "z_hi": _num(z_hi),
+            "lift": None if app.release != "lift" else
+            {"start": start, "stop": start + ph.release_steps, "per_step": _num(app.lift_speed * dt),
+             "travel": _num(ph.release_steps * app.lift_speed * dt)}}
+
+
+def _pairs(case: Case, factors: dict[str, float]) -> dict:
+    """Contact coefficients of the stem–stem, stem–wall and stem–plate pairs, the rolling friction scaled
+    by ``rolling_friction_scale`` (EDEM-style lever arm: see docs/simulation-notes.md)."""
+    sim = case.simulation
     wall = {"e": case.walls.restitution, "mu": case.walls.friction, "mur": case.walls.rolling_friction,
             "damp": sim.rolling_damping}
     plate = {"e": case.plate.restitution, "mu": case.plate.friction, "mur": case.plate.rolling_friction,
              "damp": sim.rolling_damping}
     stem = {**stem_factors(case, factors), "damp": sim.rolling_damping}
-    for d in (wall, plate, stem):  # EDEM-style lever arm: see docs/simulation-notes.md
+    for d in (wall, plate, stem):
         d["mur"] = d["mur"] * sim.rolling_friction_scale
+    return {name: {k: _num(v) for k, v in d.items()} for name, d in (("stem", stem), ("wall", wall),
+                                                                     ("plate", plate))}
 
+
+def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str = "sim") -> tuple[dict, DeckInfo]:
+    """All numbers of one deck (the template context) and the summary the runner records."""
+    mat, st, app, sim = case.material, case.stems, case.apparatus, case.simulation
+    classes = _classes(case)
+    sq = st.model == "superquadric"
+    seeds = deck_seeds(seed, len(classes) + 2)
+    densities = [c.density_for(mat.density) if mat.correct_density else mat.density for c in classes]
+    shear = mat.youngs_modulus / (2 * (1 + mat.poisson))
+    t_r = rayleigh_time(min(c.min_radius for c in classes), min(densities), shear, mat.poisson)
+    dt = sim.timestep_fraction * t_r
+    ins = _insertion(case, classes, dt)
+    ph = _phases(case, ins, dt)
+    half = max(app.plate_diameter / 2, app.funnel_top_diameter / 2) * 1.25
+    box = [-half, half, -half, half, -0.02, ins.z_high + ins.b + ph.travel + 0.02]
     ctx = {
         "run": {"sim_id": sim_id, "seed": int(seed), "case_name": case.name, "case_hash": case.hash,
                 "tool_version": __version__, "factors": {k: _num(v) for k, v in factors.items()}},
-        "setup": {"processors": procs, "atom_style": "superquadric" if sq else "sphere", "soft_particles": mat.youngs_modulus < 5e6,
+        "setup": {"processors": f"{sim.procs} 1 1" if sim.procs > 1 else "1 1 1",
+                  "atom_style": "superquadric" if sq else "sphere", "soft_particles": mat.youngs_modulus < 5e6,
                   "box": [_num(x) for x in box], "neighbor_skin": _num(sim.neighbor_skin), "dt": _num(dt),
-                  "check_every": thermo_steps,
-                  "warn_fraction": _num(min(1.0, sim.timestep_fraction * 1.25)), "thermo_every": thermo_steps},
+                  "check_every": ph.thermo_steps,
+                  "warn_fraction": _num(min(1.0, sim.timestep_fraction * 1.25)), "thermo_every": ph.thermo_steps},
         "mat": {"E": _num(mat.youngs_modulus), "poisson": _num(mat.poisson),
                 "youngs_modulus_scale": _num(mat.youngs_modulus_scale)},
-        "pairs": {"stem": {k: _num(v) for k, v in stem.items()}, "wall": {k: _num(v) for k, v in wall.items()},
-                  "plate": {k: _num(v) for k, v in plate.items()}},
+        "pairs": _pairs(case, factors),
         "contact": {"model": contact_model(sim.rolling_model, sim.cohesion_energy_density > 0, sq),
                     "rolling_model": sim.rolling_model, "rolling_stiffness": _num(sim.rolling_stiffness),
                     "cohesion": sim.cohesion_energy_density > 0,
@@ -299,19 +346,19 @@ def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str 
                                "density": _num(densities[i]), "file": f"stem_{i + 1}.multisphere",
                                "shape": [_num(x) for x in getattr(c, "shape", ())],
                                "fraction": _num(c.fraction)} for i, c in enumerate(classes)]},
-        "insert": {"seed": seeds[-1], "radius": _num(ins_r), "z_low": _num(z_low), "z_high": _num(z_high),
-                   "count": st.count, "velocity": _num(-sim.insert_velocity), "fill_steps": fill_steps,
-                   "pour": pour, "funnel": funnel},
-        "release": {"mode": app.release, "lift_speed": _num(app.lift_speed), "lift_steps": release_steps},
-        "settle": {"ke_threshold": _num(sim.ke_threshold), "hold_checks": hold_checks, "check_steps": check_steps,
-                   "max_checks": max_checks},
+        "insert": {"seed": seeds[-1], "radius": _num(ins.radius), "z_low": _num(ins.z_low),
+                   "z_high": _num(ins.z_high), "count": st.count, "velocity": _num(-sim.insert_velocity),
+                   "fill_steps": ph.fill_steps, "pour": ins.pour, "funnel": _funnel_region(case, ins, ph, dt)},
+        "release": {"mode": app.release, "lift_speed": _num(app.lift_speed), "lift_steps": ph.release_steps},
+        "settle": {"ke_threshold": _num(sim.ke_threshold), "hold_checks": ph.hold_checks,
+                   "check_steps": ph.check_steps, "max_checks": ph.max_checks},
         # LIGGGHTS' VTK dump of a superquadric build without VTK is absent: those files are written by
-        # cotton-calib from the final dump (vtk.py)
+        # cotton-calib from the final dump (measure/vtk.py)
         "output": {"vtk": sim.dump_vtk and not sq, "columns": DUMP_COLUMNS[st.model]},
     }
     info = DeckInfo(deck=Path("in.deck"), dt=dt, rayleigh_time=t_r, bodies=st.count,
-                    spheres_per_class=tuple(c.n_spheres for c in classes), fill_steps=fill_steps,
-                    release_steps=release_steps, check_steps=check_steps, max_checks=max_checks,
+                    spheres_per_class=tuple(c.n_spheres for c in classes), fill_steps=ph.fill_steps,
+                    release_steps=ph.release_steps, check_steps=ph.check_steps, max_checks=ph.max_checks,
                     mass_per_class=tuple(float(d * c.union_volume) for d, c in zip(densities, classes)),
                     fraction_per_class=tuple(float(c.fraction) for c in classes),
                     fingerprint_per_class=tuple(c.fingerprint for c in classes))
