@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
-# Install cotton-calib and its solver: Debian's LIGGGHTS (+ MPI launcher) and the Python package (editable,
-# so templates/ and cases/ are found beside the package).
+# Install cotton-calib and its solvers: Debian's LIGGGHTS (+ MPI launcher) for multisphere stems, the same
+# LIGGGHTS built from Debian's source with superquadrics for flat-ended stems (once, ~10 min on 2 cores; cached
+# afterwards, see scripts/build-superquadric.sh), and the Python package (editable, so templates/ and cases/
+# are found beside the package).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
@@ -9,4 +11,5 @@ if ! command -v liggghts >/dev/null 2>&1 || ! command -v mpirun >/dev/null 2>&1;
   $SUDO apt-get update -qq
   $SUDO apt-get install -y -qq liggghts openmpi-bin >/dev/null
 fi
+bash scripts/build-superquadric.sh | tail -n 1
 python3 -m pip install -q -e ".[test]"
