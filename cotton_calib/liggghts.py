@@ -86,6 +86,7 @@ class SolverResult:
     error: str  # first 'ERROR ...' line of the output, '' when none
     output: Path  # file holding stdout + stderr
     markers: list[str] = field(default_factory=list)  # 'COTTON ...' lines the deck printed
+    cpu_s: float = 0.0  # user + system CPU of the solver's process tree (all MPI ranks)
 
     @property
     def ok(self) -> bool:
@@ -113,6 +114,7 @@ def run_solver(run_dir: Path, deck: str = "in.deck", procs: int = 1, timeout: fl
     argv = command(deck, procs, log, model)
     out_path = run_dir / output
     t0 = time.perf_counter()
+    cpu0 = _children_cpu()
     timed_out = False
     with open(out_path, "wb") as out:
         proc = subprocess.Popen(argv, cwd=run_dir, stdout=out, stderr=subprocess.STDOUT,
@@ -128,10 +130,18 @@ def run_solver(run_dir: Path, deck: str = "in.deck", procs: int = 1, timeout: fl
             _kill_group(proc)
             raise
     wall = time.perf_counter() - t0
+    cpu = _children_cpu() - cpu0  # this process runs one solver at a time (a pool or Dask worker)
     text = out_path.read_text(errors="replace")
     m = _ERROR.search(text)
     return SolverResult(returncode=rc, wall_s=wall, timed_out=timed_out, error=m.group(1).strip() if m else "",
-                        output=out_path, markers=_COTTON.findall(text))
+                        output=out_path, markers=_COTTON.findall(text), cpu_s=max(cpu, 0.0))
+
+
+def _children_cpu() -> float:
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 def _die_with_parent() -> None:  # pragma: no cover - runs in the child before exec

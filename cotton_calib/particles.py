@@ -475,7 +475,7 @@ def measure_runs(items: Iterable[str | Path], settings, *, dump_name: str = "fin
             row.update(status="failed", reason=f"no {dump_name}")
         if st.get("status", "ok") != "ok":  # the run's own verdict stands (its heap is still measured)
             row.update(status="failed", reason=st.get("reason") or "run failed")
-        for k in ("solver_wall_s", "sim_time_s", "steps", "particles", "bodies"):
+        for k in ("solver_wall_s", "solver_cpu_s", "sim_time_s", "steps", "particles", "bodies"):
             if k in st:
                 row[k] = st[k]
         rows.append(row)

@@ -48,7 +48,7 @@ from .render import next_prime, render_run
 STATUS_SCHEMA = 1
 MEASURE_COLUMNS = ["angle_deg", "angle_left_deg", "angle_right_deg", "angle_azimuth_sd_deg", "height_m",
                    "base_diameter_m", "fit_r2", "bulk_density_kg_m3"]
-SOLVER_COLUMNS = ["solver_wall_s", "sim_time_s", "steps", "particles", "bodies", "discharge_time_s"]
+SOLVER_COLUMNS = ["solver_wall_s", "solver_cpu_s", "sim_time_s", "steps", "particles", "bodies", "discharge_time_s"]
 #: fraction of the stems that may leave the domain before a run counts as failed
 LOST_TOLERANCE = 0.0
 
@@ -172,7 +172,8 @@ def _attempt(case: Case, spec: SimSpec, run_dir: Path, seed: int) -> dict:
     info = render_run(case, spec.factors, seed, run_dir, spec.sim_id)
     res = run_solver(run_dir, procs=case.simulation.procs, timeout=case.simulation.timeout, model=case.stems.model)
     mk = parse_markers(res.markers)
-    st = {"status": "failed", "reason": "", "solver_wall_s": round(res.wall_s, 3), "sim_time_s": None,
+    st = {"status": "failed", "reason": "", "solver_wall_s": round(res.wall_s, 3),
+          "solver_cpu_s": round(res.cpu_s, 3), "sim_time_s": None,
           "steps": None, "particles": mk["final_atoms"], "bodies": None, "settled": mk["settled"],
           "dt_s": info.dt, "rayleigh_time_s": info.rayleigh_time, "solver_error": res.error}
     dump = run_dir / "final.dump"
@@ -276,7 +277,7 @@ def run_one(job: _Job) -> dict:
         "schema_version": STATUS_SCHEMA, "sim_id": spec.sim_id, "run_id": spec.run_id, "replicate": spec.replicate,
         "seed": seed, "status": st["status"], "reason": "; ".join(reasons), "attempts": attempt,
         "final_failure": st["status"] != "ok" and repeatable and (attempt == len(seeds) or bool(st.get("input_error"))),
-        **{k: st.get(k) for k in ("solver_wall_s", "sim_time_s", "steps", "particles", "bodies", "settled",
+        **{k: st.get(k) for k in ("solver_wall_s", "solver_cpu_s", "sim_time_s", "steps", "particles", "bodies", "settled",
                                   "solver_error", "dt_s", "rayleigh_time_s", "discharge_time_s")},
         "case_hash": case.hash, "simulation_hash": case.simulation_hash, "tool_version": __version__,
         "factors": spec.factors, "coded": spec.coded,
