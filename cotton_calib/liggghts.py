@@ -227,3 +227,20 @@ def discharge_time(rows: list[tuple[int, float]], dt: float, start_step: int, en
             return max(0.0, (t - start_step) * dt)
         prev = (step, above)
     return None
+
+
+def rotation_share(run_dir: Path) -> float:
+    """The stems' rotational share of kinetic energy, er / (ke + er) summed over the thermo rows of the fill
+    and the discharge (up to the end of a lift), from a run's log: what rolling friction damps at every
+    contact, so a factor that stops reaching the contacts shows here for certain."""
+    import json
+
+    from .render import release_step
+
+    run_dir = Path(run_dir)
+    deck = json.loads((run_dir / "deck.json").read_text())
+    end = release_step(deck["fill_steps"]) + deck["release_steps"]
+    ke = dict(parse_thermo(run_dir / "log.liggghts", "ke"))
+    er = dict(parse_thermo(run_dir / "log.liggghts", "er"))
+    steps = [s for s in er if s <= end and s in ke]
+    return sum(er[s] for s in steps) / sum(ke[s] + er[s] for s in steps)
