@@ -9,7 +9,7 @@ from cotton_calib.cli import main
 from cotton_calib.errors import CaseError
 
 
-@pytest.mark.parametrize("name", ["liang2022", "quick", "tiny"])
+@pytest.mark.parametrize("name", ["liang2022", "quick", "quick-multisphere", "tiny", "tiny-superquadric"])
 def test_shipped_cases_load(name):
     case = load_case(CASES / name)
     assert case.name == name
