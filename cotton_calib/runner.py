@@ -49,8 +49,9 @@ STATUS_SCHEMA = 1
 MEASURE_COLUMNS = ["angle_deg", "angle_left_deg", "angle_right_deg", "angle_azimuth_sd_deg", "height_m",
                    "base_diameter_m", "fit_r2", "bulk_density_kg_m3"]
 SOLVER_COLUMNS = ["solver_wall_s", "solver_cpu_s", "sim_time_s", "steps", "particles", "bodies", "discharge_time_s"]
-#: fraction of the stems that may leave the domain before a run counts as failed
-LOST_TOLERANCE = 0.0
+#: fraction of the stems that may leave the domain (roll off the plate) before a run counts as failed; a
+#: stem or two of 400 rolling off is what a lab heap does too, and the heap is measured without them
+LOST_TOLERANCE = 0.01
 
 
 @dataclass(frozen=True)
@@ -196,8 +197,10 @@ def _attempt(case: Case, spec: SimSpec, run_dir: Path, seed: int) -> dict:
         inserted = mk["inserted_atoms"] or 0
         if bodies < case.stems.count and inserted == spheres:
             st["reason"] = f"inserted only {bodies} of {case.stems.count} stems (insertion region too small)"
-        elif spheres < inserted * (1 - LOST_TOLERANCE):
-            st["reason"] = f"lost particles: {inserted - spheres} of {inserted} spheres left the domain"
+        elif bodies < case.stems.count * (1 - LOST_TOLERANCE) or (spheres < inserted and bodies == case.stems.count):
+            st["reason"] = (f"lost particles: {case.stems.count - bodies} of {case.stems.count} stems "
+                            f"({inserted - spheres} spheres) left the domain; allowed: "
+                            f"<= {100 * LOST_TOLERANCE:g} % of the stems")
         elif stuck:
             st["reason"] = f"{stuck} stems stuck in the funnel (jammed above the outlet)"
         elif not mk["settled"]:
