@@ -17,6 +17,7 @@ import pytest
 from cotton_calib.case import load_case
 from cotton_calib.errors import InputError
 from cotton_calib.sim.executors import LocalExecutor
+from cotton_calib.sim.liggghts import rotation_share
 from cotton_calib.progress import CampaignProgress
 from cotton_calib.sim.render import is_prime
 from cotton_calib.sim.runner import SimSpec, run_specs, specs_from_design
@@ -204,20 +205,6 @@ def test_resume_after_kill_keeps_completed_runs(tiny, tmp_path):
         assert (tmp_path / "runs" / s / "final.dump").stat().st_mtime_ns == mtime
 
 
-def _rotation_share(run_dir: Path) -> float:
-    """The stems' rotational share of kinetic energy, er / (ke + er) summed over the thermo rows of the
-    fill and the discharge (up to the end of the lift), from the run's log."""
-    from cotton_calib.sim.liggghts import parse_thermo
-    from cotton_calib.sim.render import release_step
-
-    deck = json.loads((run_dir / "deck.json").read_text())
-    end = release_step(deck["fill_steps"]) + deck["release_steps"]
-    ke = dict(parse_thermo(run_dir / "log.liggghts", "ke"))
-    er = dict(parse_thermo(run_dir / "log.liggghts", "er"))
-    steps = [s for s in er if s <= end and s in ke]
-    return sum(er[s] for s in steps) / sum(ke[s] + er[s] for s in steps)
-
-
 @pytest.mark.liggghts
 @pytest.mark.timeout(1200)  # 16 runs; each is capped by the case's own 300 s solver timeout
 def test_higher_rolling_friction_gives_a_steeper_heap(tiny, tmp_path):
@@ -243,7 +230,7 @@ def test_higher_rolling_friction_gives_a_steeper_heap(tiny, tmp_path):
             df = run_specs(case, specs, tmp_path / name, executor=ex, progress=False).sort_values("sim_id")
             assert (df["status"] == "ok").all(), df["reason"].tolist()
             angles[name] = df["angle_deg"].to_numpy(float)
-            spin[name] = np.array([_rotation_share(tmp_path / name / "runs" / s) for s in df["sim_id"]])
+            spin[name] = np.array([rotation_share(tmp_path / name / "runs" / s) for s in df["sim_id"]])
     diff = angles["high"] - angles["none"]
     ratio = spin["high"] / spin["none"]
     print(f"rolling friction 0 → 0.06: {angles['none'].mean():.2f}° → {angles['high'].mean():.2f}°, paired "

@@ -86,6 +86,7 @@ class SolverResult:
     error: str  # first 'ERROR ...' line of the output, '' when none
     output: Path  # file holding stdout + stderr
     markers: list[str] = field(default_factory=list)  # 'COTTON ...' lines the deck printed
+    cpu_s: float = 0.0  # user + system CPU of the solver's process tree (all MPI ranks)
 
     @property
     def ok(self) -> bool:
@@ -113,6 +114,7 @@ def run_solver(run_dir: Path, deck: str = "in.deck", procs: int = 1, timeout: fl
     argv = command(deck, procs, log, model)
     out_path = run_dir / output
     t0 = time.perf_counter()
+    cpu0 = _children_cpu()
     timed_out = False
     with open(out_path, "wb") as out:
         proc = subprocess.Popen(argv, cwd=run_dir, stdout=out, stderr=subprocess.STDOUT,
@@ -128,10 +130,18 @@ def run_solver(run_dir: Path, deck: str = "in.deck", procs: int = 1, timeout: fl
             _kill_group(proc)
             raise
     wall = time.perf_counter() - t0
+    cpu = _children_cpu() - cpu0  # this process runs one solver at a time (a pool or Dask worker)
     text = out_path.read_text(errors="replace")
     m = _ERROR.search(text)
     return SolverResult(returncode=rc, wall_s=wall, timed_out=timed_out, error=m.group(1).strip() if m else "",
-                        output=out_path, markers=_COTTON.findall(text))
+                        output=out_path, markers=_COTTON.findall(text), cpu_s=max(cpu, 0.0))
+
+
+def _children_cpu() -> float:
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 def _die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
@@ -217,3 +227,20 @@ def discharge_time(rows: list[tuple[int, float]], dt: float, start_step: int, en
             return max(0.0, (t - start_step) * dt)
         prev = (step, above)
     return None
+
+
+def rotation_share(run_dir: Path) -> float:
+    """The stems' rotational share of kinetic energy, er / (ke + er) summed over the thermo rows of the fill
+    and the discharge (up to the end of a lift), from a run's log: what rolling friction damps at every
+    contact, so a factor that stops reaching the contacts shows here for certain."""
+    import json
+
+    from .render import release_step
+
+    run_dir = Path(run_dir)
+    deck = json.loads((run_dir / "deck.json").read_text())
+    end = release_step(deck["fill_steps"]) + deck["release_steps"]
+    ke = dict(parse_thermo(run_dir / "log.liggghts", "ke"))
+    er = dict(parse_thermo(run_dir / "log.liggghts", "er"))
+    steps = [s for s in er if s <= end and s in ke]
+    return sum(er[s] for s in steps) / sum(ke[s] + er[s] for s in steps)

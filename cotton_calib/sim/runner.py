@@ -47,7 +47,7 @@ from .simulator import SOLVER_FIELDS, Attempt, LiggghtsSimulator, SimSpec, Simul
 STATUS_SCHEMA = 1
 MEASURE_COLUMNS = ["angle_deg", "angle_left_deg", "angle_right_deg", "angle_azimuth_sd_deg", "height_m",
                    "base_diameter_m", "fit_r2", "bulk_density_kg_m3"]
-SOLVER_COLUMNS = ["solver_wall_s", "sim_time_s", "steps", "particles", "bodies", "discharge_time_s"]
+SOLVER_COLUMNS = ["solver_wall_s", "solver_cpu_s", "sim_time_s", "steps", "particles", "bodies", "discharge_time_s"]
 
 
 def campaign_seed(design_seed: int, index: int, attempt: int = 0) -> int:

@@ -62,7 +62,7 @@ class SimSpec:
 
 
 #: the solver columns of status.json an attempt may fill (None where a simulator has no such number)
-SOLVER_FIELDS = ("solver_wall_s", "sim_time_s", "steps", "particles", "bodies", "settled", "solver_error",
+SOLVER_FIELDS = ("solver_wall_s", "solver_cpu_s", "sim_time_s", "steps", "particles", "bodies", "settled", "solver_error",
                  "dt_s", "rayleigh_time_s", "discharge_time_s")
 
 
@@ -120,8 +120,9 @@ class Simulator(Protocol):
 
 
 # ------------------------------------------------------------------------------------------- LIGGGHTS
-#: fraction of the stems that may leave the domain before a run counts as failed
-LOST_TOLERANCE = 0.0
+#: fraction of the stems that may leave the domain (roll off the plate) before a run counts as failed; a
+#: stem or two of 400 rolling off is what a lab heap does too, and the heap is measured without them
+LOST_TOLERANCE = 0.01
 #: words of a LIGGGHTS ERROR about its input (a command, a file, a property value), not about the dynamics
 _INPUT_WORDS = re.compile(r"\b(illegal|unknown|invalid|cannot open|required|expected)\b", re.I)
 
@@ -179,7 +180,7 @@ class LiggghtsSimulator(Simulator):
         res = run_solver(run_dir, procs=case.simulation.procs, timeout=case.simulation.timeout,
                          model=case.stems.model)
         mk = parse_markers(res.markers)
-        solver = {"solver_wall_s": round(res.wall_s, 3), "sim_time_s": None, "steps": None,
+        solver = {"solver_wall_s": round(res.wall_s, 3), "solver_cpu_s": round(res.cpu_s, 3), "sim_time_s": None, "steps": None,
                   "particles": mk["final_atoms"], "bodies": None, "settled": mk["settled"], "dt_s": info.dt,
                   "rayleigh_time_s": info.rayleigh_time, "solver_error": res.error}
         dump = run_dir / self.dump_name
@@ -203,8 +204,10 @@ class LiggghtsSimulator(Simulator):
         inserted = mk["inserted_atoms"] or 0
         if bodies < case.stems.count and inserted == spheres:
             return failed(f"inserted only {bodies} of {case.stems.count} stems (insertion region too small)")
-        if spheres < inserted * (1 - LOST_TOLERANCE):
-            return failed(f"lost particles: {inserted - spheres} of {inserted} spheres left the domain")
+        if bodies < case.stems.count * (1 - LOST_TOLERANCE) or (spheres < inserted and bodies == case.stems.count):
+            return failed(f"lost particles: {case.stems.count - bodies} of {case.stems.count} stems "
+                          f"({inserted - spheres} spheres) left the domain; allowed: "
+                          f"<= {100 * LOST_TOLERANCE:g} % of the stems")
         if stuck:
             return failed(f"{stuck} stems stuck in the funnel (jammed above the outlet)")
         if not mk["settled"]:
