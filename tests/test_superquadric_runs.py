@@ -3,10 +3,8 @@ the tiny superquadric case, and a one-sided check that higher body rolling frict
 
 import dataclasses
 import os
-from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import pytest
 
 from cotton_calib import CASES
@@ -51,14 +49,16 @@ def test_tiny_superquadric_run_end_to_end(tiny_sq, tmp_path):
 @pytest.mark.xdist_group("tiny_sq")
 @pytest.mark.timeout(1500)
 def test_higher_body_rolling_friction_gives_a_steeper_superquadric_heap(tiny_sq, tmp_path):
-    """Body rolling friction 0.05 vs 0.4 over 3 paired seeds on a 120-stem heap: one-sided, steeper in the
-    mean of the paired differences; and in every pair the stems spin less during fill and discharge (the
-    rotational share of their kinetic energy), which fails for certain if the factor stops reaching the
-    contacts."""
+    """Body rolling friction 0.18 (the tiny case's centre) vs 0.36 over 3 paired seeds on a 120-stem heap:
+    one-sided, steeper in the mean of the paired differences; and in every pair the stems spin less during
+    fill and discharge (the rotational share of their kinetic energy), which fails for certain if the factor
+    stops reaching the contacts. Below about 0.15 a heap of 120 stems spreads lower than the measurement's
+    minimum height (8 times the stems' smallest semi-axis), so the low level is the centre, not the bottom
+    of the range."""
     case = tiny_sq.with_changes(stems=dataclasses.replace(tiny_sq.stems, count=120))
     angles, spin = {}, {}
     with LocalExecutor(int(os.environ.get("COTTON_TEST_WORKERS", 2))) as ex:
-        for name, g in (("low", 0.05), ("high", 0.4)):
+        for name, g in (("low", 0.18), ("high", 0.36)):
             specs = [SimSpec(f"{name}{i}", {**_centre(case), "rolling_friction": g}, seed=500009 + 2018 * i)
                      for i in range(3)]
             df = run_specs(case, specs, tmp_path / name, executor=ex, progress=False).sort_values("sim_id")
@@ -66,7 +66,7 @@ def test_higher_body_rolling_friction_gives_a_steeper_superquadric_heap(tiny_sq,
             angles[name] = df["angle_deg"].to_numpy(float)
             spin[name] = np.array([rotation_share(tmp_path / name / "runs" / s) for s in df["sim_id"]])
     diff = angles["high"] - angles["low"]
-    print(f"body rolling friction 0.05 → 0.4: {angles['low'].mean():.2f}° → {angles['high'].mean():.2f}°, "
+    print(f"body rolling friction 0.18 → 0.36: {angles['low'].mean():.2f}° → {angles['high'].mean():.2f}°, "
           f"paired differences {np.round(diff, 2).tolist()}; rotational share ratios "
           f"{np.round(spin['high'] / spin['low'], 3).tolist()}")
     assert (spin["high"] < spin["low"]).all()
