@@ -50,6 +50,7 @@ from cotton_calib.files import write_json_atomic
 from cotton_calib.synth.withheld import PHOTOS_PER_HEAP, synthesize
 
 from _common import with_stems
+from _scoring import score_case
 
 #: the signature runs' factor step (coded units)
 SIGNATURE_STEP = 0.8
@@ -268,20 +269,9 @@ def main() -> None:
             continue
         att = res.report.get("attribution", {})
         truth = json.loads(Path(syn["truth"]).read_text())  # opened only now, to score
-        kind = att.get("kind")
-        named = att.get("effect") or (att.get("candidates") or [None])[0]
-        if truth["effect"] == "none":
-            hit = kind == "none_significant"
-        elif not truth["in_catalogue"]:
-            hit = kind in ("none_significant", "unexplained")
-        else:
-            hit = kind in ("identified", "not_identifiable") and named == truth["effect"]
+        sc = score_case(truth, att)
+        kind, named, hit, k_fit, sign_ok = sc["verdict_kind"], sc["named"], sc["hit"], sc["fitted_k"], sc["sign_ok"]
         shr = att.get("shrinkage", {}) if isinstance(att.get("shrinkage"), dict) else {}
-        # the re-verified magnitude of the named effect: a hit with the wrong sign (lighter stems for
-        # heavier ones) names the right switch but the wrong physics, so it does not meet the target
-        k_fit = shr.get("magnitude") if shr.get("effect") == named else None
-        sign_ok = (k_fit is not None and np.sign(k_fit) == np.sign(truth["magnitude"])
-                   if truth["in_catalogue"] and truth["effect"] != "none" else None)
         pred = att.get("effects", {}).get(named, {}) if named else {}
         top = (att.get("ranking") or [None])[0]
         tops = att.get("effects", {}).get(top, {}) if top else {}
@@ -296,9 +286,8 @@ def main() -> None:
                         "reverified": "; ".join(_reverified(r) for r in att.get("reverified") or
                                                 ([shr] if "structural_shrinkage" in shr else [])) or None,
                         # the issue's target: named first and the held-out (structural) gap halved, by the
-                        # effect with the right sign
-                        "goal": hit and (truth["effect"] == "none" or not truth["in_catalogue"]
-                                         or ((shr.get("structural_shrinkage") or 0.0) >= 0.5 and bool(sign_ok))),
+                        # effect with the right sign (_scoring.score_case)
+                        "goal": sc["goal"],
                         **_oracle(case, syn, cdir, oracle_sigs, truth, att),
                         "verdict": att.get("verdict")})
         log(f"{name}: {att.get('verdict')} → hit = {hit}")

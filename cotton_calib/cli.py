@@ -415,10 +415,12 @@ def report_cmd(folder, out_path):
                    "observables, judged on the other half (for an effect the drier conditions barely show; "
                    "docs/diagnose.md)")
 @click.option("--seed", type=int, default=1, show_default=True)
+@click.option("--details", is_flag=True, help="also print the whole conclusion after the verdict")
 @where_options
 @friendly
 def diagnose_cmd(case_dir, physical, model, verification, out_dir, budget, signatures, design_runs,
-                 verify_replicates, verify_max, max_cost, cross_fit, seed, workers, executor_kind, scheduler):
+                 verify_replicates, verify_max, max_cost, cross_fit, seed, details, workers, executor_kind,
+                 scheduler):
     """Diagnose the sim-to-real gap of CASE_DIR: gap budget, effect attribution, gap_report.json + plots.
     Its simulations (--budget) run through the executor `run` uses, resumably (finished runs are kept)."""
     from .case import load_case
@@ -436,12 +438,16 @@ def diagnose_cmd(case_dir, physical, model, verification, out_dir, budget, signa
         res = diagnose(case, out_dir, physical=physical, model=model, verification=verification,
                        signatures=signatures, design_runs=design_runs, settings=settings, executor=ex,
                        progress=lambda m: click.echo(m, err=True))
-    for line in res.report["conclusion"]["text"]:
+    for line in res.verdict.lines():
         click.echo(line)
-    att = res.report.get("attribution")
-    if att:
-        click.echo(f"attribution: {att['verdict']}")
-    click.echo(f"wrote {res.paths['report']}")
+    if details:
+        click.echo("")
+        for line in res.report["conclusion"]["text"]:
+            click.echo(line)
+        att = res.report.get("attribution")
+        if att:
+            click.echo(f"attribution: {att['verdict']}")
+    click.echo(f"details: {res.paths['report']}, {res.paths['html']}" + ("" if details else " (or --details)"))
 
 
 @main.command("synth")

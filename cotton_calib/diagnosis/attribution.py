@@ -326,7 +326,7 @@ class Scoring:
     calibrated null (:func:`_calibrated_null`) where the gaps carry their variance parts; ``cross_fit``: each
     held-out condition's re-verification magnitude fitted on the others and half of its own cells
     (:func:`cross_fit_cells`); ``cells_out``: each held-out condition's cells scored one at a time, given the
-    rest."""
+    rest; ``n_null``: draws of the calibrated null."""
 
     target: str = TARGET_OBSERVABLE
     fit_observables: Sequence[str] | None = None
@@ -335,6 +335,7 @@ class Scoring:
     calibrate: bool = True
     cross_fit: bool = False
     cells_out: bool = True
+    n_null: int = 4000
 
 
 @dataclass(frozen=True)
@@ -639,18 +640,18 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, prior: Prior | None
         cells += rows
     ranking = sorted(effects, key=lambda e: -effects[e].explained)
     structural = _structural_test(fr, chi2, len(g), p_omnibus, {e: f.chi2_after for e, f in effects.items()},
-                                  scoring.calibrate)
+                                  scoring.calibrate, scoring.n_null)
     return Attribution(effects, ranking, structural, pd.DataFrame(cells), prior.recal_scale)
 
 
 def _structural_test(fr: StructuralFrame, chi2: float, df: int, p_omnibus: float, chi2_after: dict[str, float],
-                     calibrate: bool) -> StructuralTest:
+                     calibrate: bool, n_null: int = 4000) -> StructuralTest:
     """The omnibus and targeted tests, calibrated on the SEs' roughness where the gaps allow it."""
     t = targeted_test(chi2, chi2_after, p_omnibus)
     base = StructuralTest(chi2=chi2, df=df, p=t.get("p", p_omnibus), p_omnibus=p_omnibus,
                           targeted_effect=t.get("targeted_effect"), targeted_delta_chi2=t.get("targeted_delta_chi2"),
                           targeted_p=t.get("targeted_p"))
-    cal = _calibrated_null(fr, chi2, base.targeted_delta_chi2) if calibrate and chi2_after else None
+    cal = _calibrated_null(fr, chi2, base.targeted_delta_chi2, n_null) if calibrate and chi2_after else None
     if cal is None:
         return base
     p_omni, p_t = cal  # the SEs are estimates: both references are calibrated on their roughness

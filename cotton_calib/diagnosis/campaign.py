@@ -345,7 +345,9 @@ class DiagnosisSettings:
     ``max_cost``: no candidate re-verified whose runs would each cost more than this many base runs;
     ``verify_max``: a verification made here topped up to as many runs per condition as buy the structural
     test power (decided on the SEs alone); ``cross_fit``: the first re-verification's magnitudes cross-fitted
-    (:class:`~cotton_calib.diagnosis.attribution.Scoring`)."""
+    (:class:`~cotton_calib.diagnosis.attribution.Scoring`); ``n_draw``: draws of the power computations and
+    of the structural test's calibrated null (None: their own defaults, 1000–4000; fewer for quick checks,
+    at the cost of rougher p-values and powers)."""
 
     budget: int = 0
     seed: int = 1
@@ -361,6 +363,11 @@ class DiagnosisSettings:
     max_cost: float = 4.0
     verify_max: int = 0
     cross_fit: bool = False
+    n_draw: int | None = None
+
+    def draws(self, default: int) -> dict:
+        """``n_draw`` as the keyword of a power computation whose own default is ``default``."""
+        return {"n_draw": default if self.n_draw is None else int(self.n_draw)}
 
     def candidates(self) -> list:
         from .effects import CATALOGUE
@@ -445,7 +452,8 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     # what the test could have found at all: beside a "no gap" verdict it tells "nothing there" from "too
     # few heaps to see it"
     sided, steps = sided_signatures(runs, st.factor_cols, observables)
-    out["detectable"] = detectable_magnitudes(gaps, sur, prior, step_range=steps, sided=sided)
+    out["detectable"] = detectable_magnitudes(gaps, sur, prior, step_range=steps, sided=sided,
+                                              **settings.draws(2000))
     out["cells"] = res.cells
     out["signatures"] = _signature_summary(sur, list(res.effects))
     out["predicted_shrinkage"] = _shrinkage_table(res, v)
@@ -475,7 +483,7 @@ class _Step2:
         self.x0 = np.zeros(len(case.factors))
         self.box = search_box(case)
         self.reps_verify = settings.reps_verify
-        self.scoring = Scoring(cross_fit=settings.cross_fit)
+        self.scoring = Scoring(cross_fit=settings.cross_fit, n_null=settings.draws(4000)["n_draw"])
 
     def prior(self, inp: dict) -> Prior:
         return Prior(inp["scales"], inp["bounds"], inp["points"], self.box)
@@ -536,7 +544,7 @@ class _Step2:
             # the budget must hold m − reps_verify more verification runs and step 3's reserve at m
             afford = (sim.left + n * s.reps_verify) // (n + s.reserve(n, 1))
             size = _verification_size(case, self.physical, verification, runs, self.effects, observables, sur0,
-                                      min(s.verify_max, max(afford, s.reps_verify)), s.verify_max)
+                                      min(s.verify_max, max(afford, s.reps_verify)), s.verify_max, s.draws(1000))
             more = jobs(range(s.reps_verify, size["sims"]))
             if more:
                 vrows = pd.concat([vrows, sim.run(more, "verification2")], ignore_index=True)
@@ -562,7 +570,8 @@ class _Step2:
         per_round, r0 = 2 * len(case.factors), max(s.reps_step, 1)  # a round: a − and a + step per factor
         if not self.given and extra >= per_round:  # decided on the SEs alone
             sided, steps = sided_signatures(runs, self.factor_cols, observables)
-            size = step_rounds(gaps, sur, r0, min(extra // per_round, 3 * s.reps_step), prior, steps, sided=sided)
+            size = step_rounds(gaps, sur, r0, min(extra // per_round, 3 * s.reps_step), prior, steps, sided=sided,
+                               **s.draws(1000))
             out["step_rounds"] = size
             if size["more"]:
                 more = sim.run(_step_jobs(case, self.x0, s.step, "S", range(r0, r0 + size["more"])),
@@ -605,6 +614,15 @@ def check_budget(budget: int, signatures: int, verification: int, reserve: int) 
             + f"), ≥ {need + reserve} to re-verify the top candidate too")
 
 
+def minimum_budget(case, settings: DiagnosisSettings, n_conds: int, make_verification: bool = True) -> int:
+    """The smallest ``--budget`` that signatures, a verification made here and step 3's reserve need
+    (what :func:`check_budget` asks for, with the re-verification)."""
+    s = settings
+    plan = _plan_signatures(case, np.zeros(len(case.factors)), s.candidates(), s.step, s.reps_base, "S",
+                            reps_step=s.reps_step)
+    return len(plan) + (n_conds * s.reps_verify if make_verification else 0) + s.reserve(n_conds)
+
+
 def _reserve(n_conds: int, reps_verify: int, second_pass: bool, miss_step: bool) -> int:
     """Simulations kept for step 3: one re-verification, one for the base model stepped by the measured miss,
     two more verifications' worth for a second pass, and per pass one condition re-run backtracked."""
@@ -613,13 +631,13 @@ def _reserve(n_conds: int, reps_verify: int, second_pass: bool, miss_step: bool)
 
 
 def _verification_size(case, physical, verification, runs, effects, observables, sur, most: int,
-                       asked: int) -> dict:
+                       asked: int, draws: dict | None = None) -> dict:
     """:func:`~cotton_calib.diagnosis.power.verification_size` of the first verification, at most ``most`` runs
     per condition (what the budget affords of the ``asked``)."""
     inp = prediction_inputs(case, physical, verification, runs, effects, observables)
     sided, steps = sided_signatures(runs, coded_columns(case.factors), observables)
     prior = Prior(inp["scales"], inp["bounds"], inp["points"], search_box(case))
-    size = verification_size(inp["gaps"], sur, most, prior, steps, sided=sided)
+    size = verification_size(inp["gaps"], sur, most, prior, steps, sided=sided, **(draws or {}))
     return {**size, "asked": asked}
 
 

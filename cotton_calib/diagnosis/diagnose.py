@@ -23,6 +23,7 @@ from .gap import load_surface, where_gap_lies
 from .observations import TARGET_OBSERVABLE, conditions_moisture, read_physical, read_verification
 from .plots import plot_detectability, plot_gap_budget, plot_profile_residuals, plot_signatures
 from .text import attribution_sentences
+from .verdict import Verdict, verdict_of
 
 SCHEMA_VERSION = 1
 
@@ -75,14 +76,28 @@ def write_gap_report(report: dict, out_dir: str | Path, case=None) -> dict[str, 
 
 @dataclass(frozen=True)
 class Diagnosis:
-    """What :func:`diagnose` wrote: the gap report (the document of ``gap_report.json``) and the paths of its
-    files (``report``, the plots)."""
+    """What :func:`diagnose` wrote: the gap report (the document of ``gap_report.json``, its ``verdict`` the
+    one-screen answer, :class:`~cotton_calib.diagnosis.verdict.Verdict`) and the paths of its files
+    (``report``, ``html``, the plots)."""
 
     report: dict
     paths: dict
 
+    @property
+    def verdict(self) -> Verdict:
+        return self.report["verdict"]
+
     def to_dict(self) -> dict:
         return {"report": self.report, "paths": {k: str(v) for k, v in self.paths.items()}}
+
+
+def write_diagnosis_html(out_dir: str | Path, case=None) -> Path:
+    """``out_dir/diagnosis.html``: the diagnosis section of the HTML report on its own (verdict first, then
+    the gap-budget and detectability plots, then the details)."""
+    from ..report.html import build_diagnosis_report
+
+    return build_diagnosis_report(out_dir, Path(out_dir) / "diagnosis.html",
+                                  title=None if case is None else case.name)
 
 
 def diagnose(case, out_dir: str | Path = "diagnosis", *, physical: str | Path | None = None,
@@ -147,7 +162,15 @@ def diagnose(case, out_dir: str | Path = "diagnosis", *, physical: str | Path | 
     if attribution is not None:
         report["attribution"] = _with_step1(attribution, report)
         report["conclusion"]["text"] += attribution_sentences(attribution)
-    return Diagnosis(report, write_gap_report(report, out_dir, case))
+    need = None
+    if attribution is None:
+        from .campaign import minimum_budget
+
+        need = minimum_budget(case, settings, len(conds), make_verification=verification is None)
+    report["verdict"] = verdict_of(report, minimum_budget=need)
+    paths = write_gap_report(report, out_dir, case)
+    paths["html"] = write_diagnosis_html(out_dir, case)
+    return Diagnosis(report, paths)
 
 
 def _with_step1(attribution: dict, report: dict) -> dict:

@@ -377,14 +377,17 @@ def conclude(budget: pd.DataFrame, patterns: dict, heap: dict, alpha: float = AL
         facts["offset_over_replicate_sd"] = float(abs(se_["offset"]) / b["sim_sd"].mean())
         facts["offset_z"] = float(se_["offset_z"])
         facts["all_conditions_same_sign"] = bool((np.sign(above) == np.sign(above.mean())).all())
+        # one sign for every number of a sentence: surface − simulation (negative: the simulations sit above)
+        facts["surface_minus_sim_mean_deg"] = float(se_["offset"])
+        facts["surface_minus_sim_ci_deg"] = [float(se_["offset_ci"][0]), float(se_["offset_ci"][1])]
         lines.append(
-            f"The verification simulations sit {-se_['offset']:+.2f}° (95% CI {facts['sim_minus_surface_ci_deg'][0]:+.2f}"
-            f" to {facts['sim_minus_surface_ci_deg'][1]:+.2f}°) from the surface; per condition "
-            + ", ".join(f"{c}: {v:+.2f}°" for c, v in facts["sim_minus_surface_deg"].items())
+            f"Surface − verification simulations: {se_['offset']:+.2f}° (95% CI {se_['offset_ci'][0]:+.2f}"
+            f" to {se_['offset_ci'][1]:+.2f}°; negative: the simulations sit above the surface); per condition "
+            + ", ".join(f"{c}: {-v:+.2f}°" for c, v in facts["sim_minus_surface_deg"].items())
             + f"; pattern: {se_['verdict']} ({_pattern_tests(se_)}).")
         lines.append(
             f"The offset is {facts['offset_over_replicate_sd']:.1f}× the simulation replicate SD "
-            f"(mean {b['sim_sd'].mean():.2f}°) and z = {se_['offset_z']:.1f} against zero with the combined SEs.")
+            f"(mean {b['sim_sd'].mean():.2f}°) and z = {se_['offset_z']:+.1f} against zero with the combined SEs.")
         tot = p["total"]
         facts["total_gap_pattern"] = tot["verdict"]
         facts["total_gap_mean_deg"] = float(tot["offset"])

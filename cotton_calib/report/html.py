@@ -138,7 +138,7 @@ def build_report(folder: str | Path, out: str | Path | None = None, title: str |
     solutions = _read_csv(folder / "solutions.csv")
     sections = [s for s in (_design_section(design), _results_section(folder, design),
                             _surface_section(folder, fig_dir, solutions, warnings), _solutions_section(solutions),
-                            _verification_section(folder, fig_dir), _diagnosis_section(folder)) if s is not None]
+                            _verification_section(folder, fig_dir)) if s is not None] + _diagnosis_section(folder)
     env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)), undefined=jinja2.StrictUndefined,
                              autoescape=jinja2.select_autoescape(["html", "j2"]))
     html = env.get_template("report.html.j2").render(
@@ -242,13 +242,33 @@ def _verification_section(folder: Path, fig_dir: Path) -> Section | None:
     return s
 
 
-def _diagnosis_section(folder: Path) -> Section | None:
-    """The gap diagnosis' conclusion, its budget table and plots."""
-    gap = folder / "diagnosis" / "gap_report.json"
+def _diagnosis_section(folder: Path) -> list[Section]:
+    """The gap diagnosis of a calibration folder (``folder/diagnosis``), as :func:`diagnosis_sections`."""
+    return diagnosis_sections(folder / "diagnosis")
+
+
+#: the diagnosis' plots shown beside its verdict; the others go with the details
+_VERDICT_PLOTS = (("gap_budget.png", "Gap budget per condition and observable (physical − simulation; grey: "
+                   "the noise band)"),
+                  ("detectability.png", "What the structural test detects: per candidate the magnitude found "
+                   "with 80 % power, per plan of heaps and simulations"))
+
+
+def diagnosis_sections(diag_dir: Path) -> list[Section]:
+    """The diagnosis written to ``diag_dir`` (``gap_report.json`` and its plots): the verdict with the
+    gap-budget and detectability plots, then the details (the conclusion, the budget table, the other
+    plots). Empty when there is no diagnosis."""
+    gap = Path(diag_dir) / "gap_report.json"
     if not gap.is_file():
-        return None
-    s = Section("diagnosis", "Sim-to-real gap")
+        return []
     rep = _read_json(gap)
+    head = Section("diagnosis", "Sim-to-real gap: verdict")
+    head.pre = "\n".join((rep.get("verdict") or {}).get("lines", [])) if isinstance(rep.get("verdict"), dict) else ""
+    shown = set()
+    for png, caption in _VERDICT_PLOTS:
+        head.figure(Path(diag_dir) / png, caption)
+        shown.add(png)
+    s = Section("diagnosis-details", "Sim-to-real gap: details")
     conclusion = rep.get("conclusion", {})
     for line in conclusion.get("text", []) if isinstance(conclusion, dict) else []:
         s.paragraphs.append(str(line))
@@ -259,6 +279,23 @@ def _diagnosis_section(folder: Path) -> Section | None:
         budget = pd.DataFrame(rep["budget"])
         s.table(budget[[c for c in cols if c in budget]], "Gap budget per condition and observable "
                 "(physical − simulation, degrees)")
-    for png in sorted((folder / "diagnosis").glob("*.png")):
-        s.figure(png, png.stem.replace("_", " "))
-    return s
+    for png in sorted(Path(diag_dir).glob("*.png")):
+        if png.name not in shown:
+            s.figure(png, png.stem.replace("_", " "))
+    return [head, s]
+
+
+def build_diagnosis_report(diag_dir: str | Path, out: str | Path, title: str | None = None) -> Path:
+    """A self-contained HTML page of one diagnosis (:func:`diagnosis_sections`); return its path."""
+    diag_dir = Path(diag_dir)
+    sections = diagnosis_sections(diag_dir)
+    if not sections:
+        raise InputError(f"{diag_dir}: gap_report.json missing; allowed: a folder diagnose wrote to")
+    rep = _read_json(diag_dir / "gap_report.json")
+    env = jinja2.Environment(loader=jinja2.FileSystemLoader(str(TEMPLATES)), undefined=jinja2.StrictUndefined,
+                             autoescape=jinja2.select_autoescape(["html", "j2"]))
+    html = env.get_template("report.html.j2").render(
+        title=f"diagnosis — {title or rep.get('case') or diag_dir.name}",
+        generated=_dt.datetime.now().strftime("%Y-%m-%d %H:%M"), version=__version__,
+        case_hash=rep.get("case_hash") or "", folder=str(diag_dir), summary=[], warnings=[], sections=sections)
+    return write_text_atomic(Path(out), html)
