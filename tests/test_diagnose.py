@@ -243,6 +243,11 @@ def _gaps(rng, effect=None, k=1.0, vec=None, se_scale=1.0, observables=OBS):
 
 
 SCALES = {e: {c: w / 50.0 for c, w in MOIST.items()} for e in S_TRUE.columns}
+#: the calibrated null from 1000 draws, not 4000: its p-value near 0.05 is then within ±0.007, which the tests
+#: that count rejections over dozens of campaigns cannot tell from exact
+NULL_1000 = att.Scoring(n_null=1000)
+#: a diagnosis' bootstrap and power draws for tests that check what it reports, not how precisely
+QUICK = dict(n_boot=20, n_draw=500)
 
 
 def test_surrogate_recovers_signatures():
@@ -412,8 +417,9 @@ def test_diagnose_with_signature_table(tiny_case_dir, tmp_path):
                                     "--verification", str(tmp_path / "verify.csv"),
                                     "--signatures", str(tmp_path / "signature_runs.csv"), "--out-dir", str(out)])
     assert res.exit_code == 0, res.output
-    assert "attribution: cohesion explains" in res.output
+    assert "Cause:   cohesion (predicted, not re-verified)" in res.output
     rep = json.loads((out / "gap_report.json").read_text())
+    assert rep["conclusion"]["text"][-1].startswith("Attribution: cohesion explains")
     att = rep["attribution"]
     assert att["kind"] == "identified" and att["effect"] == "cohesion"
     assert att["effects"]["cohesion"]["explained_ci"][0] > 0.5
@@ -428,11 +434,11 @@ def test_diagnose_with_signature_table(tiny_case_dir, tmp_path):
     assert plans[0]["effects"]["cohesion"]["positive"] > 0
     assert rep["plots"]["detectability_plot"] == "detectability.png" and (out / "detectability.png").is_file()
     assert att["cross_fit"] is False and att["held_out"] == "cells"
-    # cross-fitted: still cohesion, every cell scored (only the re-verification's magnitudes move)
-    res = CliRunner().invoke(main, ["diagnose", str(tiny_case_dir), "--physical", str(tmp_path / "physical.csv"),
-                                    "--verification", str(tmp_path / "verify.csv"), "--cross-fit",
-                                    "--signatures", str(tmp_path / "signature_runs.csv"), "--out-dir", str(out / "x")])
-    assert res.exit_code == 0, res.output
+    # cross-fitted: still cohesion, every cell scored (only the re-verification's magnitudes move); the
+    # command line is checked above, so this runs the library with fewer bootstrap and power draws
+    diagnose(load_case(tiny_case_dir), out / "x", physical=tmp_path / "physical.csv",
+             verification=tmp_path / "verify.csv", signatures=tmp_path / "signature_runs.csv",
+             settings=runs_mod.DiagnosisSettings(cross_fit=True, **QUICK))
     att_x = json.loads((out / "x" / "gap_report.json").read_text())["attribution"]
     assert att_x["cross_fit"] is True and att_x["kind"] == "identified" and att_x["effect"] == "cohesion"
     assert len(att_x["predicted_shrinkage"]) == len(shrink)
@@ -444,7 +450,8 @@ def test_diagnose_without_a_gap_says_what_it_could_have_detected(tiny_case_dir, 
     test would have found — the smaller with more replicates."""
     _table_inputs(tiny_case_dir, tmp_path, effect=None, seed=13)
     res = diagnose(load_case(tiny_case_dir), tmp_path / "o", physical=tmp_path / "physical.csv",
-                   verification=tmp_path / "verify.csv", signatures=tmp_path / "signature_runs.csv")
+                   verification=tmp_path / "verify.csv", signatures=tmp_path / "signature_runs.csv",
+                   settings=runs_mod.DiagnosisSettings(**QUICK))
     rep = res.report
     assert rep["attribution"]["kind"] == "none_significant"
     text = " ".join(rep["conclusion"]["text"])
@@ -517,7 +524,7 @@ def test_diagnose_angle_only_is_not_identifiable(tiny_case_dir, tmp_path):
     phys["mean"] = 33.0
     phys.to_csv(tmp_path / "physical.csv", index=False)
     res = diagnose(case, tmp_path / "o", physical=tmp_path / "physical.csv", verification=tmp_path / "verify.csv",
-                   signatures=tmp_path / "sig.csv")
+                   signatures=tmp_path / "sig.csv", settings=runs_mod.DiagnosisSettings(**QUICK))
     att = res.report["attribution"]
     assert att["kind"] == "not_identifiable"
     assert att["measure"] in OBS and att["measure"] != "angle_deg"
@@ -1442,7 +1449,7 @@ def test_the_structural_test_holds_its_level_when_the_gap_ses_are_rough_estimate
     def structural(seed, k=0.0):
         g = _rough_gaps(seed, k)
         assert {"var_p", "df_p", "var_s", "df_s"} <= set(g.columns) and (g["df_p"] == 3).all()
-        return att.attribute(g, sur, att.Prior(ROUGH_SCALES)).structural
+        return att.attribute(g, sur, att.Prior(ROUGH_SCALES), NULL_1000).structural
 
     null = [structural(3000 + s) for s in range(160)]
     plug_in = np.mean([st.p_plugin < 0.05 for st in null])
@@ -1468,7 +1475,7 @@ def test_detection_power_predicts_how_often_the_structural_test_finds_the_gap():
     predicted = curve.power("cohesion", ks)
     assert predicted[0] < 0.09 and predicted[1] < 0.5 < predicted[2], predicted
     for k, pred in zip(ks, predicted):
-        found = np.mean([att.attribute(_rough_gaps(6000 + s, k), sur, att.Prior(ROUGH_SCALES)).structural.p < 0.05
+        found = np.mean([att.attribute(_rough_gaps(6000 + s, k), sur, att.Prior(ROUGH_SCALES), NULL_1000).structural.p < 0.05
                          for s in range(50)])
         print(f"k = {k}: predicted power {pred:.2f}, found in {found:.2f} of the campaigns")
         assert abs(found - pred) < 0.2, (k, pred, found)
@@ -1503,7 +1510,7 @@ def test_a_noisy_signature_makes_the_power_optimistic_at_small_magnitudes_and_de
         shares.append(plug.share_of_noise("cohesion"))
         for k, n_camp in ((0.15, 32), (0.6, 12)):
             found = np.mean([att.attribute(_rough_gaps(5000 + 100 * m + s, k, heaps=4, phys_scale=1.0), sur,
-                                           att.Prior(sc)).structural.p < 0.05 for s in range(n_camp)])
+                                           att.Prior(sc), NULL_1000).structural.p < 0.05 for s in range(n_camp)])
             rows[k].append((plug.power("cohesion", k)[0], deb.power("cohesion", k)[0], found))
     (p1, d1, f1), (p2, d2, f2) = (np.array(rows[k]).T for k in (0.15, 0.6))
     print(f"noise shares {np.round(shares, 2)}")
@@ -1701,9 +1708,9 @@ def test_a_verification_topped_up_on_its_ses_keeps_the_tests_level():
         phys = {(c, o): rng.normal(off[c][i], sd[o], 8) for c in ROUGH_CONDS for i, o in enumerate(OBS)}
         sims = {(c, o): rng.normal(0.0, sd[o], 16) for c in ROUGH_CONDS for o in OBS}
         first = att.gaps_table(summary(phys, 8), summary(sims, 2), sim_noise=sim_noise, sim_noise_df=12)
-        m = verification_size(first, sur, 16, att.Prior(ROUGH_SCALES), step_range=steps, n_draw=400)["sims"]
+        m = verification_size(first, sur, 16, att.Prior(ROUGH_SCALES), step_range=steps, n_draw=200)["sims"]
         g = att.gaps_table(summary(phys, 8), summary(sims, m), sim_noise=sim_noise, sim_noise_df=12)
-        rejected.append(att.attribute(g, sur, att.Prior(ROUGH_SCALES)).structural.p < 0.05)
+        rejected.append(att.attribute(g, sur, att.Prior(ROUGH_SCALES), NULL_1000).structural.p < 0.05)
         sizes.append(m)
     print(f"verification sizes {np.bincount(sizes)}; null rejection {np.mean(rejected):.3f}")
     assert max(sizes) > 2  # the runs were topped up
@@ -1952,7 +1959,7 @@ def test_diagnose_verifies_a_given_surface_where_calibrate_would(tiny_case_dir, 
     out = tmp_path / "diag"
     diagnose(case, out, physical=tmp_path / "physical.csv", model=tmp_path / "model.json",
              signatures=tmp_path / "signature_runs.csv", simulator=_stand_in(case),
-             settings=runs_mod.DiagnosisSettings(budget=2 * len(conds), reps_verify=2, verify_max=0))
+             settings=runs_mod.DiagnosisSettings(budget=2 * len(conds), reps_verify=2, verify_max=0, **QUICK))
     rep = json.loads((out / "gap_report.json").read_text())
     att_ = rep["attribution"]
     assert att_["blind_calibration"] == "surface" and list(att_["unreached_targets"]) == [wet]

@@ -46,11 +46,11 @@ def test_the_paper_case_verdict_is_four_lines_in_one_sign(paper_case_dir, tmp_pa
     assert res.exit_code == 0, res.output
     out = res.output.splitlines()
     assert out[0] == f"Verdict ({SIGN})"
-    assert [l.split(":")[0].strip() for l in out[1:5]] == ["Where", "Cause", "Shrinks", "Next"]
-    assert out[5].startswith("details: ") and len(out) == 6
+    assert [l.split(":")[0].strip() for l in out[1:6]] == ["Where", "Gap", "Cause", "Shrinks", "Next"]
+    assert out[6].startswith("details: ") and len(out) == 7
     rep = json.loads((tmp_path / "gap_report.json").read_text())
     v = rep["verdict"]
-    assert v["lines"] == out[:5]
+    assert v["lines"] == out[:6]
     assert v["location"] == "surrogate→simulation" and v["pattern"] == "constant offset"
     gap = v["gap"]
     surrogate = rep["patterns"]["angle_deg"]["surrogate_error"]
@@ -58,10 +58,11 @@ def test_the_paper_case_verdict_is_four_lines_in_one_sign(paper_case_dir, tmp_pa
     assert gap["value"] == pytest.approx(surrogate["offset"]) and gap["value"] == pytest.approx(-3.02, abs=0.01)
     assert gap["z"] == pytest.approx(surrogate["offset_z"]) and gap["z"] < -6
     _agrees(GapSize(**{**gap, "ci": tuple(gap["ci"])}))
-    assert "surface − simulation −3.02° (95 % CI −3.99° to −2.06°, z = −6.2)" in out[1]
-    assert v["cause"] is None and "none of the candidates" in out[2]
-    assert v["shrinkage"] is None and "not tested" in out[3]
-    assert not v["settled"] and "verification's set-up" in out[4] and "3.02°" in out[4]
+    assert out[1].endswith("surrogate→simulation (constant offset)")
+    assert out[2] == "  Gap:     surface − simulation −3.02° (95 % CI −3.99° to −2.06°, z = −6.2)"
+    assert v["cause"] is None and "none of the candidates" in out[3]
+    assert v["shrinkage"] is None and "not tested" in out[4]
+    assert not v["settled"] and "verification's set-up" in out[5] and "3.02°" in out[5]
     # the long conclusion follows the same sign: the offset and its z are both negative
     text = " ".join(rep["conclusion"]["text"])
     assert "Surface − verification simulations: -3.02°" in text and "z = -6.2" in text
@@ -72,7 +73,7 @@ def test_the_paper_case_verdict_is_four_lines_in_one_sign(paper_case_dir, tmp_pa
     # --details prints the whole conclusion after the verdict
     more = CliRunner().invoke(main, ["diagnose", str(paper_case_dir), "--out-dir", str(tmp_path / "d"),
                                      "--details"])
-    assert more.output.splitlines()[:5] == out[:5] and "Surface − verification simulations" in more.output
+    assert more.output.splitlines()[:6] == out[:6] and "Surface − verification simulations" in more.output
 
 
 def test_the_verdict_follows_where_step_one_puts_the_gap(paper):
@@ -140,7 +141,7 @@ def test_a_synthetic_case_verdict_names_the_withheld_effect_and_its_shrinkage(ti
     its z), the named effect, the shrinkage with its CI as measured, and a next step exactly when open."""
     case = load_case(tiny_case_dir)
     sim = AnalyticSimulator(_Heaps(case), noise_sd=NOISE)
-    synth = synthesize(case, "cohesion", 4e4, tmp_path / "synth", replicates=6, seed=3,
+    synth = synthesize(case, "cohesion", 2e4, tmp_path / "synth", replicates=6, seed=3,
                        simulator=AnalyticSimulator(_Heaps(case), noise_sd={o: 2 * s for o, s in NOISE.items()}))
     effects = (CATALOGUE["cohesion"], CATALOGUE["plate_friction"])
     plan = _plan_signatures(case, np.zeros(3), effects, 0.8, 3, "S", reps_effect=3, reps_step=2)
@@ -151,21 +152,24 @@ def test_a_synthetic_case_verdict_names_the_withheld_effect_and_its_shrinkage(ti
                    settings=settings, simulator=sim)
     v, att = res.verdict, res.report["attribution"]
     lines = v.lines()
-    assert len(lines) == 5 and lines[0] == f"Verdict ({SIGN})"
-    assert v.location == "structural" and v.test["p"] == pytest.approx(att["structural_test"]["p"]) < 0.05
+    assert len(lines) == 6 and lines[0] == f"Verdict ({SIGN})"
+    print(*lines, sep="\n")
+    assert v.location == "structural" and v.test["p"] == pytest.approx(att["structural_test"]["p"])
+    assert v.test["p"] < 0.05
     assert f"p = {'< 0.001' if v.test['p'] < 0.001 else format(v.test['p'], '.3f')}" in lines[1]
+    assert lines[2].startswith("  Gap:     physical − simulation ") and "largest held-out: " in lines[2]
     _agrees(v.held_out)
     b = pd.DataFrame(res.report["budget"])
     held = b[b["observable"] != "angle_deg"]
     worst = held.loc[(held["total"] / held["total_se"]).abs().idxmax()]
     assert (v.held_out.observable, v.held_out.condition) == (worst["observable"], worst["condition"])
-    assert v.cause == att.get("effect") == "cohesion" and lines[2].startswith("  Cause:   cohesion (")
+    assert v.cause == att.get("effect") == "cohesion" and lines[3].startswith("  Cause:   cohesion (")
     shr = att["shrinkage"]
     assert v.shrinkage.effect == shr["effect"] == "cohesion"
     assert v.shrinkage.share == pytest.approx(shr["structural_shrinkage"])
     assert list(v.shrinkage.ci) == pytest.approx(shr["structural_shrinkage_ci"])
-    assert f"shrank by {100 * shr['structural_shrinkage']:.0f} %".replace("-", "−") in lines[3]
+    assert f"shrank by {100 * shr['structural_shrinkage']:.0f} %".replace("-", "−") in lines[4]
     assert v.shrinkage.confirmed == shr["confirmed"]
-    assert ("confirmed by re-verification" in lines[2]) == shr["confirmed"]
+    assert ("confirmed by re-verification" in lines[3]) == shr["confirmed"]
     assert v.settled == (shr["confirmed"] and att["kind"] == "identified") == (v.next_step is None)
     assert json.loads((tmp_path / "diag" / "gap_report.json").read_text())["verdict"]["lines"] == lines

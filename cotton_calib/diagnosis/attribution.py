@@ -194,50 +194,66 @@ def signature_design(runs: pd.DataFrame, factor_cols: Sequence[str]
     return runs, pd.DataFrame(cols, index=runs.index), effects
 
 
+def _ols(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Ordinary least squares as statsmodels' ``OLS(y, X).fit()`` computes it (pseudo-inverse): the
+    coefficients, their SEs, the residuals and the residual variance (SSR over n − rank)."""
+    pinv = np.linalg.pinv(X)
+    beta = pinv @ y
+    resid = y - X @ beta
+    df = X.shape[0] - np.linalg.matrix_rank(X)
+    scale = float(resid @ resid / df) if df > 0 else float("nan")
+    bse = np.sqrt(np.clip(np.einsum("ij,ij->i", pinv, pinv), 0.0, None) * scale)
+    return beta, bse, resid, scale
+
+
 def local_linear_surrogate(runs: pd.DataFrame, factor_cols: Sequence[str], observables: Sequence[str]
                            ) -> LocalSurrogate:
     """Fit :class:`LocalSurrogate` on signature runs.
 
     ``runs``: one row per simulation with the coded factor columns ``factor_cols``, ``effect`` (``base`` for
     runs without an effect), ``magnitude`` (the value in force) and the observables. Effects not run are
-    left out; an observable missing in some rows is fitted on the others.
+    left out; an observable missing in some rows is fitted on the others. One OLS per observable (numpy,
+    the numbers statsmodels gives: this fit runs in every bootstrap draw).
     """
-    import statsmodels.api as sm
-
     runs, X, effects = signature_design(runs, factor_cols)
-    J, S, S_se, J_se, noise, base, resid = {}, {}, {}, {}, {}, {}, {}
+    names = list(X.columns)
+    Xa = X.to_numpy(float)
+    fidx = [names.index(f) for f in factor_cols]
+    eidx = [names.index(e) for e in effects]
+    groups_all = runs["effect"].astype(str).to_numpy()
+    base_all = np.isin(groups_all, NO_EFFECT)
+    not_eff = [i for i, n in enumerate(names) if n not in effects]
+    fitted, J, S, S_se, J_se, noise, base = [], [], [], [], [], [], []
+    resid = np.full((len(runs), len(observables)), np.nan)
     for o in observables:
         if o not in runs.columns:
             continue
-        y = pd.to_numeric(runs[o], errors="coerce")
-        ok = y.notna()
-        if ok.sum() <= X.shape[1]:
+        y = pd.to_numeric(runs[o], errors="coerce").to_numpy(float)
+        ok = np.isfinite(y)
+        if ok.sum() <= Xa.shape[1]:
             continue
-        fit = sm.OLS(y[ok].to_numpy(float), X[ok].to_numpy(float)).fit()
-        params = pd.Series(fit.params, index=X.columns)
-        bse = pd.Series(fit.bse, index=X.columns)
-        J[o] = params[list(factor_cols)]
-        S[o] = params[effects]
-        groups = runs["effect"].astype(str).to_numpy()[ok.to_numpy()]
-        S_se[o] = pd.Series(group_scatter_se(X[ok].to_numpy(float), np.asarray(fit.resid), groups),
-                            index=X.columns)[effects]
+        beta, bse, res, scale = _ols(Xa[ok], y[ok])
+        fitted.append(o)
+        J.append(beta[fidx])
+        S.append(beta[eidx])
+        S_se.append(group_scatter_se(Xa[ok], res, groups_all[ok])[eidx])
         # J rests on the base runs (replicates and factor steps): its SEs come from their own fit, not from
         # the pooled residual, which also holds the effects' non-linearity (two magnitudes off one line)
-        base_rows = ok & runs["effect"].astype(str).isin(NO_EFFECT)
-        Xb = X.loc[base_rows, [c for c in X.columns if c not in effects]].to_numpy(float)
-        if base_rows.sum() > Xb.shape[1]:
-            J_se[o] = pd.Series(sm.OLS(y[base_rows].to_numpy(float), Xb).fit().bse[1:1 + len(factor_cols)],
-                                index=list(factor_cols))
-        else:
-            J_se[o] = bse[list(factor_cols)]
-        noise[o] = math.sqrt(fit.scale)
-        base[o] = params["const"]
-        resid[o] = pd.Series(fit.resid, index=runs.index[ok.to_numpy()])
-    if not J:
+        base_rows = ok & base_all
+        Xb = Xa[base_rows][:, not_eff]
+        J_se.append(_ols(Xb, y[base_rows])[1][1:1 + len(factor_cols)] if base_rows.sum() > Xb.shape[1]
+                    else bse[fidx])
+        noise.append(math.sqrt(scale))
+        base.append(beta[names.index("const")])
+        resid[ok, len(fitted) - 1] = res
+    if not fitted:
         raise InputError(f"signatures: runs = {len(runs)}; allowed: more runs than "
                          f"{X.shape[1]} terms for at least one observable")
-    return LocalSurrogate(pd.DataFrame(J).T, pd.DataFrame(S).T, pd.DataFrame(S_se).T, pd.Series(noise),
-                          pd.Series(base), pd.DataFrame(J_se).T, pd.DataFrame(resid).corr(min_periods=3))
+    fc = list(factor_cols)
+    return LocalSurrogate(pd.DataFrame(J, index=fitted, columns=fc), pd.DataFrame(S, index=fitted, columns=effects),
+                          pd.DataFrame(S_se, index=fitted, columns=effects), pd.Series(noise, index=fitted),
+                          pd.Series(base, index=fitted), pd.DataFrame(J_se, index=fitted, columns=fc),
+                          pd.DataFrame(resid[:, :len(fitted)], columns=fitted).corr(min_periods=3))
 
 
 def recalibration_prior(point: Sequence[float] | None, box: float | None, tau: float, n: int

@@ -46,8 +46,8 @@ def with_replicates(gaps: pd.DataFrame, heaps: int | None = None, sims: int | No
         n = g[f"n_{side}"].astype(float)
         g[f"var_{side}"] = g[f"var_{side}"] * n / new
         if pooled:  # Σ_c (n_c − 1) per observable, each condition now with `new`
-            g[f"df_{side}"] = g[f"df_{side}"] + g.groupby("observable")[f"n_{side}"].transform(
-                lambda x: (new - x).sum())
+            by = g.groupby("observable")[f"n_{side}"]
+            g[f"df_{side}"] = g[f"df_{side}"] + new * by.transform("count") - by.transform("sum")
         else:
             g[f"df_{side}"] = new - 1
         g[f"n_{side}"] = new

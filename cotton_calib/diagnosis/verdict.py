@@ -19,8 +19,8 @@ import pandas as pd
 from .observations import ALPHA, OBSERVABLES, TARGET_OBSERVABLE
 
 #: the sign convention of every gap the verdict prints
-SIGN = ("gap = reference − model: physical − simulation, surface − simulation for the surrogate step, "
-        "target − surface for the calibration step; negative: the model is above its reference")
+SIGN = ("signs: gap = reference − model, i.e. physical − simulation, surface − simulation, target − surface; "
+        "negative: the model is above")
 
 
 @dataclass(frozen=True)
@@ -92,17 +92,17 @@ class Verdict:
     notes: tuple[str, ...] = field(default_factory=tuple)
 
     def lines(self) -> list[str]:
-        """The verdict as a user reads it first: a heading with the sign convention and four lines."""
-        where = f"{self.location}" + (f" ({self.pattern})" if self.pattern else "")
-        if self.gap is not None:
-            where += f": {self.gap.text()}"
+        """The verdict as a user reads it first: a heading with the sign convention and five lines."""
+        where = self.location + (f" ({self.pattern})" if self.pattern else "")
         if self.test is not None:
             where += (f"; structural test χ² = {self.test['chi2']:.1f} on {self.test['df']} df, "
                       f"p = {_p(self.test['p'])}")
+        size = self.gap.text() if self.gap is not None else "no angle gap measured"
         if self.held_out is not None:
-            where += f"; largest held-out gap: {self.held_out.text()}"
+            size += f"; largest held-out: {self.held_out.text()}"
         return [f"Verdict ({self.sign})",
                 f"  Where:   {where}",
+                f"  Gap:     {size}",
                 f"  Cause:   {self.cause_text}",
                 f"  Shrinks: {self.shrinkage_text}",
                 f"  Next:    {self.next_step or 'nothing: the answer is settled'}"]
@@ -214,8 +214,10 @@ def _cause(location: str, att: dict | None) -> tuple[str | None, str]:
     kind = att.get("kind")
     if kind == "identified":
         e = att["effect"]
-        how = ("confirmed by re-verification" if (att.get("shrinkage") or {}).get("confirmed") else
-               "predicted, not confirmed by re-verification")
+        shr = att.get("shrinkage") if isinstance(att.get("shrinkage"), dict) else {}
+        how = ("confirmed by re-verification" if shr.get("confirmed") else
+               "predicted, not confirmed by its re-verification" if "structural_shrinkage" in shr else
+               "predicted, not re-verified")
         return e, f"{e} ({how})"
     if kind == "not_identifiable":
         cands = att.get("candidates") or []
