@@ -173,3 +173,53 @@ def test_a_synthetic_case_verdict_names_the_withheld_effect_and_its_shrinkage(ti
     assert ("confirmed by re-verification" in lines[3]) == shr["confirmed"]
     assert v.settled == (shr["confirmed"] and att["kind"] == "identified") == (v.next_step is None)
     assert json.loads((tmp_path / "diag" / "gap_report.json").read_text())["verdict"]["lines"] == lines
+
+
+def _report(att: dict) -> dict:
+    """A gap report without a surface (step 1's angle gap only) around the attribution ``att``."""
+    budget = pd.DataFrame([{"condition": "a", "observable": o, "total": t, "total_se": 0.5, "total_ci_low": t - 1,
+                            "total_ci_high": t + 1} for o, t in (("angle_deg", 0.2), ("toe_angle_deg", -2.4),
+                                                                 ("height_m", 0.001))])
+    pattern = {"offset": 0.2, "offset_ci": [-0.8, 1.2], "offset_z": 0.4, "verdict": "no significant gap"}
+    return {"budget": budget, "patterns": {"angle_deg": {"total": pattern}},
+            "conclusion": {"facts": {"significant_gap": True}}, "attribution": att}
+
+
+def test_the_next_step_is_the_one_that_would_settle_an_open_answer():
+    """Each open answer names its own next step, computed from the report: an inconclusive re-verification
+    the bigger of its two noise sources, two candidates the observable between them, no gap the plan that
+    sees effects half the size, every candidate refuted a new one for the catalogue; a confirmed one none."""
+    test = {"chi2": 40.0, "df": 9, "p": 0.001}
+    split = {"sim_share": 0.8, "sims_per_condition": 2, "heaps_per_condition": 4, "se_cut_double_sims": 0.25,
+             "se_cut_double_heaps": 0.05}
+    shr = {"effect": "cohesion", "structural_shrinkage": 0.4, "structural_shrinkage_ci": [-0.1, 0.9],
+           "rms_before_se_units": 2.0, "rms_after_se_units": 1.5, "confirmed": False, "simulations": 8,
+           "noise_split": split}
+    open_ = verdict_of(_report({"kind": "identified", "effect": "cohesion", "structural_test": test,
+                                "shrinkage": shr}))
+    assert open_.location == "structural" and not open_.settled
+    assert open_.held_out.observable == "toe_angle_deg" and open_.held_out.value < 0 and open_.held_out.z < 0
+    assert open_.next_step.startswith("4 re-verification runs per condition (diagnose --verify-replicates 4)")
+    assert "inconclusive" in open_.shrinkage_text and "not confirmed by its re-verification" in open_.cause_text
+    heaps = verdict_of(_report({"kind": "identified", "effect": "cohesion", "structural_test": test,
+                                "shrinkage": {**shr, "noise_split": {**split, "se_cut_double_sims": 0.01}}}))
+    assert heaps.next_step.startswith("8 physical heaps per condition") and "20 % of the noise" in heaps.next_step
+    done = verdict_of(_report({"kind": "identified", "effect": "cohesion", "structural_test": test,
+                               "shrinkage": {**shr, "structural_shrinkage": 0.8, "structural_shrinkage_ci": [0.5, 1.0],
+                                             "confirmed": True}}))
+    assert done.settled and done.next_step is None and done.lines()[-1].endswith("the answer is settled")
+    twins = verdict_of(_report({"kind": "not_identifiable", "candidates": ["cohesion", "density"],
+                                "measure": "bulk_density_kg_m3", "structural_test": test}))
+    assert twins.cause is None and twins.next_step.startswith("measure bulk_density_kg_m3")
+    refuted = verdict_of(_report({"kind": "unexplained", "refuted_by": "re-verification", "ranking": ["density"],
+                                  "structural_test": test,
+                                  "shrinkage": {**shr, "effect": "density", "structural_shrinkage": -0.1,
+                                                "structural_shrinkage_ci": [-0.5, 0.2]}}))
+    assert refuted.cause is None and "none of the candidates" in refuted.cause_text and "refuted" in refuted.shrinkage_text
+    assert "effect catalogue" in refuted.next_step
+    plan = lambda k: {"effects": {"cohesion": {"positive": k, "negative": None}}}  # noqa: E731
+    det = {"plans": [{"heaps": 4, "sims": 2, **plan(2.0)}, {"heaps": 8, "sims": 2, **plan(1.5)},
+                     {"heaps": 16, "sims": 2, **plan(0.9)}, {"heaps": 16, "sims": 8, **plan(0.5)}]}
+    null = verdict_of(_report({"kind": "none_significant", "structural_test": {**test, "p": 0.4}, "detectable": det}))
+    assert null.location == "none" and null.held_out is None and "none needed" in null.cause_text
+    assert null.next_step.startswith("16 physical heaps and 2 simulations per condition") and "0.45×" in null.next_step

@@ -742,19 +742,27 @@ def null_draws(fr: StructuralFrame, n_draw: int = 4000, seed: int = 0) -> tuple[
     uniq = list(dict.fromkeys(keys))
     kidx = keys.map({k: i for i, k in enumerate(uniq)}).to_numpy()
 
-    def factors(df_col):
+    def factors(df_col, order):
         col = g[df_col].to_numpy(float)
         # each key's first finite value (what groupby().first() gives), without pandas' per-call cost
         df = np.array([next((v for v in col[kidx == i] if np.isfinite(v)), np.nan) for i in range(len(uniq))])
-        f = np.ones((n_draw, len(uniq)))
-        ok = np.isfinite(df) & (df > 0)
         # by the inverse CDF, so that each draw takes the same random numbers whatever the degrees of
         # freedom: tables that differ only in their replicates (detectability's plans) get common draws
         u = rng.random((n_draw, len(uniq)))
-        f[:, ok] = stats.chi2.ppf(u[:, ok], df[ok]) / df[ok]
+        # these are the generator's first draws, so they depend on the seed and the shape alone: the same
+        # seed, shape and degrees of freedom give the same factors, kept (the inverse CDF is the slow part)
+        key = (seed, n_draw, len(uniq), order, df.tobytes())
+        f = _CHI2_FACTORS.get(key)
+        if f is None:
+            f = np.ones((n_draw, len(uniq)))
+            ok = np.isfinite(df) & (df > 0)
+            f[:, ok] = stats.chi2.ppf(u[:, ok], df[ok]) / df[ok]
+            if len(_CHI2_FACTORS) >= 512:
+                _CHI2_FACTORS.clear()
+            _CHI2_FACTORS[key] = f
         return f[:, kidx]
 
-    fp, fs = factors("df_p"), factors("df_s")
+    fp, fs = factors("df_p", 0), factors("df_s", 1)
     vp, vs = g["var_p"].to_numpy(float), g["var_s"].to_numpy(float)
     z = np.zeros((n_draw, len(g)))
     W = np.zeros((n_draw, len(g), len(fr.effects)))
@@ -778,10 +786,18 @@ def null_draws(fr: StructuralFrame, n_draw: int = 4000, seed: int = 0) -> tuple[
             jjd = np.einsum("dkf,f,dlf->dkl", Jd, var, Jd)
         cov = (fp[:, idx] * vp[idx] + fs[:, idx] * vs[idx])[..., None] * np.eye(len(idx)) + jjd  # per draw
         Ld = np.linalg.cholesky(cov + 1e-18 * np.eye(len(idx)))
-        z[:, idx] = np.linalg.solve(Ld, r[..., None])[..., 0]
+        # one solve for the gaps and the candidates' columns together
+        rhs = np.concatenate([r[..., None], np.broadcast_to(fr.designs[c], (n_draw, *fr.designs[c].shape))]
+                             if fr.effects else [r[..., None]], axis=2)
+        sol = np.linalg.solve(Ld, rhs)
+        z[:, idx] = sol[..., 0]
         if fr.effects:
-            W[:, idx, :] = np.linalg.solve(Ld, np.broadcast_to(fr.designs[c], (n_draw, *fr.designs[c].shape)))
+            W[:, idx, :] = sol[..., 1:]
     return z, W
+
+
+#: the χ² scale factors of :func:`null_draws` by (seed, draws, keys, side, degrees of freedom)
+_CHI2_FACTORS: dict[tuple, np.ndarray] = {}
 
 
 def max_drop(z: np.ndarray, W: np.ndarray) -> np.ndarray:
@@ -1016,10 +1032,12 @@ def _pooled_sd(table: pd.DataFrame, extra: pd.Series | None = None, extra_df: fl
     """Per observable: the SD pooled over conditions, ``sqrt(Σ (n−1) sd² / Σ (n−1))`` (plus an ``extra``
     per-observable SD with ``extra_df`` degrees of freedom, e.g. the pure error of :func:`replicate_noise`).
     ``with_df``: also its degrees of freedom, ``(sd, df)``."""
-    t = table.assign(w=(table["n"] - 1).clip(lower=0))
-    t = t[np.isfinite(t["sd"])]
-    num = (t["w"] * t["sd"] ** 2).groupby(t["observable"]).sum()
-    den = t.groupby("observable")["w"].sum()
+    sd_ = table["sd"].to_numpy(float)
+    ok = np.isfinite(sd_)
+    w = np.clip(table["n"].to_numpy(float)[ok] - 1, 0, None)
+    codes, names = pd.factorize(table["observable"].to_numpy()[ok], sort=True)
+    num = pd.Series(np.bincount(codes, w * sd_[ok] ** 2, len(names)), index=pd.Index(names, name="observable"))
+    den = pd.Series(np.bincount(codes, w, len(names)), index=pd.Index(names, name="observable"))
     if extra is not None and extra_df > 0:
         ex = extra.reindex(num.index.union(extra.index))
         num = num.reindex(ex.index, fill_value=0.0) + extra_df * ex.fillna(0.0) ** 2
