@@ -463,12 +463,12 @@ def test_nothing_to_do_is_an_error_not_success(tmp_path, photo_dir, model_json, 
 def test_diagnose_from_one_or_two_conditions_says_what_cannot_be_judged(tmp_path):
     rows = (PAPER / "physical.csv").read_text().splitlines()
     (tmp_path / "one.csv").write_text("\n".join(rows[:2]) + "\n")
-    res = invoke(["diagnose", PAPER, "--physical", tmp_path / "one.csv", "--out-dir", tmp_path / "dg"])
+    res = invoke(["diagnose", PAPER, "--physical", tmp_path / "one.csv", "--out-dir", tmp_path / "dg", "--details"])
     assert res.exit_code == 0, res.output
     assert "pattern not judged" in res.output and "a pattern needs 2 or more conditions" in res.output
     assert "constant offset" not in res.output and "nan" not in res.output
     (tmp_path / "two.csv").write_text("\n".join(rows[:3]) + "\n")
-    res = invoke(["diagnose", PAPER, "--physical", tmp_path / "two.csv", "--out-dir", tmp_path / "dg2"])
+    res = invoke(["diagnose", PAPER, "--physical", tmp_path / "two.csv", "--out-dir", tmp_path / "dg2", "--details"])
     assert res.exit_code == 0, res.output
     assert "trend not testable" in res.output and "nan" not in res.output
 

@@ -223,3 +223,19 @@ def test_the_next_step_is_the_one_that_would_settle_an_open_answer():
     null = verdict_of(_report({"kind": "none_significant", "structural_test": {**test, "p": 0.4}, "detectable": det}))
     assert null.location == "none" and null.held_out is None and "none needed" in null.cause_text
     assert null.next_step.startswith("16 physical heaps and 2 simulations per condition") and "0.45×" in null.next_step
+    untested = verdict_of(_report(None), minimum_budget=37)
+    assert untested.location == "structural" and untested.cause is None and "not attributed" in untested.cause_text
+    assert untested.next_step.startswith("attribute the gap: diagnose --budget ≥ 37")
+    assert "steps 2–3 need --budget" in untested.shrinkage_text
+
+
+def test_the_budget_a_diagnosis_needs_is_what_it_refuses_below(tiny_case_dir, tmp_path):
+    """The "Next" line's ``--budget`` (campaign.minimum_budget) is the size check_budget asks for, with one
+    re-verification: one simulation fewer for the signatures and the verification is refused."""
+    from cotton_calib.diagnosis.campaign import minimum_budget
+
+    case = load_case(tiny_case_dir)
+    need = minimum_budget(case, DiagnosisSettings(), len(case.targets))
+    res = CliRunner().invoke(main, ["diagnose", str(tiny_case_dir), "--budget", "5", "--out-dir", str(tmp_path)])
+    asked = re.search(r"allowed: ≥ (\d+) simulations .*, ≥ (\d+) to re-verify", res.output)
+    assert res.exit_code != 0 and asked and int(asked.group(2)) == need

@@ -11,5 +11,6 @@
 
 :mod:`.campaign` spends the simulation budget of steps 2–3 through the simulator seam; :mod:`.power` says what
 the structural test could have detected; :mod:`.observations` reads the tables; :mod:`.text` and
-:mod:`.plots` write the verdict; :mod:`.diagnose` is the command's entry point. See ``docs/diagnose.md``.
+:mod:`.plots` write the conclusion, :mod:`.verdict` its one-screen answer; :mod:`.diagnose` is the command's
+entry point. See ``docs/diagnose.md``.
 """

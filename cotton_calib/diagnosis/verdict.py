@@ -1,17 +1,18 @@
 """The one-screen verdict of a diagnosis: where the gap lies, what causes it, how far it shrinks, what next.
 
 :func:`verdict_of` reads the gap report :func:`~cotton_calib.diagnosis.diagnose.diagnose` assembled (step 1's
-budget, patterns and facts; steps 2–3's attribution when they ran) and answers in four lines
+budget, patterns and facts; steps 2–3's attribution when they ran) and answers in a few lines
 (:meth:`Verdict.lines`), every signed number in one convention, :data:`SIGN`: a gap is the reference minus
 the model — physical − simulation; surface − simulation for the step between the response surface and the
 verification runs; target − surface for the calibration — so a negative gap means the model stands higher or
-steeper than its reference, and a z-score has the sign of its gap. The details stay in ``gap_report.json`` and the HTML report.
+steeper than its reference, and a z-score has the sign of its gap. The details stay in ``gap_report.json``
+and the HTML report.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import pandas as pd
@@ -89,10 +90,10 @@ class Verdict:
     held_out: GapSize | None = None
     test: dict | None = None
     sign: str = SIGN
-    notes: tuple[str, ...] = field(default_factory=tuple)
 
     def lines(self) -> list[str]:
-        """The verdict as a user reads it first: a heading with the sign convention and five lines."""
+        """The verdict as a user reads it first: a heading with the sign convention, then where, gap, cause,
+        shrinks and next."""
         where = self.location + (f" ({self.pattern})" if self.pattern else "")
         if self.test is not None:
             where += (f"; structural test χ² = {self.test['chi2']:.1f} on {self.test['df']} df, "
