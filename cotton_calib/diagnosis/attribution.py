@@ -178,8 +178,9 @@ def signature_design(runs: pd.DataFrame, factor_cols: Sequence[str]
     if "status" in runs.columns:
         runs = runs[runs["status"].astype(str) == "ok"]
     eff = runs["effect"].astype(str)
-    effects = [e for e in dict.fromkeys(eff) if e not in NO_EFFECT]
-    cols = {"const": 1.0, **{f: runs[f].astype(float) for f in factor_cols}}
+    effa = eff.to_numpy()
+    effects = [e for e in dict.fromkeys(effa) if e not in NO_EFFECT]
+    cols = {"const": np.ones(len(runs)), **{f: runs[f].to_numpy(float) for f in factor_cols}}
     if (eff == DESIGN_RUN).any():
         centre = runs.loc[eff == "base", list(factor_cols)].astype(float).median()
         d = runs[list(factor_cols)].astype(float) - centre.fillna(0.0)
@@ -190,17 +191,20 @@ def signature_design(runs: pd.DataFrame, factor_cols: Sequence[str]
             grown = np.column_stack([base, col])
             if np.linalg.matrix_rank(grown) > rank:
                 base, cols[f"{a}*{b}"], rank = grown, col, rank + 1
-    cols.update({e: np.where(eff == e, runs["magnitude"].astype(float), 0.0) for e in effects})
+    mag = runs["magnitude"].to_numpy(float) if effects else None
+    cols.update({e: np.where(effa == e, mag, 0.0) for e in effects})
     return runs, pd.DataFrame(cols, index=runs.index), effects
 
 
 def _ols(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
     """Ordinary least squares as statsmodels' ``OLS(y, X).fit()`` computes it (pseudo-inverse): the
     coefficients, their SEs, the residuals and the residual variance (SSR over n − rank)."""
-    pinv = np.linalg.pinv(X)
+    u, sv, vt = np.linalg.svd(X, full_matrices=False)  # one SVD for numpy's pinv and matrix_rank alike
+    keep = sv > (sv.max() * max(X.shape) * np.finfo(float).eps if sv.size else 0.0)
+    pinv = (vt[keep].T / sv[keep]) @ u[:, keep].T
     beta = pinv @ y
     resid = y - X @ beta
-    df = X.shape[0] - np.linalg.matrix_rank(X)
+    df = X.shape[0] - int(keep.sum())
     scale = float(resid @ resid / df) if df > 0 else float("nan")
     bse = np.sqrt(np.clip(np.einsum("ij,ij->i", pinv, pinv), 0.0, None) * scale)
     return beta, bse, resid, scale
