@@ -178,8 +178,9 @@ def signature_design(runs: pd.DataFrame, factor_cols: Sequence[str]
     if "status" in runs.columns:
         runs = runs[runs["status"].astype(str) == "ok"]
     eff = runs["effect"].astype(str)
-    effects = [e for e in dict.fromkeys(eff) if e not in NO_EFFECT]
-    cols = {"const": 1.0, **{f: runs[f].astype(float) for f in factor_cols}}
+    effa = eff.to_numpy()
+    effects = [e for e in dict.fromkeys(effa) if e not in NO_EFFECT]
+    cols = {"const": np.ones(len(runs)), **{f: runs[f].to_numpy(float) for f in factor_cols}}
     if (eff == DESIGN_RUN).any():
         centre = runs.loc[eff == "base", list(factor_cols)].astype(float).median()
         d = runs[list(factor_cols)].astype(float) - centre.fillna(0.0)
@@ -190,8 +191,23 @@ def signature_design(runs: pd.DataFrame, factor_cols: Sequence[str]
             grown = np.column_stack([base, col])
             if np.linalg.matrix_rank(grown) > rank:
                 base, cols[f"{a}*{b}"], rank = grown, col, rank + 1
-    cols.update({e: np.where(eff == e, runs["magnitude"].astype(float), 0.0) for e in effects})
+    mag = runs["magnitude"].to_numpy(float) if effects else None
+    cols.update({e: np.where(effa == e, mag, 0.0) for e in effects})
     return runs, pd.DataFrame(cols, index=runs.index), effects
+
+
+def _ols(X: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """Ordinary least squares as statsmodels' ``OLS(y, X).fit()`` computes it (pseudo-inverse): the
+    coefficients, their SEs, the residuals and the residual variance (SSR over n − rank)."""
+    u, sv, vt = np.linalg.svd(X, full_matrices=False)  # one SVD for numpy's pinv and matrix_rank alike
+    keep = sv > (sv.max() * max(X.shape) * np.finfo(float).eps if sv.size else 0.0)
+    pinv = (vt[keep].T / sv[keep]) @ u[:, keep].T
+    beta = pinv @ y
+    resid = y - X @ beta
+    df = X.shape[0] - int(keep.sum())
+    scale = float(resid @ resid / df) if df > 0 else float("nan")
+    bse = np.sqrt(np.clip(np.einsum("ij,ij->i", pinv, pinv), 0.0, None) * scale)
+    return beta, bse, resid, scale
 
 
 def local_linear_surrogate(runs: pd.DataFrame, factor_cols: Sequence[str], observables: Sequence[str]
@@ -200,44 +216,48 @@ def local_linear_surrogate(runs: pd.DataFrame, factor_cols: Sequence[str], obser
 
     ``runs``: one row per simulation with the coded factor columns ``factor_cols``, ``effect`` (``base`` for
     runs without an effect), ``magnitude`` (the value in force) and the observables. Effects not run are
-    left out; an observable missing in some rows is fitted on the others.
+    left out; an observable missing in some rows is fitted on the others. One OLS per observable (numpy,
+    the numbers statsmodels gives: this fit runs in every bootstrap draw).
     """
-    import statsmodels.api as sm
-
     runs, X, effects = signature_design(runs, factor_cols)
-    J, S, S_se, J_se, noise, base, resid = {}, {}, {}, {}, {}, {}, {}
+    names = list(X.columns)
+    Xa = X.to_numpy(float)
+    fidx = [names.index(f) for f in factor_cols]
+    eidx = [names.index(e) for e in effects]
+    groups_all = runs["effect"].astype(str).to_numpy()
+    base_all = np.isin(groups_all, NO_EFFECT)
+    not_eff = [i for i, n in enumerate(names) if n not in effects]
+    fitted, J, S, S_se, J_se, noise, base = [], [], [], [], [], [], []
+    resid = np.full((len(runs), len(observables)), np.nan)
     for o in observables:
         if o not in runs.columns:
             continue
-        y = pd.to_numeric(runs[o], errors="coerce")
-        ok = y.notna()
-        if ok.sum() <= X.shape[1]:
+        y = pd.to_numeric(runs[o], errors="coerce").to_numpy(float)
+        ok = np.isfinite(y)
+        if ok.sum() <= Xa.shape[1]:
             continue
-        fit = sm.OLS(y[ok].to_numpy(float), X[ok].to_numpy(float)).fit()
-        params = pd.Series(fit.params, index=X.columns)
-        bse = pd.Series(fit.bse, index=X.columns)
-        J[o] = params[list(factor_cols)]
-        S[o] = params[effects]
-        groups = runs["effect"].astype(str).to_numpy()[ok.to_numpy()]
-        S_se[o] = pd.Series(group_scatter_se(X[ok].to_numpy(float), np.asarray(fit.resid), groups),
-                            index=X.columns)[effects]
+        beta, bse, res, scale = _ols(Xa[ok], y[ok])
+        fitted.append(o)
+        J.append(beta[fidx])
+        S.append(beta[eidx])
+        S_se.append(group_scatter_se(Xa[ok], res, groups_all[ok])[eidx])
         # J rests on the base runs (replicates and factor steps): its SEs come from their own fit, not from
         # the pooled residual, which also holds the effects' non-linearity (two magnitudes off one line)
-        base_rows = ok & runs["effect"].astype(str).isin(NO_EFFECT)
-        Xb = X.loc[base_rows, [c for c in X.columns if c not in effects]].to_numpy(float)
-        if base_rows.sum() > Xb.shape[1]:
-            J_se[o] = pd.Series(sm.OLS(y[base_rows].to_numpy(float), Xb).fit().bse[1:1 + len(factor_cols)],
-                                index=list(factor_cols))
-        else:
-            J_se[o] = bse[list(factor_cols)]
-        noise[o] = math.sqrt(fit.scale)
-        base[o] = params["const"]
-        resid[o] = pd.Series(fit.resid, index=runs.index[ok.to_numpy()])
-    if not J:
+        base_rows = ok & base_all
+        Xb = Xa[base_rows][:, not_eff]
+        J_se.append(_ols(Xb, y[base_rows])[1][1:1 + len(factor_cols)] if base_rows.sum() > Xb.shape[1]
+                    else bse[fidx])
+        noise.append(math.sqrt(scale))
+        base.append(beta[names.index("const")])
+        resid[ok, len(fitted) - 1] = res
+    if not fitted:
         raise InputError(f"signatures: runs = {len(runs)}; allowed: more runs than "
                          f"{X.shape[1]} terms for at least one observable")
-    return LocalSurrogate(pd.DataFrame(J).T, pd.DataFrame(S).T, pd.DataFrame(S_se).T, pd.Series(noise),
-                          pd.Series(base), pd.DataFrame(J_se).T, pd.DataFrame(resid).corr(min_periods=3))
+    fc = list(factor_cols)
+    return LocalSurrogate(pd.DataFrame(J, index=fitted, columns=fc), pd.DataFrame(S, index=fitted, columns=effects),
+                          pd.DataFrame(S_se, index=fitted, columns=effects), pd.Series(noise, index=fitted),
+                          pd.Series(base, index=fitted), pd.DataFrame(J_se, index=fitted, columns=fc),
+                          pd.DataFrame(resid[:, :len(fitted)], columns=fitted).corr(min_periods=3))
 
 
 def recalibration_prior(point: Sequence[float] | None, box: float | None, tau: float, n: int
@@ -326,7 +346,7 @@ class Scoring:
     calibrated null (:func:`_calibrated_null`) where the gaps carry their variance parts; ``cross_fit``: each
     held-out condition's re-verification magnitude fitted on the others and half of its own cells
     (:func:`cross_fit_cells`); ``cells_out``: each held-out condition's cells scored one at a time, given the
-    rest."""
+    rest; ``n_null``: draws of the calibrated null."""
 
     target: str = TARGET_OBSERVABLE
     fit_observables: Sequence[str] | None = None
@@ -335,6 +355,7 @@ class Scoring:
     calibrate: bool = True
     cross_fit: bool = False
     cells_out: bool = True
+    n_null: int = 4000
 
 
 @dataclass(frozen=True)
@@ -639,18 +660,18 @@ def attribute(gaps: pd.DataFrame, surrogate: LocalSurrogate, prior: Prior | None
         cells += rows
     ranking = sorted(effects, key=lambda e: -effects[e].explained)
     structural = _structural_test(fr, chi2, len(g), p_omnibus, {e: f.chi2_after for e, f in effects.items()},
-                                  scoring.calibrate)
+                                  scoring.calibrate, scoring.n_null)
     return Attribution(effects, ranking, structural, pd.DataFrame(cells), prior.recal_scale)
 
 
 def _structural_test(fr: StructuralFrame, chi2: float, df: int, p_omnibus: float, chi2_after: dict[str, float],
-                     calibrate: bool) -> StructuralTest:
+                     calibrate: bool, n_null: int = 4000) -> StructuralTest:
     """The omnibus and targeted tests, calibrated on the SEs' roughness where the gaps allow it."""
     t = targeted_test(chi2, chi2_after, p_omnibus)
     base = StructuralTest(chi2=chi2, df=df, p=t.get("p", p_omnibus), p_omnibus=p_omnibus,
                           targeted_effect=t.get("targeted_effect"), targeted_delta_chi2=t.get("targeted_delta_chi2"),
                           targeted_p=t.get("targeted_p"))
-    cal = _calibrated_null(fr, chi2, base.targeted_delta_chi2) if calibrate and chi2_after else None
+    cal = _calibrated_null(fr, chi2, base.targeted_delta_chi2, n_null) if calibrate and chi2_after else None
     if cal is None:
         return base
     p_omni, p_t = cal  # the SEs are estimates: both references are calibrated on their roughness
@@ -725,19 +746,27 @@ def null_draws(fr: StructuralFrame, n_draw: int = 4000, seed: int = 0) -> tuple[
     uniq = list(dict.fromkeys(keys))
     kidx = keys.map({k: i for i, k in enumerate(uniq)}).to_numpy()
 
-    def factors(df_col):
+    def factors(df_col, order):
         col = g[df_col].to_numpy(float)
         # each key's first finite value (what groupby().first() gives), without pandas' per-call cost
         df = np.array([next((v for v in col[kidx == i] if np.isfinite(v)), np.nan) for i in range(len(uniq))])
-        f = np.ones((n_draw, len(uniq)))
-        ok = np.isfinite(df) & (df > 0)
         # by the inverse CDF, so that each draw takes the same random numbers whatever the degrees of
         # freedom: tables that differ only in their replicates (detectability's plans) get common draws
         u = rng.random((n_draw, len(uniq)))
-        f[:, ok] = stats.chi2.ppf(u[:, ok], df[ok]) / df[ok]
+        # these are the generator's first draws, so they depend on the seed and the shape alone: the same
+        # seed, shape and degrees of freedom give the same factors, kept (the inverse CDF is the slow part)
+        key = (seed, n_draw, len(uniq), order, df.tobytes())
+        f = _CHI2_FACTORS.get(key)
+        if f is None:
+            f = np.ones((n_draw, len(uniq)))
+            ok = np.isfinite(df) & (df > 0)
+            f[:, ok] = stats.chi2.ppf(u[:, ok], df[ok]) / df[ok]
+            if len(_CHI2_FACTORS) >= 512:
+                _CHI2_FACTORS.clear()
+            _CHI2_FACTORS[key] = f
         return f[:, kidx]
 
-    fp, fs = factors("df_p"), factors("df_s")
+    fp, fs = factors("df_p", 0), factors("df_s", 1)
     vp, vs = g["var_p"].to_numpy(float), g["var_s"].to_numpy(float)
     z = np.zeros((n_draw, len(g)))
     W = np.zeros((n_draw, len(g), len(fr.effects)))
@@ -761,10 +790,18 @@ def null_draws(fr: StructuralFrame, n_draw: int = 4000, seed: int = 0) -> tuple[
             jjd = np.einsum("dkf,f,dlf->dkl", Jd, var, Jd)
         cov = (fp[:, idx] * vp[idx] + fs[:, idx] * vs[idx])[..., None] * np.eye(len(idx)) + jjd  # per draw
         Ld = np.linalg.cholesky(cov + 1e-18 * np.eye(len(idx)))
-        z[:, idx] = np.linalg.solve(Ld, r[..., None])[..., 0]
+        # one solve for the gaps and the candidates' columns together
+        rhs = np.concatenate([r[..., None], np.broadcast_to(fr.designs[c], (n_draw, *fr.designs[c].shape))]
+                             if fr.effects else [r[..., None]], axis=2)
+        sol = np.linalg.solve(Ld, rhs)
+        z[:, idx] = sol[..., 0]
         if fr.effects:
-            W[:, idx, :] = np.linalg.solve(Ld, np.broadcast_to(fr.designs[c], (n_draw, *fr.designs[c].shape)))
+            W[:, idx, :] = sol[..., 1:]
     return z, W
+
+
+#: the χ² scale factors of :func:`null_draws` by (seed, draws, keys, side, degrees of freedom)
+_CHI2_FACTORS: dict[tuple, np.ndarray] = {}
 
 
 def max_drop(z: np.ndarray, W: np.ndarray) -> np.ndarray:
@@ -999,10 +1036,12 @@ def _pooled_sd(table: pd.DataFrame, extra: pd.Series | None = None, extra_df: fl
     """Per observable: the SD pooled over conditions, ``sqrt(Σ (n−1) sd² / Σ (n−1))`` (plus an ``extra``
     per-observable SD with ``extra_df`` degrees of freedom, e.g. the pure error of :func:`replicate_noise`).
     ``with_df``: also its degrees of freedom, ``(sd, df)``."""
-    t = table.assign(w=(table["n"] - 1).clip(lower=0))
-    t = t[np.isfinite(t["sd"])]
-    num = (t["w"] * t["sd"] ** 2).groupby(t["observable"]).sum()
-    den = t.groupby("observable")["w"].sum()
+    sd_ = table["sd"].to_numpy(float)
+    ok = np.isfinite(sd_)
+    w = np.clip(table["n"].to_numpy(float)[ok] - 1, 0, None)
+    codes, names = pd.factorize(table["observable"].to_numpy()[ok], sort=True)
+    num = pd.Series(np.bincount(codes, w * sd_[ok] ** 2, len(names)), index=pd.Index(names, name="observable"))
+    den = pd.Series(np.bincount(codes, w, len(names)), index=pd.Index(names, name="observable"))
     if extra is not None and extra_df > 0:
         ex = extra.reindex(num.index.union(extra.index))
         num = num.reindex(ex.index, fill_value=0.0) + extra_df * ex.fillna(0.0) ** 2
