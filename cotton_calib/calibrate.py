@@ -17,6 +17,13 @@ the target — gets a new point:
 
 It stops when every target is inside its noise, or after ``max_iterations`` rounds (the budget), and every
 round is written to ``iterations.csv``.
+
+That loop is the ``classic`` strategy (the paper's CCD, then verification rounds). The default strategy is
+``sequential`` (:mod:`cotton_calib.doe.sequential`): a CCD with fewer centre points, then rounds of a
+small batch of runs at the targets' most precisely predicted solution points, allocated where they lower
+the targets' prediction variance most, the surface refitted after each round, until every target's
+verification is inside its standard error and the surface is precise there, or the simulation budget is
+spent. Both write the same files; ``docs/calibration.md`` compares their cost and accuracy.
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ from .case import Case, Reference
 from .doe.design import design_for_case
 from .errors import InputError, OptimizeError
 from .doe.optimize import Solution, solutions_table, solve_reachable, solve_target
+from .doe.sequential import SequentialSettings, allocate, local_bias, prediction_se, settled
 from .doe.surface import SurfaceModel, anova_table, fit_surface, load_fit_data
 from .files import write_csv_atomic, write_json_atomic
 from .progress import CampaignProgress
@@ -81,7 +89,7 @@ def with_reference(verify: pd.DataFrame, reference: Reference | None) -> pd.Data
 
 
 #: verification rounds, targets and replicates the seed windows keep distinct
-MAX_VERIFY = {"rounds": 20, "targets": 50, "replicates": 49}
+MAX_VERIFY = {"rounds": 200, "targets": 50, "replicates": 49}
 
 
 def verification_seed_index(iteration: int, target_index: int, replicate: int) -> int:
@@ -90,7 +98,8 @@ def verification_seed_index(iteration: int, target_index: int, replicate: int) -
     Where the first scheme (10 000 + 100·round + 10·target + replicate) is unique — ≤ 10 replicates, within
     the round's 100 — it is kept, so earlier campaigns resume; beyond it (it would give target 1's
     replicate 11 the seed of target 2's replicate 1) a second window (40 000 + 2 500·round + 50·target +
-    replicate) is used. Both stay below the 2³¹ seed limit of LIGGGHTS.
+    replicate) is used. Both stay below the 2³¹ seed limit of LIGGGHTS, and the first window's largest index
+    (10 000 + 100·200 + 99) stays below the second's smallest (42 501).
     """
     if not (1 <= iteration <= MAX_VERIFY["rounds"] and 0 <= target_index < MAX_VERIFY["targets"]
             and 1 <= replicate <= MAX_VERIFY["replicates"]):
@@ -160,11 +169,15 @@ def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None,
               max_iterations: int = 3, tolerance_deg: float = 0.0, goal_percent: float | None = None,
               executor: Executor | None = None, simulator: Simulator | None = None, force: bool = False,
               progress: bool | CampaignProgress = True, report: bool = True, diagnose: bool = True,
-              console=None) -> CalibrationResult:
+              console=None, strategy: str = "sequential", sequential: SequentialSettings | None = None,
+              ) -> CalibrationResult:
     """Run the whole calibration of ``case`` into ``out_dir`` and return what it found.
 
-    ``replicates`` per design point (default ``case.design.replicates``); ``verify_replicates`` per
-    verification point (default max(3, replicates)); ``max_iterations`` verification rounds at most.
+    ``strategy``: ``sequential`` (default: a small first design, then batches of runs where the targets'
+    solution sets lie, within ``sequential``'s budget; :mod:`cotton_calib.doe.sequential`) or ``classic``
+    (the paper's CCD of ``case.design``, then the verification loop).
+    ``replicates`` per design point (default ``case.design.replicates``); classic only: ``verify_replicates``
+    per verification point (default max(3, replicates)) and ``max_iterations`` verification rounds at most.
     ``goal_percent``: a target also needs |miss| ≤ this % of it to stop (e.g. 3); None = the noise alone.
     ``simulator``: who makes the heaps (default LIGGGHTS; :mod:`cotton_calib.sim.simulator`), ``executor``
     where. ``progress``: one campaign bar (on ``console``) for every stage, False for none, or a
@@ -172,16 +185,19 @@ def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None,
     """
     if not case.targets:
         raise InputError(f"{case.path}: targets: no physical targets; give targets = \"physical.csv\"")
+    if strategy not in ("sequential", "classic"):
+        raise InputError(f"strategy = {strategy!r}; allowed: sequential, classic")
     bar = progress if isinstance(progress, CampaignProgress) else \
         CampaignProgress(enabled=bool(progress), console=console, label="campaign")
     reps = int(replicates or case.design.replicates)
+    seq = (sequential or SequentialSettings()) if strategy == "sequential" else None
     run = _Campaign(case, Path(out_dir), reps, int(verify_replicates or max(3, reps)), max_iterations,
                     tolerance_deg, goal_percent, {"executor": executor, "simulator": simulator, "force": force},
-                    bar, console)
+                    bar, console, seq=seq)
     with bar:
         model = run.fit(run.simulate_design())
         solutions = run.solve(model)
-        final, refit = run.verify(model, solutions)
+        final, refit = run.verify(model, solutions) if seq is None else run.sequential(model, solutions)
         verify = run.finish(model, solutions, final, refit, diagnose)
     result = CalibrationResult(run.out, refit, [solutions[i] for i in sorted(solutions)], verify,
                                pd.DataFrame(run.iterations), run.warnings)
@@ -207,6 +223,7 @@ class _Campaign:
     where: dict  # executor, simulator, force: keywords of every run_specs call
     bar: CampaignProgress
     console: object = None
+    seq: SequentialSettings | None = None  # the sequential strategy's settings; None = classic
     warnings: list = field(default_factory=list)
     rounds: list = field(default_factory=list)  # every verification replicate, all rounds (DataFrames)
     iterations: list = field(default_factory=list)  # iterations.csv rows
@@ -219,11 +236,14 @@ class _Campaign:
         case, out = self.case, self.out
         out.mkdir(parents=True, exist_ok=True)
         self.stage("1/5 design")
-        design = design_for_case(case)
+        design = design_for_case(case, center_points=None if self.seq is None else self.seq.center_points)
         write_csv_atomic(design, out / "design.csv")
-        # planned: the design, and round 1 at most one point per target (fewer when targets share a point)
         self.bar.plan("design", len(design) * self.reps)
-        self.bar.plan("verify round 1", len(case.targets) * self.vreps)
+        if self.seq is None:  # round 1: at most one point per target (fewer when targets share a point)
+            self.bar.plan("verify round 1", len(case.targets) * self.vreps)
+        else:
+            self.budget = self.seq.total(len(design) * self.reps, len(case.targets))
+            self.bar.plan("sequential", max(0, self.budget - len(design) * self.reps))
         self.stage(f"2/5 simulate {len(design)} design runs × {self.reps} replicates", key="design")
         results = run_design(case, design, out, replicates=self.reps, progress=self.bar, **self.where)
         failed = int((results["status"] != "ok").sum())
@@ -248,8 +268,9 @@ class _Campaign:
         self.stage("4/5 optimise for every physical target")
         solutions: dict[int, Solution] = {}
         self.unreachable: set[int] = set()
+        rule = "centre" if self.seq is None else "precise"
         for i, t in enumerate(self.case.targets):
-            solutions[i], why = solve_reachable(model, t.angle_mean, t.angle_sd, condition=t.condition)
+            solutions[i], why = solve_reachable(model, t.angle_mean, t.angle_sd, condition=t.condition, rule=rule)
             if why:  # honest fallback: verify the closest reachable point, and say so everywhere
                 self.warnings.append(f"{why}; verifying the closest reachable point instead")
                 self.unreachable.add(i)
@@ -279,6 +300,124 @@ class _Campaign:
             current = self.refit(model)
             self.resolve(current, solutions, pending, bias, it)
         return final, current
+
+    def sequential(self, model: SurfaceModel, solutions: dict[int, Solution]
+                   ) -> tuple[dict[int, dict], SurfaceModel]:
+        """Stage 5 of the sequential strategy: rounds of ``batch`` runs at the pending targets' points, each
+        run where it lowers the summed prediction variance at those points most; after each round the
+        surface is refitted on every run, each pending target solved again (for its angle minus a local bias
+        where its runs show one) and judged. An unreachable target's closest point is verified once. Returns
+        each target's last row and the last surface."""
+        self.stage("5/5 sequential runs at the solution points, verify and close the loop")
+        seq, case = self.seq, self.case
+        spent = len(pd.read_csv(self.out / "results.csv"))
+        left = self.budget - spent
+        if left < 1:
+            raise InputError(f"sequential budget = {self.budget} simulations; allowed: more than the first "
+                             f"design's {spent} runs (at least {spent + seq.batch})")
+        pending = set(solutions) - self.unreachable
+        final: dict[int, dict] = {}
+        current, it = model, 0
+        first = {i: 2 for i in self.unreachable}  # the closest reachable point: verified once, not refined
+        while left > 0 and (pending or first):
+            it += 1
+            if first:
+                counts, first = self.unreachable_counts(solutions, first, left), {}
+            else:
+                counts = self.allocate(current, solutions, pending, min(seq.batch, left))
+            res, users = self.sequential_round(solutions, counts, it)
+            left -= sum(counts.values())
+            self.bar.plan("sequential", max(0, left))
+            current = self.refit(model)
+            judged = set().union(*users.values()) | pending
+            for i in sorted(judged):
+                row = self.judge_sequential(it, i, solutions, current)
+                self.iterations.append(row)
+                final[i] = row
+                if row["meets_goal"] or not row["target_reachable"]:
+                    pending.discard(i)
+            write_csv_atomic(pd.DataFrame(self.iterations), self.out / "iterations.csv")
+        for i in sorted(set(solutions) - set(final)):  # a budget spent before a target's first run
+            final[i] = self.judge_sequential(max(it, 1), i, solutions, current)
+            self.iterations.append(final[i])
+        write_csv_atomic(pd.DataFrame(self.iterations), self.out / "iterations.csv")
+        return final, current
+
+    def unreachable_counts(self, solutions: dict[int, Solution], first: dict[int, int], left: int
+                           ) -> dict[tuple[int, ...], int]:
+        """Runs of the first round for the unreachable targets (one set per shared point), within ``left``."""
+        counts: dict[tuple[int, ...], int] = {}
+        for members in _shared_points(solutions, first):
+            n = min(first[members[0]], left - sum(counts.values()))
+            if n > 0:
+                counts[tuple(members)] = n
+        return counts
+
+    def allocate(self, model: SurfaceModel, solutions: dict[int, Solution], pending: set[int], n: int
+                 ) -> dict[tuple[int, ...], int]:
+        """Runs of the next round per point, keyed by the pending targets at that point."""
+        groups = [tuple(g) for g in _shared_points(solutions, pending)]
+        counts: dict[tuple[int, ...], int] = {}
+        for j in allocate(model, [solutions[g[0]].coded for g in groups], n):
+            counts[groups[j]] = counts.get(groups[j], 0) + 1
+        return counts
+
+    def sequential_round(self, solutions: dict[int, Solution], counts: dict[tuple[int, ...], int], it: int
+                         ) -> tuple[pd.DataFrame, dict[str, list[int]]]:
+        """Round ``it``'s runs: ``counts[members]`` at the point of the targets ``members`` (under the run_id
+        and seeds of the lowest of them), and run_id → the targets using it."""
+        specs: list[SimSpec] = []
+        users: dict[str, list[int]] = {}
+        for members, n in sorted(counts.items()):
+            group = _verification_specs(self.case, solutions[members[0]], members[0], it, n)
+            specs += group
+            users[group[0].run_id] = list(members)
+        self.stage(f"round {it}: {len(specs)} run(s) at {len(users)} point(s)", key=f"round {it}")
+        res = run_specs(self.case, specs, self.out / "verify" / f"round{it}", progress=self.bar, **self.where)
+        bad = res[res["status"] != "ok"]
+        if len(bad):
+            self.warnings.append(f"round {it}: {len(bad)} of {len(res)} simulations failed ("
+                                 + "; ".join(f"{r.sim_id}: {r.reason}" for r in bad.itertuples())
+                                 + "); the fit uses the rest")
+        self.rounds.append(_per_target_rows(res, users, it))
+        return res, users
+
+    def judge_sequential(self, it: int, i: int, solutions: dict[int, Solution], current: SurfaceModel) -> dict:
+        """Target ``i`` after round ``it``: solved again on the refitted surface (for its angle minus a
+        significant local bias), and its row — the new point, and the verification columns over every run
+        made at its points so far."""
+        t = self.case.targets[i]
+        names = self.case.factor_names
+        mine = _ok(pd.concat(self.rounds, ignore_index=True)) if self.rounds else pd.DataFrame()
+        mine = mine[mine["target_index"] == i] if len(mine) else mine
+        y = mine["angle_deg"].to_numpy(float) if len(mine) else np.zeros(0)
+        bias = 0.0
+        if i not in self.unreachable and len(mine):
+            bias = local_bias(y - current.predict(mine[names], coded=False), self.seq.bias_z)
+            try:
+                solutions[i], _ = solve_reachable(current, t.angle_mean - bias, t.angle_sd, condition=t.condition,
+                                                  rule="precise", ranges=False)
+            except OptimizeError as exc:
+                self.warnings.append(f"round {it}, {t.condition}: {exc}; kept the previous point")
+        s = solutions[i]
+        n = len(y)
+        mean = float(y.mean()) if n else math.nan
+        sd = float(y.std(ddof=1)) if n > 1 else math.nan
+        se = sd / math.sqrt(n) if n > 1 else math.nan
+        miss = mean - t.angle_mean
+        surface_se = prediction_se(current, s.coded)
+        inside = bool(n > 1 and abs(miss) <= max(se, self.tolerance_deg))
+        err = 100 * abs(miss) / t.angle_mean
+        done = settled(miss, se, n, surface_se, self.seq.precision_deg, self.tolerance_deg)
+        return {"iteration": it, "condition": t.condition, "target_deg": t.angle_mean, "target_sd_deg": t.angle_sd,
+                **{n_: float(v) for n_, v in zip(s.factor_names, s.actual)},
+                "solved_for_deg": t.angle_mean - bias, "predicted_deg": s.predicted,
+                "pi95_low_deg": s.pi_low, "pi95_high_deg": s.pi_high, "surface_se_deg": surface_se,
+                "verify_mean_deg": mean, "verify_sd_deg": sd, "verify_n": n, "verify_se_deg": se,
+                "miss_deg": miss, "error_percent": err, "within_noise": inside,
+                "meets_goal": bool(done and (self.goal_percent is None or err <= self.goal_percent)),
+                "target_reachable": i not in self.unreachable, "moisture": t.moisture,
+                "verify_run_id": ";".join(sorted(set(mine["run_id"].astype(str)))) if n else ""}
 
     def verification_round(self, solutions: dict[int, Solution], pending: set[int], it: int
                            ) -> tuple[pd.DataFrame, dict[int, str]]:
@@ -354,7 +493,9 @@ class _Campaign:
         write_csv_atomic(verify, out / "verify.csv")
         # the replicate rows of each target's final round, for the gap diagnosis (physical vs verification)
         allv = pd.concat(self.rounds, ignore_index=True)
-        last = [allv[(allv["target_index"] == i) & (allv["iteration"] == int(final[i]["iteration"]))]
+        # (sequential: every run at the target's points; its last round may have none)
+        last = [allv[(allv["target_index"] == i)
+                     & ((allv["iteration"] == int(final[i]["iteration"])) | (self.seq is not None))]
                 .assign(condition=targets[i].condition, target_angle_deg=targets[i].angle_mean)
                 for i in sorted(final)]
         write_csv_atomic(pd.concat(last, ignore_index=True), out / "verify_runs.csv")
@@ -363,9 +504,20 @@ class _Campaign:
         meta = {"schema_version": SCHEMA_VERSION, "tool_version": __version__, "case": str(self.case.path),
                 "case_name": self.case.name, "case_hash": self.case.hash, "replicates": self.reps,
                 "verify_replicates": self.vreps, "max_iterations": self.max_iterations,
+                "strategy": "classic" if self.seq is None else "sequential",
+                "sequential": None if self.seq is None else {**self.seq.to_dict(), "budget_runs": self.budget},
+                "simulations": self.simulations(),
                 "goal_percent": self.goal_percent, "summary": self.summary(verify), "warnings": self.warnings}
         write_json_atomic(meta, out / "calibration.json")
         return verify
+
+    def simulations(self) -> int:
+        """Simulations this calibration is made of: the design's and every verification run (shared once)."""
+        design = len(pd.read_csv(self.out / "results.csv"))
+        if not self.rounds:
+            return design
+        allv = pd.concat(self.rounds, ignore_index=True)
+        return design + len(allv.drop_duplicates(["iteration", "sim_id"]))
 
     def diagnose(self) -> None:
         """The remaining gap's budget (no simulations) into ``diagnosis/``; a failure is a warning."""

@@ -36,6 +36,10 @@ from .surface import SurfaceModel
 
 RULE = ("desirability 1 (prediction = target) inside the bounds; ties broken by the smallest coded distance "
         "to the design centre")
+#: the sequential calibration's rule: the point of the solution set the surface predicts most precisely
+PRECISE_RULE = ("desirability 1 (prediction = target) inside the bounds; ties broken by the smallest standard "
+                "error of the predicted mean")
+RULES = {"centre": RULE, "precise": PRECISE_RULE}
 _TOL = 1e-7
 
 
@@ -185,9 +189,65 @@ def coded_bounds(model: SurfaceModel, bounds=None) -> np.ndarray:
     return b
 
 
+def mean_variance(model: SurfaceModel, x) -> np.ndarray:
+    """Variance of the predicted mean at coded points ``x`` (n × k), in units of σ²: x'(X'X)⁻¹x."""
+    from .surface import model_matrix
+
+    m = model_matrix(np.atleast_2d(np.asarray(x, dtype=float)), model.terms)
+    return np.einsum("ij,jk,ik->i", m, model.xtx_inv, m)
+
+
+def _row_jacobian(terms, x) -> np.ndarray:
+    """∂(model row)/∂x at one coded point: (1 + len(terms)) × k, the intercept's row zero."""
+    from .surface import term_factors
+
+    jac = np.zeros((len(terms) + 1, len(x)))
+    for r, t in enumerate(terms, start=1):
+        idx = term_factors(t)
+        for pos, i in enumerate(idx):
+            jac[r, i] += math.prod(x[j] for q, j in enumerate(idx) if q != pos)
+    return jac
+
+
+def _chosen_point(model: SurfaceModel, target: float, pts: np.ndarray, b: np.ndarray, rule: str) -> np.ndarray:
+    """The point of the level set sample ``pts`` the ``rule`` picks, refined on the level set by SLSQP."""
+    if rule == "precise":  # smallest variance of the predicted mean
+        def objective(x):
+            return float(mean_variance(model, x)[0])
+
+        def grad(x):  # 2 J' V m, J the model row's Jacobian
+            from .surface import model_matrix
+
+            m = model_matrix(x[None, :], model.terms)[0]
+            return 2 * _row_jacobian(model.terms, x).T @ (model.xtx_inv @ m)
+
+        score = mean_variance(model, pts)
+    else:
+        def objective(x):
+            return float(x @ x)
+
+        def grad(x):
+            return 2 * x
+
+        score = (pts**2).sum(axis=1)
+    j = int(np.argmin(score))
+    x, ok = _constrained(model, objective, grad, pts[j], b, target, target)
+    if not ok or objective(x) > score[j] + 1e-12:
+        x = pts[j]
+    return x
+
+
 def solve_target(model: SurfaceModel, target: float, sd: float = 0.0, bounds=None, condition: str = "",
-                 level: float = 0.95) -> Solution:
-    """Solve ``ŷ(x) = target`` inside ``bounds`` (coded (k, 2); default coded [−1, 1]); see the module doc."""
+                 level: float = 0.95, rule: str = "centre", ranges: bool = True) -> Solution:
+    """Solve ``ŷ(x) = target`` inside ``bounds`` (coded (k, 2); default coded [−1, 1]); see the module doc.
+
+    ``rule``: which point of the solution set is chosen — ``centre`` (the paper's: nearest the design centre)
+    or ``precise`` (the smallest standard error of the predicted mean, what the sequential calibration
+    uses). ``ranges=False`` skips the per-factor ranges over the set (NaN; a round of the sequential loop
+    needs only the point).
+    """
+    if rule not in RULES:
+        raise OptimizeError(f"rule = {plain(rule)}; allowed: {', '.join(RULES)}")
     if not math.isfinite(target):
         raise OptimizeError(f"target = {plain(target)}; allowed: a finite angle in degrees")
     if not (math.isfinite(sd) and sd >= 0):
@@ -204,11 +264,8 @@ def solve_target(model: SurfaceModel, target: float, sd: float = 0.0, bounds=Non
     pts = level_set_points(model, target, b)
     if len(pts) == 0:  # a target at the very extreme: the extreme point is the solution
         pts = (xmin if abs(target - ymin) < abs(target - ymax) else xmax)[None, :]
-    # (1) chosen point: on the level set, nearest the design centre
-    j = np.argmin((pts**2).sum(axis=1))
-    x, ok = _constrained(model, lambda x: float(x @ x), lambda x: 2 * x, pts[j], b, target, target)
-    if not ok or x @ x > pts[j] @ pts[j] + 1e-12:
-        x = pts[j]
+    # (1) chosen point: on the level set, by the rule
+    x = _chosen_point(model, target, pts, b, rule)
     # polish onto the level set along the gradient (keeps |ŷ − target| far below 0.01°)
     for _ in range(5):
         g = model.gradient(x)[0]
@@ -220,8 +277,10 @@ def solve_target(model: SurfaceModel, target: float, sd: float = 0.0, bounds=Non
     width = sd if sd > 0 else 1.0
     desir = max(0.0, 1.0 - abs(float(pred[0]) - target) / width)
     # (2) ranges over the level set, (3) over target ± sd
-    set_range = _ranges(model, pts, b, target, target)
-    if sd > 0:
+    if not ranges:
+        set_range = sd_range = np.full((model.k, 2), np.nan)
+    elif sd > 0:
+        set_range = _ranges(model, pts, b, target, target)
         band = [pts, level_set_points(model, target - sd, b), level_set_points(model, target + sd, b)]
         grid = _box_grid(b, _grid_size(model.k, 30_000))
         yg = model.predict(grid)
@@ -229,6 +288,7 @@ def solve_target(model: SurfaceModel, target: float, sd: float = 0.0, bounds=Non
         bpts = np.vstack([p for p in band if len(p)])
         sd_range = _ranges(model, bpts, b, target - sd, target + sd)
     else:
+        set_range = _ranges(model, pts, b, target, target)
         sd_range = set_range.copy()
     c = np.array([f.center for f in model.factors])
     h = np.array([f.half_range for f in model.factors])
@@ -237,22 +297,22 @@ def solve_target(model: SurfaceModel, target: float, sd: float = 0.0, bounds=Non
         actual=model.to_actual(x)[0], predicted=float(pred[0]), pi_low=float(lo[0]), pi_high=float(hi[0]),
         desirability=desir, bounds=b, set_points=pts, set_range=set_range, sd_range=sd_range,
         reachable=(ymin, ymax), set_range_actual=c[:, None] + set_range * h[:, None],
-        sd_range_actual=c[:, None] + sd_range * h[:, None],
+        sd_range_actual=c[:, None] + sd_range * h[:, None], rule=RULES[rule],
     )
 
 
-def solve_reachable(model: SurfaceModel, target: float, sd: float = 0.0, condition: str = ""
-                    ) -> tuple[Solution, str | None]:
+def solve_reachable(model: SurfaceModel, target: float, sd: float = 0.0, condition: str = "",
+                    rule: str = "centre", ranges: bool = True) -> tuple[Solution, str | None]:
     """:func:`solve_target`, or — for a target beyond the surface's range inside the bounds — the solution
     for the closest reachable angle (its ``target`` the real one, its ``rule`` saying so). The second item:
     why the target was not reached (None when it was)."""
     try:
-        return solve_target(model, target, sd, condition=condition), None
+        return solve_target(model, target, sd, condition=condition, rule=rule, ranges=ranges), None
     except OptimizeError as exc:
         (ymin, _), (ymax, _) = reachable_range(model, coded_bounds(model))
         closest = ymin if target < ymin else ymax
         inward = 1e-6 * (1 if target < ymin else -1)
-        sol = solve_target(model, closest + inward, sd, condition=condition)
+        sol = solve_target(model, closest + inward, sd, condition=condition, rule=rule, ranges=ranges)
         sol.target = float(target)  # solutions.csv shows the real target next to the reachable prediction
         sol.rule = f"target unreachable inside the bounds: the closest reachable angle ({closest:.2f}°), then {sol.rule}"
         return sol, str(exc)
