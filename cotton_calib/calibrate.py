@@ -242,8 +242,12 @@ class _Campaign:
         if self.seq is None:  # round 1: at most one point per target (fewer when targets share a point)
             self.bar.plan("verify round 1", len(case.targets) * self.vreps)
         else:
-            self.budget = self.seq.total(len(design) * self.reps, len(case.targets))
-            self.bar.plan("sequential", max(0, self.budget - len(design) * self.reps))
+            first = len(design) * self.reps
+            self.budget = self.seq.total(first, len(case.targets))
+            if self.budget <= first:
+                raise InputError(f"budget = {self.budget} simulations; allowed: more than the first design's "
+                                 f"{first} runs (at least {first + self.seq.batch})")
+            self.bar.plan("sequential", self.budget - first)
         self.stage(f"2/5 simulate {len(design)} design runs × {self.reps} replicates", key="design")
         results = run_design(case, design, out, replicates=self.reps, progress=self.bar, **self.where)
         failed = int((results["status"] != "ok").sum())
@@ -309,12 +313,8 @@ class _Campaign:
         where its runs show one) and judged. An unreachable target's closest point is verified once. Returns
         each target's last row and the last surface."""
         self.stage("5/5 sequential runs at the solution points, verify and close the loop")
-        seq, case = self.seq, self.case
-        spent = len(pd.read_csv(self.out / "results.csv"))
-        left = self.budget - spent
-        if left < 1:
-            raise InputError(f"sequential budget = {self.budget} simulations; allowed: more than the first "
-                             f"design's {spent} runs (at least {spent + seq.batch})")
+        seq = self.seq
+        left = self.budget - len(pd.read_csv(self.out / "results.csv"))
         pending = set(solutions) - self.unreachable
         final: dict[int, dict] = {}
         current, it = model, 0
@@ -325,9 +325,9 @@ class _Campaign:
                 counts, first = self.unreachable_counts(solutions, first, left), {}
             else:
                 counts = self.allocate(current, solutions, pending, min(seq.batch, left))
-            res, users = self.sequential_round(solutions, counts, it)
             left -= sum(counts.values())
-            self.bar.plan("sequential", max(0, left))
+            self.bar.plan("sequential", left)  # the round's runs are planned under their own key
+            res, users = self.sequential_round(solutions, counts, it)
             current = self.refit(model)
             judged = set().union(*users.values()) | pending
             for i in sorted(judged):
@@ -337,10 +337,17 @@ class _Campaign:
                 if row["meets_goal"] or not row["target_reachable"]:
                     pending.discard(i)
             write_csv_atomic(pd.DataFrame(self.iterations), self.out / "iterations.csv")
+        self.bar.plan("sequential", 0)  # stopped before the budget: nothing more is coming
         for i in sorted(set(solutions) - set(final)):  # a budget spent before a target's first run
             final[i] = self.judge_sequential(max(it, 1), i, solutions, current)
             self.iterations.append(final[i])
         write_csv_atomic(pd.DataFrame(self.iterations), self.out / "iterations.csv")
+        for i in sorted(set(solutions) - self.unreachable):  # the final points with their solution-set ranges
+            t = self.case.targets[i]
+            solutions[i], why = solve_reachable(current, final[i]["solved_for_deg"], t.angle_sd,
+                                                condition=t.condition, rule="precise")
+            if why:
+                self.warnings.append(f"final surface: {why}; the closest reachable point is given")
         return final, current
 
     def unreachable_counts(self, solutions: dict[int, Solution], first: dict[int, int], left: int
@@ -392,8 +399,9 @@ class _Campaign:
         mine = mine[mine["target_index"] == i] if len(mine) else mine
         y = mine["angle_deg"].to_numpy(float) if len(mine) else np.zeros(0)
         bias = 0.0
-        if i not in self.unreachable and len(mine):
-            bias = local_bias(y - current.predict(mine[names], coded=False), self.seq.bias_z)
+        if i not in self.unreachable:  # (a target without runs yet is solved on the refitted surface too)
+            if len(mine):
+                bias = local_bias(y - current.predict(mine[names], coded=False), self.seq.bias_z)
             try:
                 solutions[i], _ = solve_reachable(current, t.angle_mean - bias, t.angle_sd, condition=t.condition,
                                                   rule="precise", ranges=False)

@@ -321,41 +321,66 @@ def measure_photo_cmd(photos, mm_per_px, reference_mm, method, case_path, out, a
               help="calibration folder (default: out/<case name>)")
 @click.option("--replicates", type=click.IntRange(1, 100), default=None,
               help="simulations per design run (default: case design.replicates)")
+@click.option("--budget", type=click.IntRange(1, 10_000), default=None,
+              help="simulations in all (sequential default; default: the first design's 16 + 4 per target)")
+@click.option("--classic", is_flag=True,
+              help="the paper's classic CCD (the case's design) with the verification loop instead of the "
+                   "sequential default")
 @click.option("--verify-replicates", type=click.IntRange(2, 100), default=None,
-              help="simulations per verification point (default: max(3, replicates))")
+              help="with --classic: simulations per verification point (default: max(3, replicates))")
 @click.option("--max-iterations", type=click.IntRange(1, 20), default=3, show_default=True,
-              help="verification rounds at most (the verify → refit → re-optimise budget)")
+              help="with --classic: verification rounds at most (the verify → refit → re-optimise budget)")
 @click.option("--goal-percent", type=click.FloatRange(0, 100, min_open=True), default=None,
               help="also loop until the verification error is under this % of the target (e.g. 3)")
 @executor_options
 @click.option("--no-progress", is_flag=True, help="no progress bars")
 @friendly
-def calibrate_cmd(case_path, out_dir, replicates, verify_replicates, max_iterations, goal_percent, workers,
-                  executor_kind, scheduler, force, no_progress):
+def calibrate_cmd(case_path, out_dir, replicates, budget, classic, verify_replicates, max_iterations, goal_percent,
+                  workers, executor_kind, scheduler, force, no_progress):
     """The whole chain on CASE: design → run → measure → fit → optimise → verify (closing the loop) → report.
 
+    By default sequential: a 16-run CCD, then runs two at a time where the targets' solution sets lie, until
+    each target's verification is inside its standard error or --budget is spent (docs/calibration.md).
     Resumable: re-running the same command skips every simulation that is already done and valid.
     """
+    import json
+
+    from click.core import ParameterSource
     from rich.console import Console
 
     from .calibrate import calibrate
     from .case import load_case
+    from .doe.sequential import SequentialSettings
+    from .errors import InputError
     from .files import check_output_dir, removed_on_error
 
+    ctx = click.get_current_context()
+    given = {n for n in ("verify_replicates", "max_iterations")
+             if ctx.get_parameter_source(n) not in (None, ParameterSource.DEFAULT)}
+    if classic and budget is not None:
+        raise InputError(f"--budget {budget} with --classic; allowed: --budget for the sequential default, "
+                         f"--max-iterations and --verify-replicates for --classic")
     case = load_case(case_path)
     out_dir = out_dir or Path("out") / case.name
     check_output_dir(out_dir)
     console = Console(stderr=False)
+    for name in sorted(given if not classic else ()):
+        console.print(f"[yellow]warning:[/] --{name.replace('_', '-')} applies to --classic; the sequential "
+                      f"default is bounded by --budget")
     with removed_on_error(out_dir, keep_files=True), open_executor(executor_kind, workers, scheduler) as ex:
         res = calibrate(case, out_dir, replicates=replicates, verify_replicates=verify_replicates,
                         max_iterations=max_iterations, goal_percent=goal_percent, executor=ex, force=force,
-                        progress=not no_progress, console=console)
+                        progress=not no_progress, console=console,
+                        strategy="classic" if classic else "sequential",
+                        sequential=None if classic else SequentialSettings(budget=budget))
     from .doe.surface import print_report
 
     print_report(res.model, console)
     console.rule("[bold green]verification")
     for line in json_summary(out_dir):
         console.print(line)
+    meta = json.loads((out_dir / "calibration.json").read_text())
+    console.print(f"{meta.get('simulations')} simulations ({meta.get('strategy')} strategy)")
     for w in res.warnings:
         console.print(f"[yellow]warning:[/] {w}")
     click.echo(f"report: {res.report}")

@@ -27,7 +27,8 @@ chain = pytest.mark.xdist_group("tiny_chain")
 
 @pytest.fixture(scope="module")
 def tiny_chain(tmp_path_factory, tiny_case_dir):
-    """A copy of the tiny case with 2 centre points (16 runs) and three targets; calibrated once.
+    """A copy of the tiny case with 2 centre points (16 runs) and three targets; calibrated once with the
+    classic strategy (its loop is what these tests are about; test_sequential.py tests the default).
 
     'dry' (22°) and 'low' (26°) are both below what the surface reaches inside the bounds (about 30°), so
     both are verified at the same closest reachable point: one set of simulations for the two. The campaign
@@ -49,7 +50,7 @@ def tiny_chain(tmp_path_factory, tiny_case_dir):
     console = Console(file=buf, width=200, force_terminal=False)
     bar = CampaignProgress(console=console, label="campaign")
     res = calibrate(case, out, replicates=1, verify_replicates=2, max_iterations=2, progress=bar, console=console,
-                    simulator=STAND_IN)
+                    simulator=STAND_IN, strategy="classic")
     return case, out, res, bar, buf.getvalue()
 
 
@@ -104,7 +105,7 @@ def test_chain_resumes_without_new_simulations(tiny_chain):
     stamps = {p: p.stat().st_mtime_ns for p in out.glob("**/status.json")}
     bar = CampaignProgress(enabled=False)
     calibrate(case, out, replicates=1, verify_replicates=2, max_iterations=2, progress=bar, report=False,
-              simulator=STAND_IN)
+              simulator=STAND_IN, strategy="classic")
     assert {p: p.stat().st_mtime_ns for p in out.glob("**/status.json")} == stamps
     # the same campaign, every simulation kept
     assert bar.total == first.total and bar.kept == bar.total and bar.executed == 0
@@ -177,7 +178,7 @@ def test_goal_percent_is_a_stop_rule_on_top_of_the_noise(tiny_chain, tmp_path):
     copy = tmp_path / "goal"
     shutil.copytree(out, copy)
     calibrate(case, copy, replicates=1, verify_replicates=2, max_iterations=1, goal_percent=0.5,
-              progress=False, report=False, diagnose=False, simulator=STAND_IN)
+              progress=False, report=False, diagnose=False, simulator=STAND_IN, strategy="classic")
     it = pd.read_csv(copy / "iterations.csv")
     assert set(it.iteration) == {1}  # one round allowed
     expect = it.within_noise & (it.error_percent <= 0.5)

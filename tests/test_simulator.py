@@ -126,7 +126,7 @@ def test_calibrate_closes_the_loop_on_the_stand_in_in_seconds(quick, tmp_path):
     target."""
     sim = equation3()
     res = calibrate(quick, tmp_path, verify_replicates=4, max_iterations=3, simulator=sim, progress=False,
-                    report=False, diagnose=False)
+                    report=False, diagnose=False, strategy="classic")
     verify = res.verify.set_index("condition")
     for s in res.solutions:
         true = sim.truth(quick, dict(zip(s.factor_names, s.actual)))["angle_deg"]
