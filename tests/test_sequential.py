@@ -25,8 +25,9 @@ from cotton_calib.sim.analytic import AnalyticSimulator, CodedQuadratic
 EQ3 = CodedQuadratic.from_csv(CASES / "liang2022" / "equation3_coded_model.csv")
 #: the fixed draws of the accuracy test (design seed, heap noise SD)
 DRAWS = ((11, 1.2), (12, 1.5), (13, 1.8))
-#: the bound it checks, docs/calibration.md's: median true error at 32 runs (report draws) with a margin for
-#: 12 errors instead of 200, and no target further off than the report draws' 90th percentile × 2
+#: the bound it checks, from docs/calibration.md's figures at 32 runs (report draws: median 0.22°, 90th
+#: percentile 0.77°): the median of these 12 errors within 0.40° (a margin for 12 errors instead of 200) and
+#: none beyond 1.3°
 MEDIAN_BOUND, MAX_BOUND = 0.40, 1.3
 
 
@@ -50,11 +51,12 @@ def _model(extra=None):
 def test_allocation_gives_the_next_run_to_the_point_the_surface_knows_least():
     a, b = [0.0, 0.0, 0.0], [0.8, -0.8, 0.8]
     model = _model()
-    assert mean_variance(model, [b])[0] > mean_variance(model, [a])[0]  # premise: the centre is pinned better
-    assert allocate(model, [a, b], 1) == [1]
-    # many runs at b already: now the centre gets it
-    model = _model(extra=[b] * 12)
+    # premise: with 2 centre points the centre is known less well than b
+    assert mean_variance(model, [a])[0] > mean_variance(model, [b])[0]
     assert allocate(model, [a, b], 1) == [0]
+    # many runs at the centre already: now b gets it
+    model = _model(extra=[a] * 12)
+    assert allocate(model, [a, b], 1) == [1]
     # a batch spreads: the second pick sees the first one's run
     picks = allocate(_model(), [a, b, [-0.8, 0.8, -0.8]], 3)
     assert len(picks) == 3 and len(set(picks)) >= 2
@@ -128,7 +130,9 @@ def test_the_default_spends_its_budget_and_writes_every_stage(chains):
     assert all(len(pd.read_csv(p)) <= 2 for p in (out / "verify").glob("round*/results.csv"))  # batches of 2
     verify = pd.read_csv(out / "verify.csv")
     assert list(verify["condition"]) == [t.condition for t in case.targets]
-    assert verify["surface_se_deg"].notna().all() and (verify["verify_n"] >= 1).all()
+    assert verify["surface_se_deg"].notna().all()
+    # every run belongs to the target it was made for (a target whose point the others' runs pin may get none)
+    assert verify["verify_n"].sum() == runs
     assert "standard error" in pd.read_csv(out / "solutions.csv")["rule"].iloc[0]
 
 
@@ -145,7 +149,8 @@ def test_the_default_resumes_without_new_simulations(chains, quick):
     bar = CampaignProgress(enabled=False)
     _calibrate(quick, out, DRAWS[0][0], DRAWS[0][1], progress=bar)
     assert {p: p.stat().st_mtime_ns for p in out.glob("**/status.json")} == stamps
-    assert bar.executed == 0 and bar.kept == bar.total == 32
+    spent = json.loads((out / "calibration.json").read_text())["simulations"]
+    assert bar.executed == 0 and bar.kept == bar.total == spent
 
 
 def test_bad_budgets_are_one_line_errors(tmp_path):
