@@ -44,6 +44,21 @@ def paper_case_dir() -> Path:
     return CASES / "liang2022"
 
 
+@pytest.fixture(scope="module")
+def paper(paper_case_dir):
+    """The paper case's inputs to the diagnosis: case, physical angles, Table 5's verification, Eq. 3."""
+    from cotton_calib.case import load_case
+    from cotton_calib.diagnosis import gap as d
+    from cotton_calib.diagnosis import observations as ov
+
+    case = load_case(paper_case_dir)
+    phys = ov.read_physical(paper_case_dir / "physical.csv")
+    conds = [t.condition for t in case.targets]
+    ver = ov.read_verification(case.data["verification"], case.factor_names, conds,
+                               [t.moisture for t in case.targets])
+    return case, phys, ver, d.load_surface(case)
+
+
 @pytest.fixture(scope="session")
 def tiny_case_dir() -> Path:
     return CASES / "tiny"

@@ -26,16 +26,6 @@ from cotton_calib.cli import main
 from cotton_calib.errors import InputError
 
 
-@pytest.fixture(scope="module")
-def paper(paper_case_dir):
-    case = load_case(paper_case_dir)
-    phys = ov.read_physical(paper_case_dir / "physical.csv")
-    conds = [t.condition for t in case.targets]
-    ver = ov.read_verification(case.data["verification"], case.factor_names, conds,
-                              [t.moisture for t in case.targets])
-    return case, phys, ver, d.load_surface(case)
-
-
 # ------------------------------------------------------------------------------------- step 1 on the paper
 def test_surface_refit_reproduces_equation3(paper, paper_case_dir):
     case, _, _, surf = paper

@@ -97,19 +97,6 @@ def test_the_verdict_follows_where_step_one_puts_the_gap(paper):
     assert "re-optimise" in v.next_step
 
 
-@pytest.fixture(scope="module")
-def paper(paper_case_dir):
-    from cotton_calib.diagnosis import gap as d
-    from cotton_calib.diagnosis import observations as ov
-
-    case = load_case(paper_case_dir)
-    phys = ov.read_physical(paper_case_dir / "physical.csv")
-    conds = [t.condition for t in case.targets]
-    ver = ov.read_verification(case.data["verification"], case.factor_names, conds,
-                               [t.moisture for t in case.targets])
-    return case, phys, ver, d.load_surface(case)
-
-
 # ------------------------------------------------------------------------- a synthetic case on the stand-in
 OBS = ["angle_deg", "height_m", "base_diameter_m", "toe_angle_deg", "apex_angle_deg"]
 BASE = np.array([30.0, 0.05, 0.2, 25.0, 30.0])
