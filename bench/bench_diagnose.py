@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import time
 from pathlib import Path
 
@@ -51,6 +50,7 @@ from cotton_calib.synth.withheld import PHOTOS_PER_HEAP, synthesize
 
 from _common import with_stems
 from _scoring import score_case
+from _standin import commit as code_commit
 
 #: the signature runs' factor step (coded units)
 SIGNATURE_STEP = 0.8
@@ -125,19 +125,6 @@ def _oracle(case, syn: dict, cdir: Path, sig_path: Path, truth: dict, att: dict)
             "oracle_explained": res.effects[e].explained_structural,  # nan: no gap above the noise floor
             "oracle_explained_raw": res.effects[e].explained, **power,
             "truth_noise_share": curves[""].share_of_noise(e, np.sign(val) or 1.0)}
-
-
-def _commit() -> str:
-    """The code's git commit (``-dirty`` with uncommitted changes), or ``unknown`` outside a checkout."""
-    try:
-        here = Path(__file__).parent
-        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True,
-                             check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here,
-                               capture_output=True, text=True).stdout.strip()
-        return sha + ("-dirty" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def _signature_provenance(case, args) -> dict:
@@ -243,7 +230,7 @@ def main() -> None:
         sig = SimulationBudget(case, out / "signatures", 10_000, ex, args.seed, log)
         plan = _plan_signatures(case, np.zeros(len(case.factors)), list(CATALOGUE.values()), SIGNATURE_STEP,
                                 args.base_replicates, "S", args.effect_replicates, args.step_replicates)
-        runs, commit = sig.run(plan, "signatures"), _commit()
+        runs, commit = sig.run(plan, "signatures"), code_commit()
         log(f"signatures: {len(runs)} ok runs")
     if not args.rescore:
         runs.to_csv(out / "signature_runs.csv", index=False)
