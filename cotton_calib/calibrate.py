@@ -231,6 +231,17 @@ class _Campaign:
     def stage(self, text: str, key: str | None = None) -> None:
         _stage(self.console, self.bar, text, key)
 
+    def _run_round(self, specs, it: int, label: str, rest: str):
+        """Run one round's ``specs`` into ``verify/round<it>``; failed simulations become one warning
+        (``label``: which round; ``rest``: what the remaining runs are used for)."""
+        res = run_specs(self.case, specs, self.out / "verify" / f"round{it}", progress=self.bar, **self.where)
+        bad = res[res["status"] != "ok"]
+        if len(bad):
+            self.warnings.append(f"{label}: {len(bad)} of {len(res)} simulations failed ("
+                                 + "; ".join(f"{r.sim_id}: {r.reason}" for r in bad.itertuples())
+                                 + f"); {rest}")
+        return res
+
     def simulate_design(self) -> pd.DataFrame:
         """Stages 1–2: the design (design.csv) and its simulations (results.csv)."""
         case, out = self.case, self.out
@@ -380,12 +391,7 @@ class _Campaign:
             specs += group
             users[group[0].run_id] = list(members)
         self.stage(f"round {it}: {len(specs)} run(s) at {len(users)} point(s)", key=f"round {it}")
-        res = run_specs(self.case, specs, self.out / "verify" / f"round{it}", progress=self.bar, **self.where)
-        bad = res[res["status"] != "ok"]
-        if len(bad):
-            self.warnings.append(f"round {it}: {len(bad)} of {len(res)} simulations failed ("
-                                 + "; ".join(f"{r.sim_id}: {r.reason}" for r in bad.itertuples())
-                                 + "); the fit uses the rest")
+        res = self._run_round(specs, it, f"round {it}", "the fit uses the rest")
         self.rounds.append(_per_target_rows(res, users, it))
         return res, users
 
@@ -434,12 +440,7 @@ class _Campaign:
         specs, users = _verification_round(self.case, solutions, pending, it, self.vreps)
         self.stage(f"verify round {it}: {len(users)} point(s) × {self.vreps} replicates for "
                    f"{len(pending)} target(s)", key=f"verify round {it}")
-        res = run_specs(self.case, specs, self.out / "verify" / f"round{it}", progress=self.bar, **self.where)
-        bad = res[res["status"] != "ok"]
-        if len(bad):
-            self.warnings.append(f"verify round {it}: {len(bad)} of {len(res)} simulations failed ("
-                                 + "; ".join(f"{r.sim_id}: {r.reason}" for r in bad.itertuples())
-                                 + "); the verification means use the rest")
+        res = self._run_round(specs, it, f"verify round {it}", "the verification means use the rest")
         res = _per_target_rows(res, users, it)
         self.rounds.append(res)
         return res, {i: run_id for run_id, members in users.items() for i in members}
