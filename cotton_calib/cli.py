@@ -439,24 +439,36 @@ def report_cmd(folder, out_path):
               help="re-verify each condition at a magnitude fitted on the others and half of its own "
                    "observables, judged on the other half (for an effect the drier conditions barely show; "
                    "docs/diagnose.md)")
+@click.option("--effects", "effect_names", default=None, metavar="A,B,...",
+              help="the candidates to test (comma-separated catalogue names; default: every one that applies "
+                   "to the case, docs/diagnose.md)")
+@click.option("--second-pass/--no-second-pass", default=True, show_default=True,
+              help="re-verify an unconfirmed best candidate once more (its budget is reserved up front)")
 @click.option("--seed", type=int, default=1, show_default=True)
 @click.option("--details", is_flag=True, help="also print the whole conclusion after the verdict")
 @where_options
 @friendly
 def diagnose_cmd(case_dir, physical, model, verification, out_dir, budget, signatures, design_runs,
-                 verify_replicates, verify_max, max_cost, cross_fit, seed, details, workers, executor_kind,
-                 scheduler):
+                 verify_replicates, verify_max, max_cost, cross_fit, effect_names, second_pass, seed, details,
+                 workers, executor_kind, scheduler):
     """Diagnose the sim-to-real gap of CASE_DIR: gap budget, effect attribution, gap_report.json + plots.
     Its simulations (--budget) run through the executor `run` uses, resumably (finished runs are kept)."""
     from .case import load_case
     from .diagnosis.campaign import DiagnosisSettings
     from .diagnosis.diagnose import diagnose
+    from .diagnosis.effects import get_effect
+    from .errors import InputError
     from .files import check_output_dir, removed_on_error
 
     case = load_case(case_dir)
     check_output_dir(out_dir)
+    effects = tuple(get_effect(n.strip()) for n in effect_names.split(",") if n.strip()) if effect_names else ()
+    offered = [e.name for e in DiagnosisSettings().candidates(case)]
+    for e in effects:
+        if e.name not in offered:
+            raise InputError(f"--effects = {e.name}; allowed: candidates that apply to {case.name}: {', '.join(offered)}")
     settings = DiagnosisSettings(budget=budget, seed=seed, reps_verify=verify_replicates, verify_max=verify_max,
-                                 max_cost=max_cost, cross_fit=cross_fit)
+                                 max_cost=max_cost, cross_fit=cross_fit, effects=effects, second_pass=second_pass)
     # with no simulations (budget 0) a failed diagnosis takes back all it wrote, else only empty folders
     with removed_on_error(out_dir, keep_files=budget > 0), \
             open_executor(executor_kind, workers, scheduler) if budget > 0 else nullcontext() as ex:

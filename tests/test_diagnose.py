@@ -2012,3 +2012,43 @@ def test_diagnose_pools_a_kept_design_table_into_the_signature_fit(tiny_case_dir
     res = CliRunner().invoke(main, [a for a in args if a not in ("--signatures", str(tmp_path / "signature_runs.csv"))])
     assert res.exit_code != 0 and "--design-runs = given without step 2; allowed: with --budget > 0" in res.output
     assert "Traceback" not in res.output
+
+
+def test_the_angle_alone_names_the_effect_where_the_targets_lie_beyond_the_calibrations_reach(tiny_case_dir,
+                                                                                              tmp_path):
+    """Physical heaps measured by their angle only (the cases' physical.csv), the wetter ones steeper than the
+    base model gets inside its bounds: there a re-calibration cannot absorb an effect's angle change, so the
+    angle alone is evidence. attribute_case (the stand-in simulator, cohesion 4·10⁴ J/m³ at 50 % moisture in
+    "reality") then attributes instead of calling the candidates unidentifiable, names cohesion — the one
+    candidate whose angle change grows with moisture as the gap does — and re-verifies it; with every target
+    inside the reach the angle alone is still not enough."""
+    from cotton_calib.diagnosis.effects import CATALOGUE
+    from cotton_calib.doe.design import ccd_coded, coded_names
+    from cotton_calib.doe.surface import fit_file
+
+    case = load_case(tiny_case_dir)
+    pts = ccd_coded(3)[coded_names(3)].to_numpy(float)
+    table = pd.DataFrame({f.name: f.center + pts[:, i] * f.half_range for i, f in enumerate(case.factors)})
+    table["angle_deg"] = 30.0 + pts @ J_TRUE.loc["angle_deg"].to_numpy() + np.random.default_rng(4).normal(0, 0.2, len(pts))
+    table.assign(status="ok").to_csv(tmp_path / "results.csv", index=False)
+    surface = fit_file(tmp_path / "results.csv", case)
+
+    def physical(k):
+        return pd.DataFrame([{"condition": t.condition, "observable": "angle_deg", "sd": 1.0, "n": 20,
+                              "moisture": t.moisture, "mean": 30.0 + S_TRUE.loc["angle_deg", "cohesion"] * k
+                              * t.moisture / 50.0} for t in case.targets])
+
+    effects = tuple(CATALOGUE[e] for e in ("cohesion", "plate_friction", "density"))
+    settings = runs_mod.DiagnosisSettings(budget=40, seed=3, effects=effects, reps_verify=2, second_pass=False,
+                                          **QUICK)
+    out = runs_mod.attribute_case(case, physical(4.0), None, surface, tmp_path / "o", settings,
+                                  simulator=_stand_in(case))
+    assert out["held_by_bounds"] and set(out["held_by_bounds"]) <= {t.condition for t in case.targets}
+    assert out.get("kind") != "not_identifiable" and out["ranking"][0] == "cohesion", out.get("verdict")
+    shr = out["shrinkage"]
+    print(out["verdict"], "| re-verified:", shr["effect"], shr["rms_before_se_units"], "→", shr["rms_after_se_units"])
+    assert shr["effect"] == "cohesion" and shr["simulations"] > 0
+    assert shr["rms_after_se_units"] < 0.5 * shr["rms_before_se_units"]
+    inside = runs_mod.attribute_case(case, physical(0.5), None, surface, tmp_path / "i", settings,
+                                     simulator=_stand_in(case))
+    assert inside["kind"] == "not_identifiable" and "held_by_bounds" not in inside

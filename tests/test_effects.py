@@ -30,7 +30,7 @@ def test_each_effect_changes_one_section(tiny, name):
     e = get_effect(name, include_withheld=True)
     changed = e.apply(tiny, e.magnitudes[-1], moisture=50.0)
     ov = section_overrides(tiny, changed)
-    assert len(ov) == 1, ov
+    assert len(ov) == (2 if name == "flat_ends" else 1), ov  # the stem model brings its rolling law
     assert e.apply(tiny, 0.0, moisture=50.0) is tiny
 
 
@@ -57,3 +57,40 @@ def test_bad_magnitudes(tiny):
         get_effect("no_such_effect")
     with pytest.raises(InputError):
         get_effect("wall_friction")  # withheld: the diagnosis may not use it
+
+
+def test_the_stem_model_switch_brings_its_rolling_law_and_applies_to_clumps_only(tiny, tiny_case_dir):
+    """flat_ends: multisphere clumps → flat-ended superquadrics with EDEM's body rolling friction at m × the
+    case's coefficients (whose cdt lever mapping no longer applies); meaningless — and refused — for stems that
+    are superquadrics already, so the diagnosis does not offer it (nor the sphere template's resolution) there."""
+    from cotton_calib.case import check_solver_limits
+    from cotton_calib.diagnosis.campaign import DiagnosisSettings
+
+    e = get_effect("flat_ends")
+    flat = e.apply(tiny, 3.0)
+    assert flat.stems.model == "superquadric" and flat.stems.blockiness == (8.0, 2.0)
+    assert flat.simulation.rolling_model == "body_cdt" and flat.simulation.rolling_friction_scale == 3.0
+    assert flat.stems.count == tiny.stems.count and flat.stems.diameter_scale == tiny.stems.diameter_scale
+    check_solver_limits(flat)
+    sq = load_case(tiny_case_dir.parent / "tiny-superquadric")
+    with pytest.raises(InputError, match="flat_ends: stems.model = 'superquadric'; allowed: multisphere"):
+        e.apply(sq, 1.0)
+    offered = {x.name for x in DiagnosisSettings().candidates(sq)}
+    assert "flat_ends" not in offered and "sphere_resolution" not in offered and "cohesion" in offered
+    assert {"flat_ends", "sphere_resolution"} <= {x.name for x in DiagnosisSettings().candidates(tiny)}
+
+
+def test_diagnose_refuses_a_candidate_that_does_not_apply_to_the_case(tmp_path):
+    """``diagnose --effects``: an unknown name or one the case's stems make meaningless is one line naming the
+    allowed candidates, before anything is written."""
+    from click.testing import CliRunner
+
+    from cotton_calib import CASES
+    from cotton_calib.cli import main
+
+    for names, says in (("cohesion,nope", "effect = 'nope'; allowed: one of"),
+                        ("flat_ends", "--effects = flat_ends; allowed: candidates that apply to tiny-superquadric")):
+        res = CliRunner().invoke(main, ["diagnose", str(CASES / "tiny-superquadric"), "--effects", names,
+                                        "--budget", "5", "--out-dir", str(tmp_path / "d")])
+        assert res.exit_code != 0 and says in res.output and "Traceback" not in res.output, res.output
+        assert not (tmp_path / "d").exists()

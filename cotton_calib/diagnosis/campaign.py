@@ -369,10 +369,12 @@ class DiagnosisSettings:
         """``n_draw`` as the keyword of a power computation whose own default is ``default``."""
         return {"n_draw": default if self.n_draw is None else int(self.n_draw)}
 
-    def candidates(self) -> list:
+    def candidates(self, case=None) -> list:
+        """The candidate effects (those that apply to ``case`` where one is given)."""
         from .effects import CATALOGUE
 
-        return list(self.effects or CATALOGUE.values())
+        pool = list(self.effects or CATALOGUE.values())
+        return [e for e in pool if case is None or e.applies(case)]
 
     def reserve(self, n_conds: int, reps_verify: int | None = None) -> int:
         """Simulations kept for step 3 (:func:`_reserve`) at ``reps_verify`` runs per condition."""
@@ -439,7 +441,10 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
            "signature_centre_coded": st.x0.tolist(), "verification": verification, "cross_fit": settings.cross_fit,
            "held_out": "cells", **out}  # each held-out condition's cells scored one at a time
     if not [o for o in measured if o != TARGET_OBSERVABLE]:
-        return {**out, **_angle_only(runs, st.factor_cols, observables, st.effects)}
+        held = unreachable_targets(case, surface, physical, st.conds, out)
+        if not held:
+            return {**out, **_angle_only(runs, st.factor_cols, observables, st.effects)}
+        out["held_by_bounds"] = held  # the angle alone, where no re-calibration can reach the target
     try:
         runs, sur, res = st.spend_rest(runs, observables, gaps, prior, out)
     except InputError as exc:
@@ -462,7 +467,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     if v.get("kind") in ("identified", "not_identifiable", "unexplained"):
         rv = Reverification(case, sim, sur, res, verification, physical, st.conds, dict(prior.scales),
                             st.factor_cols, st.effects, st.reps_verify, inp["pool"], dict(prior.points or {}),
-                            settings.max_cost, signature_spans(runs))
+                            settings.max_cost, signature_spans(runs), judge_angle=bool(out.get("held_by_bounds")))
         out.update(reverify(rv, v, dict(prior.bounds), measured, settings.max_contenders, settings.second_pass,
                             settings.miss_step))
     out["simulations"] = sim.used
@@ -477,7 +482,7 @@ class _Step2:
                  out_dir: Path, given_signatures: bool):
         self.case, self.physical, self.settings, self.sim, self.out_dir = case, physical, settings, sim, out_dir
         self.given = given_signatures
-        self.effects = settings.candidates()
+        self.effects = settings.candidates(case)
         self.factor_cols = coded_columns(case.factors)
         self.conds = list(dict.fromkeys(physical["condition"]))
         self.x0 = np.zeros(len(case.factors))
@@ -589,6 +594,18 @@ class _Step2:
         return runs, sur, res
 
 
+def unreachable_targets(case, surface, physical: pd.DataFrame, conds, out: dict) -> list[str]:
+    """Conditions whose target angle the calibration could not reach inside its bounds: those the blind
+    calibration named, else those beyond the response surface's range. There the angle alone tells candidates
+    apart (a re-calibration cannot go past the bounds, so only an effect that moves the angle beyond them
+    closes the gap); elsewhere any effect's angle change is re-calibrated away."""
+    if out.get("unreached_targets"):
+        return sorted(out["unreached_targets"])
+    if surface is None:
+        return []
+    return sorted(surface_points(case, surface, physical, conds)[1])
+
+
 def _angle_only(runs: pd.DataFrame, factor_cols, observables, effects) -> dict:
     """The verdict when the angle is the only measured observable: it cannot tell the candidates apart once
     the base is re-calibrated; what else to measure."""
@@ -618,7 +635,7 @@ def minimum_budget(case, settings: DiagnosisSettings, n_conds: int, make_verific
     """The smallest ``--budget`` that signatures, a verification made here and step 3's reserve need
     (what :func:`check_budget` asks for, with the re-verification)."""
     s = settings
-    plan = _plan_signatures(case, np.zeros(len(case.factors)), s.candidates(), s.step, s.reps_base, "S",
+    plan = _plan_signatures(case, np.zeros(len(case.factors)), s.candidates(case), s.step, s.reps_base, "S",
                             reps_step=s.reps_step)
     return len(plan) + (n_conds * s.reps_verify if make_verification else 0) + s.reserve(n_conds)
 

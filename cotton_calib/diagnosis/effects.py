@@ -43,6 +43,9 @@ class Effect:
         ``constant`` (same magnitude at every condition) or ``moisture`` (∝ moisture / 50 %).
     bounds
         Physically allowed magnitudes (attribution fits stay inside).
+    applies
+        ``case -> bool``: whether the effect means anything for the case (a sphere-template effect does not for
+        superquadric stems); the diagnosis offers only those that do.
     """
 
     name: str
@@ -53,6 +56,7 @@ class Effect:
     moves: tuple[str, ...]
     scaling: str = "constant"
     bounds: tuple[float, float] = (-float("inf"), float("inf"))
+    applies: Callable = lambda case: True
 
     def value(self, magnitude: float, moisture: float | None = None) -> float:
         """The magnitude in force at a condition of this moisture (%)."""
@@ -109,6 +113,26 @@ def _resolution(case, v):  # v: fractional change of the sphere radii (coarser =
     skin = st.skin_radius * (1 + v)
     _check("stems", "skin_radius", skin, 0, st.diameter / 2, lo_open=True)
     return _sec(case, "stems", skin_radius=skin, core_radius=st.core_radius * (1 + v))
+
+
+def _multisphere(case) -> bool:
+    return case.stems.model == "multisphere"
+
+
+def _flat_ends(case, v):  # v: body rolling friction of the flat-ended stems, × the case's (EDEM's) coefficients
+    """Multisphere clumps → flat-ended superquadric stems (n1 = 8, round section) with EDEM's body rolling
+    friction (``body_cdt``). A multisphere case's rolling coefficients are EDEM's (its
+    ``rolling_friction_scale`` maps them onto the contact radius ``cdt`` uses); ``body_cdt`` takes them with
+    EDEM's lever as they are, so ``v = 1`` keeps them and ``v > 1`` stands for the resistance of a real
+    stem's bumps and irregular section that a smooth superquadric lacks. Needs the superquadric LIGGGHTS
+    (``scripts/install.sh``)."""
+    if case.stems.model != "multisphere":
+        raise InputError(f"effect flat_ends: stems.model = {plain(case.stems.model)}; allowed: multisphere "
+                         "(the stems are superquadrics already)")
+    scale = _check("simulation", "rolling_friction_scale", float(v), 0, 100, lo_open=True)
+    return case.with_changes(stems=replace(case.stems, model="superquadric", blockiness=(8.0, 2.0)),
+                             simulation=replace(case.simulation, rolling_model="body_cdt",
+                                                rolling_friction_scale=scale))
 
 
 def _plate_friction(case, v):
@@ -177,7 +201,11 @@ CATALOGUE: dict[str, Effect] = {e.name: e for e in (
     Effect("curvature", "bent stems: curvature of the stem axis", "1/m",
            _curvature, (25.0, 50.0), _ANGLES + _SHAPE, bounds=(0.0, 200.0)),
     Effect("sphere_resolution", "coarser spheres of the multisphere template (fraction of radii)", "-",
-           _resolution, (-0.2, 0.3), _ANGLES + ("apex_angle_deg",), bounds=(-0.6, 1.0)),
+           _resolution, (-0.2, 0.3), _ANGLES + ("apex_angle_deg",), bounds=(-0.6, 1.0), applies=_multisphere),
+    Effect("flat_ends", "flat-ended superquadric stems with EDEM's body rolling friction, at this multiple of "
+           "the case's rolling coefficients (the stem model: multisphere clump → flat-ended cylinder)", "×",
+           _flat_ends, (1.0, 3.0), _ANGLES + _SHAPE + ("bulk_density_kg_m3", "discharge_time_s"),
+           bounds=(0.0, 6.0), applies=_multisphere),
     Effect("plate_friction", "stem–plate sliding friction (added)", "-",
            _plate_friction, (-0.3, 0.4), ("base_diameter_m", "toe_angle_deg", "angle_deg"), bounds=(-0.5, 2.0)),
     Effect("plate_rolling_friction", "stem–plate rolling friction (added)", "-",

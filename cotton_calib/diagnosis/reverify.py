@@ -24,14 +24,17 @@ from .shrinkage import (_confirmed, _shrinkage_ci, angle_miss, contenders, incon
 
 
 def _compare(physical, before_sims: pd.DataFrame, after_sims: pd.DataFrame, pool: dict | None,
-             fitted: dict | None = None) -> dict:
+             fitted: dict | None = None, angle: bool = False) -> dict:
     """Held-out gap (the target angle left out) of two sets of simulations against the physical data:
     ``cells`` per condition and observable and :func:`shrinkage_stats` of before → after. ``fitted``: per
-    condition the observables its magnitude was fitted on (a cross-fitted condition), not judged there."""
+    condition the observables its magnitude was fitted on (a cross-fitted condition), not judged there.
+    ``angle``: the target angle judged too — where it is the only observable and the base model could not
+    reach it, whether the re-calibrated model with the effect now does is the test."""
     before = gaps_table(physical, before_sims, **(pool or {}))
     a = gaps_table(physical, after_sims, **(pool or {}))
     m = before.merge(a, on=["condition", "observable"], suffixes=("_before", "_after"))
-    m = m[m["observable"] != TARGET_OBSERVABLE]
+    if not angle:
+        m = m[m["observable"] != TARGET_OBSERVABLE]
     if fitted:
         used = {(c, o) for c, obs in fitted.items() for o in obs}
         m = m[[k not in used for k in zip(m["condition"], m["observable"])]]
@@ -113,6 +116,7 @@ class Reverification:
     points: dict = field(default_factory=dict)
     max_cost: float = 4.0
     spans: dict | None = None  # per effect (lo, hi): the magnitudes its signature runs ran at
+    judge_angle: bool = False  # the angle is the only observable and some targets lie beyond the base's reach
 
     def __post_init__(self):
         if not self.points and self.verification is not None and len(self.verification.points):
@@ -246,7 +250,7 @@ class Reverification:
         (``fitted_on`` of a cross-fitted condition), which it names in ``fitted_cells``."""
         fitted = {c: p["fitted_on"] for c, p in plan.items() if p.get("fitted_on")}
         return {**({"fitted_cells": fitted} if fitted else {}),
-                **_compare(self.physical, before, after, self.pool, fitted)}
+                **_compare(self.physical, before, after, self.pool, fitted, self.judge_angle)}
 
     def _effect_jobs(self, e, ci: int, c, x, val: float, suffix: str, first: int = 0) -> list[dict]:
         """``self.reps`` runs of effect ``e`` at value ``val`` (in force at condition ``c``, the ``ci``-th)
@@ -293,7 +297,7 @@ class Reverification:
         before = pool_summaries(before_sims, summarize_replicates(brows, ("condition",)))
         was = {k: r.get(k) for k in ("structural_shrinkage", "structural_shrinkage_ci", "simulations")}
         out = {**r, "after": after, "simulations": int(r.get("simulations", 0) + len(rows) + len(brows)),
-               **_compare(self.physical, before, after, self.pool, r.get("fitted_cells"))}
+               **_compare(self.physical, before, after, self.pool, r.get("fitted_cells"), self.judge_angle)}
         out["topped_up"] = {"runs_per_condition": 2 * self.reps, "before": was}
         return out
 
