@@ -94,3 +94,13 @@ def test_diagnose_refuses_a_candidate_that_does_not_apply_to_the_case(tmp_path):
                                         "--budget", "5", "--out-dir", str(tmp_path / "d")])
         assert res.exit_code != 0 and says in res.output and "Traceback" not in res.output, res.output
         assert not (tmp_path / "d").exists()
+
+
+def test_a_flat_ended_stem_run_is_costed_as_the_solver_spends_it(tiny):
+    """A superquadric body costs about as many clump spheres as bench_stem_models measures (so --max-cost does
+    not take a flat-ended run for 1/20 of a clump run, as counting its one body per stem would)."""
+    from cotton_calib.sim.render import SUPERQUADRIC_SPHERES, run_cost
+
+    x = {f.name: f.center for f in tiny.factors}
+    ratio = run_cost(get_effect("flat_ends").apply(tiny, 1.0), x) / run_cost(tiny, x)
+    assert 0.5 < ratio < 5 and SUPERQUADRIC_SPHERES > 1

@@ -365,13 +365,21 @@ def build_context(case: Case, factors: dict[str, float], seed: int, sim_id: str 
     return ctx, info
 
 
+#: spheres of a clump that one superquadric body costs as much as (its contact detection is iterative):
+#: bench/bench_stem_models.py times both stem models at the same stem count (docs/benchmark-log.md)
+SUPERQUADRIC_SPHERES = 34.0
+
+
 def run_cost(case: Case, factors: dict[str, float]) -> float:
     """Relative solver cost of one run: spheres in the sample × steps up to the end of the release (the part
-    of a run that does not depend on how the heap settles). Finer spheres cost twice over — more spheres and
-    a shorter Rayleigh timestep — so a run's cost can grow by far more than its sphere count."""
+    of a run that does not depend on how the heap settles), a superquadric body counted as
+    :data:`SUPERQUADRIC_SPHERES` spheres. Finer spheres cost twice over — more spheres and a shorter Rayleigh
+    timestep — so a run's cost can grow by far more than its sphere count."""
     _, info = build_context(case, factors, seed=1)
     fractions = [c.fraction for c in _classes(case)]
-    spheres = info.bodies * sum(f * n for f, n in zip(fractions, info.spheres_per_class)) / sum(fractions)
+    per_body = info.spheres_per_class if case.stems.model == "multisphere" else \
+        [SUPERQUADRIC_SPHERES] * len(info.spheres_per_class)
+    spheres = info.bodies * sum(f * n for f, n in zip(fractions, per_body)) / sum(fractions)
     return float(spheres * (info.fill_steps + info.release_steps))
 
 
