@@ -2049,6 +2049,9 @@ def test_the_angle_alone_names_the_effect_where_the_targets_lie_beyond_the_calib
     print(out["verdict"], "| re-verified:", shr["effect"], shr["rms_before_se_units"], "→", shr["rms_after_se_units"])
     assert shr["effect"] == "cohesion" and shr["simulations"] > 0
     assert shr["rms_after_se_units"] < 0.5 * shr["rms_before_se_units"]
+    from cotton_calib.diagnosis.verdict import _shrinkage
+
+    assert _shrinkage(out).text().startswith("with cohesion added, the angle gap shrank by")
     inside = runs_mod.attribute_case(case, physical(0.5), None, surface, tmp_path / "i", settings,
                                      simulator=_stand_in(case))
     assert inside["kind"] == "not_identifiable" and "held_by_bounds" not in inside

@@ -57,12 +57,13 @@ class Shrinkage:
     rms_after: float
     confirmed: bool
     simulations: int
+    judged: str = "held-out structural gap"  # "angle gap" where the angle is the only observable
 
     def text(self) -> str:
         lo, hi = self.ci
         state = ("confirmed" if self.confirmed else
                  "refuted" if math.isfinite(hi) and hi < 0.5 else "inconclusive")
-        return (f"with {self.effect} added, the held-out structural gap shrank by {_pct(self.share)} "
+        return (f"with {self.effect} added, the {self.judged} shrank by {_pct(self.share)} "
                 f"(95 % CI {_pct(lo)} to {_pct(hi)}; RMS {self.rms_before:.2f} → {self.rms_after:.2f} SE, "
                 f"{self.simulations} simulations) — {state}")
 
@@ -200,7 +201,8 @@ def _shrinkage(att: dict | None) -> Shrinkage | None:
     ci = [float(x) for x in (s.get("structural_shrinkage_ci") or [math.nan, math.nan])]
     return Shrinkage(str(s["effect"]), float(s["structural_shrinkage"]), (ci[0], ci[1]),
                      float(s.get("rms_before_se_units", math.nan)), float(s.get("rms_after_se_units", math.nan)),
-                     bool(s.get("confirmed", False)), int(s.get("simulations", 0)))
+                     bool(s.get("confirmed", False)), int(s.get("simulations", 0)),
+                     "angle gap" if att.get("held_by_bounds") else "held-out structural gap")
 
 
 def _cause(location: str, att: dict | None) -> tuple[str | None, str]:
