@@ -404,10 +404,13 @@ class _Campaign:
         mine = _ok(pd.concat(self.rounds, ignore_index=True)) if self.rounds else pd.DataFrame()
         mine = mine[mine["target_index"] == i] if len(mine) else mine
         y = mine["angle_deg"].to_numpy(float) if len(mine) else np.zeros(0)
-        bias = 0.0
+        bias, bias_t = 0.0, math.nan
         if i not in self.unreachable:  # (a target without runs yet is solved on the refitted surface too)
             if len(mine):
-                bias = local_bias(y - current.predict(mine[names], coded=False), self.seq.bias_z)
+                test = local_bias(current, current.to_coded(mine[names]),
+                                  y - current.predict(mine[names], coded=False), self.seq.bias_alpha,
+                                  tests=len(self.case.targets))
+                bias, bias_t = test.bias, test.t
             try:
                 solutions[i], _ = solve_reachable(current, t.angle_mean - bias, t.angle_sd, condition=t.condition,
                                                   rule="precise", ranges=False)
@@ -425,7 +428,7 @@ class _Campaign:
         done = settled(miss, se, n, surface_se, self.seq.precision_deg, self.tolerance_deg)
         return {"iteration": it, "condition": t.condition, "target_deg": t.angle_mean, "target_sd_deg": t.angle_sd,
                 **{n_: float(v) for n_, v in zip(s.factor_names, s.actual)},
-                "solved_for_deg": t.angle_mean - bias, "predicted_deg": s.predicted,
+                "solved_for_deg": t.angle_mean - bias, "bias_t": bias_t, "predicted_deg": s.predicted,
                 "pi95_low_deg": s.pi_low, "pi95_high_deg": s.pi_high, "surface_se_deg": surface_se,
                 "verify_mean_deg": mean, "verify_sd_deg": sd, "verify_n": n, "verify_se_deg": se,
                 "miss_deg": miss, "error_percent": err, "within_noise": inside,

@@ -16,7 +16,8 @@ from cotton_calib.case import load_case
 from cotton_calib.cli import main
 from cotton_calib.doe.design import ccd_coded
 from cotton_calib.doe.optimize import mean_variance, solve_target
-from cotton_calib.doe.sequential import SequentialSettings, allocate, local_bias, prediction_se, settled
+from cotton_calib.doe.sequential import (SequentialSettings, allocate, local_bias, prediction_se,
+                                         residual_mean_variance, settled)
 from cotton_calib.doe.surface import fit_surface
 from cotton_calib.errors import InputError
 from cotton_calib.progress import CampaignProgress
@@ -73,10 +74,38 @@ def test_the_precise_rule_picks_a_solution_point_with_a_smaller_prediction_se():
         solve_target(model, 33.49, rule="best")
 
 
-def test_a_bias_needs_three_runs_and_two_standard_errors():
-    assert local_bias([2.0, 2.1], 2.0) == 0.0  # too few runs
-    assert local_bias([2.0, 2.1, 1.9, 2.0], 2.0) == pytest.approx(2.0)
-    assert local_bias([1.0, -1.2, 0.9, -0.5], 2.0) == 0.0  # noise, not a bias
+def _biased_fit(offset: float, n: int, rng):
+    """Eq. 3 with heap noise (SD 1.5) on a 16-run CCD plus ``n`` runs at one point that read ``offset`` high
+    (a local bias the quadratic cannot follow), fitted on all: the model, the runs' coded points and residuals."""
+    quick = load_case(CASES / "quick")
+    p = np.array([[0.5, -0.5, 0.3]] * n)
+    x = np.vstack([ccd_coded(3, "rotatable", 2)[["a", "b", "c"]].to_numpy(float), p])
+    y = np.array([EQ3(quick, {f.name: f.center + v * f.half_range for f, v in zip(quick.factors, row)})["angle_deg"]
+                  for row in x]) + rng.normal(0, 1.5, len(x))
+    y[-n:] += offset
+    model = fit_surface(pd.DataFrame(x, columns=["a", "b", "c"]).assign(angle_deg=y), quick.factors)
+    return model, p, y[-n:] - model.predict(p)
+
+
+def test_a_bias_needs_three_runs_and_significance_under_the_fit():
+    rng = np.random.default_rng(3)
+    model, p, r = _biased_fit(4.0, 4, rng)
+    test = local_bias(model, p, r, 0.05)
+    assert test.significant and test.bias == pytest.approx(r.mean()) and test.bias > 1.0
+    # the fit pulls itself towards its own runs: their mean residual scatters less than σ/√n
+    assert 0 < residual_mean_variance(model, p) < 1 / len(p)
+    model, p, r = _biased_fit(4.0, 2, rng)
+    assert local_bias(model, p, r, 0.05).bias == 0.0  # too few runs
+    # Bonferroni over the targets: a stricter critical value for four targets than for one
+    assert local_bias(model, p, r, 0.05, tests=4).critical > local_bias(model, p, r, 0.05).critical
+
+
+def test_the_bias_test_holds_its_false_alarm_rate_on_noise():
+    """No bias, 4 runs at the point: the test fires on about ``alpha`` of the draws (the runs' own SD, as
+    a test statistic, fired far more often and moved the answer by ~1°)."""
+    rng = np.random.default_rng(4)
+    fired = [local_bias(*_biased_fit(0.0, 4, rng), 0.05).significant for _ in range(200)]
+    assert 0.01 <= np.mean(fired) <= 0.09, np.mean(fired)
 
 
 def test_a_target_stops_inside_its_se_and_the_surfaces_precision():

@@ -15,8 +15,9 @@ sets are, so this module spends part of the budget there:
    campaign stops when every target has stopped or the budget is spent.
 
 The verification runs are also a check of the surface where it is used: a target whose runs disagree with
-the refitted surface by more than two standard errors (:func:`local_bias`) is solved for the target minus
-that bias, as the classic loop does — the quadratic is smooth, the solver need not be. Nothing here knows the
+the refitted surface significantly (:func:`local_bias`: a t-test of their mean residual against the fit's
+pooled σ̂ and the residual's own variance, at ``bias_alpha`` family-wise over the targets) is solved for
+the target minus that bias, as the classic loop does — the quadratic is smooth, the solver need not be. Nothing here knows the
 simulator; the settings are chosen on development draws of ``bench/bench_efficiency.py``.
 """
 
@@ -26,6 +27,7 @@ import math
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from scipy import stats
 
 from ..errors import InputError, plain
 from .optimize import mean_variance
@@ -39,8 +41,8 @@ class SequentialSettings:
     ``budget``: simulations in all (first design + rounds); None = the first design + ``per_target`` per
     target (16 + 4·4 = 32 for the paper's four targets). ``batch``: runs per round. ``center_points`` of the
     first design. ``precision_deg``: the standard error of the surface at a target's point below which it may
-    stop (0 = never before the budget). ``bias_z``: how many standard errors the verification runs must
-    disagree with the surface by before the target is solved for a bias-corrected angle.
+    stop (0 = never before the budget). ``bias_alpha``: the false-alarm rate, family-wise over the targets, of
+    the test that lets a target be solved for a bias-corrected angle (a convention, not tuned).
     """
 
     budget: int | None = None
@@ -48,7 +50,7 @@ class SequentialSettings:
     center_points: int = 2
     per_target: int = 4
     precision_deg: float = 0.25
-    bias_z: float = 2.0
+    bias_alpha: float = 0.05
 
     def __post_init__(self):
         checks = (("budget", self.budget, self.budget is None or (isinstance(self.budget, int) and self.budget >= 1),
@@ -60,7 +62,8 @@ class SequentialSettings:
                    "an integer >= 1"),
                   ("precision_deg", self.precision_deg, math.isfinite(self.precision_deg) and self.precision_deg >= 0,
                    "a number >= 0"),
-                  ("bias_z", self.bias_z, math.isfinite(self.bias_z) and self.bias_z > 0, "a number > 0"))
+                  ("bias_alpha", self.bias_alpha, math.isfinite(self.bias_alpha) and 0 < self.bias_alpha < 1,
+                   "a number in (0, 1)"))
         for name, value, ok, allowed in checks:
             if not ok:
                 raise InputError(f"sequential {name} = {plain(value)}; allowed: {allowed}")
@@ -99,16 +102,50 @@ def prediction_se(model: SurfaceModel, point) -> float:
     return float(math.sqrt(max(model.sigma2, 0.0) * float(mean_variance(model, point)[0])))
 
 
-def local_bias(residuals, z: float) -> float:
-    """The bias to solve for: the mean of ``residuals`` (verification runs minus the refitted surface) when it
-    exceeds ``z`` standard errors with at least 3 runs, else 0 (a noisy mean is no evidence of a bias)."""
+@dataclass(frozen=True)
+class BiasTest:
+    """A target's verification runs against the refitted surface: their mean residual, its standard error
+    under the fit, the t statistic and the two-sided critical value it is held to."""
+
+    mean: float
+    se: float
+    t: float
+    critical: float
+
+    @property
+    def significant(self) -> bool:
+        return bool(math.isfinite(self.t) and abs(self.t) > self.critical)
+
+    @property
+    def bias(self) -> float:
+        """The bias to solve for: the mean residual when significant, else 0 (noise is no evidence)."""
+        return self.mean if self.significant else 0.0
+
+
+def residual_mean_variance(model: SurfaceModel, points) -> float:
+    """Var(mean residual) / σ² of runs at ``points`` (coded, n × k) that are in ``model``'s fit:
+    1/n − m̄ᵀ(X'X)⁻¹m̄, m̄ the mean model row — the fit pulls itself towards its own runs, so their residuals
+    scatter less than σ/√n, and the more runs sit there the less."""
+    m = model_matrix(np.atleast_2d(np.asarray(points, dtype=float)), model.terms).mean(axis=0)
+    return max(1.0 / len(np.atleast_2d(points)) - float(m @ np.asarray(model.xtx_inv, dtype=float) @ m), 0.0)
+
+
+def local_bias(model: SurfaceModel, points, residuals, alpha: float, tests: int = 1) -> BiasTest:
+    """Whether a target's runs at ``points`` (coded; in the fit) disagree with ``model`` beyond its noise.
+
+    A t-test of the runs' mean residual with the fit's pooled σ̂ (``model.df_resid`` degrees of freedom)
+    and the residual mean's own variance (:func:`residual_mean_variance`), two-sided at ``alpha / tests``
+    (Bonferroni over the ``tests`` targets): the runs' own scatter, with 2–6 runs, is too poor an estimate
+    of σ to test on. At least 3 runs."""
     r = np.asarray(residuals, dtype=float)
-    r = r[np.isfinite(r)]
-    if len(r) < 3:
-        return 0.0
-    se = float(r.std(ddof=1)) / math.sqrt(len(r))
+    ok = np.isfinite(r)
+    r, pts = r[ok], np.atleast_2d(np.asarray(points, dtype=float))[ok]
+    critical = float(stats.t.ppf(1 - alpha / (2 * max(tests, 1)), max(model.df_resid, 1)))
+    if len(r) < 3 or model.sigma2 <= 0:
+        return BiasTest(float(r.mean()) if len(r) else math.nan, math.nan, math.nan, critical)
+    se = math.sqrt(model.sigma2 * residual_mean_variance(model, pts))
     mean = float(r.mean())
-    return mean if se > 0 and abs(mean) > z * se else 0.0
+    return BiasTest(mean, se, mean / se if se > 0 else math.nan, critical)
 
 
 def settled(miss: float, se: float, n: int, surface_se: float, precision: float, tolerance: float = 0.0) -> bool:
