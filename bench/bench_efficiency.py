@@ -51,8 +51,8 @@ from cotton_calib.doe.surface import fit_surface, load_fit_data
 from cotton_calib.sim.analytic import AnalyticSimulator, CodedQuadratic
 from cotton_calib.sim.runner import SimSpec, run_design, run_specs
 
-#: the development draws (variants chosen on them) and the report draws (fixed afterwards)
-SEED_SETS = {"dev": 1000, "report": 7000}
+#: the development draws (variants chosen on them) and the report draws (fixed after the method was)
+SEED_SETS = {"dev": 1000, "report": 9000}
 EQ3 = CodedQuadratic.from_csv(CASES / "liang2022" / "equation3_coded_model.csv")
 
 
@@ -107,10 +107,14 @@ def run_classic(case, sim, out: Path, budget: int):
 
 
 def run_sequential(case, sim, out: Path, budget: int):
-    """``calibrate``'s default strategy within ``budget`` simulations."""
+    """``calibrate``'s default strategy within ``budget`` simulations; per target also its own runs, the
+    local bias it was solved with and the surface's SE at its point (what its tail is made of)."""
     calibrate(case, out, sequential=SequentialSettings(budget=budget), simulator=sim, progress=False,
               report=False, diagnose=False)
-    return _final_points(case, out), json.loads((out / "calibration.json").read_text())["simulations"]
+    verify = pd.read_csv(out / "verify.csv")
+    notes = [{"verify_n": int(r.verify_n), "bias_deg": float(r.target_deg - r.solved_for_deg),
+              "surface_se_deg": float(r.surface_se_deg)} for r in verify.itertuples()]
+    return _final_points(case, out), json.loads((out / "calibration.json").read_text())["simulations"], notes
 
 
 def run_optuna(case, sim, out: Path, budget: int):
@@ -176,12 +180,14 @@ def main() -> None:
                 case, sim, sd = draw_setup(base, a.seeds, k)
                 tmp = Path(tempfile.mkdtemp(prefix="bench_eff_"))
                 try:
-                    points, spent = fn(case, sim, tmp, budget)
+                    points, spent, *notes = fn(case, sim, tmp, budget)
                 finally:
                     shutil.rmtree(tmp, ignore_errors=True)
-                for t, p, e in zip(case.targets, points, true_errors(case, sim, points)):
+                notes = notes[0] if notes else [{}] * len(points)
+                for t, p, e, extra in zip(case.targets, points, true_errors(case, sim, points), notes):
                     rows.append({"method": name, "budget": budget, "draw": k, "noise_sd": sd, "sims": spent,
-                                 "condition": t.condition, "target_deg": t.angle_mean, "true_error_deg": e, **p})
+                                 "condition": t.condition, "target_deg": t.angle_mean, "true_error_deg": e, **p,
+                                 **extra})
             print(f"  {name} @ {budget}: done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
     df = pd.DataFrame(rows)
     if a.csv:
@@ -199,6 +205,11 @@ def main() -> None:
     per = df.groupby(["method", "budget", "condition"], sort=False)["true_error_deg"].median().unstack()
     print("\nmedian true error per target (deg)")
     print(per.to_string(float_format=lambda v: f"{v:.3f}"))
+    if "bias_deg" in df:
+        seq = df[df["method"] == "sequential"]
+        fired = seq.assign(fired=seq["bias_deg"].abs() > 0).groupby("budget")["fired"].agg(["sum", "size"])
+        print("\nsequential: targets solved for a bias-corrected angle (of all targets)")
+        print(fired.to_string())
 
 
 if __name__ == "__main__":
