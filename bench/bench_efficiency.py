@@ -14,7 +14,8 @@ Methods (every simulation through ``run_specs`` and the stand-in):
   budget 20 (the paper's CCD), 32 (the CCD with 18 centre points), 60 (three replicates of the CCD);
 * ``classic``: ``calibrate --classic`` (CCD + verification loop, 3 replicates per point): 1 round at 32,
   up to 3 rounds at 60 (its spend is what the loop used);
-* ``sequential``: ``calibrate``'s default (``cotton_calib.doe.sequential``) with ``--budget`` 20, 32, 60;
+* ``sequential``: ``calibrate``'s default (``cotton_calib.doe.sequential``) with ``--budget`` 32, 60 (its first
+  design is 24 runs);
 * ``optuna``: Optuna's TPE sampler (a Bayesian-optimisation peer from PyPI), one study per target
   minimising |heap angle − target|, the best trial's point as the answer; the four targets share the
   budget (5, 8, 15 trials each at 20, 32, 60) and, at 128, get 32 trials each.
@@ -144,7 +145,7 @@ def run_optuna(case, sim, out: Path, budget: int):
 
 
 METHODS = {"ccd": (run_ccd, (20, 32, 60)), "classic": (run_classic, (32, 60)),
-           "sequential": (run_sequential, (20, 32, 60)), "optuna": (run_optuna, (20, 32, 60, 128))}
+           "sequential": (run_sequential, (32, 60)), "optuna": (run_optuna, (20, 32, 60, 128))}
 
 
 def summarise(rows: pd.DataFrame) -> pd.DataFrame:

@@ -19,7 +19,7 @@ It stops when every target is inside its noise, or after ``max_iterations`` roun
 round is written to ``iterations.csv``.
 
 That loop is the ``classic`` strategy (the paper's CCD, then verification rounds). The default strategy is
-``sequential`` (:mod:`cotton_calib.doe.sequential`): a CCD with fewer centre points, then rounds of a
+``sequential`` (:mod:`cotton_calib.doe.sequential`): a CCD with more centre points, then rounds of a
 small batch of runs at the targets' most precisely predicted solution points, allocated where they lower
 the targets' prediction variance most, the surface refitted after each round, until every target's
 verification is inside its standard error and the surface is precise there, or the simulation budget is

@@ -322,7 +322,7 @@ def measure_photo_cmd(photos, mm_per_px, reference_mm, method, case_path, out, a
 @click.option("--replicates", type=click.IntRange(1, 100), default=None,
               help="simulations per design run (default: case design.replicates)")
 @click.option("--budget", type=click.IntRange(1, 10_000), default=None,
-              help="simulations in all (sequential default; default: the first design's 16 + 4 per target)")
+              help="simulations in all (sequential default; default: the first design's 24 + 2 per target)")
 @click.option("--classic", is_flag=True,
               help="the paper's classic CCD (the case's design) with the verification loop instead of the "
                    "sequential default")
@@ -339,8 +339,9 @@ def calibrate_cmd(case_path, out_dir, replicates, budget, classic, verify_replic
                   workers, executor_kind, scheduler, force, no_progress):
     """The whole chain on CASE: design → run → measure → fit → optimise → verify (closing the loop) → report.
 
-    By default sequential: a 16-run CCD, then runs two at a time where the targets' solution sets lie, until
-    each target's verification is inside its standard error or --budget is spent (docs/calibration.md).
+    By default sequential: a 24-run CCD (10 centre points), then runs two at a time where the targets' solution
+    sets lie, until each target's verification is inside its standard error or --budget is spent
+    (docs/calibration.md).
     Resumable: re-running the same command skips every simulation that is already done and valid.
     """
     import json

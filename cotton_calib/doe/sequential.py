@@ -1,11 +1,13 @@
-"""Sequential calibration: a small first design, then runs where the answers are decided, a batch at a time.
+"""Sequential calibration: a first design, then runs where the answers are decided, a batch at a time.
 
 The paper spends its whole budget on one central composite design and solves the fitted surface once; the
 answer's error is then the surface's prediction error at the chosen point, which for a 20-run CCD and heap
 noise of 1.5° is about 0.6° (SE). A calibration needs the surface precise only where the targets' solution
 sets are, so this module spends part of the budget there:
 
-1. a first design: the case's CCD with fewer centre points (:attr:`SequentialSettings.center_points`);
+1. a first design: the case's CCD with more centre points (:attr:`SequentialSettings.center_points`): the
+   targets' solution sets pass near the centre of a box set up around plausible values, so replicates there
+   pin every target's prediction at once (and give the fit pure-error degrees of freedom);
 2. each round: fit the quadratic on every run so far, solve every target for the point of its solution set
    whose predicted mean is most precise (``solve_target(rule="precise")``), and give the round's ``batch``
    runs (2: both cores of a laptop busy) to the targets' points whose extra run lowers the summed variance of
@@ -17,8 +19,9 @@ sets are, so this module spends part of the budget there:
 The verification runs are also a check of the surface where it is used: a target whose runs disagree with
 the refitted surface significantly (:func:`local_bias`: a t-test of their mean residual against the fit's
 pooled σ̂ and the residual's own variance, at ``bias_alpha`` family-wise over the targets) is solved for
-the target minus that bias, as the classic loop does — the quadratic is smooth, the solver need not be. Nothing here knows the
-simulator; the settings are chosen on development draws of ``bench/bench_efficiency.py``.
+the target minus that bias, as the classic loop does — the quadratic is smooth, the solver need not be.
+Nothing here knows the simulator; the settings are chosen on development draws of
+``bench/bench_efficiency.py``.
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ class SequentialSettings:
     """How the sequential calibration spends simulations.
 
     ``budget``: simulations in all (first design + rounds); None = the first design + ``per_target`` per
-    target (16 + 4·4 = 32 for the paper's four targets). ``batch``: runs per round. ``center_points`` of the
+    target (24 + 2·4 = 32 for the paper's four targets). ``batch``: runs per round. ``center_points`` of the
     first design. ``precision_deg``: the standard error of the surface at a target's point below which it may
     stop (0 = never before the budget). ``bias_alpha``: the false-alarm rate, family-wise over the targets, of
     the test that lets a target be solved for a bias-corrected angle (a convention, not tuned).
@@ -47,8 +50,8 @@ class SequentialSettings:
 
     budget: int | None = None
     batch: int = 2
-    center_points: int = 2
-    per_target: int = 4
+    center_points: int = 10
+    per_target: int = 2
     precision_deg: float = 0.25
     bias_alpha: float = 0.05
 
