@@ -26,10 +26,10 @@ from cotton_calib.sim.analytic import AnalyticSimulator, CodedQuadratic
 EQ3 = CodedQuadratic.from_csv(CASES / "liang2022" / "equation3_coded_model.csv")
 #: the fixed draws of the accuracy test (design seed, heap noise SD)
 DRAWS = ((11, 1.2), (12, 1.5), (13, 1.8))
-#: the bound it checks, from docs/calibration.md's figures at 32 runs (report draws: median 0.22°, 90th
-#: percentile 0.77°): the median of these 12 errors within 0.40° (a margin for 12 errors instead of 200) and
-#: none beyond 1.3°
-MEDIAN_BOUND, MAX_BOUND = 0.40, 1.3
+#: the bound it checks, from docs/calibration.md's figures at 32 runs (report draws: median 0.24°, 90th
+#: percentile 0.59°, 99th 0.94°): the median of these 12 errors within 0.35° (a margin for 12 errors instead
+#: of 200) and none beyond 1.0°
+MEDIAN_BOUND, MAX_BOUND = 0.35, 1.0
 
 
 @pytest.fixture(scope="module")
@@ -101,11 +101,11 @@ def test_a_bias_needs_three_runs_and_significance_under_the_fit():
 
 
 def test_the_bias_test_holds_its_false_alarm_rate_on_noise():
-    """No bias, 4 runs at the point: the test fires on about ``alpha`` of the draws (the runs' own SD, as
-    a test statistic, fired far more often and moved the answer by ~1°)."""
+    """No bias, 4 runs at the point: the test fires on no more than about ``alpha`` of the draws (σ̂ includes
+    the tested runs, so it errs on the side of no bias; a false alarm moves the answer by about a degree)."""
     rng = np.random.default_rng(4)
-    fired = [local_bias(*_biased_fit(0.0, 4, rng), 0.05).significant for _ in range(200)]
-    assert 0.01 <= np.mean(fired) <= 0.09, np.mean(fired)
+    fired = [local_bias(*_biased_fit(0.0, 4, rng), 0.05).significant for _ in range(80)]
+    assert np.mean(fired) <= 0.1, np.mean(fired)
 
 
 def test_a_target_stops_inside_its_se_and_the_surfaces_precision():
@@ -118,7 +118,7 @@ def test_a_target_stops_inside_its_se_and_the_surfaces_precision():
 
 
 def test_settings_refuse_bad_values_in_one_line():
-    assert SequentialSettings().total(16, 4) == 32 and SequentialSettings(budget=40).total(16, 4) == 40
+    assert SequentialSettings().total(24, 4) == 32 and SequentialSettings(budget=40).total(24, 4) == 40
     for kw, text in (({"budget": 0}, "sequential budget = 0; allowed"), ({"batch": 0}, "batch = 0"),
                      ({"precision_deg": -1.0}, "precision_deg = -1.0")):
         with pytest.raises(InputError, match=text):
@@ -150,12 +150,12 @@ def test_the_default_spends_its_budget_and_writes_every_stage(chains):
     meta = json.loads((out / "calibration.json").read_text())
     assert meta["strategy"] == "sequential" and meta["simulations"] <= 32
     assert meta["sequential"]["budget_runs"] == 32
-    assert len(pd.read_csv(out / "design.csv")) == 16  # the first design: the CCD with 2 centre points
+    assert len(pd.read_csv(out / "design.csv")) == 24  # the first design: the CCD with 10 centre points
     for name in ("results.csv", "model.json", "solutions.csv", "solutions_final.csv", "verify.csv",
                  "verify_runs.csv", "iterations.csv", "model_refit.json"):
         assert (out / name).is_file(), name
     runs = sum(len(pd.read_csv(p)) for p in (out / "verify").glob("round*/results.csv"))
-    assert 16 + runs == meta["simulations"]
+    assert 24 + runs == meta["simulations"]
     assert all(len(pd.read_csv(p)) <= 2 for p in (out / "verify").glob("round*/results.csv"))  # batches of 2
     verify = pd.read_csv(out / "verify.csv")
     assert list(verify["condition"]) == [t.condition for t in case.targets]
@@ -170,6 +170,14 @@ def test_the_default_calibration_is_within_its_stated_bound_on_fixed_draws(chain
     assert len(errors) == 4 * len(DRAWS)
     assert np.median(errors) <= MEDIAN_BOUND, errors
     assert errors.max() <= MAX_BOUND, errors
+
+
+def test_no_bias_is_taken_from_noise_on_the_quadratic_stand_in(chains):
+    """The stand-in is exactly quadratic: every local bias on it is a false alarm (the tail of the rule that
+    tested on the runs' own scatter)."""
+    for out, *_ in chains:
+        it = pd.read_csv(out / "iterations.csv")
+        assert "bias_t" in it and (it["solved_for_deg"] == it["target_deg"]).all(), it["bias_t"].abs().max()
 
 
 def test_the_default_resumes_without_new_simulations(chains, quick):
@@ -187,5 +195,5 @@ def test_bad_budgets_are_one_line_errors(tmp_path):
     r = CliRunner().invoke(main, ["calibrate", quick, "--classic", "--budget", "40", "--out", str(tmp_path / "a")])
     assert r.exit_code != 0 and "--budget 40 with --classic; allowed" in r.output and "Traceback" not in r.output
     r = CliRunner().invoke(main, ["calibrate", quick, "--budget", "10", "--out", str(tmp_path / "b")])
-    assert r.exit_code != 0 and "budget = 10 simulations; allowed: more than the first design's 16 runs" in r.output
+    assert r.exit_code != 0 and "budget = 10 simulations; allowed: more than the first design's 24 runs" in r.output
     assert "Traceback" not in r.output

@@ -139,7 +139,7 @@ def local_bias(model: SurfaceModel, points, residuals, alpha: float, tests: int 
     A t-test of the runs' mean residual with the fit's pooled σ̂ (``model.df_resid`` degrees of freedom)
     and the residual mean's own variance (:func:`residual_mean_variance`), two-sided at ``alpha / tests``
     (Bonferroni over the ``tests`` targets): the runs' own scatter, with 2–6 runs, is too poor an estimate
-    of σ to test on. At least 3 runs."""
+    of σ to test on. σ̂ includes the tested runs, which makes the test conservative. At least 3 runs."""
     r = np.asarray(residuals, dtype=float)
     ok = np.isfinite(r)
     r, pts = r[ok], np.atleast_2d(np.asarray(points, dtype=float))[ok]
