@@ -14,7 +14,8 @@ Methods (every simulation through ``run_specs`` and the stand-in):
   budget 20 (the paper's CCD), 32 (the CCD with 18 centre points), 60 (three replicates of the CCD);
 * ``classic``: ``calibrate --classic`` (CCD + verification loop, 3 replicates per point): 1 round at 32,
   up to 3 rounds at 60 (its spend is what the loop used);
-* ``sequential``: ``calibrate``'s default (``cotton_calib.doe.sequential``) with ``--budget`` 20, 32, 60;
+* ``sequential``: ``calibrate``'s default (``cotton_calib.doe.sequential``) with ``--budget`` 32, 60 (its first
+  design is 24 runs);
 * ``optuna``: Optuna's TPE sampler (a Bayesian-optimisation peer from PyPI), one study per target
   minimising |heap angle − target|, the best trial's point as the answer; the four targets share the
   budget (5, 8, 15 trials each at 20, 32, 60) and, at 128, get 32 trials each.
@@ -51,8 +52,8 @@ from cotton_calib.doe.surface import fit_surface, load_fit_data
 from cotton_calib.sim.analytic import AnalyticSimulator, CodedQuadratic
 from cotton_calib.sim.runner import SimSpec, run_design, run_specs
 
-#: the development draws (variants chosen on them) and the report draws (fixed afterwards)
-SEED_SETS = {"dev": 1000, "report": 7000}
+#: the development draws (variants chosen on them) and the report draws (fixed after the method was)
+SEED_SETS = {"dev": 1000, "report": 9000}
 EQ3 = CodedQuadratic.from_csv(CASES / "liang2022" / "equation3_coded_model.csv")
 
 
@@ -107,10 +108,14 @@ def run_classic(case, sim, out: Path, budget: int):
 
 
 def run_sequential(case, sim, out: Path, budget: int):
-    """``calibrate``'s default strategy within ``budget`` simulations."""
+    """``calibrate``'s default strategy within ``budget`` simulations; per target also its own runs, the
+    local bias it was solved with and the surface's SE at its point (what its tail is made of)."""
     calibrate(case, out, sequential=SequentialSettings(budget=budget), simulator=sim, progress=False,
               report=False, diagnose=False)
-    return _final_points(case, out), json.loads((out / "calibration.json").read_text())["simulations"]
+    verify = pd.read_csv(out / "verify.csv")
+    notes = [{"verify_n": int(r.verify_n), "bias_deg": float(r.target_deg - r.solved_for_deg),
+              "surface_se_deg": float(r.surface_se_deg)} for r in verify.itertuples()]
+    return _final_points(case, out), json.loads((out / "calibration.json").read_text())["simulations"], notes
 
 
 def run_optuna(case, sim, out: Path, budget: int):
@@ -140,7 +145,7 @@ def run_optuna(case, sim, out: Path, budget: int):
 
 
 METHODS = {"ccd": (run_ccd, (20, 32, 60)), "classic": (run_classic, (32, 60)),
-           "sequential": (run_sequential, (20, 32, 60)), "optuna": (run_optuna, (20, 32, 60, 128))}
+           "sequential": (run_sequential, (32, 60)), "optuna": (run_optuna, (20, 32, 60, 128))}
 
 
 def summarise(rows: pd.DataFrame) -> pd.DataFrame:
@@ -176,12 +181,14 @@ def main() -> None:
                 case, sim, sd = draw_setup(base, a.seeds, k)
                 tmp = Path(tempfile.mkdtemp(prefix="bench_eff_"))
                 try:
-                    points, spent = fn(case, sim, tmp, budget)
+                    points, spent, *notes = fn(case, sim, tmp, budget)
                 finally:
                     shutil.rmtree(tmp, ignore_errors=True)
-                for t, p, e in zip(case.targets, points, true_errors(case, sim, points)):
+                notes = notes[0] if notes else [{}] * len(points)
+                for t, p, e, extra in zip(case.targets, points, true_errors(case, sim, points), notes):
                     rows.append({"method": name, "budget": budget, "draw": k, "noise_sd": sd, "sims": spent,
-                                 "condition": t.condition, "target_deg": t.angle_mean, "true_error_deg": e, **p})
+                                 "condition": t.condition, "target_deg": t.angle_mean, "true_error_deg": e, **p,
+                                 **extra})
             print(f"  {name} @ {budget}: done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
     df = pd.DataFrame(rows)
     if a.csv:
@@ -199,6 +206,11 @@ def main() -> None:
     per = df.groupby(["method", "budget", "condition"], sort=False)["true_error_deg"].median().unstack()
     print("\nmedian true error per target (deg)")
     print(per.to_string(float_format=lambda v: f"{v:.3f}"))
+    if "bias_deg" in df:
+        seq = df[df["method"] == "sequential"]
+        fired = seq.assign(fired=seq["bias_deg"].abs() > 0).groupby("budget")["fired"].agg(["sum", "size"])
+        print("\nsequential: targets solved for a bias-corrected angle (of all targets)")
+        print(fired.to_string())
 
 
 if __name__ == "__main__":
