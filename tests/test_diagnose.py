@@ -158,6 +158,30 @@ def test_cli_diagnose_paper(paper_case_dir, tmp_path):
     assert (tmp_path / "gap_budget.png").stat().st_size > 5000
 
 
+def test_a_verification_of_one_run_per_condition_borrows_an_sd_and_is_tested(paper_case_dir, tmp_path):
+    """One verification run per condition (what a diagnosis run with ``--verify-replicates 1`` writes) has no SD
+    of its own; it takes the surface's residual SD (one run's scatter about the fitted heap), or the SD pooled
+    over conditions that have replicates, so the gap is still tested — and the report says where it came from."""
+    pts = pd.read_csv(paper_case_dir / "table5_verification.csv")
+    conds = pd.read_csv(paper_case_dir / "physical.csv")["condition"]
+    rows = pd.DataFrame({"condition": conds, "restitution": pts["restitution_e"],
+                         "friction": pts["static_friction_mu"], "rolling_friction": pts["rolling_friction_gamma"],
+                         "angle_deg": pts["sim_angle_mean"], "status": "ok"})
+    rows.to_csv(tmp_path / "v1.csv", index=False)
+    res = CliRunner().invoke(main, ["diagnose", str(paper_case_dir), "--verification", str(tmp_path / "v1.csv"),
+                                    "--out-dir", str(tmp_path / "o1")])
+    assert res.exit_code == 0, res.output
+    rep = json.loads((tmp_path / "o1" / "gap_report.json").read_text())
+    assert len(rep["budget"]) == 4 and "residual" in rep["inputs"]["single_run_sd"]["angle_deg"]
+    # a second run at one condition: the others borrow its SD, not the surface's
+    pd.concat([rows, rows.iloc[[0]].assign(angle_deg=rows["angle_deg"].iloc[0] + 2.0)]).to_csv(
+        tmp_path / "v2.csv", index=False)
+    v = ov.read_verification(tmp_path / "v2.csv", ["restitution", "friction", "rolling_friction"])
+    sims, src = ov.borrow_single_run_sd(v.sims, {"angle_deg": 9.0})
+    assert "pooled" in src["angle_deg"] and np.allclose(sims.loc[sims["n"] == 1, "sd"], 2 ** 0.5)
+    assert ov.borrow_single_run_sd(sims, {})[1] == {}  # nothing single left: unchanged
+
+
 def test_cli_diagnose_bad_physical(paper_case_dir, tmp_path):
     bad = tmp_path / "p.csv"
     bad.write_text("x,y\n1,2\n")
@@ -823,6 +847,36 @@ def test_second_pass_refits_the_magnitude_on_the_measured_response_leaving_the_c
     free = shr.second_pass_plan(sur, vaguer, phys, scales, FAC, bounds=(0.0, 100.0), min_evidence=0.0)
     assert "unpinned" not in free["w66"] and "fitted_on" not in free["w66"]
     assert free["w66"]["k"] == pytest.approx(1.0, abs=2e-2)
+
+
+def test_an_overshoot_judged_on_the_angle_alone_sheds_its_excess_magnitude_and_keeps_its_points():
+    """Angle-only physical data beyond the base's reach (the real gap of multisphere stems): the first pass ran
+    the effect at k = 6 everywhere and the heaps overshot, the angle gap +9.5° → −10° (a measured response of
+    +19.5° at k = 6). One value everywhere shows no curvature, so the second pass takes the secant: the k that
+    makes the other conditions' +9.5° gap vanish, 6 · 9.5 / 19.5; and because the angle is what was judged,
+    the angle change of that smaller k is the measured response's (−10°), not the signature's slope (which put
+    the first pass at k = 6): it cancels the measured miss, and the calibrated points stay where they were."""
+    sur = att.LocalSurrogate(J=J_TRUE, S=S_TRUE, S_se=S_TRUE * 0, noise=NOISE, base=pd.Series(0.0, index=OBS))
+    conds = ["w10", "w30", "w50", "w66"]
+    x0 = [0.3, -0.2, 0.1]
+    cells = pd.DataFrame([{"condition": c, "observable": "angle_deg", "gap_before": 9.5, "se_before": 1.0,
+                           "gap_after": -10.0, "se_after": 1.0} for c in conds])
+    phys = pd.DataFrame([{"condition": c, "observable": "angle_deg", "mean": 33.0, "sd": 1.0, "n": 20} for c in conds])
+    after = phys.assign(mean=43.0, n=1)
+    first = {"effect": "plate_friction", "cells": cells, "after": after,
+             "plan": {c: {"coded": x0, "value": 6.0, "k": 6.0} for c in conds}}
+    plan = shr.second_pass_plan(sur, first, phys, {"plate_friction": {}}, FAC, bounds=(0.0, 6.0))
+    assert set(plan) == set(conds)
+    for c in conds:
+        assert plan[c]["curvature"] == 0.0
+        assert plan[c]["k"] == pytest.approx(6.0 * 9.5 / 19.5, abs=2e-3)
+        np.testing.assert_allclose(plan[c]["coded"], x0, atol=1e-3)
+    # judged on the held-out observables instead (no angle cell), the signature's slope steps the points
+    held = {**first, "cells": cells.assign(observable="height_m", se_before=NOISE["height_m"])}
+    moved = shr.second_pass_plan(sur, held, phys, {"plate_friction": {}}, FAC, bounds=(0.0, 6.0))
+    dt = -10.0 - S_TRUE.loc["angle_deg", "plate_friction"] * (moved["w10"]["value"] - 6.0)
+    jt = J_TRUE.loc["angle_deg"].to_numpy()
+    assert float(jt @ (np.asarray(moved["w10"]["coded"]) - x0)) == pytest.approx(dt, abs=1e-6)
 
 
 def _centre_points(case, conds) -> pd.DataFrame:

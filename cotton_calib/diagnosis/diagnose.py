@@ -20,7 +20,8 @@ from .. import __version__
 from ..errors import InputError, plain
 from .campaign import DiagnosisSettings
 from .gap import load_surface, where_gap_lies
-from .observations import TARGET_OBSERVABLE, conditions_moisture, read_physical, read_verification
+from .observations import (TARGET_OBSERVABLE, Verification, borrow_single_run_sd, conditions_moisture,
+                           read_physical, read_verification)
 from .plots import plot_detectability, plot_gap_budget, plot_profile_residuals, plot_signatures
 from .text import attribution_sentences
 from .verdict import Verdict, verdict_of
@@ -154,11 +155,19 @@ def diagnose(case, out_dir: str | Path = "diagnosis", *, physical: str | Path | 
                 raise InputError(f"diagnose: {attribution['verdict']}")
             verification = out_dir / "verify.csv"
         attribution.pop("verification", None)
+    borrowed = {}
+    if ver is not None:  # one verification run per condition has no SD of its own: borrow one
+        sigma2 = getattr(getattr(surface, "model", None), "sigma2", None)
+        resid = {} if sigma2 is None else {TARGET_OBSERVABLE: math.sqrt(float(sigma2))}
+        sims, borrowed = borrow_single_run_sd(ver.sims, resid)
+        ver = Verification(ver.points, sims)
     report = where_gap_lies(case, table, ver, surface)
     report["inputs"] = {"physical": str(physical_path), "verification": str(verification),
                         "model": None if model is None else str(model),
                         "surface": "model.json" if model else ("case ccd_results" if surface else None),
                         "budget": budget, "design_runs": None if design_runs is None else str(design_runs)}
+    if borrowed:
+        report["inputs"]["single_run_sd"] = borrowed
     if attribution is not None:
         report["attribution"] = _with_step1(attribution, report)
         report["conclusion"]["text"] += attribution_sentences(attribution)

@@ -152,6 +152,32 @@ class Verification:
     sims: pd.DataFrame  # long: condition, observable, mean, sd, n
 
 
+def borrow_single_run_sd(sims: pd.DataFrame, fallback: dict[str, float] | None = None
+                         ) -> tuple[pd.DataFrame, dict[str, str]]:
+    """Give verification cells of a single run (``n`` 1, ``sd`` 0: no SD of their own) a replicate SD, so a
+    verification of one run per condition can still be tested: per observable the SD pooled over its
+    conditions with two or more runs, else ``fallback[observable]`` (e.g. the surface's residual SD for the
+    target angle: the scatter of one run about the fitted heap). Returns the table and, per observable
+    whose SD was borrowed, where from; cells with nothing to borrow stay as they are (left out of the tests)."""
+    single = (sims["n"] < 2) & ~(sims["sd"] > 0)
+    if not single.any():
+        return sims, {}
+    sims, sources = sims.copy(), {}
+    for obs in sorted(set(sims.loc[single, "observable"])):
+        multi = sims[(sims["observable"] == obs) & (sims["n"] >= 2) & np.isfinite(sims["sd"])]
+        dof = (multi["n"] - 1).to_numpy(float)
+        if dof.sum() > 0:
+            sd, src = float(np.sqrt((dof * multi["sd"].to_numpy(float) ** 2).sum() / dof.sum())), \
+                f"pooled over the conditions with replicates ({int(dof.sum())} df)"
+        elif fallback and np.isfinite(fallback.get(obs, np.nan)) and fallback[obs] > 0:
+            sd, src = float(fallback[obs]), "the surface's residual SD"
+        else:
+            continue
+        sims.loc[single & (sims["observable"] == obs), "sd"] = sd
+        sources[obs] = f"{src}: {sd:.3g}"
+    return sims, sources
+
+
 def read_verification(path: str | Path, factor_names: Sequence[str],
                       conditions: Sequence[str] | None = None, moisture: Sequence[float] | None = None
                       ) -> Verification:

@@ -161,10 +161,13 @@ def angle_miss(physical: pd.DataFrame, sims: pd.DataFrame) -> dict[str, float]:
 def _response_shape(v: np.ndarray, d: np.ndarray, w: np.ndarray, beta_range=(-0.5, 4.0)) -> tuple[np.ndarray, float]:
     """Fit ``d[c, o] ≈ a_o · h(v_c)``, ``h(v) = v·(1 + β·v/v_max)``: one response direction ``a`` and one
     shared curvature β (bounded so h stays monotone) over the conditions' values ``v`` (weights ``w``).
-    Returns ``(a, β / v_max)``."""
+    Returns ``(a, β / v_max)``. One value run everywhere (an effect without a moisture scaling) does not
+    show a curvature: β = 0 there, the secant through the origin, rather than whatever β a flat fit ends on."""
     from scipy.optimize import minimize_scalar
 
     vmax = float(np.max(np.abs(v)))
+    if np.ptp(np.asarray(v, float)) <= 1e-9 * max(vmax, 1e-300):
+        beta_range = (0.0, 0.0)
 
     def fit(beta):
         h = v * (1 + beta * v / vmax)
@@ -172,6 +175,8 @@ def _response_shape(v: np.ndarray, d: np.ndarray, w: np.ndarray, beta_range=(-0.
         a = np.where(den > 0, (w * h[:, None] * d).sum(axis=0) / np.where(den > 0, den, 1), 0.0)
         return a, float((w * (d - h[:, None] * a) ** 2).sum())
 
+    if beta_range[0] == beta_range[1]:
+        return fit(beta_range[0])[0], float(beta_range[0]) / vmax
     best = minimize_scalar(lambda b: fit(b)[1], bounds=beta_range, method="bounded")
     return fit(best.x)[0], float(best.x) / vmax
 
@@ -191,7 +196,9 @@ def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, s
     the physical gaps of the *other* conditions with this response (leave-one-condition-out: c's held-out
     physical cells stay unused), limited to a factor ``max_factor`` per step and to ``bounds``; its base
     point is stepped by the measured angle miss at c (the angle is calibration data, not held out) and by
-    the signature's angle change for the new value. The other conditions must pin that k: their weighted
+    the angle change the new value brings: the signature's, or — where the angle itself was judged (angle-only
+    physical data beyond the base's reach) — the measured response's, so a first pass that overshot keeps its
+    points and only sheds the excess magnitude. The other conditions must pin that k: their weighted
     squared gaps (χ² units) must fall by ``min_evidence`` or more from the first pass's k to the best k. An
     effect that acts at one condition only (cohesion at the wettest) leaves its magnitude there flat in the
     others' gaps, and the best k on a flat profile is their noise, which can step the true effect far off
@@ -229,6 +236,7 @@ def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, s
     s_c = np.array([scales[e].get(c, 1.0) for c in conds])
     a, beta = _response_shape(v, d, w)
     misses = angle_miss(physical, first["after"])
+    t_obs = obs.index(TARGET_OBSERVABLE) if TARGET_OBSERVABLE in obs else None
 
     def response(vals):
         """The fitted response ``a·h(v)`` at the value(s) ``vals``: per observable (per condition, per observable)."""
@@ -274,7 +282,11 @@ def second_pass_plan(sur: LocalSurrogate, first: dict, physical: pd.DataFrame, s
                 if sse_x(k_first) - sse_x(k_x) >= min_evidence:
                     k_new, unpinned, fitted_on = k_x, False, [obs[j] for j in np.flatnonzero(own)]
         val = k_new * s_c[i]
-        dt = misses.get(c, 0.0) - float(sur.S.loc[TARGET_OBSERVABLE, e]) * (val - plan0[c]["value"])
+        # the angle change the new value brings: the measured response where the angle was judged (angle-only
+        # data, targets beyond the base's reach), else the signature's slope at the base point
+        d_angle = (float(response(val)[t_obs] - response(plan0[c]["value"])[t_obs]) if t_obs is not None
+                   else float(sur.S.loc[TARGET_OBSERVABLE, e]) * (val - plan0[c]["value"]))
+        dt = misses.get(c, 0.0) - d_angle
         x = recalibrated_point(sur, np.asarray(plan0[c]["coded"], float), dt, factor_cols, box=box)
         plan[c] = {"coded": x.tolist(), "value": float(val), "k": float(k_new), "curvature": beta,
                    **({"against": True} if against else {}), **({"unpinned": True} if unpinned else {}),
