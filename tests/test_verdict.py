@@ -198,12 +198,16 @@ def test_the_next_step_is_the_one_that_would_settle_an_open_answer():
     twins = verdict_of(_report({"kind": "not_identifiable", "candidates": ["cohesion", "density"],
                                 "measure": "bulk_density_kg_m3", "structural_test": test}))
     assert twins.cause is None and twins.next_step.startswith("measure bulk_density_kg_m3")
-    refuted = verdict_of(_report({"kind": "unexplained", "refuted_by": "re-verification", "ranking": ["density"],
-                                  "structural_test": test,
-                                  "shrinkage": {**shr, "effect": "density", "structural_shrinkage": -0.1,
-                                                "structural_shrinkage_ci": [-0.5, 0.2]}}))
+    refuted_att = {"kind": "unexplained", "refuted_by": "re-verification", "ranking": ["density"],
+                   "structural_test": test, "shrinkage": {**shr, "effect": "density", "structural_shrinkage": -0.1,
+                                                          "structural_shrinkage_ci": [-0.5, 0.2]}}
+    refuted = verdict_of(_report(refuted_att))
     assert refuted.cause is None and "none of the candidates" in refuted.cause_text and "refuted" in refuted.shrinkage_text
     assert "effect catalogue" in refuted.next_step
+    # a ranked candidate left untested comes before a new one for the catalogue
+    short = verdict_of(_report({**refuted_att, "ranking": ["density", "plate_friction", "cohesion"],
+                                "reverified": [{"effect": "density"}, {"effect": "cohesion"}]}))
+    assert short.next_step.startswith("re-verify plate_friction (ranked 2, never re-verified)"), short.next_step
     plan = lambda k: {"effects": {"cohesion": {"positive": k, "negative": None}}}  # noqa: E731
     det = {"plans": [{"heaps": 4, "sims": 2, **plan(2.0)}, {"heaps": 8, "sims": 2, **plan(1.5)},
                      {"heaps": 16, "sims": 2, **plan(0.9)}, {"heaps": 16, "sims": 8, **plan(0.5)}]}

@@ -263,6 +263,13 @@ def _next_step(location: str, gap: GapSize | None, att: dict | None, shr: Shrink
     if shr.confirmed and kind == "identified":
         return None
     if kind == "unexplained" and math.isfinite(shr.ci[1]) and shr.ci[1] < 0.5:
+        tried = {r.get("effect") for r in att.get("reverified") or []} | {(att.get("shrinkage") or {}).get("effect")}
+        untried = [e for e in att.get("ranking") or [] if e not in tried]
+        if untried:  # a ranked candidate never re-verified comes before a new one
+            rank = list(att["ranking"]).index(untried[0]) + 1
+            return (f"re-verify {untried[0]} (ranked {rank}, never re-verified) before adding a candidate: "
+                    f"diagnose --effects {untried[0]} with this run's --signatures and --verification, and "
+                    "one re-verification's --budget")
         return ("add a candidate the solver can switch (e.g. the stem model) to the effect catalogue and "
                 "diagnose again: every candidate tested falls short")
     ns = ((att.get("shrinkage") or {}).get("noise_split")) or {}
