@@ -14,8 +14,11 @@ import hashlib
 import subprocess
 from pathlib import Path
 
+import pandas as pd
+
 from cotton_calib import CASES
 from cotton_calib.case import load_case
+from cotton_calib.diagnosis.effects import CATALOGUE
 from cotton_calib.sim.analytic import AnalyticSimulator
 from cotton_calib.synth.world import world_from_signatures
 
@@ -30,12 +33,21 @@ WORLD_SEED = 5
 
 
 def world_case():
-    """The quick case at 200 stems with the moisture conditions 10, 30 and 66 % (extremes first, as
-    ``bench_diagnose.py --conditions 3`` keeps them)."""
-    case = load_case(CASES / "quick")
+    """The quick case's multisphere twin — the stems of the world table's runs, so every effect of the world
+    applies to it — at 200 stems, with the moisture conditions 10, 30 and 66 % (extremes first, as
+    ``bench_diagnose.py --conditions 3`` keeps them). The world is linear in the coded factors and in the
+    effects' values, so its heaps are the same on the flat-ended default case (checked to 1e-14)."""
+    case = load_case(CASES / "quick-multisphere")
     tg = sorted(case.targets, key=lambda t: t.moisture or 0)
     keep = [tg[0], tg[-1], *tg[1:-1]][:3]
     return with_stems(case.with_changes(targets=tuple(keep)), 200)
+
+
+def world_effects() -> list[str]:
+    """The catalogue effects the world has a response for, in catalogue order: the held-out set's candidates
+    (a catalogue effect added later, such as ``flat_ends``, has no response in the world table)."""
+    cols = set(pd.read_csv(WORLD_TABLE, usecols=["effect"])["effect"].astype(str))
+    return [n for n in CATALOGUE if n in cols]
 
 
 def simulators(case):

@@ -39,7 +39,7 @@ def rank_case(case, cdir: Path, design: pd.DataFrame, n_boot: int, seed: int) ->
     obs = [o for o in OBSERVABLES if o in runs.columns and runs[o].notna().sum() > len(fac) + 1]
     physical = read_physical(cdir / "synth" / "physical.csv")
     ver = read_verification(cdir / "diagnosis" / "verify.csv", case.factor_names)
-    effects = list(CATALOGUE.values())
+    effects = [e for e in CATALOGUE.values() if e.applies(case)]
     out = []
     for label, table in (("signature runs", runs), ("+ design runs", pd.concat([runs, design], ignore_index=True))):
         inp = prediction_inputs(case, physical, ver, table, effects, obs)

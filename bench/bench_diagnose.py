@@ -107,7 +107,7 @@ def _oracle(case, syn: dict, cdir: Path, sig_path: Path, truth: dict, att: dict)
     ver = read_verification(cdir / "diagnosis" / "verify.csv", case.factor_names)
     factor_cols = coded_columns(case.factors)
     physical = read_physical(syn["physical"])
-    inp = prediction_inputs(case, physical, ver, runs, list(CATALOGUE.values()), obs)
+    inp = prediction_inputs(case, physical, ver, runs, [e for e in CATALOGUE.values() if e.applies(case)], obs)
     val = CATALOGUE[e].value(truth["magnitude"])
     sur = local_linear_surrogate(runs, factor_cols, obs)
     res = attribute(inp["gaps"], sur, Prior(inp["scales"], {**inp["bounds"], e: (val, val)}, inp["points"],
@@ -228,7 +228,7 @@ def main() -> None:
         log(f"signatures: {len(runs)} ok runs kept in {args.signatures_from} (made at {commit})")
     else:
         sig = SimulationBudget(case, out / "signatures", 10_000, ex, args.seed, log)
-        plan = _plan_signatures(case, np.zeros(len(case.factors)), list(CATALOGUE.values()), SIGNATURE_STEP,
+        plan = _plan_signatures(case, np.zeros(len(case.factors)), [e for e in CATALOGUE.values() if e.applies(case)], SIGNATURE_STEP,
                                 args.base_replicates, "S", args.effect_replicates, args.step_replicates)
         runs, commit = sig.run(plan, "signatures"), code_commit()
         log(f"signatures: {len(runs)} ok runs")

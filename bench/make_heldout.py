@@ -28,13 +28,14 @@ import numpy as np
 from cotton_calib.diagnosis.effects import CATALOGUE, WITHHELD_ONLY
 from cotton_calib.synth.withheld import synthesize
 
-from _standin import PHYSICAL_NOISE, WORLD_SEED, WORLD_TABLE, commit, sha256, simulators, world_case
+from _standin import (PHYSICAL_NOISE, WORLD_SEED, WORLD_TABLE, commit, sha256, simulators, world_case,
+                      world_effects)
 
 
 def design(seed: int, n_catalogue: int) -> list[dict]:
     """The draws' effects and magnitudes, from ``seed`` alone."""
     rng = np.random.default_rng([seed, 1])
-    names = list(CATALOGUE)
+    names = world_effects()  # the catalogue the world has a response for
     picked = [names[i] for i in rng.choice(len(names), size=n_catalogue, replace=False)]
     draws = [{"effect": "none", "magnitude": 0.0},
              {"effect": "wall_friction", "magnitude": float(WITHHELD_ONLY["wall_friction"].magnitudes[0])}]

@@ -26,7 +26,7 @@ from cotton_calib.diagnosis.diagnose import diagnose
 from cotton_calib.diagnosis.effects import CATALOGUE
 
 from _scoring import score_case
-from _standin import commit, sha256, simulators, world_case
+from _standin import commit, sha256, simulators, world_case, world_effects
 
 #: the blind benchmark's plan (docs/benchmark-log.md, "Where the blind benchmark stands"): shared signatures
 #: of 4 base runs, 4 runs per effect, 2 per ± factor step; 2 runs per (re-)verification
@@ -66,7 +66,8 @@ def main() -> None:
     t0 = time.time()
     log = lambda m: print(f"[{time.time() - t0:6.0f} s] {m}", flush=True)  # noqa: E731
     sig = SimulationBudget(case, work / "signatures", 10_000, seed=args.seed, simulator=sim)
-    plan = _plan_signatures(case, np.zeros(len(case.factors)), list(CATALOGUE.values()), 0.8, BASE_REPLICATES,
+    effects = tuple(CATALOGUE[e] for e in world_effects())  # the set's candidates
+    plan = _plan_signatures(case, np.zeros(len(case.factors)), list(effects), 0.8, BASE_REPLICATES,
                             "S", EFFECT_REPLICATES, STEP_REPLICATES)
     runs = sig.run(plan, "signatures")
     runs.to_csv(work / "signature_runs.csv", index=False)
@@ -75,7 +76,7 @@ def main() -> None:
     atts = {}
     for k, did in enumerate(manifest["ids"]):
         settings = DiagnosisSettings(budget=budget(n), seed=args.seed + 100 * (k + 1) + 7,
-                                     reps_verify=VERIFY_REPLICATES)
+                                     reps_verify=VERIFY_REPLICATES, effects=effects)
         res = diagnose(case, work / did, physical=set_dir / "draws" / did / "physical.csv",
                        signatures=work / "signature_runs.csv", settings=settings, simulator=sim)
         atts[did] = res.report.get("attribution") or {}
