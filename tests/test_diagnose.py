@@ -1154,6 +1154,36 @@ def test_a_reverification_is_judged_against_the_base_stepped_by_the_same_miss(ti
             assert jt @ np.asarray(p["coded"]) + s_ang * p["value"] == pytest.approx(miss[c], abs=1e-6)
 
 
+def test_a_kept_signature_table_is_read_for_the_chosen_candidates_only(tiny_case_dir, tmp_path):
+    """``diagnose --effects X --signatures kept.csv`` (what the verdict's "Next" line advises for a ranked
+    candidate never re-verified): the kept table's runs of the other effects stay out of the fit, so X alone
+    is ranked and re-verified — not a candidate the user left out."""
+    from cotton_calib.diagnosis.effects import CATALOGUE
+
+    rng = np.random.default_rng(11)
+    runs = _runs(rng)
+    case = load_case(tiny_case_dir)
+    for f in case.factors:
+        runs[f.name] = f.center + runs[f"{f.name}_coded"] * f.half_range
+    runs.to_csv(tmp_path / "signature_runs.csv", index=False)
+    conds = {t.condition: t.moisture for t in case.targets[2:]}
+    gaps = _gaps(rng, "cohesion", k=2.0)
+    gaps = gaps[gaps["condition"].isin(["w50", "w66"])]
+    gaps["condition"] = gaps["condition"].map(dict(zip(["w50", "w66"], conds)))
+    base = {"angle_deg": 30.0, "height_m": 0.05, "base_diameter_m": 0.2, "toe_angle_deg": 25.0,
+            "apex_angle_deg": 30.0}
+    ver = pd.DataFrame([{"condition": g.condition, "observable": g.observable, "mean": base[g.observable],
+                         "sd": float(NOISE[g.observable]) * 2, "n": 8} for g in gaps.itertuples()])
+    phys = ver.assign(mean=ver["mean"] + gaps["gap"].to_numpy(), moisture=ver["condition"].map(conds))
+    settings = runs_mod.DiagnosisSettings(budget=8, seed=3, reps_verify=1, n_boot=20,
+                                          effects=(CATALOGUE["plate_friction"],))
+    out = runs_mod.attribute_case(case, phys, ov.Verification(_centre_points(case, conds), ver), None,
+                                  tmp_path / "o", settings, signatures=tmp_path / "signature_runs.csv",
+                                  simulator=_stand_in(case))
+    assert out["ranking"] == ["plate_friction"], out.get("ranking")
+    assert out["shrinkage"]["effect"] == "plate_friction"
+
+
 def test_a_reverification_the_solver_cannot_run_backtracks_halfway_to_the_unstepped_point(tiny_case_dir, tmp_path):
     """A stepped point where every run fails (here: restitution 0, which this case's bounds allow and the
     stand-in, like LIGGGHTS, rejects — a recorded failure, like the jam of cohesive stems at the box corner)

@@ -499,6 +499,9 @@ class _Step2:
         s = self.settings
         if signatures is not None:
             runs = _read_csv(Path(signatures))
+            # a kept table's runs of effects that are not candidates here (--effects) stay out of the fit
+            keep = {"base", DESIGN_RUN, *(e.name for e in self.effects)}
+            runs = runs[runs["effect"].astype(str).isin(keep)].reset_index(drop=True)
         else:
             plan = _plan_signatures(self.case, self.x0, self.effects, s.step, s.reps_base, "S", reps_step=s.reps_step)
             check_budget(s.budget, len(plan), len(self.conds) * s.reps_verify if make_verification else 0,
