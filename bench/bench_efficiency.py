@@ -26,6 +26,7 @@ GrainLearning (its iterative Bayesian filter) is not driven here: see docs/calib
 
 ``--seeds dev`` draws the development set the method's variants were chosen on; ``--seeds report`` a set
 fixed after they were (the figures in docs/). Writes the per-draw rows to ``--csv`` if given.
+``--variant`` runs the sequential method with other settings than the defaults (:data:`VARIANTS`).
 """
 
 from __future__ import annotations
@@ -107,14 +108,25 @@ def run_classic(case, sim, out: Path, budget: int):
     return _final_points(case, out), json.loads((out / "calibration.json").read_text())["simulations"]
 
 
+#: ``--variant``: sequential settings other than the defaults (each a lead tried on the development draws)
+VARIANTS = {"default": {}, "own-run": {"own_run_first": True}, "reduce-p": {"reduce": "p"},
+            "reduce-aic": {"reduce": "aic"}, "own-run+reduce-p": {"own_run_first": True, "reduce": "p"},
+            "own-run+reduce-aic": {"own_run_first": True, "reduce": "aic"}, "full": {"own_run_first": False,
+                                                                                 "reduce": "none"}}
+VARIANT = {"name": "default"}
+
+
 def run_sequential(case, sim, out: Path, budget: int):
-    """``calibrate``'s default strategy within ``budget`` simulations; per target also its own runs, the
-    local bias it was solved with and the surface's SE at its point (what its tail is made of)."""
-    calibrate(case, out, sequential=SequentialSettings(budget=budget), simulator=sim, progress=False,
-              report=False, diagnose=False)
+    """``calibrate``'s default strategy (or ``--variant``'s settings) within ``budget`` simulations; per
+    target also its own runs, the local bias it was solved with, the surface's SE at its point (what its
+    tail is made of) and the terms the final surface dropped."""
+    settings = SequentialSettings(budget=budget, **VARIANTS[VARIANT["name"]])
+    calibrate(case, out, sequential=settings, simulator=sim, progress=False, report=False, diagnose=False)
     verify = pd.read_csv(out / "verify.csv")
+    refit = out / "model_refit.json"
+    removed = ";".join(json.loads(refit.read_text()).get("removed_terms", [])) if refit.is_file() else ""
     notes = [{"verify_n": int(r.verify_n), "bias_deg": float(r.target_deg - r.solved_for_deg),
-              "surface_se_deg": float(r.surface_se_deg)} for r in verify.itertuples()]
+              "surface_se_deg": float(r.surface_se_deg), "removed_terms": removed} for r in verify.itertuples()]
     return _final_points(case, out), json.loads((out / "calibration.json").read_text())["simulations"], notes
 
 
@@ -157,7 +169,7 @@ def summarise(rows: pd.DataFrame) -> pd.DataFrame:
         sims = float(g.drop_duplicates("draw")["sims"].mean())
         med = float(np.median(e))
         out.append({"method": m, "budget": b, "draws": g["draw"].nunique(), "sims": sims, "median_deg": med,
-                    "p90_deg": float(np.quantile(e, 0.9)), "sims_x_median2": sims * med**2})
+                    "p90_deg": float(np.quantile(e, 0.9)), "max_deg": float(e.max()), "sims_x_median2": sims * med**2})
     return pd.DataFrame(out)
 
 
@@ -169,7 +181,10 @@ def main() -> None:
     ap.add_argument("--budgets", default="20,32,60,128")
     ap.add_argument("--case", default=str(CASES / "quick"))
     ap.add_argument("--csv", default=None, help="write the per-draw rows here")
+    ap.add_argument("--variant", choices=sorted(VARIANTS), default="default",
+                    help="the sequential method's settings besides the budget (default: the package's defaults)")
     a = ap.parse_args()
+    VARIANT["name"] = a.variant
     base = load_case(a.case)
     budgets = {int(b) for b in a.budgets.split(",")}
     rows = []
@@ -201,6 +216,8 @@ def main() -> None:
           f"(draws {SEED_SETS[a.seeds]}–{SEED_SETS[a.seeds] + a.draws - 1}; "
           + ("the variants were chosen on 'dev', this set was fixed afterwards" if a.seeds == "report"
              else "development draws: the variants are chosen on these") + ")")
+    if a.variant != "default":
+        print(f"sequential variant '{a.variant}': {VARIANTS[a.variant]}")
     print("true error |Eq. 3(point) − target| in degrees; sims: simulations for the four targets together")
     print(table.to_string(index=False, float_format=lambda v: f"{v:.3f}"))
     per = df.groupby(["method", "budget", "condition"], sort=False)["true_error_deg"].median().unstack()

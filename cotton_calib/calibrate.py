@@ -40,7 +40,7 @@ from .case import Case, Reference
 from .doe.design import design_for_case
 from .errors import InputError, OptimizeError
 from .doe.optimize import Solution, solutions_table, solve_reachable, solve_target
-from .doe.sequential import SequentialSettings, allocate, local_bias, prediction_se, settled
+from .doe.sequential import SequentialSettings, allocate, local_bias, prediction_se, reduced, settled
 from .doe.surface import SurfaceModel, anova_table, fit_surface, load_fit_data
 from .files import write_csv_atomic, write_json_atomic
 from .progress import CampaignProgress
@@ -196,7 +196,7 @@ def calibrate(case: Case, out_dir: str | Path, *, replicates: int | None = None,
                     bar, console, seq=seq)
     with bar:
         model = run.fit(run.simulate_design())
-        solutions = run.solve(model)
+        solutions = run.solve(model if seq is None else reduced(model, seq.reduce))
         final, refit = run.verify(model, solutions) if seq is None else run.sequential(model, solutions)
         verify = run.finish(model, solutions, final, refit, diagnose)
     result = CalibrationResult(run.out, refit, [solutions[i] for i in sorted(solutions)], verify,
@@ -328,7 +328,7 @@ class _Campaign:
         left = self.budget - len(pd.read_csv(self.out / "results.csv"))
         pending = set(solutions) - self.unreachable
         final: dict[int, dict] = {}
-        current, it = model, 0
+        current, it = reduced(model, seq.reduce), 0
         first = {i: 2 for i in self.unreachable}  # the closest reachable point: verified once, not refined
         while left > 0 and (pending or first):
             it += 1
@@ -339,7 +339,7 @@ class _Campaign:
             left -= sum(counts.values())
             self.bar.plan("sequential", left)  # the round's runs are planned under their own key
             res, users = self.sequential_round(solutions, counts, it)
-            current = self.refit(model)
+            current = reduced(self.refit(model), seq.reduce)
             judged = set().union(*users.values()) | pending
             for i in sorted(judged):
                 row = self.judge_sequential(it, i, solutions, current)
@@ -373,10 +373,16 @@ class _Campaign:
 
     def allocate(self, model: SurfaceModel, solutions: dict[int, Solution], pending: set[int], n: int
                  ) -> dict[tuple[int, ...], int]:
-        """Runs of the next round per point, keyed by the pending targets at that point."""
+        """Runs of the next round per point, keyed by the pending targets at that point (with
+        ``own_run_first``, the points of targets without a run of their own yet first, one run each)."""
         groups = [tuple(g) for g in _shared_points(solutions, pending)]
+        first = []
+        if self.seq.own_run_first:
+            done = _ok(pd.concat(self.rounds, ignore_index=True)) if self.rounds else pd.DataFrame()
+            have = set(done["target_index"].astype(int)) if len(done) else set()
+            first = [j for j, g in enumerate(groups) if not set(g) <= have]
         counts: dict[tuple[int, ...], int] = {}
-        for j in allocate(model, [solutions[g[0]].coded for g in groups], n):
+        for j in allocate(model, [solutions[g[0]].coded for g in groups], n, first=first):
             counts[groups[j]] = counts.get(groups[j], 0) + 1
         return counts
 

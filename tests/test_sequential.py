@@ -16,7 +16,7 @@ from cotton_calib.case import load_case
 from cotton_calib.cli import main
 from cotton_calib.doe.design import ccd_coded
 from cotton_calib.doe.optimize import mean_variance, solve_target
-from cotton_calib.doe.sequential import (SequentialSettings, allocate, local_bias, prediction_se,
+from cotton_calib.doe.sequential import (SequentialSettings, allocate, local_bias, prediction_se, reduced,
                                          residual_mean_variance, settled)
 from cotton_calib.doe.surface import fit_surface
 from cotton_calib.errors import InputError
@@ -61,6 +61,32 @@ def test_allocation_gives_the_next_run_to_the_point_the_surface_knows_least():
     # a batch spreads: the second pick sees the first one's run
     picks = allocate(_model(), [a, b, [-0.8, 0.8, -0.8]], 3)
     assert len(picks) == 3 and len(set(picks)) >= 2
+
+
+def test_allocation_can_give_every_listed_point_a_run_first():
+    a, b, c = [0.0, 0.0, 0.0], [0.8, -0.8, 0.8], [-0.8, 0.8, -0.8]
+    model = _model(extra=[a] * 12)  # the centre is pinned: the rule alone would not go there
+    assert 0 not in allocate(model, [a, b, c], 1)
+    assert allocate(model, [a, b, c], 1, first=[0]) == [0]
+    picks = allocate(model, [a, b, c], 4, first=[0, 1, 2])
+    assert sorted(picks[:3]) == [0, 1, 2]  # once each, then the rule decides
+
+
+def test_a_reduced_surface_drops_only_what_its_criterion_and_hierarchy_allow():
+    quick = load_case(CASES / "quick")
+    x = ccd_coded(3, "rotatable", 6)[["a", "b", "c"]]
+    rng = np.random.default_rng(1)
+    y = 30 + 2 * x["a"] + 1.5 * x["a"] * x["b"] + rng.normal(0, 0.2, len(x))  # no c, no squares
+    full = fit_surface(x.assign(angle_deg=y), quick.factors)
+    assert reduced(full, "none") is full
+    for how in ("p", "aic"):
+        r = reduced(full, how)
+        # c gone means every term containing it went before (hierarchy); what is real stays
+        assert {"a", "b", "ab"} <= set(r.terms) and "c" not in r.terms
+        assert {"c", "ac", "bc", "c2"} <= set(r.removed_terms) and not set(r.removed_terms) & set(r.terms)
+        assert r.df_resid > full.df_resid and abs(r.predict([0.2, 0.1, 0.0]) - full.predict([0.2, 0.1, 0.0])) < 0.3
+    with pytest.raises(InputError, match="criterion = 'bic'; allowed: p, aic"):
+        fit_surface(x.assign(angle_deg=y), quick.factors, reduce=True, criterion="bic")
 
 
 def test_the_precise_rule_picks_a_solution_point_with_a_smaller_prediction_se():
@@ -120,7 +146,9 @@ def test_a_target_stops_inside_its_se_and_the_surfaces_precision():
 def test_settings_refuse_bad_values_in_one_line():
     assert SequentialSettings().total(24, 4) == 32 and SequentialSettings(budget=40).total(24, 4) == 40
     for kw, text in (({"budget": 0}, "sequential budget = 0; allowed"), ({"batch": 0}, "batch = 0"),
-                     ({"precision_deg": -1.0}, "precision_deg = -1.0")):
+                     ({"precision_deg": -1.0}, "precision_deg = -1.0"),
+                     ({"reduce": "bic"}, "reduce = 'bic'; allowed: none, p, aic"),
+                     ({"own_run_first": 1}, "own_run_first = 1; allowed: true or false")):
         with pytest.raises(InputError, match=text):
             SequentialSettings(**kw)
 

@@ -34,7 +34,11 @@ from scipy import stats
 
 from ..errors import InputError, plain
 from .optimize import mean_variance
-from .surface import SurfaceModel, model_matrix
+from .surface import SurfaceModel, fit_surface, model_matrix
+
+
+#: the ``reduce`` settings: which terms of the quadratic the sequential loop keeps (see :func:`reduced`)
+REDUCTIONS = ("none", "p", "aic")
 
 
 @dataclass(frozen=True)
@@ -46,6 +50,11 @@ class SequentialSettings:
     first design. ``precision_deg``: the standard error of the surface at a target's point below which it may
     stop (0 = never before the budget). ``bias_alpha``: the false-alarm rate, family-wise over the targets, of
     the test that lets a target be solved for a bias-corrected angle (a convention, not tuned).
+    ``own_run_first``: every pending target gets one run at its current point (one each, in the allocation's
+    order) before the allocation rule decides alone. ``reduce``: the quadratic the targets are solved, allocated
+    and tested on — ``none`` (every term), ``p`` (backward elimination with hierarchy at p > 0.05, as
+    ``fit --reduce``) or ``aic`` (backward elimination with hierarchy while Akaike's criterion falls),
+    refitted from the full quadratic on every run after each round.
     """
 
     budget: int | None = None
@@ -54,6 +63,8 @@ class SequentialSettings:
     per_target: int = 2
     precision_deg: float = 0.25
     bias_alpha: float = 0.05
+    own_run_first: bool = False
+    reduce: str = "none"
 
     def __post_init__(self):
         checks = (("budget", self.budget, self.budget is None or (isinstance(self.budget, int) and self.budget >= 1),
@@ -66,7 +77,9 @@ class SequentialSettings:
                   ("precision_deg", self.precision_deg, math.isfinite(self.precision_deg) and self.precision_deg >= 0,
                    "a number >= 0"),
                   ("bias_alpha", self.bias_alpha, math.isfinite(self.bias_alpha) and 0 < self.bias_alpha < 1,
-                   "a number in (0, 1)"))
+                   "a number in (0, 1)"),
+                  ("own_run_first", self.own_run_first, isinstance(self.own_run_first, bool), "true or false"),
+                  ("reduce", self.reduce, self.reduce in REDUCTIONS, ", ".join(REDUCTIONS)))
         for name, value, ok, allowed in checks:
             if not ok:
                 raise InputError(f"sequential {name} = {plain(value)}; allowed: {allowed}")
@@ -79,25 +92,39 @@ class SequentialSettings:
         return asdict(self)
 
 
-def allocate(model: SurfaceModel, points, n: int) -> list[int]:
+def allocate(model: SurfaceModel, points, n: int, first=()) -> list[int]:
     """Indices into ``points`` (coded, m × k) of the next ``n`` runs, repeats allowed.
 
     Greedy L-optimal augmentation: each pick is the point whose one more run most lowers Σᵢ var(ŷ(pointᵢ)),
     the summed variance of the surface's predicted means at all the points (rank-one update of (X'X)⁻¹), so a
-    point already pinned by runs nearby cedes the next run to one the surface knows less well.
+    point already pinned by runs nearby cedes the next run to one the surface knows less well. The indices
+    ``first`` are picked first, once each, in the same order of gain (a run of its own for every target).
     """
     xs = np.atleast_2d(np.asarray(points, dtype=float))
     m = model_matrix(xs, model.terms)
     v = np.array(model.xtx_inv, dtype=float)
+    need = [int(j) for j in dict.fromkeys(first)]
     picks: list[int] = []
     for _ in range(int(n)):
         a = m @ v @ m.T  # cov of the predicted means / σ² (m × m)
         gain = (a**2).sum(axis=0) / (1.0 + np.diag(a))
-        j = int(np.argmax(gain))
+        j = max(need, key=lambda q: gain[q]) if need else int(np.argmax(gain))
+        if need:
+            need.remove(j)
         picks.append(j)
         u = v @ m[j]
         v = v - np.outer(u, u) / (1.0 + m[j] @ u)
     return picks
+
+
+def reduced(model: SurfaceModel, how: str) -> SurfaceModel:
+    """``model`` (a full quadratic) with the terms ``how`` keeps (:data:`REDUCTIONS`), refitted on its data."""
+    if how not in REDUCTIONS:
+        raise InputError(f"sequential reduce = {plain(how)}; allowed: {', '.join(REDUCTIONS)}")
+    if how == "none":
+        return model
+    return fit_surface(model.data, model.factors, model.response, terms=model.terms, reduce=True,
+                       criterion=how, source=model.source)
 
 
 def prediction_se(model: SurfaceModel, point) -> float:

@@ -439,12 +439,17 @@ def fit_surface(
     reduce: bool = False,
     alpha: float = SIGNIFICANCE,
     source: str = "",
+    criterion: str = "p",
 ) -> SurfaceModel:
     """Fit the quadratic surface (or ``terms``) to ``data`` (coded ``a, b, …`` and ``response``).
 
-    ``reduce=True`` removes, one at a time, the least significant term with p > ``alpha`` that hierarchy allows
-    (a main effect stays while an interaction or square containing it stays), refitting after each removal.
+    ``reduce=True`` removes, one at a time, a term that hierarchy allows (a main effect stays while an
+    interaction or square containing it stays), refitting after each removal: by ``criterion`` ``p`` the least
+    significant with p > ``alpha``, by ``aic`` the one whose removal lowers Akaike's criterion
+    n·ln(SSE/n) + 2p most, while one does.
     """
+    if criterion not in ("p", "aic"):
+        raise InputError(f"criterion = {plain(criterion)}; allowed: p, aic")
     factors = tuple(factors)
     k = len(factors)
     letters = coded_names(k)
@@ -454,18 +459,32 @@ def fit_surface(
     terms = list(quadratic_terms(k) if terms is None else terms)
     model = _fit(data[letters].to_numpy(float), data[response].to_numpy(float), factors, terms, response, source)
     removed: list[str] = []
-    while reduce:
-        pv = model.anova.set_index("source")["p_value"]
+    x, y = data[letters].to_numpy(float), data[response].to_numpy(float)
+    while reduce and len(model.terms) > 1:
         removable = [t for t in model.terms if not any(_contains(o, t) for o in model.terms)]
-        cand = [(pv[t], t) for t in removable if pv[t] > alpha]
-        if not cand or len(model.terms) == 1:
-            break
-        worst = max(cand)[1]
+        if criterion == "aic":
+            drops = {t: _aic(x, y, [o for o in model.terms if o != t]) for t in removable}
+            worst = min(drops, key=drops.get) if drops else None
+            if worst is None or drops[worst] >= _aic(x, y, model.terms):
+                break
+        else:
+            pv = model.anova.set_index("source")["p_value"]
+            cand = [(pv[t], t) for t in removable if pv[t] > alpha]
+            if not cand:
+                break
+            worst = max(cand)[1]
         removed.append(worst)
-        model = _fit(data[letters].to_numpy(float), data[response].to_numpy(float), factors,
-                     [t for t in model.terms if t != worst], response, source)
+        model = _fit(x, y, factors, [t for t in model.terms if t != worst], response, source)
     model.removed_terms = removed
     return model
+
+
+def _aic(x, y, terms) -> float:
+    """Akaike's criterion of the least-squares fit of ``terms`` (with intercept): n·ln(SSE/n) + 2p."""
+    X = model_matrix(x, terms)
+    beta, *_ = np.linalg.lstsq(X, y, rcond=None)
+    sse = float(((y - X @ beta) ** 2).sum())
+    return len(y) * math.log(max(sse, 1e-300) / len(y)) + 2 * X.shape[1]
 
 
 def _fit(x, y, factors, terms, response, source) -> SurfaceModel:
