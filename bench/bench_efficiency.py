@@ -26,7 +26,8 @@ GrainLearning (its iterative Bayesian filter) is not driven here: see docs/calib
 
 ``--seeds dev`` draws the development set the method's variants were chosen on; ``--seeds report`` a set
 fixed after they were (the figures in docs/). Writes the per-draw rows to ``--csv`` if given.
-``--variant`` runs the sequential method with other settings than the defaults (:data:`VARIANTS`).
+``--variant`` runs the sequential method with other settings than the defaults (:data:`VARIANTS`);
+``--jobs N`` runs the draws in N processes (the same figures: every draw has its own seeds).
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ import shutil
 import sys
 import tempfile
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -156,6 +158,21 @@ def run_optuna(case, sim, out: Path, budget: int):
     return points, spent
 
 
+def one_draw(name: str, budget: int, k: int, seeds: str, case_path: str, variant: str) -> list[dict]:
+    """The rows (one per target) of draw ``k`` of method ``name`` at ``budget``: what every process runs."""
+    VARIANT["name"] = variant
+    case, sim, sd = draw_setup(load_case(case_path), seeds, k)
+    tmp = Path(tempfile.mkdtemp(prefix="bench_eff_"))
+    try:
+        points, spent, *notes = METHODS[name][0](case, sim, tmp, budget)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    notes = notes[0] if notes else [{}] * len(points)
+    return [{"method": name, "budget": budget, "draw": k, "noise_sd": sd, "sims": spent, "condition": t.condition,
+             "target_deg": t.angle_mean, "true_error_deg": e, **p, **extra}
+            for t, p, e, extra in zip(case.targets, points, true_errors(case, sim, points), notes)]
+
+
 METHODS = {"ccd": (run_ccd, (20, 32, 60)), "classic": (run_classic, (32, 60)),
            "sequential": (run_sequential, (32, 60)), "optuna": (run_optuna, (20, 32, 60, 128))}
 
@@ -183,28 +200,25 @@ def main() -> None:
     ap.add_argument("--csv", default=None, help="write the per-draw rows here")
     ap.add_argument("--variant", choices=sorted(VARIANTS), default="default",
                     help="the sequential method's settings besides the budget (default: the package's defaults)")
+    ap.add_argument("--jobs", type=int, default=1, help="draws run in this many processes (same figures)")
     a = ap.parse_args()
-    VARIANT["name"] = a.variant
     base = load_case(a.case)
     budgets = {int(b) for b in a.budgets.split(",")}
     rows = []
     t0 = time.perf_counter()
-    for name in a.methods.split(","):
-        fn, allowed = METHODS[name]
-        for budget in [b for b in allowed if b in budgets]:
-            for k in range(a.draws):
-                case, sim, sd = draw_setup(base, a.seeds, k)
-                tmp = Path(tempfile.mkdtemp(prefix="bench_eff_"))
-                try:
-                    points, spent, *notes = fn(case, sim, tmp, budget)
-                finally:
-                    shutil.rmtree(tmp, ignore_errors=True)
-                notes = notes[0] if notes else [{}] * len(points)
-                for t, p, e, extra in zip(case.targets, points, true_errors(case, sim, points), notes):
-                    rows.append({"method": name, "budget": budget, "draw": k, "noise_sd": sd, "sims": spent,
-                                 "condition": t.condition, "target_deg": t.angle_mean, "true_error_deg": e, **p,
-                                 **extra})
+    tasks = [(name, budget) for name in a.methods.split(",")
+             for budget in [b for b in METHODS[name][1] if b in budgets]]
+    pool = ProcessPoolExecutor(a.jobs) if a.jobs > 1 else None
+    try:
+        for name, budget in tasks:
+            args = [(name, budget, k, a.seeds, a.case, a.variant) for k in range(a.draws)]
+            done = pool.map(one_draw, *zip(*args)) if pool else (one_draw(*x) for x in args)
+            for part in done:
+                rows += part
             print(f"  {name} @ {budget}: done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
+    finally:
+        if pool:
+            pool.shutdown()
     df = pd.DataFrame(rows)
     if a.csv:
         df.to_csv(a.csv, index=False)
@@ -214,7 +228,7 @@ def main() -> None:
         table["cost_vs_ccd20"] = table["sims_x_median2"] / float(ref["sims_x_median2"].iloc[0])
     print(f"\ncalibration efficiency: {a.draws} draws × {len(base.targets)} targets, seed set '{a.seeds}' "
           f"(draws {SEED_SETS[a.seeds]}–{SEED_SETS[a.seeds] + a.draws - 1}; "
-          + ("the variants were chosen on 'dev', this set was fixed afterwards" if a.seeds == "report"
+          + ("the variants were chosen on 'dev', this set was fixed afterwards" if a.seeds != "dev"
              else "development draws: the variants are chosen on these") + ")")
     if a.variant != "default":
         print(f"sequential variant '{a.variant}': {VARIANTS[a.variant]}")
