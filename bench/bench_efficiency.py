@@ -112,9 +112,7 @@ def run_classic(case, sim, out: Path, budget: int):
 
 #: ``--variant``: sequential settings other than the defaults (each a lead tried on the development draws)
 VARIANTS = {"default": {}, "own-run": {"own_run_first": True}, "reduce-p": {"reduce": "p"},
-            "reduce-aic": {"reduce": "aic"}, "own-run+reduce-p": {"own_run_first": True, "reduce": "p"},
-            "own-run+reduce-aic": {"own_run_first": True, "reduce": "aic"}, "full": {"own_run_first": False,
-                                                                                 "reduce": "none"}}
+            "reduce-aic": {"reduce": "aic"}}
 VARIANT = {"name": "default"}
 
 

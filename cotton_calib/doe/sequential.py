@@ -54,7 +54,8 @@ class SequentialSettings:
     order) before the allocation rule decides alone. ``reduce``: the quadratic the targets are solved, allocated
     and tested on — ``none`` (every term), ``p`` (backward elimination with hierarchy at p > 0.05, as
     ``fit --reduce``) or ``aic`` (backward elimination with hierarchy while Akaike's criterion falls),
-    refitted from the full quadratic on every run after each round.
+    refitted from the full quadratic on every run after each round. Both are off by default
+    (docs/benchmark-log.md has what they did on the benchmark's development draws).
     """
 
     budget: int | None = None
