@@ -1106,11 +1106,9 @@ def test_a_job_keeps_its_seeds_in_its_folder_whatever_runs_before_it(tiny_case_d
     other = runs_mod.SimulationBudget(case, tmp_path, 10, seed=4)  # another campaign seed numbers on its own
     assert other.seed_index("X01-a-1") == 0
 
-def test_a_reverification_is_judged_against_the_base_stepped_by_the_same_miss(tiny_case_dir, tmp_path):
-    """Step 3 end to end on the tiny case (the stand-in simulator; a synthetic signature table and
-    verification, two conditions, one run per verification): the base model is re-run stepped by the
-    verification's measured angle miss, each re-verified candidate is aimed at the same miss, and its
-    held-out gap is compared with the stepped base model's runs, not with the verification's."""
+def _two_condition_step3(tiny_case_dir, tmp_path):
+    """Step 3's inputs on the tiny case: a synthetic signature table (written to signature_runs.csv), the two
+    wettest conditions, a verification at the base heap and "physical" data off it by cohesion's gaps (k 2)."""
     rng = np.random.default_rng(11)
     runs = _runs(rng)
     case = load_case(tiny_case_dir)
@@ -1123,10 +1121,18 @@ def test_a_reverification_is_judged_against_the_base_stepped_by_the_same_miss(ti
     gaps["condition"] = gaps["condition"].map(dict(zip(["w50", "w66"], conds)))
     base = {"angle_deg": 30.0, "height_m": 0.05, "base_diameter_m": 0.2, "toe_angle_deg": 25.0,
             "apex_angle_deg": 30.0}
-    sd = {o: float(NOISE[o]) * 2 for o in OBS}
     ver = pd.DataFrame([{"condition": g.condition, "observable": g.observable, "mean": base[g.observable],
-                         "sd": sd[g.observable], "n": 8} for g in gaps.itertuples()])
+                         "sd": float(NOISE[g.observable]) * 2, "n": 8} for g in gaps.itertuples()])
     phys = ver.assign(mean=ver["mean"] + gaps["gap"].to_numpy(), moisture=ver["condition"].map(conds))
+    return case, runs, gaps, ver, phys, conds
+
+
+def test_a_reverification_is_judged_against_the_base_stepped_by_the_same_miss(tiny_case_dir, tmp_path):
+    """Step 3 end to end on the tiny case (the stand-in simulator; a synthetic signature table and
+    verification, two conditions, one run per verification): the base model is re-run stepped by the
+    verification's measured angle miss, each re-verified candidate is aimed at the same miss, and its
+    held-out gap is compared with the stepped base model's runs, not with the verification's."""
+    case, runs, gaps, ver, phys, conds = _two_condition_step3(tiny_case_dir, tmp_path)
     pts = _centre_points(case, conds)
     out = runs_mod.attribute_case(case, phys, ov.Verification(pts, ver), None, tmp_path / "o",
                                   runs_mod.DiagnosisSettings(budget=8, seed=3, reps_verify=1, n_boot=20),
@@ -1160,21 +1166,7 @@ def test_a_kept_signature_table_is_read_for_the_chosen_candidates_only(tiny_case
     is ranked and re-verified — not a candidate the user left out."""
     from cotton_calib.diagnosis.effects import CATALOGUE
 
-    rng = np.random.default_rng(11)
-    runs = _runs(rng)
-    case = load_case(tiny_case_dir)
-    for f in case.factors:
-        runs[f.name] = f.center + runs[f"{f.name}_coded"] * f.half_range
-    runs.to_csv(tmp_path / "signature_runs.csv", index=False)
-    conds = {t.condition: t.moisture for t in case.targets[2:]}
-    gaps = _gaps(rng, "cohesion", k=2.0)
-    gaps = gaps[gaps["condition"].isin(["w50", "w66"])]
-    gaps["condition"] = gaps["condition"].map(dict(zip(["w50", "w66"], conds)))
-    base = {"angle_deg": 30.0, "height_m": 0.05, "base_diameter_m": 0.2, "toe_angle_deg": 25.0,
-            "apex_angle_deg": 30.0}
-    ver = pd.DataFrame([{"condition": g.condition, "observable": g.observable, "mean": base[g.observable],
-                         "sd": float(NOISE[g.observable]) * 2, "n": 8} for g in gaps.itertuples()])
-    phys = ver.assign(mean=ver["mean"] + gaps["gap"].to_numpy(), moisture=ver["condition"].map(conds))
+    case, runs, gaps, ver, phys, conds = _two_condition_step3(tiny_case_dir, tmp_path)
     settings = runs_mod.DiagnosisSettings(budget=8, seed=3, reps_verify=1, n_boot=20,
                                           effects=(CATALOGUE["plate_friction"],))
     out = runs_mod.attribute_case(case, phys, ov.Verification(_centre_points(case, conds), ver), None,
