@@ -166,8 +166,7 @@ def _response_shape(v: np.ndarray, d: np.ndarray, w: np.ndarray, beta_range=(-0.
     from scipy.optimize import minimize_scalar
 
     vmax = float(np.max(np.abs(v)))
-    if np.ptp(np.asarray(v, float)) <= 1e-9 * max(vmax, 1e-300):
-        beta_range = (0.0, 0.0)
+    one_value = np.ptp(np.asarray(v, float)) <= 1e-9 * max(vmax, 1e-300)
 
     def fit(beta):
         h = v * (1 + beta * v / vmax)
@@ -175,8 +174,8 @@ def _response_shape(v: np.ndarray, d: np.ndarray, w: np.ndarray, beta_range=(-0.
         a = np.where(den > 0, (w * h[:, None] * d).sum(axis=0) / np.where(den > 0, den, 1), 0.0)
         return a, float((w * (d - h[:, None] * a) ** 2).sum())
 
-    if beta_range[0] == beta_range[1]:
-        return fit(beta_range[0])[0], float(beta_range[0]) / vmax
+    if one_value:
+        return fit(0.0)[0], 0.0
     best = minimize_scalar(lambda b: fit(b)[1], bounds=beta_range, method="bounded")
     return fit(best.x)[0], float(best.x) / vmax
 
