@@ -1289,6 +1289,8 @@ def test_an_inconclusive_best_is_topped_up_when_the_budget_allows(tiny_case_dir,
 
 @pytest.mark.parametrize("response, shrink, ci, order", [
     (2.5, -1.5, [-2.5, -0.6], ["cohesion", "cohesion-pass2", "base-pass2"]),  # overshot: its second pass first
+    # crossed the targets in most conditions, one too small to tell: a CI spanning 0 still reads as an overshoot
+    (1.8, 0.2, [-0.4, 0.6], ["cohesion", "cohesion-pass2", "base-pass2"]),
     (-1.0, -1.0, [-1.5, -0.5], ["cohesion", "density"]),  # the wrong way everywhere: the contender goes
     (0.3, 0.3, [-0.2, 0.7], ["cohesion", "density"]),  # inconclusive: the contender goes, as before
 ])
@@ -1296,8 +1298,9 @@ def test_a_best_candidate_that_overshot_has_its_second_pass_before_the_contender
                                                                                   shrink, ci, order):
     """Plate friction −0.3, as the blind benchmark found it: the best candidate, re-verified at a fitted
     magnitude beyond what the heaps can take, made the held-out gap measurably worse (CI wholly below 0) while its measured
-    response ran along the gaps — right effect, too much of it. Its second pass (re-fitted on that response)
-    runs before the contender, which would use up its budget. A first pass that moved the heaps the wrong
+    response ran along the gaps — right effect, too much of it. Or, as flat ends on the real gap, the gaps
+    crossed 0 in most conditions though the few cells' CI spans 0. Its second pass (re-fitted on that
+    response) runs before the contender, which would use up its budget. A first pass that moved the heaps the wrong
     way, or that is merely unconfirmed, leaves the order as it was: contenders first."""
     case = load_case(tiny_case_dir)
     conds = ["w10", "w30", "w66"]
@@ -1319,12 +1322,12 @@ def test_a_best_candidate_that_overshot_has_its_second_pass_before_the_contender
     rv.base_h, rv.phys_h = base_h, phys_h
     out = rev.reverify(rv, v, {"cohesion": (0.0, 100.0), "density": (-1.0, 1.0)}, ["height_m"], miss_step=False)
     assert rv.calls == order
-    assert rev.overshot({"structural_shrinkage_ci": ci}) is (ci[1] < 0)
+    assert rev.overshot({"structural_shrinkage_ci": ci}) is (ci[1] < 0)  # the CI rule alone
     if "cohesion-pass2" in order:  # the second pass replaced the first and is judged on its own base
         sec = out["shrinkage"]
         assert sec["first_pass"]["structural_shrinkage"] == shrink and sec["before"] == "base re-calibrated"
         assert sec["structural_shrinkage"] > 0.5
-        assert all(p["k"] == pytest.approx(0.6 / 2.5, abs=0.01) for p in sec["plan"].values())  # 1/2.5 of it
+        assert all(p["k"] == pytest.approx(0.6 / response, abs=0.01) for p in sec["plan"].values())  # 1/response of it
         assert sec["effect"] == "cohesion" and sec["confirmed"] and "reverified" not in out  # density never ran
 
 

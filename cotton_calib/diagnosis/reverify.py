@@ -354,7 +354,7 @@ def reverify(rv: Reverification, v: dict, bounds: dict, measured: list, max_cont
                 queue.append(nxt)
         elif (second_pass and not passed_twice and "structural_shrinkage" in r and overshot(r)
               and sim.left >= 2 * n * rv.reps):
-            # the best candidate made the held-out gap measurably worse. Where its measured response still
+            # the best candidate went past the targets (:func:`overshot`). Where its measured response still
             # runs along the gaps (second_pass_plan not empty) it overshot: right effect, too much of it. Its
             # second pass, re-fitted on that response, goes before the contenders, which could otherwise use
             # up its budget; a response against the gaps everywhere gives no second pass, and the contenders go
@@ -394,10 +394,20 @@ def reverify(rv: Reverification, v: dict, bounds: dict, measured: list, max_cont
 
 
 def overshot(r: dict) -> bool:
-    """A re-verification that made the held-out gap measurably worse: its structural shrinkage's CI lies
-    wholly below 0."""
+    """A re-verification that went past the targets: its structural shrinkage's CI lies wholly below 0, or,
+    not confirmed, most of its held-out cells crossed — the gap after on the other side of 0 from the gap
+    before, by more than its SE. The second rule is for a few cells (the angle judged alone, one per
+    condition): there a bootstrap CI spans 0 as soon as one condition shrank, though crossing the target in
+    most conditions says the effect moved the heaps the right way, too far."""
     _, hi = _shrinkage_ci(r)
-    return bool(np.isfinite(hi) and hi < 0)
+    if np.isfinite(hi) and hi < 0:
+        return True
+    cells = r.get("cells")
+    if cells is None or len(cells) == 0 or _confirmed(r, 0.5) or "se_after" not in cells:
+        return False
+    b, a = cells["gap_before"].to_numpy(float), cells["gap_after"].to_numpy(float)
+    crossed = (np.sign(a) == -np.sign(b)) & (b != 0) & (np.abs(a) > cells["se_after"].to_numpy(float))
+    return bool(crossed.sum() > len(cells) / 2)
 
 
 def _second_pass(rv: Reverification, first: dict, bounds: dict, base_points: dict,
