@@ -24,7 +24,7 @@ from scipy.linalg import lapack
 from scipy.optimize import brentq
 
 from ..errors import InputError
-from .observations import ALPHA, TARGET_OBSERVABLE
+from .observations import ALPHA, TARGET_OBSERVABLE, pooled_sd
 
 
 def _rows(frame: pd.DataFrame, labels) -> np.ndarray:
@@ -1031,25 +1031,6 @@ def scales_for(effects, conditions: Sequence[str], moisture: dict[str, float]) -
     return {e.name: {c: e.value(1.0, moisture.get(c)) for c in conditions} for e in effects}
 
 
-def _pooled_sd(table: pd.DataFrame, extra: pd.Series | None = None, extra_df: float = 0.0,
-               with_df: bool = False):
-    """Per observable: the SD pooled over conditions, ``sqrt(Σ (n−1) sd² / Σ (n−1))`` (plus an ``extra``
-    per-observable SD with ``extra_df`` degrees of freedom, e.g. the pure error of :func:`replicate_noise`).
-    ``with_df``: also its degrees of freedom, ``(sd, df)``."""
-    sd_ = table["sd"].to_numpy(float)
-    ok = np.isfinite(sd_)
-    w = np.clip(table["n"].to_numpy(float)[ok] - 1, 0, None)
-    codes, names = pd.factorize(table["observable"].to_numpy()[ok], sort=True)
-    num = pd.Series(np.bincount(codes, w * sd_[ok] ** 2, len(names)), index=pd.Index(names, name="observable"))
-    den = pd.Series(np.bincount(codes, w, len(names)), index=pd.Index(names, name="observable"))
-    if extra is not None and extra_df > 0:
-        ex = extra.reindex(num.index.union(extra.index))
-        num = num.reindex(ex.index, fill_value=0.0) + extra_df * ex.fillna(0.0) ** 2
-        den = den.reindex(ex.index, fill_value=0.0) + extra_df * ex.notna()
-    sd = np.sqrt(num / den.where(den > 0))
-    return (sd, den) if with_df else sd
-
-
 def replicate_noise(runs: pd.DataFrame, observables: Iterable[str]) -> dict:
     """Pure replicate scatter of the simulations: the SD of the base replicates (same point, other seeds)
     per observable, as ``gaps_table`` keywords. Not the signature fit's residual SD, which also holds the
@@ -1089,8 +1070,8 @@ def gaps_table(physical: pd.DataFrame, sims: pd.DataFrame, pool: bool = True,
     m = physical.merge(sims, on=["condition", "observable"], suffixes=("_p", "_s"))
     m["df_p"], m["df_s"] = (m["n_p"] - 1).clip(lower=0), (m["n_s"] - 1).clip(lower=0)
     if pool and not m.empty:
-        sd_p, df_p = _pooled_sd(physical, with_df=True)
-        sd_s, df_s = _pooled_sd(sims, sim_noise, sim_noise_df, with_df=True)
+        sd_p, df_p = pooled_sd(physical, with_df=True)
+        sd_s, df_s = pooled_sd(sims, sim_noise, sim_noise_df, with_df=True)
         for side, sd, df in (("p", sd_p, df_p), ("s", sd_s, df_s)):
             pooled = m["observable"].map(sd)
             m[f"df_{side}"] = np.where(pooled.notna(), m["observable"].map(df), m[f"df_{side}"])

@@ -152,6 +152,25 @@ class Verification:
     sims: pd.DataFrame  # long: condition, observable, mean, sd, n
 
 
+def pooled_sd(table: pd.DataFrame, extra: pd.Series | None = None, extra_df: float = 0.0,
+               with_df: bool = False):
+    """Per observable: the SD pooled over conditions, ``sqrt(Σ (n−1) sd² / Σ (n−1))`` (plus an ``extra``
+    per-observable SD with ``extra_df`` degrees of freedom, e.g. the pure error of :func:`replicate_noise`).
+    ``with_df``: also its degrees of freedom, ``(sd, df)``."""
+    sd_ = table["sd"].to_numpy(float)
+    ok = np.isfinite(sd_)
+    w = np.clip(table["n"].to_numpy(float)[ok] - 1, 0, None)
+    codes, names = pd.factorize(table["observable"].to_numpy()[ok], sort=True)
+    num = pd.Series(np.bincount(codes, w * sd_[ok] ** 2, len(names)), index=pd.Index(names, name="observable"))
+    den = pd.Series(np.bincount(codes, w, len(names)), index=pd.Index(names, name="observable"))
+    if extra is not None and extra_df > 0:
+        ex = extra.reindex(num.index.union(extra.index))
+        num = num.reindex(ex.index, fill_value=0.0) + extra_df * ex.fillna(0.0) ** 2
+        den = den.reindex(ex.index, fill_value=0.0) + extra_df * ex.notna()
+    sd = np.sqrt(num / den.where(den > 0))
+    return (sd, den) if with_df else sd
+
+
 def borrow_single_run_sd(sims: pd.DataFrame, fallback: dict[str, float] | None = None
                          ) -> tuple[pd.DataFrame, dict[str, str]]:
     """Give verification cells of a single run (``n`` 1, ``sd`` 0: no SD of their own) a replicate SD, so a
@@ -164,11 +183,9 @@ def borrow_single_run_sd(sims: pd.DataFrame, fallback: dict[str, float] | None =
         return sims, {}
     sims, sources = sims.copy(), {}
     for obs in sorted(set(sims.loc[single, "observable"])):
-        multi = sims[(sims["observable"] == obs) & (sims["n"] >= 2) & np.isfinite(sims["sd"])]
-        dof = (multi["n"] - 1).to_numpy(float)
-        if dof.sum() > 0:
-            sd, src = float(np.sqrt((dof * multi["sd"].to_numpy(float) ** 2).sum() / dof.sum())), \
-                f"pooled over the conditions with replicates ({int(dof.sum())} df)"
+        sd_o, dof = pooled_sd(sims[(sims["observable"] == obs) & (sims["n"] >= 2)], with_df=True)
+        if dof.get(obs, 0) > 0:
+            sd, src = float(sd_o[obs]), f"pooled over the conditions with replicates ({int(dof[obs])} df)"
         elif fallback and np.isfinite(fallback.get(obs, np.nan)) and fallback[obs] > 0:
             sd, src = float(fallback[obs]), "the surface's residual SD"
         else:
