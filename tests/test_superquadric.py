@@ -101,6 +101,27 @@ def test_known_cone_of_sphere_clumps_is_measured_within_1_5_degrees(angle):
     assert m.angle_deg == pytest.approx(angle, abs=1.5)
 
 
+@pytest.mark.parametrize("angle", [32.0, 40.0])
+def test_the_photo_path_draws_superquadrics_as_their_outlines_not_their_bounding_spheres(tmp_path, angle):
+    """The diagnosis photographs every simulated heap (``measure_run_photo``). A superquadric dump's radius is
+    its body's bounding sphere, which drawn as a disc rounds a steep heap off (at 40° it read 34.5°). Drawn
+    as outlines, the same known cone reads through the photo path as it does built of sphere clumps."""
+    from cotton_calib.measure.camera import measure_run_photo
+    from cotton_calib.measure.dumps import write_dump, write_superquadric_dump
+
+    cone = cone_heap(angle, 400, seed=11, skirt_fraction=0.04)
+    (tmp_path / "sq").mkdir()
+    (tmp_path / "ms").mkdir()
+    write_superquadric_dump(tmp_path / "sq" / "final.dump", as_superquadrics(cone))
+    pos, rad, body = as_spheres(cone, lambda d, L: stem_spheres(d, L, 0.0025, 0.0035))
+    write_dump(tmp_path / "ms" / "final.dump", pos, rad, bodies=body)
+    az = (0.0, 45.0, 90.0, 135.0)
+    sq_photo = measure_run_photo(tmp_path / "sq", azimuths=az)
+    ms_photo = measure_run_photo(tmp_path / "ms", azimuths=az)
+    assert sq_photo["angle_deg"] == pytest.approx(ms_photo["angle_deg"], abs=1.0)
+    assert sq_photo["height_m"] == pytest.approx(ms_photo["height_m"], rel=0.05)
+
+
 def test_vtk_file_holds_every_body_surface(tmp_path):
     meshio = pytest.importorskip("meshio")
     from cotton_calib.measure.vtk import write_superquadric_vtk

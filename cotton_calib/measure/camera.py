@@ -39,8 +39,9 @@ def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths:
     when the whole view has several blobs (the outermost 3 / 8 / 15 % of spheres by distance from the
     axis, tried in turn). Photos are kept as ``run_dir/photo_<az>.png`` when ``keep``.
     """
+    from .bodies import BodyHeap
     from .dumps import read_dump
-    from .particles import run_heap_mass
+    from .particles import is_superquadric, run_heap_mass
     from .photos import measure_photo
 
     cam = {**CLEAN_CAMERA, **(camera or {})}
@@ -48,7 +49,14 @@ def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths:
     snap = read_dump(run_dir / dump_name)
     pos, rad = np.asarray(snap.positions, float), np.asarray(snap.radii, float)
     r_axis = np.hypot(pos[:, 0] - np.median(pos[:, 0]), pos[:, 1] - np.median(pos[:, 1]))
-    mass = run_heap_mass(run_dir, snap)
+    outlines = None
+    if is_superquadric(snap):  # drawn with their true outlines: the dump's radius is the bounding sphere's
+        bodies = BodyHeap.from_snapshot(snap)
+        outlines = bodies.points
+        mass = bodies.mass()
+        mass = mass if np.isfinite(mass) else None
+    else:
+        mass = run_heap_mass(run_dir, snap)
     vals: list[dict] = []
     errors = []
     for i, az in enumerate(azimuths):
@@ -57,7 +65,8 @@ def measure_run_photo(run_dir: str | Path, camera: dict | None = None, azimuths:
         for q in (1.0, 0.97, 0.92, 0.85):
             sel = r_axis <= np.quantile(r_axis, q) + 1e-12
             render_photo(pos[sel], rad[sel], out, mm_per_px=cam["mm_per_px"], azimuth=az, noise=cam["noise"],
-                         blur=cam["blur"], lighting=cam["lighting"], seed=seed + 7919 * i)
+                         blur=cam["blur"], lighting=cam["lighting"], seed=seed + 7919 * i,
+                         outlines=None if outlines is None else outlines[sel])
             try:
                 m = measure_photo(out, mm_per_px=cam["mm_per_px"])
                 break
@@ -111,13 +120,15 @@ def render_photo(positions: np.ndarray, radii: np.ndarray, out_path: str | Path,
                  seed: int = 0, background: tuple[int, int, int] = (232, 230, 222),
                  heap_color: tuple[int, int, int] = (150, 116, 78), plate_color: tuple[int, int, int] | None = None,
                  plate_thickness: float = 0.006, margin: float = 0.25, color_jitter: float = 0.15,
-                 supersample: int = 2) -> Path:
+                 supersample: int = 2, outlines: np.ndarray | None = None) -> Path:
     """Render a side photo of a particle heap as an orthographic camera would see it.
 
     The camera looks horizontally along the normal of the vertical plane at ``azimuth`` (degrees) through
     the heap axis; the image's x axis is u = (x − cx)·cos θ + (y − cy)·sin θ, as in ``particles.render_view``.
     Spheres are drawn far-to-near (painter's order) as shaded discs with a per-particle colour jitter
-    (rough, textured edges), supersampled and area-averaged. Camera effects, in this order: uneven
+    (rough, textured edges), supersampled and area-averaged; bodies with ``outlines`` (n, k, 3: surface
+    points of each, e.g. superquadrics) are drawn as their projected outlines instead, ``radii`` then only
+    bounding the visibility test. Camera effects, in this order: uneven
     ``lighting`` (a multiplicative linear gradient of ± lighting across the frame, direction from ``seed``,
     times a vignette of depth lighting/2), Gaussian ``blur`` (σ in output pixels), Gaussian ``noise``
     (σ as a fraction of 255). ``plate_color`` draws the plate as a strip of ``plate_thickness`` m under
@@ -137,8 +148,15 @@ def render_photo(positions: np.ndarray, radii: np.ndarray, out_path: str | Path,
     depth = -dx * math.sin(th) + dy * math.cos(th)  # camera at depth -inf
     z = pos[:, 2]
     px = mm_per_px / 1000.0 / supersample
-    half = max(abs((u - rad).min()), abs((u + rad).max()))
-    zmax = float((z + rad).max())
+    if outlines is not None:  # bodies drawn as their outlines: the frame from their surface points
+        ol = np.asarray(outlines, float)
+        if ol.shape[:1] != pos.shape[:1] or ol.ndim != 3 or ol.shape[2] != 3:
+            raise InputError(f"render_photo: outlines of shape {ol.shape}; allowed: ({len(pos)}, k, 3)")
+        ou = (ol[..., 0] - cx) * math.cos(th) + (ol[..., 1] - cy) * math.sin(th)
+        half, zmax = max(abs(float(ou.min())), abs(float(ou.max()))), float(ol[..., 2].max())
+    else:
+        half = max(abs((u - rad).min()), abs((u + rad).max()))
+        zmax = float((z + rad).max())
     x_lo = -half * (1 + 2 * margin)
     z_hi = zmax * (1 + 2 * margin)
     z_lo = -max(0.25 * zmax, 1.5 * plate_thickness)
@@ -162,10 +180,24 @@ def render_photo(positions: np.ndarray, radii: np.ndarray, out_path: str | Path,
     shade = np.clip(base[None, :] * jit[order, None] * 0.8, 0, 255).astype(int).tolist()
     light = np.clip(base[None, :] * jit[order, None] * 1.05, 0, 255).astype(int).tolist()
     off = (crad[order] * 0.25).astype(np.int64)
-    for cc, rr, ra, o, c, hi in zip(ccol[order].tolist(), crow[order].tolist(), crad[order].tolist(),
-                                    off.tolist(), shade, light):
-        cv2.circle(canvas, (cc, rr), ra, c, -1, cv2.LINE_8, shift)
-        cv2.circle(canvas, (cc - o, rr - o), int(ra * 0.55), hi, -1, cv2.LINE_8, shift)
+    if outlines is not None:
+        # each body's outline: the convex hull of its projected surface points (a superquadric is convex),
+        # shaded like a disc, with a highlight of 0.55 its size towards the upper left
+        hc = ((ou - x_lo) / px * f).round().astype(np.int64)
+        hr = ((z_hi - ol[..., 2]) / px * f).round().astype(np.int64)
+        for i, c, hi in zip(order.tolist(), shade, light):
+            pts = np.column_stack([hc[i], hr[i]])
+            hull = cv2.convexHull(pts.astype(np.int32))
+            cv2.fillConvexPoly(canvas, hull, c, cv2.LINE_8, shift)
+            mid = hull.reshape(-1, 2).mean(axis=0)
+            o = 0.25 * 0.5 * float(np.ptp(hull.reshape(-1, 2), axis=0).min())
+            small = (mid + 0.55 * (hull.reshape(-1, 2) - mid) - o).round().astype(np.int32)
+            cv2.fillConvexPoly(canvas, small, hi, cv2.LINE_8, shift)
+    else:
+        for cc, rr, ra, o, c, hi in zip(ccol[order].tolist(), crow[order].tolist(), crad[order].tolist(),
+                                        off.tolist(), shade, light):
+            cv2.circle(canvas, (cc, rr), ra, c, -1, cv2.LINE_8, shift)
+            cv2.circle(canvas, (cc - o, rr - o), int(ra * 0.55), hi, -1, cv2.LINE_8, shift)
     if supersample > 1:
         canvas = cv2.resize(canvas, (w // supersample, h // supersample), interpolation=cv2.INTER_AREA)
     out = canvas.astype(np.float32)

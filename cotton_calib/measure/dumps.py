@@ -183,3 +183,29 @@ def write_dump(path: str | Path, positions: np.ndarray, radii: np.ndarray, *, bo
         table.to_csv(fh, sep=" ", header=False, index=False, float_format="%.7g")
     return path
 
+
+
+def write_superquadric_dump(path: str | Path, heap, *, timestep: int = 0) -> Path:
+    """Write superquadric bodies (:class:`~cotton_calib.measure.bodies.BodyHeap`) as the solver dumps them
+    (``id type x y z radius shapex shapey shapez quat1..4 blockiness1 blockiness2`` and ``mass`` where known; radius: the bounding
+    sphere's, as LIGGGHTS writes it). Used to make test inputs and synthetic heaps."""
+    path = Path(path)
+    n = len(heap)
+    pos = np.asarray(heap.centres, float)
+    rad = np.linalg.norm(heap.shapes, axis=1)
+    pad = float(rad.max()) if n else 0.0
+    lo = pos.min(axis=0) - pad if n else np.zeros(3)
+    hi = pos.max(axis=0) + pad if n else np.ones(3)
+    cols = {"id": np.arange(1, n + 1), "type": np.ones(n, dtype=int), "x": pos[:, 0], "y": pos[:, 1],
+            "z": pos[:, 2], "radius": rad, "shapex": heap.shapes[:, 0], "shapey": heap.shapes[:, 1],
+            "shapez": heap.shapes[:, 2], **{f"quat{k + 1}": heap.quats[:, k] for k in range(4)},
+            "blockiness1": heap.blockiness[:, 0], "blockiness2": heap.blockiness[:, 1]}
+    if heap.masses is not None:
+        cols["mass"] = np.asarray(heap.masses, float)
+    head = (f"ITEM: TIMESTEP\n{timestep}\nITEM: NUMBER OF ATOMS\n{n}\nITEM: BOX BOUNDS ff ff ff\n"
+            + "".join(f"{lo[k]:.6e} {hi[k]:.6e}\n" for k in range(3))
+            + "ITEM: ATOMS " + " ".join(cols) + "\n")
+    with open(path, "w") as fh:
+        fh.write(head)
+        pd.DataFrame(cols).to_csv(fh, sep=" ", header=False, index=False, float_format="%.7g")
+    return path
