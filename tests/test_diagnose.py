@@ -571,14 +571,18 @@ def test_gap_ses_pool_the_replicate_sd_over_conditions():
     assert wide.set_index("condition").loc["a", "se"] == pytest.approx(np.sqrt(sd_p**2 / 3 + sd_s**2 / 2))
 
 
-def test_replicate_noise_is_the_pure_error_of_the_base_replicates():
-    runs = pd.DataFrame({"effect": ["base"] * 5 + ["cohesion"],
-                         "a_coded": [0, 0, 0, 0.8, 0, 0], "b_coded": [0, 0, 0, 0, 0.8, 0],
-                         "angle_deg": [20.0, 22.0, 24.0, 40.0, 10.0, 35.0]})
+def test_replicate_noise_is_the_pure_error_of_every_replicated_run():
+    """Runs that differ only in their seed are replicates, whatever the effect: the base runs 20, 22, 24 and
+    the two cohesion runs 35, 39 at one magnitude (pooled: SS 8 + 8 over 2 + 1 df). The factor steps, and
+    the cohesion run at another magnitude, are not."""
+    runs = pd.DataFrame({"effect": ["base"] * 5 + ["cohesion"] * 3, "magnitude": [0.0] * 5 + [1.0, 1.0, 2.0],
+                         "a_coded": [0, 0, 0, 0.8, 0, 0, 0, 0], "b_coded": [0, 0, 0, 0, 0.8, 0, 0, 0],
+                         "angle_deg": [20.0, 22.0, 24.0, 40.0, 10.0, 35.0, 39.0, 50.0]})
     pool = att.replicate_noise(runs, ["angle_deg", "height_m"])
-    # the factor steps and the effect run are not replicates: only 20, 22, 24 count (sd 2, 2 df)
-    assert pool["sim_noise"]["angle_deg"] == pytest.approx(2.0) and pool["sim_noise_df"] == 2.0
-    assert att.replicate_noise(runs.iloc[3:], ["angle_deg"]) == {}
+    assert pool["sim_noise"]["angle_deg"] == pytest.approx(np.sqrt(16 / 3)) and pool["sim_noise_df"] == 3.0
+    base = att.replicate_noise(runs.iloc[:5], ["angle_deg"])  # the base replicates alone: sd 2 on 2 df
+    assert base["sim_noise"]["angle_deg"] == pytest.approx(2.0) and base["sim_noise_df"] == 2.0
+    assert att.replicate_noise(runs.iloc[3:6], ["angle_deg"]) == {}
 
 
 def test_recalibration_prior_keeps_no_freedom_beyond_the_searched_region():

@@ -1032,19 +1032,24 @@ def scales_for(effects, conditions: Sequence[str], moisture: dict[str, float]) -
 
 
 def replicate_noise(runs: pd.DataFrame, observables: Iterable[str]) -> dict:
-    """Pure replicate scatter of the simulations: the SD of the base replicates (same point, other seeds)
-    per observable, as ``gaps_table`` keywords. Not the signature fit's residual SD, which also holds the
-    effects' non-linearity (a 2× slower lift is not 2× the discharge time)."""
+    """Pure replicate scatter of the simulations per observable, as ``gaps_table`` keywords: the SD pooled
+    within groups of runs that differ only in their seed — the same effect at the same magnitude and factor
+    point (the base replicates, an effect's replicates, a design's centre points). Every such group adds its
+    degrees of freedom: two base runs alone give one, and an SD on one degree of freedom can be 10× too small.
+    Not the signature fit's residual SD, which also holds the effects' non-linearity (a 2× slower lift is
+    not 2× the discharge time)."""
     if runs is None or runs.empty or "effect" not in runs.columns:
         return {}
-    base = runs[runs["effect"].astype(str) == "base"]
-    cols = [o for o in observables if o in base.columns]
-    fcols = [c for c in base.columns if c.endswith("_coded")]
-    if len(base) < 2 or not cols:
+    cols = [o for o in observables if o in runs.columns]
+    fcols = [c for c in runs.columns if c.endswith("_coded")]
+    if len(runs) < 2 or not cols:
         return {}
-    # pooled within groups of runs at the same factor point (the base replicates; single steps add nothing)
-    key = base[fcols].round(9).astype(str).agg("|".join, axis=1) if fcols else pd.Series(0, index=base.index)
-    vals = base[cols].apply(pd.to_numeric, errors="coerce")
+    parts = [runs["effect"].astype(str)]
+    if "magnitude" in runs.columns:
+        parts.append(pd.to_numeric(runs["magnitude"], errors="coerce").round(9).astype(str))
+    parts += [runs[c].round(9).astype(str) for c in fcols]
+    key = pd.concat(parts, axis=1).agg("|".join, axis=1)
+    vals = runs[cols].apply(pd.to_numeric, errors="coerce")
     ss = ((vals - vals.groupby(key).transform("mean")) ** 2).sum()
     df = (vals.notna().groupby(key).sum() - 1).clip(lower=0).sum()  # Σ (n_group − 1) per observable
     if float(df.max()) <= 0:
