@@ -466,7 +466,9 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
     # the measurement settle the verdict (cotton_calib.diagnosis.reverify)
     if v.get("kind") in ("identified", "not_identifiable", "unexplained"):
         rv = Reverification(case, sim, sur, res, verification, physical, st.conds, dict(prior.scales),
-                            st.factor_cols, st.effects, st.reps_verify, inp["pool"], dict(prior.points or {}),
+                            st.factor_cols, st.effects, st.reps_verify,
+                            # the replicate noise of every signature run, phase 2's replicates included
+                            replicate_noise(runs, observables) or inp["pool"], dict(prior.points or {}),
                             settings.max_cost, signature_spans(runs), judge_angle=bool(out.get("held_by_bounds")))
         out.update(reverify(rv, v, dict(prior.bounds), measured, settings.max_contenders, settings.second_pass,
                             settings.miss_step))
