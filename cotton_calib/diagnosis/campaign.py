@@ -468,7 +468,7 @@ def attribute_case(case, physical: pd.DataFrame, verification: Verification | No
         rv = Reverification(case, sim, sur, res, verification, physical, st.conds, dict(prior.scales),
                             st.factor_cols, st.effects, st.reps_verify,
                             # the replicate noise of every signature run, phase 2's replicates included
-                            replicate_noise(runs, observables) or inp["pool"], dict(prior.points or {}),
+                            replicate_noise(runs, observables), dict(prior.points or {}),
                             settings.max_cost, signature_spans(runs), judge_angle=bool(out.get("held_by_bounds")))
         out.update(reverify(rv, v, dict(prior.bounds), measured, settings.max_contenders, settings.second_pass,
                             settings.miss_step))

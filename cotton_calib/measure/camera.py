@@ -174,12 +174,8 @@ def render_photo(positions: np.ndarray, radii: np.ndarray, out_path: str | Path,
     order = vis[np.argsort(-depth[vis])]  # far first
     base = np.array(heap_color[::-1], float)
     jit = 1.0 + color_jitter * rng.uniform(-1, 1, len(pos))
-    ccol = ((u - x_lo) / px * f).round().astype(np.int64)
-    crow = ((z_hi - z) / px * f).round().astype(np.int64)
-    crad = (rad / px * f).round().astype(np.int64)
     shade = np.clip(base[None, :] * jit[order, None] * 0.8, 0, 255).astype(int).tolist()
     light = np.clip(base[None, :] * jit[order, None] * 1.05, 0, 255).astype(int).tolist()
-    off = (crad[order] * 0.25).astype(np.int64)
     if outlines is not None:
         # each body's outline: the convex hull of its projected surface points (a superquadric is convex),
         # shaded like a disc, with a highlight of 0.55 its size towards the upper left
@@ -194,6 +190,10 @@ def render_photo(positions: np.ndarray, radii: np.ndarray, out_path: str | Path,
             small = (mid + 0.55 * (hull.reshape(-1, 2) - mid) - o).round().astype(np.int32)
             cv2.fillConvexPoly(canvas, small, hi, cv2.LINE_8, shift)
     else:
+        ccol = ((u - x_lo) / px * f).round().astype(np.int64)
+        crow = ((z_hi - z) / px * f).round().astype(np.int64)
+        crad = (rad / px * f).round().astype(np.int64)
+        off = (crad[order] * 0.25).astype(np.int64)
         for cc, rr, ra, o, c, hi in zip(ccol[order].tolist(), crow[order].tolist(), crad[order].tolist(),
                                         off.tolist(), shade, light):
             cv2.circle(canvas, (cc, rr), ra, c, -1, cv2.LINE_8, shift)

@@ -158,54 +158,49 @@ def read_dump(path: str | Path) -> Snapshot:
                     bodies=bodies, types=types, columns=extra)
 
 
+def _write_atoms(path: Path, cols: dict, pad: float, timestep: int = 0, append: bool = False) -> Path:
+    """One ``dump custom`` snapshot of the atom columns ``cols`` (``x y z`` among them), its box the atoms'
+    extent grown by ``pad``."""
+    pos = np.column_stack([cols["x"], cols["y"], cols["z"]]) if len(cols["x"]) else np.zeros((0, 3))
+    n = len(pos)
+    lo = pos.min(axis=0) - pad if n else np.zeros(3)
+    hi = pos.max(axis=0) + pad if n else np.ones(3)
+    head = (f"ITEM: TIMESTEP\n{timestep}\nITEM: NUMBER OF ATOMS\n{n}\nITEM: BOX BOUNDS ff ff ff\n"
+            + "".join(f"{lo[k]:.6e} {hi[k]:.6e}\n" for k in range(3))
+            + "ITEM: ATOMS " + " ".join(cols) + "\n")
+    with open(path, "a" if append else "w") as fh:
+        fh.write(head)
+        pd.DataFrame(cols).to_csv(fh, sep=" ", header=False, index=False, float_format="%.7g")
+    return path
+
+
 def write_dump(path: str | Path, positions: np.ndarray, radii: np.ndarray, *, bodies: np.ndarray | None = None,
                types: np.ndarray | None = None, timestep: int = 0, append: bool = False) -> Path:
     """Write particles as a LIGGGHTS ``dump custom`` snapshot (``id mol type x y z radius``).
 
     Used to make test inputs and synthetic heaps in the same format the solver writes.
     """
-    path = Path(path)
     pos = np.asarray(positions, dtype=float).reshape(-1, 3)
     r = np.broadcast_to(np.asarray(radii, dtype=float), (len(pos),))
     n = len(pos)
     mol = np.arange(1, n + 1) if bodies is None else np.asarray(bodies)
     typ = np.ones(n, dtype=int) if types is None else np.asarray(types)
-    pad = float(r.max()) if n else 0.0
-    lo = pos.min(axis=0) - pad if n else np.zeros(3)
-    hi = pos.max(axis=0) + pad if n else np.ones(3)
-    head = (f"ITEM: TIMESTEP\n{timestep}\nITEM: NUMBER OF ATOMS\n{n}\nITEM: BOX BOUNDS ff ff ff\n"
-            + "".join(f"{lo[k]:.6e} {hi[k]:.6e}\n" for k in range(3))
-            + "ITEM: ATOMS id mol type x y z radius\n")
-    table = pd.DataFrame({"id": np.arange(1, n + 1), "mol": mol, "type": typ,
-                          "x": pos[:, 0], "y": pos[:, 1], "z": pos[:, 2], "radius": r})
-    with open(path, "a" if append else "w") as fh:
-        fh.write(head)
-        table.to_csv(fh, sep=" ", header=False, index=False, float_format="%.7g")
-    return path
-
+    cols = {"id": np.arange(1, n + 1), "mol": mol, "type": typ, "x": pos[:, 0], "y": pos[:, 1], "z": pos[:, 2],
+            "radius": r}
+    return _write_atoms(Path(path), cols, float(r.max()) if n else 0.0, timestep, append)
 
 
 def write_superquadric_dump(path: str | Path, heap, *, timestep: int = 0) -> Path:
-    """Write superquadric bodies (:class:`~cotton_calib.measure.bodies.BodyHeap`) as the solver dumps them
-    (``id type x y z radius shapex shapey shapez quat1..4 blockiness1 blockiness2`` and ``mass`` where known; radius: the bounding
-    sphere's, as LIGGGHTS writes it). Used to make test inputs and synthetic heaps."""
-    path = Path(path)
+    """Write superquadric bodies (:class:`~cotton_calib.measure.bodies.BodyHeap`) as the solver dumps them:
+    ``id type x y z radius shapex shapey shapez quat1..4 blockiness1 blockiness2``, and ``mass`` where known;
+    the radius is the bounding sphere's, as LIGGGHTS writes it. Used to make test inputs and synthetic heaps."""
     n = len(heap)
     pos = np.asarray(heap.centres, float)
     rad = np.linalg.norm(heap.shapes, axis=1)
-    pad = float(rad.max()) if n else 0.0
-    lo = pos.min(axis=0) - pad if n else np.zeros(3)
-    hi = pos.max(axis=0) + pad if n else np.ones(3)
     cols = {"id": np.arange(1, n + 1), "type": np.ones(n, dtype=int), "x": pos[:, 0], "y": pos[:, 1],
             "z": pos[:, 2], "radius": rad, "shapex": heap.shapes[:, 0], "shapey": heap.shapes[:, 1],
             "shapez": heap.shapes[:, 2], **{f"quat{k + 1}": heap.quats[:, k] for k in range(4)},
             "blockiness1": heap.blockiness[:, 0], "blockiness2": heap.blockiness[:, 1]}
     if heap.masses is not None:
         cols["mass"] = np.asarray(heap.masses, float)
-    head = (f"ITEM: TIMESTEP\n{timestep}\nITEM: NUMBER OF ATOMS\n{n}\nITEM: BOX BOUNDS ff ff ff\n"
-            + "".join(f"{lo[k]:.6e} {hi[k]:.6e}\n" for k in range(3))
-            + "ITEM: ATOMS " + " ".join(cols) + "\n")
-    with open(path, "w") as fh:
-        fh.write(head)
-        pd.DataFrame(cols).to_csv(fh, sep=" ", header=False, index=False, float_format="%.7g")
-    return path
+    return _write_atoms(Path(path), cols, float(rad.max()) if n else 0.0, timestep)
